@@ -1,0 +1,89 @@
+"""The hardware abstraction: what the env needs from a bench, as small protocols.
+
+A bench moves all mirror axes at once by integer steps and reports the coupling efficiency sampled *during* the
+move plus one settled reading after it. The virtual testbed, the real table and the safety guard that wraps
+either all satisfy :class:`Bench`, so the env never knows which one it drives.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+@dataclass(frozen=True)
+class MoveResult:
+    """What one move of all axes observed.
+
+    :param in_motion: efficiencies sampled along the path, oldest first; the virtual bench samples m points at
+        equal fractions of the move, both ends included.
+    :param settled: one efficiency reading after every axis stopped.
+    :param duration_s: the move's duration on the bench's clock (s).
+    :param positions_steps: the controller counters after the move (steps).
+    :param sample_times_s: the time of each in-motion sample relative to the move's start (s).
+    """
+
+    in_motion: NDArray[np.float64]
+    settled: float
+    duration_s: float
+    positions_steps: NDArray[np.int64]
+    sample_times_s: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+
+
+@runtime_checkable
+class PowerReadable(Protocol):
+    def read_power(self) -> float:
+        """One settled efficiency reading (0 to 1, may slightly exceed 1 on a miscalibrated table)."""
+        ...
+
+
+@runtime_checkable
+class StepMovable(Protocol):
+    @property
+    def axis_names(self) -> tuple[str, ...]: ...
+
+    def positions_steps(self) -> NDArray[np.int64]:
+        """The controller counters (steps): where the bench believes each axis is."""
+        ...
+
+    def move(self, steps: NDArray[np.int64]) -> MoveResult:
+        """Move every axis by ``steps`` (relative, all at once) and wait until all have stopped."""
+        ...
+
+
+@runtime_checkable
+class Stoppable(Protocol):
+    def stop(self) -> None:
+        """Stop every axis at once."""
+        ...
+
+
+@runtime_checkable
+class Closable(Protocol):
+    def close(self) -> None: ...
+
+
+@runtime_checkable
+class Clocked(Protocol):
+    def time_s(self) -> float:
+        """The bench's clock (s): simulated on the virtual testbed, wall time on the table."""
+        ...
+
+
+@runtime_checkable
+class Bench(PowerReadable, StepMovable, Stoppable, Closable, Clocked, Protocol):
+    """Everything the env needs: power, relative moves, stop, close and a clock."""
+
+
+@runtime_checkable
+class Restartable(Protocol):
+    """A bench that can return to its initial state without moving anything (simulations only)."""
+
+    def restart(self, rng: np.random.Generator) -> None: ...
+
+    def state_dict(self) -> dict[str, Any]: ...
+
+    def load_state_dict(self, state: dict[str, Any]) -> None: ...

@@ -1,0 +1,190 @@
+"""The virtual testbed: the optics model behind the :class:`~fibercouple.bench.protocol.Bench` protocol.
+
+The controller counters and the true mechanical positions are separate state: the actuator model decides how much
+of each commanded move the mechanism loses, and whether the counter follows the mechanism (the paper's action-noise
+model) or counts the full command (backlash on the real, encoder-less table). The coupling efficiency depends on
+the true positions only. Time is simulated: a move lasts
+``move_overhead_s + max|steps| · move_time_per_step_s`` (by default a 6000-step move takes 1.3 s, the median step
+time of the paper's lab), so time-to-couple can be reported in seconds.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from fibercouple.bench.protocol import MoveResult
+from fibercouple.optics.actuators import ActuatorModel, IdealActuators
+from fibercouple.optics.coupling import GaussianCoupling
+
+
+class BenchClosedError(RuntimeError):
+    """The bench was closed; nothing can move any more."""
+
+
+class VirtualBench:
+    """A simulated fiber-coupling bench.
+
+    :param coupling: the coupling model (positions → efficiency).
+    :param start_steps: initial counter and true positions of every axis (steps).
+    :param axis_names: one name per axis.
+    :param actuators: the actuator imprecision model; ideal when omitted.
+    :param in_motion_samples: m, the number of efficiency samples along each move, both ends included (≥ 2).
+    :param meter_noise_relative: relative σ of the Gaussian noise on every reading (0 = exact).
+    :param optimum_offset_steps: initial misalignment of the optimum (steps).
+    :param drift_steps_per_s: drift of the optimum (steps per simulated second).
+    :param move_overhead_s: duration of any move besides travel (s).
+    :param move_time_per_step_s: travel time per step of the longest move (s).
+    :param rng: the random source for actuator noise and meter noise.
+    """
+
+    def __init__(
+        self,
+        coupling: GaussianCoupling,
+        start_steps: ArrayLike,
+        axis_names: Sequence[str],
+        *,
+        actuators: ActuatorModel | None = None,
+        in_motion_samples: int = 10,
+        meter_noise_relative: float = 0.0,
+        optimum_offset_steps: ArrayLike | None = None,
+        drift_steps_per_s: ArrayLike | None = None,
+        move_overhead_s: float = 0.3,
+        move_time_per_step_s: float = 1.0 / 6000.0,
+        rng: np.random.Generator | None = None,
+    ) -> None:
+        n = coupling.n_axes
+        self.coupling = coupling
+        self._axis_names = tuple(axis_names)
+        self._start = np.asarray(start_steps, dtype=np.int64).reshape(-1)
+        if len(self._axis_names) != n or self._start.size != n:
+            raise ValueError(f"the coupling model has {n} axes; axis_names and start_steps must have {n} entries")
+        if in_motion_samples < 2:
+            raise ValueError(f"in_motion_samples={in_motion_samples}: expected ≥ 2 (both ends of the move)")
+        self.actuators = actuators if actuators is not None else IdealActuators(n)
+        self.meter_noise_relative = float(meter_noise_relative)
+        self._initial_offset = np.zeros(n) if optimum_offset_steps is None else np.asarray(
+            optimum_offset_steps, dtype=np.float64
+        )
+        self.drift_steps_per_s = None if drift_steps_per_s is None else np.asarray(drift_steps_per_s, dtype=np.float64)
+        self.move_overhead_s = float(move_overhead_s)
+        self.move_time_per_step_s = float(move_time_per_step_s)
+        self._fractions = np.linspace(0.0, 1.0, in_motion_samples)[:, None]
+        self._closed = False
+        self.restart(rng if rng is not None else np.random.default_rng())
+
+    # -- state -------------------------------------------------------------------------------------------------
+    def restart(self, rng: np.random.Generator) -> None:
+        """Back to the start positions, time 0 and the initial misalignment, with a new random source."""
+        self.rng = rng
+        self._counter = self._start.copy()
+        self._true = self._start.astype(np.float64)
+        self._offset = self._initial_offset.copy()
+        self._time_s = 0.0
+        self.actuators.restart(rng)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "counter_steps": self._counter.tolist(),
+            "true_steps": self._true.tolist(),
+            "offset_steps": self._offset.tolist(),
+            "time_s": self._time_s,
+            "rng": self.rng.bit_generator.state,
+            "actuators": self.actuators.state_dict(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self._counter = np.asarray(state["counter_steps"], dtype=np.int64)
+        self._true = np.asarray(state["true_steps"], dtype=np.float64)
+        self._offset = np.asarray(state["offset_steps"], dtype=np.float64)
+        self._time_s = float(state["time_s"])
+        self.rng.bit_generator.state = state["rng"]
+        self.actuators.load_state_dict(state["actuators"])
+
+    # -- the Bench protocol --------------------------------------------------------------------------------------
+    @property
+    def axis_names(self) -> tuple[str, ...]:
+        return self._axis_names
+
+    @property
+    def n_axes(self) -> int:
+        return len(self._axis_names)
+
+    def positions_steps(self) -> NDArray[np.int64]:
+        return self._counter.copy()
+
+    def true_positions_steps(self) -> NDArray[np.float64]:
+        """Where the mechanism really is (steps); unknown on a real table."""
+        return self._true.copy()
+
+    def time_s(self) -> float:
+        return self._time_s
+
+    def misalign(self, offset_steps: ArrayLike) -> None:
+        """Shift the optimum to ``offset_steps`` from its calibrated centre (misalignment, shifted-means test)."""
+        offset = np.asarray(offset_steps, dtype=np.float64)
+        if offset.shape != self._offset.shape:
+            raise ValueError(f"offset_steps needs {self.n_axes} entries, got shape {offset.shape}")
+        self._offset = offset.copy()
+
+    def optimum_steps(self) -> NDArray[np.float64]:
+        """Where the peak currently is (true positions, steps)."""
+        return self.coupling.optimum_steps(self._offset)
+
+    def _measure(self, efficiency: NDArray[np.float64] | float) -> NDArray[np.float64]:
+        value = np.asarray(efficiency, dtype=np.float64)
+        if self.meter_noise_relative > 0:
+            value = value * (1.0 + self.meter_noise_relative * self.rng.standard_normal(value.shape))
+        return value
+
+    def read_power(self) -> float:
+        self._check_open()
+        return float(self._measure(self.coupling.efficiency(self._true, self._offset)))
+
+    def move(self, steps: NDArray[np.int64]) -> MoveResult:
+        self._check_open()
+        command = np.asarray(steps, dtype=np.int64)
+        if command.shape != self._counter.shape:
+            raise ValueError(f"a move needs {self.n_axes} integer steps, got shape {command.shape}")
+        magnitude = np.abs(command)
+        lost = self.actuators.lost_steps(command, self.rng)
+        # The lost steps are taken up first (dead zone, play), then the mechanism follows the counter.
+        progress = self._fractions * magnitude
+        path = self._true + np.sign(command) * np.maximum(progress - lost, 0.0)
+        duration = self.move_overhead_s + float(magnitude.max(initial=0)) * self.move_time_per_step_s
+        times = self._fractions[:, 0] * duration
+        if self.drift_steps_per_s is None:
+            offsets: NDArray[np.float64] = self._offset
+            end_offset = self._offset
+        else:
+            offsets = self._offset + times[:, None] * self.drift_steps_per_s
+            end_offset = offsets[-1]
+        in_motion = self._measure(self.coupling.efficiency(path, offsets))
+        self._true = path[-1]
+        self._offset = np.array(end_offset, dtype=np.float64)
+        if self.actuators.counter_follows_mechanism:
+            self._counter = np.rint(self._true).astype(np.int64)
+        else:
+            self._counter = self._counter + command
+        self._time_s += duration
+        settled = float(self._measure(self.coupling.efficiency(self._true, self._offset)))
+        return MoveResult(
+            in_motion=in_motion,
+            settled=settled,
+            duration_s=duration,
+            positions_steps=self._counter.copy(),
+            sample_times_s=times,
+        )
+
+    def stop(self) -> None:
+        """Moves are instantaneous in simulated time, so there is never a move in flight to stop."""
+
+    def close(self) -> None:
+        self._closed = True
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise BenchClosedError("the virtual bench is closed")

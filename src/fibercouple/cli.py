@@ -1,0 +1,117 @@
+"""The ``fibercouple`` command. Thin: it parses, then calls into the layers."""
+
+from __future__ import annotations
+
+import sys
+from enum import Enum
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+
+from fibercouple.config import Config, ConfigError, dump_config, load_config
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    help="Train and test agents that couple laser light into a fiber, on the virtual testbed or the table.",
+)
+config_app = typer.Typer(no_args_is_help=True, help="Show and check configurations.")
+app.add_typer(config_app, name="config")
+
+ConfigOption = Annotated[Path | None, typer.Option("--config", "-c", help="A TOML config file.", exists=False)]
+SetOption = Annotated[
+    list[str] | None,
+    typer.Option("--set", "-s", help="Override a setting: section.key=value (repeatable), e.g. env.p_goal=0.9."),
+]
+
+
+class Policy(str, Enum):
+    random = "random"
+    hold = "hold"
+
+
+def _load(config: Path | None, overrides: list[str] | None, seed: int | None = None) -> Config:
+    extra = list(overrides or [])
+    if seed is not None:
+        extra.append(f"seed={seed}")
+    try:
+        return load_config(config, extra)
+    except ConfigError as err:
+        typer.secho(f"error: {err}", fg=typer.colors.RED, err=True)
+        raise typer.Exit(2) from None
+
+
+@config_app.command("show")
+def config_show(config: ConfigOption = None, set_: SetOption = None) -> None:
+    """Print the resolved configuration (defaults, file and overrides) as TOML."""
+    typer.echo(dump_config(_load(config, set_)), nl=False)
+
+
+@app.command()
+def rollout(
+    config: ConfigOption = None,
+    set_: SetOption = None,
+    policy: Annotated[Policy, typer.Option(help="random: uniform actions; hold: no moves.")] = Policy.random,
+    episodes: Annotated[int, typer.Option(min=1, help="Number of episodes.")] = 10,
+    seed: Annotated[int | None, typer.Option(help="Seed of the run (overrides the config's seed).")] = None,
+) -> None:
+    """Run episodes with a scripted policy and print one line per episode and a summary."""
+    from fibercouple.env import ResetError, make_env
+
+    cfg = _load(config, set_, seed)
+    env = make_env(cfg)
+    env.action_space.seed(cfg.seed)
+    typer.echo(
+        f"rollout: {episodes} episodes, policy {policy.value}, P_goal {cfg.env.p_goal}, P_fail {cfg.env.p_fail}, "
+        f"noise factor {cfg.testbed.noise_factor} ({cfg.testbed.actuator_model}), seed {cfg.seed}"
+    )
+    typer.echo(f"{'episode':>7} {'start P':>8} {'end P':>7} {'steps':>5} {'outcome':>9} {'time s':>7} {'reset s':>8}")
+    outcomes: list[str] = []
+    end_powers: list[float] = []
+    steps_taken: list[int] = []
+    try:
+        obs, info = env.reset(seed=cfg.seed)
+        for episode in range(1, episodes + 1):
+            start_power, reset_s, t0 = info["power"], info["reset"]["duration_s"], info["time_s"]
+            done, steps, outcome = False, 0, "truncated"
+            while not done:
+                action = env.action_space.sample() if policy is Policy.random else np.zeros(env.action_space.shape)
+                obs, _, terminated, truncated, info = env.step(action.astype(np.float32))
+                steps += 1
+                done = terminated or truncated
+                if terminated:
+                    outcome = info["outcome"]
+            outcomes.append(outcome)
+            end_powers.append(info["power"])
+            steps_taken.append(steps)
+            typer.echo(
+                f"{episode:>7} {start_power:>8.3f} {info['power']:>7.3f} {steps:>5} {outcome:>9} "
+                f"{info['time_s'] - t0:>7.1f} {reset_s:>8.1f}"
+            )
+            if episode < episodes:
+                obs, info = env.reset()
+    except ResetError as err:
+        typer.secho(f"error: {err}", fg=typer.colors.RED, err=True)
+        raise typer.Exit(1) from None
+    finally:
+        env.close()
+    n = len(outcomes)
+    typer.echo(
+        f"summary: {n} episodes, goal {outcomes.count('goal') / n:.0%}, fail {outcomes.count('fail') / n:.0%}, "
+        f"truncated {outcomes.count('truncated') / n:.0%}; mean end power {np.mean(end_powers):.3f}; "
+        f"median steps {np.median(steps_taken):.0f}; simulated time {info['time_s']:.0f} s"
+    )
+
+
+def main() -> None:
+    try:
+        app()
+    except KeyboardInterrupt:
+        typer.echo("interrupted", err=True)
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

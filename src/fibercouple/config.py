@@ -1,0 +1,390 @@
+"""Every setting of fibercouple, validated, with the paper's values as defaults.
+
+The defaults are the paper's main experiment: Table 1 (P_min, P_fail, P_goal, a_max, T, n), Table 2 (the eleven
+reward constants), appendix C (the virtual testbed) and the reset procedure of §3 with the constants of the
+authors' code (SPEC §1.5, §2.4). A config is loaded from TOML, changed with ``section.key=value`` overrides, and
+validated as a whole before anything moves: an invalid value raises :class:`ConfigError` naming the key, the value
+and what is allowed. ``docs/config.md`` lists every key.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any, Literal
+
+import tomli_w
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from fibercouple.optics import paper_data
+
+
+class ConfigError(ValueError):
+    """A setting is invalid; the message names the key, the value and what is allowed."""
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, frozen=False)
+
+
+class EnvConfig(_Section):
+    """The MDP: thresholds (Table 1), action scaling and the observation."""
+
+    p_min: float = Field(0.2, gt=0, lt=1, description="P_min: a reset ends at or above this efficiency.")
+    p_fail: float = Field(0.05, ge=0, lt=1, description="P_fail: an episode fails below this efficiency.")
+    p_goal: float = Field(0.85, gt=0, le=1, description="P_goal: an episode succeeds above this efficiency.")
+    max_action_steps: int = Field(6000, gt=0, description="a_max: an action of ±1 moves an axis by this many steps.")
+    max_episode_steps: int = Field(30, gt=0, description="T: episodes are truncated after T steps.")
+    history_length: int = Field(4, ge=1, description="n: number of past steps in the observation.")
+    obs_power_average: bool = Field(True, description="Observe P_ave, the mean power during each move.")
+    obs_power_max: bool = Field(True, description="Observe P_max and x_max, the peak during each move and where.")
+    obs_positions: bool = Field(
+        False, description="Append the standardized absolute positions (the paper shows this hurts under drift)."
+    )
+    position_scale_steps: float = Field(
+        75000.0, gt=0, description="Positions are observed as (x − neutral)/scale; 75k is half the paper's scan."
+    )
+
+
+class RewardConfig(_Section):
+    """The reward constants of the paper's §3 (Table 2)."""
+
+    amp_step: float = Field(10.0, ge=0, description="A_s")
+    amp_fail: float = Field(100.0, ge=0, description="A_f (≥ A_s)")
+    amp_goal: float = Field(100.0, ge=0, description="A_g (≥ A_s)")
+    alpha_step: float = Field(0.9, ge=0, le=1, description="α_s")
+    alpha_fail: float = Field(0.5, ge=0, le=1, description="α_f")
+    alpha_goal: float = Field(0.5, ge=0, le=1, description="α_g")
+    beta_step: float = Field(5.0, description="β_s")
+    beta_fail_time: float = Field(5.0, description="β_f1")
+    beta_fail_power: float = Field(5.0, description="β_f2")
+    beta_goal_time: float = Field(5.0, description="β_g1")
+    beta_goal_power: float = Field(1.0, description="β_g2")
+
+    @model_validator(mode="after")
+    def _amplitudes_ordered(self) -> RewardConfig:
+        # The paper (§3): "the return should never be higher when staying just below the goal than when actually
+        # reaching the goal", enforced by A_f, A_g ≥ A_s.
+        for key in ("amp_fail", "amp_goal"):
+            if getattr(self, key) < self.amp_step:
+                raise ValueError(
+                    f"reward.{key}={getattr(self, key)} is below reward.amp_step={self.amp_step}: "
+                    "the paper requires A_f, A_g ≥ A_s so that failing never pays and the goal always does"
+                )
+        return self
+
+
+class GoalConfig(_Section):
+    """The goal schedule (curriculum): the goal in effect as a function of the training step.
+
+    ``constant`` keeps ``env.p_goal``; ``step`` raises it from ``start`` to ``env.p_goal`` in ``raises`` equal
+    steps spread over ``duration_steps``; ``linear`` raises it linearly over ``duration_steps`` and then holds it.
+    Only training steps count (not evaluation steps), and the value is capped at ``env.p_goal``.
+    """
+
+    schedule: Literal["constant", "step", "linear"] = "constant"
+    start: float | None = Field(None, gt=0, le=1, description="P_goal at training step 0 (step/linear).")
+    raises: int = Field(9, ge=1, description="Number of raises of the step schedule (the paper: 9).")
+    duration_steps: int = Field(100_000, gt=0, description="Training steps until the final goal is reached.")
+
+
+class TestbedConfig(_Section):
+    """The virtual testbed: coupling model, actuator imprecision, meter noise and timing (paper, appendix C)."""
+
+    __test__ = False  # not a pytest test class
+
+    axis_names: list[str] = Field(default_factory=lambda: list(paper_data.AXIS_NAMES), min_length=1)
+    amplitude: float = Field(paper_data.AMPLITUDE, gt=0, le=1, description="Peak efficiency.")
+    centre_steps: list[float] = Field(default_factory=lambda: list(paper_data.CENTRE_STEPS))
+    width_steps: list[float] = Field(default_factory=lambda: list(paper_data.WIDTH_STEPS))
+    precision: list[list[float]] | None = Field(
+        None, description="Λ in σ units (unit diagonal); none = the paper's uncoupled axes."
+    )
+    optimum_offset_steps: list[float] | None = Field(None, description="Misalignment of the optimum (steps).")
+    drift_steps_per_s: list[float] | None = Field(None, description="Drift of the optimum (steps per second).")
+    actuator_model: Literal["dead_zone", "backlash"] = "dead_zone"
+    noise_factor: float = Field(0.0, ge=0, description="N: 0 ideal, 1 like the paper's lab.")
+    dead_zone_files: list[Path] | None = Field(
+        None, description="One dead-zone CSV per axis; none = the paper's measured figures."
+    )
+    meter_noise_relative: float = Field(0.0, ge=0, lt=1, description="Relative σ of each power reading.")
+    in_motion_samples: int = Field(10, ge=2, description="Power samples along each move, both ends included.")
+    move_overhead_s: float = Field(0.3, ge=0, description="Time of a move besides travel (s).")
+    move_time_per_step_s: float = Field(
+        1.0 / 6000.0, ge=0, description="Travel time per step of the longest axis (s); 6000 steps ≈ 1.3 s in all."
+    )
+
+
+class ResetConfig(_Section):
+    """The reset procedure (the paper's §3; appendix C's methods B and C)."""
+
+    method: Literal["paper", "neutral", "random_box"] = Field(
+        "paper", description="paper (A), neutral every episode (B), uniform random box (C, virtual only)."
+    )
+    neutral_steps: list[float] = Field(default_factory=lambda: list(paper_data.CENTRE_STEPS))
+    neutral_every_episodes: int = Field(10, ge=1, description="Case 3: go to neutral every this many episodes.")
+    neutral_below_power: float = Field(0.09, ge=0, lt=1, description="Case 3: go to neutral below this power.")
+    neutral_search_step_steps: int = Field(10_000, ge=0, description="Random search around neutral: ± steps.")
+    neutral_search_moves: int = Field(10, ge=0, description="Random search around neutral: number of moves.")
+    target_margin: float = Field(0.1, ge=0, description="Case 1 target is U(P_min + margin, P_goal).")
+    random_step_steps: int = Field(10_000, ge=1, description="Case 1 random steps: ± steps per axis.")
+    hill_step_steps: int = Field(1000, ge=1, description="Case 2 hill climb: step size before the random scale.")
+    hill_step_scale_min: float = Field(0.5, gt=0)
+    hill_step_scale_max: float = Field(2.0, gt=0)
+    hill_drop_tolerance: float = Field(0.002, ge=0, description="A drop larger than this reverses an axis.")
+    final_random_step_steps: int = Field(1000, ge=0, description="Final random steps: ± steps per axis.")
+    max_moves: int = Field(500, ge=1, description="A reset that needs more moves stops with an error.")
+    box_half_width_steps: int = Field(21_000, ge=0, description="Method C: half width of the box (4.2e4 / 2).")
+
+    @model_validator(mode="after")
+    def _scale_ordered(self) -> ResetConfig:
+        if self.hill_step_scale_min > self.hill_step_scale_max:
+            raise ValueError(
+                f"reset.hill_step_scale_min={self.hill_step_scale_min} exceeds "
+                f"reset.hill_step_scale_max={self.hill_step_scale_max}"
+            )
+        return self
+
+
+class SafetyConfig(_Section):
+    """The safety guard: a travel window per axis and a maximum step per command."""
+
+    window_min_steps: float | list[float] = Field(3e6, description="Lowest allowed counter position (steps).")
+    window_max_steps: float | list[float] = Field(7e6, description="Highest allowed counter position (steps).")
+    max_agent_step_steps: int = Field(6000, gt=0, description="Largest agent move per axis (steps); clipped.")
+    max_reset_step_steps: int = Field(10_000, gt=0, description="Largest reset move per axis (steps); refused.")
+
+
+class BenchConfig(_Section):
+    kind: Literal["virtual"] = Field("virtual", description="Which bench runs the env.")
+
+
+class Config(_Section):
+    """The whole configuration of a run."""
+
+    seed: int = Field(0, ge=0, description="One seed drives every random source of a run.")
+    env: EnvConfig = Field(default_factory=EnvConfig)
+    reward: RewardConfig = Field(default_factory=RewardConfig)
+    goal: GoalConfig = Field(default_factory=GoalConfig)
+    testbed: TestbedConfig = Field(default_factory=TestbedConfig)
+    reset: ResetConfig = Field(default_factory=ResetConfig)
+    safety: SafetyConfig = Field(default_factory=SafetyConfig)
+    bench: BenchConfig = Field(default_factory=BenchConfig)
+
+    @property
+    def n_axes(self) -> int:
+        return len(self.testbed.axis_names)
+
+    def window_steps(self) -> tuple[list[float], list[float]]:
+        """The safety window as two per-axis lists (low, high)."""
+        n = self.n_axes
+        lo, hi = self.safety.window_min_steps, self.safety.window_max_steps
+        return (lo if isinstance(lo, list) else [lo] * n, hi if isinstance(hi, list) else [hi] * n)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Config:
+        _check_consistency(self)
+        return self
+
+
+def _check_consistency(cfg: Config) -> None:
+    env, tb, rs, sf = cfg.env, cfg.testbed, cfg.reset, cfg.safety
+    n = cfg.n_axes
+    per_axis: dict[str, Sequence[Any] | None] = {
+        "testbed.centre_steps": tb.centre_steps,
+        "testbed.width_steps": tb.width_steps,
+        "testbed.optimum_offset_steps": tb.optimum_offset_steps,
+        "testbed.drift_steps_per_s": tb.drift_steps_per_s,
+        "testbed.dead_zone_files": tb.dead_zone_files,
+        "testbed.precision": tb.precision,
+        "reset.neutral_steps": rs.neutral_steps,
+    }
+    for key in ("window_min_steps", "window_max_steps"):
+        value = getattr(sf, key)
+        if isinstance(value, list):
+            per_axis[f"safety.{key}"] = value
+    for key, value in per_axis.items():
+        if value is not None and len(value) != n:
+            raise ValueError(f"{key} has {len(value)} entries, expected {n} (one per axis of testbed.axis_names)")
+    if len(set(tb.axis_names)) != n:
+        raise ValueError(f"testbed.axis_names={tb.axis_names}: axis names must be unique")
+    if any(w <= 0 for w in tb.width_steps):
+        raise ValueError(f"testbed.width_steps={tb.width_steps}: every width must be > 0 steps")
+    if tb.precision is not None:
+        from fibercouple.optics.coupling import validate_precision
+
+        try:
+            validate_precision(tb.precision, n)
+        except ValueError as err:
+            raise ValueError(f"testbed.precision: {err}") from None
+    if tb.noise_factor > 0 and tb.dead_zone_files is None and n != len(paper_data.AXIS_NAMES):
+        raise ValueError(
+            f"testbed.noise_factor={tb.noise_factor} on {n} axes needs testbed.dead_zone_files "
+            "(the paper's dead-zone figures cover its 4 axes)"
+        )
+    if tb.dead_zone_files is not None:
+        for path in tb.dead_zone_files:
+            if not Path(path).is_file():
+                raise ValueError(f"testbed.dead_zone_files: {path} does not exist")
+
+    if not env.p_fail < env.p_min < env.p_goal:
+        raise ValueError(
+            f"env.p_fail={env.p_fail}, env.p_min={env.p_min}, env.p_goal={env.p_goal}: "
+            "expected p_fail < p_min < p_goal"
+        )
+    lowest_goal = env.p_min + rs.target_margin
+    goals = {"env.p_goal": env.p_goal}
+    if cfg.goal.schedule != "constant":
+        if cfg.goal.start is None:
+            raise ValueError(f"goal.schedule={cfg.goal.schedule!r} needs goal.start (the goal at step 0)")
+        if cfg.goal.start > env.p_goal:
+            raise ValueError(f"goal.start={cfg.goal.start} exceeds the final goal env.p_goal={env.p_goal}")
+        goals["goal.start"] = cfg.goal.start
+    for key, goal in goals.items():
+        if goal <= lowest_goal:
+            raise ValueError(
+                f"{key}={goal} must exceed env.p_min + reset.target_margin = {lowest_goal:g}: the reset draws its "
+                "start power between these two"
+            )
+    if cfg.bench.kind == "virtual" and env.p_goal >= tb.amplitude:
+        raise ValueError(
+            f"env.p_goal={env.p_goal} is not below the testbed's peak efficiency testbed.amplitude={tb.amplitude}: "
+            "the goal could never be reached"
+        )
+
+    if rs.method == "random_box" and cfg.bench.kind != "virtual":
+        raise ValueError(
+            f"reset.method='random_box' needs bench.kind='virtual' (got {cfg.bench.kind!r}): open-loop actuators "
+            "cannot reach random absolute positions reliably"
+        )
+    lo, hi = cfg.window_steps()
+    for i, name in enumerate(tb.axis_names):
+        if lo[i] >= hi[i]:
+            raise ValueError(f"safety window for axis {name}: window_min_steps={lo[i]} must be < {hi[i]}")
+        if not lo[i] <= rs.neutral_steps[i] <= hi[i]:
+            raise ValueError(
+                f"reset.neutral_steps[{i}]={rs.neutral_steps[i]} (axis {name}) is outside the safety window "
+                f"[{lo[i]}, {hi[i]}]"
+            )
+    if env.max_action_steps > sf.max_agent_step_steps:
+        raise ValueError(
+            f"env.max_action_steps={env.max_action_steps} exceeds safety.max_agent_step_steps="
+            f"{sf.max_agent_step_steps}: raise the safety limit first if the mounts can take larger moves"
+        )
+    reset_moves = {
+        "env.max_action_steps (reversing the last action)": env.max_action_steps,
+        "reset.random_step_steps": rs.random_step_steps,
+        "reset.neutral_search_step_steps": rs.neutral_search_step_steps,
+        "reset.final_random_step_steps": rs.final_random_step_steps,
+        "reset.hill_step_steps × reset.hill_step_scale_max": int(rs.hill_step_steps * rs.hill_step_scale_max) + 1,
+    }
+    for key, steps in reset_moves.items():
+        if steps > sf.max_reset_step_steps:
+            raise ValueError(
+                f"{key}={steps} exceeds safety.max_reset_step_steps={sf.max_reset_step_steps}: "
+                "every reset move must fit the guard's limit"
+            )
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Loading, overrides and saving
+
+
+def _format_validation_error(err: ValidationError) -> str:
+    lines = []
+    for e in err.errors():
+        loc = ".".join(str(p) for p in e["loc"])
+        msg = str(e["msg"]).removeprefix("Value error, ")
+        if e["type"] == "extra_forbidden":
+            allowed = _allowed_keys(e["loc"][:-1])
+            lines.append(f"{loc}: unknown key (allowed here: {', '.join(allowed)})")
+        elif loc:
+            lines.append(f"{loc}={e.get('input')!r}: {msg}")
+        else:
+            lines.append(msg)
+    return "invalid configuration:\n  " + "\n  ".join(lines)
+
+
+def _allowed_keys(loc: Sequence[Any]) -> list[str]:
+    model: type[BaseModel] = Config
+    for part in loc:
+        field = model.model_fields.get(str(part))
+        if field is None or not (isinstance(field.annotation, type) and issubclass(field.annotation, BaseModel)):
+            return []
+        model = field.annotation
+    return sorted(model.model_fields)
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """``"env.p_goal=0.9"`` → (``["env", "p_goal"]``, 0.9). The value is read as TOML, else kept as a string."""
+    key, sep, raw = text.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise ConfigError(f"override {text!r}: expected section.key=value, for example env.p_goal=0.9")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return key.split("."), value
+
+
+def apply_overrides(data: Mapping[str, Any], overrides: Iterable[str]) -> dict[str, Any]:
+    """A copy of the nested dict ``data`` with ``section.key=value`` overrides applied."""
+    result: dict[str, Any] = _deep_copy(data)
+    for text in overrides:
+        path, value = parse_override(text)
+        node = result
+        for part in path[:-1]:
+            child = node.setdefault(part, {})
+            if not isinstance(child, dict):
+                raise ConfigError(f"override {text!r}: {part} is a value, not a section")
+            node = child
+        node[path[-1]] = value
+    return result
+
+
+def _deep_copy(data: Mapping[str, Any]) -> dict[str, Any]:
+    return {k: _deep_copy(v) if isinstance(v, Mapping) else v for k, v in data.items()}
+
+
+def config_from_dict(data: Mapping[str, Any], overrides: Iterable[str] = ()) -> Config:
+    """Validate a nested dict (as read from TOML) with overrides; raises :class:`ConfigError`."""
+    merged = apply_overrides(data, overrides)
+    try:
+        return Config.model_validate(merged)
+    except ValidationError as err:
+        raise ConfigError(_format_validation_error(err)) from None
+
+
+def load_config(path: str | Path | None = None, overrides: Iterable[str] = ()) -> Config:
+    """Load a TOML config (or the defaults when ``path`` is None) and apply overrides."""
+    data: dict[str, Any] = {}
+    if path is not None:
+        path = Path(path)
+        if not path.is_file():
+            raise ConfigError(f"config file {path} does not exist")
+        try:
+            data = tomllib.loads(path.read_text())
+        except tomllib.TOMLDecodeError as err:
+            raise ConfigError(f"config file {path} is not valid TOML: {err}") from None
+    return config_from_dict(data, overrides)
+
+
+def config_to_dict(cfg: Config) -> dict[str, Any]:
+    """The config as plain TOML-compatible data (unset optional values are left out)."""
+    return cfg.model_dump(mode="json", exclude_none=True)
+
+
+def dump_config(cfg: Config) -> str:
+    return tomli_w.dumps(config_to_dict(cfg))
+
+
+def save_config(cfg: Config, path: str | Path) -> Path:
+    """Write the resolved config as TOML; reading it back gives an equal config."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(dump_config(cfg))
+    tmp.replace(path)
+    return path

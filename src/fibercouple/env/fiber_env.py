@@ -1,0 +1,292 @@
+"""The fiber-coupling environment of the paper, on any bench."""
+
+from __future__ import annotations
+
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import NDArray
+
+from fibercouple.bench.factory import make_guard, make_virtual_bench
+from fibercouple.bench.protocol import Bench, Restartable
+from fibercouple.bench.safety import SafetyGuard
+from fibercouple.config import Config
+from fibercouple.env.resets import ResetProcedure, ResetReport
+from fibercouple.env.reward import max_return, reward
+
+ENV_ID = "fibercouple/FiberCoupling-v0"
+#: Declared range of every efficiency in the observation.
+POWER_BOUNDS = (-1.0, 2.0)
+
+
+def round_half_away(x: NDArray[np.float64]) -> NDArray[np.int64]:
+    """Round to the nearest integer, halves away from zero (``np.around`` rounds halves to even: SPEC §5.9)."""
+    return (np.sign(x) * np.floor(np.abs(x) + 0.5)).astype(np.int64)
+
+
+class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
+    """Couple a laser beam into a single-mode fiber by steering motorised mirror axes.
+
+    ## Description
+    The paper's environment (Richtmann, Schmiesing et al., TMLR 2025, §3). An agent moves k mirror axes (four in
+    the paper: tilt x and y of two mirrors) by relative steps of open-loop stepper actuators and observes only the
+    coupling efficiency P (fiber power over input power, 0 to 1): before, during and after each move. It must
+    raise P above P_goal as fast as possible without dropping below P_fail. The env drives a
+    :class:`~fibercouple.bench.protocol.Bench` — the virtual testbed or the real table — always through a
+    :class:`~fibercouple.bench.safety.SafetyGuard`.
+
+    ## Action Space
+    ``Box(-1, 1, (k,), float32)``. Action i moves axis i by ``round(a_i · a_max)`` steps (halves away from zero),
+    clipped by the guard to its maximum step and travel window. All axes move at once.
+
+    | Num | Action | Unit | Min | Max |
+    |-----|--------|------|-----|-----|
+    | i = 0…k−1 | relative move of axis i (m1x, m1y, m2x, m2y) | a_max steps | -1 | 1 |
+
+    ## Observation Space
+    ``Box((1 + b·n [+ k],), float32)`` with history n and block size b = k + 1 + [1] + [2]:
+    ``[P_{t−n}, (a_j, P_ave,j, P_max,j, x_max,j, P_j) for j = t−n+1 … t] [+ positions]``, oldest first (SPEC §1.2).
+    P_ave, P_max and x_max come from the m in-motion samples of move j (both ends included); x_max is the argmax
+    index divided by m − 1, so 0 means the start of the move and 1 its end (the authors' code; the paper writes
+    m + 1). ``a_j`` is the command actually sent, in units of a_max. After a reset the history holds P_0 and
+    no-moves: ``[P_0] + n·[0…0, P_0, P_0, 0, P_0]``.
+
+    | Num | Observation | Unit | Min | Max | History |
+    |-----|-------------|------|-----|-----|---------|
+    | 0 | P_{t−n}, efficiency before the oldest move | efficiency | -1 | 2 | oldest |
+    | 1+b·j+i | a_i of move j (i < k) | a_max | -1 | 1 | j = 0…n−1 |
+    | 1+b·j+k | P_ave of move j (``obs_power_average``) | efficiency | -1 | 2 | j = 0…n−1 |
+    | next two | P_max, x_max of move j (``obs_power_max``) | efficiency, fraction | -1 / 0 | 2 / 1 | j |
+    | 1+b·j+b−1 | P after move j | efficiency | -1 | 2 | j = 0…n−1 |
+    | last k | (x_i − neutral_i) / position_scale_steps (``obs_positions``) | scaled steps | window | window | now |
+
+    Efficiencies are not clipped: a reading on a miscalibrated table may leave [0, 1] (the declared bounds are
+    wider). Positions are bounded by the safety window.
+
+    ## Rewards
+    The paper's §3 with Table 2 (``fibercouple.env.reward.reward``), t the 1-based step and T the episode limit:
+    goal (P_t > P_goal) ``A_g((1−α_g)e^{−β_g1 t/T} + α_g e^{β_g2 P_t/P_goal})``; fail (P_t < P_fail)
+    ``−A_f((1−α_f)e^{−β_f1 t/T} + α_f e^{−β_f2 P_t/P_fail})``; otherwise
+    ``A_s/T((1−α_s)e^{β_s(P_t−P_goal)} + α_s(P_t − P_min))``. :meth:`max_return` gives the normaliser.
+
+    ## Starting State
+    The reset procedure of ``reset.method`` (``fibercouple.env.resets``); the paper's ends with P_0 ≥ P_min.
+    ``reset(seed=s)`` also restarts a virtual bench (start positions, clock, actuator state), so a seed reproduces
+    a whole sequence of episodes. Statistics of the reset are in ``info["reset"]``.
+
+    ## Episode End
+    - Termination: P_t > P_goal (goal) or P_t < P_fail (fail).
+    - Truncation: after T = ``env.max_episode_steps`` steps, by ``gymnasium.wrappers.TimeLimit`` — the only place
+      truncation is issued; the env itself always returns ``truncated=False``. :func:`make_env` adds it.
+
+    ## Arguments
+    | Parameter | Type | Default | Description |
+    |-----------|------|---------|-------------|
+    | config | ``fibercouple.config.Config`` | paper defaults | every setting (``docs/config.md``) |
+    | bench | ``Bench`` | virtual testbed of ``config.testbed`` | the bench to drive; wrapped in a guard |
+    | env.p_min / p_fail / p_goal | float | 0.2 / 0.05 / 0.85 | thresholds (Table 1) |
+    | env.max_action_steps | int | 6000 | a_max (steps) |
+    | env.max_episode_steps | int | 30 | T |
+    | env.history_length | int | 4 | n |
+    | env.obs_power_average, env.obs_power_max, env.obs_positions | bool | True, True, False | observation parts |
+    | reward.* | float | Table 2 | reward constants |
+
+    ## Version History
+    - v0: the paper's environment, with the authors' code bugs fixed (SPEC §5): real in-motion samples, a settled
+      reading after each move, a reset that uses the previous episode, every move through the safety guard.
+    """
+
+    metadata: dict[str, Any] = {"render_modes": []}
+
+    def __init__(self, config: Config | None = None, bench: Bench | None = None) -> None:
+        super().__init__()
+        self.config = cfg = config if config is not None else Config()
+        e = cfg.env
+        self.n_axes = cfg.n_axes
+        self.a_max = e.max_action_steps
+        self.horizon = e.max_episode_steps
+        self.p_fail, self.p_min = e.p_fail, e.p_min
+        self._goal = e.p_goal
+        self._sample_rng_seeded = False
+        inner = bench if bench is not None else make_virtual_bench(cfg)
+        self.guard: SafetyGuard = inner if isinstance(inner, SafetyGuard) else make_guard(cfg, inner)
+        self.bench = self.guard.bench
+        self.resetter = ResetProcedure(cfg.reset, e.p_min, self.n_axes, np.random.default_rng(0))
+        self._neutral = np.asarray(cfg.reset.neutral_steps, dtype=np.float64)
+
+        # Observation layout: leading P, n blocks of (action, [P_ave], [P_max, x_max], P), [positions].
+        k, n = self.n_axes, e.history_length
+        self._block = k + 1 + int(e.obs_power_average) + 2 * int(e.obs_power_max)
+        self._history_size = 1 + self._block * n
+        size = self._history_size + (k if e.obs_positions else 0)
+        # Efficiencies get generous bounds: a reading outside [-1, 2] would mean a broken meter or calibration.
+        low = np.full(size, POWER_BOUNDS[0], dtype=np.float32)
+        high = np.full(size, POWER_BOUNDS[1], dtype=np.float32)
+        for j in range(n):
+            start = 1 + j * self._block
+            low[start : start + k], high[start : start + k] = -1.0, 1.0
+            if e.obs_power_max:
+                x_max_index = start + k + int(e.obs_power_average) + 1
+                low[x_max_index], high[x_max_index] = 0.0, 1.0
+        if e.obs_positions:
+            window_lo, window_hi = cfg.window_steps()
+            low[self._history_size :] = (np.asarray(window_lo) - self._neutral) / e.position_scale_steps
+            high[self._history_size :] = (np.asarray(window_hi) - self._neutral) / e.position_scale_steps
+        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, (k,), dtype=np.float32)
+
+        self._obs = np.zeros(size, dtype=np.float32)
+        self._step = 0
+        self._power = 0.0
+        self._last_command: NDArray[np.int64] | None = None
+        self._done = True
+        self._episode_return = 0.0
+        self.last_reset: ResetReport | None = None
+
+    # -- goal --------------------------------------------------------------------------------------------------
+    @property
+    def goal(self) -> float:
+        """P_goal in effect (a goal schedule changes it between episodes)."""
+        return self._goal
+
+    def set_goal(self, p_goal: float) -> None:
+        """Change P_goal; it applies from the next step's reward and termination and the next reset's target."""
+        lowest = self.p_min + self.config.reset.target_margin
+        if not lowest < p_goal <= 1.0:
+            raise ValueError(f"goal={p_goal!r}: expected a value in ({lowest:g}, 1] (above P_min + target margin)")
+        self._goal = float(p_goal)
+
+    def max_return(self, goal: float | None = None, peak_power: float | None = None) -> float:
+        """The return of reaching the peak at t = 1 (the paper's normaliser); the peak defaults to the testbed's."""
+        peak = self.config.testbed.amplitude if peak_power is None else peak_power
+        g = self._goal if goal is None else goal
+        return max_return(peak, self.horizon, self.p_fail, g, self.p_min, self.config.reward)
+
+    # -- gymnasium API -----------------------------------------------------------------------------------------
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        self._check_time_limit()
+        super().reset(seed=seed)
+        if seed is not None or not self._sample_rng_seeded:
+            # One seed drives every random source: the bench's noise and the reset procedure each get a child.
+            bench_seed, reset_seed = self.np_random.integers(0, 2**63 - 1, size=2)
+            if isinstance(self.bench, Restartable):
+                self.bench.restart(np.random.default_rng(int(bench_seed)))
+            self.resetter.restart(np.random.default_rng(int(reset_seed)))
+            self._sample_rng_seeded = True
+            self._power = self.guard.read_power()
+            self._last_command = None
+        report = self.resetter.run(self.guard, self._goal, self._power, self._last_command)
+        self.last_reset = report
+        self._power = p0 = report.power
+        self._step = 0
+        self._done = False
+        self._episode_return = 0.0
+        self._last_command = None
+
+        obs = self._obs
+        obs[:] = 0.0
+        obs[0] = p0
+        no_move = np.zeros(self._block, dtype=np.float32)
+        k = self.n_axes
+        no_move[k:] = p0  # P_ave = P_max = P = P_0
+        if self.config.env.obs_power_max:
+            no_move[k + int(self.config.env.obs_power_average) + 1] = 0.0  # x_max
+        for j in range(self.config.env.history_length):
+            obs[1 + j * self._block : 1 + (j + 1) * self._block] = no_move
+        self._write_positions()
+        info = {
+            "reset": report.as_info(),
+            "power": p0,
+            "positions_steps": self.guard.positions_steps(),
+            "goal": self._goal,
+            "time_s": self.guard.time_s(),
+        }
+        return obs.copy(), info
+
+    def step(
+        self, action: NDArray[np.float32]
+    ) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
+        if self._done:
+            raise RuntimeError("the episode has ended: call reset() before step()")
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (self.n_axes,):
+            raise ValueError(f"action has shape {a.shape}, expected ({self.n_axes},) (one value per axis)")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action {a.tolist()} contains NaN or infinity; nothing was moved")
+        steps = round_half_away(np.clip(a, -1.0, 1.0) * self.a_max)
+        move = self.guard.move_agent(steps)
+        result = move.result
+        samples = result.in_motion
+        power = result.settled
+        self._step += 1
+        r = reward(power, self._step, self.horizon, self.p_fail, self._goal, self.p_min, self.config.reward)
+        self._episode_return += r
+
+        e = self.config.env
+        k = self.n_axes
+        block = np.empty(self._block, dtype=np.float32)
+        block[:k] = move.sent_steps / self.a_max
+        i = k
+        if e.obs_power_average:
+            block[i] = samples.mean()
+            i += 1
+        if e.obs_power_max:
+            peak = int(samples.argmax())
+            block[i] = samples[peak]
+            block[i + 1] = peak / (samples.size - 1) if samples.size > 1 else 0.0
+            i += 2
+        block[i] = power
+        obs = self._obs
+        h = self._history_size
+        obs[: h - self._block] = obs[self._block : h]
+        obs[h - self._block : h] = block
+        self._write_positions()
+
+        outcome = "goal" if power > self._goal else "fail" if power < self.p_fail else None
+        terminated = outcome is not None
+        self._done = terminated or self._step >= self.horizon
+        self._power = power
+        self._last_command = move.sent_steps
+        info = {
+            "episode_step": self._step,
+            "power": power,
+            "positions_steps": result.positions_steps,
+            "in_motion_power": samples,
+            "sent_steps": move.sent_steps,
+            "clipped_axes": move.clipped_axes,
+            "clipped_axes_total": self.guard.clipped_axes_total,
+            "goal": self._goal,
+            "outcome": outcome,
+            "move_duration_s": result.duration_s,
+            "time_s": self.guard.time_s(),
+        }
+        # Truncation belongs to TimeLimit, the only place it is issued.
+        return obs.copy(), r, terminated, False, info
+
+    def close(self) -> None:
+        self.guard.close()
+
+    # -- helpers -----------------------------------------------------------------------------------------------
+    def _write_positions(self) -> None:
+        if self.config.env.obs_positions:
+            positions = self.guard.positions_steps()
+            self._obs[self._history_size :] = (positions - self._neutral) / self.config.env.position_scale_steps
+
+    def _check_time_limit(self) -> None:
+        limit = self.spec.max_episode_steps if self.spec is not None else None
+        if limit is not None and limit != self.horizon:
+            raise ValueError(
+                f"the TimeLimit of {limit} steps differs from env.max_episode_steps={self.horizon}, which the reward "
+                "uses as T: build the env with fibercouple.env.make_env(config), or pass "
+                f"max_episode_steps={self.horizon} to gymnasium.make"
+            )
+
+
+def make_env(config: Config | None = None, bench: Bench | None = None, **kwargs: Any) -> gym.Env:
+    """The registered env with a TimeLimit of ``config.env.max_episode_steps``."""
+    cfg = config if config is not None else Config()
+    return gym.make(ENV_ID, config=cfg, bench=bench, max_episode_steps=cfg.env.max_episode_steps, **kwargs)

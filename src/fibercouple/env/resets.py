@@ -1,0 +1,295 @@
+"""Reset procedures, written once for any bench; every move goes through the safety guard.
+
+``paper`` (the paper's §3, method A), as the paper *describes* it, in three cases that may hand over to each other:
+
+1. P ≥ P_min: draw a target power U(P_min + margin, P_goal) and take random steps until P ≤ target.
+2. P_neutral < P < P_min: reverse the last action, then hill-climb: move the axes one after the other, in random
+   order, in the direction in which the power rises; an axis whose power drops reverses direction. Repeat until
+   P ≥ P_min.
+3. P < P_neutral (0.09), or every ``neutral_every_episodes`` episodes (and on the first reset): move to the neutral
+   positions, take random steps until P ≥ P_neutral, then continue with case 1 or 2.
+
+Finally, random steps of a few hundred steps per axis randomise the start (and the hill climb runs again if they
+drop the power below P_min). Unlike the authors' code (SPEC §1.5, §5) the procedure uses the previous episode's end
+state, reverses the real last action, applies the 0.92 amplitude consistently, and has an iteration cap: a reset
+that needs more than ``max_moves`` moves, or that cannot find light around neutral, raises :class:`ResetError`
+saying what it tried.
+
+``neutral`` (method B) goes to neutral on every reset. ``random_box`` (method C, virtual testbed only) moves to a
+uniform random position in a box of ±``box_half_width_steps`` around neutral; its start power is not bounded below.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fibercouple.bench.safety import SafetyGuard
+from fibercouple.config import ResetConfig
+
+
+class ResetError(RuntimeError):
+    """A reset could not bring the power to P_min within its limits; nothing further was moved."""
+
+
+@dataclass(frozen=True)
+class ResetReport:
+    """What a reset did.
+
+    :param phases: the phases in order (``neutral``, ``search``, ``reverse``, ``walk_down``, ``hill_climb``,
+        ``final_random``, ``random_box``).
+    :param moves: the number of moves sent through the guard.
+    :param start_power: the efficiency before the reset.
+    :param power: the efficiency after it (P_0 of the episode).
+    :param target_power: case 1's drawn target, if case 1 ran.
+    :param duration_s: time the reset took on the bench's clock (s).
+    :param episode_index: 0 for the first reset after a restart.
+    """
+
+    method: str
+    phases: tuple[str, ...]
+    moves: int
+    neutral_visits: int
+    start_power: float
+    power: float
+    target_power: float | None
+    duration_s: float
+    episode_index: int
+
+    def as_info(self) -> dict[str, Any]:
+        return {
+            "method": self.method,
+            "phases": self.phases,
+            "moves": self.moves,
+            "neutral_visits": self.neutral_visits,
+            "start_power": self.start_power,
+            "power": self.power,
+            "target_power": self.target_power,
+            "duration_s": self.duration_s,
+            "episode_index": self.episode_index,
+        }
+
+
+class _Budget(Exception):
+    """Internal: the move cap was reached."""
+
+
+class _Run:
+    """The bookkeeping of one reset: moves through the guard, the current power, the phases."""
+
+    def __init__(self, guard: SafetyGuard, power: float, max_moves: int) -> None:
+        self.guard = guard
+        self.power = power
+        self.max_moves = max_moves
+        self.moves = 0
+        self.phases: list[str] = []
+        self.neutral_visits = 0
+
+    def enter(self, phase: str) -> None:
+        if not self.phases or self.phases[-1] != phase:
+            self.phases.append(phase)
+
+    def move(self, steps: NDArray[np.int64]) -> float:
+        if self.moves >= self.max_moves:
+            raise _Budget
+        self.moves += 1
+        self.power = self.guard.move(steps).settled
+        return self.power
+
+    def move_to(self, target: NDArray[np.int64]) -> float:
+        if self.moves >= self.max_moves:
+            raise _Budget
+        results = self.guard.move_to(target)
+        self.moves += len(results)
+        self.power = results[-1].settled
+        return self.power
+
+
+class ResetProcedure:
+    """The reset procedure of ``cfg.method`` for a bench of ``n_axes`` axes.
+
+    :param cfg: the reset settings.
+    :param p_min: P_min (the reset ends at or above it).
+    :param n_axes: number of axes.
+    :param rng: the random source (random steps, targets, the hill climb's axis order and step sizes).
+    """
+
+    def __init__(self, cfg: ResetConfig, p_min: float, n_axes: int, rng: np.random.Generator) -> None:
+        self.cfg = cfg
+        self.p_min = p_min
+        self.n_axes = n_axes
+        self.neutral_steps = np.rint(cfg.neutral_steps).astype(np.int64)
+        self.restart(rng)
+
+    def restart(self, rng: np.random.Generator) -> None:
+        """Start a fresh sequence of episodes: the next reset is the first (and goes to neutral)."""
+        self.rng = rng
+        self.episode_index = 0
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"episode_index": self.episode_index, "rng": self.rng.bit_generator.state}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.episode_index = int(state["episode_index"])
+        self.rng.bit_generator.state = state["rng"]
+
+    # ----------------------------------------------------------------------------------------------------------
+    def run(
+        self,
+        guard: SafetyGuard,
+        goal: float,
+        last_power: float | None = None,
+        last_action_steps: NDArray[np.int64] | None = None,
+    ) -> ResetReport:
+        """Reset the bench behind ``guard`` for an episode with goal ``goal``.
+
+        :param last_power: the efficiency at the end of the previous episode (read from the bench if None).
+        :param last_action_steps: the previous episode's last command (for case 2's reversal).
+        """
+        start_time = guard.time_s()
+        power = guard.read_power() if last_power is None else float(last_power)
+        run = _Run(guard, power, self.cfg.max_moves)
+        target: float | None = None
+        try:
+            if self.cfg.method == "random_box":
+                self._random_box(run)
+            else:
+                target = self._paper(run, goal, last_action_steps)
+        except _Budget:
+            raise ResetError(
+                f"reset {self.episode_index} stopped after reset.max_moves={self.cfg.max_moves} moves without "
+                f"reaching P_min={self.p_min}: phases {run.phases}, {run.neutral_visits} visits to neutral, "
+                f"last power {run.power:.4f}, counters {guard.positions_steps().tolist()}. Check the laser and "
+                "the fiber, or raise reset.max_moves"
+            ) from None
+        report = ResetReport(
+            method=self.cfg.method,
+            phases=tuple(run.phases),
+            moves=run.moves,
+            neutral_visits=run.neutral_visits,
+            start_power=power,
+            power=run.power,
+            target_power=target,
+            duration_s=guard.time_s() - start_time,
+            episode_index=self.episode_index,
+        )
+        self.episode_index += 1
+        return report
+
+    # -- method A / B --------------------------------------------------------------------------------------------
+    def _paper(self, run: _Run, goal: float, last_action: NDArray[np.int64] | None) -> float | None:
+        cfg = self.cfg
+        every = 1 if cfg.method == "neutral" else cfg.neutral_every_episodes
+        target: float | None = None
+        walk_pending = False
+        directions = self._initial_directions(last_action)
+        if self.episode_index % every == 0 or run.power < cfg.neutral_below_power:
+            self._neutral(run)
+            walk_pending = True
+        elif run.power >= self.p_min:
+            walk_pending = True
+        elif last_action is not None and np.any(last_action != 0):
+            run.enter("reverse")
+            run.move(-np.asarray(last_action, dtype=np.int64))
+
+        jittered = False
+        while True:
+            if run.power < cfg.neutral_below_power:
+                self._neutral(run)  # case 3, from wherever the procedure is
+                walk_pending = True
+            elif run.power < self.p_min:
+                self._hill_climb_pass(run, directions)  # case 2
+            elif walk_pending:
+                target = self._walk_down(run, goal)  # case 1
+                walk_pending = False
+            elif not jittered:
+                self._final_random(run)
+                jittered = True
+            else:
+                return target
+
+    def _initial_directions(self, last_action: NDArray[np.int64] | None) -> NDArray[np.int64]:
+        # Climb back the way the last action came; a random direction where it did not move.
+        random_dirs = self.rng.choice(np.array([-1, 1]), size=self.n_axes)
+        if last_action is None:
+            return random_dirs
+        back = -np.sign(np.asarray(last_action, dtype=np.int64))
+        return np.where(back == 0, random_dirs, back)
+
+    def _neutral(self, run: _Run) -> None:
+        cfg = self.cfg
+        run.enter("neutral")
+        run.neutral_visits += 1
+        run.move_to(self.neutral_steps)
+        if run.power >= cfg.neutral_below_power:
+            return
+        run.enter("search")
+        for _ in range(cfg.neutral_search_moves):
+            step = self._random_steps(cfg.neutral_search_step_steps)
+            if run.move(step) >= cfg.neutral_below_power:
+                return
+        raise ResetError(
+            f"reset {self.episode_index}: no light around the neutral positions {self.neutral_steps.tolist()}: "
+            f"power {run.power:.4f} < reset.neutral_below_power={cfg.neutral_below_power} after "
+            f"{cfg.neutral_search_moves} random moves of up to ±{cfg.neutral_search_step_steps} steps. Check the "
+            "laser, the reference meter and reset.neutral_steps"
+        )
+
+    def _walk_down(self, run: _Run, goal: float) -> float:
+        cfg = self.cfg
+        low = self.p_min + cfg.target_margin
+        target = float(self.rng.uniform(low, max(low, goal)))
+        run.enter("walk_down")
+        while run.power > target and run.power >= cfg.neutral_below_power:
+            run.move(self._random_steps(cfg.random_step_steps))
+        return target
+
+    def _hill_climb_pass(self, run: _Run, directions: NDArray[np.int64]) -> None:
+        cfg = self.cfg
+        run.enter("hill_climb")
+        for axis in self.rng.permutation(self.n_axes):
+            if run.power >= self.p_min or run.power < cfg.neutral_below_power:
+                return
+            before = run.power
+            step = self._axis_step(axis, directions[axis])
+            if run.move(step) < before - cfg.hill_drop_tolerance:
+                run.move(-step)  # undo, and try the other way
+                directions[axis] = -directions[axis]
+                before = run.power
+                step = self._axis_step(axis, directions[axis])
+                if run.move(step) < before:
+                    run.move(-step)
+                    continue
+            # Keep going while the power rises.
+            while run.power < self.p_min:
+                before = run.power
+                step = self._axis_step(axis, directions[axis])
+                if run.move(step) < before:
+                    run.move(-step)
+                    break
+
+    def _final_random(self, run: _Run) -> None:
+        if self.cfg.final_random_step_steps == 0:
+            return
+        run.enter("final_random")
+        run.move(self._random_steps(self.cfg.final_random_step_steps))
+
+    def _axis_step(self, axis: int, direction: int) -> NDArray[np.int64]:
+        cfg = self.cfg
+        size = cfg.hill_step_steps * self.rng.uniform(cfg.hill_step_scale_min, cfg.hill_step_scale_max)
+        step = np.zeros(self.n_axes, dtype=np.int64)
+        step[axis] = int(direction * max(1, round(size)))
+        return step
+
+    def _random_steps(self, half_width: int) -> NDArray[np.int64]:
+        return self.rng.integers(-half_width, half_width, size=self.n_axes, endpoint=True)
+
+    # -- method C ----------------------------------------------------------------------------------------------
+    def _random_box(self, run: _Run) -> None:
+        run.enter("random_box")
+        half = self.cfg.box_half_width_steps
+        target = self.neutral_steps + self.rng.integers(-half, half, size=self.n_axes, endpoint=True)
+        run.move_to(target)

@@ -1,0 +1,91 @@
+"""Calibrate a virtual testbed from a lab's own measurements.
+
+A 1-D scan moves one axis through the coupling peak while the others stay at their best position; a Gaussian fit
+gives that axis' centre and width. The fit follows the paper's method (its code's ``fit.py``): both the positions
+and the powers are min-max normalised per scan, and ``exp(-(s − c)²/(2w²))`` (amplitude 1, no offset) is fitted
+from the start values c = 0.5, w = 0.1. Centre and width are then converted back to motor steps.
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import curve_fit
+
+
+@dataclass(frozen=True)
+class Scan:
+    """A 1-D scan: positions (motor steps) and the fiber power measured there (W)."""
+
+    positions_steps: NDArray[np.float64]
+    power_w: NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class AxisFit:
+    """A fitted axis: centre and width in motor steps, and the same in the scan's normalised units."""
+
+    centre_steps: float
+    width_steps: float
+    centre_normalised: float
+    width_normalised: float
+    scan_min_steps: float
+    scan_max_steps: float
+
+
+def load_scan_csv(path: str | Path) -> Scan:
+    """Read a scan file (the format of the paper's ``moveRange_act*.csv``: columns ``Position``, ``Power``)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"scan file {path} does not exist")
+    with path.open(newline="") as fh:
+        reader = csv.DictReader(fh)
+        missing = {"Position", "Power"} - set(reader.fieldnames or [])
+        if missing:
+            raise ValueError(f"{path}: expected columns 'Position' (steps) and 'Power' (W); missing {sorted(missing)}")
+        try:
+            rows = [(float(r["Position"]), float(r["Power"])) for r in reader]
+        except ValueError as err:
+            raise ValueError(f"{path}: Position and Power must be numbers ({err})") from None
+    if len(rows) < 4:
+        raise ValueError(f"{path}: a scan needs at least 4 points to fit a Gaussian, found {len(rows)}")
+    data = np.asarray(rows, dtype=np.float64)
+    return Scan(positions_steps=data[:, 0], power_w=data[:, 1])
+
+
+def _unit_gaussian(s: NDArray[np.float64], centre: float, width: float) -> NDArray[np.float64]:
+    return np.exp(-((s - centre) ** 2) / (2 * width**2))
+
+
+def fit_scan(positions_steps: ArrayLike, power_w: ArrayLike) -> AxisFit:
+    """Fit one axis' Gaussian to a 1-D scan, the paper's way (see the module docstring)."""
+    x = np.asarray(positions_steps, dtype=np.float64)
+    p = np.asarray(power_w, dtype=np.float64)
+    if x.shape != p.shape or x.ndim != 1:
+        raise ValueError("positions and powers must be 1-D arrays of the same length")
+    x_min, x_max = float(x.min()), float(x.max())
+    p_min, p_max = float(p.min()), float(p.max())
+    if x_max <= x_min or p_max <= p_min:
+        raise ValueError("a scan must span more than one position and show a power change")
+    s = (x - x_min) / (x_max - x_min)
+    y = (p - p_min) / (p_max - p_min)
+    (centre, width), _ = curve_fit(_unit_gaussian, s, y, p0=(0.5, 0.1))
+    width = abs(float(width))
+    span = x_max - x_min
+    return AxisFit(
+        centre_steps=x_min + float(centre) * span,
+        width_steps=width * span,
+        centre_normalised=float(centre),
+        width_normalised=width,
+        scan_min_steps=x_min,
+        scan_max_steps=x_max,
+    )
+
+
+def fit_scan_file(path: str | Path) -> AxisFit:
+    scan = load_scan_csv(path)
+    return fit_scan(scan.positions_steps, scan.power_w)
