@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import sys
-from enum import Enum
+from enum import StrEnum
 from pathlib import Path
 from typing import Annotated
 
@@ -27,7 +27,7 @@ SetOption = Annotated[
 ]
 
 
-class Policy(str, Enum):
+class Policy(StrEnum):
     random = "random"
     hold = "hold"
 
@@ -72,13 +72,13 @@ def rollout(
     end_powers: list[float] = []
     steps_taken: list[int] = []
     try:
-        obs, info = env.reset(seed=cfg.seed)
+        _, info = env.reset(seed=cfg.seed)
         for episode in range(1, episodes + 1):
             start_power, reset_s, t0 = info["power"], info["reset"]["duration_s"], info["time_s"]
             done, steps, outcome = False, 0, "truncated"
             while not done:
                 action = env.action_space.sample() if policy is Policy.random else np.zeros(env.action_space.shape)
-                obs, _, terminated, truncated, info = env.step(action.astype(np.float32))
+                _, _, terminated, truncated, info = env.step(action.astype(np.float32))
                 steps += 1
                 done = terminated or truncated
                 if terminated:
@@ -91,7 +91,7 @@ def rollout(
                 f"{info['time_s'] - t0:>7.1f} {reset_s:>8.1f}"
             )
             if episode < episodes:
-                obs, info = env.reset()
+                _, info = env.reset()
     except ResetError as err:
         typer.secho(f"error: {err}", fg=typer.colors.RED, err=True)
         raise typer.Exit(1) from None

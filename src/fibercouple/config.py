@@ -230,8 +230,7 @@ def _check_consistency(cfg: Config) -> None:
 
     if not env.p_fail < env.p_min < env.p_goal:
         raise ValueError(
-            f"env.p_fail={env.p_fail}, env.p_min={env.p_min}, env.p_goal={env.p_goal}: "
-            "expected p_fail < p_min < p_goal"
+            f"env.p_fail={env.p_fail}, env.p_min={env.p_min}, env.p_goal={env.p_goal}: expected p_fail < p_min < p_goal"
         )
     lowest_goal = env.p_min + rs.target_margin
     goals = {"env.p_goal": env.p_goal}

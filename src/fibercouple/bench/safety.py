@@ -105,6 +105,11 @@ class SafetyGuard:
     def clear_stop(self) -> None:
         self._stopped = False
 
+    def room_steps(self) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """How far each axis may move down (≤ 0) and up (≥ 0) before leaving its window (steps)."""
+        positions = self.bench.positions_steps()
+        return self.window_min_steps - positions, self.window_max_steps - positions
+
     # -- moves -------------------------------------------------------------------------------------------------
     def move(self, steps: ArrayLike) -> MoveResult:
         """A strict move (resets, moves to neutral): refused unless every axis stays in its window and within

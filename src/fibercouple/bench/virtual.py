@@ -66,8 +66,8 @@ class VirtualBench:
             raise ValueError(f"in_motion_samples={in_motion_samples}: expected ≥ 2 (both ends of the move)")
         self.actuators = actuators if actuators is not None else IdealActuators(n)
         self.meter_noise_relative = float(meter_noise_relative)
-        self._initial_offset = np.zeros(n) if optimum_offset_steps is None else np.asarray(
-            optimum_offset_steps, dtype=np.float64
+        self._initial_offset = (
+            np.zeros(n) if optimum_offset_steps is None else np.asarray(optimum_offset_steps, dtype=np.float64)
         )
         self.drift_steps_per_s = None if drift_steps_per_s is None else np.asarray(drift_steps_per_s, dtype=np.float64)
         self.move_overhead_s = float(move_overhead_s)

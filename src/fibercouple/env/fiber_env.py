@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, SupportsFloat
+from typing import Any, ClassVar, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
@@ -98,7 +98,7 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
       reading after each move, a reset that uses the previous episode, every move through the safety guard.
     """
 
-    metadata: dict[str, Any] = {"render_modes": []}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
 
     def __init__(self, config: Config | None = None, bench: Bench | None = None) -> None:
         super().__init__()
@@ -211,6 +211,12 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self, action: NDArray[np.float32]
     ) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
         if self._done:
+            if self._step >= self.horizon and self._power >= self.p_fail and self._power <= self._goal:
+                raise RuntimeError(
+                    f"the episode ran past env.max_episode_steps={self.horizon}, the T of the reward: the env lacks "
+                    "a matching TimeLimit; build it with fibercouple.env.make_env(config) or pass "
+                    f"max_episode_steps={self.horizon} to gymnasium.make"
+                )
             raise RuntimeError("the episode has ended: call reset() before step()")
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (self.n_axes,):

@@ -73,7 +73,7 @@ class ResetReport:
         }
 
 
-class _Budget(Exception):
+class _BudgetExhaustedError(Exception):
     """Internal: the move cap was reached."""
 
 
@@ -94,14 +94,14 @@ class _Run:
 
     def move(self, steps: NDArray[np.int64]) -> float:
         if self.moves >= self.max_moves:
-            raise _Budget
+            raise _BudgetExhaustedError
         self.moves += 1
         self.power = self.guard.move(steps).settled
         return self.power
 
     def move_to(self, target: NDArray[np.int64]) -> float:
         if self.moves >= self.max_moves:
-            raise _Budget
+            raise _BudgetExhaustedError
         results = self.guard.move_to(target)
         self.moves += len(results)
         self.power = results[-1].settled
@@ -158,7 +158,7 @@ class ResetProcedure:
                 self._random_box(run)
             else:
                 target = self._paper(run, goal, last_action_steps)
-        except _Budget:
+        except _BudgetExhaustedError:
             raise ResetError(
                 f"reset {self.episode_index} stopped after reset.max_moves={self.cfg.max_moves} moves without "
                 f"reaching P_min={self.p_min}: phases {run.phases}, {run.neutral_visits} visits to neutral, "
@@ -228,7 +228,7 @@ class ResetProcedure:
             return
         run.enter("search")
         for _ in range(cfg.neutral_search_moves):
-            step = self._random_steps(cfg.neutral_search_step_steps)
+            step = self._random_steps(run, cfg.neutral_search_step_steps)
             if run.move(step) >= cfg.neutral_below_power:
                 return
         raise ResetError(
@@ -244,7 +244,7 @@ class ResetProcedure:
         target = float(self.rng.uniform(low, max(low, goal)))
         run.enter("walk_down")
         while run.power > target and run.power >= cfg.neutral_below_power:
-            run.move(self._random_steps(cfg.random_step_steps))
+            run.move(self._random_steps(run, cfg.random_step_steps))
         return target
 
     def _hill_climb_pass(self, run: _Run, directions: NDArray[np.int64]) -> None:
@@ -254,19 +254,19 @@ class ResetProcedure:
             if run.power >= self.p_min or run.power < cfg.neutral_below_power:
                 return
             before = run.power
-            step = self._axis_step(axis, directions[axis])
+            step = self._axis_step(run, axis, directions[axis])
             if run.move(step) < before - cfg.hill_drop_tolerance:
                 run.move(-step)  # undo, and try the other way
                 directions[axis] = -directions[axis]
                 before = run.power
-                step = self._axis_step(axis, directions[axis])
+                step = self._axis_step(run, axis, directions[axis])
                 if run.move(step) < before:
                     run.move(-step)
                     continue
             # Keep going while the power rises.
             while run.power < self.p_min:
                 before = run.power
-                step = self._axis_step(axis, directions[axis])
+                step = self._axis_step(run, axis, directions[axis])
                 if run.move(step) < before:
                     run.move(-step)
                     break
@@ -275,17 +275,24 @@ class ResetProcedure:
         if self.cfg.final_random_step_steps == 0:
             return
         run.enter("final_random")
-        run.move(self._random_steps(self.cfg.final_random_step_steps))
+        run.move(self._random_steps(run, self.cfg.final_random_step_steps))
 
-    def _axis_step(self, axis: int, direction: int) -> NDArray[np.int64]:
+    def _axis_step(self, run: _Run, axis: int, direction: int) -> NDArray[np.int64]:
         cfg = self.cfg
         size = cfg.hill_step_steps * self.rng.uniform(cfg.hill_step_scale_min, cfg.hill_step_scale_max)
         step = np.zeros(self.n_axes, dtype=np.int64)
         step[axis] = int(direction * max(1, round(size)))
-        return step
+        return self._within_window(run, step)
 
-    def _random_steps(self, half_width: int) -> NDArray[np.int64]:
-        return self.rng.integers(-half_width, half_width, size=self.n_axes, endpoint=True)
+    def _random_steps(self, run: _Run, half_width: int) -> NDArray[np.int64]:
+        return self._within_window(run, self.rng.integers(-half_width, half_width, size=self.n_axes, endpoint=True))
+
+    @staticmethod
+    def _within_window(run: _Run, step: NDArray[np.int64]) -> NDArray[np.int64]:
+        # Random and hill-climb steps are the procedure's own choice: keep them inside the guard's window rather
+        # than have the guard refuse them (a refusal would end the run).
+        down, up = run.guard.room_steps()
+        return np.clip(step, down, up)
 
     # -- method C ----------------------------------------------------------------------------------------------
     def _random_box(self, run: _Run) -> None:

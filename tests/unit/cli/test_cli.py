@@ -1,0 +1,41 @@
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from typer.testing import CliRunner
+
+from fibercouple.cli import app
+
+runner = CliRunner()
+
+
+def test_rollout_prints_a_line_per_episode_and_a_summary() -> None:
+    result = runner.invoke(app, ["rollout", "--episodes", "3", "--seed", "1"])
+    assert result.exit_code == 0, result.output
+    rows = [line for line in result.output.splitlines() if re.match(r"^\s+\d+\s+\d\.\d{3}", line)]
+    assert len(rows) == 3
+    assert "summary: 3 episodes" in result.output
+
+
+def test_rollout_is_reproducible_and_hold_never_moves() -> None:
+    a = runner.invoke(app, ["rollout", "--episodes", "2", "--seed", "5"]).output
+    b = runner.invoke(app, ["rollout", "--episodes", "2", "--seed", "5"]).output
+    assert a == b
+    hold = runner.invoke(app, ["rollout", "--episodes", "1", "--policy", "hold", "--set", "env.max_episode_steps=4"])
+    assert hold.exit_code == 0
+    assert re.search(r"^\s+1\s+(\d\.\d{3})\s+\1\s+4\s+truncated", hold.output, re.M)
+
+
+def test_bad_settings_exit_with_the_key_and_value(tmp_path: Path) -> None:
+    result = runner.invoke(app, ["rollout", "--set", "env.p_goal=1.3"])
+    assert result.exit_code == 2
+    assert "env.p_goal=1.3" in result.output
+    missing = runner.invoke(app, ["rollout", "--config", str(tmp_path / "none.toml")])
+    assert missing.exit_code == 2 and "does not exist" in missing.output
+
+
+def test_config_show_prints_the_resolved_toml() -> None:
+    result = runner.invoke(app, ["config", "show", "--set", "env.p_goal=0.9"])
+    assert result.exit_code == 0
+    assert "p_goal = 0.9" in result.output and "[testbed]" in result.output

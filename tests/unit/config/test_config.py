@@ -1,0 +1,106 @@
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from fibercouple.config import Config, ConfigError, config_to_dict, load_config, parse_override, save_config
+
+
+def test_defaults_are_the_papers_tables(cfg: Config) -> None:
+    # Table 1
+    assert (cfg.env.p_min, cfg.env.p_fail, cfg.env.p_goal) == (0.2, 0.05, 0.85)
+    assert (cfg.env.max_action_steps, cfg.env.max_episode_steps, cfg.env.history_length) == (6000, 30, 4)
+    # Table 2
+    r = cfg.reward
+    assert (r.amp_step, r.amp_fail, r.amp_goal) == (10, 100, 100)
+    assert (r.alpha_step, r.alpha_fail, r.alpha_goal) == (0.9, 0.5, 0.5)
+    assert (r.beta_step, r.beta_fail_time, r.beta_fail_power, r.beta_goal_time, r.beta_goal_power) == (5, 5, 5, 5, 1)
+    # Appendix C and the reset constants
+    assert cfg.testbed.amplitude == 0.92
+    assert cfg.testbed.centre_steps == [5470785, 5573194, 5461786, 5178016]
+    assert cfg.testbed.width_steps == [11994, 19145, 12769, 17885]
+    assert cfg.testbed.in_motion_samples == 10
+    assert cfg.reset.neutral_every_episodes == 10 and cfg.reset.neutral_below_power == 0.09
+    assert cfg.window_steps() == ([3e6] * 4, [7e6] * 4)
+
+
+def test_toml_round_trip(tmp_path: Path) -> None:
+    cfg = load_config(None, ["env.p_goal=0.9", "testbed.noise_factor=1", "testbed.optimum_offset_steps=[1,2,3,4]"])
+    path = save_config(cfg, tmp_path / "run" / "config.toml")
+    again = load_config(path)
+    assert again == cfg
+    assert config_to_dict(again)["env"]["p_goal"] == 0.9
+
+
+def test_overrides_are_read_as_toml_values() -> None:
+    assert parse_override("env.p_goal=0.9") == (["env", "p_goal"], 0.9)
+    assert parse_override("env.obs_positions=true") == (["env", "obs_positions"], True)
+    assert parse_override("testbed.actuator_model=backlash") == (["testbed", "actuator_model"], "backlash")
+    assert parse_override("testbed.width_steps=[1, 2]") == (["testbed", "width_steps"], [1, 2])
+    with pytest.raises(ConfigError, match=r"expected section\.key=value"):
+        parse_override("env.p_goal")
+
+
+def test_file_values_and_overrides_combine(tmp_path: Path) -> None:
+    path = tmp_path / "c.toml"
+    path.write_text("[env]\np_goal = 0.88\nhistory_length = 3\n")
+    cfg = load_config(path, ["env.history_length=5"])
+    assert cfg.env.p_goal == 0.88 and cfg.env.history_length == 5
+
+
+BAD = [
+    (["env.p_goal=1.3"], "env.p_goal=1.3", "less than or equal to 1"),
+    (["env.p_min=-0.1"], "env.p_min=-0.1", "greater than 0"),
+    (["reward.alpha_goal=1.5"], "reward.alpha_goal=1.5", "less than or equal to 1"),
+    (["env.p_fail=0.3"], "env.p_fail=0.3", "p_fail < p_min < p_goal"),
+    (["env.p_fail=0.9", "env.p_min=0.1"], "env.p_fail=0.9", "p_fail < p_min < p_goal"),
+    (["env.max_action_steps=0"], "env.max_action_steps=0", "greater than 0"),
+    (["env.max_action_steps=-5"], "env.max_action_steps=-5", "greater than 0"),
+    (["env.history_length=0"], "env.history_length=0", "greater than or equal to 1"),
+    (["env.max_episode_steps=0"], "env.max_episode_steps=0", "greater than 0"),
+    (["env.p_goal_typo=0.9"], "env.p_goal_typo", "unknown key"),
+    (["nosection.key=1"], "nosection", "unknown key"),
+    (["env.max_action_steps=8000"], "env.max_action_steps=8000", "safety.max_agent_step_steps=6000"),
+    (["reward.amp_goal=5"], "reward.amp_goal=5", "A_f, A_g ≥ A_s"),
+    (["env.p_goal=0.95"], "env.p_goal=0.95", "testbed.amplitude=0.92"),
+    (["env.p_goal=0.25"], "env.p_goal=0.25", "env.p_min + reset.target_margin"),
+    (["testbed.width_steps=[1, 2, 3]"], "testbed.width_steps has 3 entries", "expected 4"),
+    (["testbed.width_steps=[1, 2, 3, -4]"], "testbed.width_steps", "> 0"),
+    (["reset.neutral_steps=[1, 2, 3, 4]"], "reset.neutral_steps[0]=1", "outside the safety window"),
+    (["reset.random_step_steps=20000"], "reset.random_step_steps=20000", "safety.max_reset_step_steps=10000"),
+    (["goal.schedule=step"], "goal.schedule='step'", "needs goal.start"),
+    (["goal.schedule=linear", "goal.start=0.89"], "goal.start=0.89", "exceeds the final goal"),
+    (["testbed.noise_factor=-1"], "testbed.noise_factor=-1", "greater than or equal to 0"),
+    (["testbed.actuator_model=magic"], "testbed.actuator_model='magic'", "dead_zone"),
+    (["testbed.precision=[[1,0.5],[0.5,1]]"], "testbed.precision has 2 entries", "expected 4"),
+    (["testbed.dead_zone_files=['a','b','c','d']"], "testbed.dead_zone_files", "does not exist"),
+    (["safety.window_min_steps=8e6"], "window_min_steps=8000000.0", "must be <"),
+    (["testbed.in_motion_samples=1"], "testbed.in_motion_samples=1", "greater than or equal to 2"),
+]
+
+
+@pytest.mark.parametrize(("overrides", "key", "allowed"), BAD, ids=[b[1] for b in BAD])
+def test_bad_values_are_refused_with_key_value_and_range(overrides: list[str], key: str, allowed: str) -> None:
+    with pytest.raises(ConfigError) as err:
+        load_config(None, overrides)
+    assert key in str(err.value)
+    assert allowed in str(err.value)
+
+
+def test_a_precision_matrix_must_be_valid() -> None:
+    eye = "[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]"
+    assert load_config(None, [f"testbed.precision={eye}"]).testbed.precision is not None
+    with pytest.raises(ConfigError, match="diagonal"):
+        load_config(None, ["testbed.precision=[[2,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]"])
+    with pytest.raises(ConfigError, match="positive definite"):
+        load_config(None, ["testbed.precision=[[1,2,0,0],[2,1,0,0],[0,0,1,0],[0,0,0,1]]"])
+
+
+def test_missing_and_broken_files(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="does not exist"):
+        load_config(tmp_path / "nope.toml")
+    broken = tmp_path / "broken.toml"
+    broken.write_text("[env\np_goal = ")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_config(broken)

@@ -1,0 +1,174 @@
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fibercouple.bench import SafetyGuard, make_guard, make_virtual_bench
+from fibercouple.config import Config
+from fibercouple.env import FiberCouplingEnv, ResetError, ResetProcedure, make_env
+from tests.conftest import make_cfg
+
+MU = np.array(Config().testbed.centre_steps)
+SIGMA = np.array(Config().testbed.width_steps)
+
+
+def _setup(*overrides: str, seed: int = 0) -> tuple[Config, SafetyGuard, ResetProcedure]:
+    cfg = make_cfg(*overrides)
+    guard = make_guard(cfg, make_virtual_bench(cfg, np.random.default_rng(seed)))
+    procedure = ResetProcedure(cfg.reset, cfg.env.p_min, cfg.n_axes, np.random.default_rng(seed + 100))
+    return cfg, guard, procedure
+
+
+def _place(guard: SafetyGuard, z: list[float]) -> float:
+    """Move to μ + z·σ; return the efficiency there."""
+    guard.move_to(np.rint(MU + np.array(z) * SIGMA).astype(np.int64))
+    return guard.read_power()
+
+
+def _z_for(power: float) -> float:
+    return math.sqrt(2 * math.log(0.92 / power))
+
+
+def test_case_1_walks_down_to_a_random_target() -> None:
+    _, guard, procedure = _setup()
+    procedure.episode_index = 1  # not a neutral episode
+    power = _place(guard, [0, 0, 0, 0])
+    report = procedure.run(guard, goal=0.85, last_power=power)
+    assert report.phases[0] == "walk_down" and "neutral" not in report.phases
+    assert report.target_power is not None and 0.3 <= report.target_power <= 0.85
+    assert report.power >= 0.2
+
+
+def test_case_2_reverses_the_last_action_then_climbs() -> None:
+    _, guard, procedure = _setup()
+    procedure.episode_index = 1
+    power = _place(guard, [0, 0, 0, _z_for(0.15)])
+    assert 0.09 < power < 0.2
+    report = procedure.run(guard, goal=0.85, last_power=power, last_action_steps=np.array([0, 0, 0, 500]))
+    assert report.phases[:2] == ("reverse", "hill_climb")
+    assert report.power >= 0.2
+    assert report.target_power is None  # case 1 never ran: the climb ends the reset
+
+
+def test_case_3_goes_to_neutral_below_the_threshold() -> None:
+    _, guard, procedure = _setup()
+    procedure.episode_index = 1
+    power = _place(guard, [2.5, -2.5, 0, 0])
+    assert power < 0.09
+    report = procedure.run(guard, goal=0.85, last_power=power)
+    assert report.phases[0] == "neutral" and report.neutral_visits >= 1
+    assert report.power >= 0.2
+
+
+@pytest.mark.parametrize("index", [0, 10, 20])
+def test_case_3_every_tenth_episode(index: int) -> None:
+    _, guard, procedure = _setup()
+    procedure.episode_index = index
+    power = _place(guard, [0.5, 0, 0, 0])
+    assert procedure.run(guard, goal=0.85, last_power=power).phases[0] == "neutral"
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        (),
+        ("testbed.noise_factor=1",),
+        ("testbed.noise_factor=3",),
+        ("testbed.noise_factor=1", "testbed.actuator_model=backlash", "testbed.meter_noise_relative=0.01"),
+        ("env.p_goal=0.9", "env.p_min=0.4", "env.p_fail=0.2"),
+    ],
+)
+def test_every_reset_ends_at_p_min_within_its_cap(overrides: tuple[str, ...]) -> None:
+    cfg, guard, procedure = _setup(*overrides)
+    rng = np.random.default_rng(42)
+    for i in range(60):
+        procedure.episode_index = i
+        power = _place(guard, list(rng.uniform(-2.2, 2.2, size=4)))
+        last = rng.integers(-6000, 6000, size=4)
+        report = procedure.run(guard, goal=cfg.env.p_goal, last_power=power, last_action_steps=last)
+        assert report.power >= cfg.env.p_min, report
+        assert report.moves <= cfg.reset.max_moves
+        assert report.power == pytest.approx(guard.read_power()) or cfg.testbed.meter_noise_relative > 0
+
+
+def test_no_light_at_neutral_raises_a_clear_error() -> None:
+    far = [float(m + 20 * s) for m, s in zip(MU, SIGMA, strict=True)]
+    _, guard, procedure = _setup(f"reset.neutral_steps={far}")
+    with pytest.raises(ResetError, match="no light around the neutral positions"):
+        procedure.run(guard, goal=0.85)
+
+
+def test_the_move_cap_stops_a_reset() -> None:
+    _, guard, procedure = _setup("reset.max_moves=3")
+    procedure.episode_index = 1
+    power = _place(guard, [0, 0, _z_for(0.1), 0])
+    with pytest.raises(ResetError, match=r"reset.max_moves=3 moves"):
+        procedure.run(guard, goal=0.85, last_power=power)
+
+
+def test_method_b_goes_to_neutral_every_episode() -> None:
+    _, guard, procedure = _setup("reset.method=neutral")
+    for i in range(5):
+        procedure.episode_index = i
+        power = _place(guard, [0.3, 0, 0, 0])
+        assert procedure.run(guard, goal=0.85, last_power=power).phases[0] == "neutral"
+
+
+def test_method_c_places_uniformly_in_the_box() -> None:
+    _, guard, procedure = _setup("reset.method=random_box")
+    neutral = np.rint(MU).astype(np.int64)
+    offsets = []
+    for _ in range(200):
+        report = procedure.run(guard, goal=0.85)
+        assert report.phases == ("random_box",)
+        offsets.append(guard.positions_steps() - neutral)
+    offsets = np.array(offsets)
+    assert np.all(np.abs(offsets) <= 21000)
+    assert offsets.std(axis=0) == pytest.approx(np.full(4, 42000 / math.sqrt(12)), rel=0.15)
+
+
+def test_resets_keep_to_a_narrow_window() -> None:
+    lo = [float(m - 15000) for m in MU]
+    hi = [float(m + 15000) for m in MU]
+    env = make_env(make_cfg(f"safety.window_min_steps={lo}", f"safety.window_max_steps={hi}"))
+    env.reset(seed=0)
+    for _ in range(300):
+        _, _, terminated, truncated, info = env.step(env.action_space.sample())
+        assert np.all(info["positions_steps"] >= lo) and np.all(info["positions_steps"] <= hi)
+        if terminated or truncated:
+            _, info = env.reset()
+            assert np.all(info["positions_steps"] >= lo) and np.all(info["positions_steps"] <= hi)
+
+
+def test_every_move_passes_through_the_guard(monkeypatch: pytest.MonkeyPatch) -> None:
+    env = make_env(make_cfg("testbed.noise_factor=1"))
+    bench_type = type(env.unwrapped.bench)
+    counts = {"guard": 0, "bench": 0}
+    send, move = SafetyGuard._send, bench_type.move
+
+    def counted_send(self: SafetyGuard, command: np.ndarray):  # type: ignore[no-untyped-def]
+        counts["guard"] += 1
+        return send(self, command)
+
+    def counted_move(self, steps):  # type: ignore[no-untyped-def]
+        counts["bench"] += 1
+        return move(self, steps)
+
+    monkeypatch.setattr(SafetyGuard, "_send", counted_send)
+    monkeypatch.setattr(bench_type, "move", counted_move)
+    env.reset(seed=0)
+    for _ in range(100):
+        *_, terminated, truncated, _ = env.step(env.action_space.sample())
+        if terminated or truncated:
+            env.reset()
+    assert counts["bench"] > 100 and counts["guard"] == counts["bench"]
+
+
+def test_resets_use_the_previous_episode() -> None:
+    env = FiberCouplingEnv()
+    env.reset(seed=0)
+    _, info = env.reset()  # episode 1 starts from episode 0's state, not from a fresh random draw
+    assert info["reset"]["episode_index"] == 1
+    assert "neutral" not in info["reset"]["phases"]
