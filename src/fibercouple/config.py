@@ -156,6 +156,38 @@ class SafetyConfig(_Section):
     max_reset_step_steps: int = Field(10_000, gt=0, description="Largest reset move per axis (steps); refused.")
 
 
+AlgorithmName = Literal["sac", "tqc", "crossq", "td3", "ddpg", "ppo", "a2c"]
+
+
+class AgentConfig(_Section):
+    """The learning algorithm and its hyperparameters (the paper's appendix D unless overridden)."""
+
+    algo: AlgorithmName = Field("tqc", description="The algorithm (the paper's main experiments used TQC).")
+    hyperparameters: dict[str, Any] = Field(
+        default_factory=dict, description="Overrides of the paper's hyperparameters, e.g. {learning_rate = 1e-3}."
+    )
+    net_arch: list[int] | None = Field(None, description="Hidden layer sizes of actor and critic; none = default.")
+    device: str = Field("auto", description="torch device: auto, cpu or cuda.")
+
+
+class TrainConfig(_Section):
+    """Training, checkpoints and evaluation during training."""
+
+    total_steps: int = Field(100_000, gt=0, description="Env steps to train for.")
+    checkpoint_every_steps: int = Field(1000, gt=0, description="Write a checkpoint every this many steps.")
+    keep_checkpoints: int = Field(3, ge=1, description="Keep the last K checkpoints.")
+    eval_every_steps: int = Field(10_000, ge=0, description="Evaluate every this many steps (0: never).")
+    eval_episodes: int = Field(100, gt=0, description="Episodes per evaluation.")
+    eval_goal: Literal["final", "current"] = Field("final", description="Evaluate at env.p_goal or the goal in effect.")
+    replay_on_goal_change: Literal["keep", "clear"] = Field("keep", description="What to do with the replay buffer.")
+    tensorboard: bool = Field(True, description="Write TensorBoard logs to the run folder.")
+    log_steps: bool = Field(True, description="Log every step to the run's SQLite file.")
+    progress_interval_s: float = Field(30.0, gt=0, description="Seconds between progress lines when not on a terminal.")
+    normalization_peak_power: float | None = Field(
+        None, gt=0, le=1, description="Peak efficiency for the normalised return; none = testbed.amplitude."
+    )
+
+
 class BenchConfig(_Section):
     kind: Literal["virtual"] = Field("virtual", description="Which bench runs the env.")
 
@@ -171,6 +203,8 @@ class Config(_Section):
     reset: ResetConfig = Field(default_factory=ResetConfig)
     safety: SafetyConfig = Field(default_factory=SafetyConfig)
     bench: BenchConfig = Field(default_factory=BenchConfig)
+    agent: AgentConfig = Field(default_factory=AgentConfig)
+    train: TrainConfig = Field(default_factory=TrainConfig)
 
     @property
     def n_axes(self) -> int:

@@ -74,7 +74,8 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     ## Starting State
     The reset procedure of ``reset.method`` (``fibercouple.env.resets``); the paper's ends with P_0 ≥ P_min.
     ``reset(seed=s)`` also restarts a virtual bench (start positions, clock, actuator state), so a seed reproduces
-    a whole sequence of episodes. Statistics of the reset are in ``info["reset"]``.
+    a whole sequence of episodes. Statistics of the reset are in ``info["reset"]``. ``options={"measure_power":
+    True}`` makes the reset read the power afresh instead of using the last step's (after a misalignment).
 
     ## Episode End
     - Termination: P_t > P_goal (goal) or P_t < P_fail (fail).
@@ -109,6 +110,7 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.horizon = e.max_episode_steps
         self.p_fail, self.p_min = e.p_fail, e.p_min
         self._goal = e.p_goal
+        self._pending_goal: float | None = None
         self._sample_rng_seeded = False
         inner = bench if bench is not None else make_virtual_bench(cfg)
         self.guard: SafetyGuard = inner if isinstance(inner, SafetyGuard) else make_guard(cfg, inner)
@@ -151,12 +153,57 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         """P_goal in effect (a goal schedule changes it between episodes)."""
         return self._goal
 
-    def set_goal(self, p_goal: float) -> None:
-        """Change P_goal; it applies from the next step's reward and termination and the next reset's target."""
+    def set_goal(self, p_goal: float, at_next_reset: bool = False) -> None:
+        """Change P_goal, now (next step's reward and termination) or from the next reset on.
+
+        A goal schedule uses ``at_next_reset=True`` so that an episode never changes its goal half way.
+        """
         lowest = self.p_min + self.config.reset.target_margin
         if not lowest < p_goal <= 1.0:
             raise ValueError(f"goal={p_goal!r}: expected a value in ({lowest:g}, 1] (above P_min + target margin)")
-        self._goal = float(p_goal)
+        if at_next_reset:
+            self._pending_goal = float(p_goal)
+        else:
+            self._goal = float(p_goal)
+            self._pending_goal = None
+
+    # -- state (checkpoints) -------------------------------------------------------------------------------------
+    def get_state(self) -> dict[str, Any]:
+        """Everything needed to continue exactly where the env is, including the bench (if it is a simulation)."""
+        return {
+            "obs": self._obs.copy(),
+            "step": self._step,
+            "power": self._power,
+            "last_command": None if self._last_command is None else self._last_command.copy(),
+            "done": self._done,
+            "episode_return": self._episode_return,
+            "goal": self._goal,
+            "pending_goal": self._pending_goal,
+            "np_random": self.np_random.bit_generator.state,
+            "sample_rng_seeded": self._sample_rng_seeded,
+            "resetter": self.resetter.state_dict(),
+            "bench": self.bench.state_dict() if isinstance(self.bench, Restartable) else None,
+            "guard": {"clipped_axes_total": self.guard.clipped_axes_total, "refused_total": self.guard.refused_total},
+        }
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        if state["obs"].shape != self._obs.shape:
+            raise ValueError(f"saved observation has shape {state['obs'].shape}, this env has {self._obs.shape}")
+        self._obs[:] = state["obs"]
+        self._step = int(state["step"])
+        self._power = float(state["power"])
+        self._last_command = state["last_command"]
+        self._done = bool(state["done"])
+        self._episode_return = float(state["episode_return"])
+        self._goal = float(state["goal"])
+        self._pending_goal = state["pending_goal"]
+        self.np_random.bit_generator.state = state["np_random"]
+        self._sample_rng_seeded = bool(state["sample_rng_seeded"])
+        self.resetter.load_state_dict(state["resetter"])
+        if state["bench"] is not None and isinstance(self.bench, Restartable):
+            self.bench.load_state_dict(state["bench"])
+        self.guard.clipped_axes_total = int(state["guard"]["clipped_axes_total"])
+        self.guard.refused_total = int(state["guard"]["refused_total"])
 
     def max_return(self, goal: float | None = None, peak_power: float | None = None) -> float:
         """The return of reaching the peak at t = 1 (the paper's normaliser); the peak defaults to the testbed's."""
@@ -179,6 +226,11 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             self._sample_rng_seeded = True
             self._power = self.guard.read_power()
             self._last_command = None
+        if options and options.get("measure_power"):
+            # The bench changed behind the env's back (misalignment, a hand on a mirror): read it afresh.
+            self._power = self.guard.read_power()
+        if self._pending_goal is not None:
+            self._goal, self._pending_goal = self._pending_goal, None
         report = self.resetter.run(self.guard, self._goal, self._power, self._last_command)
         self.last_reset = report
         self._power = p0 = report.power

@@ -1,0 +1,272 @@
+"""Checkpoints that let a run continue exactly where it stopped.
+
+A checkpoint is a folder ``checkpoints/step_<N>/`` with
+
+* ``model.zip`` — the model (SB3 ``save``: weights, optimisers, step count, the last observation);
+* ``replay_buffer.npz`` — the filled part of the replay buffer only (the paper's code dumped GBs every 1000 steps);
+* ``state.pkl`` — the training and evaluation envs (env, reset procedure, bench, wrappers), the callbacks (goal
+  schedule, episode counters) and every random state (torch, numpy, python, the action space);
+* ``meta.json`` — step, algorithm, spaces and versions, written last.
+
+It is written into a temporary folder that is renamed into place only when complete, so a process killed while
+writing leaves the previous checkpoint intact; incomplete folders are ignored and cleaned up. The last K are kept.
+:func:`checkpoint_contents` lists what goes in, in one place.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import random
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import VecEnv
+
+from fibercouple.env.fiber_env import FiberCouplingEnv
+from fibercouple.store.run_dir import package_versions
+
+PREFIX = "step_"
+_TMP_PREFIX = ".tmp-"
+_BUFFER_FIELDS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint is missing, incomplete or does not fit the run."""
+
+
+@dataclass(frozen=True)
+class CheckpointInfo:
+    step: int
+    path: Path
+
+
+# -- env states ------------------------------------------------------------------------------------------------
+def env_state(env: gym.Env) -> dict[str, Any]:
+    """The state of an env and of the wrappers around it that carry state (TimeLimit, Monitor)."""
+    state: dict[str, Any] = {}
+    layer: Any = env
+    while isinstance(layer, gym.Wrapper):
+        if isinstance(layer, gym.wrappers.TimeLimit):
+            state["time_limit_elapsed"] = layer._elapsed_steps
+        if isinstance(layer, Monitor):
+            state["monitor"] = {
+                "rewards": list(layer.rewards),
+                "needs_reset": layer.needs_reset,
+                "episode_returns": list(layer.episode_returns),
+                "episode_lengths": list(layer.episode_lengths),
+                "episode_times": list(layer.episode_times),
+                "total_steps": layer.total_steps,
+            }
+        if isinstance(layer, gym.wrappers.OrderEnforcing):
+            state["has_reset"] = layer._has_reset
+        layer = layer.env
+    if not isinstance(layer, FiberCouplingEnv):
+        raise CheckpointError(f"cannot checkpoint an env of type {type(layer).__name__}")
+    state["env"] = layer.get_state()
+    return state
+
+
+def set_env_state(env: gym.Env, state: dict[str, Any]) -> None:
+    layer: Any = env
+    while isinstance(layer, gym.Wrapper):
+        if isinstance(layer, gym.wrappers.TimeLimit) and "time_limit_elapsed" in state:
+            layer._elapsed_steps = state["time_limit_elapsed"]
+        if isinstance(layer, Monitor) and "monitor" in state:
+            m = state["monitor"]
+            layer.rewards = list(m["rewards"])
+            layer.needs_reset = m["needs_reset"]
+            layer.episode_returns = list(m["episode_returns"])
+            layer.episode_lengths = list(m["episode_lengths"])
+            layer.episode_times = list(m["episode_times"])
+            layer.total_steps = m["total_steps"]
+        if isinstance(layer, gym.wrappers.OrderEnforcing) and "has_reset" in state:
+            layer._has_reset = state["has_reset"]
+        if isinstance(layer, gym.wrappers.PassiveEnvChecker):
+            # Its one-off checks ran in the original process; they compare with data it no longer holds.
+            layer.checked_reset = layer.checked_step = layer.checked_data_reuse = True
+        layer = layer.env
+    layer.set_state(state["env"])
+
+
+# -- random states ---------------------------------------------------------------------------------------------
+def random_states(model: BaseAlgorithm) -> dict[str, Any]:
+    # SB3 draws from the global torch/numpy/python states (policy sampling, buffer sampling, warm-up actions).
+    return {
+        "torch": torch.get_rng_state(),
+        "numpy": np.random.get_state(),
+        "python": random.getstate(),
+        "action_space": model.action_space.np_random.bit_generator.state,
+    }
+
+
+def set_random_states(model: BaseAlgorithm, states: dict[str, Any]) -> None:
+    torch.set_rng_state(states["torch"])
+    np.random.set_state(states["numpy"])
+    random.setstate(states["python"])
+    model.action_space.np_random.bit_generator.state = states["action_space"]
+
+
+# -- replay buffer ---------------------------------------------------------------------------------------------
+def save_replay_buffer(buffer: ReplayBuffer, path: Path) -> None:
+    """The filled part of ``buffer`` as a compressed-free npz (fast to write, a few MB per 1e4 steps)."""
+    size = buffer.buffer_size if buffer.full else buffer.pos
+    arrays = {name: getattr(buffer, name)[:size] for name in _BUFFER_FIELDS if getattr(buffer, name, None) is not None}
+    with path.open("wb") as fh:
+        np.savez(fh, pos=np.array(buffer.pos), full=np.array(buffer.full), **arrays)
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def load_replay_buffer(buffer: ReplayBuffer, path: Path) -> None:
+    with np.load(path) as data:
+        for name in _BUFFER_FIELDS:
+            if name in data.files and getattr(buffer, name, None) is not None:
+                values = data[name]
+                target = getattr(buffer, name)
+                if values.shape[1:] != target.shape[1:] or len(values) > len(target):
+                    raise CheckpointError(
+                        f"replay buffer field {name} has shape {values.shape}, the model's buffer {target.shape}"
+                    )
+                target[: len(values)] = values
+        buffer.pos = int(data["pos"])
+        buffer.full = bool(data["full"])
+
+
+# -- the checkpoint itself ------------------------------------------------------------------------------------
+def checkpoint_contents(
+    model: BaseAlgorithm, train_env: VecEnv, eval_env: gym.Env | None, callbacks_state: dict[str, Any]
+) -> dict[str, Any]:
+    """Everything a checkpoint holds besides the model and the buffer."""
+    return {
+        "step": int(model.num_timesteps),
+        "train_env": env_state(_single_env(train_env)),
+        "eval_env": None if eval_env is None else env_state(eval_env),
+        "callbacks": callbacks_state,
+        "random": random_states(model),
+    }
+
+
+def _single_env(vec_env: VecEnv) -> gym.Env:
+    envs = getattr(vec_env, "envs", None)
+    if not envs or len(envs) != 1:
+        raise CheckpointError("checkpoints support one training env in a DummyVecEnv")
+    return envs[0]
+
+
+def list_checkpoints(checkpoints_dir: Path) -> list[CheckpointInfo]:
+    """Complete checkpoints, oldest first."""
+    if not checkpoints_dir.is_dir():
+        return []
+    found = []
+    for child in checkpoints_dir.iterdir():
+        if child.name.startswith(PREFIX) and (child / "meta.json").is_file():
+            try:
+                found.append(CheckpointInfo(int(child.name[len(PREFIX) :]), child))
+            except ValueError:
+                continue
+    return sorted(found, key=lambda c: c.step)
+
+
+def find_checkpoint(checkpoints_dir: Path, step: int | None = None) -> CheckpointInfo:
+    """The checkpoint at ``step``, or the latest one."""
+    available = list_checkpoints(checkpoints_dir)
+    if not available:
+        raise CheckpointError(f"no complete checkpoint in {checkpoints_dir}")
+    if step is None:
+        return available[-1]
+    for info in available:
+        if info.step == step:
+            return info
+    raise CheckpointError(
+        f"no checkpoint at step {step} in {checkpoints_dir}; available: {', '.join(str(c.step) for c in available)}"
+    )
+
+
+def write_checkpoint(
+    checkpoints_dir: Path,
+    model: BaseAlgorithm,
+    train_env: VecEnv,
+    eval_env: gym.Env | None,
+    callbacks_state: dict[str, Any],
+    keep: int,
+) -> CheckpointInfo:
+    """Write a checkpoint atomically and keep the last ``keep``."""
+    step = int(model.num_timesteps)
+    checkpoints_dir.mkdir(parents=True, exist_ok=True)
+    final = checkpoints_dir / f"{PREFIX}{step:09d}"
+    tmp = checkpoints_dir / f"{_TMP_PREFIX}{PREFIX}{step:09d}-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    contents = checkpoint_contents(model, train_env, eval_env, callbacks_state)
+    model.save(tmp / "model.zip")
+    buffer = getattr(model, "replay_buffer", None)
+    if isinstance(buffer, ReplayBuffer):
+        save_replay_buffer(buffer, tmp / "replay_buffer.npz")
+    with (tmp / "state.pkl").open("wb") as fh:
+        pickle.dump(contents, fh, protocol=pickle.HIGHEST_PROTOCOL)
+        fh.flush()
+        os.fsync(fh.fileno())
+    meta = {
+        "step": step,
+        "algorithm": type(model).__name__,
+        "observation_shape": list(model.observation_space.shape or ()),
+        "action_shape": list(model.action_space.shape or ()),
+        "replay_buffer": isinstance(buffer, ReplayBuffer),
+        "versions": package_versions(),
+    }
+    _write_synced(tmp / "meta.json", json.dumps(meta, indent=2))
+    if final.exists():
+        shutil.rmtree(final)
+    os.replace(tmp, final)
+    _fsync_dir(checkpoints_dir)
+    for old in list_checkpoints(checkpoints_dir)[:-keep]:
+        shutil.rmtree(old.path, ignore_errors=True)
+    clean_incomplete(checkpoints_dir)
+    return CheckpointInfo(step, final)
+
+
+def clean_incomplete(checkpoints_dir: Path) -> None:
+    """Remove folders left by a process killed while writing."""
+    if checkpoints_dir.is_dir():
+        for child in checkpoints_dir.iterdir():
+            if child.name.startswith(_TMP_PREFIX) and f"-{os.getpid()}" not in child.name:
+                shutil.rmtree(child, ignore_errors=True)
+
+
+def read_checkpoint(info: CheckpointInfo) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(meta, state) of a checkpoint."""
+    try:
+        meta = json.loads((info.path / "meta.json").read_text())
+        with (info.path / "state.pkl").open("rb") as fh:
+            state = pickle.load(fh)
+    except (OSError, ValueError, pickle.UnpicklingError, EOFError) as err:
+        raise CheckpointError(f"checkpoint {info.path} cannot be read: {err}") from None
+    return meta, state
+
+
+def _write_synced(path: Path, text: str) -> None:
+    with path.open("w") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)

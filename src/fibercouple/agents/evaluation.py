@@ -1,0 +1,200 @@
+"""Evaluation protocols: how the paper tests its agents, with the flaws of its scripts fixed (SPEC §2.6, §3).
+
+* ``episodes`` — N episodes: success and failure rates, mean final power, steps to goal.
+* ``until-goal`` — the paper's lab test: each try runs episodes (resetting after a failure or T steps) until the
+  goal is reached; the time runs on the bench's clock from the end of the try's first reset and includes the later
+  resets. Each try starts from where the previous one reached the goal.
+* ``shift`` — the paper's appendix: k = 0…4 coordinates of the optimum shifted by ±σ, N episodes each.
+
+All protocols run on an env of their own (never the training env) and use deterministic actions unless asked.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from fibercouple.agents.policies import Agent
+from fibercouple.bench.virtual import VirtualBench
+from fibercouple.optics.coupling import shifted_offsets
+
+
+@dataclass
+class EpisodeRecord:
+    """One episode: powers are efficiencies, times on the bench's clock (s)."""
+
+    start_power: float
+    end_power: float
+    steps: int
+    outcome: str  # "goal", "fail" or "truncated"
+    episode_return: float
+    start_time_s: float
+    end_time_s: float
+    reset_s: float
+    trace: list[tuple[float, float]] = field(default_factory=list)  # (time_s, power), P_0 first
+
+
+def run_episode(env: gym.Env, agent: Agent, obs: np.ndarray, info: dict[str, Any]) -> EpisodeRecord:
+    """Run one episode from a fresh reset (``obs``, ``info``) to its end."""
+    record = EpisodeRecord(
+        start_power=float(info["power"]),
+        end_power=float(info["power"]),
+        steps=0,
+        outcome="truncated",
+        episode_return=0.0,
+        start_time_s=float(info["time_s"]),
+        end_time_s=float(info["time_s"]),
+        reset_s=float(info["reset"]["duration_s"]),
+        trace=[(float(info["time_s"]), float(info["power"]))],
+    )
+    done = False
+    while not done:
+        obs, reward, terminated, truncated, info = env.step(agent.act(obs, env))
+        record.steps += 1
+        record.episode_return += float(reward)
+        record.trace.append((float(info["time_s"]), float(info["power"])))
+        done = terminated or truncated
+        if terminated:
+            record.outcome = info["outcome"]
+    record.end_power = float(info["power"])
+    record.end_time_s = float(info["time_s"])
+    return record
+
+
+def distribution(values: list[float]) -> dict[str, float]:
+    """Median, 75th percentile and maximum (NaN for no values)."""
+    if not values:
+        return {"median": math.nan, "p75": math.nan, "max": math.nan}
+    arr = np.asarray(values, dtype=float)
+    return {"median": float(np.median(arr)), "p75": float(np.percentile(arr, 75)), "max": float(arr.max())}
+
+
+@dataclass
+class EpisodesResult:
+    episodes: int
+    p_goal: float
+    p_fail: float
+    mean_final_power: float
+    mean_return: float
+    steps_to_goal: dict[str, float]
+    records: list[EpisodeRecord]
+
+    def summary(self) -> dict[str, Any]:
+        return {k: v for k, v in asdict(self).items() if k != "records"}
+
+
+def evaluate_episodes(env: gym.Env, agent: Agent, episodes: int) -> EpisodesResult:
+    """Run ``episodes`` episodes, each after a reset of ``env`` (its sequence continues, it is not reseeded)."""
+    if episodes < 1:
+        raise ValueError(f"episodes={episodes}: expected at least 1")
+    records = []
+    for _ in range(episodes):
+        obs, info = env.reset()
+        records.append(run_episode(env, agent, obs, info))
+    outcomes = [r.outcome for r in records]
+    return EpisodesResult(
+        episodes=episodes,
+        p_goal=outcomes.count("goal") / episodes,
+        p_fail=outcomes.count("fail") / episodes,
+        mean_final_power=float(np.mean([r.end_power for r in records])),
+        mean_return=float(np.mean([r.episode_return for r in records])),
+        steps_to_goal=distribution([r.steps for r in records if r.outcome == "goal"]),
+        records=records,
+    )
+
+
+@dataclass
+class TryRecord:
+    try_index: int
+    reached: bool
+    seconds_to_goal: float  # from the end of the try's first reset; NaN if not reached
+    resets: int  # resets after the first one
+    steps_in_final_episode: int
+
+
+@dataclass
+class UntilGoalResult:
+    tries: list[TryRecord]
+    rows: list[tuple[int, int, float, float]]  # (try, reset_number, time_s since the try's start, power)
+
+    def summary(self) -> dict[str, Any]:
+        reached = [t for t in self.tries if t.reached]
+        n = len(self.tries)
+        return {
+            "tries": n,
+            "reached": len(reached) / n,
+            "first_episode_success": sum(t.reached and t.resets == 0 for t in self.tries) / n,
+            "seconds_to_goal": distribution([t.seconds_to_goal for t in reached]),
+            "steps_to_goal": distribution([t.steps_in_final_episode for t in reached]),
+            "resets": distribution([t.resets for t in reached]),
+        }
+
+
+def evaluate_until_goal(env: gym.Env, agent: Agent, tries: int, max_episodes_per_try: int = 100) -> UntilGoalResult:
+    """The paper's reset-until-goal test (see the module docstring); a try gives up after ``max_episodes_per_try``."""
+    if tries < 1:
+        raise ValueError(f"tries={tries}: expected at least 1")
+    records: list[TryRecord] = []
+    rows: list[tuple[int, int, float, float]] = []
+    obs, info = env.reset()
+    for k in range(tries):
+        t0 = float(info["time_s"])
+        resets = 0
+        rows.append((k, 0, 0.0, float(info["power"])))
+        while True:
+            episode = run_episode(env, agent, obs, info)
+            rows.extend((k, resets, t - t0, p) for t, p in episode.trace[1:])
+            if episode.outcome == "goal":
+                records.append(TryRecord(k, True, episode.end_time_s - t0, resets, episode.steps))
+                break
+            if resets + 1 >= max_episodes_per_try:
+                records.append(TryRecord(k, False, math.nan, resets, episode.steps))
+                break
+            resets += 1
+            obs, info = env.reset()
+            rows.append((k, resets, float(info["time_s"]) - t0, float(info["power"])))
+        obs, info = env.reset()
+    return UntilGoalResult(records, rows)
+
+
+@dataclass
+class ShiftResult:
+    k: int
+    episodes: int
+    p_goal: float
+    p_fail: float
+    mean_final_power: float
+
+
+def evaluate_shift(
+    env: gym.Env, agent: Agent, episodes: int, rng: np.random.Generator, ks: range = range(5)
+) -> list[ShiftResult]:
+    """The shifted-means test: before each episode, k random coordinates of the optimum move by ±σ."""
+    inner = env.unwrapped
+    bench = getattr(inner, "bench", None)
+    if not isinstance(bench, VirtualBench):
+        raise TypeError("the shift protocol needs the virtual testbed (it moves the optimum)")
+    width = bench.coupling.width_steps
+    results = []
+    for k in ks:
+        records = []
+        for _ in range(episodes):
+            bench.misalign(shifted_offsets(width, k, rng))
+            obs, info = env.reset(options={"measure_power": True})
+            records.append(run_episode(env, agent, obs, info))
+        outcomes = [r.outcome for r in records]
+        results.append(
+            ShiftResult(
+                k=k,
+                episodes=episodes,
+                p_goal=outcomes.count("goal") / episodes,
+                p_fail=outcomes.count("fail") / episodes,
+                mean_final_power=float(np.mean([r.end_power for r in records])),
+            )
+        )
+    bench.misalign(np.zeros_like(width))
+    return results
