@@ -105,6 +105,98 @@ def rollout(
     )
 
 
+class Protocol(StrEnum):
+    episodes = "episodes"
+    until_goal = "until-goal"
+    shift = "shift"
+
+
+@app.command()
+def train(
+    config: ConfigOption = None,
+    set_: SetOption = None,
+    run_dir: Annotated[Path | None, typer.Option(help="Run folder (default: runs/<algo>-<time>).")] = None,
+    algo: Annotated[str | None, typer.Option(help="sac, tqc, crossq, td3, ddpg, ppo or a2c.")] = None,
+    steps: Annotated[int | None, typer.Option(min=1, help="Total training steps (train.total_steps).")] = None,
+    seed: Annotated[int | None, typer.Option(help="Seed of the run.")] = None,
+    resume: Annotated[
+        Path | None, typer.Option(help="Continue the run in this folder from its last checkpoint.")
+    ] = None,
+    init_from: Annotated[str | None, typer.Option(help="Start from the model of another run: RUN or RUN:STEP.")] = None,
+    init_replay: Annotated[bool, typer.Option(help="With --init-from: also take its replay buffer.")] = False,
+) -> None:
+    """Train an agent; checkpoints let it continue after Ctrl-C or a crash (--resume)."""
+    from fibercouple.agents.checkpoint import CheckpointError
+    from fibercouple.agents.train import train as run_training
+    from fibercouple.bench.safety import SafetyLimitError
+    from fibercouple.env.resets import ResetError
+    from fibercouple.store.run_dir import RunDir, RunDirError
+
+    extra = list(set_ or [])
+    if algo is not None:
+        extra.append(f"agent.algo={algo!r}")
+    if steps is not None:
+        extra.append(f"train.total_steps={steps}")
+    try:
+        if resume is not None:
+            if config is not None or set_ or algo is not None or seed is not None or init_from is not None:
+                _fail("--resume continues a run with its own saved settings; only --steps may change")
+            cfg = RunDir.open(resume).config(extra)
+            result = run_training(cfg, resume, resume=True)
+        else:
+            cfg = _load(config, extra, seed)
+            result = run_training(cfg, run_dir, init_from=init_from, init_replay=init_replay)
+    except (RunDirError, CheckpointError, ResetError, SafetyLimitError, ValueError) as err:
+        _fail(str(err), code=1)
+    if not result.interrupted:
+        typer.echo(
+            f"done: {result.steps} steps in {result.run_dir}; evaluate with: fibercouple evaluate {result.run_dir}"
+        )
+    else:
+        raise typer.Exit(130)
+
+
+@app.command()
+def evaluate(
+    run: Annotated[Path, typer.Argument(help="The run folder.")],
+    protocol: Annotated[Protocol, typer.Option(help="episodes, until-goal (the paper's lab test) or shift.")] = (
+        Protocol.until_goal
+    ),
+    step: Annotated[int | None, typer.Option(help="Checkpoint step (default: the latest).")] = None,
+    tries: Annotated[int, typer.Option(min=1, help="until-goal: number of tries.")] = 100,
+    episodes: Annotated[int, typer.Option(min=1, help="episodes/shift: episodes (per k for shift).")] = 100,
+    stochastic: Annotated[bool, typer.Option(help="Sample actions instead of the deterministic policy.")] = False,
+    seed: Annotated[int | None, typer.Option(help="Seed of the evaluation env.")] = None,
+    set_: SetOption = None,
+) -> None:
+    """Test a trained agent with one of the paper's protocols; results go to RUN/evaluations/."""
+    from fibercouple.agents.checkpoint import CheckpointError
+    from fibercouple.agents.reports import evaluate_run
+    from fibercouple.env.resets import ResetError
+    from fibercouple.store.run_dir import RunDirError
+
+    try:
+        report = evaluate_run(
+            run,
+            protocol.value,
+            step=step,
+            tries=tries,
+            episodes=episodes,
+            deterministic=not stochastic,
+            seed=seed,
+            overrides=list(set_ or []),
+        )
+    except (RunDirError, CheckpointError, ResetError, ConfigError, ValueError, TypeError) as err:
+        _fail(str(err), code=1)
+    typer.echo(report.table)
+    typer.echo("written: " + ", ".join(str(f) for f in report.files))
+
+
+def _fail(message: str, code: int = 2) -> None:
+    typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
+    raise typer.Exit(code)
+
+
 def main() -> None:
     try:
         app()

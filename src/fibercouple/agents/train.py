@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import signal
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime
@@ -270,7 +270,8 @@ def train(
     return TrainResult(run.path, int(model.num_timesteps), interrupted, last)
 
 
-def unwrapped_max_return(cfg: Config, env: FiberCouplingEnv):  # noqa: ANN201 - a small closure
+def unwrapped_max_return(cfg: Config, env: FiberCouplingEnv) -> Callable[[float], float]:
+    """The normaliser of the return for a goal: the paper's maximum return at the configured peak."""
     peak = cfg.train.normalization_peak_power
 
     def max_return(goal: float) -> float:

@@ -1,0 +1,196 @@
+"""Evaluate a run's checkpoint with a protocol; write CSV, JSON and a plot into the run folder; format a table."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fibercouple.agents.evaluation import evaluate_episodes, evaluate_shift, evaluate_until_goal
+from fibercouple.agents.policies import Agent, ModelAgent
+from fibercouple.agents.train import load_model
+from fibercouple.config import Config
+from fibercouple.env.fiber_env import make_env
+from fibercouple.store.run_dir import RunDir
+
+PROTOCOLS = ("episodes", "until-goal", "shift")
+#: Evaluation envs get a seed of their own, different from the training and in-training evaluation envs.
+EVALUATE_SEED_OFFSET = 2_000_003
+
+
+@dataclass
+class Report:
+    protocol: str
+    step: int
+    summary: dict[str, Any]
+    table: str
+    files: list[Path]
+
+
+def _fmt(value: float, spec: str = ".2f") -> str:
+    return "–" if value is None or (isinstance(value, float) and math.isnan(value)) else format(value, spec)
+
+
+def evaluate_run(
+    run_dir: str | Path,
+    protocol: str,
+    *,
+    step: int | None = None,
+    tries: int = 100,
+    episodes: int = 100,
+    deterministic: bool = True,
+    seed: int | None = None,
+    overrides: list[str] | None = None,
+) -> Report:
+    """Evaluate the checkpoint at ``step`` (latest if None) of ``run_dir``."""
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol={protocol!r}: expected one of {', '.join(PROTOCOLS)}")
+    run = RunDir.open(run_dir)
+    cfg = run.config(overrides)
+    model, step = load_model(run, step)
+    agent = ModelAgent(model, deterministic=deterministic)
+    return evaluate_agent(
+        cfg,
+        agent,
+        protocol,
+        run.evaluations_dir,
+        step=step,
+        tries=tries,
+        episodes=episodes,
+        seed=seed,
+        model_obs_shape=model.observation_space.shape,
+    )
+
+
+def evaluate_agent(
+    cfg: Config,
+    agent: Agent,
+    protocol: str,
+    out_dir: Path,
+    *,
+    step: int = 0,
+    tries: int = 100,
+    episodes: int = 100,
+    seed: int | None = None,
+    model_obs_shape: tuple[int, ...] | None = None,
+) -> Report:
+    """Run ``protocol`` with ``agent`` on a fresh env of ``cfg``; write the results into ``out_dir``."""
+    env = make_env(cfg)
+    if model_obs_shape is not None and env.observation_space.shape != model_obs_shape:
+        raise ValueError(
+            f"the model observes shape {model_obs_shape} but this configuration gives "
+            f"{env.observation_space.shape}: only settings that keep the observation may be changed"
+        )
+    seed = cfg.seed + EVALUATE_SEED_OFFSET if seed is None else seed
+    env.reset(seed=seed)
+    env.action_space.seed(seed)
+    goal = cfg.env.p_goal
+    env.unwrapped.set_goal(goal)
+    stem = f"{protocol}-step{step}"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    files: list[Path] = []
+    try:
+        if protocol == "episodes":
+            result = evaluate_episodes(env, agent, episodes)
+            summary = result.summary()
+            files.append(
+                _write_csv(
+                    out_dir / f"{stem}.csv",
+                    ["episode", "start_power", "end_power", "steps", "outcome", "return", "duration_s", "reset_s"],
+                    [
+                        (
+                            i,
+                            r.start_power,
+                            r.end_power,
+                            r.steps,
+                            r.outcome,
+                            r.episode_return,
+                            r.end_time_s - r.start_time_s,
+                            r.reset_s,
+                        )
+                        for i, r in enumerate(result.records)
+                    ],
+                )
+            )
+            table = _episodes_table(summary, goal)
+        elif protocol == "until-goal":
+            until = evaluate_until_goal(env, agent, tries)
+            summary = until.summary()
+            files.append(_write_csv(out_dir / f"{stem}.csv", ["try", "reset_number", "time_in_s", "Power"], until.rows))
+            files.append(
+                _write_csv(
+                    out_dir / f"{stem}-tries.csv",
+                    ["try", "reached", "seconds_to_goal", "resets", "steps_in_final_episode"],
+                    [tuple(asdict(t).values()) for t in until.tries],
+                )
+            )
+            from fibercouple.plots.power_curves import plot_until_goal
+
+            files.append(
+                plot_until_goal(
+                    until.rows, goal, out_dir / f"{stem}.png", title=f"until-goal, step {step}, goal {goal:g}"
+                )
+            )
+            table = _until_goal_table(summary, goal)
+        else:
+            shift = evaluate_shift(env, agent, episodes, np.random.default_rng(seed))
+            summary = {"results": [asdict(s) for s in shift]}
+            files.append(
+                _write_csv(
+                    out_dir / f"{stem}.csv",
+                    ["k", "episodes", "p_goal", "p_fail", "mean_final_power"],
+                    [tuple(asdict(s).values()) for s in shift],
+                )
+            )
+            table = "\n".join(
+                ["shifted axes k | p_goal | p_fail | mean final power", "---|---|---|---"]
+                + [f"{s.k} | {s.p_goal:.2f} | {s.p_fail:.2f} | {s.mean_final_power:.3f}" for s in shift]
+            )
+    finally:
+        env.close()
+    summary = {"protocol": protocol, "step": step, "goal": goal, "seed": seed, **summary}
+    json_path = out_dir / f"{stem}.json"
+    json_path.write_text(json.dumps(summary, indent=2, default=float))
+    files.insert(0, json_path)
+    return Report(protocol, step, summary, table, files)
+
+
+def _write_csv(path: Path, header: list[str], rows: Any) -> Path:
+    with path.open("w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(header)
+        writer.writerows(rows)
+    return path
+
+
+def _episodes_table(s: dict[str, Any], goal: float) -> str:
+    st = s["steps_to_goal"]
+    return "\n".join(
+        [
+            f"episodes: {s['episodes']} at goal {goal:g}",
+            f"  p_goal {s['p_goal']:.2f}   p_fail {s['p_fail']:.2f}   mean final power {s['mean_final_power']:.3f}",
+            "  steps to goal: "
+            f"median {_fmt(st['median'], '.0f')}, p75 {_fmt(st['p75'], '.0f')}, max {_fmt(st['max'], '.0f')}",
+        ]
+    )
+
+
+def _until_goal_table(s: dict[str, Any], goal: float) -> str:
+    def row(name: str, d: dict[str, float], spec: str) -> str:
+        return f"  {name:<10} {_fmt(d['median'], spec):>8} {_fmt(d['p75'], spec):>7} {_fmt(d['max'], spec):>7}"
+
+    return "\n".join(
+        [
+            f"until-goal: {s['tries']} tries at goal {goal:g}; reached {s['reached']:.0%}, "
+            f"in the first episode {s['first_episode_success']:.0%}",
+            f"  {'':<10} {'median':>8} {'p75':>7} {'max':>7}",
+            row("seconds", s["seconds_to_goal"], ".1f"),
+            row("steps", s["steps_to_goal"], ".0f"),
+            row("resets", s["resets"], ".0f"),
+        ]
+    )

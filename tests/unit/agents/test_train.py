@@ -1,0 +1,208 @@
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import fibercouple.agents.checkpoint as checkpoint_module
+from fibercouple.agents.callbacks import StopRequest
+from fibercouple.agents.checkpoint import CheckpointError, list_checkpoints
+from fibercouple.agents.progress import Reporter
+from fibercouple.agents.train import load_model, train
+from fibercouple.store.run_dir import RunDir, RunDirError
+from fibercouple.store.steplog import StepLog
+from tests.conftest import make_cfg
+from tests.unit.agents.conftest import TINY, quiet
+
+ALGO_SETTINGS = {
+    "sac": [],
+    "tqc": [],
+    "crossq": [],
+    "td3": [],
+    "ddpg": [],
+    "ppo": ["agent.hyperparameters={n_steps=64, batch_size=32}"],
+    "a2c": ["agent.hyperparameters={}"],
+}
+
+
+class StopAt(Reporter):
+    """A reporter that asks the run to stop at a given step, as Ctrl-C would."""
+
+    def __init__(self, step: int, stop: StopRequest) -> None:
+        super().__init__(1, stream=__import__("io").StringIO(), live=False)
+        self.at, self.stop = step, stop
+
+    def update(self, step: int, *args: object) -> None:
+        if step == self.at:
+            self.stop.request("SIGINT")
+
+
+@pytest.mark.parametrize("algo", list(ALGO_SETTINGS))
+def test_each_algorithm_trains_and_saves(algo: str, tmp_path: Path) -> None:
+    steps = 128 if algo == "ppo" else 150
+    cfg = make_cfg(*TINY, *ALGO_SETTINGS[algo], f"agent.algo={algo}", f"train.total_steps={steps}")
+    result = train(cfg, tmp_path / "run", reporter=quiet())
+    assert result.steps == steps and not result.interrupted
+    run = RunDir.open(tmp_path / "run")
+    model, step = load_model(run)
+    assert step == steps and model.num_timesteps == steps
+    action, _ = model.predict(np.zeros(model.observation_space.shape, dtype=np.float32), deterministic=True)
+    assert action.shape == (4,)
+    manifest = run.manifest()
+    assert manifest["seed"] == 0 and manifest["versions"]["stable-baselines3"]
+    assert json.loads(run.hyperparameters_path.read_text())["gamma"] == 0.99
+    assert run.config() == cfg
+    log = StepLog(run.steplog_path)
+    assert log.query("SELECT COUNT(*), MIN(step), MAX(step) FROM steps")[0] == (steps, 1, steps)
+    assert log.query("SELECT COUNT(*) FROM episodes")[0][0] > 0
+    log.close()
+    assert any(run.tensorboard_dir.iterdir())
+
+
+def _buffer(run: Path, step: int) -> dict[str, np.ndarray]:
+    with np.load(run / "checkpoints" / f"step_{step:09d}" / "replay_buffer.npz") as data:
+        return {k: data[k] for k in data.files}
+
+
+def test_resume_after_an_interrupt_continues_exactly(tmp_path: Path) -> None:
+    overrides = [
+        *TINY,
+        "agent.algo=sac",
+        "train.total_steps=300",
+        "testbed.noise_factor=1",
+        "env.p_goal=0.9",
+        "goal.schedule=step",
+        "goal.start=0.8",
+        "goal.raises=2",
+        "goal.duration_steps=240",
+    ]
+    cfg = make_cfg(*overrides)
+    train(cfg, tmp_path / "a", reporter=quiet())
+
+    stop = StopRequest()
+    first = train(cfg, tmp_path / "b", stop=stop, reporter=StopAt(170, stop))
+    assert first.interrupted and first.steps == 170
+    assert first.checkpoint is not None and first.checkpoint.step == 170
+    second = train(RunDir.open(tmp_path / "b").config(), tmp_path / "b", resume=True, reporter=quiet())
+    assert second.steps == 300 and not second.interrupted
+
+    a, b = _buffer(tmp_path / "a", 300), _buffer(tmp_path / "b", 300)
+    assert int(a["pos"]) == int(b["pos"]) == 300
+    for name in a:
+        assert np.array_equal(a[name], b[name]), name
+    logs = [StepLog(tmp_path / r / "steps.sqlite") for r in ("a", "b")]
+    rows = [log.query("SELECT step, goal, power, reward FROM steps ORDER BY step") for log in logs]
+    assert rows[0] == rows[1] and len(rows[0]) == 300
+    goals = sorted({g for _, g, _, _ in rows[0]})
+    assert goals[0] == pytest.approx(0.8) and goals[-1] == pytest.approx(0.9)  # the curriculum reached the env
+    episodes = [log.query("SELECT episode, start_step, end_step, goal, outcome FROM episodes") for log in logs]
+    assert episodes[0] == episodes[1]
+
+
+def test_a_crash_while_writing_a_checkpoint_keeps_the_previous_one(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    cfg = make_cfg(*TINY, "agent.algo=sac", "train.total_steps=300")
+    calls = {"n": 0}
+    original = checkpoint_module.save_replay_buffer
+
+    def crash_on_second(buffer, path):  # type: ignore[no-untyped-def]
+        calls["n"] += 1
+        if calls["n"] == 2:
+            path.write_bytes(b"half a file")
+            raise OSError("disk unplugged")
+        original(buffer, path)
+
+    monkeypatch.setattr(checkpoint_module, "save_replay_buffer", crash_on_second)
+    with pytest.raises(OSError, match="disk unplugged"):
+        train(cfg, tmp_path / "run", reporter=quiet())
+    monkeypatch.undo()
+    complete = list_checkpoints(tmp_path / "run" / "checkpoints")
+    assert [c.step for c in complete] == [100]
+    assert any(p.name.startswith(".tmp-") for p in (tmp_path / "run" / "checkpoints").iterdir())
+    result = train(cfg, tmp_path / "run", resume=True, reporter=quiet())
+    assert result.steps == 300
+    assert not any(p.name.startswith(".tmp-") for p in (tmp_path / "run" / "checkpoints").iterdir())
+    log = StepLog(tmp_path / "run" / "steps.sqlite")
+    assert log.query("SELECT COUNT(*), MAX(step) FROM steps")[0] == (300, 300)
+
+
+def test_keeps_the_last_k_checkpoints(tmp_path: Path) -> None:
+    cfg = make_cfg(*TINY, "agent.algo=sac", "train.total_steps=400", "train.keep_checkpoints=2")
+    train(cfg, tmp_path / "run", reporter=quiet())
+    assert [c.step for c in list_checkpoints(tmp_path / "run" / "checkpoints")] == [300, 400]
+
+
+def test_the_replay_buffer_is_cleared_when_the_goal_rises(tmp_path: Path) -> None:
+    cfg = make_cfg(
+        *TINY,
+        "agent.algo=sac",
+        "train.total_steps=260",
+        "env.p_goal=0.9",
+        "goal.schedule=step",
+        "goal.start=0.8",
+        "goal.raises=1",
+        "goal.duration_steps=300",
+        "train.replay_on_goal_change=clear",
+    )
+    train(cfg, tmp_path / "run", reporter=quiet())
+    log = StepLog(tmp_path / "run" / "steps.sqlite")
+    events = log.query("SELECT step, message FROM events WHERE kind = 'goal_change'")
+    assert len(events) == 1 and "replay buffer cleared" in events[0][1]
+    assert int(_buffer(tmp_path / "run", 260)["pos"]) < 260 - 150 + 30
+
+
+def test_evaluation_during_training_uses_its_own_env(tmp_path: Path) -> None:
+    cfg = make_cfg(
+        *TINY, "agent.algo=sac", "train.total_steps=200", "train.eval_every_steps=100", "train.eval_episodes=3"
+    )
+    train(cfg, tmp_path / "run", reporter=quiet())
+    log = StepLog(tmp_path / "run" / "steps.sqlite")
+    evaluations = log.query("SELECT step, episodes, p_goal, p_fail FROM evaluations")
+    assert [e[:2] for e in evaluations] == [(100, 3), (200, 3)] or [e[:2] for e in evaluations] == [(100, 3)]
+    # Evaluation steps are not training steps.
+    assert log.query("SELECT COUNT(*) FROM steps")[0][0] == 200
+
+
+def test_init_from_another_run(tmp_path: Path) -> None:
+    cfg = make_cfg(*TINY, "agent.algo=sac", "train.total_steps=150")
+    train(cfg, tmp_path / "pre", reporter=quiet())
+    source, _ = load_model(RunDir.open(tmp_path / "pre"))
+    fine = make_cfg(
+        *TINY,
+        "agent.algo=sac",
+        "train.total_steps=100",
+        "testbed.noise_factor=1",
+        "agent.hyperparameters={buffer_size=2000, learning_starts=1000}",
+    )
+    train(fine, tmp_path / "fine", init_from=f"{tmp_path / 'pre'}:150", init_replay=True, reporter=quiet())
+    tuned, _ = load_model(RunDir.open(tmp_path / "fine"))
+    # learning_starts=1000: no gradient step yet, so the weights are still the source's
+    for key, value in source.policy.state_dict().items():
+        assert np.array_equal(value.numpy(), tuned.policy.state_dict()[key].numpy()), key
+    assert int(_buffer(tmp_path / "fine", 100)["pos"]) == 250
+
+
+def test_bad_inputs_get_clear_errors(tmp_path: Path) -> None:
+    with pytest.raises(RunDirError, match="does not exist"):
+        train(make_cfg(*TINY), tmp_path / "missing", resume=True, reporter=quiet())
+    cfg = make_cfg(*TINY, "agent.algo=sac", "train.total_steps=120")
+    train(cfg, tmp_path / "run", reporter=quiet())
+    with pytest.raises(RunDirError, match="already holds a run"):
+        train(cfg, tmp_path / "run", reporter=quiet())
+    other = make_cfg(*TINY, "agent.algo=sac", "train.total_steps=120", "env.history_length=6")
+    with pytest.raises(CheckpointError, match=r"observations have shape \(33,\), this run's \(49,\)"):
+        train(other, tmp_path / "other", init_from=str(tmp_path / "run"), reporter=quiet())
+    with pytest.raises(CheckpointError, match="trained sac, this one tqc"):
+        train(make_cfg(*TINY, "agent.algo=tqc"), tmp_path / "tqc", init_from=str(tmp_path / "run"), reporter=quiet())
+    with pytest.raises(CheckpointError, match="no checkpoint at step 7"):
+        load_model(RunDir.open(tmp_path / "run"), step=7)
+    with pytest.raises(ValueError, match="not accepted by sac"):
+        train(
+            make_cfg(*TINY, "agent.algo=sac", "agent.hyperparameters={learnig_rate=1}"),
+            tmp_path / "x",
+            reporter=quiet(),
+        )
+    assert not (tmp_path / "x").exists()  # refused before the run folder was made
