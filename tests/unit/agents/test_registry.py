@@ -39,11 +39,11 @@ def test_resolved_values_include_library_defaults() -> None:
 
 
 def test_unknown_names_are_refused() -> None:
-    with pytest.raises(ValueError, match="lr not accepted by sac; valid keys: .*learning_rate"):
+    with pytest.raises(ValueError, match=r"lr not accepted by sac; valid keys: .*learning_rate"):
         build_kwargs(AgentConfig(algo="sac", hyperparameters={"lr": 1e-3}), 4)
     with pytest.raises(ValueError, match="unknown algorithm 'dqn'"):
         get_algorithm("dqn")
-    with pytest.raises(ConfigError, match="agent.algo='dqn'"):
+    with pytest.raises(ConfigError, match=r"agent\.algo='dqn'"):
         make_cfg("agent.algo=dqn")
     with pytest.raises(ValueError, match="action_noise_sigma"):
         build_kwargs(AgentConfig(algo="ppo", hyperparameters={"action_noise_sigma": 0.1}), 4)
