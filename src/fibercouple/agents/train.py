@@ -252,6 +252,8 @@ def train(
                 model.learn(
                     remaining, callback=CallbackList([episodes, control]), reset_num_timesteps=False, log_interval=4
                 )
+        if eval_env is not None and control.last_eval_step != model.num_timesteps:
+            control.evaluate(int(model.num_timesteps))  # the final model is always evaluated
         last = save()
     except TrainingInterrupted as why:
         interrupted = True

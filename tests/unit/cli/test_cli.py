@@ -39,3 +39,38 @@ def test_config_show_prints_the_resolved_toml() -> None:
     result = runner.invoke(app, ["config", "show", "--set", "env.p_goal=0.9"])
     assert result.exit_code == 0
     assert "p_goal = 0.9" in result.output and "[testbed]" in result.output
+
+
+TINY = ["agent.net_arch=[16]", "agent.hyperparameters={buffer_size=2000}", "train.checkpoint_every_steps=100"]
+
+
+def _sets(*settings: str) -> list[str]:
+    return [arg for s in settings for arg in ("--set", s)]
+
+
+def test_train_then_evaluate(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    result = runner.invoke(
+        app,
+        ["train", "--algo", "sac", "--steps", "150", "--run-dir", str(run), *_sets(*TINY, "train.eval_every_steps=0")],
+    )
+    assert result.exit_code == 0, result.output
+    assert f"done: 150 steps in {run}" in result.output
+    ev = runner.invoke(app, ["evaluate", str(run), "--protocol", "episodes", "--episodes", "3"])
+    assert ev.exit_code == 0, ev.output
+    assert "episodes: 3 at goal 0.85" in ev.output
+    assert (run / "evaluations" / "episodes-step150.json").is_file()
+    extended = runner.invoke(app, ["train", "--resume", str(run), "--steps", "200"])
+    assert extended.exit_code == 0, extended.output
+    assert "from step 150 to 200" in extended.output
+
+
+def test_train_refuses_bad_requests(tmp_path: Path) -> None:
+    bad_algo = runner.invoke(app, ["train", "--algo", "dqn", "--run-dir", str(tmp_path / "a")])
+    assert bad_algo.exit_code == 2 and "agent.algo='dqn'" in bad_algo.output
+    missing = runner.invoke(app, ["train", "--resume", str(tmp_path / "nope")])
+    assert missing.exit_code == 1 and "does not exist" in missing.output
+    mixed = runner.invoke(app, ["train", "--resume", str(tmp_path / "nope"), "--set", "env.p_goal=0.9"])
+    assert mixed.exit_code == 2 and "only --steps may change" in mixed.output
+    no_run = runner.invoke(app, ["evaluate", str(tmp_path / "nope")])
+    assert no_run.exit_code == 1 and "does not exist" in no_run.output
