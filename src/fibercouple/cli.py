@@ -19,6 +19,8 @@ app = typer.Typer(
 )
 config_app = typer.Typer(no_args_is_help=True, help="Show and check configurations.")
 app.add_typer(config_app, name="config")
+lab_app = typer.Typer(no_args_is_help=True, help="The real optical table: check it, or emulate it on this computer.")
+app.add_typer(lab_app, name="lab")
 
 ConfigOption = Annotated[Path | None, typer.Option("--config", "-c", help="A TOML config file.", exists=False)]
 SetOption = Annotated[
@@ -58,10 +60,16 @@ def rollout(
     seed: Annotated[int | None, typer.Option(help="Seed of the run (overrides the config's seed).")] = None,
 ) -> None:
     """Run episodes with a scripted policy and print one line per episode and a summary."""
+    from fibercouple.bench.devices.errors import DeviceError
+    from fibercouple.bench.laser import LaserTimeoutError
+    from fibercouple.bench.safety import EmergencyStopError
     from fibercouple.env import ResetError, make_env
 
     cfg = _load(config, set_, seed)
-    env = make_env(cfg)
+    try:
+        env = make_env(cfg)
+    except (DeviceError, ImportError) as err:
+        _fail(str(err), code=1)
     env.action_space.seed(cfg.seed)
     typer.echo(
         f"rollout: {episodes} episodes, policy {policy.value}, P_goal {cfg.env.p_goal}, P_fail {cfg.env.p_fail}, "
@@ -92,7 +100,7 @@ def rollout(
             )
             if episode < episodes:
                 _, info = env.reset()
-    except ResetError as err:
+    except (ResetError, DeviceError, LaserTimeoutError, EmergencyStopError) as err:
         typer.secho(f"error: {err}", fg=typer.colors.RED, err=True)
         raise typer.Exit(1) from None
     finally:
@@ -103,6 +111,62 @@ def rollout(
         f"truncated {outcomes.count('truncated') / n:.0%}; mean end power {np.mean(end_powers):.3f}; "
         f"median steps {np.median(steps_taken):.0f}; simulated time {info['time_s']:.0f} s"
     )
+
+
+@lab_app.command("emulate")
+def lab_emulate(
+    config: ConfigOption = None,
+    set_: SetOption = None,
+    velocity: Annotated[float, typer.Option(help="Controller velocity (steps/s).")] = 10_000.0,
+    seed: Annotated[int, typer.Option(help="Seed of the emulated optics.")] = 0,
+) -> None:
+    """Run emulated KST101 controllers and PM160 meters on loopback until Ctrl-C, driven by the virtual testbed.
+
+    With a lab config (examples/lab-emulated.toml) they listen on its ports; otherwise on free ones, and the lab
+    section to use is printed.
+    """
+    import signal
+    import time
+
+    import tomli_w
+
+    from fibercouple.bench.emulators import EmulatedLab
+
+    cfg = _load(config, set_)
+    lab = EmulatedLab(cfg, velocity_steps_per_s=velocity, ports=cfg.bench.kind == "lab", seed=seed)
+    try:
+        lab_cfg = lab.start()
+    except OSError as err:
+        _fail(f"cannot open the emulator ports ({err}); is another emulator running?", code=1)
+
+    def on_term(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, on_term)  # a service manager stops it with SIGTERM
+    typer.echo("emulated table running (Ctrl-C stops it); the lab section that reaches it:\n")
+    typer.echo(tomli_w.dumps({"bench": {"kind": "lab"}, "lab": lab_cfg.model_dump(mode="json", exclude_none=True)}))
+    try:
+        while True:
+            time.sleep(1)
+    except KeyboardInterrupt:
+        typer.echo("emulated table stopped")
+    finally:
+        lab.close()
+
+
+@lab_app.command("check")
+def lab_check(
+    config: ConfigOption = None,
+    set_: SetOption = None,
+    wiggle: Annotated[int, typer.Option(min=1, help="Steps of the wiggle test per axis.")] = 2000,
+) -> None:
+    """Find every device, compare it with the config, read back its settings and wiggle each axis. Never homes."""
+    from fibercouple.bench.lab_check import run_lab_check
+
+    cfg = _load(config, set_)
+    report = run_lab_check(cfg, wiggle, echo=typer.echo)
+    if not report.ok:
+        raise typer.Exit(1)
 
 
 class Protocol(StrEnum):
@@ -127,7 +191,9 @@ def train(
 ) -> None:
     """Train an agent; checkpoints let it continue after Ctrl-C or a crash (--resume)."""
     from fibercouple.agents.checkpoint import CheckpointError
+    from fibercouple.agents.train import RunAbortedError
     from fibercouple.agents.train import train as run_training
+    from fibercouple.bench.devices.errors import DeviceError
     from fibercouple.bench.safety import SafetyLimitError
     from fibercouple.env.resets import ResetError
     from fibercouple.store.run_dir import RunDir, RunDirError
@@ -146,7 +212,16 @@ def train(
         else:
             cfg = _load(config, extra, seed)
             result = run_training(cfg, run_dir, init_from=init_from, init_replay=init_replay)
-    except (RunDirError, CheckpointError, ResetError, SafetyLimitError, ValueError) as err:
+    except (
+        RunDirError,
+        CheckpointError,
+        ResetError,
+        SafetyLimitError,
+        RunAbortedError,
+        DeviceError,
+        ImportError,
+        ValueError,
+    ) as err:
         _fail(str(err), code=1)
     if not result.interrupted:
         typer.echo(

@@ -188,8 +188,63 @@ class TrainConfig(_Section):
     )
 
 
+class ActuatorConfig(_Section):
+    """One motorised axis: a Thorlabs KST101 stepper controller driving a ZFS actuator."""
+
+    name: str = Field(description="Axis name; the list's names must equal testbed.axis_names, in order.")
+    serial: str = Field(description="The controller's serial number (8 digits, 26… for a KST101).")
+    connection: str | None = Field(
+        None,
+        description="How to reach it: the serial number (Windows), /dev/ttyUSBn or a pyserial URL such as "
+        "socket://127.0.0.1:47101; none = the serial number.",
+    )
+    model: str = Field("KST101", description="Expected model string of the controller.")
+
+
+class MeterConfig(_Section):
+    """A Thorlabs PM100/PM160 power meter on VISA (pyvisa-py)."""
+
+    resource: str = Field(description="VISA resource, e.g. USB0::0x1313::0x807B::1922851::0::INSTR.")
+    serial: str = Field(description="Expected serial number (from *IDN?).")
+    model: str = Field("PM160", description="Expected model (from *IDN?).")
+
+
+class LabConfig(_Section):
+    """The real optical table: devices, calibration and the laser check."""
+
+    actuators: list[ActuatorConfig] = Field(default_factory=list)
+    fiber_meter: MeterConfig | None = None
+    reference_meter: MeterConfig | None = None
+    wavelength_nm: float = Field(1064.0, gt=0, description="Set on both meters at start-up.")
+    calibration_slope: float = Field(2.363, gt=0, description="a in P_input = a·P_ref + b (the paper's, March 2024).")
+    calibration_offset_w: float = Field(-5.653e-6, description="b in P_input = a·P_ref + b (W).")
+    laser_min_reference_w: float = Field(3e-4, ge=0, description="Pause below this reference power (W).")
+    laser_resume_reference_w: float = Field(3.5e-4, ge=0, description="Resume at or above this (W).")
+    laser_settle_s: float = Field(2.0, ge=0, description="Wait after the laser is back before going on (s).")
+    laser_poll_s: float = Field(1.0, gt=0, description="Sleep between reference checks while paused (s).")
+    laser_timeout_s: float = Field(600.0, gt=0, description="Give up after the laser has been off this long (s).")
+    sample_period_s: float = Field(0.0, ge=0, description="Pause between in-motion readings (0: as fast as possible).")
+    poll_period_s: float = Field(0.01, gt=0, description="Pause between 'still moving?' queries (s).")
+    settle_s: float = Field(0.02, ge=0, description="Wait after all axes stopped before the settled reading (s).")
+    move_timeout_s: float = Field(30.0, gt=0, description="A move that takes longer is stopped (s).")
+    io_timeout_s: float = Field(1.0, gt=0, description="Timeout of one device query (s).")
+    retries: int = Field(3, ge=0, description="Retries of a failed device query.")
+    retry_backoff_s: float = Field(0.2, ge=0, description="First wait before a retry; doubles each time (s).")
+
+    @model_validator(mode="after")
+    def _laser_pair(self) -> LabConfig:
+        # Separate suspend and resume thresholds, validated as a pair (as Bluesky's suspenders do).
+        if self.laser_resume_reference_w < self.laser_min_reference_w:
+            raise ValueError(
+                f"lab.laser_resume_reference_w={self.laser_resume_reference_w} is below "
+                f"lab.laser_min_reference_w={self.laser_min_reference_w}: the laser must be back above the pause "
+                "threshold before training resumes"
+            )
+        return self
+
+
 class BenchConfig(_Section):
-    kind: Literal["virtual"] = Field("virtual", description="Which bench runs the env.")
+    kind: Literal["virtual", "lab"] = Field("virtual", description="Which bench runs the env: virtual or lab.")
 
 
 class Config(_Section):
@@ -203,6 +258,7 @@ class Config(_Section):
     reset: ResetConfig = Field(default_factory=ResetConfig)
     safety: SafetyConfig = Field(default_factory=SafetyConfig)
     bench: BenchConfig = Field(default_factory=BenchConfig)
+    lab: LabConfig = Field(default_factory=LabConfig)
     agent: AgentConfig = Field(default_factory=AgentConfig)
     train: TrainConfig = Field(default_factory=TrainConfig)
 
@@ -286,6 +342,16 @@ def _check_consistency(cfg: Config) -> None:
             "the goal could never be reached"
         )
 
+    if cfg.bench.kind == "lab":
+        lab = cfg.lab
+        names = [a.name for a in lab.actuators]
+        if names != list(tb.axis_names):
+            raise ValueError(
+                f"lab.actuators are named {names}, expected {list(tb.axis_names)} (testbed.axis_names, in order): "
+                "bench.kind='lab' needs one [[lab.actuators]] entry per axis"
+            )
+        if lab.fiber_meter is None or lab.reference_meter is None:
+            raise ValueError("bench.kind='lab' needs [lab.fiber_meter] and [lab.reference_meter]")
     if rs.method == "random_box" and cfg.bench.kind != "virtual":
         raise ValueError(
             f"reset.method='random_box' needs bench.kind='virtual' (got {cfg.bench.kind!r}): open-loop actuators "

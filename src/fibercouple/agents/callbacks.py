@@ -11,7 +11,7 @@ from __future__ import annotations
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
@@ -31,14 +31,21 @@ class TrainingInterrupted(Exception):  # noqa: N818 - a control-flow signal, not
 
 @dataclass
 class StopRequest:
-    """Set from a signal handler; honoured at the next safe point."""
+    """Set from a signal handler; honoured at the next safe point.
+
+    ``stoppers`` are called at once (the safety guards of the envs): on a real table every axis stops now rather
+    than at the end of the move.
+    """
 
     requested: bool = False
     reason: str = ""
+    stoppers: list[Callable[[], None]] = field(default_factory=list)
 
     def request(self, reason: str) -> None:
         self.requested = True
         self.reason = reason
+        for stop in self.stoppers:
+            stop()
 
 
 class EpisodeLogCallback(BaseCallback):
@@ -210,8 +217,10 @@ class RunControlCallback(BaseCallback):
         eval_episodes: int = 100,
         eval_goal: str = "final",
         off_policy: bool = True,
+        snapshot: Callable[[], None] | None = None,
     ) -> None:
         super().__init__()
+        self.snapshot = snapshot
         self.schedule = schedule
         self.checkpoint = checkpoint
         self.checkpoint_every_steps = checkpoint_every_steps
@@ -240,6 +249,8 @@ class RunControlCallback(BaseCallback):
 
     def _on_rollout_start(self) -> None:
         step = self.num_timesteps
+        if self.snapshot is not None:
+            self.snapshot()  # the state to save if the next env step fails half way
         if self.stop.requested:
             self._save(step)
             raise TrainingInterrupted(self.stop.reason)

@@ -144,13 +144,22 @@ def load_replay_buffer(buffer: ReplayBuffer, path: Path) -> None:
 
 # -- the checkpoint itself ------------------------------------------------------------------------------------
 def checkpoint_contents(
-    model: BaseAlgorithm, train_env: VecEnv, eval_env: gym.Env | None, callbacks_state: dict[str, Any]
+    model: BaseAlgorithm,
+    train_env: VecEnv,
+    eval_env: gym.Env | None,
+    callbacks_state: dict[str, Any],
+    env_states: tuple[dict[str, Any], dict[str, Any] | None] | None = None,
 ) -> dict[str, Any]:
-    """Everything a checkpoint holds besides the model and the buffer."""
+    """Everything a checkpoint holds besides the model and the buffer.
+
+    :param env_states: (training env, evaluation env) states taken earlier, for a step that failed half way.
+    """
+    if env_states is None:
+        env_states = (env_state(_single_env(train_env)), None if eval_env is None else env_state(eval_env))
     return {
         "step": int(model.num_timesteps),
-        "train_env": env_state(_single_env(train_env)),
-        "eval_env": None if eval_env is None else env_state(eval_env),
+        "train_env": env_states[0],
+        "eval_env": env_states[1],
         "callbacks": callbacks_state,
         "random": random_states(model),
     }
@@ -199,6 +208,7 @@ def write_checkpoint(
     eval_env: gym.Env | None,
     callbacks_state: dict[str, Any],
     keep: int,
+    env_states: tuple[dict[str, Any], dict[str, Any] | None] | None = None,
 ) -> CheckpointInfo:
     """Write a checkpoint atomically and keep the last ``keep``."""
     step = int(model.num_timesteps)
@@ -207,7 +217,7 @@ def write_checkpoint(
     tmp = checkpoints_dir / f"{_TMP_PREFIX}{PREFIX}{step:09d}-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
-    contents = checkpoint_contents(model, train_env, eval_env, callbacks_state)
+    contents = checkpoint_contents(model, train_env, eval_env, callbacks_state, env_states)
     model.save(tmp / "model.zip")
     buffer = getattr(model, "replay_buffer", None)
     if isinstance(buffer, ReplayBuffer):

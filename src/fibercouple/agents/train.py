@@ -31,7 +31,9 @@ from fibercouple.agents.checkpoint import (
     CheckpointError,
     CheckpointInfo,
     clean_incomplete,
+    env_state,
     find_checkpoint,
+    list_checkpoints,
     load_replay_buffer,
     read_checkpoint,
     set_env_state,
@@ -40,9 +42,13 @@ from fibercouple.agents.checkpoint import (
 )
 from fibercouple.agents.progress import Reporter
 from fibercouple.agents.registry import build_kwargs, get_algorithm, resolved_hyperparameters
+from fibercouple.bench.devices.errors import DeviceError
+from fibercouple.bench.laser import LaserTimeoutError
+from fibercouple.bench.safety import EmergencyStopError, SafetyLimitError
 from fibercouple.config import Config
 from fibercouple.env.fiber_env import FiberCouplingEnv, make_env
 from fibercouple.env.goals import make_goal_schedule
+from fibercouple.env.resets import ResetError
 from fibercouple.store.run_dir import RunDir, RunDirError
 from fibercouple.store.steplog import StepLog
 
@@ -83,7 +89,7 @@ def parse_init_from(text: str) -> tuple[Path, int | None]:
 
 @contextmanager
 def _stop_on_signals(stop: StopRequest) -> Iterator[None]:
-    """Ctrl-C and SIGTERM request a stop; the current move finishes, then the run checkpoints and exits."""
+    """Ctrl-C and SIGTERM request a stop: the guards stop every axis at once, the run checkpoints and exits."""
 
     def handler(signum: int, frame: FrameType | None) -> None:
         if stop.requested:  # a second Ctrl-C: the user insists
@@ -200,7 +206,7 @@ def train(
         on_goal_change,
     )
 
-    def save() -> CheckpointInfo:
+    def save(env_states: Any = None) -> CheckpointInfo:
         info = write_checkpoint(
             run.checkpoints_dir,
             model,
@@ -208,9 +214,25 @@ def train(
             eval_env,
             {"episodes": episodes.state_dict(), "control": control.state_dict()},
             cfg.train.keep_checkpoints,
+            env_states,
         )
         steplog.log_event(info.step, "checkpoint", info.path.name)
         return info
+
+    snapshot: dict[str, Any] = {}
+
+    def take_snapshot() -> None:
+        snapshot["states"] = (env_state(train_env.envs[0]), None if eval_env is None else env_state(eval_env))
+
+    def on_bench_event(kind: str, message: str) -> None:
+        reporter.line(message)
+        steplog.log_event(int(model.num_timesteps), kind, message)
+
+    for env in (unwrapped, None if eval_env is None else eval_env.unwrapped):
+        if env is not None:
+            stop.stoppers.append(env.guard.stop)
+            if hasattr(env.bench, "on_event"):
+                env.bench.on_event = on_bench_event
 
     control = RunControlCallback(
         schedule,
@@ -225,6 +247,7 @@ def train(
         cfg.train.eval_episodes,
         cfg.train.eval_goal,
         off_policy=spec.off_policy,
+        snapshot=take_snapshot if spec.off_policy else None,
     )
     if state is not None:
         episodes.load_state_dict(state["callbacks"]["episodes"])
@@ -259,9 +282,29 @@ def train(
         interrupted = True
         last = find_checkpoint(run.checkpoints_dir)
         reporter.line(
-            f"stopped ({why}) at step {last.step}; checkpoint written. Continue with:\n"
-            f"  fibercouple train --resume {run.path}"
+            f"stopped ({why}) at step {last.step}; checkpoint written. {_table_state(unwrapped)}"
+            f"Continue with:\n  fibercouple train --resume {run.path}"
         )
+    except (EmergencyStopError, DeviceError, LaserTimeoutError, ResetError, SafetyLimitError) as err:
+        # A step failed half way. The model and buffer are as at the last safe point, and so is the env state
+        # saved with them: the failed step never happened, as far as the run is concerned.
+        if "states" in snapshot:
+            last = save(snapshot["states"])
+        else:
+            last = find_checkpoint(run.checkpoints_dir) if list_checkpoints(run.checkpoints_dir) else None
+        where = f"checkpoint at step {last.step}" if last else "no checkpoint yet"
+        if isinstance(err, EmergencyStopError) and stop.requested:
+            interrupted = True
+            reporter.line(
+                f"stopped ({stop.reason}): every axis was stopped; {where}. {_table_state(unwrapped)}"
+                f"Continue with:\n  fibercouple train --resume {run.path}"
+            )
+        else:
+            steplog.log_event(int(model.num_timesteps), "error", str(err))
+            raise RunAbortedError(
+                f"{err}\n{where}; {_table_state(unwrapped)}after fixing the cause, continue with: "
+                f"fibercouple train --resume {run.path}"
+            ) from err
     finally:
         reporter.close()
         model.logger.close()
@@ -270,6 +313,21 @@ def train(
         if eval_env is not None:
             eval_env.close()
     return TrainResult(run.path, int(model.num_timesteps), interrupted, last)
+
+
+class RunAbortedError(RuntimeError):
+    """Training stopped on an error (device, laser, reset, safety); the message says how to continue."""
+
+
+def _table_state(env: FiberCouplingEnv) -> str:
+    """One sentence on where the axes were left (for the real table; the virtual one needs no such care)."""
+    try:
+        positions = env.guard.positions_steps().tolist()
+    except Exception as err:  # the controller that failed may not answer this either
+        return f"The axis positions could not be read ({err}). "
+    if env.config.bench.kind == "virtual":
+        return ""
+    return f"The axes stand at {dict(zip(env.guard.axis_names, positions, strict=True))} (steps). "
 
 
 def unwrapped_max_return(cfg: Config, env: FiberCouplingEnv) -> Callable[[float], float]:

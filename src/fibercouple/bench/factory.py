@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from fibercouple.bench.protocol import Bench
@@ -36,6 +38,17 @@ def make_virtual_bench(cfg: Config, rng: np.random.Generator | None = None) -> V
         move_time_per_step_s=tb.move_time_per_step_s,
         rng=rng,
     )
+
+
+def make_bench(
+    cfg: Config, rng: np.random.Generator | None = None, on_event: Callable[[str, str], None] | None = None
+) -> Bench:
+    """The bench that ``cfg.bench.kind`` names: the virtual testbed or the real (or emulated) table."""
+    if cfg.bench.kind == "lab":
+        from fibercouple.bench.lab import open_lab_bench
+
+        return open_lab_bench(cfg.lab, on_event)
+    return make_virtual_bench(cfg, rng)
 
 
 def make_guard(cfg: Config, bench: Bench) -> SafetyGuard:

@@ -9,7 +9,7 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
-from fibercouple.bench.factory import make_guard, make_virtual_bench
+from fibercouple.bench.factory import make_bench, make_guard
 from fibercouple.bench.protocol import Bench, Restartable
 from fibercouple.bench.safety import SafetyGuard
 from fibercouple.config import Config
@@ -17,6 +17,8 @@ from fibercouple.env.resets import ResetProcedure, ResetReport
 from fibercouple.env.reward import max_return, reward
 
 ENV_ID = "fibercouple/FiberCoupling-v0"
+#: The same env on a real table: registered ``nondeterministic=True`` (a seed cannot replay the physics).
+LAB_ENV_ID = "fibercouple/FiberCouplingLab-v0"
 #: Declared range of every efficiency in the observation.
 POWER_BOUNDS = (-1.0, 2.0)
 
@@ -112,7 +114,7 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._goal = e.p_goal
         self._pending_goal: float | None = None
         self._sample_rng_seeded = False
-        inner = bench if bench is not None else make_virtual_bench(cfg)
+        inner = bench if bench is not None else make_bench(cfg)
         self.guard: SafetyGuard = inner if isinstance(inner, SafetyGuard) else make_guard(cfg, inner)
         self.bench = self.guard.bench
         self.resetter = ResetProcedure(cfg.reset, e.p_min, self.n_axes, np.random.default_rng(0))
@@ -347,4 +349,5 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 def make_env(config: Config | None = None, bench: Bench | None = None, **kwargs: Any) -> gym.Env:
     """The registered env with a TimeLimit of ``config.env.max_episode_steps``."""
     cfg = config if config is not None else Config()
-    return gym.make(ENV_ID, config=cfg, bench=bench, max_episode_steps=cfg.env.max_episode_steps, **kwargs)
+    env_id = LAB_ENV_ID if cfg.bench.kind == "lab" else ENV_ID
+    return gym.make(env_id, config=cfg, bench=bench, max_episode_steps=cfg.env.max_episode_steps, **kwargs)

@@ -1,0 +1,28 @@
+"""One error family for every instrument; each error names the device."""
+
+from __future__ import annotations
+
+
+class DeviceError(RuntimeError):
+    """An instrument failed or does not match the configuration.
+
+    :param device: what failed, with its serial number (e.g. ``"actuator m1x (KST101 26004585)"``).
+    """
+
+    def __init__(self, device: str, message: str) -> None:
+        super().__init__(f"{device}: {message}")
+        self.device = device
+
+
+class DeviceTimeoutError(DeviceError):
+    """An instrument did not answer in time."""
+
+
+class MissingExtraError(ImportError):
+    """A driver library is not installed."""
+
+    def __init__(self, package: str) -> None:
+        super().__init__(
+            f"the lab drivers need {package}: install them with pip install 'fibercouple[lab]' "
+            "(pylablib, pyvisa, pyvisa-py, pyserial)"
+        )

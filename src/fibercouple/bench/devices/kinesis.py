@@ -1,0 +1,115 @@
+"""A Thorlabs KST101 stepper controller through pylablib's ``Thorlabs.KinesisMotor``.
+
+Positions are raw controller microsteps: the driver is pinned to ``scale="step"`` (pylablib only warns on an unknown
+stage and assumes a scale of 1; here the unit is explicit). It never homes: homing would throw away the alignment.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import re
+from dataclasses import dataclass
+from typing import Any
+
+from fibercouple.bench.devices.errors import DeviceError, DeviceTimeoutError, MissingExtraError
+
+
+@dataclass(frozen=True)
+class ControllerInfo:
+    serial: str
+    model: str
+    firmware: str
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    """Read-back motion settings (steps/s, steps/s², steps), logged at start-up and by ``lab check``."""
+
+    max_velocity: float
+    acceleration: float
+    backlash_steps: float
+
+
+def _connection(connection: str) -> Any:
+    # An 8-digit serial selects the FTDI (D2XX) backend; anything else goes through pyserial, whose URLs include
+    # /dev/ttyUSBn and socket://host:port (the emulators).
+    if re.fullmatch(r"\d{8}", connection):
+        return connection
+    return ("serial", connection)
+
+
+class KinesisActuator:
+    """One axis. Methods return plain values; every failure is a :class:`DeviceError` naming the controller.
+
+    :param name: the axis name (for messages).
+    :param connection: serial number, device path or pyserial URL.
+    :param expected_serial: the serial number the config expects; a mismatch refuses the device.
+    :param expected_model: the expected model string (KST101).
+    :param timeout_s: the timeout of one query.
+    """
+
+    def __init__(
+        self, name: str, connection: str, expected_serial: str, expected_model: str = "KST101", timeout_s: float = 1.0
+    ) -> None:
+        try:
+            from pylablib.devices import Thorlabs
+        except ImportError:
+            raise MissingExtraError("pylablib") from None
+        self.name = name
+        self.label = f"actuator {name} ({expected_model} {expected_serial})"
+        self._thorlabs = Thorlabs
+        try:
+            self._motor = Thorlabs.KinesisMotor(_connection(connection), scale="step")
+            self._motor.instr.set_timeout(timeout_s)
+        except Exception as err:  # pylablib raises backend-specific errors
+            raise DeviceError(self.label, f"cannot connect through {connection!r}: {err}") from None
+        try:
+            info = self.info()
+            if info.serial != expected_serial:
+                raise DeviceError(self.label, f"serial number is {info.serial}, the config expects {expected_serial}")
+            if not info.model.startswith(expected_model):
+                raise DeviceError(self.label, f"model is {info.model!r}, the config expects {expected_model!r}")
+        except Exception:
+            self.close()
+            raise
+
+    def _call(self, what: str, fn: Any, *args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except self._thorlabs.ThorlabsTimeoutError:
+            raise DeviceTimeoutError(self.label, f"no answer to {what}") from None
+        except self._thorlabs.ThorlabsError as err:
+            raise DeviceError(self.label, f"{what} failed: {err}") from None
+        except OSError as err:
+            raise DeviceError(self.label, f"{what} failed: {err}") from None
+
+    def info(self) -> ControllerInfo:
+        info = self._call("device info", self._motor.get_device_info)
+        return ControllerInfo(serial=str(info.serial_no), model=str(info.model_no), firmware=str(info.fw_ver))
+
+    def settings(self) -> ControllerSettings:
+        velocity = self._call("velocity parameters", self._motor.get_velocity_parameters, scale=False)
+        general = self._call("general move parameters", self._motor.get_gen_move_parameters, scale=False)
+        return ControllerSettings(
+            max_velocity=float(velocity.max_velocity),
+            acceleration=float(velocity.acceleration),
+            backlash_steps=float(general.backlash_distance),
+        )
+
+    def position(self) -> int:
+        return int(self._call("position query", self._motor.get_position, scale=False))
+
+    def move_by(self, steps: int) -> None:
+        """Start a relative move (returns at once)."""
+        self._call(f"move by {steps}", self._motor.move_by, int(steps), scale=False)
+
+    def is_moving(self) -> bool:
+        return bool(self._call("status query", self._motor.is_moving))
+
+    def stop(self) -> None:
+        """Stop at once (APT MOVE_STOP, immediate), without waiting for the reply."""
+        self._call("stop", self._motor.stop, immediate=True, sync=False)
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):  # closing must never mask the error that led here
+            self._motor.close()

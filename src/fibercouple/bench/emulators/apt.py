@@ -1,0 +1,249 @@
+"""A wire-level emulator of a Thorlabs KST101 K-Cube stepper controller (APT protocol) on loopback TCP.
+
+It speaks the messages pylablib uses (HARDWARE.md §3): device info, update-message control, position counter,
+status bits, velocity and general-move parameters, relative and absolute moves, stop, and the unsolicited
+MOVE_COMPLETED. pylablib reaches it as ``KinesisMotor(("serial", "socket://127.0.0.1:PORT"))``, so the real driver
+code runs in CI. Faults can be injected: drop the next replies, or freeze (stop answering entirely).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import socket
+import socketserver
+import struct
+import threading
+import time
+from dataclasses import dataclass, field
+
+from fibercouple.bench.emulators.table import EmulatedTable
+
+HOST = 0x01
+USB_DEVICE = 0x50
+#: KST101 unit conversions (pylablib): velocity_internal = steps/s × 53.68, acceleration = steps/s² × 0.011001.
+VELOCITY_SCALE = 53.68
+ACCELERATION_SCALE = 0.011001
+
+STATUS_MOVING_BK, STATUS_MOVING_FW = 0x10, 0x20
+STATUS_CONNECTED, STATUS_SETTLED, STATUS_POWER_OK, STATUS_ENABLED = 0x100, 0x2000, 0x10000000, 0x80000000
+
+
+@dataclass
+class Received:
+    """A message the emulator received: when (monotonic s), its id and its parameters."""
+
+    time_s: float
+    message_id: int
+    data: bytes = b""
+
+
+@dataclass
+class Faults:
+    drop_replies: int = 0  # the next N replies are not sent (a lost USB packet)
+    frozen: bool = False  # no reply at all, to anything (a cube that needs a power cycle)
+
+
+@dataclass
+class KST101Emulator:
+    """One controller bound to axis ``axis`` of ``table``.
+
+    :param serial: the serial number it reports (8 digits; 26… for a KST101).
+    :param backlash_steps: the controller's general-move backlash setting it reports.
+    """
+
+    serial: str
+    table: EmulatedTable
+    axis: int
+    port: int = 0
+    host: str = "127.0.0.1"
+    backlash_steps: int = 0
+    faults: Faults = field(default_factory=Faults)
+    received: list[Received] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self._server: socketserver.ThreadingTCPServer | None = None
+        self._clients: list[socket.socket] = []
+        self._send_lock = threading.Lock()
+        self.table.move_completed_listeners.append(self._on_move_completed)
+
+    # -- server ------------------------------------------------------------------------------------------------
+    def start(self) -> int:
+        emulator = self
+
+        class Handler(socketserver.BaseRequestHandler):
+            def handle(self) -> None:
+                emulator._serve(self.request)
+
+        socketserver.ThreadingTCPServer.allow_reuse_address = True
+        self._server = socketserver.ThreadingTCPServer((self.host, self.port), Handler)
+        self._server.daemon_threads = True
+        self.port = self._server.server_address[1]
+        threading.Thread(target=self._server.serve_forever, name=f"apt-{self.serial}", daemon=True).start()
+        return self.port
+
+    @property
+    def url(self) -> str:
+        return f"socket://{self.host}:{self.port}"
+
+    def close(self) -> None:
+        if self._server is not None:
+            self._server.shutdown()
+            self._server.server_close()
+            self._server = None
+        for client in list(self._clients):
+            with contextlib.suppress(OSError):
+                client.close()
+        self._clients.clear()
+
+    def _serve(self, sock: socket.socket) -> None:
+        self._clients.append(sock)
+        try:
+            while True:
+                header = _recv_exact(sock, 6)
+                if header is None:
+                    return
+                message_id, _, dest, _ = struct.unpack("<HHBB", header)
+                data = b""
+                if dest & 0x80:
+                    (length,) = struct.unpack("<H", header[2:4])
+                    data = _recv_exact(sock, length) or b""
+                    param1 = param2 = 0
+                else:
+                    param1, param2 = header[2], header[3]
+                self.received.append(Received(time.monotonic(), message_id, data or bytes([param1, param2])))
+                if self.faults.frozen:
+                    continue
+                self._dispatch(sock, message_id, param1, param2, data)
+        except OSError:
+            return
+        finally:
+            if sock in self._clients:
+                self._clients.remove(sock)
+
+    # -- protocol ----------------------------------------------------------------------------------------------
+    def _axis(self):
+        return self.table.axes[self.axis]
+
+    def _status(self) -> int:
+        axis = self._axis()
+        status = STATUS_CONNECTED | STATUS_POWER_OK | STATUS_ENABLED
+        if axis.moving:
+            status |= STATUS_MOVING_FW if axis.direction > 0 else STATUS_MOVING_BK
+        else:
+            status |= STATUS_SETTLED
+        return status
+
+    def _position_block(self) -> bytes:
+        with self.table.lock:
+            self.table.update()
+            return struct.pack("<HiiI", 1, round(self._axis().counter), 0, self._status())
+
+    def _dispatch(self, sock: socket.socket, message_id: int, p1: int, p2: int, data: bytes) -> None:
+        table = self.table
+        if message_id == 0x0005:  # HW_REQ_INFO
+            self._reply(sock, 0x0006, self._info_block())
+        elif message_id in (0x0011, 0x0012, 0x0002, 0x0223):  # update messages on/off, disconnect, identify
+            return
+        elif message_id == 0x0211:  # REQ_CHANENABLESTATE
+            self._reply_short(sock, 0x0212, 1, 1)
+        elif message_id == 0x0411:  # REQ_POSCOUNTER
+            with table.lock:
+                table.update()
+                self._reply(sock, 0x0412, struct.pack("<Hi", 1, round(self._axis().counter)))
+        elif message_id == 0x0410:  # SET_POSCOUNTER: the mechanism stays, the counter is redefined
+            (_, position) = struct.unpack("<Hi", data[:6])
+            with table.lock:
+                axis = self._axis()
+                axis.mechanism += position - axis.counter
+                axis.counter = float(position)
+        elif message_id == 0x0429:  # REQ_STATUSBITS
+            with table.lock:
+                table.update()
+                self._reply(sock, 0x042A, struct.pack("<HI", 1, self._status()))
+        elif message_id == 0x0480:  # REQ_STATUSUPDATE
+            self._reply(sock, 0x0481, self._position_block())
+        elif message_id == 0x0414:  # REQ_VELPARAMS
+            axis = self._axis()
+            self._reply(
+                sock,
+                0x0415,
+                struct.pack(
+                    "<Hiii",
+                    1,
+                    0,
+                    int(axis.acceleration_steps_per_s2 * ACCELERATION_SCALE),
+                    int(axis.velocity_steps_per_s * VELOCITY_SCALE),
+                ),
+            )
+        elif message_id == 0x0413:  # SET_VELPARAMS
+            _, _, acc, vmax = struct.unpack("<Hiii", data[:14])
+            axis = self._axis()
+            axis.acceleration_steps_per_s2 = acc / ACCELERATION_SCALE
+            axis.velocity_steps_per_s = max(1.0, vmax / VELOCITY_SCALE)
+        elif message_id == 0x043B:  # REQ_GENMOVEPARAMS
+            self._reply(sock, 0x043C, struct.pack("<Hi", 1, self.backlash_steps))
+        elif message_id == 0x043A:  # SET_GENMOVEPARAMS
+            self.backlash_steps = struct.unpack("<Hi", data[:6])[1]
+        elif message_id == 0x0424:  # REQ_LIMSWITCHPARAMS
+            self._reply(sock, 0x0425, struct.pack("<HHHiiH", 1, 1, 1, 0, 0, 1))
+        elif message_id in (0x0448, 0x0453):  # MOVE_RELATIVE, MOVE_ABSOLUTE (long form)
+            (_, value) = struct.unpack("<Hi", data[:6])
+            with table.lock:
+                table.update()
+                axis = self._axis()
+                target = axis.counter + value if message_id == 0x0448 else value
+                axis.start_move(target, table.now())
+                finished = not axis.moving
+            if finished:
+                self._on_move_completed(self.axis)
+        elif message_id == 0x0465:  # MOVE_STOP
+            with table.lock:
+                self._axis().stop(table.now())
+            self._reply(sock, 0x0466, self._position_block())
+        elif message_id == 0x0443:  # MOVE_HOME: recorded (tests assert it never comes), answered, not performed
+            self._reply(sock, 0x0444, struct.pack("<H", 1))
+
+    def _info_block(self) -> bytes:
+        block = struct.pack("<I", int(self.serial))
+        block += b"KST101\x00\x00"
+        block += struct.pack("<H", 16)  # hardware type
+        block += bytes([0, 7, 3, 0])  # firmware minor, interim, major, unused → 3.7.0
+        block += b"APT Stepper Motor Controller (emulated)".ljust(48, b"\x00")
+        block += b"\x00" * 12
+        block += struct.pack("<HHH", 1, 0, 1)  # hardware version, mod state, channels
+        return block
+
+    def _reply(self, sock: socket.socket, message_id: int, data: bytes) -> None:
+        self._send(sock, struct.pack("<HHBB", message_id, len(data), HOST | 0x80, USB_DEVICE) + data)
+
+    def _reply_short(self, sock: socket.socket, message_id: int, p1: int, p2: int) -> None:
+        self._send(sock, struct.pack("<HBBBB", message_id, p1, p2, HOST, USB_DEVICE))
+
+    def _send(self, sock: socket.socket, frame: bytes) -> None:
+        if self.faults.frozen:
+            return
+        if self.faults.drop_replies > 0:
+            self.faults.drop_replies -= 1
+            return
+        with self._send_lock, contextlib.suppress(OSError):
+            sock.sendall(frame)
+
+    def _on_move_completed(self, axis_index: int) -> None:
+        if axis_index != self.axis:
+            return
+        block = self._position_block()
+        for client in list(self._clients):
+            self._reply(client, 0x0464, block)
+
+    def received_ids(self) -> list[int]:
+        return [r.message_id for r in self.received]
+
+
+def _recv_exact(sock: socket.socket, n: int) -> bytes | None:
+    buf = b""
+    while len(buf) < n:
+        chunk = sock.recv(n - len(buf))
+        if not chunk:
+            return None
+        buf += chunk
+    return buf

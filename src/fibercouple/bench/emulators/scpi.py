@@ -1,0 +1,172 @@
+"""A wire-level emulator of a Thorlabs PM100/PM160 power meter (SCPI over a loopback TCP socket).
+
+pyvisa-py reaches it as ``TCPIP::127.0.0.1::PORT::SOCKET``. Headers are matched as SCPI does: short or long forms
+(``MEAS`` / ``MEASure``), any case, optional nodes. An unknown header goes to the error queue (``SYST:ERR?``),
+sets bit 5 of ``*ESR?`` and gets no reply, so a query times out as on the instrument. Faults: the laser off, an
+over-range reading (≈ 9.9e37), NaN, and dropped replies.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import socketserver
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+OVER_RANGE_READING = 9.9e37
+
+
+def _mnemonic(long_form: str) -> str:
+    """``MEASure`` → a regex matching MEAS or MEASURE, in any case."""
+    short = "".join(c for c in long_form if c.isupper() or c.isdigit() or c in "*?")
+    rest = long_form[len(short) :]
+    return re.escape(short) + (f"(?:{re.escape(rest)})?" if rest else "")
+
+
+def _header_regex(pattern: str) -> re.Pattern[str]:
+    """``[SENSe:]CORRection:WAVelength`` → a case-insensitive regex; ``[...]`` are optional nodes."""
+    out = "^:?"
+    for optional, node in re.findall(r"(\[)?:?([A-Za-z*][A-Za-z0-9]*)\]?", pattern):
+        piece = _mnemonic(node)
+        out += f"(?::?{piece})?" if optional else f":?{piece}"
+    return re.compile(out + r"(\?)?$", re.IGNORECASE)
+
+
+@dataclass
+class MeterFaults:
+    over_range: bool = False
+    nan: bool = False
+    drop_replies: int = 0
+
+
+@dataclass
+class PM160Emulator:
+    """One meter whose reading comes from ``read_power_w`` (the shared table's fiber or reference power)."""
+
+    serial: str
+    read_power_w: Callable[[], float]
+    model: str = "PM160"
+    port: int = 0
+    host: str = "127.0.0.1"
+    faults: MeterFaults = field(default_factory=MeterFaults)
+    received: list[str] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.wavelength_nm = 1064.0
+        self.average_count = 1
+        self.auto_range = True
+        self.errors: list[tuple[int, str]] = []
+        self.esr = 0
+        self._server: socketserver.ThreadingTCPServer | None = None
+        self._commands: list[tuple[re.Pattern[str], Callable[[str, bool], str | None]]] = [
+            (_header_regex("*IDN"), lambda arg, q: f"Thorlabs,{self.model},{self.serial},1.5.0"),
+            (_header_regex("*CLS"), self._clear),
+            (_header_regex("*ESR"), self._read_esr),
+            (_header_regex("*RST"), lambda arg, q: None),
+            (_header_regex("SYSTem:ERRor[:NEXT]"), self._next_error),
+            (_header_regex("SYSTem:SENSor:IDN"), lambda arg, q: f"S120C,{self.serial}-S,0,1,18,289"),
+            (_header_regex("MEASure[:SCALar][:POWer]"), self._measure),
+            (_header_regex("READ"), self._measure),
+            (_header_regex("FETCh"), self._measure),
+            (_header_regex("INITiate[:IMMediate]"), lambda arg, q: None),
+            (_header_regex("CONFigure[:SCALar][:POWer]"), lambda arg, q: "POW" if q else None),
+            (_header_regex("[SENSe:]CORRection:WAVelength"), self._wavelength),
+            (_header_regex("[SENSe:]AVERage[:COUNt]"), self._average),
+            (_header_regex("[SENSe:]POWer[:DC]:RANGe:AUTO"), self._auto_range),
+            (_header_regex("[SENSe:]POWer[:DC]:RANGe[:UPPer]"), lambda arg, q: "1.000000E-02" if q else None),
+        ]
+
+    # -- server ------------------------------------------------------------------------------------------------
+    def start(self) -> int:
+        emulator = self
+
+        class Handler(socketserver.StreamRequestHandler):
+            def handle(self) -> None:
+                for raw in self.rfile:
+                    line = raw.decode(errors="replace").strip()
+                    for command in filter(None, (c.strip() for c in line.split(";"))):
+                        reply = emulator.handle(command)
+                        if reply is not None and emulator.faults.drop_replies > 0:
+                            emulator.faults.drop_replies -= 1
+                        elif reply is not None:
+                            try:
+                                self.wfile.write((reply + "\n").encode())
+                                self.wfile.flush()
+                            except OSError:
+                                return
+
+        socketserver.ThreadingTCPServer.allow_reuse_address = True
+        self._server = socketserver.ThreadingTCPServer((self.host, self.port), Handler)
+        self._server.daemon_threads = True
+        self.port = self._server.server_address[1]
+        threading.Thread(target=self._server.serve_forever, name=f"scpi-{self.serial}", daemon=True).start()
+        return self.port
+
+    @property
+    def resource(self) -> str:
+        return f"TCPIP::{self.host}::{self.port}::SOCKET"
+
+    def close(self) -> None:
+        if self._server is not None:
+            self._server.shutdown()
+            self._server.server_close()
+            self._server = None
+
+    # -- SCPI --------------------------------------------------------------------------------------------------
+    def handle(self, command: str) -> str | None:
+        """The reply to one command (None: no reply)."""
+        self.received.append(command)
+        header, _, argument = command.partition(" ")
+        for regex, action in self._commands:
+            match = regex.match(header)
+            if match:
+                return action(argument.strip(), match.group(1) == "?")
+        self.errors.append((-113, "Undefined header"))
+        self.esr |= 0x20  # command error
+        return None
+
+    def _clear(self, arg: str, query: bool) -> None:
+        self.errors.clear()
+        self.esr = 0
+
+    def _read_esr(self, arg: str, query: bool) -> str:
+        value, self.esr = self.esr, 0
+        return str(value)
+
+    def _next_error(self, arg: str, query: bool) -> str:
+        code, text = self.errors.pop(0) if self.errors else (0, "No error")
+        return f'{code},"{text}"'
+
+    def _measure(self, arg: str, query: bool) -> str | None:
+        if not query:
+            return None
+        if self.faults.over_range:
+            return f"{OVER_RANGE_READING:.6E}"
+        if self.faults.nan:
+            return "NAN"
+        value = self.read_power_w()
+        return "NAN" if math.isnan(value) else f"{value:.9E}"
+
+    def _wavelength(self, arg: str, query: bool) -> str | None:
+        if query:
+            return {"MIN": "4.000000E+02", "MAX": "1.100000E+03"}.get(arg.upper(), f"{self.wavelength_nm:.6E}")
+        try:
+            self.wavelength_nm = float(arg)
+        except ValueError:
+            self.errors.append((-224, "Illegal parameter value"))
+            self.esr |= 0x20
+        return None
+
+    def _average(self, arg: str, query: bool) -> str | None:
+        if query:
+            return str(self.average_count)
+        self.average_count = max(1, int(float(arg)))
+        return None
+
+    def _auto_range(self, arg: str, query: bool) -> str | None:
+        if query:
+            return "1" if self.auto_range else "0"
+        self.auto_range = arg.upper() in ("ON", "1")
+        return None

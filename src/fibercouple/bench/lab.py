@@ -1,0 +1,234 @@
+"""The real table behind the :class:`~fibercouple.bench.protocol.Bench` protocol.
+
+A move starts every axis at once, samples the fiber meter in a background thread while any axis moves (with
+timestamps), waits until all report stopped, then takes one settled reading — so P_ave, P_max and x_max are real
+(the paper's lab code never observed them: SPEC §2.3). Efficiency is fiber power over the input power, which the
+reference meter measures through the calibration ``P_input = a·P_ref + b``. Every reading first passes the laser
+check (:mod:`fibercouple.bench.laser`). A query that fails is retried with a doubling back-off; a controller that
+stays silent, or a move that does not finish in time, stops every axis and raises :class:`DeviceError`.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Sequence
+from typing import Any, Protocol, TypeVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fibercouple.bench.devices.errors import DeviceError
+from fibercouple.bench.laser import LaserSuspender
+from fibercouple.bench.protocol import MoveResult
+from fibercouple.config import LabConfig
+
+T = TypeVar("T")
+
+
+class Actuator(Protocol):
+    name: str
+    label: str
+
+    def position(self) -> int: ...
+    def move_by(self, steps: int) -> None: ...
+    def is_moving(self) -> bool: ...
+    def stop(self) -> None: ...
+    def close(self) -> None: ...
+
+
+class PowerMeter(Protocol):
+    label: str
+
+    def read_w(self) -> float: ...
+    def close(self) -> None: ...
+
+
+class LabBench:
+    """The table: actuators (one per axis, in order), the fiber and the reference meter.
+
+    :param on_event: receives (kind, sentence) for pauses, retries and stops (the trainer logs them).
+    """
+
+    def __init__(
+        self,
+        actuators: Sequence[Actuator],
+        fiber: PowerMeter,
+        reference: PowerMeter,
+        cfg: LabConfig,
+        on_event: Callable[[str, str], None] | None = None,
+    ) -> None:
+        self.actuators = list(actuators)
+        self.fiber = fiber
+        self.reference = reference
+        self.cfg = cfg
+        self.on_event = on_event or (lambda kind, message: None)
+        self._t0 = time.monotonic()
+        self._stop = threading.Event()
+        self._in_move = False
+        self.laser = LaserSuspender(
+            lambda: self._retry(self.reference.label, "reading", self.reference.read_w),
+            cfg.laser_min_reference_w,
+            cfg.laser_resume_reference_w,
+            cfg.laser_settle_s,
+            cfg.laser_poll_s,
+            cfg.laser_timeout_s,
+            report=lambda kind, message: self.on_event(kind, message),
+        )
+        self.sample_rate_hz: list[float] = []  # in-motion readings per second, per move (for benchmarks)
+
+    # -- the Bench protocol ------------------------------------------------------------------------------------
+    @property
+    def axis_names(self) -> tuple[str, ...]:
+        return tuple(a.name for a in self.actuators)
+
+    def time_s(self) -> float:
+        return time.monotonic() - self._t0
+
+    def positions_steps(self) -> NDArray[np.int64]:
+        return np.array([self._retry(a.label, "position query", a.position) for a in self.actuators], dtype=np.int64)
+
+    def _input_power_w(self, reference_w: float) -> float:
+        return self.cfg.calibration_slope * reference_w + self.cfg.calibration_offset_w
+
+    def read_power(self) -> float:
+        reference = self.laser.check()
+        fiber = self._retry(self.fiber.label, "reading", self.fiber.read_w)
+        return fiber / self._input_power_w(reference)
+
+    def move(self, steps: NDArray[np.int64]) -> MoveResult:
+        command = np.asarray(steps, dtype=np.int64)
+        if command.shape != (len(self.actuators),):
+            raise ValueError(f"a move needs {len(self.actuators)} integer steps, got shape {command.shape}")
+        reference = self.laser.check()  # a pause here is not a step: nothing has moved yet
+        norm = self._input_power_w(reference)
+        before = self._retry(self.fiber.label, "reading", self.fiber.read_w)
+        samples: list[tuple[float, float]] = []
+        sampling = threading.Event()
+        sampling.set()
+        errors: list[BaseException] = []
+
+        def sample() -> None:
+            while sampling.is_set():
+                try:
+                    samples.append((time.monotonic(), self.fiber.read_w()))
+                except DeviceError as err:  # a missed reading during a move is not fatal
+                    errors.append(err)
+                if self.cfg.sample_period_s:
+                    time.sleep(self.cfg.sample_period_s)
+
+        start = time.monotonic()
+        self._in_move = True
+        sampler = threading.Thread(target=sample, name="fiber-sampler", daemon=True)
+        try:
+            sampler.start()
+            for actuator, n in zip(self.actuators, command, strict=True):
+                if n != 0:
+                    actuator.move_by(int(n))  # a write only: never retried, a repeat would move twice
+            self._wait_until_stopped(command, start)
+        except BaseException:
+            self.stop_all()
+            raise
+        finally:
+            sampling.clear()
+            sampler.join(timeout=5)
+            self._in_move = False
+        duration = time.monotonic() - start
+        if self.cfg.settle_s:
+            time.sleep(self.cfg.settle_s)
+        settled = self._retry(self.fiber.label, "reading", self.fiber.read_w) / norm
+        self.sample_rate_hz.append(len(samples) / duration if duration > 0 else 0.0)
+        times = np.array([0.0] + [t - start for t, _ in samples] + [time.monotonic() - start])
+        in_motion = np.array([before / norm] + [w / norm for _, w in samples] + [settled])
+        return MoveResult(
+            in_motion=in_motion,
+            settled=float(settled),
+            duration_s=duration,
+            positions_steps=self.positions_steps(),
+            sample_times_s=times,
+        )
+
+    def _wait_until_stopped(self, command: NDArray[np.int64], start: float) -> None:
+        pending = [a for a, n in zip(self.actuators, command, strict=True) if n != 0]
+        while pending:
+            if self._stop.is_set():
+                self.stop_all()
+                return
+            if time.monotonic() - start > self.cfg.move_timeout_s:
+                self.stop_all()
+                raise DeviceError(
+                    ", ".join(a.label for a in pending),
+                    f"the move did not finish within lab.move_timeout_s={self.cfg.move_timeout_s:g} s; every axis "
+                    "was told to stop",
+                )
+            pending = [a for a in pending if self._retry(a.label, "status query", a.is_moving)]
+            if pending:
+                time.sleep(self.cfg.poll_period_s)
+
+    def stop(self) -> None:
+        """Stop every axis now. Safe from a signal handler: during a move the move loop sends the stops."""
+        self._stop.set()
+        if not self._in_move:
+            self.stop_all()
+
+    def clear_stop(self) -> None:
+        self._stop.clear()
+
+    def stop_all(self) -> None:
+        for actuator in self.actuators:
+            try:
+                actuator.stop()
+            except DeviceError as err:  # keep stopping the others
+                self.on_event("stop_failed", str(err))
+
+    def close(self) -> None:
+        self.stop_all()
+        for device in (*self.actuators, self.fiber, self.reference):
+            device.close()
+
+    # -- helpers -----------------------------------------------------------------------------------------------
+    def _retry(self, label: str, what: str, fn: Callable[[], T]) -> T:
+        delay = self.cfg.retry_backoff_s
+        for attempt in range(self.cfg.retries + 1):
+            try:
+                return fn()
+            except DeviceError as err:
+                if attempt == self.cfg.retries:
+                    if label.startswith("actuator"):
+                        self.stop_all()
+                    raise DeviceError(
+                        label, f"{what} failed {attempt + 1} times ({err}); every axis was told to stop"
+                    ) from None
+                self.on_event("retry", f"{label}: {what} failed ({err}); retrying in {delay:g} s")
+                time.sleep(delay)
+                delay *= 2
+        raise AssertionError("unreachable")
+
+    def state(self) -> dict[str, Any]:
+        """What the table was left in, for the final message of a run."""
+        return {"positions_steps": self.positions_steps().tolist(), "axes": list(self.axis_names)}
+
+
+def open_lab_bench(cfg: LabConfig, on_event: Callable[[str, str], None] | None = None) -> LabBench:
+    """Connect every device of ``cfg``; on any failure close what was opened and raise."""
+    from fibercouple.bench.devices.kinesis import KinesisActuator
+    from fibercouple.bench.devices.powermeter import VisaPowerMeter
+
+    opened: list[Any] = []
+    try:
+        actuators = []
+        for a in cfg.actuators:
+            actuator = KinesisActuator(a.name, a.connection or a.serial, a.serial, a.model, cfg.io_timeout_s)
+            opened.append(actuator)
+            actuators.append(actuator)
+        assert cfg.fiber_meter is not None and cfg.reference_meter is not None
+        meters = []
+        for name, m in (("fiber", cfg.fiber_meter), ("reference", cfg.reference_meter)):
+            meter = VisaPowerMeter(name, m.resource, m.serial, m.model, cfg.wavelength_nm, cfg.io_timeout_s)
+            opened.append(meter)
+            meters.append(meter)
+    except BaseException:
+        for device in opened:
+            device.close()
+        raise
+    return LabBench(actuators, meters[0], meters[1], cfg, on_event)

@@ -1,0 +1,135 @@
+"""``fibercouple lab check``: verify the table before a run. It never homes an axis.
+
+In order: connect every device and compare serial numbers and models with the config (refuse on a mismatch), read
+back and log each controller's velocity, acceleration and backlash settings, check the reference power (the laser),
+check the counters against the safety window, then wiggle each axis by a couple of thousand steps and back — through the
+safety guard — and report whether the fiber power responds.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fibercouple.bench.devices.errors import DeviceError
+from fibercouple.bench.factory import make_guard
+from fibercouple.bench.lab import LabBench, open_lab_bench
+from fibercouple.bench.safety import SafetyLimitError
+from fibercouple.config import Config
+
+
+@dataclass
+class CheckReport:
+    ok: bool = True
+    problems: list[str] = field(default_factory=list)
+    responses: dict[str, float] = field(default_factory=dict)  # axis → largest |ΔP| of its wiggle
+
+    def fail(self, message: str) -> None:
+        self.ok = False
+        self.problems.append(message)
+
+
+#: Readings averaged per point of the wiggle: at the peak the response is of second order and small.
+READINGS_PER_POINT = 3
+
+
+def _mean_power(bench: LabBench) -> float:
+    return float(np.mean([bench.read_power() for _ in range(READINGS_PER_POINT)]))
+
+
+def run_lab_check(cfg: Config, wiggle_steps: int = 2000, echo: Callable[[str], None] = print) -> CheckReport:
+    report = CheckReport()
+    if cfg.bench.kind != "lab":
+        report.fail("bench.kind is 'virtual': lab check needs a lab configuration (bench.kind = 'lab')")
+        return report
+    lab = cfg.lab
+    echo(f"connecting {len(lab.actuators)} controllers and 2 meters ...")
+    try:
+        bench = open_lab_bench(lab)
+    except (DeviceError, ImportError) as err:
+        report.fail(str(err))
+        echo(f"refused: {err}")
+        return report
+    try:
+        _check_devices(bench, cfg, report, echo)
+        if report.ok:
+            _wiggle(bench, cfg, wiggle_steps, report, echo)
+    except DeviceError as err:
+        report.fail(str(err))
+        echo(f"refused: {err}")
+    finally:
+        bench.close()
+    echo("lab check passed" if report.ok else "lab check FAILED:\n  " + "\n  ".join(report.problems))
+    return report
+
+
+def _check_devices(bench: LabBench, cfg: Config, report: CheckReport, echo: Callable[[str], None]) -> None:
+    for actuator in bench.actuators:
+        info = actuator.info()  # type: ignore[attr-defined]
+        settings = actuator.settings()  # type: ignore[attr-defined]
+        echo(
+            f"  {actuator.name}: {info.model} {info.serial}, firmware {info.firmware}; velocity "
+            f"{settings.max_velocity:g}, acceleration {settings.acceleration:g} (controller units), backlash "
+            f"{settings.backlash_steps:g} steps"
+        )
+        if settings.backlash_steps != 0:
+            echo(
+                f"    note: {actuator.name} has a controller backlash correction of {settings.backlash_steps:g} "
+                "steps; it adds an overshoot on every reversal and changes the noisy-action statistics"
+            )
+    for meter in (bench.fiber, bench.reference):
+        info = meter.info()  # type: ignore[attr-defined]
+        echo(
+            f"  {meter.label}: {info.vendor} {info.model} {info.serial}, firmware {info.firmware}, "
+            f"wavelength {meter.wavelength_nm:g} nm"
+        )  # type: ignore[attr-defined]
+    reference = bench.reference.read_w()
+    if not (np.isfinite(reference) and reference >= cfg.lab.laser_min_reference_w):
+        report.fail(
+            f"the reference meter reads {reference:.3g} W, below lab.laser_min_reference_w="
+            f"{cfg.lab.laser_min_reference_w:g} W: is the laser on and the reference meter in the beam?"
+        )
+        return
+    efficiency = bench.read_power()
+    echo(
+        f"  reference {reference:.4g} W → input power {bench._input_power_w(reference):.4g} W; fiber efficiency "
+        f"{efficiency:.3f}"
+    )
+    positions = bench.positions_steps()
+    lo, hi = cfg.window_steps()
+    for name, x, low, high in zip(bench.axis_names, positions, lo, hi, strict=True):
+        inside = low <= x <= high
+        echo(f"  {name}: counter {x} steps, safety window [{low:g}, {high:g}]" + ("" if inside else " — OUTSIDE"))
+        if not inside:
+            report.fail(f"axis {name} is at {x} steps, outside its safety window [{low:g}, {high:g}]")
+
+
+def _wiggle(bench: LabBench, cfg: Config, steps: int, report: CheckReport, echo: Callable[[str], None]) -> None:
+    guard = make_guard(cfg, bench)
+    noise = float(np.std([bench.read_power() for _ in range(8)]))
+    threshold = max(4 * noise / np.sqrt(READINGS_PER_POINT), 0.001)
+    echo(f"wiggling each axis by ±{steps} steps (power noise {noise:.2g}, response threshold {threshold:.2g}) ...")
+    for i, name in enumerate(bench.axis_names):
+        start = _mean_power(bench)
+        move = np.zeros(len(bench.axis_names), dtype=np.int64)
+        changes = []
+        try:
+            for sign in (1, -1, -1, 1):  # out, back, out the other way, back
+                move[i] = sign * steps
+                guard.move(move)
+                changes.append(abs(_mean_power(bench) - start))
+        except SafetyLimitError as err:
+            report.fail(f"axis {name}: {err}")
+            continue
+        largest = max(changes)
+        report.responses[name] = largest
+        if largest >= threshold:
+            echo(f"  {name}: the power responds (largest change {largest:.4f})")
+        else:
+            echo(
+                f"  {name}: NO response (largest change {largest:.4f}); is the axis cabled to the controller the "
+                "config names, and is the beam on the fiber?"
+            )
+            report.fail(f"axis {name}: the power does not respond to a ±{steps}-step wiggle")
