@@ -1,0 +1,192 @@
+"""LabBench → pylablib / pyvisa-py → loopback → emulators: the real path, without hardware."""
+
+from __future__ import annotations
+
+import io
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fibercouple.agents.progress import Reporter
+from fibercouple.agents.train import RunAbortedError, load_model, train
+from fibercouple.bench import SafetyLimitError, make_guard
+from fibercouple.bench.emulators import EmulatedLab
+from fibercouple.bench.lab import open_lab_bench
+from fibercouple.bench.lab_check import run_lab_check
+from fibercouple.config import Config, load_config
+from fibercouple.env import make_env
+from fibercouple.store.run_dir import RunDir
+from fibercouple.store.steplog import StepLog
+from tests.integration.conftest import lab_config
+from tests.unit.agents.conftest import TINY
+
+pytestmark = pytest.mark.slow
+MOVE_STOP = 0x0465
+
+
+def _quiet() -> Reporter:
+    return Reporter(1, stream=io.StringIO(), live=False)
+
+
+def test_an_episode_and_a_reset_on_the_emulated_table(emulated: EmulatedLab) -> None:
+    env = make_env(lab_config(emulated))
+    try:
+        assert env.spec is not None and env.spec.nondeterministic
+        obs, info = env.reset(seed=0)
+        assert info["power"] >= 0.2 and "neutral" in info["reset"]["phases"]
+        for _ in range(5):
+            obs, _, terminated, truncated, info = env.step(env.action_space.sample())
+            # real in-motion samples: the pre-move reading, the readings during the move, the settled one
+            assert len(info["in_motion_power"]) >= 3
+            assert env.observation_space.contains(obs)
+            if terminated or truncated:
+                break
+        counters = [round(a.counter) for a in emulated.table.axes]
+        assert info["positions_steps"].tolist() == counters
+    finally:
+        env.close()
+
+
+def test_a_move_outside_the_window_is_refused_before_anything_is_sent(emulated: EmulatedLab) -> None:
+    cfg = lab_config(emulated)
+    bench = open_lab_bench(cfg.lab)
+    try:
+        guard = make_guard(cfg, bench)
+        before = [len(c.received) for c in emulated.controllers]
+        with pytest.raises(SafetyLimitError, match="safety window"):
+            guard.move_to(np.array([8_000_000, 0, 0, 0]))
+        with pytest.raises(SafetyLimitError, match="max_reset_step_steps"):
+            guard.move(np.array([20_000, 0, 0, 0]))
+        for controller, n in zip(emulated.controllers, before, strict=True):
+            assert 0x0448 not in [r.message_id for r in controller.received[n:]]
+            assert 0x0453 not in [r.message_id for r in controller.received[n:]]
+    finally:
+        bench.close()
+
+
+def test_stop_during_a_long_move_reaches_the_controllers_within_200_ms() -> None:
+    lab = EmulatedLab(Config(), velocity_steps_per_s=2000.0)  # a 6000-step move takes 3 s
+    lab.start()
+    try:
+        cfg = lab_config(lab)
+        bench = open_lab_bench(cfg.lab)
+        guard = make_guard(cfg, bench)
+        stopped_at: list[float] = []
+
+        def press_ctrl_c() -> None:
+            stopped_at.append(time.monotonic())
+            guard.stop()  # what the Ctrl-C handler of a run does
+
+        threading.Timer(0.5, press_ctrl_c).start()
+        t0 = time.monotonic()
+        with pytest.raises(Exception, match="stopped during a move"):
+            guard.move(np.array([6000, 6000, -6000, 6000]))
+        assert time.monotonic() - t0 < 1.5
+        for controller in lab.controllers:
+            stops = [r.time_s for r in controller.received if r.message_id == MOVE_STOP]
+            assert stops and stops[0] - stopped_at[0] < 0.2
+            assert not controller.table.axes[controller.axis].moving
+        assert 0x0443 not in [r.message_id for c in lab.controllers for r in c.received]  # never homed
+        bench.close()
+    finally:
+        lab.close()
+
+
+def test_ctrl_c_while_training_on_the_table(tmp_path: Path) -> None:
+    lab = EmulatedLab(Config(), velocity_steps_per_s=3000.0)
+    lab.start()
+    try:
+        cfg = lab_config(lab, load_config(None, [*TINY, "agent.algo=sac", "train.total_steps=1000"]))
+        sent: list[float] = []
+
+        def interrupt() -> None:
+            # Ctrl-C once training runs (the handler is installed) and a move is likely in flight.
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline:
+                db = tmp_path / "run" / "steps.sqlite"
+                if db.exists() and StepLog(db).query("SELECT COUNT(*) FROM steps")[0][0] >= 3:
+                    break
+                time.sleep(0.1)
+            sent.append(time.monotonic())
+            os.kill(os.getpid(), signal.SIGINT)
+
+        threading.Thread(target=interrupt, daemon=True).start()
+        result = train(cfg, tmp_path / "run", reporter=_quiet())
+        assert result.interrupted and result.checkpoint is not None
+        stops = [r.time_s for c in lab.controllers for r in c.received if r.message_id == MOVE_STOP]
+        assert stops and min(stops) - sent[0] < 0.2
+        model, step = load_model(RunDir.open(tmp_path / "run"))
+        assert step == result.steps
+    finally:
+        lab.close()
+
+
+def test_a_laser_failure_pauses_training_without_counting_a_step(tmp_path: Path, emulated: EmulatedLab) -> None:
+    cfg = lab_config(
+        emulated,
+        load_config(
+            None,
+            [
+                *TINY,
+                "agent.algo=sac",
+                "train.total_steps=60",
+                "agent.hyperparameters={buffer_size=2000, learning_starts=1000}",
+            ],
+        ),
+    )
+
+    def outage() -> None:
+        emulated.laser(False)
+        time.sleep(1.0)
+        emulated.laser(True)
+
+    threading.Timer(1.0, outage).start()
+    result = train(cfg, tmp_path / "run", reporter=_quiet())
+    assert result.steps == 60 and not result.interrupted
+    log = StepLog(tmp_path / "run" / "steps.sqlite")
+    kinds = [k for (k,) in log.query("SELECT kind FROM events")]
+    assert "laser_pause" in kinds and "laser_resume" in kinds
+    assert log.query("SELECT COUNT(*), MAX(step) FROM steps")[0] == (60, 60)
+    message = log.query("SELECT message FROM events WHERE kind = 'laser_pause'")[0][0]
+    assert "below the pause threshold 0.0003 W" in message
+
+
+def test_a_frozen_controller_ends_in_a_safe_stop_and_a_resumable_checkpoint(
+    tmp_path: Path, emulated: EmulatedLab
+) -> None:
+    cfg = lab_config(
+        emulated,
+        load_config(None, [*TINY, "agent.algo=sac", "train.total_steps=400", "train.checkpoint_every_steps=20"]),
+    )
+    threading.Timer(3.0, lambda: setattr(emulated.controller("m2x").faults, "frozen", True)).start()
+    with pytest.raises(RunAbortedError) as err:
+        train(cfg, tmp_path / "run", reporter=_quiet())
+    message = str(err.value)
+    assert "actuator m2x (KST101 26003852)" in message and "every axis was told to stop" in message
+    assert f"fibercouple train --resume {tmp_path / 'run'}" in message
+    for controller in emulated.controllers:
+        if controller.serial != "26003852":
+            assert MOVE_STOP in controller.received_ids()
+    emulated.controller("m2x").faults.frozen = False
+    run = RunDir.open(tmp_path / "run")
+    _, step = load_model(run)
+    resumed = train(run.config(["train.total_steps=" + str(step + 20)]), run.path, resume=True, reporter=_quiet())
+    assert resumed.steps == step + 20
+
+
+def test_lab_check_passes_and_refuses_a_wrong_serial(emulated: EmulatedLab) -> None:
+    cfg = lab_config(emulated)
+    lines: list[str] = []
+    assert run_lab_check(cfg, echo=lines.append).ok, lines
+    assert any("m1x: the power responds" in line for line in lines)
+    data = cfg.lab.model_dump()
+    data["actuators"][1]["serial"] = "26000000"
+    wrong = cfg.model_copy(update={"lab": type(cfg.lab).model_validate(data)})
+    report = run_lab_check(wrong, echo=lines.append)
+    assert not report.ok
+    assert "serial number is 26004587, the config expects 26000000" in report.problems[0]
