@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from enum import StrEnum
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import numpy as np
 import typer
@@ -167,6 +167,105 @@ def lab_check(
     report = run_lab_check(cfg, wiggle, echo=typer.echo)
     if not report.ok:
         raise typer.Exit(1)
+
+
+def _lab_session(config: Path | None, set_: list[str] | None) -> tuple[Config, Any, Any]:
+    from fibercouple.bench.factory import make_guard
+    from fibercouple.bench.lab import open_lab_bench
+
+    cfg = _load(config, set_)
+    if cfg.bench.kind != "lab":
+        _fail("this command needs a lab configuration (bench.kind = 'lab'; see examples/lab-emulated.toml)")
+    bench = open_lab_bench(cfg.lab, on_event=lambda kind, message: typer.echo(message))
+    return cfg, bench, make_guard(cfg, bench)
+
+
+@lab_app.command("scan")
+def lab_scan(
+    axis: Annotated[str, typer.Option(help="The axis to scan, e.g. m1x.")],
+    config: ConfigOption = None,
+    set_: SetOption = None,
+    range_steps: Annotated[int, typer.Option("--range", min=1, help="Scan width (steps), centred here.")] = 150_000,
+    points: Annotated[int, typer.Option(min=4, help="Number of points.")] = 41,
+    output: Annotated[Path | None, typer.Option("-o", "--output", help="CSV file to write.")] = None,
+) -> None:
+    """A 1-D scan of one axis through the peak (the others stay); writes Position, Power as the paper's data."""
+    from fibercouple.bench.devices.errors import DeviceError
+    from fibercouple.bench.lab_calibration import scan_axis, write_scan_csv
+    from fibercouple.bench.safety import SafetyLimitError
+
+    _, bench, guard = _lab_session(config, set_)
+    try:
+        positions, powers = scan_axis(guard, bench, axis, range_steps, points, echo=typer.echo)
+    except (DeviceError, SafetyLimitError, ValueError) as err:
+        _fail(str(err), code=1)
+    finally:
+        bench.close()
+    path = write_scan_csv(output or Path(f"scan_{axis}.csv"), positions, powers)
+    typer.echo(f"written: {path}")
+
+
+@lab_app.command("dead-zone")
+def lab_dead_zone(
+    axis: Annotated[str, typer.Option(help="The axis to measure, e.g. m1x.")],
+    config: ConfigOption = None,
+    set_: SetOption = None,
+    repeats: Annotated[int, typer.Option(min=1, help="Number of measurements.")] = 100,
+    far_steps: Annotated[int, typer.Option(min=1, help="How far to move out first (steps).")] = 20_000,
+    min_change: Annotated[float, typer.Option(help="Efficiency change that counts as a response.")] = 0.002,
+    output: Annotated[Path | None, typer.Option("-o", "--output", help="CSV file to write.")] = None,
+) -> None:
+    """The paper's dead-zone procedure (appendix B). Start on the slope of the peak, not on top of it."""
+    from fibercouple.bench.devices.errors import DeviceError
+    from fibercouple.bench.lab_calibration import measure_dead_zone, write_dead_zone_csv
+    from fibercouple.bench.safety import SafetyLimitError
+
+    _, bench, guard = _lab_session(config, set_)
+    try:
+        zones = measure_dead_zone(guard, bench, axis, repeats, far_steps, min_change=min_change, echo=typer.echo)
+    except (DeviceError, SafetyLimitError, ValueError) as err:
+        _fail(str(err), code=1)
+    finally:
+        bench.close()
+    path = write_dead_zone_csv(output or Path(f"dead_zone_{axis}.csv"), zones)
+    typer.echo(f"dead zone of {axis}: median {np.median(zones):.0f} steps, max {zones.max()}; written: {path}")
+
+
+def _is_dead_zone_csv(path: Path) -> bool:
+    try:
+        with path.open() as fh:
+            return "Difference start-end" in fh.readline()
+    except OSError:
+        return False
+
+
+@app.command()
+def calibrate(
+    scans: Annotated[list[Path], typer.Argument(help="One scan CSV per axis, in axis order.")],
+    dead_zone: Annotated[list[Path] | None, typer.Option("--dead-zone", help="One dead-zone CSV per axis.")] = None,
+    axes: Annotated[str, typer.Option(help="Axis names, comma-separated.")] = "m1x,m1y,m2x,m2y",
+    amplitude: Annotated[float, typer.Option(help="Peak efficiency of the table.")] = 0.92,
+    output: Annotated[Path, typer.Option("-o", "--output", help="TOML file to write.")] = Path("testbed.toml"),
+) -> None:
+    """Fit a virtual testbed to your table's scans and dead zones; use it with --config to pre-train."""
+    import tomli_w
+
+    from fibercouple.config import config_from_dict
+    from fibercouple.optics.calibration import calibrate_testbed
+
+    # `--dead-zone A B C` hands only A to the option and B C to the positional list: sort them by their header.
+    scan_files = [p for p in scans if not _is_dead_zone_csv(p)]
+    dead_zone_files = list(dead_zone or []) + [p for p in scans if _is_dead_zone_csv(p)]
+    try:
+        sections = calibrate_testbed(scan_files, dead_zone_files or None, axes.split(","), amplitude)
+        config_from_dict(sections)  # the result must be a valid configuration
+    except (OSError, ValueError, ConfigError) as err:
+        _fail(str(err), code=1)
+    output.write_text(tomli_w.dumps(sections))
+    tb = sections["testbed"]
+    for name, mu, sigma in zip(tb["axis_names"], tb["centre_steps"], tb["width_steps"], strict=True):  # type: ignore[call-overload]
+        typer.echo(f"  {name}: centre {mu:.0f} steps, width {sigma:.0f} steps")
+    typer.echo(f"written: {output}; pre-train on it with: fibercouple train --config {output}")
 
 
 class Protocol(StrEnum):

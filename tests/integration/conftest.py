@@ -9,8 +9,8 @@ import pytest
 pytest.importorskip("pylablib", reason="the lab tests need fibercouple[lab]")
 pytest.importorskip("pyvisa_py", reason="the lab tests need fibercouple[lab]")
 
-from fibercouple.bench.emulators import EmulatedLab  # noqa: E402
-from fibercouple.config import Config, config_from_dict, config_to_dict  # noqa: E402
+from fibercouple.bench.emulators import EmulatedLab
+from fibercouple.config import Config, config_from_dict, config_to_dict
 
 #: Fast laser checks so the pause tests take seconds.
 LAB_TIMING = {

@@ -120,7 +120,7 @@ def test_ctrl_c_while_training_on_the_table(tmp_path: Path) -> None:
         assert result.interrupted and result.checkpoint is not None
         stops = [r.time_s for c in lab.controllers for r in c.received if r.message_id == MOVE_STOP]
         assert stops and min(stops) - sent[0] < 0.2
-        model, step = load_model(RunDir.open(tmp_path / "run"))
+        _, step = load_model(RunDir.open(tmp_path / "run"))
         assert step == result.steps
     finally:
         lab.close()

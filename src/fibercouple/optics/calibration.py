@@ -89,3 +89,35 @@ def fit_scan(positions_steps: ArrayLike, power_w: ArrayLike) -> AxisFit:
 def fit_scan_file(path: str | Path) -> AxisFit:
     scan = load_scan_csv(path)
     return fit_scan(scan.positions_steps, scan.power_w)
+
+
+def calibrate_testbed(
+    scan_files: list[str | Path],
+    dead_zone_files: list[str | Path] | None = None,
+    axis_names: list[str] | None = None,
+    amplitude: float = 0.92,
+) -> dict[str, dict[str, object]]:
+    """A testbed calibration from one scan per axis (in axis order) and, optionally, one dead-zone file per axis.
+
+    Returns the ``[testbed]`` and ``[reset]`` sections of a config: the fitted centres and widths, the amplitude,
+    the dead-zone files, and neutral positions at the fitted optimum.
+    """
+    from fibercouple.optics.actuators import load_dead_zone_csv
+
+    fits = [fit_scan_file(p) for p in scan_files]
+    names = axis_names or [f"axis{i}" for i in range(len(fits))]
+    if len(names) != len(fits):
+        raise ValueError(f"{len(fits)} scans for {len(names)} axes {names}: give one scan per axis, in order")
+    testbed: dict[str, object] = {
+        "axis_names": list(names),
+        "amplitude": float(amplitude),
+        "centre_steps": [round(f.centre_steps, 1) for f in fits],
+        "width_steps": [round(f.width_steps, 1) for f in fits],
+    }
+    if dead_zone_files:
+        if len(dead_zone_files) != len(fits):
+            raise ValueError(f"{len(dead_zone_files)} dead-zone files for {len(fits)} axes: give one per axis")
+        for path in dead_zone_files:
+            load_dead_zone_csv(path)  # refuse a broken file now rather than when the testbed starts
+        testbed["dead_zone_files"] = [str(Path(p).resolve()) for p in dead_zone_files]
+    return {"testbed": testbed, "reset": {"neutral_steps": [round(f.centre_steps) for f in fits]}}
