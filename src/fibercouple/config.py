@@ -223,9 +223,11 @@ class LabConfig(_Section):
     laser_settle_s: float = Field(2.0, ge=0, description="Wait after the laser is back before going on (s).")
     laser_poll_s: float = Field(1.0, gt=0, description="Sleep between reference checks while paused (s).")
     laser_timeout_s: float = Field(600.0, gt=0, description="Give up after the laser has been off this long (s).")
-    sample_period_s: float = Field(0.0, ge=0, description="Pause between in-motion readings (0: as fast as possible).")
-    poll_period_s: float = Field(0.01, gt=0, description="Pause between 'still moving?' queries (s).")
-    settle_s: float = Field(0.02, ge=0, description="Wait after all axes stopped before the settled reading (s).")
+    sample_period_s: float = Field(
+        0.002, ge=0, description="Pause between in-motion readings (s); 0 reads as fast as the meter answers."
+    )
+    poll_period_s: float = Field(0.005, gt=0, description="Pause between 'still moving?' queries (s).")
+    settle_s: float = Field(0.005, ge=0, description="Wait after all axes stopped before the settled reading (s).")
     move_timeout_s: float = Field(30.0, gt=0, description="A move that takes longer is stopped (s).")
     io_timeout_s: float = Field(1.0, gt=0, description="Timeout of one device query (s).")
     retries: int = Field(3, ge=0, description="Retries of a failed device query.")

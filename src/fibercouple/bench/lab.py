@@ -13,6 +13,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any, Protocol, TypeVar
 
 import numpy as np
@@ -66,6 +67,9 @@ class LabBench:
         self._t0 = time.monotonic()
         self._stop = threading.Event()
         self._in_move = False
+        # Counters read back after the last move. Nothing else moves the axes between moves, so the guard's check
+        # before the next move can use them instead of four more queries; any doubt (a stop, an error) clears them.
+        self._positions: NDArray[np.int64] | None = None
         self.laser = LaserSuspender(
             lambda: self._retry(self.reference.label, "reading", self.reference.read_w),
             cfg.laser_min_reference_w,
@@ -76,6 +80,8 @@ class LabBench:
             report=lambda kind, message: self.on_event(kind, message),
         )
         self.sample_rate_hz: list[float] = []  # in-motion readings per second, per move (for benchmarks)
+        # Each controller has its own connection (and pylablib's 3 ms write cool-down): query them side by side.
+        self._pool = ThreadPoolExecutor(max_workers=max(1, len(self.actuators)), thread_name_prefix="axis")
 
     # -- the Bench protocol ------------------------------------------------------------------------------------
     @property
@@ -86,7 +92,17 @@ class LabBench:
         return time.monotonic() - self._t0
 
     def positions_steps(self) -> NDArray[np.int64]:
-        return np.array([self._retry(a.label, "position query", a.position) for a in self.actuators], dtype=np.int64)
+        if self._positions is None:
+            self._positions = self._read_positions()
+        return self._positions.copy()
+
+    def _read_positions(self) -> NDArray[np.int64]:
+        return np.array(self._each(self.actuators, "position query", lambda a: a.position()), dtype=np.int64)
+
+    def _each(self, actuators: Sequence[Actuator], what: str, fn: Callable[[Actuator], T]) -> list[T]:
+        """``fn`` on every actuator at once (each with its retries); the first failure is raised."""
+        futures = [self._pool.submit(self._retry, a.label, what, lambda a=a: fn(a)) for a in actuators]
+        return [f.result() for f in futures]
 
     def _input_power_w(self, reference_w: float) -> float:
         return self.cfg.calibration_slope * reference_w + self.cfg.calibration_offset_w
@@ -119,12 +135,14 @@ class LabBench:
 
         start = time.monotonic()
         self._in_move = True
+        self._positions = None
         sampler = threading.Thread(target=sample, name="fiber-sampler", daemon=True)
         try:
             sampler.start()
-            for actuator, n in zip(self.actuators, command, strict=True):
-                if n != 0:
-                    actuator.move_by(int(n))  # a write only: never retried, a repeat would move twice
+            moving = [(a, int(n)) for a, n in zip(self.actuators, command, strict=True) if n != 0]
+            # A write only: never retried, a repeat would move twice.
+            for future in [self._pool.submit(a.move_by, n) for a, n in moving]:
+                future.result()
             self._wait_until_stopped(command, start)
         except BaseException:
             self.stop_all()
@@ -140,11 +158,12 @@ class LabBench:
         self.sample_rate_hz.append(len(samples) / duration if duration > 0 else 0.0)
         times = np.array([0.0] + [t - start for t, _ in samples] + [time.monotonic() - start])
         in_motion = np.array([before / norm] + [w / norm for _, w in samples] + [settled])
+        self._positions = self._read_positions()
         return MoveResult(
             in_motion=in_motion,
             settled=float(settled),
             duration_s=duration,
-            positions_steps=self.positions_steps(),
+            positions_steps=self._positions.copy(),
             sample_times_s=times,
         )
 
@@ -161,7 +180,8 @@ class LabBench:
                     f"the move did not finish within lab.move_timeout_s={self.cfg.move_timeout_s:g} s; every axis "
                     "was told to stop",
                 )
-            pending = [a for a in pending if self._retry(a.label, "status query", a.is_moving)]
+            still = self._each(pending, "status query", lambda a: a.is_moving())
+            pending = [a for a, m in zip(pending, still, strict=True) if m]
             if pending:
                 time.sleep(self.cfg.poll_period_s)
 
@@ -175,6 +195,7 @@ class LabBench:
         self._stop.clear()
 
     def stop_all(self) -> None:
+        self._positions = None
         for actuator in self.actuators:
             try:
                 actuator.stop()
@@ -185,6 +206,7 @@ class LabBench:
         self.stop_all()
         for device in (*self.actuators, self.fiber, self.reference):
             device.close()
+        self._pool.shutdown(wait=False)
 
     # -- helpers -----------------------------------------------------------------------------------------------
     def _retry(self, label: str, what: str, fn: Callable[[], T]) -> T:

@@ -1,0 +1,126 @@
+"""Software time per env step on the emulated table, outside the emulated motion, and the in-motion sample rate.
+
+Usage: python bench/lab_overhead.py [--steps 60] [--velocity 10000] [--out bench/results/lab_overhead.json]
+
+The real drivers (pylablib over pyserial, pyvisa-py) talk to the wire-level emulators on loopback. For each step,
+overhead = the wall time of ``env.step`` minus the time the emulated axes were in motion (longest move / velocity).
+Target: a median overhead under 20 ms. Loopback has no USB latency: on a real table, add the FTDI latency timer
+(16 ms by default, 1 ms when lowered) per query.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from fibercouple.bench.emulators.lab import PAPER_ACTUATOR_SERIALS, PAPER_FIBER_METER, PAPER_REFERENCE_METER
+from fibercouple.config import Config, config_from_dict, config_to_dict, save_config
+from fibercouple.env import make_env
+
+
+def _free_ports(n: int) -> list[int]:
+    sockets = [socket.socket() for _ in range(n)]
+    for s in sockets:
+        s.bind(("127.0.0.1", 0))
+    ports = [s.getsockname()[1] for s in sockets]
+    for s in sockets:
+        s.close()
+    return ports
+
+
+def _wait_for_port(port: int, timeout_s: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.2)
+    raise TimeoutError(f"the emulator did not open port {port}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--steps", type=int, default=60)
+    parser.add_argument("--velocity", type=float, default=10_000.0, help="emulated controller velocity (steps/s)")
+    parser.add_argument("--out", type=Path, default=Path("bench/results/lab_overhead.json"))
+    args = parser.parse_args()
+
+    # The emulators run in a process of their own, as real instruments would: in this process they would compete
+    # with the code under test for the interpreter lock.
+    ports = _free_ports(6)
+    data = config_to_dict(Config())
+    data["bench"] = {"kind": "lab"}
+    data["lab"] = {
+        "actuators": [
+            {"name": n, "serial": s, "connection": f"socket://127.0.0.1:{p}"}
+            for n, s, p in zip(Config().testbed.axis_names, PAPER_ACTUATOR_SERIALS, ports[:4], strict=True)
+        ],
+        "fiber_meter": {"resource": f"TCPIP::127.0.0.1::{ports[4]}::SOCKET", "serial": PAPER_FIBER_METER},
+        "reference_meter": {"resource": f"TCPIP::127.0.0.1::{ports[5]}::SOCKET", "serial": PAPER_REFERENCE_METER},
+    }
+    cfg = config_from_dict(data)
+    config_path = args.out.parent / "lab_overhead.toml"
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    save_config(cfg, config_path)
+    emulator = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "fibercouple.cli",
+            "lab",
+            "emulate",
+            "--config",
+            str(config_path),
+            "--velocity",
+            str(args.velocity),
+        ],
+        stdout=subprocess.DEVNULL,
+    )
+    try:
+        _wait_for_port(ports[5])
+        env = make_env(cfg)
+        env.reset(seed=0)
+        rng = np.random.default_rng(0)
+        overheads, motions, totals = [], [], []
+        for _ in range(args.steps):
+            action = rng.uniform(-1, 1, size=4).astype(np.float32)
+            t0 = time.perf_counter()
+            _, _, terminated, truncated, info = env.step(action)
+            total = time.perf_counter() - t0
+            motion = float(np.abs(info["sent_steps"]).max()) / args.velocity
+            totals.append(total)
+            motions.append(motion)
+            overheads.append(total - motion)
+            if terminated or truncated:
+                env.reset()
+        rates = env.unwrapped.bench.sample_rate_hz
+        env.close()
+    finally:
+        emulator.terminate()
+        emulator.wait(timeout=10)
+    result = {
+        "steps": args.steps,
+        "velocity_steps_per_s": args.velocity,
+        "median_overhead_ms": 1000 * statistics.median(overheads),
+        "p90_overhead_ms": 1000 * float(np.percentile(overheads, 90)),
+        "median_step_ms": 1000 * statistics.median(totals),
+        "median_motion_ms": 1000 * statistics.median(motions),
+        "median_in_motion_samples_per_s": statistics.median(rates),
+    }
+    for key, value in result.items():
+        print(f"{key:>32}: {value:.1f}" if isinstance(value, float) else f"{key:>32}: {value}")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=2))
+    print(f"written to {args.out}")
+
+
+if __name__ == "__main__":
+    main()
