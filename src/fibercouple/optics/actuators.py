@@ -123,16 +123,8 @@ class ActuatorModel(Protocol):
     def load_state_dict(self, state: Mapping[str, Any]) -> None: ...
 
 
-class IdealActuators:
-    """Actuators that move exactly as commanded (noise factor 0)."""
-
-    counter_follows_mechanism = True
-
-    def __init__(self, n_axes: int) -> None:
-        self._zeros = np.zeros(n_axes)
-
-    def lost_steps(self, command_steps: NDArray[np.int64], rng: np.random.Generator) -> NDArray[np.float64]:
-        return self._zeros
+class _Stateless:
+    """Actuator models whose only randomness is drawn per move: nothing to restart or to save."""
 
     def restart(self, rng: np.random.Generator) -> None:
         pass
@@ -144,7 +136,19 @@ class IdealActuators:
         pass
 
 
-class DeadZoneActuators:
+class IdealActuators(_Stateless):
+    """Actuators that move exactly as commanded (noise factor 0)."""
+
+    counter_follows_mechanism = True
+
+    def __init__(self, n_axes: int) -> None:
+        self._zeros = np.zeros(n_axes)
+
+    def lost_steps(self, command_steps: NDArray[np.int64], rng: np.random.Generator) -> NDArray[np.float64]:
+        return self._zeros
+
+
+class DeadZoneActuators(_Stateless):
     """The paper's noise model: every move loses ``N·d`` steps, d drawn per move and axis, clamped at |move|.
 
     :param dead_zones: one distribution per axis.
@@ -178,15 +182,6 @@ class DeadZoneActuators:
         d = self._draw(rng)
         # Whole steps, so that the counter, which follows the mechanism, stays an integer.
         return np.minimum(np.abs(command_steps), np.rint(self.noise_factor * d))
-
-    def restart(self, rng: np.random.Generator) -> None:
-        pass
-
-    def state_dict(self) -> dict[str, Any]:
-        return {}
-
-    def load_state_dict(self, state: Mapping[str, Any]) -> None:
-        pass
 
 
 class BacklashActuators(DeadZoneActuators):

@@ -26,3 +26,11 @@ class MissingExtraError(ImportError):
             f"the lab drivers need {package}: install them with pip install 'fibercouple[lab]' "
             "(pylablib, pyvisa, pyvisa-py, pyserial)"
         )
+
+
+def check_identity(label: str, serial: str, model: str, expected_serial: str, expected_model: str) -> None:
+    """Refuse a device whose serial number or model differs from the configuration."""
+    if serial != expected_serial:
+        raise DeviceError(label, f"serial number is {serial}, the config expects {expected_serial}")
+    if not model.startswith(expected_model):
+        raise DeviceError(label, f"model is {model!r}, the config expects {expected_model!r}")

@@ -11,7 +11,7 @@ import re
 from dataclasses import dataclass
 from typing import Any
 
-from fibercouple.bench.devices.errors import DeviceError, DeviceTimeoutError, MissingExtraError
+from fibercouple.bench.devices.errors import DeviceError, DeviceTimeoutError, MissingExtraError, check_identity
 
 
 @dataclass(frozen=True)
@@ -65,10 +65,7 @@ class KinesisActuator:
             raise DeviceError(self.label, f"cannot connect through {connection!r}: {err}") from None
         try:
             info = self.info()
-            if info.serial != expected_serial:
-                raise DeviceError(self.label, f"serial number is {info.serial}, the config expects {expected_serial}")
-            if not info.model.startswith(expected_model):
-                raise DeviceError(self.label, f"model is {info.model!r}, the config expects {expected_model!r}")
+            check_identity(self.label, info.serial, info.model, expected_serial, expected_model)
         except Exception:
             self.close()
             raise

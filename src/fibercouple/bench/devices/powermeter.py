@@ -7,7 +7,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from fibercouple.bench.devices.errors import DeviceError, DeviceTimeoutError, MissingExtraError
+from fibercouple.bench.devices.errors import DeviceError, DeviceTimeoutError, MissingExtraError, check_identity
 
 #: A reading above this is the meter's over-range marker (≈ 9.9e37).
 OVER_RANGE_W = 1e30
@@ -55,10 +55,7 @@ class VisaPowerMeter:
             raise DeviceError(self.label, f"cannot open {resource!r}: {err}") from None
         try:
             info = self.info()
-            if info.serial != expected_serial:
-                raise DeviceError(self.label, f"serial number is {info.serial}, the config expects {expected_serial}")
-            if not info.model.startswith(expected_model):
-                raise DeviceError(self.label, f"model is {info.model!r}, the config expects {expected_model!r}")
+            check_identity(self.label, info.serial, info.model, expected_serial, expected_model)
             self._query("*CLS", write_only=True)
             self._query(f"SENS:CORR:WAV {wavelength_nm:g}", write_only=True)
             self.wavelength_nm = float(self._query("SENS:CORR:WAV?"))
