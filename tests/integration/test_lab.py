@@ -190,3 +190,35 @@ def test_lab_check_passes_and_refuses_a_wrong_serial(emulated: EmulatedLab) -> N
     report = run_lab_check(wrong, echo=lines.append)
     assert not report.ok
     assert "serial number is 26004587, the config expects 26000000" in report.problems[0]
+
+
+def test_a_dropped_reply_is_retried(emulated: EmulatedLab) -> None:
+    events: list[tuple[str, str]] = []
+    cfg = lab_config(emulated)
+    bench = open_lab_bench(cfg.lab, on_event=lambda kind, message: events.append((kind, message)))
+    try:
+        emulated.controller("m1y").faults.drop_replies = 1
+        emulated.fiber.faults.drop_replies = 1
+        assert bench.positions_steps().shape == (4,)
+        assert 0 < bench.read_power() < 1
+        assert [k for k, _ in events] == ["retry", "retry"]
+        assert "actuator m1y (KST101 26004587): position query failed" in events[0][1]
+    finally:
+        bench.close()
+
+
+def test_a_move_that_does_not_finish_in_time_stops_every_axis() -> None:
+    lab = EmulatedLab(Config(), velocity_steps_per_s=1000.0)
+    lab.start()
+    try:
+        cfg = lab_config(lab, move_timeout_s=0.5)
+        bench = open_lab_bench(cfg.lab)
+        try:
+            with pytest.raises(Exception, match=r"did not finish within lab.move_timeout_s=0.5 s"):
+                bench.move(np.array([0, 3000, 0, 0]))
+            assert all(MOVE_STOP in c.received_ids() for c in lab.controllers)
+            assert not any(a.moving for a in lab.table.axes)
+        finally:
+            bench.close()
+    finally:
+        lab.close()
