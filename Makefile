@@ -4,8 +4,13 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# The main job: train the paper's agent on the virtual testbed (about 6 minutes on 2 CPU cores), then test it with
+# the paper's until-goal protocol. SAC reaches P_goal 0.85 in about 3 of 4 episodes after 2e4 steps (bench/learning.py).
+DEMO_ALGO ?= sac
+DEMO_STEPS ?= 20000
+DEMO_RUN := runs/demo-$(shell date +%Y%m%d-%H%M%S)
 
-.PHONY: setup demo test lint bench clean
+.PHONY: setup demo test bench clean
 
 setup: $(STAMP)
 
@@ -18,7 +23,8 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: setup
-	$(BIN)/fibercouple rollout --episodes 10 --seed 0
+	$(BIN)/fibercouple train --algo $(DEMO_ALGO) --steps $(DEMO_STEPS) --run-dir $(DEMO_RUN) --set train.eval_every_steps=10000
+	$(BIN)/fibercouple evaluate $(DEMO_RUN) --protocol until-goal --tries 100
 
 test: setup
 	$(BIN)/ruff check src tests bench

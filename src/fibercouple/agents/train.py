@@ -155,7 +155,10 @@ def train(
 
     # 2. Envs: the training env (bench → guard → env → TimeLimit → Monitor) and a separate evaluation env.
     train_env = make_train_env(cfg)
-    eval_env = make_eval_env(cfg) if cfg.train.eval_every_steps else None
+    # On a real table an evaluation env would drive the same mirrors as the training env and break its episodes:
+    # there, checkpoints are evaluated afterwards with `fibercouple evaluate`.
+    evaluate_during_training = cfg.train.eval_every_steps > 0 and cfg.bench.kind == "virtual"
+    eval_env = make_eval_env(cfg) if evaluate_during_training else None
     unwrapped: FiberCouplingEnv = train_env.envs[0].unwrapped  # type: ignore[attr-defined]
     schedule = make_goal_schedule(cfg)
 
@@ -265,6 +268,11 @@ def train(
     remaining = cfg.train.total_steps - model.num_timesteps
     interrupted = False
     last: CheckpointInfo | None = checkpoint
+    if cfg.train.eval_every_steps and not evaluate_during_training:
+        reporter.line(
+            "no evaluation during training on the table (it would move the same mirrors); evaluate "
+            f"checkpoints afterwards with: fibercouple evaluate {run.path}"
+        )
     reporter.line(
         f"training {cfg.agent.algo} in {run.path} from step {model.num_timesteps} to {cfg.train.total_steps} "
         f"(goal {unwrapped.goal:.3f}, seed {cfg.seed}); Ctrl-C stops safely"
