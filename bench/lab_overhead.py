@@ -3,9 +3,11 @@
 Usage: python bench/lab_overhead.py [--steps 60] [--velocity 10000] [--out bench/results/lab_overhead.json]
 
 The real drivers (pylablib over pyserial, pyvisa-py) talk to the wire-level emulators on loopback. For each step,
-overhead = the wall time of ``env.step`` minus the time the emulated axes were in motion (longest move / velocity).
-Target: a median overhead under 20 ms. Loopback has no USB latency: on a real table, add the FTDI latency timer
-(16 ms by default, 1 ms when lowered) per query.
+overhead = the wall time of ``env.step`` minus the time the emulated axes were in motion (longest move / velocity),
+split into the env and guard, the meter readings around the move (including the deliberate ``lab.settle_s``), and
+the move commands plus the polling until every axis reports stopped. Target: a median overhead under 20 ms.
+Loopback has no USB latency: on a real table, add the FTDI latency timer (16 ms by default, 1 ms when lowered) per
+query.
 """
 
 from __future__ import annotations
@@ -88,10 +90,22 @@ def main() -> None:
         _wait_for_port(ports[5])
         env = make_env(cfg)
         env.reset(seed=0)
+        bench = env.unwrapped.bench
+        moves: list[tuple[float, float]] = []  # (wall time of LabBench.move, start → all axes stopped), s
+        original_move = bench.move
+
+        def timed_move(steps):
+            t = time.perf_counter()
+            result = original_move(steps)
+            moves.append((time.perf_counter() - t, result.duration_s))
+            return result
+
+        bench.move = timed_move
         rng = np.random.default_rng(0)
-        overheads, motions, totals = [], [], []
+        overheads, motions, totals, outside_bench, around_wait, detection = [], [], [], [], [], []
         for _ in range(args.steps):
             action = rng.uniform(-1, 1, size=4).astype(np.float32)
+            moves.clear()
             t0 = time.perf_counter()
             _, _, terminated, truncated, info = env.step(action)
             total = time.perf_counter() - t0
@@ -99,6 +113,10 @@ def main() -> None:
             totals.append(total)
             motions.append(motion)
             overheads.append(total - motion)
+            move_wall, until_stopped = moves[0]
+            outside_bench.append(total - move_wall)  # env, guard, observation
+            around_wait.append(move_wall - until_stopped)  # meter readings, settle, counters read back
+            detection.append(until_stopped - motion)  # move commands, polling until every axis reports stopped
             if terminated or truncated:
                 env.reset()
         rates = env.unwrapped.bench.sample_rate_hz
@@ -111,12 +129,17 @@ def main() -> None:
         "velocity_steps_per_s": args.velocity,
         "median_overhead_ms": 1000 * statistics.median(overheads),
         "p90_overhead_ms": 1000 * float(np.percentile(overheads, 90)),
+        "median_env_and_guard_ms": 1000 * statistics.median(outside_bench),
+        "median_readings_and_settle_ms": 1000 * statistics.median(around_wait),
+        "median_commands_and_stop_detection_ms": 1000 * statistics.median(detection),
+        "settle_s": cfg.lab.settle_s,
+        "poll_period_s": cfg.lab.poll_period_s,
         "median_step_ms": 1000 * statistics.median(totals),
         "median_motion_ms": 1000 * statistics.median(motions),
         "median_in_motion_samples_per_s": statistics.median(rates),
     }
     for key, value in result.items():
-        print(f"{key:>32}: {value:.1f}" if isinstance(value, float) else f"{key:>32}: {value}")
+        print(f"{key:>38}: {value:.4g}" if isinstance(value, float) else f"{key:>38}: {value}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2))
     print(f"written to {args.out}")

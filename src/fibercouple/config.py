@@ -226,7 +226,7 @@ class LabConfig(_Section):
     sample_period_s: float = Field(
         0.002, ge=0, description="Pause between in-motion readings (s); 0 reads as fast as the meter answers."
     )
-    poll_period_s: float = Field(0.005, gt=0, description="Pause between 'still moving?' queries (s).")
+    poll_period_s: float = Field(0.002, gt=0, description="Pause between 'still moving?' queries (s).")
     settle_s: float = Field(0.005, ge=0, description="Wait after all axes stopped before the settled reading (s).")
     move_timeout_s: float = Field(30.0, gt=0, description="A move that takes longer is stopped (s).")
     io_timeout_s: float = Field(1.0, gt=0, description="Timeout of one device query (s).")

@@ -13,7 +13,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any, Protocol, TypeVar
 
 import numpy as np
@@ -80,8 +80,8 @@ class LabBench:
             report=lambda kind, message: self.on_event(kind, message),
         )
         self.sample_rate_hz: list[float] = []  # in-motion readings per second, per move (for benchmarks)
-        # Each controller has its own connection (and pylablib's 3 ms write cool-down): query them side by side.
-        self._pool = ThreadPoolExecutor(max_workers=max(1, len(self.actuators)), thread_name_prefix="axis")
+        # Each instrument has its own connection (and pylablib's 3 ms write cool-down): query them side by side.
+        self._pool = ThreadPoolExecutor(max_workers=len(self.actuators) + 1, thread_name_prefix="instrument")
 
     # -- the Bench protocol ------------------------------------------------------------------------------------
     @property
@@ -99,10 +99,12 @@ class LabBench:
     def _read_positions(self) -> NDArray[np.int64]:
         return np.array(self._each(self.actuators, "position query", lambda a: a.position()), dtype=np.int64)
 
+    def _submit_each(self, actuators: Sequence[Actuator], what: str, fn: Callable[[Actuator], T]) -> list[Future[T]]:
+        return [self._pool.submit(self._retry, a.label, what, lambda a=a: fn(a)) for a in actuators]
+
     def _each(self, actuators: Sequence[Actuator], what: str, fn: Callable[[Actuator], T]) -> list[T]:
         """``fn`` on every actuator at once (each with its retries); the first failure is raised."""
-        futures = [self._pool.submit(self._retry, a.label, what, lambda a=a: fn(a)) for a in actuators]
-        return [f.result() for f in futures]
+        return [f.result() for f in self._submit_each(actuators, what, fn)]
 
     def _input_power_w(self, reference_w: float) -> float:
         return self.cfg.calibration_slope * reference_w + self.cfg.calibration_offset_w
@@ -116,9 +118,15 @@ class LabBench:
         command = np.asarray(steps, dtype=np.int64)
         if command.shape != (len(self.actuators),):
             raise ValueError(f"a move needs {len(self.actuators)} integer steps, got shape {command.shape}")
-        reference = self.laser.check()  # a pause here is not a step: nothing has moved yet
+        # The two meters are read side by side. A pause here is not a step: nothing has moved yet; after one, the
+        # fiber reading taken while the laser was off is taken again.
+        pauses = self.laser.pauses
+        before_future = self._pool.submit(self._retry, self.fiber.label, "reading", self.fiber.read_w)
+        reference = self.laser.check()
+        before = before_future.result()
+        if self.laser.pauses != pauses:
+            before = self._retry(self.fiber.label, "reading", self.fiber.read_w)
         norm = self._input_power_w(reference)
-        before = self._retry(self.fiber.label, "reading", self.fiber.read_w)
         samples: list[tuple[float, float]] = []
         sampling = threading.Event()
         sampling.set()
@@ -154,11 +162,14 @@ class LabBench:
         duration = time.monotonic() - start
         if self.cfg.settle_s:
             time.sleep(self.cfg.settle_s)
+        # The counters are read back while the settled reading is taken.
+        position_futures = self._submit_each(self.actuators, "position query", lambda a: a.position())
         settled = self._retry(self.fiber.label, "reading", self.fiber.read_w) / norm
+        settled_at = time.monotonic() - start
+        self._positions = np.array([f.result() for f in position_futures], dtype=np.int64)
         self.sample_rate_hz.append(len(samples) / duration if duration > 0 else 0.0)
-        times = np.array([0.0] + [t - start for t, _ in samples] + [time.monotonic() - start])
+        times = np.array([0.0] + [t - start for t, _ in samples] + [settled_at])
         in_motion = np.array([before / norm] + [w / norm for _, w in samples] + [settled])
-        self._positions = self._read_positions()
         return MoveResult(
             in_motion=in_motion,
             settled=float(settled),

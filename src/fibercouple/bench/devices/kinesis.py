@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import re
+import socket
 from dataclasses import dataclass
 from typing import Any
 
@@ -38,6 +39,17 @@ def _connection(connection: str) -> Any:
     return ("serial", connection)
 
 
+def _no_delay(motor: Any) -> None:
+    """Send each APT frame at once over a ``socket://`` connection (a no-op on USB).
+
+    APT writes are small and often not answered (a move command), so Nagle's algorithm would hold the next query
+    until the previous frame is acknowledged: about 40 ms per step on a TCP link.
+    """
+    sock = getattr(getattr(motor.instr, "instr", None), "_socket", None)
+    if isinstance(sock, socket.socket):
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+
+
 class KinesisActuator:
     """One axis. Methods return plain values; every failure is a :class:`DeviceError` naming the controller.
 
@@ -61,6 +73,7 @@ class KinesisActuator:
         try:
             self._motor = Thorlabs.KinesisMotor(_connection(connection), scale="step")
             self._motor.instr.set_timeout(timeout_s)
+            _no_delay(self._motor)
         except Exception as err:  # pylablib raises backend-specific errors
             raise DeviceError(self.label, f"cannot connect through {connection!r}: {err}") from None
         try:

@@ -96,6 +96,9 @@ class KST101Emulator:
         self._clients.clear()
 
     def _serve(self, sock: socket.socket) -> None:
+        # A real cube answers over USB at once; without TCP_NODELAY a reply that follows an unsolicited
+        # MOVE_COMPLETED waits for the client's delayed ACK (about 40 ms on Linux).
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self._clients.append(sock)
         try:
             while True:

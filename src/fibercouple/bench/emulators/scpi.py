@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import re
+import socket
 import socketserver
 import threading
 from collections.abc import Callable
@@ -84,6 +85,7 @@ class PM160Emulator:
 
         class Handler(socketserver.StreamRequestHandler):
             def handle(self) -> None:
+                self.request.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)  # answer at once, as over USB
                 for raw in self.rfile:
                     line = raw.decode(errors="replace").strip()
                     for command in filter(None, (c.strip() for c in line.split(";"))):
