@@ -148,8 +148,11 @@ def evaluate_agent(
                 )
             )
             table = "\n".join(
-                ["shifted axes k | p_goal | p_fail | mean final power", "---|---|---|---"]
-                + [f"{s.k} | {s.p_goal:.2f} | {s.p_fail:.2f} | {s.mean_final_power:.3f}" for s in shift]
+                [
+                    f"shift: {episodes} episodes per k at goal {goal:g}, k optimum coordinates shifted by ±σ",
+                    f"  {'k':>3} {'p_goal':>7} {'p_fail':>7} {'mean final power':>17}",
+                ]
+                + [f"  {s.k:>3} {s.p_goal:>7.2f} {s.p_fail:>7.2f} {s.mean_final_power:>17.3f}" for s in shift]
             )
     finally:
         env.close()
