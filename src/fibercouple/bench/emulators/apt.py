@@ -16,6 +16,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 
+from fibercouple.bench.emulators.loopback import serve, shut
 from fibercouple.bench.emulators.table import EmulatedTable
 
 HOST = 0x01
@@ -68,17 +69,8 @@ class KST101Emulator:
 
     # -- server ------------------------------------------------------------------------------------------------
     def start(self) -> int:
-        emulator = self
-
-        class Handler(socketserver.BaseRequestHandler):
-            def handle(self) -> None:
-                emulator._serve(self.request)
-
-        socketserver.ThreadingTCPServer.allow_reuse_address = True
-        self._server = socketserver.ThreadingTCPServer((self.host, self.port), Handler)
-        self._server.daemon_threads = True
+        self._server = serve(self.host, self.port, self._serve, f"apt-{self.serial}")
         self.port = self._server.server_address[1]
-        threading.Thread(target=self._server.serve_forever, name=f"apt-{self.serial}", daemon=True).start()
         return self.port
 
     @property
@@ -86,19 +78,14 @@ class KST101Emulator:
         return f"socket://{self.host}:{self.port}"
 
     def close(self) -> None:
-        if self._server is not None:
-            self._server.shutdown()
-            self._server.server_close()
-            self._server = None
+        shut(self._server)
+        self._server = None
         for client in list(self._clients):
             with contextlib.suppress(OSError):
                 client.close()
         self._clients.clear()
 
     def _serve(self, sock: socket.socket) -> None:
-        # A real cube answers over USB at once; without TCP_NODELAY a reply that follows an unsolicited
-        # MOVE_COMPLETED waits for the client's delayed ACK (about 40 ms on Linux).
-        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self._clients.append(sock)
         try:
             while True:

@@ -12,9 +12,10 @@ import math
 import re
 import socket
 import socketserver
-import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
+
+from fibercouple.bench.emulators.loopback import serve, shut
 
 OVER_RANGE_READING = 9.9e37
 
@@ -81,40 +82,33 @@ class PM160Emulator:
 
     # -- server ------------------------------------------------------------------------------------------------
     def start(self) -> int:
-        emulator = self
-
-        class Handler(socketserver.StreamRequestHandler):
-            def handle(self) -> None:
-                self.request.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)  # answer at once, as over USB
-                for raw in self.rfile:
-                    line = raw.decode(errors="replace").strip()
-                    for command in filter(None, (c.strip() for c in line.split(";"))):
-                        reply = emulator.handle(command)
-                        if reply is not None and emulator.faults.drop_replies > 0:
-                            emulator.faults.drop_replies -= 1
-                        elif reply is not None:
-                            try:
-                                self.wfile.write((reply + "\n").encode())
-                                self.wfile.flush()
-                            except OSError:
-                                return
-
-        socketserver.ThreadingTCPServer.allow_reuse_address = True
-        self._server = socketserver.ThreadingTCPServer((self.host, self.port), Handler)
-        self._server.daemon_threads = True
+        self._server = serve(self.host, self.port, self._serve, f"scpi-{self.serial}")
         self.port = self._server.server_address[1]
-        threading.Thread(target=self._server.serve_forever, name=f"scpi-{self.serial}", daemon=True).start()
         return self.port
+
+    def _serve(self, sock: socket.socket) -> None:
+        """Answer one connection: lines of ``;``-separated commands, one reply line per query."""
+        with sock.makefile("rb") as rfile, sock.makefile("wb") as wfile:
+            for raw in rfile:
+                line = raw.decode(errors="replace").strip()
+                for command in filter(None, (c.strip() for c in line.split(";"))):
+                    reply = self.handle(command)
+                    if reply is not None and self.faults.drop_replies > 0:
+                        self.faults.drop_replies -= 1
+                    elif reply is not None:
+                        try:
+                            wfile.write((reply + "\n").encode())
+                            wfile.flush()
+                        except OSError:
+                            return
 
     @property
     def resource(self) -> str:
         return f"TCPIP::{self.host}::{self.port}::SOCKET"
 
     def close(self) -> None:
-        if self._server is not None:
-            self._server.shutdown()
-            self._server.server_close()
-            self._server = None
+        shut(self._server)
+        self._server = None
 
     # -- SCPI --------------------------------------------------------------------------------------------------
     def handle(self, command: str) -> str | None:
