@@ -71,9 +71,11 @@ def rollout(
     except (DeviceError, ImportError) as err:
         _fail(str(err), code=1)
     env.action_space.seed(cfg.seed)
+    on_table = cfg.bench.kind == "lab"
+    bench = "the table" if on_table else f"noise factor {cfg.testbed.noise_factor} ({cfg.testbed.actuator_model})"
     typer.echo(
         f"rollout: {episodes} episodes, policy {policy.value}, P_goal {cfg.env.p_goal}, P_fail {cfg.env.p_fail}, "
-        f"noise factor {cfg.testbed.noise_factor} ({cfg.testbed.actuator_model}), seed {cfg.seed}"
+        f"{bench}, seed {cfg.seed}"
     )
     typer.echo(f"{'episode':>7} {'start P':>8} {'end P':>7} {'steps':>5} {'outcome':>9} {'time s':>7} {'reset s':>8}")
     outcomes: list[str] = []
@@ -109,7 +111,7 @@ def rollout(
     typer.echo(
         f"summary: {n} episodes, goal {outcomes.count('goal') / n:.0%}, fail {outcomes.count('fail') / n:.0%}, "
         f"truncated {outcomes.count('truncated') / n:.0%}; mean end power {np.mean(end_powers):.3f}; "
-        f"median steps {np.median(steps_taken):.0f}; simulated time {info['time_s']:.0f} s"
+        f"median steps {np.median(steps_taken):.0f}; {'time' if on_table else 'simulated time'} {info['time_s']:.0f} s"
     )
 
 

@@ -26,7 +26,7 @@ from tests.integration.conftest import lab_config
 from tests.unit.agents.conftest import TINY
 
 pytestmark = pytest.mark.slow
-MOVE_STOP = 0x0465
+MOVE_STOP, MOVE_RELATIVE = 0x0465, 0x0448
 
 
 def _quiet() -> Reporter:
@@ -222,3 +222,20 @@ def test_a_move_that_does_not_finish_in_time_stops_every_axis() -> None:
             bench.close()
     finally:
         lab.close()
+
+
+def test_rollout_with_a_lab_config_runs_on_the_emulated_table(tmp_path: Path, emulated: EmulatedLab) -> None:
+    from typer.testing import CliRunner
+
+    from fibercouple.cli import app
+    from fibercouple.config import save_config
+
+    path = tmp_path / "lab.toml"
+    save_config(lab_config(emulated), path)
+    result = CliRunner().invoke(app, ["rollout", "--config", str(path), "--episodes", "1", "--seed", "0"])
+    assert result.exit_code == 0, result.output
+    assert "the table" in result.output.splitlines()[0]
+    assert "summary: 1 episodes" in result.output
+    assert "simulated" not in result.output  # the table's clock is real time
+    moves = [c.received_ids().count(MOVE_RELATIVE) for c in emulated.controllers]
+    assert sum(moves) > 0  # the episode's moves reached the emulated controllers through the real driver
