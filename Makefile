@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-# The main job: train the paper's agent on the virtual testbed (about 6 minutes on 2 CPU cores), then test it with
+# The main job: train the paper's agent on the virtual testbed (about 4 minutes on 2 CPU cores), then test it with
 # the paper's until-goal protocol. SAC reaches P_goal 0.85 in about 3 of 4 episodes after 2e4 steps (bench/learning.py).
 DEMO_ALGO ?= sac
 DEMO_STEPS ?= 20000
