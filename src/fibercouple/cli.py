@@ -29,6 +29,16 @@ SetOption = Annotated[
 ]
 
 
+def _bench_errors() -> tuple[type[Exception], ...]:
+    """The errors a bench ends a command with, each a sentence for the user (imported when one is raised)."""
+    from fibercouple.bench import EmergencyStopError, SafetyLimitError
+    from fibercouple.bench.devices.errors import DeviceError
+    from fibercouple.bench.laser import LaserTimeoutError
+    from fibercouple.env import ResetError
+
+    return (ResetError, DeviceError, LaserTimeoutError, EmergencyStopError, SafetyLimitError)
+
+
 class Policy(StrEnum):
     random = "random"
     hold = "hold"
@@ -61,9 +71,7 @@ def rollout(
 ) -> None:
     """Run episodes with a scripted policy and print one line per episode and a summary."""
     from fibercouple.bench.devices.errors import DeviceError
-    from fibercouple.bench.laser import LaserTimeoutError
-    from fibercouple.bench.safety import EmergencyStopError
-    from fibercouple.env import ResetError, make_env
+    from fibercouple.env import make_env
 
     cfg = _load(config, set_, seed)
     try:
@@ -81,6 +89,7 @@ def rollout(
     outcomes: list[str] = []
     end_powers: list[float] = []
     steps_taken: list[int] = []
+    time_s = 0.0
     try:
         _, info = env.reset(seed=cfg.seed)
         for episode in range(1, episodes + 1):
@@ -96,22 +105,38 @@ def rollout(
             outcomes.append(outcome)
             end_powers.append(info["power"])
             steps_taken.append(steps)
+            time_s = info["time_s"]
             typer.echo(
                 f"{episode:>7} {start_power:>8.3f} {info['power']:>7.3f} {steps:>5} {outcome:>9} "
                 f"{info['time_s'] - t0:>7.1f} {reset_s:>8.1f}"
             )
             if episode < episodes:
                 _, info = env.reset()
-    except (ResetError, DeviceError, LaserTimeoutError, EmergencyStopError) as err:
+    except _bench_errors() as err:
         typer.secho(f"error: {err}", fg=typer.colors.RED, err=True)
         raise typer.Exit(1) from None
+    except KeyboardInterrupt:
+        # A move in flight was stopped by the bench; the summary covers the episodes that ended.
+        typer.echo(
+            f"stopped by Ctrl-C after {len(outcomes)} complete episodes" + (", every axis stopped" if on_table else "")
+        )
+        _rollout_summary(outcomes, end_powers, steps_taken, time_s, on_table)
+        raise typer.Exit(130) from None
     finally:
         env.close()
+    _rollout_summary(outcomes, end_powers, steps_taken, time_s, on_table)
+
+
+def _rollout_summary(
+    outcomes: list[str], end_powers: list[float], steps_taken: list[int], time_s: float, on_table: bool
+) -> None:
     n = len(outcomes)
+    if n == 0:
+        return
     typer.echo(
         f"summary: {n} episodes, goal {outcomes.count('goal') / n:.0%}, fail {outcomes.count('fail') / n:.0%}, "
         f"truncated {outcomes.count('truncated') / n:.0%}; mean end power {np.mean(end_powers):.3f}; "
-        f"median steps {np.median(steps_taken):.0f}; {'time' if on_table else 'simulated time'} {info['time_s']:.0f} s"
+        f"median steps {np.median(steps_taken):.0f}; {'time' if on_table else 'simulated time'} {time_s:.0f} s"
     )
 
 
@@ -348,7 +373,6 @@ def evaluate(
     """Test a trained agent with one of the paper's protocols; results go to RUN/evaluations/."""
     from fibercouple.agents.checkpoint import CheckpointError
     from fibercouple.agents.reports import evaluate_run
-    from fibercouple.env.resets import ResetError
     from fibercouple.store.run_dir import RunDirError
 
     try:
@@ -362,8 +386,10 @@ def evaluate(
             seed=seed,
             overrides=list(set_ or []),
         )
-    except (RunDirError, CheckpointError, ResetError, ConfigError, ValueError, TypeError) as err:
+    except (RunDirError, CheckpointError, ConfigError, ValueError, TypeError, *_bench_errors()) as err:
         _fail(str(err), code=1)
+    except KeyboardInterrupt:
+        _fail("stopped by Ctrl-C before the evaluation ended; nothing was written (a move in flight was stopped)", 130)
     typer.echo(report.table)
     typer.echo("written: " + ", ".join(str(f) for f in report.files))
 

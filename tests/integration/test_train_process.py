@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import signal
 import sqlite3
 import subprocess
@@ -99,3 +100,23 @@ def test_a_killed_run_loses_at_most_the_steps_since_its_last_checkpoint(tmp_path
     with sqlite3.connect(run / "steps.sqlite") as db:
         steps = [s for (s,) in db.execute("SELECT step FROM steps ORDER BY step")]
     assert steps == list(range(1, last.step + 31))  # the log describes one consistent history
+
+
+def test_ctrl_c_during_a_rollout_prints_the_summary_of_the_ended_episodes() -> None:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "fibercouple.cli", "rollout", "--episodes", "1000000"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    assert proc.stdout is not None
+    lines = [proc.stdout.readline() for _ in range(5)]  # the header, the column names and three episodes
+    assert lines[-1].split()[0] == "3", lines
+    proc.send_signal(signal.SIGINT)
+    out = "".join(lines) + proc.communicate(timeout=60)[0]
+    assert proc.returncode == 130, out
+    episodes = int(re.search(r"stopped by Ctrl-C after (\d+) complete episodes", out).group(1))
+    assert episodes >= 3
+    assert f"summary: {episodes} episodes" in out
+    assert "Traceback" not in out

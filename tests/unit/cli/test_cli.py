@@ -3,6 +3,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import pytest
 from typer.testing import CliRunner
 
 from fibercouple.cli import app
@@ -74,3 +75,25 @@ def test_train_refuses_bad_requests(tmp_path: Path) -> None:
     assert mixed.exit_code == 2 and "only --steps may change" in mixed.output
     no_run = runner.invoke(app, ["evaluate", str(tmp_path / "nope")])
     assert no_run.exit_code == 1 and "does not exist" in no_run.output
+
+
+def test_evaluate_ends_with_a_sentence_on_a_bench_error_or_ctrl_c(monkeypatch: pytest.MonkeyPatch) -> None:
+    import fibercouple.agents.reports as reports
+    from fibercouple.bench.devices.errors import DeviceTimeoutError
+
+    def no_answer(*args: object, **kwargs: object) -> None:
+        raise DeviceTimeoutError("actuator m1x (KST101 26004585)", "no answer to status query")
+
+    monkeypatch.setattr(reports, "evaluate_run", no_answer)
+    failed = runner.invoke(app, ["evaluate", "runs/any"])
+    assert failed.exit_code == 1
+    assert "error: actuator m1x (KST101 26004585): no answer to status query" in failed.output
+    assert "Traceback" not in failed.output
+
+    def ctrl_c(*args: object, **kwargs: object) -> None:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(reports, "evaluate_run", ctrl_c)
+    stopped = runner.invoke(app, ["evaluate", "runs/any"])
+    assert stopped.exit_code == 130
+    assert "stopped by Ctrl-C before the evaluation ended; nothing was written" in stopped.output
