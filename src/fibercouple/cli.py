@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import sys
+from collections.abc import Iterator
 from enum import StrEnum
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, NoReturn
 
 import numpy as np
 import typer
@@ -191,20 +193,44 @@ def lab_check(
     from fibercouple.bench.lab_check import run_lab_check
 
     cfg = _load(config, set_)
-    report = run_lab_check(cfg, wiggle, echo=typer.echo)
+    try:
+        report = run_lab_check(cfg, wiggle, echo=typer.echo)
+    except KeyboardInterrupt:
+        _fail("lab check stopped by Ctrl-C; the axis in motion was stopped and the devices closed", code=130)
     if not report.ok:
         raise typer.Exit(1)
 
 
-def _lab_session(config: Path | None, set_: list[str] | None) -> tuple[Config, Any, Any]:
+@contextlib.contextmanager
+def _lab_session(config: Path | None, set_: list[str] | None, what: str) -> Iterator[tuple[Config, Any, Any]]:
+    """The table's bench and guard for one command; errors and Ctrl-C end it with a sentence, the devices closed."""
     from fibercouple.bench.factory import make_guard
     from fibercouple.bench.lab import open_lab_bench
 
     cfg = _load(config, set_)
     if cfg.bench.kind != "lab":
         _fail("this command needs a lab configuration (bench.kind = 'lab'; see examples/lab-emulated.toml)")
-    bench = open_lab_bench(cfg.lab, on_event=lambda kind, message: typer.echo(message))
-    return cfg, bench, make_guard(cfg, bench)
+    try:
+        bench = open_lab_bench(cfg.lab, on_event=lambda kind, message: typer.echo(message))
+    except (*_bench_errors(), ImportError) as err:
+        _fail(str(err), code=1)
+    try:
+        yield cfg, bench, make_guard(cfg, bench)
+    except (*_bench_errors(), ValueError) as err:
+        _fail(str(err), code=1)
+    except KeyboardInterrupt:
+        # The move in flight was stopped by the bench; the procedure then took its axis back to the start.
+        _fail(f"{what} stopped by Ctrl-C, nothing written; {_counters(bench)}", code=130)
+    finally:
+        bench.close()
+
+
+def _counters(bench: Any) -> str:
+    try:
+        positions = bench.positions_steps()
+    except Exception:  # the reason it cannot be read is already on the screen
+        return "the counters could not be read back"
+    return "counters now " + ", ".join(f"{n} {int(p)}" for n, p in zip(bench.axis_names, positions, strict=True))
 
 
 @lab_app.command("scan")
@@ -217,17 +243,10 @@ def lab_scan(
     output: Annotated[Path | None, typer.Option("-o", "--output", help="CSV file to write.")] = None,
 ) -> None:
     """A 1-D scan of one axis through the peak (the others stay); writes Position, Power as the paper's data."""
-    from fibercouple.bench.devices.errors import DeviceError
     from fibercouple.bench.lab_calibration import scan_axis, write_scan_csv
-    from fibercouple.bench.safety import SafetyLimitError
 
-    _, bench, guard = _lab_session(config, set_)
-    try:
+    with _lab_session(config, set_, "the scan") as (_, bench, guard):
         positions, powers = scan_axis(guard, bench, axis, range_steps, points, echo=typer.echo)
-    except (DeviceError, SafetyLimitError, ValueError) as err:
-        _fail(str(err), code=1)
-    finally:
-        bench.close()
     path = write_scan_csv(output or Path(f"scan_{axis}.csv"), positions, powers)
     typer.echo(f"written: {path}")
 
@@ -243,17 +262,10 @@ def lab_dead_zone(
     output: Annotated[Path | None, typer.Option("-o", "--output", help="CSV file to write.")] = None,
 ) -> None:
     """The paper's dead-zone procedure (appendix B). Start on the slope of the peak, not on top of it."""
-    from fibercouple.bench.devices.errors import DeviceError
     from fibercouple.bench.lab_calibration import measure_dead_zone, write_dead_zone_csv
-    from fibercouple.bench.safety import SafetyLimitError
 
-    _, bench, guard = _lab_session(config, set_)
-    try:
+    with _lab_session(config, set_, "the dead-zone measurement") as (_, bench, guard):
         zones = measure_dead_zone(guard, bench, axis, repeats, far_steps, min_change=min_change, echo=typer.echo)
-    except (DeviceError, SafetyLimitError, ValueError) as err:
-        _fail(str(err), code=1)
-    finally:
-        bench.close()
     path = write_dead_zone_csv(output or Path(f"dead_zone_{axis}.csv"), zones)
     typer.echo(f"dead zone of {axis}: median {np.median(zones):.0f} steps, max {zones.max()}; written: {path}")
 
@@ -394,7 +406,7 @@ def evaluate(
     typer.echo("written: " + ", ".join(str(f) for f in report.files))
 
 
-def _fail(message: str, code: int = 2) -> None:
+def _fail(message: str, code: int = 2) -> NoReturn:
     typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
     raise typer.Exit(code)
 

@@ -239,3 +239,35 @@ def test_rollout_with_a_lab_config_runs_on_the_emulated_table(tmp_path: Path, em
     assert "simulated" not in result.output  # the table's clock is real time
     moves = [c.received_ids().count(MOVE_RELATIVE) for c in emulated.controllers]
     assert sum(moves) > 0  # the episode's moves reached the emulated controllers through the real driver
+
+
+def test_ctrl_c_during_a_scan_takes_the_axis_back_and_says_where_the_axes_stand(
+    tmp_path: Path, emulated: EmulatedLab
+) -> None:
+    import subprocess
+    import sys
+
+    from fibercouple.config import save_config
+
+    path = tmp_path / "lab.toml"
+    save_config(lab_config(emulated), path)
+    start = round(emulated.table.axes[0].counter)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "fibercouple.cli", "lab", "scan", "--axis", "m1x", "--config", str(path)]
+        + ["--points", "401", "-o", str(tmp_path / "scan.csv")],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    assert proc.stdout is not None
+    lines = []
+    while not any("point 11/401" in line for line in lines):
+        lines.append(proc.stdout.readline())
+        assert lines[-1] or proc.poll() is None, "".join(lines)
+    proc.send_signal(signal.SIGINT)
+    out = "".join(lines) + proc.communicate(timeout=60)[0]
+    assert proc.returncode == 130, out
+    assert f"the scan stopped by Ctrl-C, nothing written; counters now m1x {start}," in out
+    assert round(emulated.table.axes[0].counter) == start
+    assert not (tmp_path / "scan.csv").exists()
