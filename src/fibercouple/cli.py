@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import sys
 from collections.abc import Iterator
 from enum import StrEnum
 from pathlib import Path
@@ -72,13 +71,12 @@ def rollout(
     seed: Annotated[int | None, typer.Option(help="Seed of the run (overrides the config's seed).")] = None,
 ) -> None:
     """Run episodes with a scripted policy and print one line per episode and a summary."""
-    from fibercouple.bench.devices.errors import DeviceError
     from fibercouple.env import make_env
 
     cfg = _load(config, set_, seed)
     try:
         env = make_env(cfg)
-    except (DeviceError, ImportError) as err:
+    except (*_bench_errors(), ImportError) as err:
         _fail(str(err), code=1)
     env.action_space.seed(cfg.seed)
     on_table = cfg.bench.kind == "lab"
@@ -115,8 +113,7 @@ def rollout(
             if episode < episodes:
                 _, info = env.reset()
     except _bench_errors() as err:
-        typer.secho(f"error: {err}", fg=typer.colors.RED, err=True)
-        raise typer.Exit(1) from None
+        _fail(str(err), code=1)
     except KeyboardInterrupt:
         # A move in flight was stopped by the bench; the summary covers the episodes that ended.
         typer.echo(
@@ -412,11 +409,8 @@ def _fail(message: str, code: int = 2) -> NoReturn:
 
 
 def main() -> None:
-    try:
-        app()
-    except KeyboardInterrupt:
-        typer.echo("interrupted", err=True)
-        sys.exit(130)
+    # Typer turns a Ctrl-C that no command handled into exit status 130; the commands that move say what they left.
+    app()
 
 
 if __name__ == "__main__":
