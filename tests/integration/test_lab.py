@@ -38,6 +38,7 @@ def test_an_episode_and_a_reset_on_the_emulated_table(emulated: EmulatedLab) -> 
     try:
         assert env.spec is not None and env.spec.nondeterministic
         obs, info = env.reset(seed=0)
+        env.action_space.seed(0)
         assert info["power"] >= 0.2 and "neutral" in info["reset"]["phases"]
         for _ in range(5):
             obs, _, terminated, truncated, info = env.step(env.action_space.sample())

@@ -255,11 +255,16 @@ class ResetProcedure:
                 return
             before = run.power
             step = self._axis_step(run, axis, directions[axis])
-            if run.move(step) < before - cfg.hill_drop_tolerance:
-                run.move(-step)  # undo, and try the other way
+            # An axis against the window's edge has no room this way (the step is clipped to zero): that counts as a
+            # drop, or the climb would stand still, sending empty moves until the move cap ends the reset.
+            if not step.any() or run.move(step) < before - cfg.hill_drop_tolerance:
+                if step.any():
+                    run.move(-step)  # undo, and try the other way
                 directions[axis] = -directions[axis]
                 before = run.power
                 step = self._axis_step(run, axis, directions[axis])
+                if not step.any():
+                    continue
                 if run.move(step) < before:
                     run.move(-step)
                     continue
@@ -267,6 +272,8 @@ class ResetProcedure:
             while run.power < self.p_min:
                 before = run.power
                 step = self._axis_step(run, axis, directions[axis])
+                if not step.any():
+                    break
                 if run.move(step) < before:
                     run.move(-step)
                     break

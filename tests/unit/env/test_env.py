@@ -73,6 +73,7 @@ def test_observation_size_follows_the_flags(overrides: tuple[str, ...], size: in
     env = FiberCouplingEnv(make_cfg(*overrides))
     assert env.observation_space.shape == (size,)
     obs, _ = env.reset(seed=1)
+    env.action_space.seed(1)
     obs, *_ = env.step(env.action_space.sample())
     assert obs.shape == (size,) and env.observation_space.contains(obs)
 
@@ -182,6 +183,7 @@ def test_a_seed_reproduces_a_whole_sequence_of_episodes() -> None:
 def test_a_seeded_reset_restarts_the_virtual_bench() -> None:
     env = FiberCouplingEnv()
     first, _ = env.reset(seed=7)
+    env.action_space.seed(7)
     for _ in range(5):
         env.step(env.action_space.sample())
     again, _ = env.reset(seed=7)

@@ -129,11 +129,34 @@ def test_method_c_places_uniformly_in_the_box() -> None:
     assert offsets.std(axis=0) == pytest.approx(np.full(4, 42000 / math.sqrt(12)), rel=0.15)
 
 
-def test_resets_keep_to_a_narrow_window() -> None:
+NARROW_WINDOW = (
+    f"safety.window_min_steps={[float(m - 15000) for m in MU]}",
+    f"safety.window_max_steps={[float(m + 15000) for m in MU]}",
+)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_the_hill_climb_turns_back_at_the_window_edge(seed: int) -> None:
+    # Every axis pinned at a corner of the window, P between P_neutral and P_min: an axis whose climb direction
+    # points out of the window must turn round instead of standing still until the move cap ends the reset.
+    _, guard, procedure = _setup(*NARROW_WINDOW, seed=seed)
+    procedure.episode_index = 1
+    corner = np.rint(MU + np.array([15000, -15000, 15000, -15000])).astype(np.int64)
+    guard.move_to(corner)
+    power = guard.read_power()
+    assert 0.09 < power < 0.2
+    report = procedure.run(guard, goal=0.85, last_power=power, last_action_steps=np.zeros(4, dtype=np.int64))
+    assert report.phases[0] == "hill_climb" and report.power >= 0.2
+    assert report.moves < 100
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_resets_keep_to_a_narrow_window(seed: int) -> None:
     lo = [float(m - 15000) for m in MU]
     hi = [float(m + 15000) for m in MU]
-    env = make_env(make_cfg(f"safety.window_min_steps={lo}", f"safety.window_max_steps={hi}"))
-    env.reset(seed=0)
+    env = make_env(make_cfg(*NARROW_WINDOW))
+    env.reset(seed=seed)
+    env.action_space.seed(seed)  # the random policy drives the axes into the window's corners
     for _ in range(300):
         _, _, terminated, truncated, info = env.step(env.action_space.sample())
         assert np.all(info["positions_steps"] >= lo) and np.all(info["positions_steps"] <= hi)
@@ -159,6 +182,7 @@ def test_every_move_passes_through_the_guard(monkeypatch: pytest.MonkeyPatch) ->
     monkeypatch.setattr(SafetyGuard, "_send", counted_send)
     monkeypatch.setattr(bench_type, "move", counted_move)
     env.reset(seed=0)
+    env.action_space.seed(0)
     for _ in range(100):
         *_, terminated, truncated, _ = env.step(env.action_space.sample())
         if terminated or truncated:
