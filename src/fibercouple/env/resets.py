@@ -253,30 +253,27 @@ class ResetProcedure:
         for axis in self.rng.permutation(self.n_axes):
             if run.power >= self.p_min or run.power < cfg.neutral_below_power:
                 return
-            before = run.power
-            step = self._axis_step(run, axis, directions[axis])
-            # An axis against the window's edge has no room this way (the step is clipped to zero): that counts as a
-            # drop, or the climb would stand still, sending empty moves until the move cap ends the reset.
-            if not step.any() or run.move(step) < before - cfg.hill_drop_tolerance:
-                if step.any():
-                    run.move(-step)  # undo, and try the other way
-                directions[axis] = -directions[axis]
-                before = run.power
-                step = self._axis_step(run, axis, directions[axis])
-                if not step.any():
+            if not self._try_step(run, axis, directions[axis], cfg.hill_drop_tolerance):
+                directions[axis] = -directions[axis]  # try the other way
+                if not self._try_step(run, axis, directions[axis]):
                     continue
-                if run.move(step) < before:
-                    run.move(-step)
-                    continue
-            # Keep going while the power rises.
-            while run.power < self.p_min:
-                before = run.power
-                step = self._axis_step(run, axis, directions[axis])
-                if not step.any():
-                    break
-                if run.move(step) < before:
-                    run.move(-step)
-                    break
+            while run.power < self.p_min and self._try_step(run, axis, directions[axis]):
+                pass  # keep going while the power rises
+
+    def _try_step(self, run: _Run, axis: int, direction: int, tolerance: float = 0.0) -> bool:
+        """One climb step on ``axis``, kept if the power drops by no more than ``tolerance``, else undone.
+
+        An axis against the window's edge has no room in ``direction`` (the step is clipped to zero): that counts as
+        a failed step, or the climb would stand still, sending empty moves until the move cap ends the reset.
+        """
+        before = run.power
+        step = self._axis_step(run, axis, direction)
+        if not step.any():
+            return False
+        if run.move(step) < before - tolerance:
+            run.move(-step)
+            return False
+        return True
 
     def _final_random(self, run: _Run) -> None:
         if self.cfg.final_random_step_steps == 0:
