@@ -97,7 +97,14 @@ class LabBench:
         return self._positions.copy()
 
     def _read_positions(self) -> NDArray[np.int64]:
-        return np.array(self._each(self.actuators, "position query", lambda a: a.position()), dtype=np.int64)
+        return self._collect_positions(self._submit_positions())
+
+    def _submit_positions(self) -> list[Future[int]]:
+        return self._submit_each(self.actuators, "position query", lambda a: a.position())
+
+    @staticmethod
+    def _collect_positions(futures: list[Future[int]]) -> NDArray[np.int64]:
+        return np.array([f.result() for f in futures], dtype=np.int64)
 
     def _submit_each(self, actuators: Sequence[Actuator], what: str, fn: Callable[[Actuator], T]) -> list[Future[T]]:
         return [self._pool.submit(self._retry, a.label, what, lambda a=a: fn(a)) for a in actuators]
@@ -163,10 +170,10 @@ class LabBench:
         if self.cfg.settle_s:
             time.sleep(self.cfg.settle_s)
         # The counters are read back while the settled reading is taken.
-        position_futures = self._submit_each(self.actuators, "position query", lambda a: a.position())
+        position_futures = self._submit_positions()
         settled = self._retry(self.fiber.label, "reading", self.fiber.read_w) / norm
         settled_at = time.monotonic() - start
-        self._positions = np.array([f.result() for f in position_futures], dtype=np.int64)
+        self._positions = self._collect_positions(position_futures)
         self.sample_rate_hz.append(len(samples) / duration if duration > 0 else 0.0)
         times = np.array([0.0] + [t - start for t, _ in samples] + [settled_at])
         in_motion = np.array([before / norm] + [w / norm for _, w in samples] + [settled])
