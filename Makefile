@@ -5,7 +5,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 # The main job: train the paper's agent on the virtual testbed (about 4 minutes on 2 CPU cores), then test it with
-# the paper's until-goal protocol. SAC reaches P_goal 0.85 in about 3 of 4 episodes after 2e4 steps (bench/learning.py).
+# the paper's until-goal protocol. SAC reaches P_goal 0.85 in about 3 of 4 episodes after 2e4 steps (benchmarks/learning.py).
 DEMO_ALGO ?= sac
 DEMO_STEPS ?= 20000
 DEMO_RUN := runs/demo-$(shell date +%Y%m%d-%H%M%S)
@@ -27,12 +27,12 @@ demo: setup
 	$(BIN)/fibercouple evaluate $(DEMO_RUN) --protocol until-goal --tries 100
 
 test: setup
-	$(BIN)/ruff check src tests bench
-	$(BIN)/ruff format --check src tests bench
+	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff format --check src tests benchmarks
 	$(BIN)/python -m pytest -q
 
 bench: setup
-	$(BIN)/python bench/env_speed.py
+	$(BIN)/python benchmarks/env_speed.py
 
 clean:
 	rm -rf $(VENV) build dist src/*.egg-info .pytest_cache .ruff_cache

@@ -12,7 +12,12 @@ try:
 except PackageNotFoundError:  # running from a source tree without installation
     __version__ = "0.0.0"
 
-for _id, _nondeterministic in (("fibercouple/FiberCoupling-v0", False), ("fibercouple/FiberCouplingLab-v0", True)):
+#: The env on the virtual testbed, and the same env on a real table (registered ``nondeterministic``: a seed cannot
+#: replay real physics).
+ENV_ID = "fibercouple/FiberCoupling-v0"
+LAB_ENV_ID = "fibercouple/FiberCouplingLab-v0"
+
+for _id, _nondeterministic in ((ENV_ID, False), (LAB_ENV_ID, True)):
     if _id not in gymnasium.registry:
         gymnasium.register(
             id=_id,
@@ -21,4 +26,4 @@ for _id, _nondeterministic in (("fibercouple/FiberCoupling-v0", False), ("fiberc
             nondeterministic=_nondeterministic,  # the lab env: a seed cannot replay real physics
         )
 
-__all__ = ["__version__"]
+__all__ = ["ENV_ID", "LAB_ENV_ID", "__version__"]

@@ -10,10 +10,28 @@ from typing import Annotated, Any, NoReturn
 
 import numpy as np
 import typer
+from typer.core import TyperGroup
 
-from fibercouple.config import Config, ConfigError, dump_config, load_config
+from fibercouple.config import Config, dump_config, load_config
+from fibercouple.errors import ConfigError, FiberCoupleError
+
+
+class _Commands(TyperGroup):
+    """Ends every command that raises an error of fibercouple's family with that error's sentence.
+
+    Exit status 2 for a setting (:class:`ConfigError`), 1 for anything else of the family. Other exceptions are
+    programming mistakes and keep their traceback.
+    """
+
+    def invoke(self, ctx: Any) -> Any:
+        try:
+            return super().invoke(ctx)
+        except FiberCoupleError as err:
+            _fail(str(err), code=2 if isinstance(err, ConfigError) else 1)
+
 
 app = typer.Typer(
+    cls=_Commands,
     add_completion=False,
     no_args_is_help=True,
     help="Train and test agents that couple laser light into a fiber, on the virtual testbed or the table.",
@@ -30,16 +48,6 @@ SetOption = Annotated[
 ]
 
 
-def _bench_errors() -> tuple[type[Exception], ...]:
-    """The errors a bench ends a command with, each a sentence for the user (imported when one is raised)."""
-    from fibercouple.bench import EmergencyStopError, SafetyLimitError
-    from fibercouple.bench.devices.errors import DeviceError
-    from fibercouple.bench.laser import LaserTimeoutError
-    from fibercouple.env import ResetError
-
-    return (ResetError, DeviceError, LaserTimeoutError, EmergencyStopError, SafetyLimitError)
-
-
 class Policy(StrEnum):
     random = "random"
     hold = "hold"
@@ -49,11 +57,7 @@ def _load(config: Path | None, overrides: list[str] | None, seed: int | None = N
     extra = list(overrides or [])
     if seed is not None:
         extra.append(f"seed={seed}")
-    try:
-        return load_config(config, extra)
-    except ConfigError as err:
-        typer.secho(f"error: {err}", fg=typer.colors.RED, err=True)
-        raise typer.Exit(2) from None
+    return load_config(config, extra)
 
 
 @config_app.command("show")
@@ -71,14 +75,14 @@ def rollout(
     seed: Annotated[int | None, typer.Option(help="Seed of the run (overrides the config's seed).")] = None,
 ) -> None:
     """Run episodes with a scripted policy and print one line per episode and a summary."""
+    from fibercouple.agents.evaluation import EpisodeRecord, run_episode
+    from fibercouple.agents.policies import Agent, HoldAgent, RandomAgent
     from fibercouple.env import make_env
 
     cfg = _load(config, set_, seed)
-    try:
-        env = make_env(cfg)
-    except (*_bench_errors(), ImportError) as err:
-        _fail(str(err), code=1)
+    env = make_env(cfg)
     env.action_space.seed(cfg.seed)
+    agent: Agent = RandomAgent() if policy is Policy.random else HoldAgent()
     on_table = cfg.bench.kind == "lab"
     bench = "the table" if on_table else f"noise factor {cfg.testbed.noise_factor} ({cfg.testbed.actuator_model})"
     typer.echo(
@@ -86,56 +90,41 @@ def rollout(
         f"{bench}, seed {cfg.seed}"
     )
     typer.echo(f"{'episode':>7} {'start P':>8} {'end P':>7} {'steps':>5} {'outcome':>9} {'time s':>7} {'reset s':>8}")
-    outcomes: list[str] = []
-    end_powers: list[float] = []
-    steps_taken: list[int] = []
-    time_s = 0.0
+    records: list[EpisodeRecord] = []
     try:
-        _, info = env.reset(seed=cfg.seed)
+        obs, info = env.reset(seed=cfg.seed)
         for episode in range(1, episodes + 1):
-            start_power, reset_s, t0 = info["power"], info["reset"]["duration_s"], info["time_s"]
-            done, steps, outcome = False, 0, "truncated"
-            while not done:
-                action = env.action_space.sample() if policy is Policy.random else np.zeros(env.action_space.shape)
-                _, _, terminated, truncated, info = env.step(action.astype(np.float32))
-                steps += 1
-                done = terminated or truncated
-                if terminated:
-                    outcome = info["outcome"]
-            outcomes.append(outcome)
-            end_powers.append(info["power"])
-            steps_taken.append(steps)
-            time_s = info["time_s"]
+            r = run_episode(env, agent, obs, info)
+            records.append(r)
             typer.echo(
-                f"{episode:>7} {start_power:>8.3f} {info['power']:>7.3f} {steps:>5} {outcome:>9} "
-                f"{info['time_s'] - t0:>7.1f} {reset_s:>8.1f}"
+                f"{episode:>7} {r.start_power:>8.3f} {r.end_power:>7.3f} {r.steps:>5} {r.outcome:>9} "
+                f"{r.end_time_s - r.start_time_s:>7.1f} {r.reset_s:>8.1f}"
             )
             if episode < episodes:
-                _, info = env.reset()
-    except _bench_errors() as err:
-        _fail(str(err), code=1)
+                obs, info = env.reset()
     except KeyboardInterrupt:
         # A move in flight was stopped by the bench; the summary covers the episodes that ended.
         typer.echo(
-            f"stopped by Ctrl-C after {len(outcomes)} complete episodes" + (", every axis stopped" if on_table else "")
+            f"stopped by Ctrl-C after {len(records)} complete episodes" + (", every axis stopped" if on_table else "")
         )
-        _rollout_summary(outcomes, end_powers, steps_taken, time_s, on_table)
+        _rollout_summary(records, on_table)
         raise typer.Exit(130) from None
     finally:
         env.close()
-    _rollout_summary(outcomes, end_powers, steps_taken, time_s, on_table)
+    _rollout_summary(records, on_table)
 
 
-def _rollout_summary(
-    outcomes: list[str], end_powers: list[float], steps_taken: list[int], time_s: float, on_table: bool
-) -> None:
-    n = len(outcomes)
+def _rollout_summary(records: list[Any], on_table: bool) -> None:
+    n = len(records)
     if n == 0:
         return
+    outcomes = [r.outcome for r in records]
+    mean_end_power = np.mean([r.end_power for r in records])
     typer.echo(
         f"summary: {n} episodes, goal {outcomes.count('goal') / n:.0%}, fail {outcomes.count('fail') / n:.0%}, "
-        f"truncated {outcomes.count('truncated') / n:.0%}; mean end power {np.mean(end_powers):.3f}; "
-        f"median steps {np.median(steps_taken):.0f}; {'time' if on_table else 'simulated time'} {time_s:.0f} s"
+        f"truncated {outcomes.count('truncated') / n:.0%}; mean end power {mean_end_power:.3f}; "
+        f"median steps {np.median([r.steps for r in records]):.0f}; {'time' if on_table else 'simulated time'} "
+        f"{records[-1].end_time_s:.0f} s"
     )
 
 
@@ -187,7 +176,7 @@ def lab_check(
     wiggle: Annotated[int, typer.Option(min=1, help="Steps of the wiggle test per axis.")] = 2000,
 ) -> None:
     """Find every device, compare it with the config, read back its settings and wiggle each axis. Never homes."""
-    from fibercouple.bench.lab_check import run_lab_check
+    from fibercouple.bench.lab.check import run_lab_check
 
     cfg = _load(config, set_)
     try:
@@ -207,14 +196,9 @@ def _lab_session(config: Path | None, set_: list[str] | None, what: str) -> Iter
     cfg = _load(config, set_)
     if cfg.bench.kind != "lab":
         _fail("this command needs a lab configuration (bench.kind = 'lab'; see examples/lab-emulated.toml)")
-    try:
-        bench = open_lab_bench(cfg.lab, on_event=lambda kind, message: typer.echo(message))
-    except (*_bench_errors(), ImportError) as err:
-        _fail(str(err), code=1)
+    bench = open_lab_bench(cfg.lab, on_event=lambda kind, message: typer.echo(message))
     try:
         yield cfg, bench, make_guard(cfg, bench)
-    except (*_bench_errors(), ValueError) as err:
-        _fail(str(err), code=1)
     except KeyboardInterrupt:
         # The move in flight was stopped by the bench; the procedure then took its axis back to the start.
         _fail(f"{what} stopped by Ctrl-C, nothing written; {_counters(bench)}", code=130)
@@ -240,7 +224,7 @@ def lab_scan(
     output: Annotated[Path | None, typer.Option("-o", "--output", help="CSV file to write.")] = None,
 ) -> None:
     """A 1-D scan of one axis through the peak (the others stay); writes Position, Power as the paper's data."""
-    from fibercouple.bench.lab_calibration import scan_axis, write_scan_csv
+    from fibercouple.bench.lab.calibration import scan_axis, write_scan_csv
 
     with _lab_session(config, set_, "the scan") as (_, bench, guard):
         positions, powers = scan_axis(guard, bench, axis, range_steps, points, echo=typer.echo)
@@ -259,7 +243,7 @@ def lab_dead_zone(
     output: Annotated[Path | None, typer.Option("-o", "--output", help="CSV file to write.")] = None,
 ) -> None:
     """The paper's dead-zone procedure (appendix B). Start on the slope of the peak, not on top of it."""
-    from fibercouple.bench.lab_calibration import measure_dead_zone, write_dead_zone_csv
+    from fibercouple.bench.lab.calibration import measure_dead_zone, write_dead_zone_csv
 
     with _lab_session(config, set_, "the dead-zone measurement") as (_, bench, guard):
         zones = measure_dead_zone(guard, bench, axis, repeats, far_steps, min_change=min_change, echo=typer.echo)
@@ -292,11 +276,8 @@ def calibrate(
     # `--dead-zone A B C` hands only A to the option and B C to the positional list: sort them by their header.
     scan_files = [p for p in scans if not _is_dead_zone_csv(p)]
     dead_zone_files = list(dead_zone or []) + [p for p in scans if _is_dead_zone_csv(p)]
-    try:
-        sections = calibrate_testbed(scan_files, dead_zone_files or None, axes.split(","), amplitude)
-        config_from_dict(sections)  # the result must be a valid configuration
-    except (OSError, ValueError, ConfigError) as err:
-        _fail(str(err), code=1)
+    sections = calibrate_testbed(scan_files, dead_zone_files or None, axes.split(","), amplitude)
+    config_from_dict(sections)  # the result must be a valid configuration
     output.write_text(tomli_w.dumps(sections))
     tb = sections["testbed"]
     for name, mu, sigma in zip(tb["axis_names"], tb["centre_steps"], tb["width_steps"], strict=True):  # type: ignore[call-overload]
@@ -325,39 +306,22 @@ def train(
     init_replay: Annotated[bool, typer.Option(help="With --init-from: also take its replay buffer.")] = False,
 ) -> None:
     """Train an agent; checkpoints let it continue after Ctrl-C or a crash (--resume)."""
-    from fibercouple.agents.checkpoint import CheckpointError
-    from fibercouple.agents.train import RunAbortedError
     from fibercouple.agents.train import train as run_training
-    from fibercouple.bench.devices.errors import DeviceError
-    from fibercouple.bench.safety import SafetyLimitError
-    from fibercouple.env.resets import ResetError
-    from fibercouple.store.run_dir import RunDir, RunDirError
+    from fibercouple.store.run_dir import RunDir
 
     extra = list(set_ or [])
     if algo is not None:
         extra.append(f"agent.algo={algo!r}")
     if steps is not None:
         extra.append(f"train.total_steps={steps}")
-    try:
-        if resume is not None:
-            if config is not None or set_ or algo is not None or seed is not None or init_from is not None:
-                _fail("--resume continues a run with its own saved settings; only --steps may change")
-            cfg = RunDir.open(resume).config(extra)
-            result = run_training(cfg, resume, resume=True)
-        else:
-            cfg = _load(config, extra, seed)
-            result = run_training(cfg, run_dir, init_from=init_from, init_replay=init_replay)
-    except (
-        RunDirError,
-        CheckpointError,
-        ResetError,
-        SafetyLimitError,
-        RunAbortedError,
-        DeviceError,
-        ImportError,
-        ValueError,
-    ) as err:
-        _fail(str(err), code=1)
+    if resume is not None:
+        if config is not None or set_ or algo is not None or seed is not None or init_from is not None:
+            _fail("--resume continues a run with its own saved settings; only --steps may change")
+        cfg = RunDir.open(resume).config(extra)
+        result = run_training(cfg, resume, resume=True)
+    else:
+        cfg = _load(config, extra, seed)
+        result = run_training(cfg, run_dir, init_from=init_from, init_replay=init_replay)
     if not result.interrupted:
         typer.echo(
             f"done: {result.steps} steps in {result.run_dir}; evaluate with: fibercouple evaluate {result.run_dir}"
@@ -380,9 +344,7 @@ def evaluate(
     set_: SetOption = None,
 ) -> None:
     """Test a trained agent with one of the paper's protocols; results go to RUN/evaluations/."""
-    from fibercouple.agents.checkpoint import CheckpointError
     from fibercouple.agents.reports import evaluate_run
-    from fibercouple.store.run_dir import RunDirError
 
     try:
         report = evaluate_run(
@@ -395,8 +357,6 @@ def evaluate(
             seed=seed,
             overrides=list(set_ or []),
         )
-    except (RunDirError, CheckpointError, ConfigError, ValueError, TypeError, *_bench_errors()) as err:
-        _fail(str(err), code=1)
     except KeyboardInterrupt:
         _fail("stopped by Ctrl-C before the evaluation ended; nothing was written (a move in flight was stopped)", 130)
     typer.echo(report.table)
@@ -404,6 +364,7 @@ def evaluate(
 
 
 def _fail(message: str, code: int = 2) -> NoReturn:
+    """Print ``message`` as one line on standard error and end the command with exit status ``code``."""
     typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
     raise typer.Exit(code)
 

@@ -17,11 +17,8 @@ from typing import Any, Literal
 import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from fibercouple.errors import ConfigError
 from fibercouple.optics import paper_data
-
-
-class ConfigError(ValueError):
-    """A setting is invalid; the message names the key, the value and what is allowed."""
 
 
 class _Section(BaseModel):
@@ -216,8 +213,14 @@ class LabConfig(_Section):
     fiber_meter: MeterConfig | None = None
     reference_meter: MeterConfig | None = None
     wavelength_nm: float = Field(1064.0, gt=0, description="Set on both meters at start-up.")
-    calibration_slope: float = Field(2.363, gt=0, description="a in P_input = a·P_ref + b (the paper's, March 2024).")
-    calibration_offset_w: float = Field(-5.653e-6, description="b in P_input = a·P_ref + b (W).")
+    calibration_slope: float = Field(
+        paper_data.REFERENCE_CALIBRATION_SLOPE,
+        gt=0,
+        description="a in P_input = a·P_ref + b (the paper's, March 2024).",
+    )
+    calibration_offset_w: float = Field(
+        paper_data.REFERENCE_CALIBRATION_OFFSET_W, description="b in P_input = a·P_ref + b (W)."
+    )
     laser_min_reference_w: float = Field(3e-4, ge=0, description="Pause below this reference power (W).")
     laser_resume_reference_w: float = Field(3.5e-4, ge=0, description="Resume at or above this (W).")
     laser_settle_s: float = Field(2.0, ge=0, description="Wait after the laser is back before going on (s).")
@@ -281,7 +284,20 @@ class Config(_Section):
 
 
 def _check_consistency(cfg: Config) -> None:
-    env, tb, rs, sf = cfg.env, cfg.testbed, cfg.reset, cfg.safety
+    """The checks that span sections; each raises ValueError naming the keys, the values and what is expected."""
+    for check in (
+        _check_one_value_per_axis,
+        _check_testbed,
+        _check_thresholds_and_goals,
+        _check_lab_section,
+        _check_safety_window,
+        _check_moves_fit_the_guard,
+    ):
+        check(cfg)
+
+
+def _check_one_value_per_axis(cfg: Config) -> None:
+    tb, rs, sf = cfg.testbed, cfg.reset, cfg.safety
     n = cfg.n_axes
     per_axis: dict[str, Sequence[Any] | None] = {
         "testbed.centre_steps": tb.centre_steps,
@@ -301,25 +317,31 @@ def _check_consistency(cfg: Config) -> None:
             raise ValueError(f"{key} has {len(value)} entries, expected {n} (one per axis of testbed.axis_names)")
     if len(set(tb.axis_names)) != n:
         raise ValueError(f"testbed.axis_names={tb.axis_names}: axis names must be unique")
+
+
+def _check_testbed(cfg: Config) -> None:
+    tb = cfg.testbed
     if any(w <= 0 for w in tb.width_steps):
         raise ValueError(f"testbed.width_steps={tb.width_steps}: every width must be > 0 steps")
     if tb.precision is not None:
         from fibercouple.optics.coupling import validate_precision
 
         try:
-            validate_precision(tb.precision, n)
+            validate_precision(tb.precision, cfg.n_axes)
         except ValueError as err:
             raise ValueError(f"testbed.precision: {err}") from None
-    if tb.noise_factor > 0 and tb.dead_zone_files is None and n != len(paper_data.AXIS_NAMES):
+    if tb.noise_factor > 0 and tb.dead_zone_files is None and cfg.n_axes != len(paper_data.AXIS_NAMES):
         raise ValueError(
-            f"testbed.noise_factor={tb.noise_factor} on {n} axes needs testbed.dead_zone_files "
+            f"testbed.noise_factor={tb.noise_factor} on {cfg.n_axes} axes needs testbed.dead_zone_files "
             "(the paper's dead-zone figures cover its 4 axes)"
         )
-    if tb.dead_zone_files is not None:
-        for path in tb.dead_zone_files:
-            if not Path(path).is_file():
-                raise ValueError(f"testbed.dead_zone_files: {path} does not exist")
+    for path in tb.dead_zone_files or []:
+        if not Path(path).is_file():
+            raise ValueError(f"testbed.dead_zone_files: {path} does not exist")
 
+
+def _check_thresholds_and_goals(cfg: Config) -> None:
+    env, rs, tb = cfg.env, cfg.reset, cfg.testbed
     if not env.p_fail < env.p_min < env.p_goal:
         raise ValueError(
             f"env.p_fail={env.p_fail}, env.p_min={env.p_min}, env.p_goal={env.p_goal}: expected p_fail < p_min < p_goal"
@@ -344,30 +366,39 @@ def _check_consistency(cfg: Config) -> None:
             "the goal could never be reached"
         )
 
+
+def _check_lab_section(cfg: Config) -> None:
     if cfg.bench.kind == "lab":
         lab = cfg.lab
         names = [a.name for a in lab.actuators]
-        if names != list(tb.axis_names):
+        if names != list(cfg.testbed.axis_names):
             raise ValueError(
-                f"lab.actuators are named {names}, expected {list(tb.axis_names)} (testbed.axis_names, in order): "
-                "bench.kind='lab' needs one [[lab.actuators]] entry per axis"
+                f"lab.actuators are named {names}, expected {list(cfg.testbed.axis_names)} (testbed.axis_names, in "
+                "order): bench.kind='lab' needs one [[lab.actuators]] entry per axis"
             )
         if lab.fiber_meter is None or lab.reference_meter is None:
             raise ValueError("bench.kind='lab' needs [lab.fiber_meter] and [lab.reference_meter]")
-    if rs.method == "random_box" and cfg.bench.kind != "virtual":
+    if cfg.reset.method == "random_box" and cfg.bench.kind != "virtual":
         raise ValueError(
             f"reset.method='random_box' needs bench.kind='virtual' (got {cfg.bench.kind!r}): open-loop actuators "
             "cannot reach random absolute positions reliably"
         )
+
+
+def _check_safety_window(cfg: Config) -> None:
     lo, hi = cfg.window_steps()
-    for i, name in enumerate(tb.axis_names):
+    neutral = cfg.reset.neutral_steps
+    for i, name in enumerate(cfg.testbed.axis_names):
         if lo[i] >= hi[i]:
             raise ValueError(f"safety window for axis {name}: window_min_steps={lo[i]} must be < {hi[i]}")
-        if not lo[i] <= rs.neutral_steps[i] <= hi[i]:
+        if not lo[i] <= neutral[i] <= hi[i]:
             raise ValueError(
-                f"reset.neutral_steps[{i}]={rs.neutral_steps[i]} (axis {name}) is outside the safety window "
-                f"[{lo[i]}, {hi[i]}]"
+                f"reset.neutral_steps[{i}]={neutral[i]} (axis {name}) is outside the safety window [{lo[i]}, {hi[i]}]"
             )
+
+
+def _check_moves_fit_the_guard(cfg: Config) -> None:
+    env, rs, sf = cfg.env, cfg.reset, cfg.safety
     if env.max_action_steps > sf.max_agent_step_steps:
         raise ValueError(
             f"env.max_action_steps={env.max_action_steps} exceeds safety.max_agent_step_steps="

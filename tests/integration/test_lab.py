@@ -16,8 +16,8 @@ from fibercouple.agents.progress import Reporter
 from fibercouple.agents.train import RunAbortedError, load_model, train
 from fibercouple.bench import SafetyLimitError, make_guard
 from fibercouple.bench.emulators import EmulatedLab
-from fibercouple.bench.lab import open_lab_bench
-from fibercouple.bench.lab_check import run_lab_check
+from fibercouple.bench.lab.bench import open_lab_bench
+from fibercouple.bench.lab.check import run_lab_check
 from fibercouple.config import Config, load_config
 from fibercouple.env import make_env
 from fibercouple.store.run_dir import RunDir

@@ -10,8 +10,8 @@ from typer.testing import CliRunner
 
 from fibercouple.bench import make_guard
 from fibercouple.bench.emulators import EmulatedLab
-from fibercouple.bench.lab import open_lab_bench
-from fibercouple.bench.lab_calibration import measure_dead_zone, scan_axis, write_dead_zone_csv, write_scan_csv
+from fibercouple.bench.lab.bench import open_lab_bench
+from fibercouple.bench.lab.calibration import measure_dead_zone, scan_axis, write_dead_zone_csv, write_scan_csv
 from fibercouple.cli import app
 from fibercouple.config import Config, load_config
 from fibercouple.optics import fit_scan_file, load_dead_zone_csv

@@ -1,27 +1,43 @@
 """The layers of the design: a module never imports a layer above its own.
 
 From the top: cli → agents → env → bench → config → optics. The optics are pure numpy; the config takes the paper's
-figures from them as defaults and is read by every layer above.
+figures from them as defaults and is read by every layer above. ``errors`` imports nothing and may be imported by
+all. The bench's core never imports the lab side (``bench.lab``) or the emulators (``bench.emulators``); the
+emulators need only the config and the optics, like ophyd-async's ``sim/``.
 """
 
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[2] / "src" / "fibercouple"
-#: Each layer and the layers it may import.
+#: Each layer and the layers it may import. The bench is split into its core, the lab side and the emulators.
 ALLOWED = {
+    "errors": set(),
     "optics": {"optics"},
     "config": {"config", "optics"},
     "bench": {"bench", "optics", "config"},
+    "bench.lab": {"bench", "bench.lab", "optics", "config"},
+    "bench.emulators": {"bench.emulators", "optics", "config"},
     "env": {"env", "bench", "optics", "config"},
     "store": {"store", "config", "optics"},
     "plots": {"plots", "config", "optics"},
     "agents": {"agents", "env", "bench", "optics", "store", "plots", "config"},
 }
+SUBLAYERS = ("bench.lab", "bench.emulators")
+
+
+def _layer_of(module: str) -> str | None:
+    parts = module.split(".")
+    if parts[0] != "fibercouple" or len(parts) < 2:
+        return None
+    dotted = ".".join(parts[1:3])
+    return dotted if dotted in SUBLAYERS else parts[1]
 
 
 def _imported_layers(path: Path) -> set[str]:
@@ -35,16 +51,25 @@ def _imported_layers(path: Path) -> set[str]:
             else []
         )
         for name in names:
-            parts = name.split(".")
-            if parts[0] == "fibercouple" and len(parts) > 1:
-                layers.add(parts[1])
+            layer = _layer_of(name)
+            if layer is not None and layer != "errors":
+                layers.add(layer)
     return layers
+
+
+def _files(layer: str) -> list[Path]:
+    root = PACKAGE.joinpath(*layer.split("."))
+    if not root.is_dir():
+        return [root.with_suffix(".py")]
+    files = sorted(root.rglob("*.py"))
+    if layer == "bench":  # the core: everything under bench/ except its sub-layers
+        files = [f for f in files if f.relative_to(root).parts[0] not in {"lab", "emulators"}]
+    return files
 
 
 @pytest.mark.parametrize("layer", sorted(ALLOWED))
 def test_no_layer_imports_one_above_it(layer: str) -> None:
-    root = PACKAGE / layer
-    files = sorted(root.rglob("*.py")) if root.is_dir() else [root.with_suffix(".py")]
+    files = _files(layer)
     assert files and all(f.exists() for f in files), f"layer {layer} not found under {PACKAGE}"
     upward = {
         str(f.relative_to(PACKAGE)): sorted(_imported_layers(f) - ALLOWED[layer])
@@ -52,3 +77,25 @@ def test_no_layer_imports_one_above_it(layer: str) -> None:
         if _imported_layers(f) - ALLOWED[layer]
     }
     assert not upward, f"imports above the {layer} layer: {upward}"
+
+
+def test_the_bench_core_does_not_import_the_lab_side() -> None:
+    core = {str(f.relative_to(PACKAGE)): _imported_layers(f) & set(SUBLAYERS) for f in _files("bench")}
+    assert not {k: v for k, v in core.items() if v}
+    assert len(core) >= 5  # protocol, safety, virtual, factory, __init__
+
+
+def test_errors_imports_nothing_of_the_package() -> None:
+    tree = ast.parse((PACKAGE / "errors.py").read_text())
+    imported = [n for n in ast.walk(tree) if isinstance(n, ast.Import | ast.ImportFrom)]
+    assert all(getattr(n, "module", None) == "__future__" for n in imported)
+
+
+def test_importing_the_env_loads_no_driver_library() -> None:
+    code = (
+        "import sys, fibercouple.env, fibercouple.bench, fibercouple.agents.evaluation; "
+        "loaded = sorted(m for m in sys.modules if m.split('.')[0] in {'pylablib', 'pyvisa', 'pyvisa_py', 'serial'} "
+        "or m.startswith(('fibercouple.bench.lab', 'fibercouple.bench.emulators'))); print(loaded)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120)
+    assert out.stdout.strip() == "[]"

@@ -1,4 +1,11 @@
-"""Training extensions as SB3 callbacks: step log, goal schedule, evaluation, checkpoints, stop requests.
+"""Training extensions as SB3 callbacks, one job each, combined with SB3's ``CallbackList``.
+
+* :class:`EpisodeLogCallback` — every step and episode into the run's SQLite log and TensorBoard;
+* :class:`GoalScheduleCallback` — the goal curriculum, and the replay buffer kept or cleared when the goal changes;
+* :class:`ProgressCallback` — the progress bar or line;
+* :class:`CheckpointCallback` — a checkpoint every N steps, at safe points;
+* :class:`StopRequestCallback` — Ctrl-C and SIGTERM honoured at the next safe point;
+* :class:`EvaluationCallback` — deterministic evaluations on a separate env.
 
 SB3's off-policy loop calls ``on_step`` after ``env.step`` but *before* the transition reaches the replay buffer,
 so stopping from ``on_step`` would lose a transition that the env has already lived through. Everything that needs
@@ -12,10 +19,11 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import gymnasium as gym
 import numpy as np
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 
 from fibercouple.agents.evaluation import evaluate_episodes
@@ -42,10 +50,23 @@ class StopRequest:
     stoppers: list[Callable[[], None]] = field(default_factory=list)
 
     def request(self, reason: str) -> None:
+        """Stop every bench now and ask the run to end at its next safe point."""
         self.requested = True
         self.reason = reason
         for stop in self.stoppers:
             stop()
+
+
+class Checkpointer(Protocol):
+    """Writes checkpoints of the run (the trainer's :class:`~fibercouple.agents.train.RunCheckpointer`)."""
+
+    def save_if_new(self, step: int) -> None:
+        """Write a checkpoint of the current state unless one was written at ``step``."""
+        ...
+
+    def snapshot(self) -> None:
+        """Remember the env states of this safe point, to save if the next env step fails half way."""
+        ...
 
 
 class EpisodeLogCallback(BaseCallback):
@@ -53,8 +74,8 @@ class EpisodeLogCallback(BaseCallback):
 
     :param steplog: the run's log (or None to keep only the statistics).
     :param max_return: the normalising return for a goal (``FiberCouplingEnv.max_return``).
+    :param axis_names: the bench's axes, for the TensorBoard position curves.
     :param log_steps: also write one row per step.
-    :param on_goal_change: called when an episode starts with a different goal than the previous one.
     """
 
     def __init__(
@@ -63,14 +84,13 @@ class EpisodeLogCallback(BaseCallback):
         max_return: Callable[[float], float],
         axis_names: tuple[str, ...],
         log_steps: bool = True,
-        on_goal_change: Callable[[float, float], None] | None = None,
     ) -> None:
+        """See the class docstring."""
         super().__init__()
         self.steplog = steplog
         self.max_return = max_return
         self.axis_names = axis_names
         self.log_steps = log_steps
-        self.on_goal_change = on_goal_change
         self.episode = 0
         self.episode_start_step = 0
         self.episode_start: dict[str, Any] = {}
@@ -81,6 +101,7 @@ class EpisodeLogCallback(BaseCallback):
 
     # -- state ---------------------------------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
+        """The counters and recent outcomes, for a checkpoint."""
         return {
             "episode": self.episode,
             "episode_start_step": self.episode_start_step,
@@ -92,6 +113,7 @@ class EpisodeLogCallback(BaseCallback):
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Continue from a checkpoint's :meth:`state_dict`."""
         self.episode = state["episode"]
         self.episode_start_step = state["episode_start_step"]
         self.episode_start = state["episode_start"]
@@ -102,11 +124,13 @@ class EpisodeLogCallback(BaseCallback):
 
     @property
     def success_rate(self) -> float | None:
+        """The share of the last 100 episodes that reached the goal (None before the first episode ends)."""
         n = len(self.recent_outcomes)
         return self.recent_outcomes.count("goal") / n if n else None
 
     @property
     def fail_rate(self) -> float | None:
+        """The share of the last 100 episodes that failed (None before the first episode ends)."""
         n = len(self.recent_outcomes)
         return self.recent_outcomes.count("fail") / n if n else None
 
@@ -117,7 +141,6 @@ class EpisodeLogCallback(BaseCallback):
 
     def _start_episode(self, reset_info: dict[str, Any]) -> None:
         reset = reset_info.get("reset", {})
-        previous_goal = self.episode_start.get("goal")
         self.episode_start = {
             "power": float(reset_info.get("power", float("nan"))),
             "goal": float(reset_info.get("goal", float("nan"))),
@@ -129,8 +152,6 @@ class EpisodeLogCallback(BaseCallback):
         self.episode_start_step = self.num_timesteps
         self.episode_return = 0.0
         self.episode_t = 0
-        if previous_goal is not None and self.on_goal_change and self.episode_start["goal"] != previous_goal:
-            self.on_goal_change(previous_goal, self.episode_start["goal"])
 
     def _on_step(self) -> bool:
         info = self.locals["infos"][0]
@@ -182,7 +203,7 @@ class EpisodeLogCallback(BaseCallback):
                 end_power=float(info["power"]),
                 outcome=outcome,
                 goal=goal,
-                **{"return": self.episode_return},
+                episode_return=self.episode_return,
                 normalized_return=normalized,
                 reset_moves=self.episode_start["reset_moves"],
                 reset_s=self.episode_start["reset_s"],
@@ -195,100 +216,199 @@ class EpisodeLogCallback(BaseCallback):
         self.episode += 1
 
 
-class RunControlCallback(BaseCallback):
-    """Goal schedule, evaluation, checkpoints and stop requests, at safe points (see the module docstring).
+class GoalScheduleCallback(BaseCallback):
+    """The goal curriculum: the goal of step s applies from the next episode on, never half way through one.
 
-    :param schedule: the goal schedule; the goal of step s applies from the next episode on.
-    :param checkpoint: writes a checkpoint of the current state (the trainer's function).
-    :param eval_env: a separate env for evaluation (None: no evaluation).
+    When an episode starts with a new goal, the change is logged once (step log and ``report``) and the replay
+    buffer is cleared if ``clear_replay``.
+
+    :param schedule: the goal as a function of the training step.
+    :param clear_replay: ``train.replay_on_goal_change == "clear"``.
+    :param report: receives the sentence that announces a goal change (the progress display).
     """
 
     def __init__(
         self,
         schedule: GoalSchedule,
-        checkpoint: Callable[[], Any],
-        checkpoint_every_steps: int,
-        stop: StopRequest,
-        reporter: Reporter,
-        episodes: EpisodeLogCallback,
         steplog: StepLog | None,
-        eval_env: gym.Env | None = None,
-        eval_every_steps: int = 0,
-        eval_episodes: int = 100,
-        eval_goal: str = "final",
-        off_policy: bool = True,
-        snapshot: Callable[[], None] | None = None,
+        clear_replay: bool,
+        report: Callable[[str], None] = lambda message: None,
     ) -> None:
+        """See the class docstring."""
         super().__init__()
-        self.snapshot = snapshot
         self.schedule = schedule
-        self.checkpoint = checkpoint
-        self.checkpoint_every_steps = checkpoint_every_steps
-        self.stop = stop
-        self.reporter = reporter
-        self.episodes = episodes
         self.steplog = steplog
-        self.eval_env = eval_env
-        self.eval_every_steps = eval_every_steps
-        self.eval_episodes = eval_episodes
-        self.eval_goal = eval_goal
-        self.off_policy = off_policy
+        self.clear_replay = clear_replay
+        self.report = report
         self.goal_requested: float | None = None
-        self.last_checkpoint_step = -1
-        self.last_eval_step = 0
+        self.goal_active: float | None = None
 
     def state_dict(self) -> dict[str, Any]:
-        return {"goal_requested": self.goal_requested, "last_eval_step": self.last_eval_step}
+        """The goals requested and in effect, for a checkpoint."""
+        return {"goal_requested": self.goal_requested, "goal_active": self.goal_active}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Continue from a checkpoint's :meth:`state_dict`."""
         self.goal_requested = state["goal_requested"]
-        self.last_eval_step = state["last_eval_step"]
+        self.goal_active = state.get("goal_active", state["goal_requested"])
+
+    @property
+    def goal(self) -> float:
+        """The goal that the schedule asks for now."""
+        return self.schedule.goal_at(self.num_timesteps)
 
     def _on_training_start(self) -> None:
-        self.last_checkpoint_step = self.num_timesteps  # nothing new to save before the first step
-
-    def _on_rollout_start(self) -> None:
-        step = self.num_timesteps
-        if self.snapshot is not None:
-            self.snapshot()  # the state to save if the next env step fails half way
-        if self.stop.requested:
-            self._save(step)
-            raise TrainingInterrupted(self.stop.reason)
-        if step - self.last_checkpoint_step >= self.checkpoint_every_steps:
-            self._save(step)
-        if self.eval_env is not None and self.eval_every_steps and step - self.last_eval_step >= self.eval_every_steps:
-            self.evaluate(step)
+        if self.goal_active is None:
+            self.goal_active = float(self.training_env.get_attr("goal")[0])
 
     def _on_step(self) -> bool:
-        goal = self.schedule.goal_at(self.num_timesteps)
+        goal = self.goal
         if goal != self.goal_requested:
             self.training_env.env_method("set_goal", goal, at_next_reset=True)
-            if self.goal_requested is not None and self.steplog is not None:
-                self.steplog.log_event(self.num_timesteps, "goal", f"goal {self.goal_requested:.4f} → {goal:.4f}")
             self.goal_requested = goal
-        self.reporter.update(self.num_timesteps, self.episodes.success_rate, self.episodes.fail_rate, goal)
+        if self.locals["dones"][0]:
+            started = float(self.training_env.reset_infos[0].get("goal", self.goal_active))
+            if started != self.goal_active:
+                self._goal_changed(self.goal_active, started)
+        return True
+
+    def _goal_changed(self, old: float | None, new: float) -> None:
+        self.goal_active = new
+        message = f"goal raised from {old:.4f} to {new:.4f}"
+        buffer = getattr(self.model, "replay_buffer", None)
+        if self.clear_replay and isinstance(buffer, ReplayBuffer):
+            buffer.reset()
+            message += "; replay buffer cleared"
+        if self.steplog is not None:
+            self.steplog.log_event(self.num_timesteps, "goal_change", message)
+        self.report(message)
+
+
+class ProgressCallback(BaseCallback):
+    """Shows the step count, the speed and the recent success and fail rates of the training episodes."""
+
+    def __init__(self, reporter: Reporter, episodes: EpisodeLogCallback, goals: GoalScheduleCallback) -> None:
+        """Report through ``reporter`` the statistics of ``episodes`` at the goal of ``goals``."""
+        super().__init__()
+        self.reporter = reporter
+        self.episodes = episodes
+        self.goals = goals
+
+    def _on_step(self) -> bool:
+        self.reporter.update(self.num_timesteps, self.episodes.success_rate, self.episodes.fail_rate, self.goals.goal)
+        return True
+
+
+class CheckpointCallback(BaseCallback):
+    """A checkpoint every ``every_steps`` steps, and a snapshot of the env states at every safe point.
+
+    :param snapshot: take the snapshot that an emergency checkpoint falls back on (off-policy algorithms, whose
+        safe points come before every step).
+    """
+
+    def __init__(self, checkpointer: Checkpointer, every_steps: int, snapshot: bool = True) -> None:
+        """See the class docstring."""
+        super().__init__()
+        self.checkpointer = checkpointer
+        self.every_steps = every_steps
+        self.take_snapshot = snapshot
+        self.last_step = -1
+
+    def _on_training_start(self) -> None:
+        self.last_step = self.num_timesteps  # nothing new to save before the first step
+
+    def _on_rollout_start(self) -> None:
+        if self.take_snapshot:
+            self.checkpointer.snapshot()
+        if self.num_timesteps - self.last_step >= self.every_steps:
+            self.checkpointer.save_if_new(self.num_timesteps)
+            self.last_step = self.num_timesteps
+
+    def _on_step(self) -> bool:
+        return True
+
+
+class StopRequestCallback(BaseCallback):
+    """Ends training at the next safe point after a stop request, with a checkpoint of that point.
+
+    On-policy algorithms reach a safe point only once per rollout; for them the partial rollout is dropped at once,
+    and the model continues later from the env's real state.
+    """
+
+    def __init__(self, stop: StopRequest, checkpointer: Checkpointer, off_policy: bool) -> None:
+        """See the class docstring."""
+        super().__init__()
+        self.stop = stop
+        self.checkpointer = checkpointer
+        self.off_policy = off_policy
+
+    def _on_rollout_start(self) -> None:
+        if self.stop.requested:
+            self.checkpointer.save_if_new(self.num_timesteps)
+            raise TrainingInterrupted(self.stop.reason)
+
+    def _on_step(self) -> bool:
         if self.stop.requested and not self.off_policy:
-            # On-policy: the partial rollout is dropped, but the model must continue from the env's real state.
             self.model._last_obs = self.locals["new_obs"]
             self.model._last_episode_starts = self.locals["dones"]
-            self._save(self.num_timesteps)
+            self.checkpointer.save_if_new(self.num_timesteps)
             raise TrainingInterrupted(self.stop.reason)
         return True
 
-    def _save(self, step: int) -> None:
-        if step != self.last_checkpoint_step:
-            self.checkpoint()
-            self.last_checkpoint_step = step
+
+class EvaluationCallback(BaseCallback):
+    """Deterministic evaluations on a separate env every ``every_steps`` steps (0: only when asked).
+
+    :param env: the evaluation env (never the training env: on the table it would move the same mirrors).
+    :param episodes: episodes per evaluation.
+    :param goal: ``final`` evaluates at the env's configured goal, ``current`` at the schedule's goal now.
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        goals: GoalScheduleCallback,
+        steplog: StepLog | None,
+        report: Callable[[str], None],
+        every_steps: int,
+        episodes: int = 100,
+        goal: str = "final",
+    ) -> None:
+        """See the class docstring."""
+        super().__init__()
+        self.env = env
+        self.goals = goals
+        self.steplog = steplog
+        self.report = report
+        self.every_steps = every_steps
+        self.episodes = episodes
+        self.goal = goal
+        self.last_step = 0
+
+    def state_dict(self) -> dict[str, Any]:
+        """The step of the last evaluation, for a checkpoint."""
+        return {"last_eval_step": self.last_step}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Continue from a checkpoint's :meth:`state_dict`."""
+        self.last_step = state["last_eval_step"]
+
+    def _on_rollout_start(self) -> None:
+        if self.every_steps and self.num_timesteps - self.last_step >= self.every_steps:
+            self.evaluate(self.num_timesteps)
+
+    def _on_step(self) -> bool:
+        return True
 
     def evaluate(self, step: int) -> None:
-        assert self.eval_env is not None
-        inner = self.eval_env.unwrapped
-        if self.eval_goal == "current" and self.goal_requested is not None:
-            inner.set_goal(self.goal_requested)
+        """Evaluate the current model now, and log and report the result as the evaluation of ``step``."""
+        inner = self.env.unwrapped
+        if self.goal == "current" and self.goals.goal_requested is not None:
+            inner.set_goal(self.goals.goal_requested)
         t0 = time.monotonic()
-        result = evaluate_episodes(self.eval_env, ModelAgent(self.model, deterministic=True), self.eval_episodes)
+        result = evaluate_episodes(self.env, ModelAgent(self.model, deterministic=True), self.episodes)
         wall = time.monotonic() - t0
-        self.last_eval_step = step
+        self.last_step = step
         goal = inner.goal
         self.logger.record("eval/p_goal", result.p_goal)
         self.logger.record("eval/p_fail", result.p_fail)
@@ -307,7 +427,7 @@ class RunControlCallback(BaseCallback):
                 median_steps_to_goal=result.steps_to_goal["median"],
                 wall_s=wall,
             )
-        self.reporter.line(
+        self.report(
             f"evaluation at step {step}: goal {goal:.3f}, p_goal {result.p_goal:.2f}, p_fail {result.p_fail:.2f}, "
             f"mean final power {result.mean_final_power:.3f} ({result.episodes} episodes, {wall:.0f} s)"
         )

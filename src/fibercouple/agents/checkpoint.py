@@ -33,15 +33,12 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import VecEnv
 
 from fibercouple.env.fiber_env import FiberCouplingEnv
+from fibercouple.errors import CheckpointError
 from fibercouple.store.run_dir import package_versions
 
 PREFIX = "step_"
 _TMP_PREFIX = ".tmp-"
 _BUFFER_FIELDS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
-
-
-class CheckpointError(RuntimeError):
-    """A checkpoint is missing, incomplete or does not fit the run."""
 
 
 @dataclass(frozen=True)

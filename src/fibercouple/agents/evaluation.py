@@ -20,7 +20,13 @@ import numpy as np
 
 from fibercouple.agents.policies import Agent
 from fibercouple.bench.virtual import VirtualBench
+from fibercouple.errors import ConfigError
 from fibercouple.optics.coupling import shifted_offsets
+
+#: Seeds of the evaluation envs, derived from the run seed and distinct from the training env's (the run seed):
+#: the evaluations during training, and those of ``fibercouple evaluate``.
+IN_TRAINING_EVAL_SEED_OFFSET = 1_000_003
+EVALUATE_COMMAND_SEED_OFFSET = 2_000_003
 
 
 @dataclass
@@ -177,7 +183,7 @@ def evaluate_shift(
     inner = env.unwrapped
     bench = getattr(inner, "bench", None)
     if not isinstance(bench, VirtualBench):
-        raise TypeError("the shift protocol needs the virtual testbed (it moves the optimum)")
+        raise ConfigError("the shift protocol needs the virtual testbed (bench.kind = 'virtual'): it moves the optimum")
     width = bench.coupling.width_steps
     results = []
     for k in ks:

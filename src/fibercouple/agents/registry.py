@@ -19,6 +19,7 @@ import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from fibercouple.config import AgentConfig
+from fibercouple.errors import ConfigError
 
 _OFF_POLICY_COMMON: dict[str, Any] = {
     "buffer_size": 1_000_000,
@@ -155,7 +156,7 @@ def get_algorithm(name: str) -> AlgorithmSpec:
     try:
         return ALGORITHMS[name.lower()]
     except KeyError:
-        raise ValueError(f"unknown algorithm {name!r}: expected one of {', '.join(ALGORITHMS)}") from None
+        raise ConfigError(f"unknown algorithm {name!r}: expected one of {', '.join(ALGORITHMS)}") from None
 
 
 def build_kwargs(agent: AgentConfig, n_actions: int) -> dict[str, Any]:
@@ -168,7 +169,7 @@ def build_kwargs(agent: AgentConfig, n_actions: int) -> dict[str, Any]:
     valid = set(inspect.signature(spec.cls.__init__).parameters) - {"self"} - _RESERVED_KEYS
     unknown = sorted(set(params) - valid - _SPECIAL_KEYS)
     if unknown:
-        raise ValueError(
+        raise ConfigError(
             f"agent.hyperparameters: {', '.join(unknown)} not accepted by {agent.algo}; valid keys: "
             f"{', '.join(sorted(valid | (_SPECIAL_KEYS if 'action_noise' in valid else set())))}"
         )
@@ -180,17 +181,20 @@ def build_kwargs(agent: AgentConfig, n_actions: int) -> dict[str, Any]:
     sigma = params.pop("action_noise_sigma", None)
     if sigma is not None:
         if "action_noise" not in valid:
-            raise ValueError(f"agent.hyperparameters: action_noise_sigma is not accepted by {agent.algo}")
+            raise ConfigError(f"agent.hyperparameters: action_noise_sigma is not accepted by {agent.algo}")
         from stable_baselines3.common.noise import NormalActionNoise
 
         params["action_noise"] = NormalActionNoise(mean=np.zeros(n_actions), sigma=float(sigma) * np.ones(n_actions))
     return params
 
 
-def resolved_hyperparameters(agent: AgentConfig, n_actions: int) -> dict[str, Any]:
-    """Every constructor argument the model is built with, library defaults included, as plain data."""
+def resolved_hyperparameters(agent: AgentConfig, n_actions: int, given: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Every constructor argument the model is built with, library defaults included, as plain data.
+
+    :param given: the result of :func:`build_kwargs` for ``agent``, if already built.
+    """
     spec = get_algorithm(agent.algo)
-    given = build_kwargs(agent, n_actions)
+    given = build_kwargs(agent, n_actions) if given is None else given
     resolved: dict[str, Any] = {"algorithm": f"{spec.cls.__module__}.{spec.cls.__name__}"}
     for name, param in inspect.signature(spec.cls.__init__).parameters.items():
         if name in {"self", *_RESERVED_KEYS} or param.kind in (param.VAR_KEYWORD, param.VAR_POSITIONAL):

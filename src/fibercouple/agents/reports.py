@@ -11,16 +11,20 @@ from typing import Any
 
 import numpy as np
 
-from fibercouple.agents.evaluation import evaluate_episodes, evaluate_shift, evaluate_until_goal
+from fibercouple.agents.evaluation import (
+    EVALUATE_COMMAND_SEED_OFFSET,
+    evaluate_episodes,
+    evaluate_shift,
+    evaluate_until_goal,
+)
 from fibercouple.agents.policies import Agent, ModelAgent
 from fibercouple.agents.train import load_model
 from fibercouple.config import Config
 from fibercouple.env.fiber_env import make_env
+from fibercouple.errors import ConfigError
 from fibercouple.store.run_dir import RunDir
 
 PROTOCOLS = ("episodes", "until-goal", "shift")
-#: Evaluation envs get a seed of their own, different from the training and in-training evaluation envs.
-EVALUATE_SEED_OFFSET = 2_000_003
 
 
 @dataclass
@@ -49,7 +53,7 @@ def evaluate_run(
 ) -> Report:
     """Evaluate the checkpoint at ``step`` (latest if None) of ``run_dir``."""
     if protocol not in PROTOCOLS:
-        raise ValueError(f"protocol={protocol!r}: expected one of {', '.join(PROTOCOLS)}")
+        raise ConfigError(f"protocol={protocol!r}: expected one of {', '.join(PROTOCOLS)}")
     run = RunDir.open(run_dir)
     cfg = run.config(overrides)
     model, step = load_model(run, step)
@@ -82,11 +86,11 @@ def evaluate_agent(
     """Run ``protocol`` with ``agent`` on a fresh env of ``cfg``; write the results into ``out_dir``."""
     env = make_env(cfg)
     if model_obs_shape is not None and env.observation_space.shape != model_obs_shape:
-        raise ValueError(
+        raise ConfigError(
             f"the model observes shape {model_obs_shape} but this configuration gives "
             f"{env.observation_space.shape}: only settings that keep the observation may be changed"
         )
-    seed = cfg.seed + EVALUATE_SEED_OFFSET if seed is None else seed
+    seed = cfg.seed + EVALUATE_COMMAND_SEED_OFFSET if seed is None else seed
     env.reset(seed=seed)
     env.action_space.seed(seed)
     goal = cfg.env.p_goal

@@ -1,4 +1,4 @@
-"""Training, top to bottom: config, bench, guard, env, model, callbacks, learn — with checkpoints and resume.
+"""Training, top to bottom: open the run, build the envs and the model, the callbacks, learn, handle a failure.
 
 A run lives in one folder (:mod:`fibercouple.store.run_dir`). It writes a checkpoint every
 ``train.checkpoint_every_steps`` steps and when it stops; ``resume=True`` continues from the latest checkpoint with
@@ -26,9 +26,17 @@ from stable_baselines3.common.logger import HParam, configure
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
-from fibercouple.agents.callbacks import EpisodeLogCallback, RunControlCallback, StopRequest, TrainingInterrupted
+from fibercouple.agents.callbacks import (
+    CheckpointCallback,
+    EpisodeLogCallback,
+    EvaluationCallback,
+    GoalScheduleCallback,
+    ProgressCallback,
+    StopRequest,
+    StopRequestCallback,
+    TrainingInterrupted,
+)
 from fibercouple.agents.checkpoint import (
-    CheckpointError,
     CheckpointInfo,
     clean_incomplete,
     env_state,
@@ -40,51 +48,388 @@ from fibercouple.agents.checkpoint import (
     set_random_states,
     write_checkpoint,
 )
+from fibercouple.agents.evaluation import IN_TRAINING_EVAL_SEED_OFFSET
 from fibercouple.agents.progress import Reporter
-from fibercouple.agents.registry import build_kwargs, get_algorithm, resolved_hyperparameters
-from fibercouple.bench.devices.errors import DeviceError
-from fibercouple.bench.laser import LaserTimeoutError
-from fibercouple.bench.safety import EmergencyStopError, SafetyLimitError
+from fibercouple.agents.registry import AlgorithmSpec, build_kwargs, get_algorithm, resolved_hyperparameters
+from fibercouple.agents.transfer import initialise_from, load_algorithm
 from fibercouple.config import Config
 from fibercouple.env.fiber_env import FiberCouplingEnv, make_env
 from fibercouple.env.goals import make_goal_schedule
-from fibercouple.env.resets import ResetError
-from fibercouple.store.run_dir import RunDir, RunDirError
+from fibercouple.errors import BenchError, EmergencyStopError, RunAbortedError, RunDirError
+from fibercouple.store.run_dir import RunDir
 from fibercouple.store.steplog import StepLog
 
-#: The evaluation env's seed is derived from the run seed, but differs from the training env's.
-EVAL_SEED_OFFSET = 1_000_003
+EnvStates = tuple[dict[str, Any], dict[str, Any] | None]
 
 
 @dataclass(frozen=True)
 class TrainResult:
+    """How a call of :func:`train` ended."""
+
     run_dir: Path
     steps: int
     interrupted: bool
     checkpoint: CheckpointInfo | None
 
 
+def train(
+    cfg: Config,
+    run_dir: str | Path | None = None,
+    *,
+    resume: bool = False,
+    init_from: str | None = None,
+    init_replay: bool = False,
+    reporter: Reporter | None = None,
+    stop: StopRequest | None = None,
+) -> TrainResult:
+    """Train ``cfg.agent.algo`` for ``cfg.train.total_steps`` steps (in total, over all resumes).
+
+    :param run_dir: the run folder (default: ``runs/<algo>-<time>``); with ``resume``, the run to continue.
+    :param init_from: ``RUN`` or ``RUN:STEP``: start from that checkpoint's learned state (``init_replay``: and
+        its replay buffer).
+    :param reporter: the progress display (default: a bar on a terminal, lines otherwise).
+    :param stop: a stop request shared with the caller (the signal handlers set it).
+    """
+    stop = stop if stop is not None else StopRequest()
+    spec = get_algorithm(cfg.agent.algo)
+    model_kwargs = build_kwargs(cfg.agent, cfg.n_axes)  # refuses bad hyperparameters before anything moves
+    run, checkpoint = _open_run(cfg, run_dir, resume, model_kwargs)
+    steplog = StepLog(run.steplog_path)
+    reporter = reporter or Reporter(
+        cfg.train.total_steps, checkpoint.step if checkpoint else 0, cfg.train.progress_interval_s
+    )
+    events = _BenchEvents(steplog, reporter)
+    envs = _TrainingEnvs.build(cfg, events.record)
+    stop.stoppers.extend(envs.guard_stops())
+    try:
+        model, state = _build_model(cfg, spec, envs, model_kwargs, checkpoint, steplog)
+        if init_from is not None and checkpoint is None:
+            initialise_from(model, cfg, init_from, init_replay, steplog)
+        events.model = model
+        model.set_logger(configure(str(run.tensorboard_dir), ["tensorboard"] if cfg.train.tensorboard else []))
+        callbacks = _Callbacks.build(cfg, spec, model, envs, run, steplog, reporter, stop)
+        if state is not None:
+            callbacks.load_state_dict(state["callbacks"])
+            set_random_states(model, state["random"])  # after load(), which reseeds everything
+        elif cfg.train.tensorboard:
+            _record_hyperparameters(model, run)
+        return _learn(cfg, model, envs, callbacks, run, reporter, stop, checkpoint)
+    finally:
+        reporter.close()
+        steplog.close()
+        envs.close()
+
+
+# -- 1. the run folder --------------------------------------------------------------------------------------------
 def default_run_dir(cfg: Config, root: Path = Path("runs")) -> Path:
+    """``runs/<algo>-<date>-<time>``."""
     return root / f"{cfg.agent.algo}-{datetime.now().strftime('%Y%m%d-%H%M%S')}"
 
 
-def make_train_env(cfg: Config) -> VecEnv:
-    return DummyVecEnv([lambda: Monitor(make_env(cfg))])
+def _open_run(
+    cfg: Config, run_dir: str | Path | None, resume: bool, model_kwargs: dict[str, Any]
+) -> tuple[RunDir, CheckpointInfo | None]:
+    """A new run folder, or the interrupted one and its latest checkpoint."""
+    if not resume:
+        hyperparameters = resolved_hyperparameters(cfg.agent, cfg.n_axes, model_kwargs)
+        return RunDir.create(run_dir or default_run_dir(cfg), cfg, hyperparameters), None
+    if run_dir is None:
+        raise RunDirError("resume needs the run folder")
+    run = RunDir.open(run_dir)
+    checkpoint = find_checkpoint(run.checkpoints_dir)
+    clean_incomplete(run.checkpoints_dir)
+    return run, checkpoint
 
 
-def make_eval_env(cfg: Config) -> gym.Env:
-    env = make_env(cfg)
-    env.reset(seed=cfg.seed + EVAL_SEED_OFFSET)
+# -- 2. the envs --------------------------------------------------------------------------------------------------
+def make_train_env(cfg: Config, on_event: Callable[[str, str], None] | None = None) -> VecEnv:
+    """The training env: bench → guard → env → TimeLimit → Monitor, in a one-env DummyVecEnv."""
+    return DummyVecEnv([lambda: Monitor(make_env(cfg, on_event=on_event))])
+
+
+def make_eval_env(cfg: Config, on_event: Callable[[str, str], None] | None = None) -> gym.Env:
+    """A separate env for the evaluations during training, seeded apart from the training env, at the final goal."""
+    env = make_env(cfg, on_event=on_event)
+    env.reset(seed=cfg.seed + IN_TRAINING_EVAL_SEED_OFFSET)
     env.unwrapped.set_goal(cfg.env.p_goal)
     return env
 
 
-def parse_init_from(text: str) -> tuple[Path, int | None]:
-    """``RUN`` or ``RUN:STEP``."""
-    path, sep, step = text.rpartition(":")
-    if sep and step.isdigit():
-        return Path(path), int(step)
-    return Path(text), None
+@dataclass
+class _TrainingEnvs:
+    """The training env and, on the virtual testbed, the evaluation env."""
+
+    train: VecEnv
+    eval: gym.Env | None
+
+    @classmethod
+    def build(cls, cfg: Config, on_event: Callable[[str, str], None]) -> _TrainingEnvs:
+        # On a real table an evaluation env would drive the same mirrors as the training env and break its
+        # episodes: there, checkpoints are evaluated afterwards with `fibercouple evaluate`.
+        evaluate = cfg.train.eval_every_steps > 0 and cfg.bench.kind == "virtual"
+        train_env = make_train_env(cfg, on_event)
+        try:
+            return cls(train_env, make_eval_env(cfg, on_event) if evaluate else None)
+        except BaseException:
+            train_env.close()
+            raise
+
+    @property
+    def train_single(self) -> gym.Env:
+        return self.train.envs[0]  # type: ignore[attr-defined, no-any-return]
+
+    @property
+    def unwrapped(self) -> FiberCouplingEnv:
+        return self.train_single.unwrapped  # type: ignore[return-value]
+
+    def guard_stops(self) -> list[Callable[[], None]]:
+        envs = [self.unwrapped] + ([] if self.eval is None else [self.eval.unwrapped])
+        return [env.guard.stop for env in envs]  # type: ignore[attr-defined]
+
+    def states(self) -> EnvStates:
+        return env_state(self.train_single), None if self.eval is None else env_state(self.eval)
+
+    def load_states(self, state: dict[str, Any]) -> None:
+        set_env_state(self.train_single, state["train_env"])
+        if self.eval is not None and state["eval_env"] is not None:
+            set_env_state(self.eval, state["eval_env"])
+
+    def close(self) -> None:
+        self.train.close()
+        if self.eval is not None:
+            self.eval.close()
+
+
+class _BenchEvents:
+    """Where the benches report pauses, retries and stops: the progress display and the step log."""
+
+    def __init__(self, steplog: StepLog, reporter: Reporter) -> None:
+        self.steplog, self.reporter = steplog, reporter
+        self.model: BaseAlgorithm | None = None
+
+    def record(self, kind: str, message: str) -> None:
+        self.reporter.line(message)
+        self.steplog.log_event(0 if self.model is None else int(self.model.num_timesteps), kind, message)
+
+
+# -- 3. the model -------------------------------------------------------------------------------------------------
+def _build_model(
+    cfg: Config,
+    spec: AlgorithmSpec,
+    envs: _TrainingEnvs,
+    model_kwargs: dict[str, Any],
+    checkpoint: CheckpointInfo | None,
+    steplog: StepLog,
+) -> tuple[BaseAlgorithm, dict[str, Any] | None]:
+    """A fresh model, or the checkpoint's with its buffer and env states (then also the checkpoint's state)."""
+    if checkpoint is None:
+        model = spec.cls("MlpPolicy", envs.train, seed=cfg.seed, device=cfg.agent.device, verbose=0, **model_kwargs)
+        envs.unwrapped.set_goal(make_goal_schedule(cfg).goal_at(0))  # before learn() resets for the first episode
+        return model, None
+    model = load_algorithm(cfg, checkpoint.path / "model.zip", envs.train)
+    meta, state = read_checkpoint(checkpoint)
+    if isinstance(getattr(model, "replay_buffer", None), ReplayBuffer) and meta.get("replay_buffer"):
+        load_replay_buffer(model.replay_buffer, checkpoint.path / "replay_buffer.npz")  # type: ignore[attr-defined]
+    envs.load_states(state)
+    steplog.truncate_after(checkpoint.step)
+    steplog.log_event(checkpoint.step, "resume", f"resumed from {checkpoint.path.name}")
+    return model, state
+
+
+def load_model(run: RunDir, step: int | None = None, env: VecEnv | None = None) -> tuple[BaseAlgorithm, int]:
+    """The model of ``run`` at checkpoint ``step`` (latest if None), for evaluation or fine-tuning."""
+    info = find_checkpoint(run.checkpoints_dir, step)
+    return load_algorithm(run.config(), info.path / "model.zip", env), info.step
+
+
+def _record_hyperparameters(model: BaseAlgorithm, run: RunDir) -> None:
+    values = json.loads(run.hyperparameters_path.read_text())
+    scalars = {k: v for k, v in values.items() if isinstance(v, int | float | str | bool)}
+    model.logger.record("hparams", HParam(scalars, {"fibercouple/normalized_return": 0.0}))
+
+
+# -- 4. checkpoints and callbacks ---------------------------------------------------------------------------------
+class RunCheckpointer:
+    """Writes the run's checkpoints: the model, its buffer, the env states and the callbacks' states.
+
+    Before each env step of an off-policy algorithm it keeps a snapshot of the env states, so that a step that
+    fails half way (a device error) is saved as if it never happened.
+    """
+
+    def __init__(
+        self,
+        run: RunDir,
+        model: BaseAlgorithm,
+        envs: _TrainingEnvs,
+        steplog: StepLog,
+        keep: int,
+        callbacks_state: Callable[[], dict[str, Any]],
+    ) -> None:
+        """See the class docstring; ``callbacks_state`` returns the callbacks' states at the time of a save."""
+        self.run, self.model, self.envs, self.steplog, self.keep = run, model, envs, steplog, keep
+        self.callbacks_state = callbacks_state
+        self.last_step: int | None = None
+        self._snapshot: EnvStates | None = None
+
+    def save(self, env_states: EnvStates | None = None) -> CheckpointInfo:
+        """Write a checkpoint of the current state (with ``env_states`` taken earlier, if given)."""
+        info = write_checkpoint(
+            self.run.checkpoints_dir,
+            self.model,
+            self.envs.train,
+            self.envs.eval,
+            self.callbacks_state(),
+            self.keep,
+            env_states,
+        )
+        self.steplog.log_event(info.step, "checkpoint", info.path.name)
+        self.last_step = info.step
+        return info
+
+    def save_if_new(self, step: int) -> None:
+        """Write a checkpoint unless one was written at ``step``."""
+        if step != self.last_step:
+            self.save()
+
+    def snapshot(self) -> None:
+        """Remember the env states of this safe point."""
+        self._snapshot = self.envs.states()
+
+    def save_last_safe_point(self) -> CheckpointInfo | None:
+        """After a step failed half way: a checkpoint of the last safe point, or the latest one written."""
+        if self._snapshot is not None:
+            return self.save(self._snapshot)
+        checkpoints = list_checkpoints(self.run.checkpoints_dir)
+        return checkpoints[-1] if checkpoints else None
+
+
+@dataclass
+class _Callbacks:
+    """The callbacks of a run, by job; :attr:`all` is what ``learn`` gets."""
+
+    episodes: EpisodeLogCallback
+    goals: GoalScheduleCallback
+    evaluation: EvaluationCallback | None
+    checkpointer: RunCheckpointer
+    all: CallbackList
+
+    @classmethod
+    def build(
+        cls,
+        cfg: Config,
+        spec: AlgorithmSpec,
+        model: BaseAlgorithm,
+        envs: _TrainingEnvs,
+        run: RunDir,
+        steplog: StepLog,
+        reporter: Reporter,
+        stop: StopRequest,
+    ) -> _Callbacks:
+        peak = cfg.train.normalization_peak_power
+        episodes = EpisodeLogCallback(
+            steplog,
+            lambda goal: envs.unwrapped.max_return(goal=goal, peak_power=peak),
+            tuple(envs.unwrapped.guard.axis_names),
+            cfg.train.log_steps,
+        )
+        goals = GoalScheduleCallback(
+            make_goal_schedule(cfg), steplog, cfg.train.replay_on_goal_change == "clear", reporter.line
+        )
+        evaluation = (
+            None
+            if envs.eval is None
+            else EvaluationCallback(
+                envs.eval,
+                goals,
+                steplog,
+                reporter.line,
+                cfg.train.eval_every_steps,
+                cfg.train.eval_episodes,
+                cfg.train.eval_goal,
+            )
+        )
+        callbacks = cls(episodes, goals, evaluation, None, None)  # type: ignore[arg-type]
+        callbacks.checkpointer = RunCheckpointer(
+            run, model, envs, steplog, cfg.train.keep_checkpoints, callbacks.state_dict
+        )
+        jobs = [
+            episodes,
+            goals,
+            ProgressCallback(reporter, episodes, goals),
+            CheckpointCallback(callbacks.checkpointer, cfg.train.checkpoint_every_steps, snapshot=spec.off_policy),
+            StopRequestCallback(stop, callbacks.checkpointer, spec.off_policy),
+        ]
+        callbacks.all = CallbackList(jobs + ([] if evaluation is None else [evaluation]))
+        return callbacks
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "episodes": self.episodes.state_dict(),
+            "goals": self.goals.state_dict(),
+            "evaluation": None if self.evaluation is None else self.evaluation.state_dict(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if "control" in state:  # checkpoints of version 0.1.0 kept the goal and evaluation state together
+            state = {"episodes": state["episodes"], "goals": state["control"], "evaluation": state["control"]}
+        self.episodes.load_state_dict(state["episodes"])
+        self.goals.load_state_dict(state["goals"])
+        if self.evaluation is not None and state["evaluation"] is not None:
+            self.evaluation.load_state_dict(state["evaluation"])
+
+
+# -- 5. learn, and what happens when it stops ---------------------------------------------------------------------
+def _learn(
+    cfg: Config,
+    model: BaseAlgorithm,
+    envs: _TrainingEnvs,
+    callbacks: _Callbacks,
+    run: RunDir,
+    reporter: Reporter,
+    stop: StopRequest,
+    checkpoint: CheckpointInfo | None,
+) -> TrainResult:
+    if cfg.train.eval_every_steps and envs.eval is None:
+        reporter.line(
+            "no evaluation during training on the table (it would move the same mirrors); evaluate "
+            f"checkpoints afterwards with: fibercouple evaluate {run.path}"
+        )
+    reporter.line(
+        f"training {cfg.agent.algo} in {run.path} from step {model.num_timesteps} to {cfg.train.total_steps} "
+        f"(goal {envs.unwrapped.goal:.3f}, seed {cfg.seed}); Ctrl-C stops safely"
+    )
+    remaining = cfg.train.total_steps - model.num_timesteps
+    resume_hint = f"Continue with:\n  fibercouple train --resume {run.path}"
+    try:
+        if remaining > 0:
+            with _stop_on_signals(stop):
+                model.learn(remaining, callback=callbacks.all, reset_num_timesteps=False, log_interval=4)
+        if callbacks.evaluation is not None and callbacks.evaluation.last_step != model.num_timesteps:
+            callbacks.evaluation.evaluate(int(model.num_timesteps))  # the final model is always evaluated
+        return TrainResult(run.path, int(model.num_timesteps), False, callbacks.checkpointer.save())
+    except TrainingInterrupted as why:
+        last = find_checkpoint(run.checkpoints_dir)
+        reporter.line(
+            f"stopped ({why}) at step {last.step}; checkpoint written. {_table_state(envs.unwrapped)}{resume_hint}"
+        )
+        return TrainResult(run.path, int(model.num_timesteps), True, last)
+    except BenchError as err:
+        # A step failed half way. The model and buffer are as at the last safe point, and so is the env state
+        # saved with them: the failed step never happened, as far as the run is concerned.
+        saved = callbacks.checkpointer.save_last_safe_point()
+        where = f"checkpoint at step {saved.step}" if saved else "no checkpoint yet"
+        if isinstance(err, EmergencyStopError) and stop.requested:
+            reporter.line(
+                f"stopped ({stop.reason}): every axis was stopped; {where}. {_table_state(envs.unwrapped)}{resume_hint}"
+            )
+            return TrainResult(run.path, int(model.num_timesteps), True, saved)
+        callbacks.checkpointer.steplog.log_event(int(model.num_timesteps), "error", str(err))
+        raise RunAbortedError(
+            f"{err}\n{where}; {_table_state(envs.unwrapped)}after fixing the cause, continue with: "
+            f"fibercouple train --resume {run.path}"
+        ) from err
+    finally:
+        model.logger.close()
 
 
 @contextmanager
@@ -109,274 +454,12 @@ def _stop_on_signals(stop: StopRequest) -> Iterator[None]:
             signal.signal(sig, old)
 
 
-def _load_model(cfg: Config, path: Path, env: VecEnv | None) -> BaseAlgorithm:
-    spec = get_algorithm(cfg.agent.algo)
-    try:
-        # force_reset=False: continue from the saved last observation instead of resetting the env.
-        return spec.cls.load(path, env=env, device=cfg.agent.device, force_reset=False)
-    except ValueError as err:  # SB3 checks the spaces
-        raise CheckpointError(f"the checkpoint {path} does not fit this configuration: {err}") from None
-
-
-def load_model(run: RunDir, step: int | None = None, env: VecEnv | None = None) -> tuple[BaseAlgorithm, int]:
-    """The model of ``run`` at checkpoint ``step`` (latest if None), for evaluation or fine-tuning."""
-    info = find_checkpoint(run.checkpoints_dir, step)
-    return _load_model(run.config(), info.path / "model.zip", env), info.step
-
-
-def train(
-    cfg: Config,
-    run_dir: str | Path | None = None,
-    *,
-    resume: bool = False,
-    init_from: str | None = None,
-    init_replay: bool = False,
-    reporter: Reporter | None = None,
-    stop: StopRequest | None = None,
-) -> TrainResult:
-    """Train ``cfg.agent.algo`` for ``cfg.train.total_steps`` steps (in total, over all resumes)."""
-    stop = stop if stop is not None else StopRequest()
-    spec = get_algorithm(cfg.agent.algo)
-    n_actions = len(cfg.testbed.axis_names)
-
-    # 1. Run folder: a new one, or the interrupted one with its saved configuration.
-    if resume:
-        if run_dir is None:
-            raise RunDirError("resume needs the run folder")
-        run = RunDir.open(run_dir)
-        checkpoint: CheckpointInfo | None = find_checkpoint(run.checkpoints_dir)
-        clean_incomplete(run.checkpoints_dir)
-    else:
-        kwargs_check = build_kwargs(cfg.agent, n_actions)  # refuse bad hyperparameters before anything moves
-        del kwargs_check
-        run = RunDir.create(run_dir or default_run_dir(cfg), cfg, resolved_hyperparameters(cfg.agent, n_actions))
-        checkpoint = None
-    steplog = StepLog(run.steplog_path)
-
-    # 2. Envs: the training env (bench → guard → env → TimeLimit → Monitor) and a separate evaluation env.
-    train_env = make_train_env(cfg)
-    # On a real table an evaluation env would drive the same mirrors as the training env and break its episodes:
-    # there, checkpoints are evaluated afterwards with `fibercouple evaluate`.
-    evaluate_during_training = cfg.train.eval_every_steps > 0 and cfg.bench.kind == "virtual"
-    eval_env = make_eval_env(cfg) if evaluate_during_training else None
-    unwrapped: FiberCouplingEnv = train_env.envs[0].unwrapped  # type: ignore[attr-defined]
-    schedule = make_goal_schedule(cfg)
-
-    # 3. Model: fresh, from a checkpoint of this run, or initialised from another run.
-    state: dict[str, Any] | None = None
-    if checkpoint is not None:
-        model = _load_model(cfg, checkpoint.path / "model.zip", train_env)
-        meta, state = read_checkpoint(checkpoint)
-        if isinstance(getattr(model, "replay_buffer", None), ReplayBuffer) and meta.get("replay_buffer"):
-            load_replay_buffer(model.replay_buffer, checkpoint.path / "replay_buffer.npz")
-        set_env_state(train_env.envs[0], state["train_env"])  # type: ignore[attr-defined]
-        if eval_env is not None and state["eval_env"] is not None:
-            set_env_state(eval_env, state["eval_env"])
-        steplog.truncate_after(checkpoint.step)
-        steplog.log_event(checkpoint.step, "resume", f"resumed from {checkpoint.path.name}")
-    else:
-        model = spec.cls(
-            "MlpPolicy",
-            train_env,
-            seed=cfg.seed,
-            device=cfg.agent.device,
-            verbose=0,
-            **build_kwargs(cfg.agent, n_actions),
-        )
-        if init_from is not None:
-            _initialise_from(model, cfg, init_from, init_replay, steplog)
-        unwrapped.set_goal(schedule.goal_at(0))  # before learn() resets the env for the first episode
-
-    # 4. Logging and callbacks.
-    formats = ["tensorboard"] if cfg.train.tensorboard else []
-    model.set_logger(configure(str(run.tensorboard_dir), formats))
-    reporter = reporter or Reporter(cfg.train.total_steps, model.num_timesteps, cfg.train.progress_interval_s)
-
-    def on_goal_change(old: float, new: float) -> None:
-        buffer = getattr(model, "replay_buffer", None)
-        message = f"goal raised from {old:.4f} to {new:.4f}"
-        if cfg.train.replay_on_goal_change == "clear" and isinstance(buffer, ReplayBuffer):
-            buffer.reset()
-            message += "; replay buffer cleared"
-        steplog.log_event(model.num_timesteps, "goal_change", message)
-        reporter.line(message)
-
-    episodes = EpisodeLogCallback(
-        steplog,
-        unwrapped_max_return(cfg, unwrapped),
-        tuple(cfg.testbed.axis_names),
-        cfg.train.log_steps,
-        on_goal_change,
-    )
-
-    def save(env_states: Any = None) -> CheckpointInfo:
-        info = write_checkpoint(
-            run.checkpoints_dir,
-            model,
-            train_env,
-            eval_env,
-            {"episodes": episodes.state_dict(), "control": control.state_dict()},
-            cfg.train.keep_checkpoints,
-            env_states,
-        )
-        steplog.log_event(info.step, "checkpoint", info.path.name)
-        return info
-
-    snapshot: dict[str, Any] = {}
-
-    def take_snapshot() -> None:
-        snapshot["states"] = (env_state(train_env.envs[0]), None if eval_env is None else env_state(eval_env))
-
-    def on_bench_event(kind: str, message: str) -> None:
-        reporter.line(message)
-        steplog.log_event(int(model.num_timesteps), kind, message)
-
-    for env in (unwrapped, None if eval_env is None else eval_env.unwrapped):
-        if env is not None:
-            stop.stoppers.append(env.guard.stop)
-            if hasattr(env.bench, "on_event"):
-                env.bench.on_event = on_bench_event
-
-    control = RunControlCallback(
-        schedule,
-        save,
-        cfg.train.checkpoint_every_steps,
-        stop,
-        reporter,
-        episodes,
-        steplog,
-        eval_env,
-        cfg.train.eval_every_steps,
-        cfg.train.eval_episodes,
-        cfg.train.eval_goal,
-        off_policy=spec.off_policy,
-        snapshot=take_snapshot if spec.off_policy else None,
-    )
-    if state is not None:
-        episodes.load_state_dict(state["callbacks"]["episodes"])
-        control.load_state_dict(state["callbacks"]["control"])
-        set_random_states(model, state["random"])  # after load(), which reseeds everything
-    elif cfg.train.tensorboard:
-        hparams = {
-            k: v
-            for k, v in json.loads(run.hyperparameters_path.read_text()).items()
-            if isinstance(v, int | float | str | bool)
-        }
-        model.logger.record("hparams", HParam(hparams, {"fibercouple/normalized_return": 0.0}))
-
-    # 5. Learn.
-    remaining = cfg.train.total_steps - model.num_timesteps
-    interrupted = False
-    last: CheckpointInfo | None = checkpoint
-    if cfg.train.eval_every_steps and not evaluate_during_training:
-        reporter.line(
-            "no evaluation during training on the table (it would move the same mirrors); evaluate "
-            f"checkpoints afterwards with: fibercouple evaluate {run.path}"
-        )
-    reporter.line(
-        f"training {cfg.agent.algo} in {run.path} from step {model.num_timesteps} to {cfg.train.total_steps} "
-        f"(goal {unwrapped.goal:.3f}, seed {cfg.seed}); Ctrl-C stops safely"
-    )
-    try:
-        if remaining > 0:
-            with _stop_on_signals(stop):
-                model.learn(
-                    remaining, callback=CallbackList([episodes, control]), reset_num_timesteps=False, log_interval=4
-                )
-        if eval_env is not None and control.last_eval_step != model.num_timesteps:
-            control.evaluate(int(model.num_timesteps))  # the final model is always evaluated
-        last = save()
-    except TrainingInterrupted as why:
-        interrupted = True
-        last = find_checkpoint(run.checkpoints_dir)
-        reporter.line(
-            f"stopped ({why}) at step {last.step}; checkpoint written. {_table_state(unwrapped)}"
-            f"Continue with:\n  fibercouple train --resume {run.path}"
-        )
-    except (EmergencyStopError, DeviceError, LaserTimeoutError, ResetError, SafetyLimitError) as err:
-        # A step failed half way. The model and buffer are as at the last safe point, and so is the env state
-        # saved with them: the failed step never happened, as far as the run is concerned.
-        if "states" in snapshot:
-            last = save(snapshot["states"])
-        else:
-            last = find_checkpoint(run.checkpoints_dir) if list_checkpoints(run.checkpoints_dir) else None
-        where = f"checkpoint at step {last.step}" if last else "no checkpoint yet"
-        if isinstance(err, EmergencyStopError) and stop.requested:
-            interrupted = True
-            reporter.line(
-                f"stopped ({stop.reason}): every axis was stopped; {where}. {_table_state(unwrapped)}"
-                f"Continue with:\n  fibercouple train --resume {run.path}"
-            )
-        else:
-            steplog.log_event(int(model.num_timesteps), "error", str(err))
-            raise RunAbortedError(
-                f"{err}\n{where}; {_table_state(unwrapped)}after fixing the cause, continue with: "
-                f"fibercouple train --resume {run.path}"
-            ) from err
-    finally:
-        reporter.close()
-        model.logger.close()
-        steplog.close()
-        train_env.close()
-        if eval_env is not None:
-            eval_env.close()
-    return TrainResult(run.path, int(model.num_timesteps), interrupted, last)
-
-
-class RunAbortedError(RuntimeError):
-    """Training stopped on an error (device, laser, reset, safety); the message says how to continue."""
-
-
 def _table_state(env: FiberCouplingEnv) -> str:
     """One sentence on where the axes were left (for the real table; the virtual one needs no such care)."""
+    if env.config.bench.kind == "virtual":
+        return ""
     try:
         positions = env.guard.positions_steps().tolist()
     except Exception as err:  # the controller that failed may not answer this either
         return f"The axis positions could not be read ({err}). "
-    if env.config.bench.kind == "virtual":
-        return ""
     return f"The axes stand at {dict(zip(env.guard.axis_names, positions, strict=True))} (steps). "
-
-
-def unwrapped_max_return(cfg: Config, env: FiberCouplingEnv) -> Callable[[float], float]:
-    """The normaliser of the return for a goal: the paper's maximum return at the configured peak."""
-    peak = cfg.train.normalization_peak_power
-
-    def max_return(goal: float) -> float:
-        return env.max_return(goal=goal, peak_power=peak)
-
-    return max_return
-
-
-def _initialise_from(model: BaseAlgorithm, cfg: Config, init_from: str, init_replay: bool, steplog: StepLog) -> None:
-    """Copy the weights (and optionally the replay buffer) of another run's checkpoint into ``model``."""
-    path, step = parse_init_from(init_from)
-    source = RunDir.open(path)
-    source_cfg = source.config()
-    if source_cfg.agent.algo != cfg.agent.algo:
-        raise CheckpointError(
-            f"--init-from {init_from}: that run trained {source_cfg.agent.algo}, this one {cfg.agent.algo}; "
-            "the weights only fit the same algorithm"
-        )
-    info = find_checkpoint(source.checkpoints_dir, step)
-    other = _load_model(source_cfg, info.path / "model.zip", None)
-    if other.observation_space.shape != model.observation_space.shape:
-        raise CheckpointError(
-            f"--init-from {init_from}: its observations have shape {other.observation_space.shape}, this run's "
-            f"{model.observation_space.shape} (check env.history_length and the env.obs_* flags)"
-        )
-    if other.action_space.shape != model.action_space.shape:
-        raise CheckpointError(
-            f"--init-from {init_from}: its actions have shape {other.action_space.shape}, this run's "
-            f"{model.action_space.shape}"
-        )
-    try:
-        model.set_parameters(other.get_parameters(), exact_match=True)
-    except (ValueError, RuntimeError) as err:
-        raise CheckpointError(f"--init-from {init_from}: the networks differ ({err}); check agent.net_arch") from None
-    if init_replay:
-        buffer = getattr(model, "replay_buffer", None)
-        if not isinstance(buffer, ReplayBuffer):
-            raise CheckpointError(f"--init-replay: {cfg.agent.algo} has no replay buffer")
-        load_replay_buffer(buffer, info.path / "replay_buffer.npz")
-    steplog.log_event(0, "init_from", f"weights from {info.path}" + (" with its replay buffer" if init_replay else ""))

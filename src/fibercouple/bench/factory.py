@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable
+from typing import cast
 
 import numpy as np
 
@@ -40,15 +42,25 @@ def make_virtual_bench(cfg: Config, rng: np.random.Generator | None = None) -> V
     )
 
 
-def make_bench(
-    cfg: Config, rng: np.random.Generator | None = None, on_event: Callable[[str, str], None] | None = None
-) -> Bench:
-    """The bench that ``cfg.bench.kind`` names: the virtual testbed or the real (or emulated) table."""
-    if cfg.bench.kind == "lab":
-        from fibercouple.bench.lab import open_lab_bench
+#: Benches other than the virtual testbed, by ``bench.kind``: "module:function" entry points (as gymnasium names its
+#: envs), so that the core never imports the lab side, and importing the env loads no driver library.
+BENCH_ENTRY_POINTS = {"lab": "fibercouple.bench.lab.bench:open_lab_bench"}
 
-        return open_lab_bench(cfg.lab, on_event)
-    return make_virtual_bench(cfg, rng)
+#: Receives (kind, sentence) for the bench's pauses, retries and stops; the trainer logs them.
+EventSink = Callable[[str, str], None]
+
+
+def make_bench(cfg: Config, rng: np.random.Generator | None = None, on_event: EventSink | None = None) -> Bench:
+    """The bench that ``cfg.bench.kind`` names: the virtual testbed or the real (or emulated) table.
+
+    :param rng: the virtual testbed's noise (the env reseeds it on ``reset(seed=...)``).
+    :param on_event: where the table reports its pauses, retries and stops (the virtual testbed has none).
+    """
+    if cfg.bench.kind == "virtual":
+        return make_virtual_bench(cfg, rng)
+    module_name, _, function = BENCH_ENTRY_POINTS[cfg.bench.kind].partition(":")
+    open_bench = getattr(importlib.import_module(module_name), function)
+    return cast(Bench, open_bench(cfg.lab, on_event))
 
 
 def make_guard(cfg: Config, bench: Bench) -> SafetyGuard:

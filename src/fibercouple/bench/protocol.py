@@ -56,8 +56,14 @@ class StepMovable(Protocol):
 
 @runtime_checkable
 class Stoppable(Protocol):
+    """A bench that can be stopped at once, from another thread or a signal handler."""
+
     def stop(self) -> None:
-        """Stop every axis at once."""
+        """Stop every axis at once; every later move raises EmergencyStopError until :meth:`clear_stop`."""
+        ...
+
+    def clear_stop(self) -> None:
+        """Accept moves again after :meth:`stop`."""
         ...
 
 

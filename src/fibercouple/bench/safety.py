@@ -17,14 +17,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from fibercouple.bench.protocol import Bench, MoveResult
-
-
-class SafetyLimitError(RuntimeError):
-    """A command was refused because it would leave the travel window or exceed the maximum step."""
-
-
-class EmergencyStopError(RuntimeError):
-    """The guard was stopped; no move is accepted until :meth:`SafetyGuard.clear_stop`."""
+from fibercouple.errors import EmergencyStopError, SafetyLimitError
 
 
 @dataclass(frozen=True)
@@ -103,6 +96,8 @@ class SafetyGuard:
         self.bench.stop()
 
     def clear_stop(self) -> None:
+        """Accept moves again: clears the guard's stop and the bench's."""
+        self.bench.clear_stop()
         self._stopped = False
 
     def room_steps(self) -> tuple[NDArray[np.int64], NDArray[np.int64]]:

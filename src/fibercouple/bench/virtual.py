@@ -17,12 +17,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from fibercouple.bench.protocol import MoveResult
+from fibercouple.errors import BenchClosedError, EmergencyStopError
 from fibercouple.optics.actuators import ActuatorModel, IdealActuators
 from fibercouple.optics.coupling import GaussianCoupling
-
-
-class BenchClosedError(RuntimeError):
-    """The bench was closed; nothing can move any more."""
 
 
 class VirtualBench:
@@ -74,6 +71,7 @@ class VirtualBench:
         self.move_time_per_step_s = float(move_time_per_step_s)
         self._fractions = np.linspace(0.0, 1.0, in_motion_samples)[:, None]
         self._closed = False
+        self._stopped = False
         self.restart(rng if rng is not None else np.random.default_rng())
 
     # -- state -------------------------------------------------------------------------------------------------
@@ -145,7 +143,10 @@ class VirtualBench:
         return float(self._measure(self.coupling.efficiency(self._true, self._offset)))
 
     def move(self, steps: NDArray[np.int64]) -> MoveResult:
+        """Move every axis by ``steps`` (simulated: the clock advances by the move's duration)."""
         self._check_open()
+        if self._stopped:
+            raise EmergencyStopError("the virtual bench is stopped: no move is made until clear_stop() is called")
         command = np.asarray(steps, dtype=np.int64)
         if command.shape != self._counter.shape:
             raise ValueError(f"a move needs {self.n_axes} integer steps, got shape {command.shape}")
@@ -180,9 +181,16 @@ class VirtualBench:
         )
 
     def stop(self) -> None:
-        """Moves are instantaneous in simulated time, so there is never a move in flight to stop."""
+        """Refuse every move until :meth:`clear_stop`, like the table (moves are instantaneous in simulated time,
+        so there is never one in flight to stop)."""
+        self._stopped = True
+
+    def clear_stop(self) -> None:
+        """Accept moves again after :meth:`stop`."""
+        self._stopped = False
 
     def close(self) -> None:
+        """Refuse every further use."""
         self._closed = True
 
     def _check_open(self) -> None:

@@ -9,16 +9,14 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
-from fibercouple.bench.factory import make_bench, make_guard
+from fibercouple import ENV_ID, LAB_ENV_ID
+from fibercouple.bench.factory import EventSink, make_bench, make_guard
 from fibercouple.bench.protocol import Bench, Restartable
 from fibercouple.bench.safety import SafetyGuard
 from fibercouple.config import Config
-from fibercouple.env.resets import ResetProcedure, ResetReport
+from fibercouple.env.resets import ResetProcedure
 from fibercouple.env.reward import max_return, reward
 
-ENV_ID = "fibercouple/FiberCoupling-v0"
-#: The same env on a real table: registered ``nondeterministic=True`` (a seed cannot replay the physics).
-LAB_ENV_ID = "fibercouple/FiberCouplingLab-v0"
 #: Declared range of every efficiency in the observation.
 POWER_BOUNDS = (-1.0, 2.0)
 
@@ -89,6 +87,7 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     |-----------|------|---------|-------------|
     | config | ``fibercouple.config.Config`` | paper defaults | every setting (``docs/config.md``) |
     | bench | ``Bench`` | virtual testbed of ``config.testbed`` | the bench to drive; wrapped in a guard |
+    | on_event | ``(kind, sentence) -> None`` | None | receives the table's pauses, retries and stops |
     | env.p_min / p_fail / p_goal | float | 0.2 / 0.05 / 0.85 | thresholds (Table 1) |
     | env.max_action_steps | int | 6000 | a_max (steps) |
     | env.max_episode_steps | int | 30 | T |
@@ -103,7 +102,10 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
 
-    def __init__(self, config: Config | None = None, bench: Bench | None = None) -> None:
+    def __init__(
+        self, config: Config | None = None, bench: Bench | None = None, on_event: EventSink | None = None
+    ) -> None:
+        """Drive ``bench`` (default: the one ``config.bench`` describes, reporting its events to ``on_event``)."""
         super().__init__()
         self.config = cfg = config if config is not None else Config()
         e = cfg.env
@@ -114,7 +116,7 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._goal = e.p_goal
         self._pending_goal: float | None = None
         self._sample_rng_seeded = False
-        inner = bench if bench is not None else make_bench(cfg)
+        inner = bench if bench is not None else make_bench(cfg, on_event=on_event)
         self.guard: SafetyGuard = inner if isinstance(inner, SafetyGuard) else make_guard(cfg, inner)
         self.bench = self.guard.bench
         self.resetter = ResetProcedure(cfg.reset, e.p_min, self.n_axes, np.random.default_rng(0))
@@ -147,7 +149,6 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._last_command: NDArray[np.int64] | None = None
         self._done = True
         self._episode_return = 0.0
-        self.last_reset: ResetReport | None = None
 
     # -- goal --------------------------------------------------------------------------------------------------
     @property
@@ -234,7 +235,6 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if self._pending_goal is not None:
             self._goal, self._pending_goal = self._pending_goal, None
         report = self.resetter.run(self.guard, self._goal, self._power, self._last_command)
-        self.last_reset = report
         self._power = p0 = report.power
         self._step = 0
         self._done = False

@@ -29,10 +29,7 @@ from numpy.typing import NDArray
 
 from fibercouple.bench.safety import SafetyGuard
 from fibercouple.config import ResetConfig
-
-
-class ResetError(RuntimeError):
-    """A reset could not bring the power to P_min within its limits; nothing further was moved."""
+from fibercouple.errors import ResetError
 
 
 @dataclass(frozen=True)

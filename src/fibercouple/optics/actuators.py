@@ -29,6 +29,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
+from fibercouple.errors import DataFileError
 from fibercouple.optics import paper_data
 
 
@@ -89,17 +90,20 @@ def load_dead_zone_csv(path: str | Path) -> DeadZoneDistribution:
     """
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"dead-zone file {path} does not exist")
+        raise DataFileError(f"dead-zone file {path} does not exist")
     with path.open(newline="") as fh:
         reader = csv.DictReader(fh)
         column = "Difference start-end"
         if reader.fieldnames is None or column not in reader.fieldnames:
-            raise ValueError(f"{path}: expected a column '{column}' (steps), found {reader.fieldnames}")
+            raise DataFileError(f"{path}: expected a column '{column}' (steps), found {reader.fieldnames}")
         try:
             values = [float(row[column]) for row in reader]
         except ValueError as err:
-            raise ValueError(f"{path}: column '{column}' must hold numbers of steps ({err})") from None
-    return DeadZoneDistribution.from_samples(values)
+            raise DataFileError(f"{path}: column '{column}' must hold numbers of steps ({err})") from None
+    try:
+        return DeadZoneDistribution.from_samples(values)
+    except ValueError as err:
+        raise DataFileError(f"{path}: {err}") from None
 
 
 @runtime_checkable

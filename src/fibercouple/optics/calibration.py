@@ -16,6 +16,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import curve_fit
 
+from fibercouple.errors import DataFileError
+
 
 @dataclass(frozen=True)
 class Scan:
@@ -41,18 +43,20 @@ def load_scan_csv(path: str | Path) -> Scan:
     """Read a scan file (the format of the paper's ``moveRange_act*.csv``: columns ``Position``, ``Power``)."""
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"scan file {path} does not exist")
+        raise DataFileError(f"scan file {path} does not exist")
     with path.open(newline="") as fh:
         reader = csv.DictReader(fh)
         missing = {"Position", "Power"} - set(reader.fieldnames or [])
         if missing:
-            raise ValueError(f"{path}: expected columns 'Position' (steps) and 'Power' (W); missing {sorted(missing)}")
+            raise DataFileError(
+                f"{path}: expected columns 'Position' (steps) and 'Power' (W); missing {sorted(missing)}"
+            )
         try:
             rows = [(float(r["Position"]), float(r["Power"])) for r in reader]
         except ValueError as err:
-            raise ValueError(f"{path}: Position and Power must be numbers ({err})") from None
+            raise DataFileError(f"{path}: Position and Power must be numbers ({err})") from None
     if len(rows) < 4:
-        raise ValueError(f"{path}: a scan needs at least 4 points to fit a Gaussian, found {len(rows)}")
+        raise DataFileError(f"{path}: a scan needs at least 4 points to fit a Gaussian, found {len(rows)}")
     data = np.asarray(rows, dtype=np.float64)
     return Scan(positions_steps=data[:, 0], power_w=data[:, 1])
 
@@ -70,7 +74,7 @@ def fit_scan(positions_steps: ArrayLike, power_w: ArrayLike) -> AxisFit:
     x_min, x_max = float(x.min()), float(x.max())
     p_min, p_max = float(p.min()), float(p.max())
     if x_max <= x_min or p_max <= p_min:
-        raise ValueError("a scan must span more than one position and show a power change")
+        raise DataFileError("a scan must span more than one position and show a power change")
     s = (x - x_min) / (x_max - x_min)
     y = (p - p_min) / (p_max - p_min)
     (centre, width), _ = curve_fit(_unit_gaussian, s, y, p0=(0.5, 0.1))
@@ -107,7 +111,7 @@ def calibrate_testbed(
     fits = [fit_scan_file(p) for p in scan_files]
     names = axis_names or [f"axis{i}" for i in range(len(fits))]
     if len(names) != len(fits):
-        raise ValueError(f"{len(fits)} scans for {len(names)} axes {names}: give one scan per axis, in order")
+        raise DataFileError(f"{len(fits)} scans for {len(names)} axes {names}: give one scan per axis, in order")
     testbed: dict[str, object] = {
         "axis_names": list(names),
         "amplitude": float(amplitude),
@@ -116,7 +120,7 @@ def calibrate_testbed(
     }
     if dead_zone_files:
         if len(dead_zone_files) != len(fits):
-            raise ValueError(f"{len(dead_zone_files)} dead-zone files for {len(fits)} axes: give one per axis")
+            raise DataFileError(f"{len(dead_zone_files)} dead-zone files for {len(fits)} axes: give one per axis")
         for path in dead_zone_files:
             load_dead_zone_csv(path)  # refuse a broken file now rather than when the testbed starts
         testbed["dead_zone_files"] = [str(Path(p).resolve()) for p in dead_zone_files]

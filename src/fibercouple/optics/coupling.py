@@ -90,14 +90,12 @@ def validate_precision(precision: ArrayLike, n_axes: int) -> NDArray[np.float64]
     return lam
 
 
-def two_mirror_precision(correlation: float, n_mirrors: int = 2) -> NDArray[np.float64]:
+def two_mirror_precision(correlation: float) -> NDArray[np.float64]:
     """Λ for two mirrors steering one beam: the x axes of both mirrors couple, and so do the y axes.
 
     Axis order is the paper's, (m1x, m1y, m2x, m2y). ``correlation`` in (-1, 1) is the off-diagonal entry of the
     covariance in σ units; tilting mirror 1 by +1σ is compensated by mirror 2 moving by ``correlation``·σ.
     """
-    if n_mirrors != 2:
-        raise ValueError(f"n_mirrors={n_mirrors}: only two mirrors are modelled")
     if not -1.0 < correlation < 1.0:
         raise ValueError(f"correlation={correlation!r}: expected a value in (-1, 1)")
     cov = np.eye(4)

@@ -8,11 +8,6 @@ figures are embedded here (fit parameters, quantiles); the measurements themselv
 
 from __future__ import annotations
 
-CITATION = (
-    "Richtmann, Schmiesing et al., 'Model-free reinforcement learning with noisy actions for automated "
-    "experimental control in optics', TMLR 2025 (data: github.com/ViktoriaSchmiesing/RL_Fiber_Coupling, CC BY 4.0)"
-)
-
 #: Axis order of the paper: tilt x / y of mirror 1, then of mirror 2.
 AXIS_NAMES: tuple[str, ...] = ("m1x", "m1y", "m2x", "m2y")
 
@@ -20,9 +15,6 @@ AXIS_NAMES: tuple[str, ...] = ("m1x", "m1y", "m2x", "m2y")
 AMPLITUDE = 0.92
 CENTRE_STEPS: tuple[float, ...] = (5470785.0, 5573194.0, 5461786.0, 5178016.0)
 WIDTH_STEPS: tuple[float, ...] = (11994.0, 19145.0, 12769.0, 17885.0)
-
-#: Neutral positions of the paper's lab (steps), close to the argmax of its scans (SPEC §2.4).
-LAB_NEUTRAL_STEPS: tuple[float, ...] = (5461300.0, 5570600.0, 5461300.0, 5177300.0)
 
 #: Dead-zone distribution per axis (appendix B, Figure 1c): the 0, 5, ..., 100 % quantiles of the 101
 #: measurements per axis, in motor steps (resolution 10 steps). Sampling interpolates this quantile function.
@@ -58,5 +50,6 @@ DEAD_ZONE_QUANTILES_STEPS: dict[str, tuple[float, ...]] = {
 #: Sample means of the measurements (steps), for reference and tests.
 DEAD_ZONE_MEAN_STEPS: dict[str, float] = {"m1x": 261.78, "m1y": 14.06, "m2x": 196.93, "m2y": 1669.11}
 
-#: Median wall time of one agent step in the paper's lab (s), a move of up to 6000 steps (SPEC §2.3).
-LAB_MEDIAN_STEP_TIME_S = 1.33
+#: The reference-meter calibration of the paper's lab, P_input = a·P_ref + b (a, b in W), March 2024 (SPEC §2.1).
+REFERENCE_CALIBRATION_SLOPE = 2.363
+REFERENCE_CALIBRATION_OFFSET_W = -5.653e-6

@@ -24,12 +24,9 @@ from pathlib import Path
 from typing import Any
 
 from fibercouple.config import Config, load_config, save_config
+from fibercouple.errors import RunDirError
 
 _PACKAGES = ("fibercouple", "numpy", "gymnasium", "stable-baselines3", "sb3-contrib", "torch", "pydantic")
-
-
-class RunDirError(RuntimeError):
-    """A run folder is missing, incomplete or does not match what was asked."""
 
 
 def _git_revision() -> str | None:

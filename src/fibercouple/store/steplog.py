@@ -14,6 +14,12 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from fibercouple.errors import RunDirError
+
+#: The layout of the log; ``PRAGMA user_version`` holds it. Version 1 (fibercouple 0.1.0) named the episodes'
+#: return column ``return`` and is migrated on open.
+SCHEMA_VERSION = 2
+
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS steps (
     step INTEGER PRIMARY KEY,          -- training step, 1-based
@@ -29,7 +35,7 @@ CREATE TABLE IF NOT EXISTS episodes (
     episode INTEGER PRIMARY KEY,
     start_step INTEGER, end_step INTEGER, steps INTEGER,
     start_power REAL, end_power REAL, outcome TEXT, goal REAL,
-    return REAL, normalized_return REAL,
+    episode_return REAL, normalized_return REAL,
     reset_moves INTEGER, reset_s REAL, reset_phases TEXT, time_s REAL
 );
 CREATE TABLE IF NOT EXISTS evaluations (
@@ -39,17 +45,67 @@ CREATE TABLE IF NOT EXISTS evaluations (
 CREATE TABLE IF NOT EXISTS events (wall_time TEXT, step INTEGER, kind TEXT, message TEXT);
 """
 
+_EPISODE_COLUMNS = (
+    "episode",
+    "start_step",
+    "end_step",
+    "steps",
+    "start_power",
+    "end_power",
+    "outcome",
+    "goal",
+    "episode_return",
+    "normalized_return",
+    "reset_moves",
+    "reset_s",
+    "reset_phases",
+    "time_s",
+)
+_EVALUATION_COLUMNS = (
+    "step",
+    "goal",
+    "episodes",
+    "p_goal",
+    "p_fail",
+    "mean_final_power",
+    "mean_return",
+    "median_steps_to_goal",
+    "wall_s",
+)
+
+
+def _insert(table: str, columns: Sequence[str], replace: bool = False) -> str:
+    verb = "INSERT OR REPLACE" if replace else "INSERT"
+    return f"{verb} INTO {table} ({', '.join(columns)}) VALUES ({', '.join(':' + c for c in columns)})"
+
 
 class StepLog:
     """The SQLite log of one run (``steps.sqlite`` in the run folder)."""
 
     def __init__(self, path: str | Path) -> None:
+        """Open (or create) the log at ``path``, migrating a log of an older layout."""
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=NORMAL")
+        self._open_schema()
+
+    def _open_schema(self) -> None:
+        version = int(self._db.execute("PRAGMA user_version").fetchone()[0])
+        tables = {row[0] for row in self._db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        if version > SCHEMA_VERSION:
+            self._db.close()
+            raise RunDirError(
+                f"{self.path} was written by a newer fibercouple (step log version {version}, this one reads up to "
+                f"{SCHEMA_VERSION}); upgrade fibercouple to continue this run"
+            )
+        if version < 2 and "episodes" in tables:
+            columns = {row[1] for row in self._db.execute("PRAGMA table_info(episodes)")}
+            if "return" in columns:
+                self._db.execute('ALTER TABLE episodes RENAME COLUMN "return" TO episode_return')
         self._db.executescript(_SCHEMA)
+        self._db.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
 
     def log_step(
         self,
@@ -68,63 +124,42 @@ class StepLog:
         time_s: float,
         outcome: str | None,
     ) -> None:
-        self._db.execute(
-            "INSERT OR REPLACE INTO steps VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
-            (
-                step,
-                episode,
-                t,
-                goal,
-                power,
-                reward,
-                p_ave,
-                p_max,
-                x_max,
-                json.dumps([int(a) for a in action_steps]),
-                json.dumps([int(p) for p in positions_steps]),
-                clipped_axes,
-                time_s,
-                outcome,
-            ),
-        )
+        """One step of training (``step`` is 1-based); a step logged again replaces the first row."""
+        row = {
+            "step": step,
+            "episode": episode,
+            "t": t,
+            "goal": goal,
+            "power": power,
+            "reward": reward,
+            "p_ave": p_ave,
+            "p_max": p_max,
+            "x_max": x_max,
+            "action_steps": json.dumps([int(a) for a in action_steps]),
+            "positions_steps": json.dumps([int(p) for p in positions_steps]),
+            "clipped_axes": clipped_axes,
+            "time_s": time_s,
+            "outcome": outcome,
+        }
+        self._db.execute(_insert("steps", tuple(row), replace=True), row)
 
     def log_episode(self, **row: Any) -> None:
-        columns = (
-            "episode",
-            "start_step",
-            "end_step",
-            "steps",
-            "start_power",
-            "end_power",
-            "outcome",
-            "goal",
-            "return",
-            "normalized_return",
-            "reset_moves",
-            "reset_s",
-            "reset_phases",
-            "time_s",
-        )
-        values = [row[c] if c != "reset_phases" else json.dumps(list(row[c])) for c in columns]
-        self._db.execute(f"INSERT OR REPLACE INTO episodes VALUES ({','.join('?' * len(columns))})", values)
+        """One ended episode, with the columns of the ``episodes`` table as keywords."""
+        values = {c: row[c] for c in _EPISODE_COLUMNS}
+        values["reset_phases"] = json.dumps(list(values["reset_phases"]))
+        self._db.execute(_insert("episodes", _EPISODE_COLUMNS, replace=True), values)
 
     def log_evaluation(self, **row: Any) -> None:
-        columns = (
-            "step",
-            "goal",
-            "episodes",
-            "p_goal",
-            "p_fail",
-            "mean_final_power",
-            "mean_return",
-            "median_steps_to_goal",
-            "wall_s",
-        )
-        self._db.execute(f"INSERT INTO evaluations VALUES ({','.join('?' * len(columns))})", [row[c] for c in columns])
+        """One evaluation, with the columns of the ``evaluations`` table as keywords."""
+        self._db.execute(_insert("evaluations", _EVALUATION_COLUMNS), {c: row[c] for c in _EVALUATION_COLUMNS})
 
     def log_event(self, step: int, kind: str, message: str) -> None:
+        """An event of the run (checkpoint, resume, pause, error…), with the wall time."""
         now = datetime.now(UTC).isoformat(timespec="seconds")
-        self._db.execute("INSERT INTO events VALUES (?,?,?,?)", (now, step, kind, message))
+        self._db.execute(
+            _insert("events", ("wall_time", "step", "kind", "message")),
+            {"wall_time": now, "step": step, "kind": kind, "message": message},
+        )
 
     def truncate_after(self, step: int) -> None:
         """Forget what happened after training step ``step`` (a resume from the checkpoint at ``step``)."""
@@ -134,7 +169,9 @@ class StepLog:
             self._db.execute("DELETE FROM evaluations WHERE step > ?", (step,))
 
     def query(self, sql: str, params: Sequence[Any] = ()) -> list[tuple[Any, ...]]:
+        """The rows of a read query."""
         return list(self._db.execute(sql, params))
 
     def close(self) -> None:
+        """Close the database (every row is already committed)."""
         self._db.close()

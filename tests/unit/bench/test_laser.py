@@ -4,8 +4,8 @@ import math
 
 import pytest
 
-from fibercouple.bench.devices.errors import DeviceTimeoutError
-from fibercouple.bench.laser import LaserSuspender, LaserTimeoutError
+from fibercouple.bench.lab.devices.errors import DeviceTimeoutError
+from fibercouple.bench.lab.laser import LaserSuspender, LaserTimeoutError
 
 
 class FakeClock:

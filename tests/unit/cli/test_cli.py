@@ -79,7 +79,7 @@ def test_train_refuses_bad_requests(tmp_path: Path) -> None:
 
 def test_evaluate_ends_with_a_sentence_on_a_bench_error_or_ctrl_c(monkeypatch: pytest.MonkeyPatch) -> None:
     import fibercouple.agents.reports as reports
-    from fibercouple.bench.devices.errors import DeviceTimeoutError
+    from fibercouple.bench.lab.devices.errors import DeviceTimeoutError
 
     def no_answer(*args: object, **kwargs: object) -> None:
         raise DeviceTimeoutError("actuator m1x (KST101 26004585)", "no answer to status query")

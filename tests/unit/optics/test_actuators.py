@@ -8,6 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from fibercouple.errors import DataFileError
 from fibercouple.optics import (
     BacklashActuators,
     DeadZoneActuators,
@@ -45,7 +46,7 @@ def test_loaded_csv_reproduces_the_measured_distribution(shared_data: Path) -> N
 
 
 def test_dead_zone_csv_errors(tmp_path: Path) -> None:
-    with pytest.raises(FileNotFoundError, match="does not exist"):
+    with pytest.raises(DataFileError, match="does not exist"):
         load_dead_zone_csv(tmp_path / "none.csv")
     bad = tmp_path / "bad.csv"
     bad.write_text("a,b\n1,2\n")

@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fibercouple.errors import DataFileError
 from fibercouple.optics import fit_scan, fit_scan_file, load_scan_csv
 from tests.conftest import AXES_FILES
 
@@ -39,7 +40,7 @@ def test_fit_recovers_a_synthetic_gaussian() -> None:
 
 
 def test_scan_errors(tmp_path: Path) -> None:
-    with pytest.raises(FileNotFoundError):
+    with pytest.raises(DataFileError):
         load_scan_csv(tmp_path / "none.csv")
     bad = tmp_path / "bad.csv"
     bad.write_text(",Pos,Power\n0,1,2\n")

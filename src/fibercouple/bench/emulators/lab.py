@@ -23,8 +23,6 @@ from fibercouple.optics.coupling import GaussianCoupling
 #: The paper lab's serial numbers (SPEC §2.1), used when the config names none.
 PAPER_ACTUATOR_SERIALS = ("26004585", "26004587", "26003852", "26003794")
 PAPER_FIBER_METER, PAPER_REFERENCE_METER = "1922851", "1922850"
-#: Ports of ``examples/lab-emulated.toml``: actuators from 47101, the fiber meter 47111, the reference 47112.
-DEFAULT_BASE_PORT = 47100
 
 
 def _port(text: str | None) -> int:

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from fibercouple.optics import paper_data
 from fibercouple.optics.coupling import GaussianCoupling
 
 
@@ -93,7 +94,10 @@ class EmulatedTable:
         play_steps: Sequence[float] | None = None,
         velocity_steps_per_s: float = 10_000.0,
         input_power_w: float = 1e-3,
-        calibration: tuple[float, float] = (2.363, -5.653e-6),
+        calibration: tuple[float, float] = (
+            paper_data.REFERENCE_CALIBRATION_SLOPE,
+            paper_data.REFERENCE_CALIBRATION_OFFSET_W,
+        ),
         meter_noise_relative: float = 0.0,
         time_scale: float = 1.0,
         seed: int = 0,

@@ -1,6 +1,6 @@
 """Env steps per second on the virtual testbed with a random policy, resets included.
 
-Usage: python bench/env_speed.py [--steps 20000] [--repeats 5] [--out bench/results/env_speed.json]
+Usage: python benchmarks/env_speed.py [--steps 20000] [--repeats 5] [--out benchmarks/results/env_speed.json]
 
 Pinned to one core where the OS allows it. Prints the median over repeats per configuration and writes all runs to
 a JSON file. Target: ≥ 5000 steps/s, so the env costs nothing next to a gradient update (~30 ms on a laptop CPU).
@@ -46,7 +46,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=20_000)
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--out", type=Path, default=Path("bench/results/env_speed.json"))
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/env_speed.json"))
     args = parser.parse_args()
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})

@@ -1,7 +1,7 @@
 """``fibercouple lab check``: verify the table before a run. It never homes an axis.
 
 In order: connect every device and compare serial numbers and models with the config (refuse on a mismatch), read
-back and log each controller's velocity, acceleration and backlash settings, check the reference power (the laser),
+back and print each controller's velocity, acceleration and backlash settings, check the reference power (the laser),
 check the counters against the safety window, then wiggle each axis by a couple of thousand steps and back — through the
 safety guard — and report whether the fiber power responds.
 """
@@ -13,9 +13,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fibercouple.bench.devices.errors import DeviceError
 from fibercouple.bench.factory import make_guard
-from fibercouple.bench.lab import LabBench, open_lab_bench
+from fibercouple.bench.lab.bench import LabBench, open_lab_bench
+from fibercouple.bench.lab.devices.errors import DeviceError
 from fibercouple.bench.safety import SafetyLimitError
 from fibercouple.config import Config
 
@@ -67,12 +67,12 @@ def run_lab_check(cfg: Config, wiggle_steps: int = 2000, echo: Callable[[str], N
 
 def _check_devices(bench: LabBench, cfg: Config, report: CheckReport, echo: Callable[[str], None]) -> None:
     for actuator in bench.actuators:
-        info = actuator.info()  # type: ignore[attr-defined]
-        settings = actuator.settings()  # type: ignore[attr-defined]
+        info = actuator.info()
+        settings = actuator.settings()
         echo(
             f"  {actuator.name}: {info.model} {info.serial}, firmware {info.firmware}; velocity "
-            f"{settings.max_velocity:g}, acceleration {settings.acceleration:g} (controller units), backlash "
-            f"{settings.backlash_steps:g} steps"
+            f"{settings.max_velocity_steps_per_s:.0f} steps/s, acceleration {settings.acceleration_steps_per_s2:.0f} "
+            f"steps/s², backlash {settings.backlash_steps:g} steps"
         )
         if settings.backlash_steps != 0:
             echo(
@@ -80,11 +80,11 @@ def _check_devices(bench: LabBench, cfg: Config, report: CheckReport, echo: Call
                 "steps; it adds an overshoot on every reversal and changes the noisy-action statistics"
             )
     for meter in (bench.fiber, bench.reference):
-        info = meter.info()  # type: ignore[attr-defined]
+        info = meter.info()
         echo(
             f"  {meter.label}: {info.vendor} {info.model} {info.serial}, firmware {info.firmware}, "
             f"wavelength {meter.wavelength_nm:g} nm"
-        )  # type: ignore[attr-defined]
+        )
     reference = bench.reference.read_w()
     if not (np.isfinite(reference) and reference >= cfg.lab.laser_min_reference_w):
         report.fail(
@@ -94,7 +94,7 @@ def _check_devices(bench: LabBench, cfg: Config, report: CheckReport, echo: Call
         return
     efficiency = bench.read_power()
     echo(
-        f"  reference {reference:.4g} W → input power {bench._input_power_w(reference):.4g} W; fiber efficiency "
+        f"  reference {reference:.4g} W → input power {bench.input_power_w(reference):.4g} W; fiber efficiency "
         f"{efficiency:.3f}"
     )
     positions = bench.positions_steps()

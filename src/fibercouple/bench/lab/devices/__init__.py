@@ -3,6 +3,6 @@
 They need the ``lab`` extra: ``pip install 'fibercouple[lab]'``.
 """
 
-from fibercouple.bench.devices.errors import DeviceError, DeviceTimeoutError, MissingExtraError
+from fibercouple.bench.lab.devices.errors import DeviceError, DeviceTimeoutError, MissingExtraError
 
 __all__ = ["DeviceError", "DeviceTimeoutError", "MissingExtraError"]

@@ -14,14 +14,15 @@ from pathlib import Path
 
 import numpy as np
 
-from fibercouple.bench.lab import LabBench
+from fibercouple.bench.lab.bench import LabBench
 from fibercouple.bench.safety import SafetyGuard
+from fibercouple.errors import ConfigError
 
 
 def _axis_index(guard: SafetyGuard, axis: str) -> int:
     names = list(guard.axis_names)
     if axis not in names:
-        raise ValueError(f"axis {axis!r} is not one of {names}")
+        raise ConfigError(f"--axis {axis!r} is not an axis of this table; expected one of {names}")
     return names.index(axis)
 
 
@@ -43,7 +44,7 @@ def scan_axis(
     :returns: positions (counter steps) and fiber power (W).
     """
     if points < 4:
-        raise ValueError(f"points={points}: a scan needs at least 4 points")
+        raise ConfigError(f"--points {points}: a scan needs at least 4 points")
     i = _axis_index(guard, axis)
     start = guard.positions_steps()
     offsets = np.rint(np.linspace(-range_steps / 2, range_steps / 2, points)).astype(np.int64)

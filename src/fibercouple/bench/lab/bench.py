@@ -4,7 +4,7 @@ A move starts every axis at once, samples the fiber meter in a background thread
 timestamps), waits until all report stopped, then takes one settled reading — so P_ave, P_max and x_max are real
 (the paper's lab code never observed them: SPEC §2.3). Efficiency is fiber power over the input power, which the
 reference meter measures through the calibration ``P_input = a·P_ref + b``. Every reading first passes the laser
-check (:mod:`fibercouple.bench.laser`). A query that fails is retried with a doubling back-off; a controller that
+check (:mod:`fibercouple.bench.lab.laser`). A query that fails is retried with a doubling back-off; a controller that
 stays silent, or a move that does not finish in time, stops every axis and raises :class:`DeviceError`.
 """
 
@@ -19,30 +19,72 @@ from typing import Any, Protocol, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
-from fibercouple.bench.devices.errors import DeviceError
-from fibercouple.bench.laser import LaserSuspender
+from fibercouple.bench.lab.devices.errors import DeviceError
+from fibercouple.bench.lab.devices.kinesis import ControllerInfo, ControllerSettings
+from fibercouple.bench.lab.devices.powermeter import MeterInfo
+from fibercouple.bench.lab.laser import LaserSuspender
 from fibercouple.bench.protocol import MoveResult
 from fibercouple.config import LabConfig
+from fibercouple.errors import EmergencyStopError
 
 T = TypeVar("T")
 
 
 class Actuator(Protocol):
+    """One motor axis as the table drives it (:class:`~fibercouple.bench.lab.devices.kinesis.KinesisActuator`).
+
+    Every method raises :class:`DeviceError` naming the controller when it fails.
+    """
+
     name: str
     label: str
 
-    def position(self) -> int: ...
-    def move_by(self, steps: int) -> None: ...
-    def is_moving(self) -> bool: ...
-    def stop(self) -> None: ...
-    def close(self) -> None: ...
+    def info(self) -> ControllerInfo:
+        """Serial number, model and firmware, as the controller reports them."""
+        ...
+
+    def settings(self) -> ControllerSettings:
+        """The stored velocity (steps/s), acceleration (steps/s²) and backlash correction (steps)."""
+        ...
+
+    def position(self) -> int:
+        """The controller's counter (steps)."""
+        ...
+
+    def move_by(self, steps: int) -> None:
+        """Start a relative move and return at once."""
+        ...
+
+    def is_moving(self) -> bool:
+        """Whether the axis is still moving."""
+        ...
+
+    def stop(self) -> None:
+        """Stop at once, without waiting for the reply."""
+        ...
+
+    def close(self) -> None:
+        """Release the connection; never raises."""
+        ...
 
 
 class PowerMeter(Protocol):
-    label: str
+    """A power meter (:class:`~fibercouple.bench.lab.devices.powermeter.VisaPowerMeter`)."""
 
-    def read_w(self) -> float: ...
-    def close(self) -> None: ...
+    label: str
+    wavelength_nm: float
+
+    def info(self) -> MeterInfo:
+        """Vendor, model, serial number and firmware, as the meter reports them."""
+        ...
+
+    def read_w(self) -> float:
+        """One reading (W); NaN and the over-range marker come back as they are."""
+        ...
+
+    def close(self) -> None:
+        """Release the connection; never raises."""
+        ...
 
 
 class LabBench:
@@ -113,18 +155,21 @@ class LabBench:
         """``fn`` on every actuator at once (each with its retries); the first failure is raised."""
         return [f.result() for f in self._submit_each(actuators, what, fn)]
 
-    def _input_power_w(self, reference_w: float) -> float:
+    def input_power_w(self, reference_w: float) -> float:
+        """The laser power at the fiber (W) for a reference reading, by the calibration P_input = a·P_ref + b."""
         return self.cfg.calibration_slope * reference_w + self.cfg.calibration_offset_w
 
     def read_power(self) -> float:
         reference = self.laser.check()
         fiber = self._retry(self.fiber.label, "reading", self.fiber.read_w)
-        return fiber / self._input_power_w(reference)
+        return fiber / self.input_power_w(reference)
 
     def move(self, steps: NDArray[np.int64]) -> MoveResult:
         command = np.asarray(steps, dtype=np.int64)
         if command.shape != (len(self.actuators),):
             raise ValueError(f"a move needs {len(self.actuators)} integer steps, got shape {command.shape}")
+        if self._stop.is_set():
+            raise EmergencyStopError("the table is stopped: no move is sent until clear_stop() is called")
         # The two meters are read side by side. A pause here is not a step: nothing has moved yet; after one, the
         # fiber reading taken while the laser was off is taken again.
         pauses = self.laser.pauses
@@ -133,7 +178,7 @@ class LabBench:
         before = before_future.result()
         if self.laser.pauses != pauses:
             before = self._retry(self.fiber.label, "reading", self.fiber.read_w)
-        norm = self._input_power_w(reference)
+        norm = self.input_power_w(reference)
         samples: list[tuple[float, float]] = []
         sampling = threading.Event()
         sampling.set()
@@ -190,7 +235,9 @@ class LabBench:
         while pending:
             if self._stop.is_set():
                 self.stop_all()
-                return
+                raise EmergencyStopError(
+                    "stopped during a move: every axis was told to stop, and the move did not complete"
+                )
             if time.monotonic() - start > self.cfg.move_timeout_s:
                 self.stop_all()
                 raise DeviceError(
@@ -210,9 +257,11 @@ class LabBench:
             self.stop_all()
 
     def clear_stop(self) -> None:
+        """Accept moves again after :meth:`stop`."""
         self._stop.clear()
 
     def stop_all(self) -> None:
+        """Send a stop to every axis now (each failure is reported, the others are still stopped)."""
         self._positions = None
         for actuator in self.actuators:
             try:
@@ -221,6 +270,7 @@ class LabBench:
                 self.on_event("stop_failed", str(err))
 
     def close(self) -> None:
+        """Stop every axis and release every instrument."""
         self.stop_all()
         for device in (*self.actuators, self.fiber, self.reference):
             device.close()
@@ -244,15 +294,11 @@ class LabBench:
                 delay *= 2
         raise AssertionError("unreachable")
 
-    def state(self) -> dict[str, Any]:
-        """What the table was left in, for the final message of a run."""
-        return {"positions_steps": self.positions_steps().tolist(), "axes": list(self.axis_names)}
-
 
 def open_lab_bench(cfg: LabConfig, on_event: Callable[[str, str], None] | None = None) -> LabBench:
     """Connect every device of ``cfg``; on any failure close what was opened and raise."""
-    from fibercouple.bench.devices.kinesis import KinesisActuator
-    from fibercouple.bench.devices.powermeter import VisaPowerMeter
+    from fibercouple.bench.lab.devices.kinesis import KinesisActuator
+    from fibercouple.bench.lab.devices.powermeter import VisaPowerMeter
 
     opened: list[Any] = []
     try:

@@ -1,6 +1,6 @@
 """Software time per env step on the emulated table, outside the emulated motion, and the in-motion sample rate.
 
-Usage: python bench/lab_overhead.py [--steps 60] [--velocity 10000] [--out bench/results/lab_overhead.json]
+Usage: python benchmarks/lab_overhead.py [--steps 60] [--velocity 10000] [--out benchmarks/results/lab_overhead.json]
 
 The real drivers (pylablib over pyserial, pyvisa-py) talk to the wire-level emulators on loopback. For each step,
 overhead = the wall time of ``env.step`` minus the time the emulated axes were in motion (longest move / velocity),
@@ -52,21 +52,22 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=60)
     parser.add_argument("--velocity", type=float, default=10_000.0, help="emulated controller velocity (steps/s)")
-    parser.add_argument("--out", type=Path, default=Path("bench/results/lab_overhead.json"))
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/lab_overhead.json"))
     args = parser.parse_args()
 
     # The emulators run in a process of their own, as real instruments would: in this process they would compete
     # with the code under test for the interpreter lock.
-    ports = _free_ports(6)
+    axes = Config().testbed.axis_names
+    ports = _free_ports(len(axes) + 2)
     data = config_to_dict(Config())
     data["bench"] = {"kind": "lab"}
     data["lab"] = {
         "actuators": [
             {"name": n, "serial": s, "connection": f"socket://127.0.0.1:{p}"}
-            for n, s, p in zip(Config().testbed.axis_names, PAPER_ACTUATOR_SERIALS, ports[:4], strict=True)
+            for n, s, p in zip(axes, PAPER_ACTUATOR_SERIALS, ports[: len(axes)], strict=True)
         ],
-        "fiber_meter": {"resource": f"TCPIP::127.0.0.1::{ports[4]}::SOCKET", "serial": PAPER_FIBER_METER},
-        "reference_meter": {"resource": f"TCPIP::127.0.0.1::{ports[5]}::SOCKET", "serial": PAPER_REFERENCE_METER},
+        "fiber_meter": {"resource": f"TCPIP::127.0.0.1::{ports[-2]}::SOCKET", "serial": PAPER_FIBER_METER},
+        "reference_meter": {"resource": f"TCPIP::127.0.0.1::{ports[-1]}::SOCKET", "serial": PAPER_REFERENCE_METER},
     }
     cfg = config_from_dict(data)
     config_path = args.out.parent / "lab_overhead.toml"
@@ -87,7 +88,7 @@ def main() -> None:
         stdout=subprocess.DEVNULL,
     )
     try:
-        _wait_for_port(ports[5])
+        _wait_for_port(ports[-1])
         env = make_env(cfg)
         env.reset(seed=0)
         bench = env.unwrapped.bench
@@ -104,7 +105,7 @@ def main() -> None:
         rng = np.random.default_rng(0)
         overheads, motions, totals, outside_bench, around_wait, detection = [], [], [], [], [], []
         for _ in range(args.steps):
-            action = rng.uniform(-1, 1, size=4).astype(np.float32)
+            action = rng.uniform(-1, 1, size=env.action_space.shape).astype(np.float32)
             moves.clear()
             t0 = time.perf_counter()
             _, _, terminated, truncated, info = env.step(action)

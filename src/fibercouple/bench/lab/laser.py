@@ -13,13 +13,9 @@ import math
 import time
 from collections.abc import Callable
 
-from fibercouple.bench.devices.errors import DeviceError
-
-OVER_RANGE_W = 1e30
-
-
-class LaserTimeoutError(RuntimeError):
-    """The laser stayed off longer than the configured timeout."""
+from fibercouple.bench.lab.devices.errors import DeviceError
+from fibercouple.bench.lab.devices.powermeter import OVER_RANGE_W
+from fibercouple.errors import LaserTimeoutError
 
 
 class LaserSuspender:

@@ -1,11 +1,11 @@
 """Learning quality on the virtual testbed: p_goal and normalised return against training steps.
 
 Usage:
-    python bench/learning.py --algos sac tqc --steps 30000 --seeds 0 1 [--jobs 2] [--goal 0.85] [--noise 0]
+    python benchmarks/learning.py --algos sac tqc --steps 30000 --seeds 0 1 [--jobs 2] [--goal 0.85] [--noise 0]
 
 Each (algorithm, seed) trains in its own process with the paper's hyperparameters, evaluating every
 ``--eval-every`` steps on a separate env (100 episodes, deterministic policy). Writes one row per evaluation to
-``bench/results/learning.csv``, a summary with the wall time per 1e3 training steps to ``learning.json``, and
+``benchmarks/results/learning.csv``, a summary with the wall time per 1e3 training steps to ``learning.json``, and
 prints both. Evaluation time is not counted in the training wall time.
 """
 
@@ -42,7 +42,7 @@ def _run(
     from fibercouple.agents.progress import Reporter
     from fibercouple.agents.train import train
     from fibercouple.config import load_config
-    from fibercouple.env.reward import max_return
+    from fibercouple.env.reward import normalized_return
 
     cfg = load_config(
         None,
@@ -77,8 +77,9 @@ def _run(
             "p_goal": pg,
             "p_fail": pf,
             "mean_final_power": mp,
-            "normalized_return": mr
-            / max_return(cfg.testbed.amplitude, e.max_episode_steps, e.p_fail, g, e.p_min, cfg.reward),
+            "normalized_return": normalized_return(
+                mr, cfg.testbed.amplitude, e.max_episode_steps, e.p_fail, g, e.p_min, cfg.reward
+            ),
         }
         for s, g, pg, pf, mp, mr, _ in evals
     ]
@@ -102,7 +103,7 @@ def main() -> None:
     parser.add_argument("--eval-every", type=int, default=10_000)
     parser.add_argument("--eval-episodes", type=int, default=100)
     parser.add_argument("--jobs", type=int, default=max(1, min(2, os.cpu_count() or 1)))
-    parser.add_argument("--out", type=Path, default=Path("bench/results"))
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results"))
     args = parser.parse_args()
     root = args.out / "learning-runs" / time.strftime("%Y%m%d-%H%M%S")
     threads = max(1, (os.cpu_count() or 1) // args.jobs)

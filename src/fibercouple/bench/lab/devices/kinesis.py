@@ -12,11 +12,13 @@ import socket
 from dataclasses import dataclass
 from typing import Any
 
-from fibercouple.bench.devices.errors import DeviceError, DeviceTimeoutError, MissingExtraError, check_identity
+from fibercouple.bench.lab.devices.errors import DeviceError, DeviceTimeoutError, MissingExtraError, check_identity
 
 
 @dataclass(frozen=True)
 class ControllerInfo:
+    """A controller's identity, as it reports it."""
+
     serial: str
     model: str
     firmware: str
@@ -24,10 +26,10 @@ class ControllerInfo:
 
 @dataclass(frozen=True)
 class ControllerSettings:
-    """Read-back motion settings (steps/s, steps/s², steps), logged at start-up and by ``lab check``."""
+    """The motion settings stored in a controller, as ``lab check`` reads them back (never changed here)."""
 
-    max_velocity: float
-    acceleration: float
+    max_velocity_steps_per_s: float
+    acceleration_steps_per_s2: float
     backlash_steps: float
 
 
@@ -98,11 +100,16 @@ class KinesisActuator:
         return ControllerInfo(serial=str(info.serial_no), model=str(info.model_no), firmware=str(info.fw_ver))
 
     def settings(self) -> ControllerSettings:
-        velocity = self._call("velocity parameters", self._motor.get_velocity_parameters, scale=False)
-        general = self._call("general move parameters", self._motor.get_gen_move_parameters, scale=False)
+        """The stored velocity, acceleration and backlash correction, in steps (pylablib's ``scale="step"``).
+
+        The controller keeps velocity and acceleration in internal units (×53.68 and ×0.011001 for a KST101);
+        pylablib converts them to steps/s and steps/s² with the scale the driver is pinned to.
+        """
+        velocity = self._call("velocity parameters", self._motor.get_velocity_parameters)
+        general = self._call("general move parameters", self._motor.get_gen_move_parameters)
         return ControllerSettings(
-            max_velocity=float(velocity.max_velocity),
-            acceleration=float(velocity.acceleration),
+            max_velocity_steps_per_s=float(velocity.max_velocity),
+            acceleration_steps_per_s2=float(velocity.acceleration),
             backlash_steps=float(general.backlash_distance),
         )
 

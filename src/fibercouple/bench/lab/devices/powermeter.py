@@ -3,18 +3,19 @@
 from __future__ import annotations
 
 import contextlib
-import math
 from dataclasses import dataclass
 from typing import Any
 
-from fibercouple.bench.devices.errors import DeviceError, DeviceTimeoutError, MissingExtraError, check_identity
+from fibercouple.bench.lab.devices.errors import DeviceError, DeviceTimeoutError, MissingExtraError, check_identity
 
-#: A reading above this is the meter's over-range marker (≈ 9.9e37).
+#: A reading at or above this is the meter's over-range marker (SCPI's 9.9e37), not a power.
 OVER_RANGE_W = 1e30
 
 
 @dataclass(frozen=True)
 class MeterInfo:
+    """A meter's identity, from ``*IDN?``."""
+
     vendor: str
     model: str
     serial: str
@@ -87,10 +88,6 @@ class VisaPowerMeter:
             return float(text)
         except ValueError:
             raise DeviceError(self.label, f"MEAS:POW? answered {text!r}, not a number") from None
-
-    @staticmethod
-    def is_valid(watts: float) -> bool:
-        return math.isfinite(watts) and abs(watts) < OVER_RANGE_W
 
     def close(self) -> None:
         with contextlib.suppress(Exception):  # closing must never mask the error that led here

@@ -1,0 +1,98 @@
+"""Loading a saved model, and starting a new run from another run's learned state (``--init-from``).
+
+SB3's ``get_parameters()`` holds the networks (target networks included, and CrossQ's batch-norm statistics) and the
+optimiser states, but not the learned tensors outside a module: SAC's, TQC's and CrossQ's entropy coefficient
+``log_ent_coef``. A fine-tune that lost it restarted at an entropy coefficient of 1.0 and forgot what it had
+learned. :func:`initialise_from` carries every one of them, and the update counter that the delayed policy updates
+of TD3 and the target updates follow. The replay buffer only comes along with ``init_replay``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.vec_env import VecEnv
+
+from fibercouple.agents.checkpoint import find_checkpoint, load_replay_buffer
+from fibercouple.agents.registry import get_algorithm
+from fibercouple.config import Config
+from fibercouple.errors import CheckpointError
+from fibercouple.store.run_dir import RunDir
+from fibercouple.store.steplog import StepLog
+
+
+def load_algorithm(cfg: Config, path: Path, env: VecEnv | None) -> BaseAlgorithm:
+    """The model saved at ``path`` (a ``model.zip``), attached to ``env`` if given."""
+    spec = get_algorithm(cfg.agent.algo)
+    try:
+        # force_reset=False: continue from the saved last observation instead of resetting the env.
+        return spec.cls.load(path, env=env, device=cfg.agent.device, force_reset=False)
+    except ValueError as err:  # SB3 checks the spaces
+        raise CheckpointError(f"the checkpoint {path} does not fit this configuration: {err}") from None
+
+
+def parse_init_from(text: str) -> tuple[Path, int | None]:
+    """``RUN`` or ``RUN:STEP``."""
+    path, sep, step = text.rpartition(":")
+    if sep and step.isdigit():
+        return Path(path), int(step)
+    return Path(text), None
+
+
+def learned_tensors(model: BaseAlgorithm) -> list[str]:
+    """The names of the learned tensors that SB3 saves outside ``get_parameters()`` (e.g. ``log_ent_coef``)."""
+    _, variables = model._get_torch_save_params()
+    return list(variables)
+
+
+def copy_learned_state(source: BaseAlgorithm, target: BaseAlgorithm) -> None:
+    """Copy every learned quantity of ``source`` into ``target``: weights, target networks, optimiser states,
+    the entropy coefficient and the update counter (not the replay buffer)."""
+    target.set_parameters(source.get_parameters(), exact_match=True)
+    for name in learned_tensors(source):
+        value = getattr(source, name)
+        if isinstance(value, torch.Tensor):
+            with torch.no_grad():
+                getattr(target, name).copy_(value.to(getattr(target, name).device))
+    if hasattr(source, "_n_updates"):
+        target._n_updates = source._n_updates
+
+
+def initialise_from(model: BaseAlgorithm, cfg: Config, init_from: str, init_replay: bool, steplog: StepLog) -> None:
+    """Start ``model`` from the learned state (and optionally the replay buffer) of another run's checkpoint."""
+    path, step = parse_init_from(init_from)
+    source = RunDir.open(path)
+    source_cfg = source.config()
+    if source_cfg.agent.algo != cfg.agent.algo:
+        raise CheckpointError(
+            f"--init-from {init_from}: that run trained {source_cfg.agent.algo}, this one {cfg.agent.algo}; "
+            "the weights only fit the same algorithm"
+        )
+    info = find_checkpoint(source.checkpoints_dir, step)
+    other = load_algorithm(source_cfg, info.path / "model.zip", None)
+    if other.observation_space.shape != model.observation_space.shape:
+        raise CheckpointError(
+            f"--init-from {init_from}: its observations have shape {other.observation_space.shape}, this run's "
+            f"{model.observation_space.shape} (check env.history_length and the env.obs_* flags)"
+        )
+    if other.action_space.shape != model.action_space.shape:
+        raise CheckpointError(
+            f"--init-from {init_from}: its actions have shape {other.action_space.shape}, this run's "
+            f"{model.action_space.shape}"
+        )
+    try:
+        copy_learned_state(other, model)
+    except (ValueError, RuntimeError) as err:
+        raise CheckpointError(f"--init-from {init_from}: the networks differ ({err}); check agent.net_arch") from None
+    if init_replay:
+        buffer = getattr(model, "replay_buffer", None)
+        if not isinstance(buffer, ReplayBuffer):
+            raise CheckpointError(f"--init-replay: {cfg.agent.algo} has no replay buffer")
+        load_replay_buffer(buffer, info.path / "replay_buffer.npz")
+    carried = ", ".join(["weights", "optimisers", *learned_tensors(other)])
+    steplog.log_event(
+        0, "init_from", f"{carried} from {info.path}" + (" with its replay buffer" if init_replay else "")
+    )
