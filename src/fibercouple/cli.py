@@ -49,6 +49,8 @@ SetOption = Annotated[
 
 
 class Policy(StrEnum):
+    """The scripted policies of ``rollout``."""
+
     random = "random"
     hold = "hold"
 
@@ -286,6 +288,8 @@ def calibrate(
 
 
 class Protocol(StrEnum):
+    """The evaluation protocols of ``evaluate``."""
+
     episodes = "episodes"
     until_goal = "until-goal"
     shift = "shift"
@@ -370,6 +374,7 @@ def _fail(message: str, code: int = 2) -> NoReturn:
 
 
 def main() -> None:
+    """The ``fibercouple`` command."""
     # Typer turns a Ctrl-C that no command handled into exit status 130; the commands that move say what they left.
     app()
 

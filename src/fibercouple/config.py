@@ -249,6 +249,8 @@ class LabConfig(_Section):
 
 
 class BenchConfig(_Section):
+    """Which bench runs the env: the virtual testbed or the table."""
+
     kind: Literal["virtual", "lab"] = Field("virtual", description="Which bench runs the env: virtual or lab.")
 
 
@@ -269,6 +271,7 @@ class Config(_Section):
 
     @property
     def n_axes(self) -> int:
+        """The number of mirror axes (``testbed.axis_names``)."""
         return len(self.testbed.axis_names)
 
     def window_steps(self) -> tuple[list[float], list[float]]:
@@ -509,6 +512,7 @@ def config_to_dict(cfg: Config) -> dict[str, Any]:
 
 
 def dump_config(cfg: Config) -> str:
+    """The configuration as TOML text."""
     return tomli_w.dumps(config_to_dict(cfg))
 
 

@@ -48,8 +48,10 @@ class MissingExtraError(ConfigError, ImportError):
 
 
 class DataFileError(FiberCoupleError, ValueError):
-    """A calibration or measurement file is missing or does not hold what its format needs; the message names
-    the file and what is wrong."""
+    """A calibration or measurement file is missing or does not hold what its format needs.
+
+    The message names the file and what is wrong.
+    """
 
 
 # -- the bench ------------------------------------------------------------------------------------------------

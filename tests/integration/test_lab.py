@@ -20,6 +20,7 @@ from fibercouple.bench.lab.bench import open_lab_bench
 from fibercouple.bench.lab.check import run_lab_check
 from fibercouple.config import Config, load_config
 from fibercouple.env import make_env
+from fibercouple.errors import DeviceError, EmergencyStopError
 from fibercouple.store.run_dir import RunDir
 from fibercouple.store.steplog import StepLog
 from tests.integration.conftest import lab_config
@@ -85,7 +86,7 @@ def test_stop_during_a_long_move_reaches_the_controllers_within_200_ms() -> None
 
         threading.Timer(0.5, press_ctrl_c).start()
         t0 = time.monotonic()
-        with pytest.raises(Exception, match="stopped during a move"):
+        with pytest.raises(EmergencyStopError, match="stopped during a move"):
             guard.move(np.array([6000, 6000, -6000, 6000]))
         assert time.monotonic() - t0 < 1.5
         for controller in lab.controllers:
@@ -180,11 +181,30 @@ def test_a_frozen_controller_ends_in_a_safe_stop_and_a_resumable_checkpoint(
     assert resumed.steps == step + 20
 
 
+def test_after_a_stop_and_a_clear_the_guard_really_moves_the_table(emulated: EmulatedLab) -> None:
+    cfg = lab_config(emulated)
+    bench = open_lab_bench(cfg.lab)
+    try:
+        guard = make_guard(cfg, bench)
+        start = guard.positions_steps()
+        guard.stop()
+        with pytest.raises(EmergencyStopError):
+            guard.move(np.array([500, 0, 0, 0]))
+        guard.clear_stop()  # clears the guard's stop and the table's
+        result = guard.move(np.array([500, 0, 0, 0]))
+        assert result.positions_steps.tolist() == (start + [500, 0, 0, 0]).tolist()
+        assert round(emulated.table.axes[0].counter) == start[0] + 500  # the controller really moved
+    finally:
+        bench.close()
+
+
 def test_lab_check_passes_and_refuses_a_wrong_serial(emulated: EmulatedLab) -> None:
     cfg = lab_config(emulated)
     lines: list[str] = []
     assert run_lab_check(cfg, echo=lines.append).ok, lines
     assert any("m1x: the power responds" in line for line in lines)
+    # The emulated cubes run at 200 000 steps/s; pylablib's step scale converts from the controller's units.
+    assert any("velocity 200000 steps/s" in line for line in lines), lines
     data = cfg.lab.model_dump()
     data["actuators"][1]["serial"] = "26000000"
     wrong = cfg.model_copy(update={"lab": type(cfg.lab).model_validate(data)})
@@ -215,7 +235,7 @@ def test_a_move_that_does_not_finish_in_time_stops_every_axis() -> None:
         cfg = lab_config(lab, move_timeout_s=0.5)
         bench = open_lab_bench(cfg.lab)
         try:
-            with pytest.raises(Exception, match=r"did not finish within lab.move_timeout_s=0.5 s"):
+            with pytest.raises(DeviceError, match=r"did not finish within lab.move_timeout_s=0.5 s"):
                 bench.move(np.array([0, 3000, 0, 0]))
             assert all(MOVE_STOP in c.received_ids() for c in lab.controllers)
             assert not any(a.moving for a in lab.table.axes)

@@ -29,6 +29,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from fibercouple.agents.evaluation import evaluate_episodes
 from fibercouple.agents.policies import ModelAgent
 from fibercouple.agents.progress import Reporter
+from fibercouple.env.fiber_env import fiber_env
 from fibercouple.env.goals import GoalSchedule
 from fibercouple.store.steplog import StepLog
 
@@ -267,7 +268,7 @@ class GoalScheduleCallback(BaseCallback):
             self.training_env.env_method("set_goal", goal, at_next_reset=True)
             self.goal_requested = goal
         if self.locals["dones"][0]:
-            started = float(self.training_env.reset_infos[0].get("goal", self.goal_active))
+            started = float(self.training_env.reset_infos[0].get("goal", self.goal))
             if started != self.goal_active:
                 self._goal_changed(self.goal_active, started)
         return True
@@ -402,7 +403,7 @@ class EvaluationCallback(BaseCallback):
 
     def evaluate(self, step: int) -> None:
         """Evaluate the current model now, and log and report the result as the evaluation of ``step``."""
-        inner = self.env.unwrapped
+        inner = fiber_env(self.env)
         if self.goal == "current" and self.goals.goal_requested is not None:
             inner.set_goal(self.goals.goal_requested)
         t0 = time.monotonic()

@@ -43,6 +43,8 @@ _BUFFER_FIELDS = ("observations", "next_observations", "actions", "rewards", "do
 
 @dataclass(frozen=True)
 class CheckpointInfo:
+    """A complete checkpoint: its training step and its folder."""
+
     step: int
     path: Path
 
@@ -74,6 +76,7 @@ def env_state(env: gym.Env) -> dict[str, Any]:
 
 
 def set_env_state(env: gym.Env, state: dict[str, Any]) -> None:
+    """Restore what :func:`env_state` saved, into the same stack of wrappers."""
     layer: Any = env
     while isinstance(layer, gym.Wrapper):
         if isinstance(layer, gym.wrappers.TimeLimit) and "time_limit_elapsed" in state:
@@ -97,6 +100,7 @@ def set_env_state(env: gym.Env, state: dict[str, Any]) -> None:
 
 # -- random states ---------------------------------------------------------------------------------------------
 def random_states(model: BaseAlgorithm) -> dict[str, Any]:
+    """The global random states that SB3 draws from, and the action space's."""
     # SB3 draws from the global torch/numpy/python states (policy sampling, buffer sampling, warm-up actions).
     return {
         "torch": torch.get_rng_state(),
@@ -107,6 +111,7 @@ def random_states(model: BaseAlgorithm) -> dict[str, Any]:
 
 
 def set_random_states(model: BaseAlgorithm, states: dict[str, Any]) -> None:
+    """Restore :func:`random_states`."""
     torch.set_rng_state(states["torch"])
     np.random.set_state(states["numpy"])
     random.setstate(states["python"])
@@ -125,6 +130,7 @@ def save_replay_buffer(buffer: ReplayBuffer, path: Path) -> None:
 
 
 def load_replay_buffer(buffer: ReplayBuffer, path: Path) -> None:
+    """Fill ``buffer`` from :func:`save_replay_buffer`'s file, refusing one of another shape."""
     with np.load(path) as data:
         for name in _BUFFER_FIELDS:
             if name in data.files and getattr(buffer, name, None) is not None:

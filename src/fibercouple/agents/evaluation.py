@@ -81,6 +81,8 @@ def distribution(values: list[float]) -> dict[str, float]:
 
 @dataclass
 class EpisodesResult:
+    """The ``episodes`` protocol: rates, mean final power, mean return and steps to goal."""
+
     episodes: int
     p_goal: float
     p_fail: float
@@ -90,6 +92,7 @@ class EpisodesResult:
     records: list[EpisodeRecord]
 
     def summary(self) -> dict[str, Any]:
+        """Everything but the episode records (for JSON)."""
         return {k: v for k, v in asdict(self).items() if k != "records"}
 
 
@@ -115,6 +118,8 @@ def evaluate_episodes(env: gym.Env, agent: Agent, episodes: int) -> EpisodesResu
 
 @dataclass
 class TryRecord:
+    """One try of the until-goal protocol."""
+
     try_index: int
     reached: bool
     seconds_to_goal: float  # from the end of the try's first reset; NaN if not reached
@@ -124,10 +129,13 @@ class TryRecord:
 
 @dataclass
 class UntilGoalResult:
+    """The until-goal protocol: one record per try, and the power curve of every try."""
+
     tries: list[TryRecord]
     rows: list[tuple[int, int, float, float]]  # (try, reset_number, time_s since the try's start, power)
 
     def summary(self) -> dict[str, Any]:
+        """Reached, first-episode success, and the distributions of seconds, steps and resets to the goal."""
         reached = [t for t in self.tries if t.reached]
         n = len(self.tries)
         return {
@@ -169,6 +177,8 @@ def evaluate_until_goal(env: gym.Env, agent: Agent, tries: int, max_episodes_per
 
 @dataclass
 class ShiftResult:
+    """The shifted-means protocol at one k (the number of shifted coordinates)."""
+
     k: int
     episodes: int
     p_goal: float

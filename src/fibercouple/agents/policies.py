@@ -15,6 +15,8 @@ from fibercouple.env.fiber_env import FiberCouplingEnv
 
 @runtime_checkable
 class Agent(Protocol):
+    """Anything that chooses an action from an observation: a trained model or a scripted policy."""
+
     def act(self, obs: NDArray[np.float32], env: gym.Env) -> NDArray[np.float32]:
         """The action for observation ``obs`` in ``env``."""
         ...
@@ -28,6 +30,7 @@ class ModelAgent:
         self.deterministic = deterministic
 
     def act(self, obs: NDArray[np.float32], env: gym.Env) -> NDArray[np.float32]:
+        """The model's action (deterministic unless asked otherwise)."""
         action, _ = self.model.predict(obs, deterministic=self.deterministic)
         return np.asarray(action, dtype=np.float32)
 
@@ -36,13 +39,15 @@ class HoldAgent:
     """Never moves."""
 
     def act(self, obs: NDArray[np.float32], env: gym.Env) -> NDArray[np.float32]:
-        return np.zeros(env.action_space.shape, dtype=np.float32)
+        """Zeros: no axis moves."""
+        return np.zeros(env.action_space.shape or (), dtype=np.float32)
 
 
 class RandomAgent:
     """Uniform random actions from the env's (seeded) action space."""
 
     def act(self, obs: NDArray[np.float32], env: gym.Env) -> NDArray[np.float32]:
+        """A sample of the env's action space."""
         return np.asarray(env.action_space.sample(), dtype=np.float32)
 
 
@@ -53,6 +58,7 @@ class OracleAgent:
     """
 
     def act(self, obs: NDArray[np.float32], env: gym.Env) -> NDArray[np.float32]:
+        """The straight step towards the optimum, clipped to ±1 (a_max)."""
         inner = env.unwrapped
         if not isinstance(inner, FiberCouplingEnv) or not isinstance(inner.bench, VirtualBench):
             raise TypeError("the oracle needs a FiberCouplingEnv on a virtual testbed")

@@ -59,9 +59,11 @@ class Reporter:
             self._progress.start()
 
     def line(self, message: str) -> None:
+        """Print a message above the bar (or as a line)."""
         self.console.print(message)
 
     def update(self, step: int, success_rate: float | None, fail_rate: float | None, goal: float) -> None:
+        """Record the progress at ``step``; a line is printed every ``interval_s`` when there is no live bar."""
         parts = [f"goal {goal:.3f}"]
         if success_rate is not None and fail_rate is not None:
             parts.append(f"success {success_rate:.0%}, fail {fail_rate:.0%} (last 100 episodes)")
@@ -75,6 +77,7 @@ class Reporter:
             self.line(self.progress_line(step))
 
     def progress_line(self, step: int) -> str:
+        """One line: step, share done, elapsed and remaining time, speed, and the status."""
         elapsed = time.monotonic() - self._t0
         done = step - self.start_step
         rate = done / elapsed if elapsed > 0 else 0.0
@@ -86,6 +89,7 @@ class Reporter:
         )
 
     def close(self) -> None:
+        """End the live bar."""
         if self._progress is not None:
             self._progress.stop()
             self._progress = None

@@ -43,6 +43,7 @@ class AlgorithmSpec:
 
     @property
     def cls(self) -> type[BaseAlgorithm]:
+        """The algorithm's class (imported on first use)."""
         return self.loader()
 
 
@@ -153,6 +154,7 @@ _RESERVED_KEYS = {"policy", "env", "seed", "device", "tensorboard_log", "verbose
 
 
 def get_algorithm(name: str) -> AlgorithmSpec:
+    """The registry's entry for ``name`` (case-insensitive); an unknown name is a ConfigError listing the valid ones."""
     try:
         return ALGORITHMS[name.lower()]
     except KeyError:

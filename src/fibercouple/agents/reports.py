@@ -20,7 +20,7 @@ from fibercouple.agents.evaluation import (
 from fibercouple.agents.policies import Agent, ModelAgent
 from fibercouple.agents.train import load_model
 from fibercouple.config import Config
-from fibercouple.env.fiber_env import make_env
+from fibercouple.env.fiber_env import fiber_env, make_env
 from fibercouple.errors import ConfigError
 from fibercouple.store.run_dir import RunDir
 
@@ -29,6 +29,8 @@ PROTOCOLS = ("episodes", "until-goal", "shift")
 
 @dataclass
 class Report:
+    """The outcome of :func:`evaluate_run`: the summary, the printed table and the files written."""
+
     protocol: str
     step: int
     summary: dict[str, Any]
@@ -94,7 +96,7 @@ def evaluate_agent(
     env.reset(seed=seed)
     env.action_space.seed(seed)
     goal = cfg.env.p_goal
-    env.unwrapped.set_goal(goal)
+    fiber_env(env).set_goal(goal)
     stem = f"{protocol}-step{step}"
     out_dir.mkdir(parents=True, exist_ok=True)
     files: list[Path] = []

@@ -53,7 +53,7 @@ from fibercouple.agents.progress import Reporter
 from fibercouple.agents.registry import AlgorithmSpec, build_kwargs, get_algorithm, resolved_hyperparameters
 from fibercouple.agents.transfer import initialise_from, load_algorithm
 from fibercouple.config import Config
-from fibercouple.env.fiber_env import FiberCouplingEnv, make_env
+from fibercouple.env.fiber_env import FiberCouplingEnv, fiber_env, make_env
 from fibercouple.env.goals import make_goal_schedule
 from fibercouple.errors import BenchError, EmergencyStopError, RunAbortedError, RunDirError
 from fibercouple.store.run_dir import RunDir
@@ -151,7 +151,7 @@ def make_eval_env(cfg: Config, on_event: Callable[[str, str], None] | None = Non
     """A separate env for the evaluations during training, seeded apart from the training env, at the final goal."""
     env = make_env(cfg, on_event=on_event)
     env.reset(seed=cfg.seed + IN_TRAINING_EVAL_SEED_OFFSET)
-    env.unwrapped.set_goal(cfg.env.p_goal)
+    fiber_env(env).set_goal(cfg.env.p_goal)
     return env
 
 
@@ -176,15 +176,16 @@ class _TrainingEnvs:
 
     @property
     def train_single(self) -> gym.Env:
-        return self.train.envs[0]  # type: ignore[attr-defined, no-any-return]
+        env: gym.Env = self.train.envs[0]  # type: ignore[attr-defined]
+        return env
 
     @property
     def unwrapped(self) -> FiberCouplingEnv:
-        return self.train_single.unwrapped  # type: ignore[return-value]
+        return fiber_env(self.train_single)
 
     def guard_stops(self) -> list[Callable[[], None]]:
-        envs = [self.unwrapped] + ([] if self.eval is None else [self.eval.unwrapped])
-        return [env.guard.stop for env in envs]  # type: ignore[attr-defined]
+        envs = [self.unwrapped] + ([] if self.eval is None else [fiber_env(self.eval)])
+        return [env.guard.stop for env in envs]
 
     def states(self) -> EnvStates:
         return env_state(self.train_single), None if self.eval is None else env_state(self.eval)

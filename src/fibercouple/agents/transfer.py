@@ -49,9 +49,12 @@ def learned_tensors(model: BaseAlgorithm) -> list[str]:
 
 
 def copy_learned_state(source: BaseAlgorithm, target: BaseAlgorithm) -> None:
-    """Copy every learned quantity of ``source`` into ``target``: weights, target networks, optimiser states,
-    the entropy coefficient and the update counter (not the replay buffer)."""
-    target.set_parameters(source.get_parameters(), exact_match=True)
+    """Copy every learned quantity of ``source`` into ``target``.
+
+    That is the weights, the target networks, the optimiser states, the entropy coefficient and the update
+    counter; not the replay buffer.
+    """
+    target.set_parameters(source.get_parameters(), exact_match=True)  # type: ignore[arg-type]  # SB3 declares less
     for name in learned_tensors(source):
         value = getattr(source, name)
         if isinstance(value, torch.Tensor):

@@ -50,14 +50,15 @@ BENCH_ENTRY_POINTS = {"lab": "fibercouple.bench.lab.bench:open_lab_bench"}
 EventSink = Callable[[str, str], None]
 
 
-def make_bench(cfg: Config, rng: np.random.Generator | None = None, on_event: EventSink | None = None) -> Bench:
+def make_bench(cfg: Config, on_event: EventSink | None = None) -> Bench:
     """The bench that ``cfg.bench.kind`` names: the virtual testbed or the real (or emulated) table.
 
-    :param rng: the virtual testbed's noise (the env reseeds it on ``reset(seed=...)``).
+    The virtual testbed's random source is the env's to give: ``reset(seed=...)`` restarts it from the env's seed.
+
     :param on_event: where the table reports its pauses, retries and stops (the virtual testbed has none).
     """
     if cfg.bench.kind == "virtual":
-        return make_virtual_bench(cfg, rng)
+        return make_virtual_bench(cfg)
     module_name, _, function = BENCH_ENTRY_POINTS[cfg.bench.kind].partition(":")
     open_bench = getattr(importlib.import_module(module_name), function)
     return cast(Bench, open_bench(cfg.lab, on_event))

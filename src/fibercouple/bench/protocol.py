@@ -35,6 +35,8 @@ class MoveResult:
 
 @runtime_checkable
 class PowerReadable(Protocol):
+    """A bench that reads the coupling efficiency."""
+
     def read_power(self) -> float:
         """One settled efficiency reading (0 to 1, may slightly exceed 1 on a miscalibrated table)."""
         ...
@@ -42,8 +44,12 @@ class PowerReadable(Protocol):
 
 @runtime_checkable
 class StepMovable(Protocol):
+    """A bench whose axes move by relative integer steps."""
+
     @property
-    def axis_names(self) -> tuple[str, ...]: ...
+    def axis_names(self) -> tuple[str, ...]:
+        """The axis names, in the order of every step vector."""
+        ...
 
     def positions_steps(self) -> NDArray[np.int64]:
         """The controller counters (steps): where the bench believes each axis is."""
@@ -69,11 +75,17 @@ class Stoppable(Protocol):
 
 @runtime_checkable
 class Closable(Protocol):
-    def close(self) -> None: ...
+    """A bench that releases its hardware."""
+
+    def close(self) -> None:
+        """Release the hardware (or the simulation); nothing moves afterwards."""
+        ...
 
 
 @runtime_checkable
 class Clocked(Protocol):
+    """A bench with a clock."""
+
     def time_s(self) -> float:
         """The bench's clock (s): simulated on the virtual testbed, wall time on the table."""
         ...
@@ -88,8 +100,14 @@ class Bench(PowerReadable, StepMovable, Stoppable, Closable, Clocked, Protocol):
 class Restartable(Protocol):
     """A bench that can return to its initial state without moving anything (simulations only)."""
 
-    def restart(self, rng: np.random.Generator) -> None: ...
+    def restart(self, rng: np.random.Generator) -> None:
+        """Back to the initial state, with a new random source."""
+        ...
 
-    def state_dict(self) -> dict[str, Any]: ...
+    def state_dict(self) -> dict[str, Any]:
+        """The full state, for a checkpoint."""
+        ...
 
-    def load_state_dict(self, state: dict[str, Any]) -> None: ...
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Continue from :meth:`state_dict`."""
+        ...

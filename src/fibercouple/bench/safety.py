@@ -71,23 +71,29 @@ class SafetyGuard:
     # -- delegated reads ---------------------------------------------------------------------------------------
     @property
     def axis_names(self) -> tuple[str, ...]:
+        """The bench's axis names."""
         return self.bench.axis_names
 
     def positions_steps(self) -> NDArray[np.int64]:
+        """The bench's counters (steps)."""
         return self.bench.positions_steps()
 
     def read_power(self) -> float:
+        """The bench's settled reading."""
         return self.bench.read_power()
 
     def time_s(self) -> float:
+        """The bench's clock (s)."""
         return self.bench.time_s()
 
     def close(self) -> None:
+        """Close the bench."""
         self.bench.close()
 
     # -- stop --------------------------------------------------------------------------------------------------
     @property
     def stopped(self) -> bool:
+        """Whether the emergency stop is set."""
         return self._stopped
 
     def stop(self) -> None:
@@ -107,8 +113,10 @@ class SafetyGuard:
 
     # -- moves -------------------------------------------------------------------------------------------------
     def move(self, steps: ArrayLike) -> MoveResult:
-        """A strict move (resets, moves to neutral): refused unless every axis stays in its window and within
-        ``max_reset_step_steps``."""
+        """A strict move (resets, moves to neutral).
+
+        Refused unless every axis stays in its window and within ``max_reset_step_steps``.
+        """
         command = self._as_command(steps)
         positions = self.bench.positions_steps()
         too_large = np.abs(command) > self.max_reset_step_steps

@@ -85,6 +85,7 @@ class VirtualBench:
         self.actuators.restart(rng)
 
     def state_dict(self) -> dict[str, Any]:
+        """Counters, true positions, clock, misalignment, actuator state and random state."""
         return {
             "counter_steps": self._counter.tolist(),
             "true_steps": self._true.tolist(),
@@ -95,6 +96,7 @@ class VirtualBench:
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Continue from :meth:`state_dict`."""
         self._counter = np.asarray(state["counter_steps"], dtype=np.int64)
         self._true = np.asarray(state["true_steps"], dtype=np.float64)
         self._offset = np.asarray(state["offset_steps"], dtype=np.float64)
@@ -105,13 +107,16 @@ class VirtualBench:
     # -- the Bench protocol --------------------------------------------------------------------------------------
     @property
     def axis_names(self) -> tuple[str, ...]:
+        """The axis names, in the order of every step vector."""
         return self._axis_names
 
     @property
     def n_axes(self) -> int:
+        """The number of axes."""
         return len(self._axis_names)
 
     def positions_steps(self) -> NDArray[np.int64]:
+        """The controller counters (steps); they differ from the true positions under backlash."""
         return self._counter.copy()
 
     def true_positions_steps(self) -> NDArray[np.float64]:
@@ -119,6 +124,7 @@ class VirtualBench:
         return self._true.copy()
 
     def time_s(self) -> float:
+        """The simulated clock (s)."""
         return self._time_s
 
     def misalign(self, offset_steps: ArrayLike) -> None:
@@ -139,6 +145,7 @@ class VirtualBench:
         return value
 
     def read_power(self) -> float:
+        """One settled efficiency reading (with the meter noise)."""
         self._check_open()
         return float(self._measure(self.coupling.efficiency(self._true, self._offset)))
 
@@ -181,8 +188,10 @@ class VirtualBench:
         )
 
     def stop(self) -> None:
-        """Refuse every move until :meth:`clear_stop`, like the table (moves are instantaneous in simulated time,
-        so there is never one in flight to stop)."""
+        """Refuse every move until :meth:`clear_stop`, like the table.
+
+        Moves are instantaneous in simulated time, so there is never one in flight to stop.
+        """
         self._stopped = True
 
     def clear_stop(self) -> None:

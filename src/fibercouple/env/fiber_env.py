@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, SupportsFloat
+from typing import Any, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
@@ -100,7 +100,7 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
       reading after each move, a reset that uses the previous episode, every move through the safety guard.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+    metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012 - gymnasium's own declaration
 
     def __init__(
         self, config: Config | None = None, bench: Bench | None = None, on_event: EventSink | None = None
@@ -190,6 +190,7 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         }
 
     def set_state(self, state: dict[str, Any]) -> None:
+        """Continue from :meth:`get_state` (a checkpoint)."""
         if state["obs"].shape != self._obs.shape:
             raise ValueError(f"saved observation has shape {state['obs'].shape}, this env has {self._obs.shape}")
         self._obs[:] = state["obs"]
@@ -218,6 +219,7 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        """Run the reset procedure and return the first observation; ``seed`` also restarts a virtual bench."""
         self._check_time_limit()
         super().reset(seed=seed)
         if seed is not None or not self._sample_rng_seeded:
@@ -264,6 +266,7 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def step(
         self, action: NDArray[np.float32]
     ) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
+        """Move the axes by ``action`` · a_max steps (through the guard) and score the settled reading."""
         if self._done:
             if self._step >= self.horizon and self._power >= self.p_fail and self._power <= self._goal:
                 raise RuntimeError(
@@ -328,6 +331,7 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         return obs.copy(), r, terminated, False, info
 
     def close(self) -> None:
+        """Close the guard and the bench."""
         self.guard.close()
 
     # -- helpers -----------------------------------------------------------------------------------------------
@@ -344,6 +348,14 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                 "uses as T: build the env with fibercouple.env.make_env(config), or pass "
                 f"max_episode_steps={self.horizon} to gymnasium.make"
             )
+
+
+def fiber_env(env: gym.Env) -> FiberCouplingEnv:
+    """The :class:`FiberCouplingEnv` inside ``env``'s wrappers."""
+    inner = env.unwrapped
+    if not isinstance(inner, FiberCouplingEnv):
+        raise TypeError(f"expected a FiberCouplingEnv inside the wrappers, found {type(inner).__name__}")
+    return inner
 
 
 def make_env(config: Config | None = None, bench: Bench | None = None, **kwargs: Any) -> gym.Env:

@@ -17,7 +17,12 @@ from fibercouple.config import Config
 
 @runtime_checkable
 class GoalSchedule(Protocol):
-    final: float
+    """The goal as a function of the training step, capped at :attr:`final`."""
+
+    @property
+    def final(self) -> float:
+        """The goal the schedule ends at (``env.p_goal``)."""
+        ...
 
     def goal_at(self, training_step: int) -> float:
         """P_goal in effect after ``training_step`` training steps."""
@@ -31,9 +36,12 @@ def _check_step(training_step: int) -> None:
 
 @dataclass(frozen=True)
 class ConstantGoal:
+    """The same goal at every step."""
+
     final: float
 
     def goal_at(self, training_step: int) -> float:
+        """The constant goal."""
         _check_step(training_step)
         return self.final
 
@@ -51,6 +59,7 @@ class StepGoal:
     duration_steps: int
 
     def goal_at(self, training_step: int) -> float:
+        """The goal after ``training_step`` steps: raised in equal steps, capped at the final goal."""
         _check_step(training_step)
         block = self.duration_steps / (self.raises + 1)
         level = min(self.raises, math.floor(training_step / block))
@@ -66,12 +75,14 @@ class LinearGoal:
     duration_steps: int
 
     def goal_at(self, training_step: int) -> float:
+        """The goal after ``training_step`` steps: raised linearly, capped at the final goal."""
         _check_step(training_step)
         fraction = min(1.0, training_step / self.duration_steps)
         return min(self.final, self.start + fraction * (self.final - self.start))
 
 
 def make_goal_schedule(cfg: Config) -> GoalSchedule:
+    """The schedule that ``cfg.goal`` describes, ending at ``cfg.env.p_goal``."""
     g = cfg.goal
     final = cfg.env.p_goal
     if g.schedule == "constant":

@@ -57,6 +57,7 @@ class ResetReport:
     episode_index: int
 
     def as_info(self) -> dict[str, Any]:
+        """The report as plain data, for the env's ``info``."""
         return {
             "method": self.method,
             "phases": self.phases,
@@ -127,9 +128,11 @@ class ResetProcedure:
         self.episode_index = 0
 
     def state_dict(self) -> dict[str, Any]:
+        """The procedure's counters and random state, for a checkpoint."""
         return {"episode_index": self.episode_index, "rng": self.rng.bit_generator.state}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Continue from :meth:`state_dict`."""
         self.episode_index = int(state["episode_index"])
         self.rng.bit_generator.state = state["rng"]
 

@@ -71,6 +71,7 @@ class DeadZoneDistribution:
         return float(np.sum(np.diff(lv) * (q[1:] + q[:-1]) / 2))
 
     def sample(self, rng: np.random.Generator, size: int | tuple[int, ...] | None = None) -> NDArray[np.float64]:
+        """Dead zones (steps) drawn by interpolating the quantile function at uniform levels."""
         return np.interp(rng.random(size), self.levels, self.quantiles_steps)
 
 
@@ -122,9 +123,13 @@ class ActuatorModel(Protocol):
         """Return to the initial mechanical state."""
         ...
 
-    def state_dict(self) -> dict[str, Any]: ...
+    def state_dict(self) -> dict[str, Any]:
+        """The actuators' state, for a checkpoint."""
+        ...
 
-    def load_state_dict(self, state: Mapping[str, Any]) -> None: ...
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Continue from :meth:`state_dict`."""
+        ...
 
 
 class _Stateless:
@@ -149,6 +154,7 @@ class IdealActuators(_Stateless):
         self._zeros = np.zeros(n_axes)
 
     def lost_steps(self, command_steps: NDArray[np.int64], rng: np.random.Generator) -> NDArray[np.float64]:
+        """Nothing is lost: the mechanism follows every step."""
         return self._zeros
 
 
@@ -183,6 +189,7 @@ class DeadZoneActuators(_Stateless):
         return lo + frac * (self._quantiles[self._rows, k + 1] - lo)
 
     def lost_steps(self, command_steps: NDArray[np.int64], rng: np.random.Generator) -> NDArray[np.float64]:
+        """Steps lost at the start of a move: a dead zone per moving axis, times the noise factor."""
         d = self._draw(rng)
         # Whole steps, so that the counter, which follows the mechanism, stays an integer.
         return np.minimum(np.abs(command_steps), np.rint(self.noise_factor * d))
@@ -207,10 +214,12 @@ class BacklashActuators(DeadZoneActuators):
         self.lag_steps = np.zeros(n)
 
     def restart(self, rng: np.random.Generator) -> None:
+        """New play positions drawn with ``rng``."""
         self.width_steps = self.noise_factor * self._draw(rng)
         self.lag_steps = self.width_steps / 2  # engaged in + after the positioning move
 
     def lost_steps(self, command_steps: NDArray[np.int64], rng: np.random.Generator) -> NDArray[np.float64]:
+        """Steps taken up by the play on a reversal of direction."""
         a = np.asarray(command_steps, dtype=np.float64)
         half = self.width_steps / 2
         new_lag = np.clip(self.lag_steps + a, -half, half)
@@ -219,9 +228,11 @@ class BacklashActuators(DeadZoneActuators):
         return lost
 
     def state_dict(self) -> dict[str, Any]:
+        """The play widths and positions, for a checkpoint."""
         return {"width_steps": self.width_steps.tolist(), "lag_steps": self.lag_steps.tolist()}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Continue from :meth:`state_dict`."""
         self.width_steps = np.asarray(state["width_steps"], dtype=np.float64)
         self.lag_steps = np.asarray(state["lag_steps"], dtype=np.float64)
 

@@ -9,6 +9,7 @@ from the start values c = 0.5, w = 0.1. Centre and width are then converted back
 from __future__ import annotations
 
 import csv
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -91,13 +92,14 @@ def fit_scan(positions_steps: ArrayLike, power_w: ArrayLike) -> AxisFit:
 
 
 def fit_scan_file(path: str | Path) -> AxisFit:
+    """Read a scan file and fit its Gaussian (see :func:`fit_scan`)."""
     scan = load_scan_csv(path)
     return fit_scan(scan.positions_steps, scan.power_w)
 
 
 def calibrate_testbed(
-    scan_files: list[str | Path],
-    dead_zone_files: list[str | Path] | None = None,
+    scan_files: Sequence[str | Path],
+    dead_zone_files: Sequence[str | Path] | None = None,
     axis_names: list[str] | None = None,
     amplitude: float = 0.92,
 ) -> dict[str, dict[str, object]]:

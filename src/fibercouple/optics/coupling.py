@@ -53,6 +53,7 @@ class GaussianCoupling:
 
     @property
     def n_axes(self) -> int:
+        """The number of axes."""
         return int(self.centre_steps.size)
 
     def efficiency(self, positions_steps: ArrayLike, offset_steps: ArrayLike | None = None) -> NDArray[np.float64]:
@@ -61,7 +62,7 @@ class GaussianCoupling:
         :param offset_steps: a shift of the optimum (misalignment, drift), added to the centres.
         """
         x = np.asarray(positions_steps, dtype=np.float64)
-        centre = self.centre_steps if offset_steps is None else self.centre_steps + offset_steps
+        centre = self.centre_steps if offset_steps is None else self.centre_steps + np.asarray(offset_steps, float)
         z = (x - centre) * self._inv_width
         if self.precision is None:
             q = np.einsum("...i,...i->...", z, z)
@@ -108,7 +109,7 @@ def two_mirror_precision(correlation: float) -> NDArray[np.float64]:
 
 
 def shifted_offsets(
-    width_steps: Sequence[float], k: int, rng: np.random.Generator, axes: Sequence[int] | None = None
+    width_steps: ArrayLike, k: int, rng: np.random.Generator, axes: Sequence[int] | None = None
 ) -> NDArray[np.float64]:
     """Offsets for the shifted-means test: ``k`` of the optimum's coordinates moved by ±σ_i (random sign).
 

@@ -1,0 +1,1 @@
+"""Run folders and their crash-safe step log."""

@@ -40,6 +40,7 @@ def _git_revision() -> str | None:
 
 
 def package_versions() -> dict[str, str | None]:
+    """The versions of Python and of the packages a run depends on."""
     versions: dict[str, str | None] = {"python": platform.python_version()}
     for name in _PACKAGES:
         try:
@@ -58,35 +59,43 @@ class RunDir:
     # -- layout ------------------------------------------------------------------------------------------------
     @property
     def config_path(self) -> Path:
+        """The resolved configuration."""
         return self.path / "config.toml"
 
     @property
     def manifest_path(self) -> Path:
+        """Versions, seed, git revision, command line."""
         return self.path / "manifest.json"
 
     @property
     def hyperparameters_path(self) -> Path:
+        """Every constructor argument of the model."""
         return self.path / "hyperparameters.json"
 
     @property
     def steplog_path(self) -> Path:
+        """The SQLite log of steps, episodes, evaluations and events."""
         return self.path / "steps.sqlite"
 
     @property
     def tensorboard_dir(self) -> Path:
+        """TensorBoard's logs."""
         return self.path / "tb"
 
     @property
     def checkpoints_dir(self) -> Path:
+        """The checkpoints, one folder each."""
         return self.path / "checkpoints"
 
     @property
     def evaluations_dir(self) -> Path:
+        """The results of ``fibercouple evaluate``."""
         return self.path / "evaluations"
 
     # -- creation and opening ------------------------------------------------------------------------------------
     @classmethod
     def create(cls, path: str | Path, cfg: Config, hyperparameters: dict[str, Any]) -> RunDir:
+        """Create the folder of a new run and write its config, manifest and hyperparameters; refuse an existing run."""
         run = cls(path)
         if run.config_path.exists():
             raise RunDirError(
@@ -110,6 +119,7 @@ class RunDir:
 
     @classmethod
     def open(cls, path: str | Path) -> RunDir:
+        """An existing run folder; a missing or foreign folder is refused."""
         run = cls(path)
         if not run.path.is_dir():
             raise RunDirError(f"run folder {run.path} does not exist")
@@ -118,7 +128,9 @@ class RunDir:
         return run
 
     def config(self, overrides: list[str] | None = None) -> Config:
+        """The run's saved configuration, with ``overrides``."""
         return load_config(self.config_path, overrides or [])
 
     def manifest(self) -> dict[str, Any]:
+        """The run's manifest (empty if missing)."""
         return json.loads(self.manifest_path.read_text()) if self.manifest_path.is_file() else {}

@@ -11,6 +11,7 @@ from fibercouple.agents.callbacks import StopRequest
 from fibercouple.agents.checkpoint import CheckpointError, list_checkpoints
 from fibercouple.agents.progress import Reporter
 from fibercouple.agents.train import load_model, train
+from fibercouple.errors import ConfigError
 from fibercouple.store.run_dir import RunDir, RunDirError
 from fibercouple.store.steplog import StepLog
 from tests.conftest import make_cfg
@@ -151,6 +152,7 @@ def test_the_replay_buffer_is_cleared_when_the_goal_rises(tmp_path: Path) -> Non
     log = StepLog(tmp_path / "run" / "steps.sqlite")
     events = log.query("SELECT step, message FROM events WHERE kind = 'goal_change'")
     assert len(events) == 1 and "replay buffer cleared" in events[0][1]
+    assert log.query("SELECT COUNT(*) FROM events WHERE kind LIKE 'goal%'")[0][0] == 1  # one change, one event
     assert int(_buffer(tmp_path / "run", 260)["pos"]) < 260 - 150 + 30
 
 
@@ -161,7 +163,7 @@ def test_evaluation_during_training_uses_its_own_env(tmp_path: Path) -> None:
     train(cfg, tmp_path / "run", reporter=quiet())
     log = StepLog(tmp_path / "run" / "steps.sqlite")
     evaluations = log.query("SELECT step, episodes, p_goal, p_fail FROM evaluations")
-    assert [e[:2] for e in evaluations] == [(100, 3), (200, 3)] or [e[:2] for e in evaluations] == [(100, 3)]
+    assert [e[:2] for e in evaluations] == [(100, 3), (200, 3)]  # the final model is always evaluated
     # Evaluation steps are not training steps.
     assert log.query("SELECT COUNT(*) FROM steps")[0][0] == 200
 
@@ -185,6 +187,36 @@ def test_init_from_another_run(tmp_path: Path) -> None:
     assert int(_buffer(tmp_path / "fine", 100)["pos"]) == 250
 
 
+def test_a_fine_tune_starts_where_its_source_ended(tmp_path: Path) -> None:
+    settings = [*TINY, "agent.algo=sac", "train.eval_every_steps=200", "train.eval_episodes=10"]
+    train(make_cfg(*settings, "train.total_steps=200"), tmp_path / "pre", reporter=quiet())
+    # One step, before learning_starts: nothing is learned, so the fine-tune is its source as loaded.
+    train(
+        make_cfg(*settings, "train.total_steps=1"), tmp_path / "fine", init_from=str(tmp_path / "pre"), reporter=quiet()
+    )
+    source, _ = load_model(RunDir.open(tmp_path / "pre"))
+    tuned, _ = load_model(RunDir.open(tmp_path / "fine"))
+    # The learned entropy coefficient lives outside get_parameters(); it once restarted at 1.0 (log 0).
+    assert source.log_ent_coef.item() != 0.0
+    assert tuned.log_ent_coef.item() == source.log_ent_coef.item()
+    assert tuned._n_updates == source._n_updates > 0
+    for name in ("ent_coef_optimizer", "critic.optimizer", "actor.optimizer"):
+        a, b = (m.get_parameters()[name]["state"] for m in (source, tuned))
+        assert a.keys() == b.keys()
+        for key in a:
+            assert np.array_equal(a[key]["exp_avg"].numpy(), b[key]["exp_avg"].numpy()), (name, key)
+    for key, value in source.critic_target.state_dict().items():
+        assert np.array_equal(value.numpy(), tuned.critic_target.state_dict()[key].numpy()), key
+    # Its first evaluation (on the same seeded evaluation env) is the source's last one.
+    rows = [
+        StepLog(tmp_path / run / "steps.sqlite").query(
+            "SELECT p_goal, p_fail, mean_final_power, mean_return FROM evaluations ORDER BY step"
+        )
+        for run in ("pre", "fine")
+    ]
+    assert rows[1][0] == rows[0][-1]
+
+
 def test_bad_inputs_get_clear_errors(tmp_path: Path) -> None:
     with pytest.raises(RunDirError, match="does not exist"):
         train(make_cfg(*TINY), tmp_path / "missing", resume=True, reporter=quiet())
@@ -199,7 +231,7 @@ def test_bad_inputs_get_clear_errors(tmp_path: Path) -> None:
         train(make_cfg(*TINY, "agent.algo=tqc"), tmp_path / "tqc", init_from=str(tmp_path / "run"), reporter=quiet())
     with pytest.raises(CheckpointError, match="no checkpoint at step 7"):
         load_model(RunDir.open(tmp_path / "run"), step=7)
-    with pytest.raises(ValueError, match="not accepted by sac"):
+    with pytest.raises(ConfigError, match="not accepted by sac"):
         train(
             make_cfg(*TINY, "agent.algo=sac", "agent.hyperparameters={learnig_rate=1}"),
             tmp_path / "x",

@@ -83,3 +83,14 @@ def test_bad_moves_are_refused() -> None:
     bench = make_virtual_bench(Config())
     with pytest.raises(ValueError, match="4 integer steps"):
         bench.move(np.array([1, 2, 3]))
+
+
+def test_the_clock_follows_the_largest_move() -> None:
+    bench = make_virtual_bench(Config(), np.random.default_rng(0))
+    t0 = bench.time_s()
+    result = bench.move(np.array([6000, 10, -3000, 0]))
+    # The default timing: a 6000-step move costs 1.3 s, the paper lab's median step time.
+    assert result.duration_s == pytest.approx(1.3)
+    assert bench.time_s() - t0 == pytest.approx(1.3)
+    bench.move(np.array([0, 0, 0, 0]))
+    assert bench.time_s() - t0 == pytest.approx(1.6)

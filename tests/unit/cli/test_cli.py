@@ -97,3 +97,26 @@ def test_evaluate_ends_with_a_sentence_on_a_bench_error_or_ctrl_c(monkeypatch: p
     stopped = runner.invoke(app, ["evaluate", "runs/any"])
     assert stopped.exit_code == 130
     assert "stopped by Ctrl-C before the evaluation ended; nothing was written" in stopped.output
+
+
+def test_an_error_of_the_family_is_one_line_and_a_programming_error_keeps_its_traceback(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import fibercouple.agents.reports as reports
+    from fibercouple.errors import CheckpointError
+
+    def damaged(*args: object, **kwargs: object) -> None:
+        raise CheckpointError("checkpoint runs/any/checkpoints/step_000000100 cannot be read")
+
+    monkeypatch.setattr(reports, "evaluate_run", damaged)
+    refused = runner.invoke(app, ["evaluate", "runs/any"])
+    assert refused.exit_code == 1 and isinstance(refused.exception, SystemExit)
+    assert refused.output.strip() == "error: checkpoint runs/any/checkpoints/step_000000100 cannot be read"
+
+    def bug(*args: object, **kwargs: object) -> None:
+        raise ValueError("an index went wrong")
+
+    monkeypatch.setattr(reports, "evaluate_run", bug)
+    crashed = runner.invoke(app, ["evaluate", "runs/any"])
+    assert isinstance(crashed.exception, ValueError)  # not turned into an "error:" line
+    assert "error:" not in crashed.output

@@ -90,7 +90,9 @@ def test_every_reset_ends_at_p_min_within_its_cap(overrides: tuple[str, ...]) ->
         report = procedure.run(guard, goal=cfg.env.p_goal, last_power=power, last_action_steps=last)
         assert report.power >= cfg.env.p_min, report
         assert report.moves <= cfg.reset.max_moves
-        assert report.power == pytest.approx(guard.read_power()) or cfg.testbed.meter_noise_relative > 0
+        # The reported power is the last reading: equal to a fresh one up to the meter's noise (6 σ of two readings).
+        noise = cfg.testbed.meter_noise_relative
+        assert report.power == pytest.approx(guard.read_power(), rel=9 * noise, abs=1e-12)
 
 
 def test_no_light_at_neutral_raises_a_clear_error() -> None:

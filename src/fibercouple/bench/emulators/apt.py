@@ -40,6 +40,8 @@ class Received:
 
 @dataclass
 class Faults:
+    """Faults to inject into an emulated controller: dropped replies, a frozen controller."""
+
     drop_replies: int = 0  # the next N replies are not sent (a lost USB packet)
     frozen: bool = False  # no reply at all, to anything (a cube that needs a power cycle)
 
@@ -69,15 +71,18 @@ class KST101Emulator:
 
     # -- server ------------------------------------------------------------------------------------------------
     def start(self) -> int:
+        """Listen on loopback; returns the port."""
         self._server = serve(self.host, self.port, self._serve, f"apt-{self.serial}")
         self.port = self._server.server_address[1]
         return self.port
 
     @property
     def url(self) -> str:
+        """The pyserial URL that reaches this controller (``socket://127.0.0.1:PORT``)."""
         return f"socket://{self.host}:{self.port}"
 
     def close(self) -> None:
+        """Stop listening and close every connection."""
         shut(self._server)
         self._server = None
         for client in list(self._clients):
@@ -226,6 +231,7 @@ class KST101Emulator:
             self._reply(client, 0x0464, block)
 
     def received_ids(self) -> list[int]:
+        """The message ids received so far, in order."""
         return [r.message_id for r in self.received]
 
 

@@ -115,6 +115,7 @@ class EmulatedLab:
             time.sleep(0.002)
 
     def lab_config(self) -> LabConfig:
+        """The ``[lab]`` section that reaches these emulators (serial numbers and loopback addresses)."""
         assert self.fiber is not None and self.reference is not None
         base = self.cfg.lab.model_dump()
         base.update(
@@ -128,6 +129,7 @@ class EmulatedLab:
         return LabConfig.model_validate(base)
 
     def close(self) -> None:
+        """Stop every emulator."""
         self._ticking.clear()
         for controller in self.controllers:
             controller.close()
@@ -144,7 +146,9 @@ class EmulatedLab:
 
     # -- faults ------------------------------------------------------------------------------------------------
     def laser(self, on: bool) -> None:
+        """Switch the emulated laser on or off (the reference meter then reads its power or nothing)."""
         self.table.laser_on = on
 
     def controller(self, axis_name: str) -> KST101Emulator:
+        """The emulated controller of ``axis_name``."""
         return self.controllers[list(self.cfg.testbed.axis_names).index(axis_name)]

@@ -38,6 +38,8 @@ def _header_regex(pattern: str) -> re.Pattern[str]:
 
 @dataclass
 class MeterFaults:
+    """Faults to inject into an emulated meter: NaN, over-range, dropped replies."""
+
     over_range: bool = False
     nan: bool = False
     drop_replies: int = 0
@@ -82,6 +84,7 @@ class PM160Emulator:
 
     # -- server ------------------------------------------------------------------------------------------------
     def start(self) -> int:
+        """Listen on loopback; returns the port."""
         self._server = serve(self.host, self.port, self._serve, f"scpi-{self.serial}")
         self.port = self._server.server_address[1]
         return self.port
@@ -104,9 +107,11 @@ class PM160Emulator:
 
     @property
     def resource(self) -> str:
+        """The VISA resource string that reaches this meter."""
         return f"TCPIP::{self.host}::{self.port}::SOCKET"
 
     def close(self) -> None:
+        """Stop listening and close every connection."""
         shut(self._server)
         self._server = None
 

@@ -13,6 +13,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from fibercouple.optics import paper_data
 from fibercouple.optics.coupling import GaussianCoupling
@@ -57,11 +58,13 @@ class EmulatedAxis:
         return False
 
     def start_move(self, target: float, now: float) -> None:
+        """Start moving towards the counter position ``target`` (steps) at time ``now`` (s)."""
         self.update(now)
         self._start, self._target, self._t0 = self.counter, float(round(target)), now
         self._moving = self._target != self.counter
 
     def stop(self, now: float) -> None:
+        """Stop where the axis is at time ``now`` (s)."""
         self.update(now)
         self.counter = float(round(self.counter))
         self._target = self.counter
@@ -69,10 +72,12 @@ class EmulatedAxis:
 
     @property
     def moving(self) -> bool:
+        """Whether the axis is still travelling."""
         return self._moving
 
     @property
     def direction(self) -> int:
+        """+1, -1 or 0: the direction of the current or last move."""
         return int(np.sign(self._target - self._start)) if self._moving else 0
 
 
@@ -90,7 +95,7 @@ class EmulatedTable:
     def __init__(
         self,
         coupling: GaussianCoupling,
-        start_steps: Sequence[float],
+        start_steps: ArrayLike,
         play_steps: Sequence[float] | None = None,
         velocity_steps_per_s: float = 10_000.0,
         input_power_w: float = 1e-3,
@@ -102,11 +107,11 @@ class EmulatedTable:
         time_scale: float = 1.0,
         seed: int = 0,
     ) -> None:
-        plays = play_steps if play_steps is not None else [0.0] * len(start_steps)
+        start = np.asarray(start_steps, dtype=np.float64)
+        plays = play_steps if play_steps is not None else [0.0] * start.size
         self.coupling = coupling
         self.axes = [
-            EmulatedAxis(float(s), velocity_steps_per_s, play_steps=float(p))
-            for s, p in zip(start_steps, plays, strict=True)
+            EmulatedAxis(float(s), velocity_steps_per_s, play_steps=float(p)) for s, p in zip(start, plays, strict=True)
         ]
         self.input_power_w = input_power_w
         self.calibration = calibration
@@ -123,6 +128,7 @@ class EmulatedTable:
         return (time.monotonic() - self._t0) * self.time_scale
 
     def update(self) -> None:
+        """Advance every axis to the present time."""
         with self.lock:
             now = self.now()
             for index, axis in enumerate(self.axes):
@@ -131,6 +137,7 @@ class EmulatedTable:
                         listener(index)
 
     def efficiency(self) -> float:
+        """The coupling efficiency at the mechanisms' present positions."""
         with self.lock:
             self.update()
             return float(self.coupling.efficiency(np.array([a.mechanism for a in self.axes])))
@@ -141,11 +148,13 @@ class EmulatedTable:
         return watts
 
     def fiber_power_w(self) -> float:
+        """What the fiber meter reads (W), with its noise."""
         if not self.laser_on:
             return self._noisy(1e-9)
         return self._noisy(self.efficiency() * self.input_power_w)
 
     def reference_power_w(self) -> float:
+        """What the reference meter reads (W): the input power through the inverse calibration, 0 with the laser off."""
         if not self.laser_on:
             return self._noisy(1e-7)
         a, b = self.calibration

@@ -25,7 +25,7 @@ from fibercouple.bench.lab.devices.powermeter import MeterInfo
 from fibercouple.bench.lab.laser import LaserSuspender
 from fibercouple.bench.protocol import MoveResult
 from fibercouple.config import LabConfig
-from fibercouple.errors import EmergencyStopError
+from fibercouple.errors import BenchClosedError, EmergencyStopError
 
 T = TypeVar("T")
 
@@ -108,6 +108,7 @@ class LabBench:
         self.on_event = on_event or (lambda kind, message: None)
         self._t0 = time.monotonic()
         self._stop = threading.Event()
+        self._closed = False
         self._in_move = False
         # Counters read back after the last move. Nothing else moves the axes between moves, so the guard's check
         # before the next move can use them instead of four more queries; any doubt (a stop, an error) clears them.
@@ -128,12 +129,16 @@ class LabBench:
     # -- the Bench protocol ------------------------------------------------------------------------------------
     @property
     def axis_names(self) -> tuple[str, ...]:
+        """The axes, in the order of ``lab.actuators``."""
         return tuple(a.name for a in self.actuators)
 
     def time_s(self) -> float:
+        """Seconds since the bench was opened (wall time)."""
         return time.monotonic() - self._t0
 
     def positions_steps(self) -> NDArray[np.int64]:
+        """The controller counters (steps), read back after the last move."""
+        self._check_open()
         if self._positions is None:
             self._positions = self._read_positions()
         return self._positions.copy()
@@ -160,14 +165,21 @@ class LabBench:
         return self.cfg.calibration_slope * reference_w + self.cfg.calibration_offset_w
 
     def read_power(self) -> float:
+        """One settled efficiency reading: fiber power over the calibrated input power (after the laser check)."""
+        self._check_open()
         reference = self.laser.check()
         fiber = self._retry(self.fiber.label, "reading", self.fiber.read_w)
         return fiber / self.input_power_w(reference)
 
     def move(self, steps: NDArray[np.int64]) -> MoveResult:
+        """Move every axis by ``steps`` at once, sampling the fiber meter until all have stopped.
+
+        Then one settled reading follows; a stop during the move raises :class:`EmergencyStopError`.
+        """
         command = np.asarray(steps, dtype=np.int64)
         if command.shape != (len(self.actuators),):
             raise ValueError(f"a move needs {len(self.actuators)} integer steps, got shape {command.shape}")
+        self._check_open()
         if self._stop.is_set():
             raise EmergencyStopError("the table is stopped: no move is sent until clear_stop() is called")
         # The two meters are read side by side. A pause here is not a step: nothing has moved yet; after one, the
@@ -270,13 +282,22 @@ class LabBench:
                 self.on_event("stop_failed", str(err))
 
     def close(self) -> None:
-        """Stop every axis and release every instrument."""
+        """Stop every axis and release every instrument (a second call does nothing)."""
+        if self._closed:
+            return
+        self._closed = True
         self.stop_all()
-        for device in (*self.actuators, self.fiber, self.reference):
-            device.close()
+        for actuator in self.actuators:
+            actuator.close()
+        self.fiber.close()
+        self.reference.close()
         self._pool.shutdown(wait=False)
 
     # -- helpers -----------------------------------------------------------------------------------------------
+    def _check_open(self) -> None:
+        if self._closed:
+            raise BenchClosedError("the table's connections are closed; nothing can move any more")
+
     def _retry(self, label: str, what: str, fn: Callable[[], T]) -> T:
         delay = self.cfg.retry_backoff_s
         for attempt in range(self.cfg.retries + 1):

@@ -107,6 +107,7 @@ def measure_dead_zone(
 
 
 def write_scan_csv(path: Path, positions: np.ndarray, powers: np.ndarray) -> Path:
+    """Write a scan in the format of the paper's ``moveRange_act*.csv``."""
     with path.open("w", newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(["", "Position", "Power"])
@@ -115,6 +116,7 @@ def write_scan_csv(path: Path, positions: np.ndarray, powers: np.ndarray) -> Pat
 
 
 def write_dead_zone_csv(path: Path, zones: np.ndarray) -> Path:
+    """Write dead zones in the format of the paper's ``backlashStudy_act*.csv``."""
     with path.open("w", newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(["", "Difference start-end", "summed up"])

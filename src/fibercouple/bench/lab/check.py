@@ -22,11 +22,14 @@ from fibercouple.config import Config
 
 @dataclass
 class CheckReport:
+    """The outcome of ``lab check``: passed or not, the problems found, each axis' response."""
+
     ok: bool = True
     problems: list[str] = field(default_factory=list)
     responses: dict[str, float] = field(default_factory=dict)  # axis → largest |ΔP| of its wiggle
 
     def fail(self, message: str) -> None:
+        """Record a problem; the check then fails."""
         self.ok = False
         self.problems.append(message)
 
@@ -40,6 +43,7 @@ def _mean_power(bench: LabBench) -> float:
 
 
 def run_lab_check(cfg: Config, wiggle_steps: int = 2000, echo: Callable[[str], None] = print) -> CheckReport:
+    """Check the table of ``cfg`` (see the module docstring); every line goes to ``echo``. Never homes an axis."""
     report = CheckReport()
     if cfg.bench.kind != "lab":
         report.fail("bench.kind is 'virtual': lab check needs a lab configuration (bench.kind = 'lab')")
@@ -80,9 +84,9 @@ def _check_devices(bench: LabBench, cfg: Config, report: CheckReport, echo: Call
                 "steps; it adds an overshoot on every reversal and changes the noisy-action statistics"
             )
     for meter in (bench.fiber, bench.reference):
-        info = meter.info()
+        identity = meter.info()
         echo(
-            f"  {meter.label}: {info.vendor} {info.model} {info.serial}, firmware {info.firmware}, "
+            f"  {meter.label}: {identity.vendor} {identity.model} {identity.serial}, firmware {identity.firmware}, "
             f"wavelength {meter.wavelength_nm:g} nm"
         )
     reference = bench.reference.read_w()

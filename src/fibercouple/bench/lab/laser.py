@@ -19,7 +19,9 @@ from fibercouple.errors import LaserTimeoutError
 
 
 class LaserSuspender:
-    """:param read_reference_w: one reading of the reference meter (W); may raise :class:`DeviceError`.
+    """Pauses while the reference meter says the laser is off (see the module docstring).
+
+    :param read_reference_w: one reading of the reference meter (W); may raise :class:`DeviceError`.
     :param suspend_below_w: pause when the reference reads below this.
     :param resume_above_w: resume once it reads at or above this (≥ ``suspend_below_w``).
     :param settle_s: wait this long after the laser is back, then check again before resuming.

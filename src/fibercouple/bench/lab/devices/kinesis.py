@@ -96,6 +96,7 @@ class KinesisActuator:
             raise DeviceError(self.label, f"{what} failed: {err}") from None
 
     def info(self) -> ControllerInfo:
+        """Serial number, model and firmware, as the controller reports them."""
         info = self._call("device info", self._motor.get_device_info)
         return ControllerInfo(serial=str(info.serial_no), model=str(info.model_no), firmware=str(info.fw_ver))
 
@@ -114,6 +115,7 @@ class KinesisActuator:
         )
 
     def position(self) -> int:
+        """The controller's counter (steps)."""
         return int(self._call("position query", self._motor.get_position, scale=False))
 
     def move_by(self, steps: int) -> None:
@@ -121,6 +123,7 @@ class KinesisActuator:
         self._call(f"move by {steps}", self._motor.move_by, int(steps), scale=False)
 
     def is_moving(self) -> bool:
+        """Whether the axis is still moving."""
         return bool(self._call("status query", self._motor.is_moving))
 
     def stop(self) -> None:
@@ -128,5 +131,6 @@ class KinesisActuator:
         self._call("stop", self._motor.stop, immediate=True, sync=False)
 
     def close(self) -> None:
+        """Release the connection; never raises."""
         with contextlib.suppress(Exception):  # closing must never mask the error that led here
             self._motor.close()

@@ -76,6 +76,7 @@ class VisaPowerMeter:
             raise DeviceError(self.label, f"{command!r} failed: {err}") from None
 
     def info(self) -> MeterInfo:
+        """Vendor, model, serial number and firmware, from ``*IDN?``."""
         parts = [p.strip() for p in self._query("*IDN?").split(",")]
         if len(parts) < 4:
             raise DeviceError(self.label, f"unexpected *IDN? answer {','.join(parts)!r}")
@@ -90,5 +91,6 @@ class VisaPowerMeter:
             raise DeviceError(self.label, f"MEAS:POW? answered {text!r}, not a number") from None
 
     def close(self) -> None:
+        """Release the connection; never raises."""
         with contextlib.suppress(Exception):  # closing must never mask the error that led here
             self._inst.close()
