@@ -29,3 +29,17 @@ def cfg() -> Config:
 
 def make_cfg(*overrides: str) -> Config:
     return load_config(None, list(overrides))
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _table_locks_of_this_session(tmp_path_factory: pytest.TempPathFactory) -> None:
+    """The table's locks in a folder of this test session (subprocesses inherit it), not the machine's."""
+    os.environ["FIBERCOUPLE_LOCK_DIR"] = str(tmp_path_factory.mktemp("locks"))
+
+
+def default_ctrl_c() -> None:
+    """A subprocess's ``preexec_fn``: Ctrl-C raises KeyboardInterrupt in it even when this process was started with
+    SIGINT ignored (a background job of a non-interactive shell), which Python would otherwise pass on."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)

@@ -82,7 +82,7 @@ def rollout(
     from fibercouple.env import make_env
 
     cfg = _load(config, set_, seed)
-    env = make_env(cfg)
+    env = make_env(cfg, on_event=_echo_event)
     env.action_space.seed(cfg.seed)
     agent: Agent = RandomAgent() if policy is Policy.random else HoldAgent()
     on_table = cfg.bench.kind == "lab"
@@ -136,11 +136,18 @@ def lab_emulate(
     set_: SetOption = None,
     velocity: Annotated[float, typer.Option(help="Controller velocity (steps/s).")] = 10_000.0,
     seed: Annotated[int, typer.Option(help="Seed of the emulated optics.")] = 0,
+    fault: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="A fault to rehearse, KIND[@TARGET][:T[+D][xN]] (repeatable): drop, freeze, laser-off, nan, "
+            "over-range or vanish, T seconds after the start, for D seconds; e.g. nan@fiber:20+5, vanish:60."
+        ),
+    ] = None,
 ) -> None:
     """Run emulated KST101 controllers and PM160 meters on loopback until Ctrl-C, driven by the virtual testbed.
 
     With a lab config (examples/lab-emulated.toml) they listen on its ports; otherwise on free ones, and the lab
-    section to use is printed.
+    section to use is printed. --fault rehearses what the table and its meters can do to a run (docs/lab.md).
     """
     import signal
     import time
@@ -148,8 +155,10 @@ def lab_emulate(
     import tomli_w
 
     from fibercouple.bench.emulators import EmulatedLab
+    from fibercouple.bench.emulators.faults import FaultSchedule, parse_fault
 
     cfg = _load(config, set_)
+    faults = [parse_fault(text, tuple(cfg.testbed.axis_names)) for text in fault or []]
     lab = EmulatedLab(cfg, velocity_steps_per_s=velocity, ports=cfg.bench.kind == "lab", seed=seed)
     try:
         lab_cfg = lab.start()
@@ -162,12 +171,17 @@ def lab_emulate(
     signal.signal(signal.SIGTERM, on_term)  # a service manager stops it with SIGTERM
     typer.echo("emulated table running (Ctrl-C stops it); the lab section that reaches it:\n")
     typer.echo(tomli_w.dumps({"bench": {"kind": "lab"}, "lab": lab_cfg.model_dump(mode="json", exclude_none=True)}))
+    schedule = FaultSchedule(lab, faults, report=typer.echo)
+    for planned in faults:
+        typer.echo(f"fault planned: {planned.describe()}")
+    schedule.start()
     try:
         while True:
             time.sleep(1)
     except KeyboardInterrupt:
         typer.echo("emulated table stopped")
     finally:
+        schedule.cancel()
         lab.close()
 
 
@@ -198,7 +212,7 @@ def _lab_session(config: Path | None, set_: list[str] | None, what: str) -> Iter
     cfg = _load(config, set_)
     if cfg.bench.kind != "lab":
         _fail("this command needs a lab configuration (bench.kind = 'lab'; see examples/lab-emulated.toml)")
-    bench = open_lab_bench(cfg.lab, on_event=lambda kind, message: typer.echo(message))
+    bench = open_lab_bench(cfg.lab, on_event=_echo_event)
     try:
         yield cfg, bench, make_guard(cfg, bench)
     except KeyboardInterrupt:
@@ -360,11 +374,17 @@ def evaluate(
             deterministic=not stochastic,
             seed=seed,
             overrides=list(set_ or []),
+            on_event=_echo_event,
         )
     except KeyboardInterrupt:
         _fail("stopped by Ctrl-C before the evaluation ended; nothing was written (a move in flight was stopped)", 130)
     typer.echo(report.table)
     typer.echo("written: " + ", ".join(str(f) for f in report.files))
+
+
+def _echo_event(kind: str, message: str) -> None:
+    """Show a bench event (a laser pause or resume, a retry, a failed stop) as it happens."""
+    typer.echo(message)
 
 
 def _fail(message: str, code: int = 2) -> NoReturn:

@@ -9,6 +9,8 @@ and what is allowed. ``docs/config.md`` lists every key.
 
 from __future__ import annotations
 
+import math
+import re
 import tomllib
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
@@ -152,8 +154,72 @@ class SafetyConfig(_Section):
     max_agent_step_steps: int = Field(6000, gt=0, description="Largest agent move per axis (steps); clipped.")
     max_reset_step_steps: int = Field(10_000, gt=0, description="Largest reset move per axis (steps); refused.")
 
+    @model_validator(mode="after")
+    def _window_is_a_range_of_counter_values(self) -> SafetyConfig:
+        # A KST101 counter is a signed 32-bit integer: a window beyond it (or infinite) protects nothing and would
+        # overflow the step arithmetic.
+        for key in ("window_min_steps", "window_max_steps"):
+            value = getattr(self, key)
+            for v in value if isinstance(value, list) else [value]:
+                if not (math.isfinite(v) and abs(v) <= COUNTER_LIMIT_STEPS):
+                    raise ValueError(
+                        f"safety.{key}={v!r} is not a controller position: expected a finite number of steps within "
+                        f"±{COUNTER_LIMIT_STEPS} (the KST101's 32-bit counter)"
+                    )
+        return self
+
 
 AlgorithmName = Literal["sac", "tqc", "crossq", "td3", "ddpg", "ppo", "a2c"]
+
+#: The range of a KST101 position counter (signed 32 bits).
+COUNTER_LIMIT_STEPS = 2**31 - 1
+
+#: What a hyperparameter of the registry's algorithms may be: (kinds accepted, lowest, highest, what it is).
+#: Bounds are inclusive; ``None`` leaves a side open. Keys not listed are checked by the algorithm's signature.
+_HYPERPARAMETER_RULES: dict[str, tuple[tuple[type, ...], float | None, float | None, str]] = {
+    "learning_rate": ((int, float), 1e-12, None, "a positive number"),
+    "buffer_size": ((int,), 1, None, "a whole number of transitions ≥ 1"),
+    "learning_starts": ((int,), 0, None, "a whole number of steps ≥ 0"),
+    "batch_size": ((int,), 1, None, "a whole number ≥ 1"),
+    "tau": ((int, float), 1e-12, 1, "a number in (0, 1]"),
+    "gamma": ((int, float), 0, 1, "a number in [0, 1]"),
+    "train_freq": ((int,), 1, None, "a whole number of steps ≥ 1"),
+    "gradient_steps": ((int,), -1, None, "a whole number ≥ 1, or -1 (as many as env steps)"),
+    "target_update_interval": ((int,), 1, None, "a whole number ≥ 1"),
+    "policy_delay": ((int,), 1, None, "a whole number ≥ 1"),
+    "target_policy_noise": ((int, float), 0, None, "a number ≥ 0"),
+    "target_noise_clip": ((int, float), 0, None, "a number ≥ 0"),
+    "action_noise_sigma": ((int, float), 0, None, "a number ≥ 0"),
+    "top_quantiles_to_drop_per_net": ((int,), 0, None, "a whole number ≥ 0"),
+    "n_steps": ((int,), 1, None, "a whole number ≥ 1"),
+    "n_epochs": ((int,), 1, None, "a whole number ≥ 1"),
+    "gae_lambda": ((int, float), 0, 1, "a number in [0, 1]"),
+    "clip_range": ((int, float), 1e-12, None, "a positive number"),
+    "vf_coef": ((int, float), 0, None, "a number ≥ 0"),
+    "max_grad_norm": ((int, float), 1e-12, None, "a positive number"),
+    "rms_prop_eps": ((int, float), 1e-12, None, "a positive number"),
+}
+_DEVICE = re.compile(r"auto|cpu|cuda(:\d+)?|mps")
+
+
+def _check_hyperparameter(key: str, value: Any) -> None:
+    rule = _HYPERPARAMETER_RULES.get(key)
+    if key == "ent_coef":
+        if isinstance(value, str) and re.fullmatch(r"auto(_\d+(\.\d*)?(e-?\d+)?)?", value):
+            return
+        rule = ((int, float), 0, None, "a number ≥ 0, 'auto' or 'auto_<initial value>'")
+    if rule is None:
+        return
+    kinds, low, high, expected = rule
+    ok = isinstance(value, kinds) and not isinstance(value, bool)
+    if ok and isinstance(value, float):
+        ok = math.isfinite(value)
+    if ok and low is not None:
+        ok = value >= low and not (key == "gradient_steps" and value == 0)
+    if ok and high is not None:
+        ok = value <= high
+    if not ok:
+        raise ValueError(f"agent.hyperparameters.{key}={value!r}: expected {expected}")
 
 
 class AgentConfig(_Section):
@@ -164,7 +230,17 @@ class AgentConfig(_Section):
         default_factory=dict, description="Overrides of the paper's hyperparameters, e.g. {learning_rate = 1e-3}."
     )
     net_arch: list[int] | None = Field(None, description="Hidden layer sizes of actor and critic; none = default.")
-    device: str = Field("auto", description="torch device: auto, cpu or cuda.")
+    device: str = Field("auto", description="torch device: auto, cpu, cuda, cuda:N or mps.")
+
+    @model_validator(mode="after")
+    def _values_an_algorithm_can_take(self) -> AgentConfig:
+        if not _DEVICE.fullmatch(self.device):
+            raise ValueError(f"agent.device={self.device!r}: expected auto, cpu, cuda, cuda:N or mps")
+        if self.net_arch is not None and (not self.net_arch or any(width < 1 for width in self.net_arch)):
+            raise ValueError(f"agent.net_arch={self.net_arch}: expected one or more layer widths, each ≥ 1")
+        for key, value in self.hyperparameters.items():
+            _check_hyperparameter(key, value)
+        return self
 
 
 class TrainConfig(_Section):
@@ -434,6 +510,8 @@ def _format_validation_error(err: ValidationError) -> str:
         if e["type"] == "extra_forbidden":
             allowed = _allowed_keys(e["loc"][:-1])
             lines.append(f"{loc}: unknown key (allowed here: {', '.join(allowed)})")
+        elif loc and e["type"] == "value_error" and isinstance(e.get("input"), dict):
+            lines.append(msg)  # a check of a whole section: its message names the key and the value
         elif loc:
             lines.append(f"{loc}={e.get('input')!r}: {msg}")
         else:
@@ -497,6 +575,9 @@ def load_config(path: str | Path | None = None, overrides: Iterable[str] = ()) -
     data: dict[str, Any] = {}
     if path is not None:
         path = Path(path)
+        if path.is_dir():
+            hint = " (a run folder? its config is config.toml inside)" if (path / "config.toml").is_file() else ""
+            raise ConfigError(f"--config {path} is a folder, not a TOML file{hint}")
         if not path.is_file():
             raise ConfigError(f"config file {path} does not exist")
         try:

@@ -5,6 +5,7 @@ FiberCoupleError
 ├── ConfigError             a setting or an override is invalid (also a ValueError)
 │   └── MissingExtraError   a driver library of an optional extra is not installed (also an ImportError)
 ├── DataFileError           a calibration or measurement file is missing or cannot be read (also a ValueError)
+├── InUseError              another process holds the run folder or the table
 ├── BenchError              the bench could not do what was asked; nothing unsafe happened
 │   ├── DeviceError         an instrument failed or does not match the configuration
 │   │   └── DeviceTimeoutError
@@ -20,8 +21,9 @@ FiberCoupleError
     └── RunAbortedError     training stopped on a bench error; the message says how to continue
 ```
 
-The command line catches :class:`FiberCoupleError` once and prints its message as one line. Anything else — a
-``ValueError`` or ``TypeError`` from a programming mistake — keeps its traceback. This module imports nothing from
+:mod:`fibercouple.locks` raises :class:`InUseError`. The command line catches :class:`FiberCoupleError` once and
+prints its message as one line. Anything else — a ``ValueError`` or ``TypeError`` from a programming mistake — keeps
+its traceback. This module imports nothing from
 the package, so every layer may raise these errors; the layers re-export the ones they own.
 """
 
@@ -54,6 +56,10 @@ class DataFileError(FiberCoupleError, ValueError):
     """
 
 
+class InUseError(FiberCoupleError):
+    """Another process holds the run folder or the instrument; the message names its PID and command."""
+
+
 # -- the bench ------------------------------------------------------------------------------------------------
 class BenchError(FiberCoupleError):
     """The bench (the table or the testbed) could not do what was asked."""
@@ -69,6 +75,7 @@ class DeviceError(BenchError):
         """Prefix ``message`` with the device's name."""
         super().__init__(f"{device}: {message}")
         self.device = device
+        self.detail = message  # the message without the device's name
 
 
 class DeviceTimeoutError(DeviceError):

@@ -23,6 +23,7 @@ from fibercouple.env import make_env
 from fibercouple.errors import DeviceError, EmergencyStopError
 from fibercouple.store.run_dir import RunDir
 from fibercouple.store.steplog import StepLog
+from tests.conftest import default_ctrl_c
 from tests.integration.conftest import lab_config
 from tests.unit.agents.conftest import TINY
 
@@ -280,6 +281,7 @@ def test_ctrl_c_during_a_scan_takes_the_axis_back_and_says_where_the_axes_stand(
         stderr=subprocess.STDOUT,
         text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        preexec_fn=default_ctrl_c,
     )
     assert proc.stdout is not None
     lines = []

@@ -16,6 +16,7 @@ import pytest
 from fibercouple.agents.checkpoint import list_checkpoints, read_checkpoint
 from fibercouple.agents.train import load_model
 from fibercouple.store.run_dir import RunDir
+from tests.conftest import default_ctrl_c
 from tests.unit.agents.conftest import TINY
 
 pytestmark = pytest.mark.slow
@@ -37,7 +38,9 @@ def _start(run: Path, *extra: str) -> subprocess.Popen[str]:
     for setting in [*TINY, *extra]:
         args += ["--set", setting]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    return subprocess.Popen(
+        args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, preexec_fn=default_ctrl_c
+    )
 
 
 def _logged_steps(run: Path) -> int:
@@ -109,6 +112,7 @@ def test_ctrl_c_during_a_rollout_prints_the_summary_of_the_ended_episodes() -> N
         stderr=subprocess.STDOUT,
         text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        preexec_fn=default_ctrl_c,
     )
     assert proc.stdout is not None
     lines = [proc.stdout.readline() for _ in range(5)]  # the header, the column names and three episodes

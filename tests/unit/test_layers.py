@@ -1,9 +1,9 @@
 """The layers of the design: a module never imports a layer above its own.
 
 From the top: cli → agents → env → bench → config → optics. The optics are pure numpy; the config takes the paper's
-figures from them as defaults and is read by every layer above. ``errors`` imports nothing and may be imported by
-all. The bench's core never imports the lab side (``bench.lab``) or the emulators (``bench.emulators``); the
-emulators need only the config and the optics, like ophyd-async's ``sim/``.
+figures from them as defaults and is read by every layer above. ``errors`` imports nothing, ``locks`` only
+``errors``, and both may be imported by all. The bench's core never imports the lab side (``bench.lab``) or the
+emulators (``bench.emulators``); the emulators need only the config and the optics, like ophyd-async's ``sim/``.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ PACKAGE = Path(__file__).resolve().parents[2] / "src" / "fibercouple"
 #: Each layer and the layers it may import. The bench is split into its core, the lab side and the emulators.
 ALLOWED = {
     "errors": set(),
+    "locks": set(),
     "optics": {"optics"},
     "config": {"config", "optics"},
     "bench": {"bench", "optics", "config"},
@@ -30,6 +31,7 @@ ALLOWED = {
     "agents": {"agents", "env", "bench", "optics", "store", "plots", "config"},
 }
 SUBLAYERS = ("bench.lab", "bench.emulators")
+LEAVES = ("errors", "locks")
 
 
 def _layer_of(module: str) -> str | None:
@@ -52,7 +54,7 @@ def _imported_layers(path: Path) -> set[str]:
         )
         for name in names:
             layer = _layer_of(name)
-            if layer is not None and layer != "errors":
+            if layer is not None and layer not in LEAVES:
                 layers.add(layer)
     return layers
 
@@ -85,10 +87,16 @@ def test_the_bench_core_does_not_import_the_lab_side() -> None:
     assert len(core) >= 5  # protocol, safety, virtual, factory, __init__
 
 
-def test_errors_imports_nothing_of_the_package() -> None:
+def test_the_leaves_import_nothing_of_the_layers() -> None:
     tree = ast.parse((PACKAGE / "errors.py").read_text())
     imported = [n for n in ast.walk(tree) if isinstance(n, ast.Import | ast.ImportFrom)]
     assert all(getattr(n, "module", None) == "__future__" for n in imported)
+    locks = {
+        node.module
+        for node in ast.walk(ast.parse((PACKAGE / "locks.py").read_text()))
+        if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("fibercouple")
+    }
+    assert locks == {"fibercouple.errors"}
 
 
 def test_importing_the_env_loads_no_driver_library() -> None:

@@ -6,20 +6,25 @@ A checkpoint is a folder ``checkpoints/step_<N>/`` with
 * ``replay_buffer.npz`` — the filled part of the replay buffer only (the paper's code dumped GBs every 1000 steps);
 * ``state.pkl`` — the training and evaluation envs (env, reset procedure, bench, wrappers), the callbacks (goal
   schedule, episode counters) and every random state (torch, numpy, python, the action space);
-* ``meta.json`` — step, algorithm, spaces and versions, written last.
+* ``meta.json`` — step, algorithm, spaces, versions, and the size and SHA-256 of each file above, written last.
 
 It is written into a temporary folder that is renamed into place only when complete, so a process killed while
 writing leaves the previous checkpoint intact; incomplete folders are ignored and cleaned up. The last K are kept.
+Before a checkpoint is used its files are checked against the sizes and checksums of its manifest: a damaged one (a
+disk error, a truncated copy) is skipped with a warning that names the file, and the newest intact one is used.
 :func:`checkpoint_contents` lists what goes in, in one place.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import pickle
 import random
 import shutil
+import zipfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -130,7 +135,14 @@ def save_replay_buffer(buffer: ReplayBuffer, path: Path) -> None:
 
 
 def load_replay_buffer(buffer: ReplayBuffer, path: Path) -> None:
-    """Fill ``buffer`` from :func:`save_replay_buffer`'s file, refusing one of another shape."""
+    """Fill ``buffer`` from :func:`save_replay_buffer`'s file, refusing one of another shape or a damaged one."""
+    try:
+        _load_replay_buffer(buffer, path)
+    except (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile) as err:
+        raise CheckpointError(f"the replay buffer {path} cannot be read ({err}); the file is damaged") from None
+
+
+def _load_replay_buffer(buffer: ReplayBuffer, path: Path) -> None:
     with np.load(path) as data:
         for name in _BUFFER_FIELDS:
             if name in data.files and getattr(buffer, name, None) is not None:
@@ -189,19 +201,64 @@ def list_checkpoints(checkpoints_dir: Path) -> list[CheckpointInfo]:
     return sorted(found, key=lambda c: c.step)
 
 
-def find_checkpoint(checkpoints_dir: Path, step: int | None = None) -> CheckpointInfo:
-    """The checkpoint at ``step``, or the latest one."""
+def find_checkpoint(
+    checkpoints_dir: Path, step: int | None = None, on_damaged: Callable[[str], None] | None = None
+) -> CheckpointInfo:
+    """The intact checkpoint at ``step``, or the newest intact one.
+
+    :param on_damaged: receives one sentence per damaged checkpoint that was skipped.
+    """
     available = list_checkpoints(checkpoints_dir)
     if not available:
         raise CheckpointError(f"no complete checkpoint in {checkpoints_dir}")
-    if step is None:
-        return available[-1]
-    for info in available:
-        if info.step == step:
-            return info
-    raise CheckpointError(
-        f"no checkpoint at step {step} in {checkpoints_dir}; available: {', '.join(str(c.step) for c in available)}"
-    )
+    if step is not None:
+        for info in available:
+            if info.step == step:
+                verify_checkpoint(info)
+                return info
+        raise CheckpointError(
+            f"no checkpoint at step {step} in {checkpoints_dir}; available: {', '.join(str(c.step) for c in available)}"
+        )
+    damaged = []
+    for info in reversed(available):
+        try:
+            verify_checkpoint(info)
+        except CheckpointError as err:
+            damaged.append(str(err))
+            if on_damaged is not None:
+                on_damaged(f"warning: {err}; it is skipped")
+            continue
+        return info
+    raise CheckpointError(f"every checkpoint in {checkpoints_dir} is damaged: " + "; ".join(damaged))
+
+
+def verify_checkpoint(info: CheckpointInfo) -> None:
+    """Check each file of a checkpoint against the size and SHA-256 in its manifest; raise naming a damaged one.
+
+    Checkpoints written before manifests held checksums are accepted as they are.
+    """
+    try:
+        expected = json.loads((info.path / "meta.json").read_text()).get("files", {})
+    except (OSError, ValueError) as err:
+        raise CheckpointError(f"checkpoint {info.path}: meta.json cannot be read ({err})") from None
+    for name, want in expected.items():
+        path = info.path / name
+        if not path.is_file():
+            raise CheckpointError(f"checkpoint {info.path} is damaged: {name} is missing")
+        have = _fingerprint(path)
+        if have != want:
+            raise CheckpointError(
+                f"checkpoint {info.path} is damaged: {name} has {have['bytes']} bytes and SHA-256 "
+                f"{have['sha256'][:12]}…, its manifest says {want['bytes']} bytes and {want['sha256'][:12]}…"
+            )
+
+
+def _fingerprint(path: Path) -> dict[str, Any]:
+    digest = hashlib.sha256()
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return {"bytes": path.stat().st_size, "sha256": digest.hexdigest()}
 
 
 def write_checkpoint(
@@ -237,6 +294,7 @@ def write_checkpoint(
         "replay_buffer": isinstance(buffer, ReplayBuffer),
         "versions": package_versions(),
     }
+    meta["files"] = {f.name: _fingerprint(f) for f in sorted(tmp.iterdir())}
     _write_synced(tmp / "meta.json", json.dumps(meta, indent=2))
     if final.exists():
         shutil.rmtree(final)

@@ -19,10 +19,12 @@ from fibercouple.agents.evaluation import (
 )
 from fibercouple.agents.policies import Agent, ModelAgent
 from fibercouple.agents.train import load_model
+from fibercouple.bench.factory import EventSink
 from fibercouple.config import Config
 from fibercouple.env.fiber_env import fiber_env, make_env
 from fibercouple.errors import ConfigError
 from fibercouple.store.run_dir import RunDir
+from fibercouple.store.steplog import StepLog
 
 PROTOCOLS = ("episodes", "until-goal", "shift")
 
@@ -52,25 +54,40 @@ def evaluate_run(
     deterministic: bool = True,
     seed: int | None = None,
     overrides: list[str] | None = None,
+    on_event: EventSink | None = None,
 ) -> Report:
-    """Evaluate the checkpoint at ``step`` (latest if None) of ``run_dir``."""
+    """Evaluate the checkpoint at ``step`` (latest if None) of ``run_dir``.
+
+    :param on_event: also receives the bench's pauses, retries and stops, which go to the run's step log too.
+    """
     if protocol not in PROTOCOLS:
         raise ConfigError(f"protocol={protocol!r}: expected one of {', '.join(PROTOCOLS)}")
     run = RunDir.open(run_dir)
     cfg = run.config(overrides)
     model, step = load_model(run, step)
     agent = ModelAgent(model, deterministic=deterministic)
-    return evaluate_agent(
-        cfg,
-        agent,
-        protocol,
-        run.evaluations_dir,
-        step=step,
-        tries=tries,
-        episodes=episodes,
-        seed=seed,
-        model_obs_shape=model.observation_space.shape,
-    )
+    steplog = StepLog(run.steplog_path)
+
+    def record(kind: str, message: str) -> None:
+        steplog.log_event(step, kind, f"evaluate: {message}")
+        if on_event is not None:
+            on_event(kind, message)
+
+    try:
+        return evaluate_agent(
+            cfg,
+            agent,
+            protocol,
+            run.evaluations_dir,
+            step=step,
+            tries=tries,
+            episodes=episodes,
+            seed=seed,
+            model_obs_shape=model.observation_space.shape,
+            on_event=record,
+        )
+    finally:
+        steplog.close()
 
 
 def evaluate_agent(
@@ -84,9 +101,10 @@ def evaluate_agent(
     episodes: int = 100,
     seed: int | None = None,
     model_obs_shape: tuple[int, ...] | None = None,
+    on_event: EventSink | None = None,
 ) -> Report:
     """Run ``protocol`` with ``agent`` on a fresh env of ``cfg``; write the results into ``out_dir``."""
-    env = make_env(cfg)
+    env = make_env(cfg, on_event=on_event)
     if model_obs_shape is not None and env.observation_space.shape != model_obs_shape:
         raise ConfigError(
             f"the model observes shape {model_obs_shape} but this configuration gives "

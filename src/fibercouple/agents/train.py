@@ -51,7 +51,7 @@ from fibercouple.agents.checkpoint import (
 from fibercouple.agents.evaluation import IN_TRAINING_EVAL_SEED_OFFSET
 from fibercouple.agents.progress import Reporter
 from fibercouple.agents.registry import AlgorithmSpec, build_kwargs, get_algorithm, resolved_hyperparameters
-from fibercouple.agents.transfer import initialise_from, load_algorithm
+from fibercouple.agents.transfer import check_init_source, initialise_from, load_algorithm
 from fibercouple.config import Config
 from fibercouple.env.fiber_env import FiberCouplingEnv, fiber_env, make_env
 from fibercouple.env.goals import make_goal_schedule
@@ -93,13 +93,41 @@ def train(
     stop = stop if stop is not None else StopRequest()
     spec = get_algorithm(cfg.agent.algo)
     model_kwargs = build_kwargs(cfg.agent, cfg.n_axes)  # refuses bad hyperparameters before anything moves
-    run, checkpoint = _open_run(cfg, run_dir, resume, model_kwargs)
+    if init_from is not None and not resume:
+        check_init_source(cfg, init_from)  # before a run folder exists
+    run, checkpoint, notes = _open_run(cfg, run_dir, resume, model_kwargs)
+    try:
+        return _train_in(run, checkpoint, notes, cfg, spec, model_kwargs, init_from, init_replay, reporter, stop)
+    finally:
+        run.release()
+
+
+def _train_in(
+    run: RunDir,
+    checkpoint: CheckpointInfo | None,
+    notes: list[str],
+    cfg: Config,
+    spec: AlgorithmSpec,
+    model_kwargs: dict[str, Any],
+    init_from: str | None,
+    init_replay: bool,
+    reporter: Reporter | None,
+    stop: StopRequest,
+) -> TrainResult:
     steplog = StepLog(run.steplog_path)
     reporter = reporter or Reporter(
         cfg.train.total_steps, checkpoint.step if checkpoint else 0, cfg.train.progress_interval_s
     )
+    for note in notes:
+        reporter.line(note)
+        steplog.log_event(checkpoint.step if checkpoint else 0, "note", note)
     events = _BenchEvents(steplog, reporter)
-    envs = _TrainingEnvs.build(cfg, events.record)
+    try:
+        envs = _TrainingEnvs.build(cfg, events.record)
+    except BaseException:
+        steplog.close()
+        reporter.close()
+        raise
     stop.stoppers.extend(envs.guard_stops())
     try:
         model, state = _build_model(cfg, spec, envs, model_kwargs, checkpoint, steplog)
@@ -115,9 +143,9 @@ def train(
             _record_hyperparameters(model, run)
         return _learn(cfg, model, envs, callbacks, run, reporter, stop, checkpoint)
     finally:
-        reporter.close()
+        envs.close()  # first: closing the table may still report (a stop that failed) to the log
         steplog.close()
-        envs.close()
+        reporter.close()
 
 
 # -- 1. the run folder --------------------------------------------------------------------------------------------
@@ -128,17 +156,45 @@ def default_run_dir(cfg: Config, root: Path = Path("runs")) -> Path:
 
 def _open_run(
     cfg: Config, run_dir: str | Path | None, resume: bool, model_kwargs: dict[str, Any]
-) -> tuple[RunDir, CheckpointInfo | None]:
-    """A new run folder, or the interrupted one and its latest checkpoint."""
+) -> tuple[RunDir, CheckpointInfo | None, list[str]]:
+    """A new run folder, or the interrupted one and its newest intact checkpoint; locked for this process.
+
+    A run that never wrote a checkpoint starts again from step 0, with its saved configuration on ``resume``. The
+    list holds sentences for the user about what was found (a reused folder, a damaged checkpoint skipped).
+    """
+    hyperparameters = resolved_hyperparameters(cfg.agent, cfg.n_axes, model_kwargs)
     if not resume:
-        hyperparameters = resolved_hyperparameters(cfg.agent, cfg.n_axes, model_kwargs)
-        return RunDir.create(run_dir or default_run_dir(cfg), cfg, hyperparameters), None
+        run = RunDir.create(run_dir or default_run_dir(cfg), cfg, hyperparameters)
+        return run, None, [run.note] if run.note else []
     if run_dir is None:
         raise RunDirError("resume needs the run folder")
     run = RunDir.open(run_dir)
-    checkpoint = find_checkpoint(run.checkpoints_dir)
-    clean_incomplete(run.checkpoints_dir)
-    return run, checkpoint
+    run.acquire()
+    try:
+        if not run.has_checkpoint():
+            run.clear_history()
+            run.write(cfg, hyperparameters)
+            return (
+                run,
+                None,
+                [
+                    f"{run.path} has no checkpoint yet (its start failed or it was stopped before its first one): "
+                    "starting it from step 0 with its saved configuration"
+                ],
+            )
+        notes: list[str] = []
+        checkpoint = find_checkpoint(run.checkpoints_dir, on_damaged=notes.append)
+        if checkpoint.step >= cfg.train.total_steps:
+            more = "" if checkpoint.step > cfg.train.total_steps else " already"
+            raise RunDirError(
+                f"nothing to do: {run.path} has{more} trained {checkpoint.step} steps and train.total_steps is "
+                f"{cfg.train.total_steps}; give --steps above {checkpoint.step} to train it further"
+            )
+        clean_incomplete(run.checkpoints_dir)
+    except BaseException:
+        run.release()
+        raise
+    return run, checkpoint, notes
 
 
 # -- 2. the envs --------------------------------------------------------------------------------------------------
@@ -237,9 +293,14 @@ def _build_model(
     return model, state
 
 
-def load_model(run: RunDir, step: int | None = None, env: VecEnv | None = None) -> tuple[BaseAlgorithm, int]:
-    """The model of ``run`` at checkpoint ``step`` (latest if None), for evaluation or fine-tuning."""
-    info = find_checkpoint(run.checkpoints_dir, step)
+def load_model(
+    run: RunDir, step: int | None = None, env: VecEnv | None = None, on_damaged: Callable[[str], None] | None = None
+) -> tuple[BaseAlgorithm, int]:
+    """The model of ``run`` at checkpoint ``step`` (the newest intact one if None), for evaluation or fine-tuning.
+
+    :param on_damaged: receives a sentence for each damaged checkpoint that was skipped.
+    """
+    info = find_checkpoint(run.checkpoints_dir, step, on_damaged)
     return load_algorithm(run.config(), info.path / "model.zip", env), info.step
 
 
@@ -461,6 +522,6 @@ def _table_state(env: FiberCouplingEnv) -> str:
         return ""
     try:
         positions = env.guard.positions_steps().tolist()
-    except Exception as err:  # the controller that failed may not answer this either
-        return f"The axis positions could not be read ({err}). "
+    except Exception:  # the controller that failed may not answer this either; the error above says why
+        return "The axis positions could not be read back. "
     return f"The axes stand at {dict(zip(env.guard.axis_names, positions, strict=True))} (steps). "

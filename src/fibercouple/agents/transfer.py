@@ -9,6 +9,8 @@ of TD3 and the target updates follow. The replay buffer only comes along with ``
 
 from __future__ import annotations
 
+import pickle
+import zipfile
 from pathlib import Path
 
 import torch
@@ -16,10 +18,10 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.vec_env import VecEnv
 
-from fibercouple.agents.checkpoint import find_checkpoint, load_replay_buffer
+from fibercouple.agents.checkpoint import CheckpointInfo, find_checkpoint, load_replay_buffer
 from fibercouple.agents.registry import get_algorithm
 from fibercouple.config import Config
-from fibercouple.errors import CheckpointError
+from fibercouple.errors import CheckpointError, RunDirError
 from fibercouple.store.run_dir import RunDir
 from fibercouple.store.steplog import StepLog
 
@@ -30,6 +32,8 @@ def load_algorithm(cfg: Config, path: Path, env: VecEnv | None) -> BaseAlgorithm
     try:
         # force_reset=False: continue from the saved last observation instead of resetting the env.
         return spec.cls.load(path, env=env, device=cfg.agent.device, force_reset=False)
+    except (zipfile.BadZipFile, EOFError, OSError, pickle.UnpicklingError) as err:
+        raise CheckpointError(f"the model {path} cannot be read ({err}); the file is damaged") from None
     except ValueError as err:  # SB3 checks the spaces
         raise CheckpointError(f"the checkpoint {path} does not fit this configuration: {err}") from None
 
@@ -64,17 +68,28 @@ def copy_learned_state(source: BaseAlgorithm, target: BaseAlgorithm) -> None:
         target._n_updates = source._n_updates
 
 
-def initialise_from(model: BaseAlgorithm, cfg: Config, init_from: str, init_replay: bool, steplog: StepLog) -> None:
-    """Start ``model`` from the learned state (and optionally the replay buffer) of another run's checkpoint."""
+def check_init_source(cfg: Config, init_from: str) -> tuple[Config, CheckpointInfo]:
+    """The configuration and the intact checkpoint that ``--init-from`` names; refused if it cannot serve ``cfg``."""
     path, step = parse_init_from(init_from)
-    source = RunDir.open(path)
+    try:
+        source = RunDir.open(path)
+    except RunDirError as err:
+        raise RunDirError(f"--init-from {init_from}: {err}") from None
     source_cfg = source.config()
     if source_cfg.agent.algo != cfg.agent.algo:
         raise CheckpointError(
             f"--init-from {init_from}: that run trained {source_cfg.agent.algo}, this one {cfg.agent.algo}; "
             "the weights only fit the same algorithm"
         )
-    info = find_checkpoint(source.checkpoints_dir, step)
+    try:
+        return source_cfg, find_checkpoint(source.checkpoints_dir, step)
+    except CheckpointError as err:
+        raise CheckpointError(f"--init-from {init_from}: {err}") from None
+
+
+def initialise_from(model: BaseAlgorithm, cfg: Config, init_from: str, init_replay: bool, steplog: StepLog) -> None:
+    """Start ``model`` from the learned state (and optionally the replay buffer) of another run's checkpoint."""
+    source_cfg, info = check_init_source(cfg, init_from)
     other = load_algorithm(source_cfg, info.path / "model.zip", None)
     if other.observation_space.shape != model.observation_space.shape:
         raise CheckpointError(

@@ -165,6 +165,23 @@ class SafetyGuard:
         marks = np.rint(np.outer(np.arange(chunks + 1), delta) / chunks).astype(np.int64)
         return [self.move(marks[k + 1] - marks[k]) for k in range(chunks)]
 
+    def check_plan(self, targets_steps: ArrayLike, what: str) -> None:
+        """Refuse a whole plan of absolute targets (one row per point) before its first move.
+
+        Each target is reached by :meth:`move_to` in moves within ``max_reset_step_steps``, so the window is what
+        a plan can break; the message names the first point that would leave it.
+        """
+        targets = np.atleast_2d(np.asarray(targets_steps))
+        for k, target in enumerate(targets):
+            command = self._as_command(target)
+            outside = (command < self.window_min_steps) | (command > self.window_max_steps)
+            if np.any(outside):
+                self.refused_total += 1
+                raise SafetyLimitError(
+                    f"{what} refused before its first move: point {k + 1} of {len(targets)} would leave the safety "
+                    f"window ({self._describe(command, outside)}); nothing was moved"
+                )
+
     # -- helpers -----------------------------------------------------------------------------------------------
     def _as_command(self, steps: ArrayLike) -> NDArray[np.int64]:
         array = np.asarray(steps)

@@ -16,6 +16,7 @@ from fibercouple.bench.safety import SafetyGuard
 from fibercouple.config import Config
 from fibercouple.env.resets import ResetProcedure
 from fibercouple.env.reward import max_return, reward
+from fibercouple.errors import BenchError
 
 #: Declared range of every efficiency in the observation.
 POWER_BOUNDS = (-1.0, 2.0)
@@ -237,6 +238,7 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if self._pending_goal is not None:
             self._goal, self._pending_goal = self._pending_goal, None
         report = self.resetter.run(self.guard, self._goal, self._power, self._last_command)
+        _checked_powers(np.array([report.power]), "the power after the reset")
         self._power = p0 = report.power
         self._step = 0
         self._done = False
@@ -283,8 +285,8 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         steps = round_half_away(np.clip(a, -1.0, 1.0) * self.a_max)
         move = self.guard.move_agent(steps)
         result = move.result
-        samples = result.in_motion
-        power = result.settled
+        samples = _checked_powers(result.in_motion, "an in-motion reading")
+        power = float(_checked_powers(np.array([result.settled]), "the settled reading")[0])
         self._step += 1
         r = reward(power, self._step, self.horizon, self.p_fail, self._goal, self.p_min, self.config.reward)
         self._episode_return += r
@@ -348,6 +350,22 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                 "uses as T: build the env with fibercouple.env.make_env(config), or pass "
                 f"max_episode_steps={self.horizon} to gymnasium.make"
             )
+
+
+def _checked_powers(values: NDArray[np.float64], what: str) -> NDArray[np.float64]:
+    """``values`` if every one is an efficiency the observation can hold; otherwise a :class:`BenchError`.
+
+    The table's meters are checked where they are read; this is the last line before the reward, the observation
+    and the replay buffer, for any bench.
+    """
+    values = np.asarray(values, dtype=np.float64)
+    bad = ~np.isfinite(values) | (values < POWER_BOUNDS[0]) | (values > POWER_BOUNDS[1])
+    if np.any(bad):
+        raise BenchError(
+            f"the bench returned {what} of {values[bad][0]!r}, not an efficiency in [{POWER_BOUNDS[0]:g}, "
+            f"{POWER_BOUNDS[1]:g}] (a broken meter or calibration?); the step was not used"
+        )
+    return values
 
 
 def fiber_env(env: gym.Env) -> FiberCouplingEnv:

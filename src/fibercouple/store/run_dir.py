@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import platform
+import shutil
 import subprocess
 import sys
 from datetime import UTC, datetime
@@ -25,6 +26,7 @@ from typing import Any
 
 from fibercouple.config import Config, load_config, save_config
 from fibercouple.errors import RunDirError
+from fibercouple.locks import ProcessLock
 
 _PACKAGES = ("fibercouple", "numpy", "gymnasium", "stable-baselines3", "sb3-contrib", "torch", "pydantic")
 
@@ -54,7 +56,34 @@ class RunDir:
     """A run folder (see the module docstring)."""
 
     def __init__(self, path: str | Path) -> None:
+        """The run folder at ``path`` (nothing is read or written yet)."""
         self.path = Path(path)
+        #: A sentence for the user about what was found and done (e.g. a reused folder), or None.
+        self.note: str | None = None
+        self._lock: ProcessLock | None = None
+
+    # -- one process at a time ---------------------------------------------------------------------------------
+    def acquire(self) -> None:
+        """Lock the folder for this process; a second process that trains or resumes it is refused."""
+        if self._lock is None:
+            self._lock = ProcessLock(self.path / ".lock", f"the run {self.path}")
+
+    def release(self) -> None:
+        """Let another process use the folder."""
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
+
+    def has_checkpoint(self) -> bool:
+        """Whether the run wrote at least one complete checkpoint."""
+        return any((d / "meta.json").is_file() for d in self.checkpoints_dir.glob("step_*"))
+
+    def clear_history(self) -> None:
+        """Forget the logs of a run that never wrote a checkpoint, so it starts again from step 0."""
+        for name in ("steps.sqlite", "steps.sqlite-wal", "steps.sqlite-shm"):
+            (self.path / name).unlink(missing_ok=True)
+        for folder in (self.tensorboard_dir, self.checkpoints_dir):
+            shutil.rmtree(folder, ignore_errors=True)
 
     # -- layout ------------------------------------------------------------------------------------------------
     @property
@@ -95,15 +124,37 @@ class RunDir:
     # -- creation and opening ------------------------------------------------------------------------------------
     @classmethod
     def create(cls, path: str | Path, cfg: Config, hyperparameters: dict[str, Any]) -> RunDir:
-        """Create the folder of a new run and write its config, manifest and hyperparameters; refuse an existing run."""
+        """Create the folder of a new run, locked by this process, and write its config, manifest and hyperparameters.
+
+        A folder that holds a run with a checkpoint is refused. One whose run never wrote a checkpoint (a start that
+        failed, or a process killed before its first checkpoint) is reused from step 0; :attr:`note` says so.
+        """
         run = cls(path)
-        if run.config_path.exists():
-            raise RunDirError(
-                f"{run.path} already holds a run; continue it with `fibercouple train --resume {run.path}` or "
-                "choose another --run-dir"
-            )
+        if run.path.exists() and not run.path.is_dir():
+            raise RunDirError(f"--run-dir {run.path} is a file, not a folder")
         run.path.mkdir(parents=True, exist_ok=True)
-        save_config(cfg, run.config_path)
+        run.acquire()
+        try:
+            if run.config_path.exists():
+                if run.has_checkpoint():
+                    raise RunDirError(
+                        f"{run.path} already holds a run; continue it with `fibercouple train --resume {run.path}` "
+                        "or choose another --run-dir"
+                    )
+                run.clear_history()
+                run.note = (
+                    f"{run.path} held a run that never wrote a checkpoint (its start failed or it was stopped "
+                    "before its first one); the folder is reused from step 0 with this configuration"
+                )
+            run.write(cfg, hyperparameters)
+        except BaseException:
+            run.release()
+            raise
+        return run
+
+    def write(self, cfg: Config, hyperparameters: dict[str, Any]) -> None:
+        """Write the run's configuration, manifest and resolved hyperparameters."""
+        save_config(cfg, self.config_path)
         manifest = {
             "created": datetime.now(UTC).isoformat(timespec="seconds"),
             "seed": cfg.seed,
@@ -113,14 +164,15 @@ class RunDir:
             "command": sys.argv,
             "platform": platform.platform(),
         }
-        run.manifest_path.write_text(json.dumps(manifest, indent=2))
-        run.hyperparameters_path.write_text(json.dumps(hyperparameters, indent=2))
-        return run
+        self.manifest_path.write_text(json.dumps(manifest, indent=2))
+        self.hyperparameters_path.write_text(json.dumps(hyperparameters, indent=2))
 
     @classmethod
     def open(cls, path: str | Path) -> RunDir:
         """An existing run folder; a missing or foreign folder is refused."""
         run = cls(path)
+        if run.path.is_file():
+            raise RunDirError(f"{run.path} is a file, not a run folder: give the folder that holds config.toml")
         if not run.path.is_dir():
             raise RunDirError(f"run folder {run.path} does not exist")
         if not run.config_path.is_file():

@@ -55,7 +55,6 @@ def test_a_lit_laser_passes_without_sleeping() -> None:
         (1e-7, "reference power 1e-07 W"),
         (math.nan, "reads NaN"),
         (9.9e37, "over range"),
-        (DeviceTimeoutError("reference meter (PM160 1)", "no answer"), "did not answer"),
     ],
 )
 def test_a_failure_pauses_by_sleeping_until_the_laser_is_back(bad: object, said: str) -> None:
@@ -80,3 +79,11 @@ def test_a_long_outage_gives_up_with_a_clear_error() -> None:
 def test_thresholds_are_validated_as_a_pair() -> None:
     with pytest.raises(ValueError, match="resume_above_w"):
         LaserSuspender(lambda: 1.0, 3e-4, 2e-4, 1, 1, 1)
+
+
+def test_a_reference_meter_that_does_not_answer_is_a_device_fault_not_a_pause() -> None:
+    clock, events = FakeClock(), []
+    suspender = _suspender([DeviceTimeoutError("reference meter (PM160 1)", "no answer")], clock, events)
+    with pytest.raises(DeviceTimeoutError, match="no answer"):
+        suspender.check()
+    assert events == [] and clock.sleeps == [] and suspender.pauses == 0

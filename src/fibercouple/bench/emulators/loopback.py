@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import socket
 import socketserver
 import threading
@@ -11,6 +12,10 @@ from collections.abc import Callable
 class _Server(socketserver.ThreadingTCPServer):
     allow_reuse_address = True  # a restarted emulator gets its fixed port back at once
     daemon_threads = True
+
+    def __init__(self, address: tuple[str, int], handler: type[socketserver.BaseRequestHandler]) -> None:
+        super().__init__(address, handler)
+        self.connections: set[socket.socket] = set()
 
 
 def serve(host: str, port: int, serve_connection: Callable[[socket.socket], None], name: str) -> _Server:
@@ -24,7 +29,11 @@ def serve(host: str, port: int, serve_connection: Callable[[socket.socket], None
     class Handler(socketserver.BaseRequestHandler):
         def handle(self) -> None:
             self.request.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            serve_connection(self.request)
+            server.connections.add(self.request)
+            try:
+                serve_connection(self.request)
+            finally:
+                server.connections.discard(self.request)
 
     server = _Server((host, port), Handler)
     threading.Thread(target=server.serve_forever, name=name, daemon=True).start()
@@ -32,7 +41,12 @@ def serve(host: str, port: int, serve_connection: Callable[[socket.socket], None
 
 
 def shut(server: socketserver.BaseServer | None) -> None:
-    """Stop accepting and close the listening socket (open connections end with their threads)."""
+    """Stop accepting, close the listening socket and cut every open connection (an instrument unplugged)."""
     if server is not None:
         server.shutdown()
         server.server_close()
+        for connection in list(getattr(server, "connections", ())):
+            with contextlib.suppress(OSError):
+                connection.shutdown(socket.SHUT_RDWR)
+            with contextlib.suppress(OSError):
+                connection.close()

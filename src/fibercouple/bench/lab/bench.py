@@ -10,6 +10,7 @@ stays silent, or a move that does not finish in time, stops every axis and raise
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -21,11 +22,12 @@ from numpy.typing import NDArray
 
 from fibercouple.bench.lab.devices.errors import DeviceError
 from fibercouple.bench.lab.devices.kinesis import ControllerInfo, ControllerSettings
-from fibercouple.bench.lab.devices.powermeter import MeterInfo
+from fibercouple.bench.lab.devices.powermeter import MeterInfo, is_power
 from fibercouple.bench.lab.laser import LaserSuspender
 from fibercouple.bench.protocol import MoveResult
 from fibercouple.config import LabConfig
 from fibercouple.errors import BenchClosedError, EmergencyStopError
+from fibercouple.locks import ProcessLock, lock_dir
 
 T = TypeVar("T")
 
@@ -100,8 +102,11 @@ class LabBench:
         reference: PowerMeter,
         cfg: LabConfig,
         on_event: Callable[[str, str], None] | None = None,
+        locks: Sequence[ProcessLock] = (),
     ) -> None:
+        """See the class docstring; ``locks`` are the table's locks, released by :meth:`close`."""
         self.actuators = list(actuators)
+        self._locks = list(locks)
         self.fiber = fiber
         self.reference = reference
         self.cfg = cfg
@@ -109,6 +114,7 @@ class LabBench:
         self._t0 = time.monotonic()
         self._stop = threading.Event()
         self._closed = False
+        self._unreachable: set[str] = set()  # controllers whose last stop failed (reported once)
         self._in_move = False
         # Counters read back after the last move. Nothing else moves the axes between moves, so the guard's check
         # before the next move can use them instead of four more queries; any doubt (a stop, an error) clears them.
@@ -168,13 +174,15 @@ class LabBench:
         """One settled efficiency reading: fiber power over the calibrated input power (after the laser check)."""
         self._check_open()
         reference = self.laser.check()
-        fiber = self._retry(self.fiber.label, "reading", self.fiber.read_w)
-        return fiber / self.input_power_w(reference)
+        return self.read_fiber_w() / self.input_power_w(reference)
 
     def move(self, steps: NDArray[np.int64]) -> MoveResult:
         """Move every axis by ``steps`` at once, sampling the fiber meter until all have stopped.
 
-        Then one settled reading follows; a stop during the move raises :class:`EmergencyStopError`.
+        Then one settled reading follows; a stop during the move raises :class:`EmergencyStopError`. If the laser
+        failed during the move (the reference meter is sampled alongside), the run pauses until it is back, the
+        in-motion samples are dropped and the settled reading is taken again: the step's observation is then the
+        power before and after the move, both with the laser on.
         """
         command = np.asarray(steps, dtype=np.int64)
         if command.shape != (len(self.actuators),):
@@ -182,35 +190,38 @@ class LabBench:
         self._check_open()
         if self._stop.is_set():
             raise EmergencyStopError("the table is stopped: no move is sent until clear_stop() is called")
-        # The two meters are read side by side. A pause here is not a step: nothing has moved yet; after one, the
-        # fiber reading taken while the laser was off is taken again.
-        pauses = self.laser.pauses
-        before_future = self._pool.submit(self._retry, self.fiber.label, "reading", self.fiber.read_w)
-        reference = self.laser.check()
-        before = before_future.result()
-        if self.laser.pauses != pauses:
-            before = self._retry(self.fiber.label, "reading", self.fiber.read_w)
-        norm = self.input_power_w(reference)
-        samples: list[tuple[float, float]] = []
+        before, norm = self._reading_with_the_laser_on()
+        fiber_samples: list[tuple[float, float]] = []
+        laser_off_during_move = threading.Event()
         sampling = threading.Event()
         sampling.set()
-        errors: list[BaseException] = []
 
-        def sample() -> None:
+        def sample_fiber() -> None:
             while sampling.is_set():
-                try:
-                    samples.append((time.monotonic(), self.fiber.read_w()))
-                except DeviceError as err:  # a missed reading during a move is not fatal
-                    errors.append(err)
+                with contextlib.suppress(DeviceError):  # a missed reading during a move is not fatal
+                    watts = self.fiber.read_w()
+                    if is_power(watts):  # NaN and over-range are not powers: dropped
+                        fiber_samples.append((time.monotonic(), watts))
                 if self.cfg.sample_period_s:
                     time.sleep(self.cfg.sample_period_s)
+
+        def watch_laser() -> None:
+            while sampling.is_set():
+                with contextlib.suppress(DeviceError):  # a missed reply is not a laser failure
+                    if not self.laser.is_on(self.reference.read_w()):
+                        laser_off_during_move.set()
+                time.sleep(max(self.cfg.sample_period_s, 0.002))
 
         start = time.monotonic()
         self._in_move = True
         self._positions = None
-        sampler = threading.Thread(target=sample, name="fiber-sampler", daemon=True)
+        samplers = [
+            threading.Thread(target=sample_fiber, name="fiber-sampler", daemon=True),
+            threading.Thread(target=watch_laser, name="laser-watch", daemon=True),
+        ]
         try:
-            sampler.start()
+            for thread in samplers:
+                thread.start()
             moving = [(a, int(n)) for a, n in zip(self.actuators, command, strict=True) if n != 0]
             # A write only: never retried, a repeat would move twice.
             for future in [self._pool.submit(a.move_by, n) for a, n in moving]:
@@ -221,19 +232,29 @@ class LabBench:
             raise
         finally:
             sampling.clear()
-            sampler.join(timeout=5)
+            for thread in samplers:
+                thread.join(timeout=5)
             self._in_move = False
         duration = time.monotonic() - start
         if self.cfg.settle_s:
             time.sleep(self.cfg.settle_s)
         # The counters are read back while the settled reading is taken.
         position_futures = self._submit_positions()
-        settled = self._retry(self.fiber.label, "reading", self.fiber.read_w) / norm
+        pauses = self.laser.pauses
+        settled_w, settled_norm = self._reading_with_the_laser_on()
+        settled = settled_w / settled_norm
         settled_at = time.monotonic() - start
         self._positions = self._collect_positions(position_futures)
-        self.sample_rate_hz.append(len(samples) / duration if duration > 0 else 0.0)
-        times = np.array([0.0] + [t - start for t, _ in samples] + [settled_at])
-        in_motion = np.array([before / norm] + [w / norm for _, w in samples] + [settled])
+        self.sample_rate_hz.append(len(fiber_samples) / duration if duration > 0 else 0.0)
+        if laser_off_during_move.is_set() or self.laser.pauses != pauses:
+            self.on_event(
+                "laser_during_move",
+                "the laser failed during a move: its in-motion samples were dropped and the power after the move "
+                "was read again with the laser on",
+            )
+            fiber_samples.clear()
+        times = np.array([0.0] + [t - start for t, _ in fiber_samples] + [settled_at])
+        in_motion = np.array([before / norm] + [w / norm for _, w in fiber_samples] + [settled])
         return MoveResult(
             in_motion=in_motion,
             settled=float(settled),
@@ -241,6 +262,30 @@ class LabBench:
             positions_steps=self._positions.copy(),
             sample_times_s=times,
         )
+
+    def _reading_with_the_laser_on(self) -> tuple[float, float]:
+        """A fiber reading (W) and the input power (W), taken side by side while the laser is on.
+
+        A pause is not a step: after one, the fiber reading taken while the laser was off is taken again.
+        """
+        pauses = self.laser.pauses
+        fiber_future = self._pool.submit(self.read_fiber_w)
+        reference = self.laser.check()
+        fiber_w = fiber_future.result()
+        if self.laser.pauses != pauses:
+            fiber_w = self.read_fiber_w()
+        return fiber_w, self.input_power_w(reference)
+
+    def read_fiber_w(self) -> float:
+        """One fiber reading (W), retried like a failed query when the meter answers NaN or over-range."""
+
+        def read() -> float:
+            watts = self.fiber.read_w()
+            if not is_power(watts):
+                raise DeviceError(self.fiber.label, f"read {watts!r}, which is not a power (NaN or over range)")
+            return watts
+
+        return self._retry(self.fiber.label, "reading", read)
 
     def _wait_until_stopped(self, command: NDArray[np.int64], start: float) -> None:
         pending = [a for a, n in zip(self.actuators, command, strict=True) if n != 0]
@@ -273,13 +318,21 @@ class LabBench:
         self._stop.clear()
 
     def stop_all(self) -> None:
-        """Send a stop to every axis now (each failure is reported, the others are still stopped)."""
+        """Send a stop to every axis now; a failure is reported once per axis, and the others are still stopped.
+
+        A table that has gone (unplugged, powered off) fails every stop of every retry: one line per controller
+        says so, not one per attempt.
+        """
         self._positions = None
         for actuator in self.actuators:
             try:
                 actuator.stop()
             except DeviceError as err:  # keep stopping the others
-                self.on_event("stop_failed", str(err))
+                if actuator.label not in self._unreachable:
+                    self._unreachable.add(actuator.label)
+                    self.on_event("stop_failed", f"{err}; the other axes are still told to stop")
+            else:
+                self._unreachable.discard(actuator.label)
 
     def close(self) -> None:
         """Stop every axis and release every instrument (a second call does nothing)."""
@@ -292,6 +345,8 @@ class LabBench:
         self.fiber.close()
         self.reference.close()
         self._pool.shutdown(wait=False)
+        for lock in self._locks:
+            lock.release()
 
     # -- helpers -----------------------------------------------------------------------------------------------
     def _check_open(self) -> None:
@@ -308,12 +363,19 @@ class LabBench:
                     if label.startswith("actuator"):
                         self.stop_all()
                     raise DeviceError(
-                        label, f"{what} failed {attempt + 1} times ({err}); every axis was told to stop"
+                        label, f"{what} failed {attempt + 1} times (last: {_detail(err)}); every axis was told to stop"
                     ) from None
-                self.on_event("retry", f"{label}: {what} failed ({err}); retrying in {delay:g} s")
+                self.on_event("retry", f"{label}: {what} failed ({_detail(err)}); retrying in {delay:g} s")
                 time.sleep(delay)
                 delay *= 2
         raise AssertionError("unreachable")
+
+
+def _detail(err: DeviceError) -> str:
+    """What went wrong, without the device's name (the sentence around it names the device already)."""
+    detail = err.detail
+    prefix = "failed: "
+    return detail.split(prefix, 1)[1] if prefix in detail else detail
 
 
 def open_lab_bench(cfg: LabConfig, on_event: Callable[[str, str], None] | None = None) -> LabBench:
@@ -321,6 +383,7 @@ def open_lab_bench(cfg: LabConfig, on_event: Callable[[str, str], None] | None =
     from fibercouple.bench.lab.devices.kinesis import KinesisActuator
     from fibercouple.bench.lab.devices.powermeter import VisaPowerMeter
 
+    locks = lock_table(cfg)
     opened: list[Any] = []
     try:
         actuators = []
@@ -337,5 +400,31 @@ def open_lab_bench(cfg: LabConfig, on_event: Callable[[str, str], None] | None =
     except BaseException:
         for device in opened:
             device.close()
+        for lock in locks:
+            lock.release()
         raise
-    return LabBench(actuators, meters[0], meters[1], cfg, on_event)
+    return LabBench(actuators, meters[0], meters[1], cfg, on_event, locks)
+
+
+def lock_table(cfg: LabConfig) -> list[ProcessLock]:
+    """Lock every instrument of ``cfg`` for this process, before anything is opened.
+
+    A second process that would drive the same controllers or read the same meters (a rollout while a training runs)
+    is refused with :class:`~fibercouple.errors.InUseError`, naming the holder's PID and command. The locks live in
+    :func:`~fibercouple.locks.lock_dir`, one file per serial number.
+    """
+    assert cfg.fiber_meter is not None and cfg.reference_meter is not None
+    instruments = [(f"kst-{a.serial}", f"the controller {a.serial} of axis {a.name}") for a in cfg.actuators]
+    instruments += [
+        (f"meter-{m.serial}", f"the {name} meter {m.serial}")
+        for name, m in (("fiber", cfg.fiber_meter), ("reference", cfg.reference_meter))
+    ]
+    taken: list[ProcessLock] = []
+    try:
+        for stem, what in instruments:
+            taken.append(ProcessLock(lock_dir() / f"{stem}.lock", what))
+    except BaseException:
+        for lock in taken:
+            lock.release()
+        raise
+    return taken

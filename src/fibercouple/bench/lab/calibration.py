@@ -28,7 +28,7 @@ def _axis_index(guard: SafetyGuard, axis: str) -> int:
 
 def _fiber_power_w(bench: LabBench) -> float:
     bench.laser.check()
-    return float(bench.fiber.read_w())
+    return bench.read_fiber_w()
 
 
 def scan_axis(
@@ -48,6 +48,9 @@ def scan_axis(
     i = _axis_index(guard, axis)
     start = guard.positions_steps()
     offsets = np.rint(np.linspace(-range_steps / 2, range_steps / 2, points)).astype(np.int64)
+    plan = np.repeat(start[None, :], points, axis=0)
+    plan[:, i] += offsets
+    guard.check_plan(plan, f"the scan of {axis} over {range_steps} steps")
     positions, powers = [], []
     try:
         for k, offset in enumerate(offsets):
@@ -83,11 +86,16 @@ def measure_dead_zone(
     """
     i = _axis_index(guard, axis)
     start = guard.positions_steps()
+    far = start + np.where(np.arange(len(start)) == i, far_steps, 0)
+    guard.check_plan(
+        np.stack([far, start + np.where(np.arange(len(start)) == i, max_steps, 0)]),
+        f"the dead-zone measurement of {axis}",
+    )
     zones = []
     step = np.zeros(len(start), dtype=np.int64)
     try:
         for r in range(repeats):
-            guard.move_to(start + np.where(np.arange(len(start)) == i, far_steps, 0))
+            guard.move_to(far)
             guard.move_to(start)  # back to high coupling, arriving in the − direction
             reference = bench.read_power()
             moved = 0

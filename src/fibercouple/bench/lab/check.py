@@ -51,7 +51,7 @@ def run_lab_check(cfg: Config, wiggle_steps: int = 2000, echo: Callable[[str], N
     lab = cfg.lab
     echo(f"connecting {len(lab.actuators)} controllers and 2 meters ...")
     try:
-        bench = open_lab_bench(lab)
+        bench = open_lab_bench(lab, on_event=lambda kind, message: echo(f"  {message}"))
     except (DeviceError, ImportError) as err:
         report.fail(str(err))
         echo(f"refused: {err}")

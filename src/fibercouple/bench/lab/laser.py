@@ -1,10 +1,14 @@
 """Pause while the laser is off: a suspender on the reference meter, in the manner of Bluesky's suspenders.
 
 The reference meter sees a fixed fraction of the laser before the experiment. When it reads below the suspend
-threshold, NaN, over-range, or does not answer, the bench waits — sleeping, not busy-waiting (the paper's code spun
+threshold, NaN or over-range, the bench waits — sleeping, not busy-waiting (the paper's code spun
 in a ``sleep(0)`` loop) — until the reference is back above the resume threshold for ``settle_s``; past
 ``timeout_s`` it gives up with :class:`LaserTimeoutError`. Each pause and resume is reported in one sentence that
 names the signal, its value and the thresholds.
+
+A reference meter that does not answer at all (after the bench's retries) is not a laser that is off: its cable, its
+USB port or the whole table is gone. That :class:`~fibercouple.errors.DeviceError` is raised at once, so the run
+stops with a checkpoint instead of waiting out ``timeout_s`` for a laser that may be fine.
 """
 
 from __future__ import annotations
@@ -13,7 +17,6 @@ import math
 import time
 from collections.abc import Callable
 
-from fibercouple.bench.lab.devices.errors import DeviceError
 from fibercouple.bench.lab.devices.powermeter import OVER_RANGE_W
 from fibercouple.errors import LaserTimeoutError
 
@@ -21,7 +24,8 @@ from fibercouple.errors import LaserTimeoutError
 class LaserSuspender:
     """Pauses while the reference meter says the laser is off (see the module docstring).
 
-    :param read_reference_w: one reading of the reference meter (W); may raise :class:`DeviceError`.
+    :param read_reference_w: one reading of the reference meter (W); a
+        :class:`~fibercouple.errors.DeviceError` it raises is passed on.
     :param suspend_below_w: pause when the reference reads below this.
     :param resume_above_w: resume once it reads at or above this (≥ ``suspend_below_w``).
     :param settle_s: wait this long after the laser is back, then check again before resuming.
@@ -55,15 +59,16 @@ class LaserSuspender:
         self.paused_s = 0.0
 
     def _read(self) -> tuple[float | None, str]:
-        try:
-            value = self.read_reference_w()
-        except DeviceError as err:
-            return None, f"the reference meter did not answer ({err})"
+        value = self.read_reference_w()  # a DeviceError (no answer) is raised: a device fault, not a laser state
         if math.isnan(value):
             return None, "the reference meter reads NaN"
         if abs(value) >= OVER_RANGE_W:
             return None, f"the reference meter is over range ({value:.3g})"
         return value, f"the reference power {value:.3g} W"
+
+    def is_on(self, reference_w: float) -> bool:
+        """Whether one reference reading (W) says the laser is on: a number at or above the pause threshold."""
+        return math.isfinite(reference_w) and abs(reference_w) < OVER_RANGE_W and reference_w >= self.suspend_below_w
 
     def _ok(self, value: float | None, threshold: float) -> bool:
         return value is not None and value >= threshold

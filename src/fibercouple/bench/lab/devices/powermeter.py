@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -10,6 +11,11 @@ from fibercouple.bench.lab.devices.errors import DeviceError, DeviceTimeoutError
 
 #: A reading at or above this is the meter's over-range marker (SCPI's 9.9e37), not a power.
 OVER_RANGE_W = 1e30
+
+
+def is_power(watts: float) -> bool:
+    """Whether a reading is a power: a finite number below the over-range marker."""
+    return math.isfinite(watts) and abs(watts) < OVER_RANGE_W
 
 
 @dataclass(frozen=True)
