@@ -366,3 +366,19 @@ def test_a_move_plan_beyond_the_window_is_a_safety_error() -> None:
     with pytest.raises(SafetyLimitError, match="point 2 of 2"):
         guard.check_plan(np.stack([start, start + [5_000_000, 0, 0, 0]]), "a plan")
     assert np.array_equal(guard.positions_steps(), start)
+
+
+def test_evaluate_on_the_table_shows_and_logs_a_laser_pause(emulated: EmulatedLab, tmp_path: Path) -> None:
+    cfg = _lab_training(
+        emulated, "train.total_steps=40", "agent.hyperparameters={buffer_size=2000, learning_starts=1000}"
+    )
+    train(cfg, tmp_path / "run", reporter=_quiet())
+    threading.Timer(1.0, lambda: emulated.laser(False)).start()
+    threading.Timer(2.0, lambda: emulated.laser(True)).start()
+    result = runner.invoke(app, ["evaluate", str(tmp_path / "run"), "--protocol", "episodes", "--episodes", "2"])
+    assert result.exit_code == 0, result.output
+    assert "is below the pause threshold" in result.output and "resuming" in result.output
+    log = StepLog(tmp_path / "run" / "steps.sqlite")
+    kinds = log.query("SELECT step, kind FROM events WHERE message LIKE 'evaluate: laser check%'")
+    log.close()
+    assert (40, "laser_pause") in kinds and (40, "laser_resume") in kinds

@@ -77,7 +77,33 @@ BAD = [
     (["testbed.dead_zone_files=['a','b','c','d']"], "testbed.dead_zone_files", "does not exist"),
     (["safety.window_min_steps=8e6"], "window_min_steps=8000000.0", "must be <"),
     (["testbed.in_motion_samples=1"], "testbed.in_motion_samples=1", "greater than or equal to 2"),
+    # Values that once passed validation and then crashed a run or silently misbehaved.
+    (["safety.window_max_steps=1e30"], "safety.window_max_steps=1e+30", "within ±2147483647"),
+    (["safety.window_max_steps=inf"], "safety.window_max_steps=inf", "a finite number of steps"),
+    (["safety.window_min_steps=[3e6, 3e6, -inf, 3e6]"], "safety.window_min_steps=-inf", "finite"),
+    (["agent.hyperparameters={learning_rate='abc'}"], "agent.hyperparameters.learning_rate='abc'", "positive number"),
+    (["agent.hyperparameters={learning_rate=nan}"], "learning_rate=nan", "positive number"),
+    (["agent.device='foo'"], "agent.device='foo'", "auto, cpu, cuda, cuda:N or mps"),
+    (["agent.hyperparameters={batch_size=0}"], "agent.hyperparameters.batch_size=0", "≥ 1"),
+    (["agent.hyperparameters={buffer_size=-1}"], "agent.hyperparameters.buffer_size=-1", "≥ 1"),
+    (["agent.hyperparameters={gamma=1.5}"], "agent.hyperparameters.gamma=1.5", "[0, 1]"),
+    (["agent.hyperparameters={gradient_steps=0}"], "gradient_steps=0", "or -1"),
+    (["agent.hyperparameters={ent_coef='often'}"], "ent_coef='often'", "'auto'"),
+    (["agent.net_arch=[0]"], "agent.net_arch=[0]", "each ≥ 1"),
+    (["agent.net_arch=[]"], "agent.net_arch=[]", "one or more"),
 ]
+
+
+def test_values_an_algorithm_can_take_pass() -> None:
+    cfg = load_config(
+        None,
+        [
+            "agent.hyperparameters={ent_coef='auto_0.1', gradient_steps=-1, learning_rate=1e-3, batch_size=64}",
+            "agent.device='cuda:1'",
+            "safety.window_max_steps=2147483647",
+        ],
+    )
+    assert cfg.agent.hyperparameters["ent_coef"] == "auto_0.1" and cfg.agent.device == "cuda:1"
 
 
 @pytest.mark.parametrize(("overrides", "key", "allowed"), BAD, ids=[b[1] for b in BAD])
@@ -100,6 +126,8 @@ def test_a_precision_matrix_must_be_valid() -> None:
 def test_missing_and_broken_files(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="does not exist"):
         load_config(tmp_path / "nope.toml")
+    with pytest.raises(ConfigError, match="is a folder, not a TOML file"):
+        load_config(tmp_path)
     broken = tmp_path / "broken.toml"
     broken.write_text("[env\np_goal = ")
     with pytest.raises(ConfigError, match="not valid TOML"):

@@ -114,7 +114,7 @@ class LabBench:
         self._t0 = time.monotonic()
         self._stop = threading.Event()
         self._closed = False
-        self._unreachable: set[str] = set()  # controllers whose last stop failed (reported once)
+        self._unreachable: set[str] = set()  # controllers whose stop failed since they last answered (reported once)
         self._in_move = False
         # Counters read back after the last move. Nothing else moves the axes between moves, so the guard's check
         # before the next move can use them instead of four more queries; any doubt (a stop, an error) clears them.
@@ -331,8 +331,6 @@ class LabBench:
                 if actuator.label not in self._unreachable:
                     self._unreachable.add(actuator.label)
                     self.on_event("stop_failed", f"{err}; the other axes are still told to stop")
-            else:
-                self._unreachable.discard(actuator.label)
 
     def close(self) -> None:
         """Stop every axis and release every instrument (a second call does nothing)."""
@@ -357,17 +355,21 @@ class LabBench:
         delay = self.cfg.retry_backoff_s
         for attempt in range(self.cfg.retries + 1):
             try:
-                return fn()
+                result = fn()
             except DeviceError as err:
                 if attempt == self.cfg.retries:
-                    if label.startswith("actuator"):
-                        self.stop_all()
+                    self.stop_all()  # whatever failed, nothing moves on without it
                     raise DeviceError(
                         label, f"{what} failed {attempt + 1} times (last: {_detail(err)}); every axis was told to stop"
                     ) from None
                 self.on_event("retry", f"{label}: {what} failed ({_detail(err)}); retrying in {delay:g} s")
                 time.sleep(delay)
                 delay *= 2
+            else:
+                # An answer proves the device is there (a stop is a write only and proves nothing): a later failed
+                # stop of it is news again.
+                self._unreachable.discard(label)
+                return result
         raise AssertionError("unreachable")
 
 

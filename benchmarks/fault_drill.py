@@ -1,0 +1,202 @@
+"""Every fault of ``fibercouple lab emulate --fault`` during a short training on the emulated table.
+
+Usage: python benchmarks/fault_drill.py [--at-step 65] [--steps 200] [--out benchmarks/results/fault_drill.json]
+
+For each fault the real drivers (pylablib, pyvisa-py) train SAC against the wire-level emulators in this process;
+the fault starts at a training step (``--at-step``). The table printed and saved:
+
+* outcome — what the run did: went on (retried, paused) or stopped with an error;
+* stopped in ms — from the fault until every reachable controller had received its first MOVE_STOP; "—" when the
+  run went on, as no stop was needed; "unreachable" when no controller could be reached (the table vanished: a cube
+  then ends its bounded move by itself);
+* checkpoint — the step of the checkpoint the run left (its emergency checkpoint when it stopped);
+* resumed — whether ``train --resume`` then continued from it, after the fault was cleared (for ``vanish``, on a new
+  emulated table at the same addresses);
+* transitions lost — steps that happened before the stop but are not in the checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import os
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import torch
+
+from fibercouple.agents.progress import Reporter
+from fibercouple.agents.train import train
+from fibercouple.bench.emulators import EmulatedLab
+from fibercouple.bench.emulators.faults import Fault, FaultSchedule, apply
+from fibercouple.config import Config, config_from_dict, config_to_dict, load_config
+from fibercouple.errors import FiberCoupleError
+from fibercouple.store.run_dir import RunDir
+from fibercouple.store.steplog import StepLog
+
+MOVE_STOP = 0x0465
+#: The drill: each fault as ``lab emulate --fault`` would take it, and how long a passing one lasts (s).
+DRILL = [
+    ("drop@m1y:0x2", Fault("drop", "m1y", count=2)),
+    ("freeze@m2x", Fault("freeze", "m2x")),
+    ("laser-off:0+2", Fault("laser-off", duration_s=2.0)),
+    ("nan@fiber", Fault("nan", "fiber")),
+    ("over-range@fiber", Fault("over-range", "fiber")),
+    ("nan@reference:0+2", Fault("nan", "reference", duration_s=2.0)),
+    ("vanish", Fault("vanish")),
+]
+TIMING = {
+    "laser_poll_s": 0.05,
+    "laser_settle_s": 0.1,
+    "laser_timeout_s": 30.0,
+    "io_timeout_s": 0.5,
+    "retries": 2,
+    "retry_backoff_s": 0.05,
+}
+
+
+@dataclass
+class DrillResult:
+    fault: str
+    outcome: str
+    stopped_ms: float | None
+    checkpoint: int | None
+    resumed: bool | None
+    transitions_lost: int | None
+
+
+class FaultAt(Reporter):
+    """A silent progress display that starts the fault at a training step."""
+
+    def __init__(self, step: int, lab: EmulatedLab, fault: Fault) -> None:
+        super().__init__(1, stream=io.StringIO(), live=False)
+        self.at, self.lab, self.fault = step, lab, fault
+        self.fired_at: float | None = None
+        self.schedule: FaultSchedule | None = None
+
+    def update(self, step: int, *args: object) -> None:
+        if step == self.at and self.fired_at is None:
+            self.fired_at = time.monotonic()
+            if self.fault.duration_s is None:
+                apply(self.lab, self.fault)
+            else:
+                self.schedule = FaultSchedule(self.lab, [self.fault], report=lambda message: None)
+                self.schedule.start()
+
+
+def _config(lab: EmulatedLab, steps: int) -> Config:
+    data = config_to_dict(
+        load_config(
+            None,
+            [
+                "agent.algo=sac",
+                "agent.net_arch=[64, 64]",
+                "agent.device='cpu'",
+                f"train.total_steps={steps}",
+                "train.checkpoint_every_steps=20",
+                "train.eval_every_steps=0",
+            ],
+        )
+    )
+    data["bench"] = {"kind": "lab"}
+    data["lab"] = {**lab.lab_config().model_dump(mode="json", exclude_none=True), **TIMING}
+    return config_from_dict(data)
+
+
+def _clear(lab: EmulatedLab, fault: Fault) -> None:
+    for controller in lab.controllers:
+        controller.faults.frozen = False
+    assert lab.fiber is not None and lab.reference is not None
+    for meter in (lab.fiber, lab.reference):
+        meter.faults.nan = meter.faults.over_range = False
+    lab.laser(True)
+
+
+def drill(name: str, fault: Fault, at_step: int, steps: int, root: Path) -> DrillResult:
+    lab = EmulatedLab(Config(), velocity_steps_per_s=200_000.0)
+    lab.start()
+    run = root / name.replace("@", "-").replace(":", "-").replace("+", "-")
+    cfg = _config(lab, steps)
+    reporter = FaultAt(at_step, lab, fault)
+    error: str | None = None
+    try:
+        train(cfg, run, reporter=reporter)
+    except FiberCoupleError as err:
+        error = str(err).splitlines()[0]
+    finally:
+        if reporter.schedule is not None:
+            reporter.schedule.cancel()
+    assert reporter.fired_at is not None, "the fault never fired"
+    # Each controller's first MOVE_STOP after the fault: when every reachable axis had been told to stop.
+    first_stops = [
+        min((r.time_s for r in c.received if r.message_id == MOVE_STOP and r.time_s >= reporter.fired_at), default=None)
+        for c in lab.controllers
+    ]
+    stops = [t for t in first_stops if t is not None]
+    checkpoints = sorted(int(p.name.split("_")[1]) for p in (run / "checkpoints").glob("step_*"))
+    checkpoint = checkpoints[-1] if checkpoints else None
+    if error is None:
+        lab.close()
+        return DrillResult(name, f"went on to step {steps}", None, checkpoint, None, 0)
+    log = StepLog(run / "steps.sqlite")
+    logged = log.query("SELECT MAX(step) FROM steps")[0][0] or 0
+    log.close()
+    # Clear the fault (or, for a table that vanished, bring up a new one at the same addresses) and resume.
+    if fault.kind == "vanish":
+        lab.close()
+        lab = EmulatedLab(cfg, velocity_steps_per_s=200_000.0, ports=True)
+        lab.start()
+    else:
+        _clear(lab, fault)
+    try:
+        resumed_cfg = RunDir.open(run).config([f"train.total_steps={(checkpoint or 0) + 20}"])
+        resumed = train(resumed_cfg, run, resume=True, reporter=Reporter(1, stream=io.StringIO(), live=False))
+        resumed_ok = resumed.steps == (checkpoint or 0) + 20
+    except FiberCoupleError:
+        resumed_ok = False
+    finally:
+        lab.close()
+    return DrillResult(
+        name,
+        f"stopped: {error[:70]}",
+        round((max(stops) - reporter.fired_at) * 1000, 1) if stops else None,
+        checkpoint,
+        resumed_ok,
+        max(0, logged - (checkpoint or 0)),
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--at-step", type=int, default=65)
+    parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/fault_drill.json"))
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    os.environ.setdefault("FIBERCOUPLE_LOCK_DIR", tempfile.mkdtemp(prefix="fibercouple-drill-locks-"))
+    results = []
+    with tempfile.TemporaryDirectory(prefix="fibercouple-drill-") as root:
+        for name, fault in DRILL:
+            t0 = time.monotonic()
+            results.append(drill(name, fault, args.at_step, args.steps, Path(root)))
+            print(f"  {name}: done in {time.monotonic() - t0:.0f} s", flush=True)
+    header = f"{'fault':<20} {'stopped in ms':>13} {'checkpoint':>10} {'resumed':>8} {'transitions lost':>16}  outcome"
+    print(header)
+    for r in results:
+        gone = r.stopped_ms is None and r.outcome.startswith("stopped")
+        stopped = "unreachable" if gone else "—" if r.stopped_ms is None else f"{r.stopped_ms:.0f}"
+        resumed = "—" if r.resumed is None else ("yes" if r.resumed else "NO")
+        checkpoint = "—" if r.checkpoint is None else str(r.checkpoint)
+        print(f"{r.fault:<20} {stopped:>13} {checkpoint:>10} {resumed:>8} {r.transitions_lost!s:>16}  {r.outcome}")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps([asdict(r) for r in results], indent=2))
+    print(f"written: {args.out}")
+
+
+if __name__ == "__main__":
+    main()
