@@ -36,7 +36,8 @@ def serve(host: str, port: int, serve_connection: Callable[[socket.socket], None
                 server.connections.discard(self.request)
 
     server = _Server((host, port), Handler)
-    threading.Thread(target=server.serve_forever, name=name, daemon=True).start()
+    # A short poll interval: shutting an emulator down waits for one (socketserver's default of 0.5 s adds up in tests).
+    threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.02}, name=name, daemon=True).start()
     return server
 
 

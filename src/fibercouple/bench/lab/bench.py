@@ -14,7 +14,7 @@ import contextlib
 import threading
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor, wait
 from typing import Any, Protocol, TypeVar
 
 import numpy as np
@@ -338,8 +338,8 @@ class LabBench:
             return
         self._closed = True
         self.stop_all()
-        for actuator in self.actuators:
-            actuator.close()
+        # Closing a KST101 takes a few hundred ms: close them side by side.
+        wait([self._pool.submit(actuator.close) for actuator in self.actuators])
         self.fiber.close()
         self.reference.close()
         self._pool.shutdown(wait=False)
@@ -386,26 +386,29 @@ def open_lab_bench(cfg: LabConfig, on_event: Callable[[str, str], None] | None =
     from fibercouple.bench.lab.devices.powermeter import VisaPowerMeter
 
     locks = lock_table(cfg)
-    opened: list[Any] = []
-    try:
-        actuators = []
-        for a in cfg.actuators:
-            actuator = KinesisActuator(a.name, a.connection or a.serial, a.serial, a.model, cfg.io_timeout_s)
-            opened.append(actuator)
-            actuators.append(actuator)
-        assert cfg.fiber_meter is not None and cfg.reference_meter is not None
-        meters = []
-        for name, m in (("fiber", cfg.fiber_meter), ("reference", cfg.reference_meter)):
-            meter = VisaPowerMeter(name, m.resource, m.serial, m.model, cfg.wavelength_nm, cfg.io_timeout_s)
-            opened.append(meter)
-            meters.append(meter)
-    except BaseException:
-        for device in opened:
-            device.close()
+    assert cfg.fiber_meter is not None and cfg.reference_meter is not None
+    meters = (("fiber", cfg.fiber_meter), ("reference", cfg.reference_meter))
+    # Each instrument has its own connection, and a KST101 takes a few hundred ms to open: open them side by side.
+    with ThreadPoolExecutor(max_workers=len(cfg.actuators) + 2, thread_name_prefix="open") as pool:
+        futures: list[Future[Any]] = [
+            pool.submit(KinesisActuator, a.name, a.connection or a.serial, a.serial, a.model, cfg.io_timeout_s)
+            for a in cfg.actuators
+        ] + [
+            pool.submit(VisaPowerMeter, name, m.resource, m.serial, m.model, cfg.wavelength_nm, cfg.io_timeout_s)
+            for name, m in meters
+        ]
+        wait(futures)
+    failures = [f.exception() for f in futures if f.exception() is not None]
+    if failures:
+        for future in futures:
+            if future.exception() is None:
+                future.result().close()
         for lock in locks:
             lock.release()
-        raise
-    return LabBench(actuators, meters[0], meters[1], cfg, on_event, locks)
+        raise failures[0]  # type: ignore[misc]
+    devices = [f.result() for f in futures]
+    n = len(cfg.actuators)
+    return LabBench(devices[:n], devices[n], devices[n + 1], cfg, on_event, locks)
 
 
 def lock_table(cfg: LabConfig) -> list[ProcessLock]:
