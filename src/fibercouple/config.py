@@ -324,6 +324,29 @@ class LabConfig(_Section):
         return self
 
 
+AlignerName = Literal["random", "hill", "separable", "quadratic", "spsa", "nelder-mead"]
+
+
+class AlignerConfig(_Section):
+    """The training-free aligners of ``fibercouple align`` and ``compare`` (``fibercouple.aligners``)."""
+
+    method: AlignerName = Field("quadratic", description="The aligner: the full-quadratic model by default.")
+    width_steps: list[float] | None = Field(
+        None, description="The calibrated width σ of each axis (steps); none = testbed.width_steps."
+    )
+    in_motion_weight: float = Field(
+        0.2, ge=0, le=1, description="Weight of an in-motion sample against a settled reading in the model fits."
+    )
+    drift_sigma: float = Field(
+        0.3, gt=0, description="How far (in σ) the optimum may have moved between two episodes (the prior's width)."
+    )
+    memory_episodes: int = Field(30, ge=1, description="Episodes of moves the quadratic aligner identifies H from.")
+    robust_delta: float = Field(0.05, gt=0, description="Huber threshold of the fits, in log-power residual.")
+    hill_step_sigma: float = Field(0.4, gt=0, description="Hill climb: first step of each axis, in σ.")
+    spsa_step_sigma: float = Field(0.3, gt=0, description="SPSA: perturbation size, in σ.")
+    simplex_step_sigma: float = Field(0.4, gt=0, description="Nelder–Mead: size of the first simplex, in σ.")
+
+
 class BenchConfig(_Section):
     """Which bench runs the env: the virtual testbed or the table."""
 
@@ -341,6 +364,7 @@ class Config(_Section):
     reset: ResetConfig = Field(default_factory=ResetConfig)
     safety: SafetyConfig = Field(default_factory=SafetyConfig)
     bench: BenchConfig = Field(default_factory=BenchConfig)
+    aligner: AlignerConfig = Field(default_factory=AlignerConfig)
     lab: LabConfig = Field(default_factory=LabConfig)
     agent: AgentConfig = Field(default_factory=AgentConfig)
     train: TrainConfig = Field(default_factory=TrainConfig)
@@ -386,6 +410,7 @@ def _check_one_value_per_axis(cfg: Config) -> None:
         "testbed.dead_zone_files": tb.dead_zone_files,
         "testbed.precision": tb.precision,
         "reset.neutral_steps": rs.neutral_steps,
+        "aligner.width_steps": cfg.aligner.width_steps,
     }
     for key in ("window_min_steps", "window_max_steps"):
         value = getattr(sf, key)

@@ -1,6 +1,7 @@
 """The layers of the design: a module never imports a layer above its own.
 
-From the top: cli → agents → env → bench → config → optics. The optics are pure numpy; the config takes the paper's
+From the top: cli → agents, aligners → env → bench → config → optics (agents and aligners do not import each
+other). The optics are pure numpy; the config takes the paper's
 figures from them as defaults and is read by every layer above. ``errors`` imports nothing, ``locks`` only
 ``errors``, and both may be imported by all. The bench's core never imports the lab side (``bench.lab``) or the
 emulators (``bench.emulators``); the emulators need only the config and the optics, like ophyd-async's ``sim/``.
@@ -29,6 +30,7 @@ ALLOWED = {
     "store": {"store", "config", "optics"},
     "plots": {"plots", "config", "optics"},
     "agents": {"agents", "env", "bench", "optics", "store", "plots", "config"},
+    "aligners": {"aligners", "env", "config"},
 }
 SUBLAYERS = ("bench.lab", "bench.emulators")
 LEAVES = ("errors", "locks")

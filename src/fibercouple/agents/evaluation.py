@@ -45,7 +45,11 @@ class EpisodeRecord:
 
 
 def run_episode(env: gym.Env, agent: Agent, obs: np.ndarray, info: dict[str, Any]) -> EpisodeRecord:
-    """Run one episode from a fresh reset (``obs``, ``info``) to its end."""
+    """Run one episode from a fresh reset (``obs``, ``info``) to its end.
+
+    An agent with ``begin_episode(info)`` and ``observe(info)`` (an aligner) is also shown the reset's and each
+    step's ``info``.
+    """
     record = EpisodeRecord(
         start_power=float(info["power"]),
         end_power=float(info["power"]),
@@ -57,9 +61,14 @@ def run_episode(env: gym.Env, agent: Agent, obs: np.ndarray, info: dict[str, Any
         reset_s=float(info["reset"]["duration_s"]),
         trace=[(float(info["time_s"]), float(info["power"]))],
     )
+    begin, observe = getattr(agent, "begin_episode", None), getattr(agent, "observe", None)
+    if begin is not None:  # an aligner: it learns from what the table shows, not from the observation alone
+        begin(info)
     done = False
     while not done:
         obs, reward, terminated, truncated, info = env.step(agent.act(obs, env))
+        if observe is not None:
+            observe(info)
         record.steps += 1
         record.episode_return += float(reward)
         record.trace.append((float(info["time_s"]), float(info["power"])))

@@ -321,6 +321,7 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "power": power,
             "positions_steps": result.positions_steps,
             "in_motion_power": samples,
+            "in_motion_times_s": result.sample_times_s,
             "sent_steps": move.sent_steps,
             "clipped_axes": move.clipped_axes,
             "clipped_axes_total": self.guard.clipped_axes_total,

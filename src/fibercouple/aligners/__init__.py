@@ -1,0 +1,42 @@
+"""Training-free aligners: policies that couple the light through the same env, guard and a_max as an agent.
+
+``make_aligner(cfg, rng)`` builds the one ``cfg.aligner.method`` names. Each acts one move per env step, sees only
+what a table shows (:mod:`fibercouple.aligners.base`), keeps what it learned across episodes and saves it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fibercouple.aligners.base import Aligner, MoveSeen
+from fibercouple.aligners.blackbox import HillClimbAligner, NelderMeadAligner, RandomAligner, SPSAAligner
+from fibercouple.aligners.model import QuadraticAligner, SeparableAligner
+from fibercouple.config import Config
+from fibercouple.errors import ConfigError
+
+ALIGNERS: dict[str, type[Aligner]] = {
+    cls.name: cls
+    for cls in (RandomAligner, HillClimbAligner, SeparableAligner, QuadraticAligner, SPSAAligner, NelderMeadAligner)
+}
+
+
+def make_aligner(cfg: Config, rng: np.random.Generator | None = None, method: str | None = None) -> Aligner:
+    """The aligner ``method`` (default ``cfg.aligner.method``), seeded with ``rng`` (default: from ``cfg.seed``)."""
+    name = method or cfg.aligner.method
+    if name not in ALIGNERS:
+        raise ConfigError(f"aligner {name!r} is not one of {', '.join(ALIGNERS)}")
+    return ALIGNERS[name](cfg, rng if rng is not None else np.random.default_rng(cfg.seed))
+
+
+__all__ = [
+    "ALIGNERS",
+    "Aligner",
+    "HillClimbAligner",
+    "MoveSeen",
+    "NelderMeadAligner",
+    "QuadraticAligner",
+    "RandomAligner",
+    "SPSAAligner",
+    "SeparableAligner",
+    "make_aligner",
+]

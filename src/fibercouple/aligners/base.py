@@ -1,0 +1,161 @@
+"""What every aligner shares: it acts through the env like an agent, and sees only what an agent could see.
+
+An aligner is told what a table shows — after a reset its ``info`` (settled power, controller counters, goal), after
+each move the command that was sent, the counters, the in-motion samples with their times and the settled reading —
+and proposes the next move. It never looks at the env or the bench it is given: on a virtual testbed it cannot read
+the true positions or the optimum, so what works here works on the table. Its state persists across episodes (it may
+learn the table) and round-trips through :meth:`Aligner.state_dict`; its randomness comes from the generator it is
+given.
+
+The hooks follow the episode loop of :func:`fibercouple.agents.evaluation.run_episode`: ``begin_episode(info)`` after
+each reset, ``act(obs, env)`` for each move, ``observe(info)`` after it.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import NDArray
+
+from fibercouple.config import Config
+from fibercouple.errors import ConfigError
+
+#: Readings below this are noise, not light: their logarithm would dominate a fit.
+DARK = 1e-4
+
+
+@dataclass(frozen=True)
+class MoveSeen:
+    """One move as the table showed it.
+
+    :param counters_before: the controller counters before the move (steps).
+    :param counters_after: the counters after it (steps).
+    :param sent_steps: the command the guard sent (steps).
+    :param in_motion: the efficiencies sampled during the move, the reading before it first.
+    :param times_s: the time of each sample from the start of the move (s).
+    :param settled: the settled reading after the move.
+    """
+
+    counters_before: NDArray[np.float64]
+    counters_after: NDArray[np.float64]
+    sent_steps: NDArray[np.float64]
+    in_motion: NDArray[np.float64]
+    times_s: NDArray[np.float64]
+    settled: float
+
+    def sample_positions(self) -> NDArray[np.float64]:
+        """Where each in-motion sample was taken, by the fraction of the move's time (counters, steps).
+
+        The mechanism lags the counter by the dead zone at the start of a move; the fraction of the time is the
+        best guess an aligner can make without knowing it.
+        """
+        span = float(self.times_s[-1]) if self.times_s.size and self.times_s[-1] > 0 else 1.0
+        fractions = np.clip(self.times_s / span, 0.0, 1.0)
+        return self.counters_before + np.outer(fractions, self.counters_after - self.counters_before)
+
+
+class Aligner(ABC):
+    """A training-free policy that couples the light by moving the axes through the env.
+
+    :param cfg: the configuration (``[aligner]``, the env's a_max and goal, the calibrated widths).
+    :param rng: the aligner's random source.
+    """
+
+    #: The name in the registry and on the command line.
+    name: ClassVar[str]
+
+    def __init__(self, cfg: Config, rng: np.random.Generator) -> None:
+        """See the class docstring."""
+        self.cfg = cfg
+        self.rng = rng
+        self.a_max = float(cfg.env.max_action_steps)
+        width = cfg.aligner.width_steps if cfg.aligner.width_steps is not None else cfg.testbed.width_steps
+        self.width_steps = np.asarray(width, dtype=np.float64)
+        if self.width_steps.shape != (cfg.n_axes,) or np.any(self.width_steps <= 0):
+            raise ConfigError(
+                f"aligner.width_steps={list(width)}: expected {cfg.n_axes} positive widths (steps), one per axis"
+            )
+        self.goal = cfg.env.p_goal
+        self.counters = np.zeros(cfg.n_axes)
+        self.power = 0.0
+        self.episodes = 0
+        self.moves = 0
+
+    @property
+    def n_axes(self) -> int:
+        """The number of axes."""
+        return int(self.width_steps.size)
+
+    # -- the episode loop --------------------------------------------------------------------------------------
+    def begin_episode(self, info: dict[str, Any]) -> None:
+        """A reset ended: ``info`` holds the settled power, the counters and the goal."""
+        self.counters = np.asarray(info["positions_steps"], dtype=np.float64)
+        self.power = float(info["power"])
+        self.goal = float(info.get("goal", self.goal))
+        self.episodes += 1
+        self.start_episode()
+
+    def act(self, obs: NDArray[np.float32], env: gym.Env) -> NDArray[np.float32]:
+        """The next move as an action in [-1, 1] (units of a_max); ``obs`` and ``env`` are not looked at."""
+        steps = np.asarray(self.propose_steps(), dtype=np.float64)
+        return np.clip(steps / self.a_max, -1.0, 1.0).astype(np.float32)
+
+    def observe(self, info: dict[str, Any]) -> None:
+        """A move ended: learn from what the table showed."""
+        after = np.asarray(info["positions_steps"], dtype=np.float64)
+        samples = np.asarray(info["in_motion_power"], dtype=np.float64)
+        times = np.asarray(info.get("in_motion_times_s", np.linspace(0.0, 1.0, samples.size)), dtype=np.float64)
+        move = MoveSeen(self.counters, after, np.asarray(info["sent_steps"], float), samples, times, info["power"])
+        self.counters = after
+        self.power = float(info["power"])
+        self.moves += 1
+        self.learn(move)
+
+    # -- what each aligner decides -------------------------------------------------------------------------------
+    def start_episode(self) -> None:  # noqa: B027 - optional hook
+        """Called after each reset (``counters`` and ``power`` are set)."""
+
+    @abstractmethod
+    def propose_steps(self) -> NDArray[np.float64]:
+        """The next move (steps per axis); the env clips it to a_max and the guard to the window."""
+
+    @abstractmethod
+    def learn(self, move: MoveSeen) -> None:
+        """What to remember of ``move``."""
+
+    # -- state -------------------------------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """Everything learned, plus the random state, as plain data (numpy arrays allowed)."""
+        return {
+            "name": self.name,
+            "episodes": self.episodes,
+            "moves": self.moves,
+            "rng": self.rng.bit_generator.state,
+            **self.learned_state(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Continue from :meth:`state_dict` of an aligner of the same method."""
+        if state.get("name") != self.name:
+            raise ConfigError(f"the saved aligner state is of {state.get('name')!r}, not of {self.name!r}")
+        self.episodes = int(state["episodes"])
+        self.moves = int(state["moves"])
+        self.rng.bit_generator.state = state["rng"]
+        self.load_learned_state(state)
+
+    def learned_state(self) -> dict[str, Any]:
+        """What this aligner learned about the table (none by default)."""
+        return {}
+
+    def load_learned_state(self, state: dict[str, Any]) -> None:  # noqa: B027 - optional hook
+        """Restore :meth:`learned_state`."""
+
+    # -- helpers -----------------------------------------------------------------------------------------------
+    def clip_to_a_max(self, steps: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``steps`` scaled down (same direction) so that no axis exceeds a_max."""
+        largest = float(np.max(np.abs(steps), initial=0.0))
+        return steps if largest <= self.a_max else steps * (self.a_max / largest)
