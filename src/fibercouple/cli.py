@@ -301,6 +301,63 @@ def calibrate(
     typer.echo(f"written: {output}; pre-train on it with: fibercouple train --config {output}")
 
 
+@app.command()
+def align(
+    config: ConfigOption = None,
+    set_: SetOption = None,
+    method: Annotated[
+        str | None, typer.Option(help="quadratic, separable, hill, spsa, nelder-mead or random (aligner.method).")
+    ] = None,
+    goal: Annotated[float | None, typer.Option(help="The power to reach (env.p_goal).")] = None,
+    state: Annotated[
+        Path | None, typer.Option(help="The aligner's learned state: read if it exists, written at the end.")
+    ] = None,
+    episodes: Annotated[int, typer.Option(min=1, help="Give up after this many episodes.")] = 10,
+    seed: Annotated[int | None, typer.Option(help="Seed of the aligner and the testbed.")] = None,
+) -> None:
+    """Couple now, without any training: a model-based aligner moves the mirrors until the goal is reached."""
+    from fibercouple.aligners import make_aligner
+    from fibercouple.aligners.session import align_now, load_state, save_state
+    from fibercouple.env import make_env
+
+    extra = list(set_ or [])
+    if method is not None:
+        extra.append(f"aligner.method={method!r}")
+    if goal is not None:
+        extra.append(f"env.p_goal={goal}")
+    cfg = _load(config, extra, seed)
+    aligner = make_aligner(cfg, np.random.default_rng(cfg.seed))
+    known = state is not None and state.is_file()
+    if state is not None and known:
+        load_state(aligner, state)
+    on_table = cfg.bench.kind == "lab"
+    where = "the table" if on_table else f"the testbed (noise factor {cfg.testbed.noise_factor})"
+    learned = f"state from {state} ({aligner.episodes} episodes, {aligner.moves} moves)" if known else "a fresh state"
+    typer.echo(f"align: {aligner.name} on {where}, goal {cfg.env.p_goal:.3f}, seed {cfg.seed}; {learned}")
+    env = make_env(cfg, on_event=_echo_event)
+    try:
+        result = align_now(env, aligner, cfg.env.p_goal, episodes, seed=cfg.seed, echo=typer.echo)
+    except KeyboardInterrupt:
+        _fail("align stopped by Ctrl-C" + (": every axis was stopped" if on_table else ""), code=130)
+    finally:
+        env.close()
+        if state is not None:
+            save_state(aligner, state)
+    clock = "s" if on_table else "s on the testbed's clock"
+    kept = f"; state saved to {state}" if state is not None else ""
+    if result.reached:
+        typer.echo(
+            f"coupled: P {result.power:.3f} ≥ {cfg.env.p_goal:g} after {result.moves} moves in {result.episodes} "
+            f"episode{'s' if result.episodes > 1 else ''} ({result.seconds:.1f} {clock}){kept}"
+        )
+        return
+    typer.echo(
+        f"not coupled: P {result.power:.3f} < {cfg.env.p_goal:g} after {result.moves} moves in {result.episodes} "
+        f"episodes ({result.seconds:.1f} {clock}){kept}"
+    )
+    raise typer.Exit(1)
+
+
 class Protocol(StrEnum):
     """The evaluation protocols of ``evaluate``."""
 

@@ -120,3 +120,26 @@ def test_an_error_of_the_family_is_one_line_and_a_programming_error_keeps_its_tr
     crashed = runner.invoke(app, ["evaluate", "runs/any"])
     assert isinstance(crashed.exception, ValueError)  # not turned into an "error:" line
     assert "error:" not in crashed.output
+
+
+def test_align_couples_and_its_state_carries_to_the_next_call(tmp_path: Path) -> None:
+    state = tmp_path / "aligner.state"
+    first = runner.invoke(app, ["align", "--goal", "0.9", "--state", str(state)])
+    assert first.exit_code == 0, first.output
+    assert "a fresh state" in first.output and "coupled: P 0." in first.output and state.is_file()
+    moves_first = int(re.search(r"after (\d+) moves", first.output).group(1))
+    second = runner.invoke(app, ["align", "--goal", "0.9", "--state", str(state)])
+    assert second.exit_code == 0, second.output
+    assert f"state from {state} (1 episodes, {moves_first} moves)" in second.output
+    assert int(re.search(r"after (\d+) moves", second.output).group(1)) < moves_first  # it learned the table
+    rows = [line for line in second.output.splitlines() if line.strip().startswith("move")]
+    assert rows and all("→ P " in line for line in rows)
+
+
+def test_align_refuses_a_bad_method_and_a_foreign_state(tmp_path: Path) -> None:
+    bad = runner.invoke(app, ["align", "--method", "magic"])
+    assert bad.exit_code == 2 and "aligner.method='magic'" in bad.output
+    foreign = tmp_path / "x.state"
+    foreign.write_text("not a state")
+    refused = runner.invoke(app, ["align", "--state", str(foreign)])
+    assert refused.exit_code == 2 and f"--state {foreign} cannot be read as an aligner state" in refused.output
