@@ -358,6 +358,73 @@ def align(
     raise typer.Exit(1)
 
 
+class CompareProtocol(StrEnum):
+    """The protocols of ``compare``."""
+
+    until_goal = "until-goal"
+    episodes = "episodes"
+
+
+@app.command("compare")
+def compare_command(
+    runs: Annotated[list[str] | None, typer.Argument(help="Trained agents: RUN or RUN:STEP (default: newest).")] = None,
+    aligners: Annotated[
+        str | None, typer.Option(help="Aligners to compare, comma-separated, e.g. hill,separable,quadratic.")
+    ] = None,
+    protocol: Annotated[
+        CompareProtocol, typer.Option(help="until-goal (episodes until the goal) or episodes (one per start).")
+    ] = CompareProtocol.until_goal,
+    tries: Annotated[int, typer.Option(min=1, help="Starts (until-goal tries, or episodes).")] = 100,
+    seed: Annotated[int, typer.Option(help="Seed of the starts: start k is reset(seed=SEED + k).")] = 0,
+    out: Annotated[Path | None, typer.Option(help="Folder of the results (default: runs/compare-<time>).")] = None,
+    config: ConfigOption = None,
+    set_: SetOption = None,
+    yes: Annotated[bool, typer.Option("--yes", "-y", help="On the table: do not ask before moving the mirrors.")] = (
+        False
+    ),
+) -> None:
+    """Compare trained agents and aligners on identical starts: one table, compare.json, a CSV each and a plot.
+
+    The configuration is the first run's (with --set), or --config when only aligners are compared.
+    """
+    from datetime import datetime
+
+    from fibercouple.store.run_dir import RunDir
+    from fibercouple.studies import agent_contender, aligner_contender, compare
+
+    runs = list(runs or [])
+    if runs and config is not None:
+        _fail("--config applies when only aligners are compared; a run brings its own (change it with --set)")
+    if runs:
+        from fibercouple.agents.transfer import parse_init_from
+
+        cfg = RunDir.open(parse_init_from(runs[0])[0]).config(list(set_ or []))
+    else:
+        cfg = _load(config, set_)
+    names = [n.strip() for n in (aligners or "").split(",") if n.strip()]
+    contenders = [agent_contender(r, cfg) for r in runs] + [aligner_contender(n, cfg, cfg.seed) for n in names]
+    if cfg.bench.kind == "lab" and not yes:
+        typer.confirm(
+            f"compare moves the mirrors of the table for {len(contenders)} × {tries} tries; go on?", abort=True
+        )
+    folder = out or Path("runs") / f"compare-{datetime.now().strftime('%Y%m%d-%H%M%S')}"
+    try:
+        result = compare(
+            cfg,
+            contenders,
+            folder,
+            protocol=protocol.value,
+            tries=tries,
+            seed=seed,
+            on_event=_echo_event,
+            progress=typer.echo,
+        )
+    except KeyboardInterrupt:
+        _fail("compare stopped by Ctrl-C before it ended; a move in flight was stopped", code=130)
+    typer.echo(result.table)
+    typer.echo("written: " + ", ".join(str(f) for f in result.files))
+
+
 class Protocol(StrEnum):
     """The evaluation protocols of ``evaluate``."""
 

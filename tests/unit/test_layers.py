@@ -31,6 +31,7 @@ ALLOWED = {
     "plots": {"plots", "config", "optics"},
     "agents": {"agents", "env", "bench", "optics", "store", "plots", "config"},
     "aligners": {"aligners", "env", "config"},
+    "studies": {"studies", "agents", "aligners", "env", "bench", "optics", "store", "plots", "config"},
 }
 SUBLAYERS = ("bench.lab", "bench.emulators")
 LEAVES = ("errors", "locks")

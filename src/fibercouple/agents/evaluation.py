@@ -81,11 +81,16 @@ def run_episode(env: gym.Env, agent: Agent, obs: np.ndarray, info: dict[str, Any
 
 
 def distribution(values: list[float]) -> dict[str, float]:
-    """Median, 75th percentile and maximum (NaN for no values)."""
+    """Median, 75th and 90th percentiles and maximum (NaN for no values)."""
     if not values:
-        return {"median": math.nan, "p75": math.nan, "max": math.nan}
+        return {"median": math.nan, "p75": math.nan, "p90": math.nan, "max": math.nan}
     arr = np.asarray(values, dtype=float)
-    return {"median": float(np.median(arr)), "p75": float(np.percentile(arr, 75)), "max": float(arr.max())}
+    return {
+        "median": float(np.median(arr)),
+        "p75": float(np.percentile(arr, 75)),
+        "p90": float(np.percentile(arr, 90)),
+        "max": float(arr.max()),
+    }
 
 
 @dataclass
@@ -138,10 +143,11 @@ class TryRecord:
 
 @dataclass
 class UntilGoalResult:
-    """The until-goal protocol: one record per try, and the power curve of every try."""
+    """The until-goal protocol: one record per try, the power curve of every try, and where each try started."""
 
     tries: list[TryRecord]
     rows: list[tuple[int, int, float, float]]  # (try, reset_number, time_s since the try's start, power)
+    starts: list[tuple[float, list[int]]] = field(default_factory=list)  # (power, counters) after each try's reset
 
     def summary(self) -> dict[str, Any]:
         """Reached, first-episode success, and the distributions of seconds, steps and resets to the goal."""
@@ -182,6 +188,41 @@ def evaluate_until_goal(env: gym.Env, agent: Agent, tries: int, max_episodes_per
             rows.append((k, resets, float(info["time_s"]) - t0, float(info["power"])))
         obs, info = env.reset()
     return UntilGoalResult(records, rows)
+
+
+def evaluate_common_starts(
+    env: gym.Env, agent: Agent, tries: int, seed: int, max_episodes_per_try: int = 1
+) -> UntilGoalResult:
+    """The until-goal protocol from starts that do not depend on the agent: try k begins with ``reset(seed=seed + k)``.
+
+    The seeded reset restarts a virtual bench (its positions, clock and noise) and the reset procedure, so every
+    contender that runs with the same ``seed`` meets the same start powers and positions; what an agent or aligner
+    learned carries over between tries (nothing else does). ``max_episodes_per_try=1`` gives the first-episode
+    success rate; later episodes of a try follow the ordinary reset. ``rows`` hold (try, reset, time, power).
+    """
+    if tries < 1:
+        raise ValueError(f"tries={tries}: expected at least 1")
+    records: list[TryRecord] = []
+    rows: list[tuple[int, int, float, float]] = []
+    starts: list[tuple[float, list[int]]] = []
+    for k in range(tries):
+        obs, info = env.reset(seed=seed + k)
+        t0, resets = float(info["time_s"]), 0
+        rows.append((k, 0, 0.0, float(info["power"])))
+        starts.append((float(info["power"]), [int(x) for x in info["positions_steps"]]))
+        while True:
+            episode = run_episode(env, agent, obs, info)
+            rows.extend((k, resets, t - t0, p) for t, p in episode.trace[1:])
+            if episode.outcome == "goal":
+                records.append(TryRecord(k, True, episode.end_time_s - t0, resets, episode.steps))
+                break
+            if resets + 1 >= max_episodes_per_try:
+                records.append(TryRecord(k, False, math.nan, resets, episode.steps))
+                break
+            resets += 1
+            obs, info = env.reset()
+            rows.append((k, resets, float(info["time_s"]) - t0, float(info["power"])))
+    return UntilGoalResult(records, rows, starts)
 
 
 @dataclass

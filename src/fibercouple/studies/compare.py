@@ -1,0 +1,162 @@
+"""Trained agents and aligners side by side, on identical starts: ``fibercouple compare``.
+
+Every contender runs on a fresh env of one configuration, and try k of every contender begins with
+``reset(seed=seed + k)`` (:func:`~fibercouple.agents.evaluation.evaluate_common_starts`): the same start power and
+positions for all. Agents act deterministically; aligners keep what they learn from one try to the next, as they
+would on a table. The results go to ``compare.json`` (one entry per contender, with the keys of ``evaluate``'s
+until-goal JSON), a CSV of the tries per contender (start power and counters included) and a PNG of the steps to
+the goal of every contender on one axis.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import re
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fibercouple.agents.evaluation import UntilGoalResult, evaluate_common_starts
+from fibercouple.agents.policies import Agent, ModelAgent
+from fibercouple.agents.train import load_model
+from fibercouple.agents.transfer import parse_init_from
+from fibercouple.aligners import make_aligner
+from fibercouple.bench.factory import EventSink
+from fibercouple.config import Config
+from fibercouple.env.fiber_env import fiber_env, make_env
+from fibercouple.errors import ConfigError
+from fibercouple.plots.steps_ecdf import plot_steps_ecdf
+from fibercouple.store.run_dir import RunDir
+
+PROTOCOLS = ("until-goal", "episodes")
+#: until-goal: a try gives up after this many episodes (the paper's test never gave up).
+MAX_EPISODES_PER_TRY = 100
+
+
+@dataclass
+class Contender:
+    """One policy in the comparison: a trained agent (a run's checkpoint) or an aligner."""
+
+    name: str
+    kind: str  # "agent" or "aligner"
+    agent: Agent
+    observation_shape: tuple[int, ...] | None = None
+
+
+@dataclass
+class Comparison:
+    """What :func:`compare` measured and wrote."""
+
+    summaries: list[dict[str, Any]]
+    results: dict[str, UntilGoalResult]
+    table: str
+    files: list[Path]
+
+
+def agent_contender(spec: str, cfg: Config) -> Contender:
+    """``RUN`` or ``RUN:STEP``: that run's model (the newest intact checkpoint by default), acting deterministically."""
+    path, step = parse_init_from(spec)
+    run = RunDir.open(path)
+    model, step = load_model(run, step)
+    return Contender(f"{run.path.name}@{step}", "agent", ModelAgent(model), tuple(model.observation_space.shape or ()))
+
+
+def aligner_contender(name: str, cfg: Config, seed: int) -> Contender:
+    """The aligner ``name``, seeded from ``seed``."""
+    return Contender(name, "aligner", make_aligner(cfg, np.random.default_rng(seed), name))
+
+
+def compare(
+    cfg: Config,
+    contenders: list[Contender],
+    out_dir: Path,
+    *,
+    protocol: str = "until-goal",
+    tries: int = 100,
+    seed: int = 0,
+    on_event: EventSink | None = None,
+    progress: Callable[[str], None] = lambda line: None,
+) -> Comparison:
+    """Run every contender from the same ``tries`` starts and write the comparison into ``out_dir``.
+
+    :param protocol: ``until-goal`` (episodes until the goal, at most 100 per try) or ``episodes`` (one episode
+        per start: first-episode success only).
+    """
+    if protocol not in PROTOCOLS:
+        raise ConfigError(f"--protocol {protocol!r}: expected one of {', '.join(PROTOCOLS)}")
+    if not contenders:
+        raise ConfigError("nothing to compare: name runs (RUN or RUN:STEP) or --aligners")
+    names = [c.name for c in contenders]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"contenders must differ: {names}")
+    per_try = MAX_EPISODES_PER_TRY if protocol == "until-goal" else 1
+    out_dir.mkdir(parents=True, exist_ok=True)
+    summaries, results, files = [], {}, []
+    for contender in contenders:
+        env = make_env(cfg, on_event=on_event)
+        try:
+            if contender.observation_shape is not None and env.observation_space.shape != contender.observation_shape:
+                raise ConfigError(
+                    f"{contender.name} observes shape {contender.observation_shape}, this configuration gives "
+                    f"{env.observation_space.shape}: compare contenders on a configuration they all fit"
+                )
+            fiber_env(env).set_goal(cfg.env.p_goal)
+            progress(f"{contender.name}: {tries} tries ...")
+            result = evaluate_common_starts(env, contender.agent, tries, seed, per_try)
+        finally:
+            env.close()
+        results[contender.name] = result
+        summaries.append({"name": contender.name, "kind": contender.kind, **result.summary()})
+        files.append(_write_tries(out_dir / f"{_file_stem(contender.name)}.csv", result))
+    meta = {"protocol": protocol, "goal": cfg.env.p_goal, "seed": seed, "tries": tries}
+    json_path = out_dir / "compare.json"
+    json_path.write_text(json.dumps({**meta, "contenders": summaries}, indent=2, default=float))
+    steps = {n: [t.steps_in_final_episode for t in r.tries if t.reached] for n, r in results.items()}
+    png = plot_steps_ecdf(steps, tries, out_dir / "compare.png", title=f"{protocol}, goal {cfg.env.p_goal:g}")
+    return Comparison(summaries, results, _table(summaries, meta), [json_path, *files, png])
+
+
+def _file_stem(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
+
+
+def _write_tries(path: Path, result: UntilGoalResult) -> Path:
+    n_axes = len(result.starts[0][1]) if result.starts else 0
+    with path.open("w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(
+            ["try", "reached", "seconds_to_goal", "resets", "steps_in_final_episode", "start_power"]
+            + [f"start_counter_{i}" for i in range(n_axes)]
+        )
+        for record, (power, counters) in zip(result.tries, result.starts, strict=True):
+            writer.writerow(
+                [record.try_index, record.reached, record.seconds_to_goal, record.resets]
+                + [record.steps_in_final_episode, power, *counters]
+            )
+    return path
+
+
+def _fmt(value: float, spec: str) -> str:
+    return "–" if value is None or (isinstance(value, float) and math.isnan(value)) else format(value, spec)
+
+
+def _table(summaries: list[dict[str, Any]], meta: dict[str, Any]) -> str:
+    width = max(12, *(len(s["name"]) for s in summaries))
+    lines = [
+        f"compare ({meta['protocol']}): {meta['tries']} identical starts at goal {meta['goal']:g}, seed {meta['seed']}",
+        f"  {'contender':<{width}} {'reached':>8} {'1st ep.':>8} {'steps median':>13} {'p75':>5} {'p90':>5} "
+        f"{'seconds median':>15} {'p75':>6} {'resets':>7}",
+    ]
+    for s in summaries:
+        st, sec, res = s["steps_to_goal"], s["seconds_to_goal"], s["resets"]
+        lines.append(
+            f"  {s['name']:<{width}} {s['reached']:>8.0%} {s['first_episode_success']:>8.0%} "
+            f"{_fmt(st['median'], '.0f'):>13} {_fmt(st['p75'], '.0f'):>5} {_fmt(st['p90'], '.0f'):>5} "
+            f"{_fmt(sec['median'], '.1f'):>15} {_fmt(sec['p75'], '.1f'):>6} {_fmt(res['median'], '.0f'):>7}"
+        )
+    return "\n".join(lines)
