@@ -446,6 +446,10 @@ def train(
     ] = None,
     init_from: Annotated[str | None, typer.Option(help="Start from the model of another run: RUN or RUN:STEP.")] = None,
     init_replay: Annotated[bool, typer.Option(help="With --init-from: also take its replay buffer.")] = False,
+    demos: Annotated[
+        str | None,
+        typer.Option(help="First put EPISODES episodes of an aligner into the replay buffer: NAME:EPISODES."),
+    ] = None,
 ) -> None:
     """Train an agent; checkpoints let it continue after Ctrl-C or a crash (--resume)."""
     from fibercouple.agents.train import train as run_training
@@ -457,13 +461,17 @@ def train(
     if steps is not None:
         extra.append(f"train.total_steps={steps}")
     if resume is not None:
-        if config is not None or set_ or algo is not None or seed is not None or init_from is not None:
-            _fail("--resume continues a run with its own saved settings; only --steps may change")
+        if config is not None or set_ or algo is not None or seed is not None or init_from is not None or demos:
+            _fail(
+                "--resume continues a run with its own saved settings (its demonstrations too); only --steps may change"
+            )
         cfg = RunDir.open(resume).config(extra)
         result = run_training(cfg, resume, resume=True)
     else:
         cfg = _load(config, extra, seed)
-        result = run_training(cfg, run_dir, init_from=init_from, init_replay=init_replay)
+        result = run_training(
+            cfg, run_dir, init_from=init_from, init_replay=init_replay, demos=_demonstrations(demos, cfg)
+        )
     if not result.interrupted:
         typer.echo(
             f"done: {result.steps} steps in {result.run_dir}; evaluate with: fibercouple evaluate {result.run_dir}"
@@ -504,6 +512,19 @@ def evaluate(
         _fail("stopped by Ctrl-C before the evaluation ended; nothing was written (a move in flight was stopped)", 130)
     typer.echo(report.table)
     typer.echo("written: " + ", ".join(str(f) for f in report.files))
+
+
+def _demonstrations(spec: str | None, cfg: Config) -> Any:
+    """``--demos NAME:EPISODES``: that many episodes of the aligner NAME, seeded from the run's seed."""
+    if spec is None:
+        return None
+    from fibercouple.agents.demonstrations import Demonstrations
+    from fibercouple.aligners import make_aligner
+
+    name, sep, count = spec.rpartition(":")
+    if not sep or not count.isdigit() or int(count) < 1:
+        raise ConfigError(f"--demos {spec!r}: expected NAME:EPISODES, e.g. quadratic:20")
+    return Demonstrations(make_aligner(cfg, np.random.default_rng(cfg.seed), name), int(count), name)
 
 
 def _echo_event(kind: str, message: str) -> None:

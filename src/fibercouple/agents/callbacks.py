@@ -243,15 +243,18 @@ class GoalScheduleCallback(BaseCallback):
         self.report = report
         self.goal_requested: float | None = None
         self.goal_active: float | None = None
+        #: The first entries of the replay buffer that a clear keeps (demonstrations, prior data).
+        self.keep_first = 0
 
     def state_dict(self) -> dict[str, Any]:
-        """The goals requested and in effect, for a checkpoint."""
-        return {"goal_requested": self.goal_requested, "goal_active": self.goal_active}
+        """The goals requested and in effect, and the kept head of the buffer, for a checkpoint."""
+        return {"goal_requested": self.goal_requested, "goal_active": self.goal_active, "keep_first": self.keep_first}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Continue from a checkpoint's :meth:`state_dict`."""
         self.goal_requested = state["goal_requested"]
         self.goal_active = state.get("goal_active", state["goal_requested"])
+        self.keep_first = int(state.get("keep_first", 0))
 
     @property
     def goal(self) -> float:
@@ -278,8 +281,15 @@ class GoalScheduleCallback(BaseCallback):
         message = f"goal raised from {old:.4f} to {new:.4f}"
         buffer = getattr(self.model, "replay_buffer", None)
         if self.clear_replay and isinstance(buffer, ReplayBuffer):
-            buffer.reset()
-            message += "; replay buffer cleared"
+            if self.keep_first and not buffer.full:
+                buffer.pos = self.keep_first  # the demonstrations at its head stay; the agent's own go
+                message += f"; replay buffer cleared but for its first {self.keep_first} transitions (demonstrations)"
+            else:
+                if self.keep_first:
+                    message += " (the buffer had wrapped over the demonstrations)"
+                buffer.reset()
+                self.keep_first = 0
+                message += "; replay buffer cleared"
         if self.steplog is not None:
             self.steplog.log_event(self.num_timesteps, "goal_change", message)
         self.report(message)

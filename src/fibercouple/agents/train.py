@@ -48,6 +48,7 @@ from fibercouple.agents.checkpoint import (
     set_random_states,
     write_checkpoint,
 )
+from fibercouple.agents.demonstrations import Demonstrations, collect_demonstrations
 from fibercouple.agents.evaluation import IN_TRAINING_EVAL_SEED_OFFSET
 from fibercouple.agents.progress import Reporter
 from fibercouple.agents.registry import AlgorithmSpec, build_kwargs, get_algorithm, resolved_hyperparameters
@@ -55,7 +56,7 @@ from fibercouple.agents.transfer import check_init_source, initialise_from, load
 from fibercouple.config import Config
 from fibercouple.env.fiber_env import FiberCouplingEnv, fiber_env, make_env
 from fibercouple.env.goals import make_goal_schedule
-from fibercouple.errors import BenchError, EmergencyStopError, RunAbortedError, RunDirError
+from fibercouple.errors import BenchError, ConfigError, EmergencyStopError, RunAbortedError, RunDirError
 from fibercouple.store.run_dir import RunDir
 from fibercouple.store.steplog import StepLog
 
@@ -81,6 +82,7 @@ def train(
     init_replay: bool = False,
     reporter: Reporter | None = None,
     stop: StopRequest | None = None,
+    demos: Demonstrations | None = None,
 ) -> TrainResult:
     """Train ``cfg.agent.algo`` for ``cfg.train.total_steps`` steps (in total, over all resumes).
 
@@ -89,15 +91,18 @@ def train(
         its replay buffer).
     :param reporter: the progress display (default: a bar on a terminal, lines otherwise).
     :param stop: a stop request shared with the caller (the signal handlers set it).
+    :param demos: episodes of an aligner to put into the replay buffer first (a new run only; they are table steps).
     """
     stop = stop if stop is not None else StopRequest()
     spec = get_algorithm(cfg.agent.algo)
     model_kwargs = build_kwargs(cfg.agent, cfg.n_axes)  # refuses bad hyperparameters before anything moves
     if init_from is not None and not resume:
         check_init_source(cfg, init_from)  # before a run folder exists
+    if demos is not None and not spec.off_policy:
+        raise ConfigError(f"--demos needs an off-policy algorithm with a replay buffer; {cfg.agent.algo} has none")
     run, checkpoint, notes = _open_run(cfg, run_dir, resume, model_kwargs)
     try:
-        return _train_in(run, checkpoint, notes, cfg, spec, model_kwargs, init_from, init_replay, reporter, stop)
+        return _train_in(run, checkpoint, notes, cfg, spec, model_kwargs, init_from, init_replay, reporter, stop, demos)
     finally:
         run.release()
 
@@ -113,6 +118,7 @@ def _train_in(
     init_replay: bool,
     reporter: Reporter | None,
     stop: StopRequest,
+    demos: Demonstrations | None,
 ) -> TrainResult:
     steplog = StepLog(run.steplog_path)
     reporter = reporter or Reporter(
@@ -135,7 +141,22 @@ def _train_in(
             initialise_from(model, cfg, init_from, init_replay, steplog)
         events.model = model
         model.set_logger(configure(str(run.tensorboard_dir), ["tensorboard"] if cfg.train.tensorboard else []))
+        demonstrated = None
+        if demos is not None and checkpoint is None:
+            peak = cfg.train.normalization_peak_power
+            demonstrated = collect_demonstrations(
+                model,
+                envs.train_single,
+                demos,
+                steplog,
+                lambda goal: envs.unwrapped.max_return(goal=goal, peak_power=peak),
+                reporter.line,
+                seed=cfg.seed,
+            )
         callbacks = _Callbacks.build(cfg, spec, model, envs, run, steplog, reporter, stop)
+        if demonstrated is not None:
+            callbacks.episodes.episode = demonstrated.episodes
+            callbacks.goals.keep_first = int(model.replay_buffer.pos)  # type: ignore[attr-defined]
         if state is not None:
             callbacks.load_state_dict(state["callbacks"])
             set_random_states(model, state["random"])  # after load(), which reseeds everything

@@ -17,8 +17,8 @@ from typing import Any
 from fibercouple.errors import RunDirError
 
 #: The layout of the log; ``PRAGMA user_version`` holds it. Version 1 (fibercouple 0.1.0) named the episodes'
-#: return column ``return`` and is migrated on open.
-SCHEMA_VERSION = 2
+#: return column ``return``; version 2 had no ``source`` column. Both are migrated on open.
+SCHEMA_VERSION = 3
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS steps (
@@ -29,14 +29,16 @@ CREATE TABLE IF NOT EXISTS steps (
     p_ave REAL, p_max REAL, x_max REAL, -- in-motion statistics of the move
     action_steps TEXT,                  -- JSON list, the command sent (steps)
     positions_steps TEXT,               -- JSON list, counters after the move (steps)
-    clipped_axes INTEGER, time_s REAL, outcome TEXT
+    clipped_axes INTEGER, time_s REAL, outcome TEXT,
+    source TEXT                         -- NULL: the agent; "demo:<aligner>": a demonstration
 );
 CREATE TABLE IF NOT EXISTS episodes (
     episode INTEGER PRIMARY KEY,
     start_step INTEGER, end_step INTEGER, steps INTEGER,
     start_power REAL, end_power REAL, outcome TEXT, goal REAL,
     episode_return REAL, normalized_return REAL,
-    reset_moves INTEGER, reset_s REAL, reset_phases TEXT, time_s REAL
+    reset_moves INTEGER, reset_s REAL, reset_phases TEXT, time_s REAL,
+    source TEXT
 );
 CREATE TABLE IF NOT EXISTS evaluations (
     step INTEGER, goal REAL, episodes INTEGER, p_goal REAL, p_fail REAL,
@@ -60,6 +62,7 @@ _EPISODE_COLUMNS = (
     "reset_s",
     "reset_phases",
     "time_s",
+    "source",
 )
 _EVALUATION_COLUMNS = (
     "step",
@@ -104,6 +107,11 @@ class StepLog:
             columns = {row[1] for row in self._db.execute("PRAGMA table_info(episodes)")}
             if "return" in columns:
                 self._db.execute('ALTER TABLE episodes RENAME COLUMN "return" TO episode_return')
+        for table in ("steps", "episodes"):
+            if version < 3 and table in tables:
+                columns = {row[1] for row in self._db.execute(f"PRAGMA table_info({table})")}
+                if "source" not in columns:
+                    self._db.execute(f"ALTER TABLE {table} ADD COLUMN source TEXT")
         self._db.executescript(_SCHEMA)
         self._db.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
 
@@ -123,8 +131,12 @@ class StepLog:
         clipped_axes: int,
         time_s: float,
         outcome: str | None,
+        source: str | None = None,
     ) -> None:
-        """One step of training (``step`` is 1-based); a step logged again replaces the first row."""
+        """One step of training (``step`` is 1-based); a step logged again replaces the first row.
+
+        :param source: None for the agent's own steps, ``demo:<aligner>`` for a demonstration.
+        """
         row = {
             "step": step,
             "episode": episode,
@@ -140,13 +152,15 @@ class StepLog:
             "clipped_axes": clipped_axes,
             "time_s": time_s,
             "outcome": outcome,
+            "source": source,
         }
         self._db.execute(_insert("steps", tuple(row), replace=True), row)
 
     def log_episode(self, **row: Any) -> None:
         """One ended episode, with the columns of the ``episodes`` table as keywords."""
-        values = {c: row[c] for c in _EPISODE_COLUMNS}
+        values: dict[str, Any] = {c: row[c] for c in _EPISODE_COLUMNS if c != "source"}
         values["reset_phases"] = json.dumps(list(values["reset_phases"]))
+        values["source"] = row.get("source")  # None: the agent's own episode
         self._db.execute(_insert("episodes", _EPISODE_COLUMNS, replace=True), values)
 
     def log_evaluation(self, **row: Any) -> None:

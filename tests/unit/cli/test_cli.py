@@ -143,3 +143,19 @@ def test_align_refuses_a_bad_method_and_a_foreign_state(tmp_path: Path) -> None:
     foreign.write_text("not a state")
     refused = runner.invoke(app, ["align", "--state", str(foreign)])
     assert refused.exit_code == 2 and f"--state {foreign} cannot be read as an aligner state" in refused.output
+
+
+def test_train_with_demonstrations_shows_them(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    result = runner.invoke(
+        app,
+        ["train", "--algo", "sac", "--steps", "120", "--run-dir", str(run), "--demos", "separable:2"]
+        + _sets(*TINY, "train.eval_every_steps=0"),
+    )
+    assert result.exit_code == 0, result.output
+    assert "demonstration 1/2 by separable" in result.output and "demonstration 2/2 by separable" in result.output
+    assert f"done: 120 steps in {run}" in result.output
+    bad = runner.invoke(app, ["train", "--demos", "separable", "--run-dir", str(tmp_path / "b")])
+    assert bad.exit_code == 2 and "expected NAME:EPISODES" in bad.output
+    again = runner.invoke(app, ["train", "--resume", str(run), "--demos", "separable:2"])
+    assert again.exit_code == 2 and "its demonstrations too" in again.output

@@ -1,0 +1,94 @@
+"""Demonstrations: an aligner's episodes land in the replay buffer first, are logged as table steps with their
+source, survive a resume exactly and are kept when a goal change clears the buffer."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fibercouple.agents.callbacks import StopRequest
+from fibercouple.agents.demonstrations import Demonstrations
+from fibercouple.agents.train import train
+from fibercouple.aligners import make_aligner
+from fibercouple.config import Config
+from fibercouple.errors import ConfigError
+from fibercouple.store.run_dir import RunDir
+from fibercouple.store.steplog import StepLog
+from tests.conftest import make_cfg
+from tests.unit.agents.conftest import TINY, quiet
+from tests.unit.agents.test_train import StopAt
+
+SETTINGS = [*TINY, "agent.algo=sac", "env.p_goal=0.88"]
+
+
+def _demos(cfg: Config, episodes: int = 3) -> Demonstrations:
+    return Demonstrations(make_aligner(cfg, np.random.default_rng(cfg.seed), "separable"), episodes, "separable")
+
+
+def _buffer(run: Path, step: int) -> dict[str, np.ndarray]:
+    with np.load(run / "checkpoints" / f"step_{step:09d}" / "replay_buffer.npz") as data:
+        return {k: data[k] for k in data.files}
+
+
+def test_demonstrations_come_first_and_count_as_table_steps(tmp_path: Path) -> None:
+    cfg = make_cfg(*SETTINGS, "train.total_steps=150")
+    result = train(cfg, tmp_path / "run", reporter=quiet(), demos=_demos(cfg))
+    assert result.steps == 150
+    log = StepLog(tmp_path / "run" / "steps.sqlite")
+    demo_steps = log.query("SELECT COUNT(*), MIN(step), MAX(step) FROM steps WHERE source = 'demo:separable'")[0]
+    n = demo_steps[0]
+    assert 3 <= n <= 90 and demo_steps[1:] == (1, n)
+    assert log.query("SELECT COUNT(*) FROM steps")[0][0] == 150  # demonstrations + the agent's own = the total
+    assert log.query("SELECT COUNT(*) FROM episodes WHERE source = 'demo:separable'")[0][0] == 3
+    agent_episodes = log.query("SELECT MIN(episode) FROM episodes WHERE source IS NULL")[0][0]
+    assert agent_episodes == 3  # the agent's episodes are numbered after the demonstrations
+    rewards = log.query("SELECT reward FROM steps WHERE source = 'demo:separable' ORDER BY step")
+    log.close()
+    buffer = _buffer(tmp_path / "run", 150)
+    assert int(buffer["pos"]) == 150
+    assert np.allclose(buffer["rewards"][:n, 0], [r for (r,) in rewards])  # the env's own rewards, in order
+
+
+def test_a_run_with_demonstrations_resumes_exactly(tmp_path: Path) -> None:
+    cfg = make_cfg(*SETTINGS, "train.total_steps=200")
+    train(cfg, tmp_path / "a", reporter=quiet(), demos=_demos(cfg))
+    stop = StopRequest()
+    first = train(cfg, tmp_path / "b", stop=stop, reporter=StopAt(130, stop), demos=_demos(cfg))
+    assert first.interrupted
+    train(RunDir.open(tmp_path / "b").config(), tmp_path / "b", resume=True, reporter=quiet())
+    a, b = _buffer(tmp_path / "a", 200), _buffer(tmp_path / "b", 200)
+    for name in a:
+        assert np.array_equal(a[name], b[name]), name
+
+
+def test_a_goal_change_that_clears_the_buffer_keeps_the_demonstrations(tmp_path: Path) -> None:
+    cfg = make_cfg(
+        *TINY,
+        "agent.algo=sac",
+        "env.p_goal=0.88",
+        "goal.schedule=step",
+        "goal.start=0.8",
+        "goal.raises=1",
+        "goal.duration_steps=160",
+        "train.replay_on_goal_change='clear'",
+        "train.total_steps=200",
+    )
+    train(cfg, tmp_path / "run", reporter=quiet(), demos=_demos(cfg))
+    log = StepLog(tmp_path / "run" / "steps.sqlite")
+    demo_rewards = [r for (r,) in log.query("SELECT reward FROM steps WHERE source = 'demo:separable' ORDER BY step")]
+    (message,) = log.query("SELECT message FROM events WHERE kind = 'goal_change'")[0]
+    log.close()
+    n = len(demo_rewards)
+    assert n > 0 and f"cleared but for its first {n} transitions (demonstrations)" in message
+    after = _buffer(tmp_path / "run", 200)
+    assert n < int(after["pos"]) < 200  # the agent's transitions before the change are gone
+    assert np.allclose(after["rewards"][:n, 0], demo_rewards)  # the demonstrations are still at the head
+
+
+def test_demonstrations_need_a_replay_buffer(tmp_path: Path) -> None:
+    cfg = make_cfg(*TINY, "agent.algo=ppo", "agent.hyperparameters={n_steps=64, batch_size=32}")
+    with pytest.raises(ConfigError, match="--demos needs an off-policy algorithm"):
+        train(cfg, tmp_path / "run", reporter=quiet(), demos=_demos(cfg))
+    assert not (tmp_path / "run").exists()  # refused before the run folder was made
