@@ -160,25 +160,8 @@ class EpisodeLogCallback(BaseCallback):
         done = bool(self.locals["dones"][0])
         self.episode_t += 1
         self.episode_return += reward
-        samples = np.asarray(info["in_motion_power"])
-        peak = int(samples.argmax())
         if self.steplog is not None and self.log_steps:
-            self.steplog.log_step(
-                step=self.num_timesteps,
-                episode=self.episode,
-                t=self.episode_t,
-                goal=info["goal"],
-                power=info["power"],
-                reward=reward,
-                p_ave=float(samples.mean()),
-                p_max=float(samples[peak]),
-                x_max=peak / max(1, samples.size - 1),
-                action_steps=info["sent_steps"],
-                positions_steps=info["positions_steps"],
-                clipped_axes=info["clipped_axes"],
-                time_s=info["time_s"],
-                outcome=info["outcome"],
-            )
+            self.steplog.log_env_step(self.num_timesteps, self.episode, self.episode_t, reward, info)
         self.logger.record("fibercouple/power", info["power"])
         self.logger.record("fibercouple/goal", info["goal"])
         for name, position in zip(self.axis_names, info["positions_steps"], strict=True):

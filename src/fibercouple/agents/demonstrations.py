@@ -89,25 +89,7 @@ def collect_demonstrations(
             episode_return += float(reward)
             outcome = info["outcome"]
             if steplog is not None:
-                samples = np.asarray(info["in_motion_power"])
-                peak = int(samples.argmax())
-                steplog.log_step(
-                    step=step,
-                    episode=episode,
-                    t=t,
-                    goal=info["goal"],
-                    power=info["power"],
-                    reward=float(reward),
-                    p_ave=float(samples.mean()),
-                    p_max=float(samples[peak]),
-                    x_max=peak / max(1, samples.size - 1),
-                    action_steps=info["sent_steps"],
-                    positions_steps=info["positions_steps"],
-                    clipped_axes=info["clipped_axes"],
-                    time_s=info["time_s"],
-                    outcome=outcome,
-                    source=source,
-                )
+                steplog.log_env_step(step, episode, t, float(reward), info, source)
             obs = next_obs
         reached += outcome == "goal"
         if steplog is not None:

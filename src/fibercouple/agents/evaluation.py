@@ -17,6 +17,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from numpy.typing import NDArray
 
 from fibercouple.agents.policies import Agent
 from fibercouple.bench.virtual import VirtualBench
@@ -163,6 +164,30 @@ class UntilGoalResult:
         }
 
 
+def _run_try(
+    env: gym.Env,
+    agent: Agent,
+    k: int,
+    obs: NDArray[np.float32],
+    info: dict[str, Any],
+    max_episodes: int,
+    rows: list[tuple[int, int, float, float]],
+) -> TryRecord:
+    """Try ``k`` from a fresh reset (``obs``, ``info``): episodes until the goal, at most ``max_episodes``."""
+    t0, resets = float(info["time_s"]), 0
+    rows.append((k, 0, 0.0, float(info["power"])))
+    while True:
+        episode = run_episode(env, agent, obs, info)
+        rows.extend((k, resets, t - t0, p) for t, p in episode.trace[1:])
+        if episode.outcome == "goal":
+            return TryRecord(k, True, episode.end_time_s - t0, resets, episode.steps)
+        if resets + 1 >= max_episodes:
+            return TryRecord(k, False, math.nan, resets, episode.steps)
+        resets += 1
+        obs, info = env.reset()
+        rows.append((k, resets, float(info["time_s"]) - t0, float(info["power"])))
+
+
 def evaluate_until_goal(env: gym.Env, agent: Agent, tries: int, max_episodes_per_try: int = 100) -> UntilGoalResult:
     """The paper's reset-until-goal test (see the module docstring); a try gives up after ``max_episodes_per_try``."""
     if tries < 1:
@@ -171,21 +196,7 @@ def evaluate_until_goal(env: gym.Env, agent: Agent, tries: int, max_episodes_per
     rows: list[tuple[int, int, float, float]] = []
     obs, info = env.reset()
     for k in range(tries):
-        t0 = float(info["time_s"])
-        resets = 0
-        rows.append((k, 0, 0.0, float(info["power"])))
-        while True:
-            episode = run_episode(env, agent, obs, info)
-            rows.extend((k, resets, t - t0, p) for t, p in episode.trace[1:])
-            if episode.outcome == "goal":
-                records.append(TryRecord(k, True, episode.end_time_s - t0, resets, episode.steps))
-                break
-            if resets + 1 >= max_episodes_per_try:
-                records.append(TryRecord(k, False, math.nan, resets, episode.steps))
-                break
-            resets += 1
-            obs, info = env.reset()
-            rows.append((k, resets, float(info["time_s"]) - t0, float(info["power"])))
+        records.append(_run_try(env, agent, k, obs, info, max_episodes_per_try, rows))
         obs, info = env.reset()
     return UntilGoalResult(records, rows)
 
@@ -207,21 +218,8 @@ def evaluate_common_starts(
     starts: list[tuple[float, list[int]]] = []
     for k in range(tries):
         obs, info = env.reset(seed=seed + k)
-        t0, resets = float(info["time_s"]), 0
-        rows.append((k, 0, 0.0, float(info["power"])))
         starts.append((float(info["power"]), [int(x) for x in info["positions_steps"]]))
-        while True:
-            episode = run_episode(env, agent, obs, info)
-            rows.extend((k, resets, t - t0, p) for t, p in episode.trace[1:])
-            if episode.outcome == "goal":
-                records.append(TryRecord(k, True, episode.end_time_s - t0, resets, episode.steps))
-                break
-            if resets + 1 >= max_episodes_per_try:
-                records.append(TryRecord(k, False, math.nan, resets, episode.steps))
-                break
-            resets += 1
-            obs, info = env.reset()
-            rows.append((k, resets, float(info["time_s"]) - t0, float(info["power"])))
+        records.append(_run_try(env, agent, k, obs, info, max_episodes_per_try, rows))
     return UntilGoalResult(records, rows, starts)
 
 

@@ -14,6 +14,8 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from fibercouple.errors import RunDirError
 
 #: The layout of the log; ``PRAGMA user_version`` holds it. Version 1 (fibercouple 0.1.0) named the episodes'
@@ -155,6 +157,30 @@ class StepLog:
             "source": source,
         }
         self._db.execute(_insert("steps", tuple(row), replace=True), row)
+
+    def log_env_step(
+        self, step: int, episode: int, t: int, reward: float, info: dict[str, Any], source: str | None = None
+    ) -> None:
+        """:meth:`log_step` from a FiberCouplingEnv step's ``info`` (its in-motion statistics computed here)."""
+        samples = np.asarray(info["in_motion_power"], dtype=np.float64)
+        peak = int(samples.argmax())
+        self.log_step(
+            step=step,
+            episode=episode,
+            t=t,
+            goal=info["goal"],
+            power=info["power"],
+            reward=reward,
+            p_ave=float(samples.mean()),
+            p_max=float(samples[peak]),
+            x_max=peak / max(1, samples.size - 1),
+            action_steps=info["sent_steps"],
+            positions_steps=info["positions_steps"],
+            clipped_axes=info["clipped_axes"],
+            time_s=info["time_s"],
+            outcome=info["outcome"],
+            source=source,
+        )
 
     def log_episode(self, **row: Any) -> None:
         """One ended episode, with the columns of the ``episodes`` table as keywords."""

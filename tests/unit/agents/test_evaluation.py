@@ -26,7 +26,7 @@ def _env(*overrides: str):  # type: ignore[no-untyped-def]
 def test_the_oracle_reaches_the_goal_in_one_step_every_time() -> None:
     result = evaluate_episodes(_env(*REACH), OracleAgent(), 50)
     assert result.p_goal == 1.0 and result.p_fail == 0.0
-    assert result.steps_to_goal == {"median": 1.0, "p75": 1.0, "max": 1.0}
+    assert result.steps_to_goal == {"median": 1.0, "p75": 1.0, "p90": 1.0, "max": 1.0}
     assert result.mean_final_power == pytest.approx(0.92)
     assert all(r.end_time_s - r.start_time_s <= 0.3 + 60000 / 6000 for r in result.records)
 
@@ -36,7 +36,7 @@ def test_until_goal_with_the_oracle() -> None:
     result = evaluate_until_goal(env, OracleAgent(), 20)
     summary = result.summary()
     assert summary["reached"] == 1.0 and summary["first_episode_success"] == 1.0
-    assert summary["steps_to_goal"] == {"median": 1.0, "p75": 1.0, "max": 1.0}
+    assert summary["steps_to_goal"] == {"median": 1.0, "p75": 1.0, "p90": 1.0, "max": 1.0}
     assert summary["resets"]["max"] == 0
     # One move per try, timed on the bench's clock: the overhead plus the longest axis' travel.
     for t in result.tries:
