@@ -332,7 +332,10 @@ def align(
         load_state(aligner, state)
     on_table = cfg.bench.kind == "lab"
     where = "the table" if on_table else f"the testbed (noise factor {cfg.testbed.noise_factor})"
-    learned = f"state from {state} ({aligner.episodes} episodes, {aligner.moves} moves)" if known else "a fresh state"
+    plural = "" if aligner.episodes == 1 else "s"
+    learned = (
+        f"state from {state} ({aligner.episodes} episode{plural}, {aligner.moves} moves)" if known else "a fresh state"
+    )
     typer.echo(f"align: {aligner.name} on {where}, goal {cfg.env.p_goal:.3f}, seed {cfg.seed}; {learned}")
     env = make_env(cfg, on_event=_echo_event)
     try:

@@ -130,7 +130,7 @@ def test_align_couples_and_its_state_carries_to_the_next_call(tmp_path: Path) ->
     moves_first = int(re.search(r"after (\d+) moves", first.output).group(1))
     second = runner.invoke(app, ["align", "--goal", "0.9", "--state", str(state)])
     assert second.exit_code == 0, second.output
-    assert f"state from {state} (1 episodes, {moves_first} moves)" in second.output
+    assert f"state from {state} (1 episode, {moves_first} moves)" in second.output
     assert int(re.search(r"after (\d+) moves", second.output).group(1)) < moves_first  # it learned the table
     rows = [line for line in second.output.splitlines() if line.strip().startswith("move")]
     assert rows and all("→ P " in line for line in rows)
