@@ -451,7 +451,9 @@ def train(
     init_replay: Annotated[bool, typer.Option(help="With --init-from: also take its replay buffer.")] = False,
     demos: Annotated[
         str | None,
-        typer.Option(help="First put EPISODES episodes of an aligner into the replay buffer: NAME:EPISODES."),
+        typer.Option(
+            help="First fill the replay buffer: NAME:EPISODES of an aligner, or RUN, another run's transitions."
+        ),
     ] = None,
 ) -> None:
     """Train an agent; checkpoints let it continue after Ctrl-C or a crash (--resume)."""
@@ -518,15 +520,19 @@ def evaluate(
 
 
 def _demonstrations(spec: str | None, cfg: Config) -> Any:
-    """``--demos NAME:EPISODES``: that many episodes of the aligner NAME, seeded from the run's seed."""
+    """``--demos NAME:EPISODES`` (that many episodes of the aligner NAME, seeded from the run's seed) or ``RUN``."""
     if spec is None:
         return None
     from fibercouple.agents.demonstrations import Demonstrations
     from fibercouple.aligners import make_aligner
 
+    if Path(spec).is_dir():
+        from fibercouple.agents.demonstrations import RecordedDemonstrations
+
+        return RecordedDemonstrations(Path(spec))
     name, sep, count = spec.rpartition(":")
     if not sep or not count.isdigit() or int(count) < 1:
-        raise ConfigError(f"--demos {spec!r}: expected NAME:EPISODES, e.g. quadratic:20")
+        raise ConfigError(f"--demos {spec!r}: expected NAME:EPISODES (e.g. quadratic:20) or a run folder")
     return Demonstrations(make_aligner(cfg, np.random.default_rng(cfg.seed), name), int(count), name)
 
 

@@ -6,14 +6,21 @@ env's own observation and reward, ahead of the agent's, so the first ``n`` entri
 demonstrations; the trainer keeps them when a goal change clears the buffer, and they are saved with every
 checkpoint like the rest of the buffer.
 
+``--demos RUN`` takes the transitions of another run's step log instead (a previous day's training on the same
+table, say): the observations are rebuilt with this env's own encoding from the logged readings, the actions are the
+commands that were sent, the rewards those that were logged. They are not new table steps: they do not count
+towards ``train.total_steps``.
+
 The policy is any object with the episode hooks of :func:`fibercouple.agents.evaluation.run_episode`
 (``begin_episode``, ``act``, ``observe``): an aligner of :mod:`fibercouple.aligners`, which this layer does not import.
 """
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -21,8 +28,14 @@ import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.buffers import ReplayBuffer
 
+from fibercouple.config import Config
+from fibercouple.env.fiber_env import fiber_env
 from fibercouple.errors import ConfigError
+from fibercouple.store.run_dir import RunDir
 from fibercouple.store.steplog import StepLog
+
+#: The env settings that shape an observation: a recorded run must share them to be rebuilt.
+_LAYOUT_KEYS = ("history_length", "obs_power_average", "obs_power_max", "obs_positions", "max_action_steps")
 
 
 @dataclass(frozen=True)
@@ -32,6 +45,13 @@ class Demonstrations:
     policy: Any
     episodes: int
     name: str
+
+
+@dataclass(frozen=True)
+class RecordedDemonstrations:
+    """The transitions of the run in ``run_dir`` (its step log), as demonstrations."""
+
+    run_dir: Path
 
 
 @dataclass(frozen=True)
@@ -121,3 +141,76 @@ def collect_demonstrations(
             step, "demonstrations", f"{transitions} transitions of {demos.episodes} episodes by {demos.name}"
         )
     return DemonstrationResult(transitions, demos.episodes, reached)
+
+
+def load_recorded_demonstrations(
+    model: BaseAlgorithm,
+    env: gym.Env,
+    cfg: Config,
+    demos: RecordedDemonstrations,
+    steplog: StepLog | None,
+    report: Callable[[str], None] = lambda line: None,
+) -> DemonstrationResult:
+    """Put the complete episodes of another run's step log into ``model``'s replay buffer (see the module docstring)."""
+    buffer = getattr(model, "replay_buffer", None)
+    if not isinstance(buffer, ReplayBuffer):
+        raise ConfigError(
+            f"--demos needs an off-policy algorithm with a replay buffer; {type(model).__name__} has none"
+        )
+    source = RunDir.open(demos.run_dir)
+    source_cfg = source.config()
+    for key in _LAYOUT_KEYS:
+        mine, theirs = getattr(cfg.env, key), getattr(source_cfg.env, key)
+        if mine != theirs:
+            raise ConfigError(
+                f"--demos {demos.run_dir}: that run had env.{key}={theirs!r}, this one {mine!r}; its observations "
+                "cannot be rebuilt for this run"
+            )
+    if cfg.env.obs_positions:
+        raise ConfigError(f"--demos {demos.run_dir}: with env.obs_positions the positions after each reset are needed")
+    if source_cfg.n_axes != cfg.n_axes:
+        raise ConfigError(f"--demos {demos.run_dir}: that run moved {source_cfg.n_axes} axes, this one {cfg.n_axes}")
+    inner = fiber_env(env)
+    log = StepLog(source.steplog_path)
+    try:
+        episodes = log.query(
+            "SELECT episode, start_step, end_step, start_power FROM episodes ORDER BY start_step, episode"
+        )
+        rows = {
+            r[0]: r
+            for r in log.query("SELECT step, t, power, reward, p_ave, p_max, x_max, action_steps, outcome FROM steps")
+        }
+    finally:
+        log.close()
+    transitions, used, reached = 0, 0, 0
+    horizon = cfg.env.max_episode_steps
+    for _, start, end, start_power in episodes:
+        steps = [rows.get(k) for k in range(int(start), int(end) + 1)]
+        if not steps or any(r is None for r in steps):
+            continue  # an episode whose steps were not all logged (train.log_steps off, or cut by a resume)
+        obs = inner.first_observation(float(start_power))
+        for _, t, power, reward, p_ave, p_max, x_max, action_json, outcome in steps:  # type: ignore[misc]
+            sent = np.asarray(json.loads(action_json), dtype=np.float64)
+            next_obs = inner.shifted_observation(obs, inner.observation_block(sent, p_ave, p_max, x_max, power))
+            terminated = outcome in ("goal", "fail")
+            truncated = not terminated and int(t) >= horizon
+            action = np.clip(sent / cfg.env.max_action_steps, -1.0, 1.0).astype(np.float32)
+            buffer.add(
+                obs[None],
+                next_obs[None],
+                action[None],
+                np.array([float(reward)]),
+                np.array([terminated or truncated]),
+                [{"TimeLimit.truncated": truncated}],
+            )
+            obs = next_obs
+            transitions += 1
+            reached += outcome == "goal"
+        used += 1
+    if transitions == 0:
+        raise ConfigError(f"--demos {demos.run_dir}: its step log holds no complete episode")
+    message = f"{transitions} transitions of {used} episodes from {demos.run_dir} (not new table steps)"
+    report(f"demonstrations: {message}")
+    if steplog is not None:
+        steplog.log_event(int(model.num_timesteps), "demonstrations", message)
+    return DemonstrationResult(transitions, used, reached)

@@ -48,7 +48,12 @@ from fibercouple.agents.checkpoint import (
     set_random_states,
     write_checkpoint,
 )
-from fibercouple.agents.demonstrations import Demonstrations, collect_demonstrations
+from fibercouple.agents.demonstrations import (
+    Demonstrations,
+    RecordedDemonstrations,
+    collect_demonstrations,
+    load_recorded_demonstrations,
+)
 from fibercouple.agents.evaluation import IN_TRAINING_EVAL_SEED_OFFSET
 from fibercouple.agents.progress import Reporter
 from fibercouple.agents.registry import AlgorithmSpec, build_kwargs, get_algorithm, resolved_hyperparameters
@@ -82,7 +87,7 @@ def train(
     init_replay: bool = False,
     reporter: Reporter | None = None,
     stop: StopRequest | None = None,
-    demos: Demonstrations | None = None,
+    demos: Demonstrations | RecordedDemonstrations | None = None,
 ) -> TrainResult:
     """Train ``cfg.agent.algo`` for ``cfg.train.total_steps`` steps (in total, over all resumes).
 
@@ -91,7 +96,8 @@ def train(
         its replay buffer).
     :param reporter: the progress display (default: a bar on a terminal, lines otherwise).
     :param stop: a stop request shared with the caller (the signal handlers set it).
-    :param demos: episodes of an aligner to put into the replay buffer first (a new run only; they are table steps).
+    :param demos: episodes of an aligner (table steps), or another run's transitions, put into the replay buffer
+        first (a new run only).
     """
     stop = stop if stop is not None else StopRequest()
     spec = get_algorithm(cfg.agent.algo)
@@ -118,7 +124,7 @@ def _train_in(
     init_replay: bool,
     reporter: Reporter | None,
     stop: StopRequest,
-    demos: Demonstrations | None,
+    demos: Demonstrations | RecordedDemonstrations | None,
 ) -> TrainResult:
     steplog = StepLog(run.steplog_path)
     reporter = reporter or Reporter(
@@ -142,7 +148,9 @@ def _train_in(
         events.model = model
         model.set_logger(configure(str(run.tensorboard_dir), ["tensorboard"] if cfg.train.tensorboard else []))
         demonstrated = None
-        if demos is not None and checkpoint is None:
+        if isinstance(demos, RecordedDemonstrations) and checkpoint is None:
+            demonstrated = load_recorded_demonstrations(model, envs.train_single, cfg, demos, steplog, reporter.line)
+        elif isinstance(demos, Demonstrations) and checkpoint is None:
             peak = cfg.train.normalization_peak_power
             demonstrated = collect_demonstrations(
                 model,
@@ -154,8 +162,9 @@ def _train_in(
                 seed=cfg.seed,
             )
         callbacks = _Callbacks.build(cfg, spec, model, envs, run, steplog, reporter, stop)
+        if isinstance(demos, Demonstrations) and demonstrated is not None:
+            callbacks.episodes.episode = demonstrated.episodes  # the agent's episodes are numbered after them
         if demonstrated is not None:
-            callbacks.episodes.episode = demonstrated.episodes
             callbacks.goals.keep_first = int(model.replay_buffer.pos)  # type: ignore[attr-defined]
         if state is not None:
             callbacks.load_state_dict(state["callbacks"])

@@ -246,15 +246,7 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._last_command = None
 
         obs = self._obs
-        obs[:] = 0.0
-        obs[0] = p0
-        no_move = np.zeros(self._block, dtype=np.float32)
-        k = self.n_axes
-        no_move[k:] = p0  # P_ave = P_max = P = P_0
-        if self.config.env.obs_power_max:
-            no_move[k + int(self.config.env.obs_power_average) + 1] = 0.0  # x_max
-        for j in range(self.config.env.history_length):
-            obs[1 + j * self._block : 1 + (j + 1) * self._block] = no_move
+        obs[:] = self.first_observation(p0)
         self._write_positions()
         info = {
             "reset": report.as_info(),
@@ -291,24 +283,10 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         r = reward(power, self._step, self.horizon, self.p_fail, self._goal, self.p_min, self.config.reward)
         self._episode_return += r
 
-        e = self.config.env
-        k = self.n_axes
-        block = np.empty(self._block, dtype=np.float32)
-        block[:k] = move.sent_steps / self.a_max
-        i = k
-        if e.obs_power_average:
-            block[i] = samples.mean()
-            i += 1
-        if e.obs_power_max:
-            peak = int(samples.argmax())
-            block[i] = samples[peak]
-            block[i + 1] = peak / (samples.size - 1) if samples.size > 1 else 0.0
-            i += 2
-        block[i] = power
-        obs = self._obs
-        h = self._history_size
-        obs[: h - self._block] = obs[self._block : h]
-        obs[h - self._block : h] = block
+        peak = int(samples.argmax())
+        x_max = peak / (samples.size - 1) if samples.size > 1 else 0.0
+        block = self.observation_block(move.sent_steps, float(samples.mean()), float(samples[peak]), x_max, power)
+        self._obs[:] = self.shifted_observation(self._obs, block)
         self._write_positions()
 
         outcome = "goal" if power > self._goal else "fail" if power < self.p_fail else None
@@ -331,7 +309,52 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "time_s": self.guard.time_s(),
         }
         # Truncation belongs to TimeLimit, the only place it is issued.
-        return obs.copy(), r, terminated, False, info
+        return self._obs.copy(), r, terminated, False, info
+
+    # -- the observation, piece by piece (also used to rebuild observations from a step log) ---------------------
+    def first_observation(self, p0: float) -> NDArray[np.float32]:
+        """The observation after a reset to power ``p0``: ``[P_0] + n·[0…0, P_0, P_0, 0, P_0]`` (positions zero)."""
+        obs = np.zeros(self._obs.shape, dtype=np.float32)
+        obs[0] = p0
+        no_move = np.zeros(self._block, dtype=np.float32)
+        k = self.n_axes
+        no_move[k:] = p0  # P_ave = P_max = P = P_0
+        if self.config.env.obs_power_max:
+            no_move[k + int(self.config.env.obs_power_average) + 1] = 0.0  # x_max
+        for j in range(self.config.env.history_length):
+            obs[1 + j * self._block : 1 + (j + 1) * self._block] = no_move
+        return obs
+
+    def observation_block(
+        self,
+        sent_steps: NDArray[np.int64] | NDArray[np.float64],
+        p_ave: float,
+        p_max: float,
+        x_max: float,
+        power: float,
+    ) -> NDArray[np.float32]:
+        """One move's block of the history: the command in units of a_max, [P_ave], [P_max, x_max], P."""
+        e = self.config.env
+        k = self.n_axes
+        block = np.empty(self._block, dtype=np.float32)
+        block[:k] = np.asarray(sent_steps) / self.a_max
+        i = k
+        if e.obs_power_average:
+            block[i] = p_ave
+            i += 1
+        if e.obs_power_max:
+            block[i], block[i + 1] = p_max, x_max
+            i += 2
+        block[i] = power
+        return block
+
+    def shifted_observation(self, obs: NDArray[np.float32], block: NDArray[np.float32]) -> NDArray[np.float32]:
+        """``obs`` with its oldest move dropped and ``block`` appended (the positions part unchanged)."""
+        out = np.array(obs, dtype=np.float32, copy=True)
+        h = self._history_size
+        out[: h - self._block] = obs[self._block : h]
+        out[h - self._block : h] = block
+        return out
 
     def close(self) -> None:
         """Close the guard and the bench."""

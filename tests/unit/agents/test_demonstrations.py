@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from fibercouple.agents.callbacks import StopRequest
-from fibercouple.agents.demonstrations import Demonstrations
+from fibercouple.agents.demonstrations import Demonstrations, RecordedDemonstrations
 from fibercouple.agents.train import train
 from fibercouple.aligners import make_aligner
 from fibercouple.config import Config
@@ -92,3 +92,30 @@ def test_demonstrations_need_a_replay_buffer(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="--demos needs an off-policy algorithm"):
         train(cfg, tmp_path / "run", reporter=quiet(), demos=_demos(cfg))
     assert not (tmp_path / "run").exists()  # refused before the run folder was made
+
+
+def test_another_runs_step_log_becomes_demonstrations_with_the_same_observations(tmp_path: Path) -> None:
+    source_cfg = make_cfg(
+        *SETTINGS, "train.total_steps=100", "agent.hyperparameters={buffer_size=2000, learning_starts=1000}"
+    )
+    train(source_cfg, tmp_path / "source", reporter=quiet())
+    source = _buffer(tmp_path / "source", 100)  # what that run stored, observation by observation
+    log = StepLog(tmp_path / "source" / "steps.sqlite")
+    complete = log.query("SELECT COALESCE(SUM(steps), 0) FROM episodes")[0][0]
+    log.close()
+    cfg = make_cfg(*SETTINGS, "train.total_steps=50", "agent.hyperparameters={buffer_size=2000, learning_starts=1000}")
+    result = train(cfg, tmp_path / "run", reporter=quiet(), demos=RecordedDemonstrations(tmp_path / "source"))
+    assert result.steps == 50  # another run's transitions are not new table steps
+    mine = _buffer(tmp_path / "run", 50)
+    assert int(mine["pos"]) == complete + 50
+    # The rebuilt observations, actions and rewards are those the source run stored (its complete episodes).
+    for name in ("observations", "next_observations", "rewards", "dones"):
+        assert np.allclose(mine[name][:complete], source[name][:complete], atol=1e-6), name
+    assert np.allclose(mine["actions"][:complete], np.clip(source["actions"][:complete], -1, 1), atol=2e-4)
+
+
+def test_recorded_demonstrations_must_share_the_observation_layout(tmp_path: Path) -> None:
+    train(make_cfg(*SETTINGS, "train.total_steps=60"), tmp_path / "source", reporter=quiet())
+    cfg = make_cfg(*SETTINGS, "train.total_steps=60", "env.history_length=2")
+    with pytest.raises(ConfigError, match=r"that run had env\.history_length=4, this one 2"):
+        train(cfg, tmp_path / "run", reporter=quiet(), demos=RecordedDemonstrations(tmp_path / "source"))
