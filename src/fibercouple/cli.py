@@ -405,7 +405,7 @@ def compare_command(
     else:
         cfg = _load(config, set_)
     names = [n.strip() for n in (aligners or "").split(",") if n.strip()]
-    contenders = [agent_contender(r, cfg) for r in runs] + [aligner_contender(n, cfg, cfg.seed) for n in names]
+    contenders = [agent_contender(r) for r in runs] + [aligner_contender(n, cfg, cfg.seed) for n in names]
     if cfg.bench.kind == "lab" and not yes:
         typer.confirm(
             f"compare moves the mirrors of the table for {len(contenders)} × {tries} tries; go on?", abort=True

@@ -49,6 +49,27 @@ def _huber_weights(residuals: NDArray[np.float64], delta: float) -> NDArray[np.f
     return np.where(scale <= 1.0, 1.0, 1.0 / np.maximum(scale, 1e-12))
 
 
+def _robust_fit(
+    design: NDArray[np.float64],
+    y: NDArray[np.float64],
+    weights: NDArray[np.float64],
+    prior_mean: NDArray[np.float64],
+    prior_precision: NDArray[np.float64],
+    delta: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Weighted least squares with a Gaussian prior and a Huber loss (iteratively reweighted, four passes).
+
+    :returns: the parameters and the normal matrix of the last pass (its inverse is their covariance).
+    """
+    current = weights.copy()
+    for _ in range(4):
+        normal = design.T @ (design * (current / LOG_NOISE**2)[:, None]) + prior_precision
+        rhs = design.T @ (current * y / LOG_NOISE**2) + prior_precision @ prior_mean
+        theta = np.asarray(np.linalg.solve(normal, rhs), dtype=np.float64)
+        current = weights * _huber_weights(y - design @ theta, delta)
+    return theta, normal
+
+
 def _vech_design(z: NDArray[np.float64]) -> NDArray[np.float64]:
     """Columns of −½ zᵀ H z in the free entries of H (diagonal, then the upper triangle, each once)."""
     n = z.shape[1]
@@ -147,13 +168,7 @@ class SeparableAligner(Aligner):
             prior_precision[1:, 1:] = np.linalg.inv(s**2 * self.h @ self.h.T)
         else:
             prior_precision[1:, 1:] = 1e-6 * np.eye(n)
-        weights = base_w.copy()
-        theta = prior_mean
-        for _ in range(4):  # iteratively reweighted: the Huber loss
-            a = design.T @ (design * (weights / LOG_NOISE**2)[:, None]) + prior_precision
-            b = design.T @ (weights * y / LOG_NOISE**2) + prior_precision @ prior_mean
-            theta = np.linalg.solve(a, b)
-            weights = base_w * _huber_weights(y - design @ theta, self.cfg.aligner.robust_delta)
+        theta, a = _robust_fit(design, y, base_w, prior_mean, prior_precision, self.cfg.aligner.robust_delta)
         covariance = np.linalg.inv(a)
         h_inv = np.linalg.inv(self.h)
         self.optimum = h_inv @ theta[1:]
@@ -255,13 +270,7 @@ class QuadraticAligner(SeparableAligner):
         prior_mean[:n_h] = np.concatenate([np.diag(current), current[np.triu_indices(n, 1)]])
         prior_precision = np.full(n_params, 1e-8)
         prior_precision[:n_h] = H_PRIOR_READINGS / LOG_NOISE**2
-        weights = w0.copy()
-        theta = prior_mean
-        for _ in range(4):
-            a = design.T @ (design * (weights / LOG_NOISE**2)[:, None]) + np.diag(prior_precision)
-            b = design.T @ (weights * y / LOG_NOISE**2) + prior_precision * prior_mean
-            theta = np.linalg.solve(a, b)
-            weights = w0 * _huber_weights(y - design @ theta, self.cfg.aligner.robust_delta)
+        theta, _ = _robust_fit(design, y, w0, prior_mean, np.diag(prior_precision), self.cfg.aligner.robust_delta)
         self.h = nearest_positive_definite(_from_vech(theta[:n_h], n))
 
     def learned_state(self) -> dict[str, Any]:

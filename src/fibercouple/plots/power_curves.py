@@ -10,6 +10,7 @@ import matplotlib
 matplotlib.use("Agg")  # files only: lab PCs and CI have no display
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.figure import Figure
 
 
 def plot_until_goal(
@@ -40,6 +41,11 @@ def plot_until_goal(
     ax.set_title(title or f"until-goal test, first {min(tries, len(np.unique(data[:, 0])) if data.size else 0)} tries")
     ax.legend(fontsize=7, ncol=2, loc="lower right")
     ax.grid(alpha=0.3)
+    return save_figure(fig, path)
+
+
+def save_figure(fig: Figure, path: str | Path) -> Path:
+    """Lay out ``fig``, write it to ``path`` (its folder made if needed) and free it."""
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

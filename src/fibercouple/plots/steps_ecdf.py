@@ -11,6 +11,8 @@ matplotlib.use("Agg")  # files only: lab PCs and CI have no display
 import matplotlib.pyplot as plt
 import numpy as np
 
+from fibercouple.plots.power_curves import save_figure
+
 
 def plot_steps_ecdf(steps: Mapping[str, Sequence[float]], tries: int, path: str | Path, title: str = "") -> Path:
     """For each contender, the share of its ``tries`` that reached the goal within n steps, against n.
@@ -32,9 +34,4 @@ def plot_steps_ecdf(steps: Mapping[str, Sequence[float]], tries: int, path: str 
     ax.set_title(title or "steps to the goal, identical starts")
     ax.legend(fontsize=8, loc="lower right")
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

@@ -58,7 +58,7 @@ class Comparison:
     files: list[Path]
 
 
-def agent_contender(spec: str, cfg: Config) -> Contender:
+def agent_contender(spec: str) -> Contender:
     """``RUN`` or ``RUN:STEP``: that run's model (the newest intact checkpoint by default), acting deterministically."""
     path, step = parse_init_from(spec)
     run = RunDir.open(path)

@@ -17,7 +17,7 @@ import math
 import time
 from collections.abc import Callable
 
-from fibercouple.bench.lab.devices.powermeter import OVER_RANGE_W
+from fibercouple.bench.lab.devices.powermeter import OVER_RANGE_W, is_power
 from fibercouple.errors import LaserTimeoutError
 
 
@@ -68,7 +68,7 @@ class LaserSuspender:
 
     def is_on(self, reference_w: float) -> bool:
         """Whether one reference reading (W) says the laser is on: a number at or above the pause threshold."""
-        return math.isfinite(reference_w) and abs(reference_w) < OVER_RANGE_W and reference_w >= self.suspend_below_w
+        return is_power(reference_w) and reference_w >= self.suspend_below_w
 
     def _ok(self, value: float | None, threshold: float) -> bool:
         return value is not None and value >= threshold
