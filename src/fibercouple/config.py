@@ -102,6 +102,12 @@ class TestbedConfig(_Section):
     )
     optimum_offset_steps: list[float] | None = Field(None, description="Misalignment of the optimum (steps).")
     drift_steps_per_s: list[float] | None = Field(None, description="Drift of the optimum (steps per second).")
+    drift_random_walk_steps: list[float] | None = Field(
+        None, description="σ of a random walk of the optimum (steps per √s): N(0, σ²t) after t seconds."
+    )
+    step_loss_fraction: float | list[float] = Field(
+        0.0, description="Mean fraction of each move's steps lost at random (per axis; the counter still counts them)."
+    )
     actuator_model: Literal["dead_zone", "backlash"] = "dead_zone"
     noise_factor: float = Field(0.0, ge=0, description="N: 0 ideal, 1 like the paper's lab.")
     dead_zone_files: list[Path] | None = Field(
@@ -113,6 +119,19 @@ class TestbedConfig(_Section):
     move_time_per_step_s: float = Field(
         1.0 / 6000.0, ge=0, description="Travel time per step of the longest axis (s); 6000 steps ≈ 1.3 s in all."
     )
+
+    def step_loss_fractions(self, n_axes: int) -> list[float]:
+        """``step_loss_fraction`` as one value per axis."""
+        value = self.step_loss_fraction
+        return list(value) if isinstance(value, list) else [value] * n_axes
+
+    def drifts(self) -> bool:
+        """Whether the optimum moves or the counters lose track of the mechanism (drift or step loss)."""
+        return bool(
+            any(self.drift_steps_per_s or [])
+            or any(self.drift_random_walk_steps or [])
+            or any(self.step_loss_fractions(len(self.axis_names)))
+        )
 
 
 class ResetConfig(_Section):
@@ -407,6 +426,7 @@ def _check_one_value_per_axis(cfg: Config) -> None:
         "testbed.width_steps": tb.width_steps,
         "testbed.optimum_offset_steps": tb.optimum_offset_steps,
         "testbed.drift_steps_per_s": tb.drift_steps_per_s,
+        "testbed.drift_random_walk_steps": tb.drift_random_walk_steps,
         "testbed.dead_zone_files": tb.dead_zone_files,
         "testbed.precision": tb.precision,
         "reset.neutral_steps": rs.neutral_steps,
@@ -416,6 +436,8 @@ def _check_one_value_per_axis(cfg: Config) -> None:
         value = getattr(sf, key)
         if isinstance(value, list):
             per_axis[f"safety.{key}"] = value
+    if isinstance(tb.step_loss_fraction, list):
+        per_axis["testbed.step_loss_fraction"] = tb.step_loss_fraction
     for key, value in per_axis.items():
         if value is not None and len(value) != n:
             raise ValueError(f"{key} has {len(value)} entries, expected {n} (one per axis of testbed.axis_names)")
@@ -427,6 +449,16 @@ def _check_testbed(cfg: Config) -> None:
     tb = cfg.testbed
     if any(w <= 0 for w in tb.width_steps):
         raise ValueError(f"testbed.width_steps={tb.width_steps}: every width must be > 0 steps")
+    for f in tb.step_loss_fractions(cfg.n_axes):
+        if not (math.isfinite(f) and 0 <= f <= 0.5):
+            raise ValueError(
+                f"testbed.step_loss_fraction={tb.step_loss_fraction}: expected fractions in [0, 0.5] (0.02 loses 2 % "
+                "of a move's steps on average)"
+            )
+    if any(not (math.isfinite(v) and v >= 0) for v in tb.drift_random_walk_steps or []):
+        raise ValueError(
+            f"testbed.drift_random_walk_steps={tb.drift_random_walk_steps}: expected one σ ≥ 0 per axis (steps per √s)"
+        )
     if tb.precision is not None:
         from fibercouple.optics.coupling import validate_precision
 

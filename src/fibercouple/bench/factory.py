@@ -12,7 +12,7 @@ from fibercouple.bench.protocol import Bench
 from fibercouple.bench.safety import SafetyGuard
 from fibercouple.bench.virtual import VirtualBench
 from fibercouple.config import Config
-from fibercouple.optics.actuators import load_dead_zone_csv, make_actuators
+from fibercouple.optics.actuators import StepLoss, load_dead_zone_csv, make_actuators
 from fibercouple.optics.coupling import GaussianCoupling
 
 
@@ -27,6 +27,7 @@ def make_virtual_bench(cfg: Config, rng: np.random.Generator | None = None) -> V
     )
     dead_zones = None if tb.dead_zone_files is None else [load_dead_zone_csv(p) for p in tb.dead_zone_files]
     actuators = make_actuators(tb.actuator_model, cfg.n_axes, tb.noise_factor, dead_zones)
+    step_loss = tb.step_loss_fractions(cfg.n_axes)
     return VirtualBench(
         coupling,
         start_steps=np.rint(cfg.reset.neutral_steps).astype(np.int64),
@@ -36,6 +37,8 @@ def make_virtual_bench(cfg: Config, rng: np.random.Generator | None = None) -> V
         meter_noise_relative=tb.meter_noise_relative,
         optimum_offset_steps=tb.optimum_offset_steps,
         drift_steps_per_s=tb.drift_steps_per_s,
+        drift_random_walk_steps=tb.drift_random_walk_steps,
+        step_loss=StepLoss(step_loss) if any(step_loss) else None,
         move_overhead_s=tb.move_overhead_s,
         move_time_per_step_s=tb.move_time_per_step_s,
         rng=rng,

@@ -3,9 +3,11 @@
 The controller counters and the true mechanical positions are separate state: the actuator model decides how much
 of each commanded move the mechanism loses, and whether the counter follows the mechanism (the paper's action-noise
 model) or counts the full command (backlash on the real, encoder-less table). The coupling efficiency depends on
-the true positions only. Time is simulated: a move lasts
+the true positions only. Random step loss (missed steps the counter still counts) and a drift of the optimum, linear
+and as a random walk, make it behave like a table over days. Time is simulated: a move lasts
 ``move_overhead_s + max|steps| · move_time_per_step_s`` (by default a 6000-step move takes 1.3 s, the median step
-time of the paper's lab), so time-to-couple can be reported in seconds.
+time of the paper's lab), so time-to-couple can be reported in seconds; :meth:`VirtualBench.wait` lets simulated time
+pass without a move (a day of drift takes seconds).
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from fibercouple.bench.protocol import MoveResult
 from fibercouple.errors import BenchClosedError, EmergencyStopError
-from fibercouple.optics.actuators import ActuatorModel, IdealActuators
+from fibercouple.optics.actuators import ActuatorModel, IdealActuators, StepLoss
 from fibercouple.optics.coupling import GaussianCoupling
 
 
@@ -33,6 +35,9 @@ class VirtualBench:
     :param meter_noise_relative: relative σ of the Gaussian noise on every reading (0 = exact).
     :param optimum_offset_steps: initial misalignment of the optimum (steps).
     :param drift_steps_per_s: drift of the optimum (steps per simulated second).
+    :param drift_random_walk_steps: σ of a random walk of the optimum per axis (steps per √s of simulated time): over
+        t seconds the optimum wanders by N(0, σ²·t) on each axis, beside the linear drift.
+    :param step_loss: random missed steps; none = every step the actuator model passes moves the mechanism.
     :param move_overhead_s: duration of any move besides travel (s).
     :param move_time_per_step_s: travel time per step of the longest move (s).
     :param rng: the random source for actuator noise and meter noise.
@@ -49,6 +54,8 @@ class VirtualBench:
         meter_noise_relative: float = 0.0,
         optimum_offset_steps: ArrayLike | None = None,
         drift_steps_per_s: ArrayLike | None = None,
+        drift_random_walk_steps: ArrayLike | None = None,
+        step_loss: StepLoss | None = None,
         move_overhead_s: float = 0.3,
         move_time_per_step_s: float = 1.0 / 6000.0,
         rng: np.random.Generator | None = None,
@@ -67,6 +74,12 @@ class VirtualBench:
             np.zeros(n) if optimum_offset_steps is None else np.asarray(optimum_offset_steps, dtype=np.float64)
         )
         self.drift_steps_per_s = None if drift_steps_per_s is None else np.asarray(drift_steps_per_s, dtype=np.float64)
+        self.drift_random_walk_steps = (
+            None if drift_random_walk_steps is None else np.asarray(drift_random_walk_steps, dtype=np.float64)
+        )
+        if self.drift_random_walk_steps is not None and np.any(self.drift_random_walk_steps < 0):
+            raise ValueError(f"drift_random_walk_steps={self.drift_random_walk_steps.tolist()}: expected values ≥ 0")
+        self.step_loss = step_loss
         self.move_overhead_s = float(move_overhead_s)
         self.move_time_per_step_s = float(move_time_per_step_s)
         self._fractions = np.linspace(0.0, 1.0, in_motion_samples)[:, None]
@@ -159,22 +172,24 @@ class VirtualBench:
             raise ValueError(f"a move needs {self.n_axes} integer steps, got shape {command.shape}")
         magnitude = np.abs(command)
         lost = self.actuators.lost_steps(command, self.rng)
-        # The lost steps are taken up first (dead zone, play), then the mechanism follows the counter.
-        progress = self._fractions * magnitude
-        path = self._true + np.sign(command) * np.maximum(progress - lost, 0.0)
+        # The lost steps are taken up first (dead zone, play), then the mechanism follows the counter, short of the
+        # steps it misses at random (step loss, spread along the move).
+        moved = np.maximum(self._fractions * magnitude - lost, 0.0)
+        if self.step_loss is not None:
+            moved = moved * (1.0 - self.step_loss.fractions(self.rng))
+        path = self._true + np.sign(command) * moved
         duration = self.move_overhead_s + float(magnitude.max(initial=0)) * self.move_time_per_step_s
         times = self._fractions[:, 0] * duration
-        if self.drift_steps_per_s is None:
-            offsets: NDArray[np.float64] = self._offset
-            end_offset = self._offset
-        else:
-            offsets = self._offset + times[:, None] * self.drift_steps_per_s
-            end_offset = offsets[-1]
+        offsets = self._drifted_offsets(times)
         in_motion = self._measure(self.coupling.efficiency(path, offsets))
         self._true = path[-1]
-        self._offset = np.array(end_offset, dtype=np.float64)
+        self._offset = np.array(offsets[-1], dtype=np.float64)
         if self.actuators.counter_follows_mechanism:
-            self._counter = np.rint(self._true).astype(np.int64)
+            # The counter follows what the actuator model passed on (the paper's action noise), not the steps
+            # missed at random: those the controller never learns of.
+            self._counter = self._counter + np.sign(command) * np.rint(np.maximum(magnitude - lost, 0.0)).astype(
+                np.int64
+            )
         else:
             self._counter = self._counter + command
         self._time_s += duration
@@ -186,6 +201,31 @@ class VirtualBench:
             positions_steps=self._counter.copy(),
             sample_times_s=times,
         )
+
+    def wait(self, duration_s: float) -> float:
+        """Let ``duration_s`` seconds of simulated time pass without a move (the optimum drifts); returns the clock."""
+        self._check_open()
+        if not (np.isfinite(duration_s) and duration_s >= 0):
+            raise ValueError(f"duration_s={duration_s!r}: expected a finite number of seconds ≥ 0")
+        self._offset = np.array(self._drifted_offsets(np.array([0.0, float(duration_s)]))[-1], dtype=np.float64)
+        self._time_s += float(duration_s)
+        return self._time_s
+
+    def _drifted_offsets(self, times: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The optimum's offset at ``times`` (s from now, increasing from 0): linear drift plus the random walk.
+
+        Without drift this is the current offset itself (one row), so a move draws no random numbers for it.
+        """
+        if self.drift_steps_per_s is None and self.drift_random_walk_steps is None:
+            return self._offset[None, :]
+        offsets = np.repeat(self._offset[None, :], times.size, axis=0)
+        if self.drift_steps_per_s is not None:
+            offsets = offsets + times[:, None] * self.drift_steps_per_s
+        if self.drift_random_walk_steps is not None:
+            dt = np.diff(times, prepend=times[0])
+            kicks = np.sqrt(dt)[:, None] * self.drift_random_walk_steps * self.rng.standard_normal(offsets.shape)
+            offsets = offsets + np.cumsum(kicks, axis=0)
+        return offsets
 
     def stop(self) -> None:
         """Refuse every move until :meth:`clear_stop`, like the table.

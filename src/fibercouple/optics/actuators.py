@@ -16,6 +16,10 @@ dead-zone distribution of each axis scaled by a noise factor N (N = 0 is an idea
 Both report the *lost steps* of a move (the part of the command that did not move the mechanism). The lost steps
 are taken up at the start of the move, so a path sampled during the move first stands still, then follows the
 counter.
+
+``StepLoss`` adds what neither model has and a table shows over days: steps the motor misses at random (a slipping
+leadscrew, a stalled step). The controller counts them, the mechanism does not move, nothing takes them back, so the
+counters slowly stop meaning where the mirrors are.
 """
 
 from __future__ import annotations
@@ -235,6 +239,27 @@ class BacklashActuators(DeadZoneActuators):
         """Continue from :meth:`state_dict`."""
         self.width_steps = np.asarray(state["width_steps"], dtype=np.float64)
         self.lag_steps = np.asarray(state["lag_steps"], dtype=np.float64)
+
+
+class StepLoss:
+    """Random step loss: each move misses a random fraction ``f`` of its steps on each axis, unseen by the counter.
+
+    ``f`` is drawn per move and axis from U(0, 2·m), m the axis' mean fraction, so the mean loss is m·|move| and
+    its standard deviation m·|move|/√3. The missed steps are spread along the move (the mechanism moves
+    ``1 − f`` of the way at every instant), unlike a dead zone, which is taken up first.
+
+    :param mean_fraction: m per axis (0 ≤ m ≤ 0.5): the mean fraction of a move's steps that is lost.
+    """
+
+    def __init__(self, mean_fraction: Sequence[float] | NDArray[np.float64]) -> None:
+        mean = np.asarray(mean_fraction, dtype=np.float64).reshape(-1)
+        if np.any(~np.isfinite(mean)) or np.any(mean < 0) or np.any(mean > 0.5):
+            raise ValueError(f"step loss fractions {mean.tolist()}: expected values in [0, 0.5]")
+        self.mean_fraction = mean
+
+    def fractions(self, rng: np.random.Generator) -> NDArray[np.float64]:
+        """The fraction of this move's steps that each axis loses."""
+        return rng.uniform(0.0, 2.0 * self.mean_fraction)
 
 
 def make_actuators(
