@@ -141,10 +141,23 @@ class ResetConfig(_Section):
         "paper", description="paper (A), neutral every episode (B), uniform random box (C, virtual only)."
     )
     neutral_steps: list[float] = Field(default_factory=lambda: list(paper_data.CENTRE_STEPS))
+    neutral: Literal["auto", "fixed", "follow"] = Field(
+        "auto",
+        description="fixed: neutral stays at neutral_steps; follow: it moves to where the goal was last reached; "
+        "auto: follow on the table and on a testbed that drifts or loses steps, else fixed.",
+    )
+    follow_goals: int = Field(5, ge=1, description="follow: neutral is the median of the counters at the last K goals.")
     neutral_every_episodes: int = Field(10, ge=1, description="Case 3: go to neutral every this many episodes.")
     neutral_below_power: float = Field(0.09, ge=0, lt=1, description="Case 3: go to neutral below this power.")
     neutral_search_step_steps: int = Field(10_000, ge=0, description="Random search around neutral: ± steps.")
     neutral_search_moves: int = Field(10, ge=0, description="Random search around neutral: number of moves.")
+    search_radius_steps: int = Field(
+        60_000, ge=0, description="First-light search: out to ± this many steps per axis around neutral (0: none)."
+    )
+    search_spacing_steps: int = Field(20_000, gt=0, description="First-light search: grid spacing (steps).")
+    search_threshold: float = Field(
+        0.01, gt=0, lt=1, description="First-light search: a reading above this is light; climb from there."
+    )
     target_margin: float = Field(0.1, ge=0, description="Case 1 target is U(P_min + margin, P_goal).")
     random_step_steps: int = Field(10_000, ge=1, description="Case 1 random steps: ± steps per axis.")
     hill_step_steps: int = Field(1000, ge=1, description="Case 2 hill climb: step size before the random scale.")
@@ -161,6 +174,11 @@ class ResetConfig(_Section):
             raise ValueError(
                 f"reset.hill_step_scale_min={self.hill_step_scale_min} exceeds "
                 f"reset.hill_step_scale_max={self.hill_step_scale_max}"
+            )
+        if 0 < self.search_radius_steps < self.search_spacing_steps:
+            raise ValueError(
+                f"reset.search_radius_steps={self.search_radius_steps} is below reset.search_spacing_steps="
+                f"{self.search_spacing_steps}: the search would have no point; use 0 to turn it off"
             )
         return self
 
@@ -392,6 +410,12 @@ class Config(_Section):
     def n_axes(self) -> int:
         """The number of mirror axes (``testbed.axis_names``)."""
         return len(self.testbed.axis_names)
+
+    def neutral_mode(self) -> Literal["fixed", "follow"]:
+        """``reset.neutral`` resolved: ``auto`` follows on the table and on a testbed that drifts or loses steps."""
+        if self.reset.neutral != "auto":
+            return self.reset.neutral
+        return "follow" if self.bench.kind == "lab" or self.testbed.drifts() else "fixed"
 
     def window_steps(self) -> tuple[list[float], list[float]]:
         """The safety window as two per-axis lists (low, high)."""

@@ -120,7 +120,9 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         inner = bench if bench is not None else make_bench(cfg, on_event=on_event)
         self.guard: SafetyGuard = inner if isinstance(inner, SafetyGuard) else make_guard(cfg, inner)
         self.bench = self.guard.bench
-        self.resetter = ResetProcedure(cfg.reset, e.p_min, self.n_axes, np.random.default_rng(0))
+        self.resetter = ResetProcedure(
+            cfg.reset, e.p_min, self.n_axes, np.random.default_rng(0), follow=cfg.neutral_mode() == "follow"
+        )
         self._neutral = np.asarray(cfg.reset.neutral_steps, dtype=np.float64)
 
         # Observation layout: leading P, n blocks of (action, [P_ave], [P_max, x_max], P), [positions].
@@ -294,6 +296,8 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._done = terminated or self._step >= self.horizon
         self._power = power
         self._last_command = move.sent_steps
+        if outcome == "goal":
+            self.resetter.note_goal(result.positions_steps)
         info = {
             "episode_step": self._step,
             "power": power,

@@ -10,10 +10,19 @@
    positions, take random steps until P ≥ P_neutral, then continue with case 1 or 2.
 
 Finally, random steps of a few hundred steps per axis randomise the start (and the hill climb runs again if they
-drop the power below P_min). Unlike the authors' code (SPEC §1.5, §5) the procedure uses the previous episode's end
+drop the power below P_min).
+
+Neutral is where the procedure goes back to. With ``reset.neutral = "fixed"`` it is ``reset.neutral_steps``; with
+``"follow"`` (the default on the table and on a testbed that drifts or loses steps) it is the median, per axis, of
+the counters at the last ``reset.follow_goals`` goal states of the env (before any, ``neutral_steps``), so it moves
+with a drifting optimum and with counters that lost steps. When neutral gives no light, the paper's random moves
+around it come first, then a **first-light search** (:mod:`fibercouple.env.first_light`): an expanding square over
+every axis, out to ``reset.search_radius_steps``, that stops at the first reading above ``reset.search_threshold``
+and climbs from there, one axis after the other, to ``reset.neutral_below_power``. With ``follow``, where it found
+light becomes neutral. Unlike the authors' code (SPEC §1.5, §5) the procedure uses the previous episode's end
 state, reverses the real last action, applies the 0.92 amplitude consistently, and has an iteration cap: a reset
-that needs more than ``max_moves`` moves, or that cannot find light around neutral, raises :class:`ResetError`
-saying what it tried.
+that needs more than ``max_moves`` moves (the first-light search brings its own allowance), or that finds no light
+anywhere in the search, raises :class:`ResetError` saying what it tried.
 
 ``neutral`` (method B) goes to neutral on every reset. ``random_box`` (method C, virtual testbed only) moves to a
 uniform random position in a box of ±``box_half_width_steps`` around neutral; its start power is not bounded below.
@@ -21,6 +30,7 @@ uniform random position in a box of ±``box_half_width_steps`` around neutral; i
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
@@ -29,6 +39,7 @@ from numpy.typing import NDArray
 
 from fibercouple.bench.safety import SafetyGuard
 from fibercouple.config import ResetConfig
+from fibercouple.env.first_light import SearchGrid
 from fibercouple.errors import ResetError
 
 
@@ -36,8 +47,8 @@ from fibercouple.errors import ResetError
 class ResetReport:
     """What a reset did.
 
-    :param phases: the phases in order (``neutral``, ``search``, ``reverse``, ``walk_down``, ``hill_climb``,
-        ``final_random``, ``random_box``).
+    :param phases: the phases in order (``neutral``, ``search``, ``first_light``, ``climb``, ``reverse``,
+        ``walk_down``, ``hill_climb``, ``final_random``, ``random_box``).
     :param moves: the number of moves sent through the guard.
     :param start_power: the efficiency before the reset.
     :param power: the efficiency after it (P_0 of the episode).
@@ -86,6 +97,10 @@ class _Run:
         self.phases: list[str] = []
         self.neutral_visits = 0
 
+    def allow(self, moves: int) -> None:
+        """Raise the move cap by ``moves`` (a phase with a bound of its own, such as the first-light search)."""
+        self.max_moves += moves
+
     def enter(self, phase: str) -> None:
         if not self.phases or self.phases[-1] != phase:
             self.phases.append(phase)
@@ -113,28 +128,53 @@ class ResetProcedure:
     :param p_min: P_min (the reset ends at or above it).
     :param n_axes: number of axes.
     :param rng: the random source (random steps, targets, the hill climb's axis order and step sizes).
+    :param follow: neutral follows the goal states (``reset.neutral = "follow"``) instead of staying fixed.
     """
 
-    def __init__(self, cfg: ResetConfig, p_min: float, n_axes: int, rng: np.random.Generator) -> None:
+    def __init__(
+        self, cfg: ResetConfig, p_min: float, n_axes: int, rng: np.random.Generator, follow: bool = False
+    ) -> None:
         self.cfg = cfg
         self.p_min = p_min
         self.n_axes = n_axes
-        self.neutral_steps = np.rint(cfg.neutral_steps).astype(np.int64)
+        self.follow = follow
+        self.configured_neutral_steps = np.rint(cfg.neutral_steps).astype(np.int64)
+        self._goal_positions: deque[NDArray[np.int64]] = deque(maxlen=cfg.follow_goals)
         self.restart(rng)
+
+    @property
+    def neutral_steps(self) -> NDArray[np.int64]:
+        """Where the procedure goes back to: the configured neutral, or with ``follow`` the recent goal states."""
+        if not self.follow or not self._goal_positions:
+            return self.configured_neutral_steps.copy()
+        return np.rint(np.median(np.array(self._goal_positions), axis=0)).astype(np.int64)
+
+    def note_goal(self, positions_steps: NDArray[np.int64]) -> None:
+        """The env reached the goal at these counters (steps): with ``follow``, neutral moves towards them."""
+        if self.follow:
+            self._goal_positions.append(np.asarray(positions_steps, dtype=np.int64).copy())
 
     def restart(self, rng: np.random.Generator) -> None:
         """Start a fresh sequence of episodes: the next reset is the first (and goes to neutral)."""
         self.rng = rng
         self.episode_index = 0
+        self._goal_positions.clear()
 
     def state_dict(self) -> dict[str, Any]:
-        """The procedure's counters and random state, for a checkpoint."""
-        return {"episode_index": self.episode_index, "rng": self.rng.bit_generator.state}
+        """The procedure's counters, the goal states neutral follows and the random state, for a checkpoint."""
+        return {
+            "episode_index": self.episode_index,
+            "rng": self.rng.bit_generator.state,
+            "goal_positions_steps": [p.tolist() for p in self._goal_positions],
+        }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Continue from :meth:`state_dict`."""
+        """Continue from :meth:`state_dict` (a checkpoint written before ``follow`` existed has no goal states)."""
         self.episode_index = int(state["episode_index"])
         self.rng.bit_generator.state = state["rng"]
+        self._goal_positions.clear()
+        for positions in state.get("goal_positions_steps", []):
+            self._goal_positions.append(np.asarray(positions, dtype=np.int64))
 
     # ----------------------------------------------------------------------------------------------------------
     def run(
@@ -223,7 +263,8 @@ class ResetProcedure:
         cfg = self.cfg
         run.enter("neutral")
         run.neutral_visits += 1
-        run.move_to(self.neutral_steps)
+        neutral = self.neutral_steps
+        run.move_to(neutral)
         if run.power >= cfg.neutral_below_power:
             return
         run.enter("search")
@@ -231,12 +272,116 @@ class ResetProcedure:
             step = self._random_steps(run, cfg.neutral_search_step_steps)
             if run.move(step) >= cfg.neutral_below_power:
                 return
+        grid = self._search_grid(run.guard, neutral)
+        if self._first_light(run, grid):
+            return
+        searched = grid.describe() if grid.shells else "no first-light search (reset.search_radius_steps=0)"
         raise ResetError(
-            f"reset {self.episode_index}: no light around the neutral positions {self.neutral_steps.tolist()}: "
-            f"power {run.power:.4f} < reset.neutral_below_power={cfg.neutral_below_power} after "
-            f"{cfg.neutral_search_moves} random moves of up to ±{cfg.neutral_search_step_steps} steps. Check the "
-            "laser, the reference meter and reset.neutral_steps"
+            f"reset {self.episode_index}: no light around the neutral positions {neutral.tolist()}: power "
+            f"{run.power:.4f} < reset.neutral_below_power={cfg.neutral_below_power} after {cfg.neutral_search_moves} "
+            f"random moves of up to ±{cfg.neutral_search_step_steps} steps, then {searched}, no reading above "
+            f"reset.search_threshold={cfg.search_threshold}. Check the laser, the fiber and the reference meter; after "
+            "a knock on the table, widen reset.search_radius_steps"
         )
+
+    # -- first light ---------------------------------------------------------------------------------------------
+    def find_light(self, guard: SafetyGuard, centre_steps: NDArray[np.int64] | None = None) -> ResetReport:
+        """Search for light around ``centre_steps`` (default: neutral) and climb to ``reset.neutral_below_power``.
+
+        This is ``fibercouple lab find-light``: the first-light search of a reset, on its own. It starts with a
+        reading where the bench is; if that is light enough, nothing moves.
+
+        :raises ResetError: the whole search found no light (the message says where it looked).
+        """
+        start_time = guard.time_s()
+        run = _Run(guard, guard.read_power(), 0)
+        start_power = run.power
+        centre = self.neutral_steps if centre_steps is None else np.asarray(centre_steps, dtype=np.int64)
+        grid = self._search_grid(guard, centre)
+        if run.power < self.cfg.neutral_below_power and not self._first_light(run, grid):
+            raise ResetError(
+                f"no light: {grid.describe()} gave no reading above reset.search_threshold={self.cfg.search_threshold} "
+                f"(last power {run.power:.4f}). Check the laser, the fiber and the reference meter, or widen "
+                "reset.search_radius_steps"
+            )
+        return ResetReport(
+            method="find_light",
+            phases=tuple(run.phases),
+            moves=run.moves,
+            neutral_visits=0,
+            start_power=start_power,
+            power=run.power,
+            target_power=None,
+            duration_s=guard.time_s() - start_time,
+            episode_index=self.episode_index,
+        )
+
+    def _search_grid(self, guard: SafetyGuard, centre: NDArray[np.int64]) -> SearchGrid:
+        cfg = self.cfg
+        return SearchGrid(
+            centre_steps=np.asarray(centre, dtype=np.int64),
+            spacing_steps=cfg.search_spacing_steps,
+            radius_steps=cfg.search_radius_steps,
+            window_min_steps=guard.window_min_steps,
+            window_max_steps=guard.window_max_steps,
+        )
+
+    def _first_light(self, run: _Run, grid: SearchGrid) -> bool:
+        """Walk the grid until a reading above the threshold, then climb; True once at ``neutral_below_power``.
+
+        A climb that stalls below it (a side lobe, a noisy reading) goes back to the search at the next point.
+        """
+        cfg = self.cfg
+        # The search's bound is its grid; each climb's is its step halvings: neither eats the reset's move cap.
+        climb_allowance = 8 * self.n_axes * int(np.log2(max(2, cfg.search_spacing_steps // cfg.hill_step_steps)) + 2)
+        for point in grid.points():
+            run.enter("first_light")
+            distance = int(np.abs(point - run.guard.positions_steps()).max())
+            run.allow(max(1, -(-distance // run.guard.max_reset_step_steps)))
+            run.move_to(point)
+            if run.power <= cfg.search_threshold:
+                continue
+            run.enter("climb")
+            run.allow(climb_allowance)
+            if self._climb_to(run, cfg.neutral_below_power, cfg.search_spacing_steps // 4):
+                if self.follow:
+                    # Neutral had no light: where light was found is the best guess of where the table is now.
+                    self._goal_positions.clear()
+                    self._goal_positions.append(run.guard.positions_steps())
+                return True
+        return False
+
+    def _climb_to(self, run: _Run, level: float, first_step_steps: int) -> bool:
+        """Coordinate ascent from weak light; True once the power reaches ``level``.
+
+        Each axis in turn, both ways, while the power rises; the step halves when a whole pass gains nothing, down
+        to ``reset.hill_step_steps``.
+        """
+        step_size = max(first_step_steps, self.cfg.hill_step_steps)
+        while True:
+            improved = False
+            for axis in self.rng.permutation(self.n_axes):
+                for direction in (1, -1):
+                    while run.power < level and self._try_fixed_step(run, axis, direction, step_size):
+                        improved = True
+                    if run.power >= level:
+                        return True
+            if not improved:
+                if step_size <= self.cfg.hill_step_steps:
+                    return False
+                step_size = max(self.cfg.hill_step_steps, step_size // 2)
+
+    def _try_fixed_step(self, run: _Run, axis: int, direction: int, size_steps: int) -> bool:
+        step = np.zeros(self.n_axes, dtype=np.int64)
+        step[axis] = direction * min(size_steps, run.guard.max_reset_step_steps)
+        step = self._within_window(run, step)
+        if not step.any():
+            return False
+        before = run.power
+        if run.move(step) <= before:
+            run.move(-step)
+            return False
+        return True
 
     def _walk_down(self, run: _Run, goal: float) -> float:
         cfg = self.cfg
