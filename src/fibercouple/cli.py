@@ -267,6 +267,50 @@ def lab_dead_zone(
     typer.echo(f"dead zone of {axis}: median {np.median(zones):.0f} steps, max {zones.max()}; written: {path}")
 
 
+@lab_app.command("find-light")
+def lab_find_light(
+    config: ConfigOption = None,
+    set_: SetOption = None,
+    here: Annotated[
+        bool, typer.Option("--here", help="Search around the counters as they are, not reset.neutral_steps.")
+    ] = False,
+    radius: Annotated[
+        int | None, typer.Option(min=1, help="Search out to ± this many steps per axis (reset.search_radius_steps).")
+    ] = None,
+    spacing: Annotated[int | None, typer.Option(min=1, help="Grid spacing (reset.search_spacing_steps).")] = None,
+    threshold: Annotated[
+        float | None, typer.Option(help="A reading above this is light (reset.search_threshold).")
+    ] = None,
+) -> None:
+    """Find light again after the table was knocked: an expanding square over every axis, then a climb.
+
+    Stops at the first reading above the threshold and climbs, one axis after the other, to
+    reset.neutral_below_power; every move passes through the safety guard and stays in its window.
+    """
+    from fibercouple.env.resets import ResetProcedure
+
+    extra = list(set_ or [])
+    for key, value in (("search_radius_steps", radius), ("search_spacing_steps", spacing)):
+        if value is not None:
+            extra.append(f"reset.{key}={value}")
+    if threshold is not None:
+        extra.append(f"reset.search_threshold={threshold}")
+    with _lab_session(config, extra, "the first-light search") as (cfg, bench, guard):
+        procedure = ResetProcedure(cfg.reset, cfg.env.p_min, cfg.n_axes, np.random.default_rng(cfg.seed))
+        centre = bench.positions_steps() if here else None
+        where = "the counters as they are" if here else f"reset.neutral_steps {procedure.neutral_steps.tolist()}"
+        typer.echo(f"find-light: P {guard.read_power():.4f}; searching around {where}")
+        report = procedure.find_light(guard, centre, echo=typer.echo)
+        counters = bench.positions_steps()
+    if report.moves == 0:
+        typer.echo(f"light already: P {report.power:.4f} ≥ reset.neutral_below_power; nothing moved")
+        return
+    typer.echo(
+        f"light found: P {report.power:.4f} after {report.moves} moves ({report.duration_s:.0f} s); counters "
+        f"{counters.tolist()}. To make them neutral: --set 'reset.neutral_steps={counters.tolist()}'"
+    )
+
+
 def _is_dead_zone_csv(path: Path) -> bool:
     try:
         with path.open() as fh:

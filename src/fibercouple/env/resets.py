@@ -31,6 +31,7 @@ uniform random position in a box of ±``box_half_width_steps`` around neutral; i
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -89,8 +90,11 @@ class _BudgetExhaustedError(Exception):
 class _Run:
     """The bookkeeping of one reset: moves through the guard, the current power, the phases."""
 
-    def __init__(self, guard: SafetyGuard, power: float, max_moves: int) -> None:
+    def __init__(
+        self, guard: SafetyGuard, power: float, max_moves: int, echo: Callable[[str], None] | None = None
+    ) -> None:
         self.guard = guard
+        self.echo = echo
         self.power = power
         self.max_moves = max_moves
         self.moves = 0
@@ -285,16 +289,23 @@ class ResetProcedure:
         )
 
     # -- first light ---------------------------------------------------------------------------------------------
-    def find_light(self, guard: SafetyGuard, centre_steps: NDArray[np.int64] | None = None) -> ResetReport:
+    def find_light(
+        self,
+        guard: SafetyGuard,
+        centre_steps: NDArray[np.int64] | None = None,
+        echo: Callable[[str], None] | None = None,
+    ) -> ResetReport:
         """Search for light around ``centre_steps`` (default: neutral) and climb to ``reset.neutral_below_power``.
 
         This is ``fibercouple lab find-light``: the first-light search of a reset, on its own. It starts with a
         reading where the bench is; if that is light enough, nothing moves.
 
+        :param echo: receives a line per point of the search and one when the climb ends.
+
         :raises ResetError: the whole search found no light (the message says where it looked).
         """
         start_time = guard.time_s()
-        run = _Run(guard, guard.read_power(), 0)
+        run = _Run(guard, guard.read_power(), 0, echo)
         start_power = run.power
         centre = self.neutral_steps if centre_steps is None else np.asarray(centre_steps, dtype=np.int64)
         grid = self._search_grid(guard, centre)
@@ -334,16 +345,23 @@ class ResetProcedure:
         cfg = self.cfg
         # The search's bound is its grid; each climb's is its step halvings: neither eats the reset's move cap.
         climb_allowance = 8 * self.n_axes * int(np.log2(max(2, cfg.search_spacing_steps // cfg.hill_step_steps)) + 2)
-        for point in grid.points():
+        total = grid.size() if run.echo is not None else 0
+        for index, point in enumerate(grid.points(), start=1):
             run.enter("first_light")
             distance = int(np.abs(point - run.guard.positions_steps()).max())
             run.allow(max(1, -(-distance // run.guard.max_reset_step_steps)))
             run.move_to(point)
+            if run.echo is not None:
+                run.echo(f"  point {index}/{total}: P {run.power:.4f} at {point.tolist()}")
             if run.power <= cfg.search_threshold:
                 continue
             run.enter("climb")
             run.allow(climb_allowance)
-            if self._climb_to(run, cfg.neutral_below_power, cfg.search_spacing_steps // 4):
+            climbed = self._climb_to(run, cfg.neutral_below_power, cfg.search_spacing_steps // 4)
+            if run.echo is not None:
+                outcome = "reached" if climbed else "stalled below"
+                run.echo(f"  climb from light: P {run.power:.4f}, {outcome} {cfg.neutral_below_power}")
+            if climbed:
                 if self.follow:
                     # Neutral had no light: where light was found is the best guess of where the table is now.
                     self._goal_positions.clear()

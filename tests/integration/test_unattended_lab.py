@@ -1,0 +1,56 @@
+"""Unattended work on the emulated table: finding light after a knock."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fibercouple.bench.emulators import EmulatedLab
+from fibercouple.config import Config, save_config
+from fibercouple.optics import GaussianCoupling
+from tests.integration.conftest import lab_config
+
+pytestmark = pytest.mark.slow
+MU = np.array(Config().testbed.centre_steps)
+SIGMA = np.array(Config().testbed.width_steps)
+
+
+def _knock(lab: EmulatedLab, offset_steps: list[float]) -> None:
+    """Someone bumped the table: the optimum is now elsewhere, the counters did not change."""
+    old = lab.table.coupling
+    lab.table.coupling = GaussianCoupling(old.amplitude, MU + np.array(offset_steps), old.width_steps, old.precision)
+
+
+def test_lab_find_light_finds_the_light_again_after_a_knock(tmp_path: Path, emulated: EmulatedLab) -> None:
+    from typer.testing import CliRunner
+
+    from fibercouple.cli import app
+
+    _knock(emulated, [40_000, 0, 0, 0])
+    assert emulated.table.efficiency() < 0.01
+    path = tmp_path / "lab.toml"
+    save_config(lab_config(emulated), path)
+    result = CliRunner().invoke(app, ["lab", "find-light", "--config", str(path), "--radius", "40000"])
+    assert result.exit_code == 0, result.output
+    assert "point 1/624:" in result.output
+    assert "light found: P" in result.output and "reset.neutral_steps=" in result.output
+    assert emulated.table.efficiency() >= 0.09
+    counters = np.array([a.counter for a in emulated.table.axes])
+    assert np.all(np.abs(counters - MU) <= 40_000 + 10_000)  # the grid, then climbs of at most a few steps
+
+
+def test_lab_find_light_says_where_it_looked_when_the_fiber_is_dark(tmp_path: Path, emulated: EmulatedLab) -> None:
+    from typer.testing import CliRunner
+
+    from fibercouple.cli import app
+
+    _knock(emulated, [400_000, 0, 0, 0])
+    path = tmp_path / "lab.toml"
+    save_config(lab_config(emulated), path)
+    result = CliRunner().invoke(
+        app, ["lab", "find-light", "--config", str(path), "--radius", "20000", "--spacing", "20000"]
+    )
+    assert result.exit_code == 1, result.output
+    assert "no light: 80 points of a grid of 20000 steps out to ±20000 steps per axis" in result.output
