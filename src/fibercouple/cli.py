@@ -563,6 +563,93 @@ def evaluate(
     typer.echo("written: " + ", ".join(str(f) for f in report.files))
 
 
+@app.command("guard")
+def guard_command(
+    run: Annotated[
+        str | None, typer.Argument(help="Re-couple with the agent of this run: RUN or RUN:STEP (or use --aligner).")
+    ] = None,
+    aligner: Annotated[
+        str | None, typer.Option(help="Re-couple with this aligner instead: quadratic, separable, hill, …")
+    ] = None,
+    config: ConfigOption = None,
+    set_: SetOption = None,
+    threshold: Annotated[
+        float | None, typer.Option(help="Re-couple when the power falls below this (default: the goal − 0.05).")
+    ] = None,
+    recouple_goal: Annotated[
+        float | None, typer.Option(help="A re-coupling ends above this power (default: env.p_goal).")
+    ] = None,
+    period: Annotated[str, typer.Option(help="Time between two readings, e.g. 10s or 1m.")] = "10s",
+    duration: Annotated[str | None, typer.Option(help="How long to hold, e.g. 24h (default: until Ctrl-C).")] = None,
+    max_episodes: Annotated[int, typer.Option(min=1, help="Episodes per re-coupling before it waits.")] = 10,
+    out: Annotated[
+        Path | None, typer.Option(help="Folder for the log and the plot (default: runs/guard-<time>).")
+    ] = None,
+    seed: Annotated[int | None, typer.Option(help="Seed of the testbed and the aligner.")] = None,
+) -> None:
+    """Hold the coupling: read the power every period and re-couple with an agent or an aligner when it drops.
+
+    Everything goes to a folder: guard.sqlite (readings, re-couplings, events), power.png and summary.json. On the
+    virtual testbed time is simulated, so a day of drift takes seconds. Ctrl-C stops the motors at once.
+    """
+    import time
+
+    from fibercouple.env import make_env
+    from fibercouple.holding.session import HoldSettings, hold_coupling, parse_duration
+
+    if (run is None) == (aligner is None):
+        _fail("guard needs one coupler: a run (RUN or RUN:STEP) or --aligner NAME")
+    extra = list(set_ or [])
+    if seed is not None:
+        extra.append(f"seed={seed}")
+    coupler: Any
+    if run is not None:
+        from fibercouple.agents.policies import ModelAgent
+        from fibercouple.agents.train import load_model
+        from fibercouple.agents.transfer import parse_init_from
+        from fibercouple.store.run_dir import RunDir
+
+        path, step = parse_init_from(run)
+        run_dir = RunDir.open(path)
+        cfg = load_config(config, extra) if config is not None else run_dir.config(extra)
+        model, step = load_model(run_dir, step)
+        coupler, name = ModelAgent(model), f"{path.name}:{step}"
+    else:
+        from fibercouple.aligners import make_aligner
+
+        cfg = _load(config, extra)
+        coupler = make_aligner(cfg, np.random.default_rng(cfg.seed), aligner)
+        name = str(aligner)
+    goal = cfg.env.p_goal if recouple_goal is None else recouple_goal
+    settings = HoldSettings(
+        threshold=goal - 0.05 if threshold is None else threshold,
+        recouple_goal=goal,
+        period_s=parse_duration(period, "--period"),
+        duration_s=None if duration is None else parse_duration(duration),
+        max_episodes=max_episodes,
+    )
+    folder = out or Path("runs") / f"guard-{time.strftime('%Y%m%d-%H%M%S')}"
+    env = make_env(cfg, on_event=_echo_event)
+    if run is not None and env.observation_space != model.observation_space:
+        env.close()
+        _fail(
+            f"the agent of {run} observes {model.observation_space.shape}, this configuration gives "
+            f"{env.observation_space.shape}: hold with the run's own [env] section"
+        )
+    where = "the table" if cfg.bench.kind == "lab" else "the testbed (simulated time)"
+    typer.echo(
+        f"guard: {name} on {where}; threshold {settings.threshold:g}, goal {settings.recouple_goal:g}, a reading "
+        f"every {settings.period_s:g} s; writing {folder}"
+    )
+    try:
+        summary = hold_coupling(env, coupler, settings, folder, name=name, seed=cfg.seed)
+    finally:
+        env.close()
+    typer.echo("written: " + ", ".join(summary.files))
+    if summary.stopped_by == "ctrl-c":
+        raise typer.Exit(130)
+
+
 def _demonstrations(spec: str | None, cfg: Config) -> Any:
     """``--demos NAME:EPISODES`` (that many episodes of the aligner NAME, seeded from the run's seed) or ``RUN``."""
     if spec is None:

@@ -32,6 +32,7 @@ ALLOWED = {
     "agents": {"agents", "env", "bench", "optics", "store", "plots", "config"},
     "aligners": {"aligners", "env", "config"},
     "studies": {"studies", "agents", "aligners", "env", "bench", "optics", "store", "plots", "config"},
+    "holding": {"holding", "agents", "aligners", "env", "bench", "optics", "store", "plots", "config"},
 }
 SUBLAYERS = ("bench.lab", "bench.emulators")
 LEAVES = ("errors", "locks")

@@ -10,6 +10,7 @@ from fibercouple.bench.protocol import (
     Restartable,
     StepMovable,
     Stoppable,
+    Waitable,
 )
 from fibercouple.bench.safety import AgentMove, EmergencyStopError, SafetyGuard, SafetyLimitError
 from fibercouple.bench.virtual import BenchClosedError, VirtualBench
@@ -29,6 +30,7 @@ __all__ = [
     "StepMovable",
     "Stoppable",
     "VirtualBench",
+    "Waitable",
     "make_guard",
     "make_virtual_bench",
 ]

@@ -111,3 +111,15 @@ class Restartable(Protocol):
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Continue from :meth:`state_dict`."""
         ...
+
+
+@runtime_checkable
+class Waitable(Protocol):
+    """A bench with a simulated clock that lets time pass without a move (the virtual testbed).
+
+    A real table's clock is the wall clock: whoever waits on it sleeps.
+    """
+
+    def wait(self, duration_s: float) -> float:
+        """Advance the clock by ``duration_s`` seconds; returns the clock (s)."""
+        ...

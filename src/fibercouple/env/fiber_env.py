@@ -14,7 +14,7 @@ from fibercouple.bench.factory import EventSink, make_bench, make_guard
 from fibercouple.bench.protocol import Bench, Restartable
 from fibercouple.bench.safety import SafetyGuard
 from fibercouple.config import Config
-from fibercouple.env.resets import ResetProcedure
+from fibercouple.env.resets import ResetProcedure, ResetReport
 from fibercouple.env.reward import max_return, reward
 from fibercouple.errors import BenchError
 
@@ -76,7 +76,9 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     The reset procedure of ``reset.method`` (``fibercouple.env.resets``); the paper's ends with P_0 ≥ P_min.
     ``reset(seed=s)`` also restarts a virtual bench (start positions, clock, actuator state), so a seed reproduces
     a whole sequence of episodes. Statistics of the reset are in ``info["reset"]``. ``options={"measure_power":
-    True}`` makes the reset read the power afresh instead of using the last step's (after a misalignment).
+    True}`` makes the reset read the power afresh instead of using the last step's (after a misalignment);
+    ``options={"start_here": True}`` starts the episode where the bench is, without the reset procedure (to re-couple
+    from the present state, as ``fibercouple guard`` does).
 
     ## Episode End
     - Termination: P_t > P_goal (goal) or P_t < P_fail (fail).
@@ -239,7 +241,10 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             self._power = self.guard.read_power()
         if self._pending_goal is not None:
             self._goal, self._pending_goal = self._pending_goal, None
-        report = self.resetter.run(self.guard, self._goal, self._power, self._last_command)
+        if options and options.get("start_here"):
+            report = self._no_reset()
+        else:
+            report = self.resetter.run(self.guard, self._goal, self._power, self._last_command)
         _checked_powers(np.array([report.power]), "the power after the reset")
         self._power = p0 = report.power
         self._step = 0
@@ -365,6 +370,21 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.guard.close()
 
     # -- helpers -----------------------------------------------------------------------------------------------
+    def _no_reset(self) -> ResetReport:
+        """An episode that starts where the bench is: one fresh reading, nothing moved."""
+        power = self.guard.read_power()
+        return ResetReport(
+            method="none",
+            phases=(),
+            moves=0,
+            neutral_visits=0,
+            start_power=power,
+            power=power,
+            target_power=None,
+            duration_s=0.0,
+            episode_index=self.resetter.episode_index,
+        )
+
     def _write_positions(self) -> None:
         if self.config.env.obs_positions:
             positions = self.guard.positions_steps()

@@ -288,6 +288,27 @@ class ResetProcedure:
             "a knock on the table, widen reset.search_radius_steps"
         )
 
+    def back_to_neutral(self, guard: SafetyGuard) -> ResetReport:
+        """Go to neutral (and search for light there if it is dark): case 3 of a reset, and nothing else.
+
+        For re-coupling from a lost state without the walk down of case 1 (``fibercouple guard``).
+        """
+        start_time = guard.time_s()
+        run = _Run(guard, guard.read_power(), self.cfg.max_moves)
+        start_power = run.power
+        self._neutral(run)
+        return ResetReport(
+            method="back_to_neutral",
+            phases=tuple(run.phases),
+            moves=run.moves,
+            neutral_visits=run.neutral_visits,
+            start_power=start_power,
+            power=run.power,
+            target_power=None,
+            duration_s=guard.time_s() - start_time,
+            episode_index=self.episode_index,
+        )
+
     # -- first light ---------------------------------------------------------------------------------------------
     def find_light(
         self,

@@ -1,0 +1,365 @@
+"""One ``guard`` session: read the power every period; below the threshold, re-couple until the goal is met.
+
+Every move is an env step or a reset move, so it passes through the safety guard. Time is the bench's clock: on
+the virtual testbed it is simulated (waiting is :meth:`~fibercouple.bench.VirtualBench.wait`, so a day of drift
+takes seconds); on the table it is the wall clock and the session sleeps between readings.
+
+A re-coupling runs episodes of the agent (or aligner) that start where the mirrors are (no reset procedure, nothing
+walks the power down), at most ``max_episodes``; when the power is below ``reset.neutral_below_power`` it first goes
+back to neutral (which follows the table) and searches for light there.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import gymnasium as gym
+import numpy as np
+
+from fibercouple.agents.evaluation import distribution, run_episode
+from fibercouple.agents.policies import Agent
+from fibercouple.bench.protocol import Waitable
+from fibercouple.config import Config, save_config
+from fibercouple.env.fiber_env import fiber_env
+from fibercouple.errors import ConfigError, FiberCoupleError
+from fibercouple.plots.holding import plot_holding
+from fibercouple.store.holdlog import HoldLog, Recoupling, fraction_above
+
+
+@dataclass(frozen=True)
+class HoldSettings:
+    """What a ``guard`` session watches for and how it re-couples.
+
+    :param threshold: re-couple when a reading falls below this efficiency.
+    :param recouple_goal: a re-coupling ends when the power exceeds this (the env's goal while re-coupling).
+    :param period_s: seconds between two readings while watching (the bench's clock).
+    :param duration_s: how long to hold (the bench's clock); None holds until Ctrl-C.
+    :param max_episodes: episodes per re-coupling before it gives up (and tries again at the next reading).
+    """
+
+    threshold: float
+    recouple_goal: float
+    period_s: float = 10.0
+    duration_s: float | None = None
+    max_episodes: int = 10
+
+    def check(self, cfg: Config) -> None:
+        """Refuse settings that cannot work, naming the option."""
+        lowest = cfg.env.p_min + cfg.reset.target_margin
+        if not 0 < self.threshold <= self.recouple_goal:
+            raise ConfigError(
+                f"--threshold {self.threshold}: expected a power above 0 and at most --recouple-goal "
+                f"{self.recouple_goal}"
+            )
+        if not lowest < self.recouple_goal <= 1:
+            raise ConfigError(
+                f"--recouple-goal {self.recouple_goal}: expected a power in ({lowest:g}, 1] (above env.p_min + "
+                "reset.target_margin)"
+            )
+        if not (math.isfinite(self.period_s) and self.period_s > 0):
+            raise ConfigError(f"--period {self.period_s}: expected a number of seconds > 0")
+        if self.duration_s is not None and not (math.isfinite(self.duration_s) and self.duration_s > 0):
+            raise ConfigError(f"--duration {self.duration_s}: expected a number of seconds > 0")
+        if self.max_episodes < 1:
+            raise ConfigError(f"max_episodes={self.max_episodes}: expected at least 1")
+
+
+@dataclass
+class HoldSummary:
+    """How a session went; written to ``summary.json``.
+
+    :param fraction_above: the share of the session's time with the power at or above the threshold.
+    :param stopped_by: ``duration``, ``ctrl-c`` or ``error``.
+    """
+
+    coupler: str
+    threshold: float
+    recouple_goal: float
+    period_s: float
+    start_time_s: float
+    end_time_s: float
+    readings: int
+    fraction_above: float
+    recouplings: int
+    recouplings_reached: int
+    recoupling_seconds: dict[str, float]
+    recoupling_steps: dict[str, float]
+    stopped_by: str
+    error: str | None = None
+    files: list[str] = field(default_factory=list)
+
+    @property
+    def hours(self) -> float:
+        """The session's length on the bench's clock (h)."""
+        return (self.end_time_s - self.start_time_s) / 3600.0
+
+
+class _Line:
+    """The live status: rewritten in place on a terminal, a line every ``interval_s`` of wall time otherwise."""
+
+    def __init__(self, stream: TextIO, interval_s: float) -> None:
+        self.stream = stream
+        self.live = stream.isatty()
+        self.interval_s = interval_s
+        self._last = -math.inf
+        self._shown = False
+
+    def status(self, text: str) -> None:
+        now = time.monotonic()
+        if self.live:
+            self.stream.write("\r\x1b[2K" + text)
+            self.stream.flush()
+            self._shown = True
+        elif now - self._last >= self.interval_s:
+            self._last = now
+            self.stream.write(text + "\n")
+            self.stream.flush()
+
+    def message(self, text: str) -> None:
+        if self.live and self._shown:
+            self.stream.write("\r\x1b[2K")
+        self.stream.write(text + "\n")
+        self.stream.flush()
+
+
+_UNITS_S = {"s": 1.0, "m": 60.0, "min": 60.0, "h": 3600.0, "d": 86400.0}
+
+
+def parse_duration(text: str, option: str = "--duration") -> float:
+    """``"24h"``, ``"90m"``, ``"30s"``, ``"2d"`` or a plain number of seconds → seconds."""
+    raw = text.strip().lower()
+    unit = next((u for u in sorted(_UNITS_S, key=len, reverse=True) if raw.endswith(u)), "")
+    try:
+        value = float(raw[: len(raw) - len(unit)] if unit else raw) * _UNITS_S.get(unit, 1.0)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise ConfigError(f"{option} {text!r}: expected a duration such as 24h, 90m, 30s, 2d or a number of seconds")
+    return value
+
+
+def _clock_text(seconds: float) -> str:
+    seconds = int(max(0.0, seconds))
+    h, rem = divmod(seconds, 3600)
+    m, s = divmod(rem, 60)
+    return f"{h}:{m:02d}:{s:02d}"
+
+
+def hold_coupling(
+    env: gym.Env,
+    coupler: Agent,
+    settings: HoldSettings,
+    out_dir: Path,
+    *,
+    name: str,
+    seed: int | None = None,
+    stream: TextIO | None = None,
+    interval_s: float = 30.0,
+    sleep: Callable[[float], None] = time.sleep,
+) -> HoldSummary:
+    """Hold the coupling of ``env``'s bench with ``coupler`` (a trained agent or an aligner) until the duration ends.
+
+    Writes ``out_dir``: ``config.toml``, ``guard.sqlite`` (readings, re-couplings, events), ``power.png`` and
+    ``summary.json``. Ctrl-C stops every axis at once and still writes them (``stopped_by = "ctrl-c"``); a bench
+    error stops the axes, writes them, and is raised.
+
+    :param name: what re-couples, for the files and the live line (``quadratic``, ``RUN:STEP``).
+    :param seed: the first reset's seed (on the testbed it restarts the simulation).
+    :param sleep: how to wait on the table's wall clock (tests pass a fake).
+    """
+    inner = fiber_env(env)
+    cfg = inner.config
+    settings.check(cfg)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    save_config(cfg, out_dir / "config.toml")
+    log = HoldLog(out_dir / "guard.sqlite")
+    line = _Line(stream if stream is not None else sys.stdout, interval_s)
+    session = _Session(env, coupler, settings, log, line, name, sleep)
+    error: BaseException | None = None
+    try:
+        session.run(seed)
+    except KeyboardInterrupt:
+        inner.guard.stop()  # SAFETY: every axis, at once, before anything is written
+        session.stopped_by = "ctrl-c"
+        log.event(inner.guard.time_s(), "stop", "stopped by Ctrl-C; every axis was told to stop")
+    except FiberCoupleError as err:
+        error = err
+        session.stopped_by = "error"
+        # The bench is what failed; its own stop path already reported what it could not stop.
+        with contextlib.suppress(FiberCoupleError):
+            inner.guard.stop()
+        log.event(session.now(), "error", str(err))
+    summary = session.summary(str(error) if error is not None else None)
+    summary.files = [str(p) for p in _write_outputs(log, summary, settings, out_dir, name)]
+    log.close()
+    line.message(_final_line(summary))
+    if error is not None:
+        raise error
+    return summary
+
+
+class _Session:
+    """The watch loop and the re-couplings of one session."""
+
+    def __init__(
+        self,
+        env: gym.Env,
+        coupler: Agent,
+        settings: HoldSettings,
+        log: HoldLog,
+        line: _Line,
+        name: str,
+        sleep: Callable[[float], None],
+    ) -> None:
+        self.env = env
+        self.inner = fiber_env(env)
+        self.coupler = coupler
+        self.settings = settings
+        self.log = log
+        self.line = line
+        self.name = name
+        self.sleep = sleep
+        self.records: list[Recoupling] = []
+        self.stopped_by = "duration"
+        self.start_time_s = math.nan
+        self.power = math.nan
+        # Running totals for the live line: the time at or above the threshold, each reading holding until the next.
+        self._last: tuple[float, float] | None = None
+        self._above_s = 0.0
+        self._total_s = 0.0
+
+    def reading(self, time_s: float, power: float, phase: str = "watch") -> None:
+        self.log.reading(time_s, power, phase)
+        if self._last is not None:
+            span = time_s - self._last[0]
+            self._total_s += span
+            self._above_s += span if self._last[1] >= self.settings.threshold else 0.0
+        self._last = (time_s, power)
+
+    def now(self) -> float:
+        return self.inner.guard.time_s()
+
+    def wait(self, seconds: float) -> None:
+        if seconds <= 0:
+            return
+        bench = self.inner.bench
+        if isinstance(bench, Waitable):
+            bench.wait(seconds)
+        else:
+            self.sleep(seconds)
+
+    def run(self, seed: int | None) -> None:
+        inner, s = self.inner, self.settings
+        inner.set_goal(s.recouple_goal)
+        # The first reset seeds every random source (on the testbed: restarts it) and moves nothing.
+        _, info = self.env.reset(seed=seed, options={"start_here": True})
+        self.start_time_s = now = self.now()
+        self.power = float(info["power"])
+        end = math.inf if s.duration_s is None else self.start_time_s + s.duration_s
+        self.log.event(now, "start", f"holding with {self.name}: threshold {s.threshold}, goal {s.recouple_goal}")
+        while True:
+            self.reading(now, self.power)
+            if self.power < s.threshold:
+                self._recouple(self.power, now)
+            self.line.status(self._status())
+            now = self.now()
+            if now >= end:
+                break
+            # The next reading a period after this one (or after the re-coupling), never past the end.
+            self.wait(min(s.period_s, end - now))
+            now = self.now()
+            self.power = self.inner.guard.read_power()
+
+    def _recouple(self, power: float, start_time_s: float) -> None:
+        inner, s = self.inner, self.settings
+        steps = episodes = reset_moves = 0
+        reached = False
+        while episodes < s.max_episodes and not reached:
+            if power < inner.config.reset.neutral_below_power:
+                report = inner.resetter.back_to_neutral(inner.guard)
+                reset_moves += report.moves
+                self.log.event(self.now(), "neutral", f"power {power:.4f}: back to neutral ({report.moves} moves)")
+                self.reading(self.now(), report.power, "recouple")
+            obs, info = self.env.reset(options={"start_here": True})
+            record = run_episode(self.env, self.coupler, obs, info)
+            episodes += 1
+            steps += record.steps
+            for t, p in record.trace[1:]:
+                self.reading(t, p, "recouple")
+            power = record.end_power
+            reached = record.outcome == "goal"
+        rec = Recoupling(start_time_s, self.now(), self.power, power, steps, episodes, reset_moves, reached)
+        self.log.recoupling(rec)
+        self.records.append(rec)
+        self.power = power
+        verdict = "re-coupled" if reached else f"not re-coupled after {episodes} episodes"
+        self.line.message(
+            f"[{_clock_text(rec.start_time_s - self.start_time_s)}] {verdict}: P {rec.start_power:.3f} → "
+            f"{rec.end_power:.3f} in {rec.steps} steps, {rec.seconds:.1f} s"
+        )
+
+    def _status(self) -> str:
+        s = self.settings
+        above = self._above_s / self._total_s if self._total_s > 0 else float(self.power >= s.threshold)
+        seconds = [r.seconds for r in self.records]
+        median = f", median {np.median(seconds):.1f} s" if seconds else ""
+        return (
+            f"guard {self.name}: {_clock_text(self.now() - self.start_time_s)} P {self.power:.3f} "
+            f"(threshold {s.threshold:g}) · above {above:.2%} · re-couplings {len(self.records)}{median}"
+        )
+
+    def summary(self, error: str | None) -> HoldSummary:
+        s = self.settings
+        readings = self.log.readings()
+        end = self.now() if math.isfinite(self.start_time_s) else math.nan
+        return HoldSummary(
+            coupler=self.name,
+            threshold=s.threshold,
+            recouple_goal=s.recouple_goal,
+            period_s=s.period_s,
+            start_time_s=self.start_time_s,
+            end_time_s=end,
+            readings=len(readings),
+            fraction_above=fraction_above(readings, s.threshold, end),
+            recouplings=len(self.records),
+            recouplings_reached=sum(r.reached for r in self.records),
+            recoupling_seconds=distribution([r.seconds for r in self.records]),
+            recoupling_steps=distribution([float(r.steps) for r in self.records]),
+            stopped_by=self.stopped_by,
+            error=error,
+        )
+
+
+def _write_outputs(log: HoldLog, summary: HoldSummary, settings: HoldSettings, out_dir: Path, name: str) -> list[Path]:
+    readings = log.readings()
+    spans = [(r.start_time_s, r.end_time_s) for r in log.recouplings()]
+    files = [out_dir / "guard.sqlite"]
+    if len(readings):
+        title = f"guard {name}: {summary.fraction_above:.2%} of the time at or above {settings.threshold:g}"
+        files.append(
+            plot_holding(readings, spans, settings.threshold, settings.recouple_goal, out_dir / "power.png", title)
+        )
+    path = out_dir / "summary.json"
+    data: dict[str, Any] = asdict(summary)
+    data["files"] = [str(f) for f in [*files, path]]
+    path.write_text(json.dumps(data, indent=2, allow_nan=True) + "\n")
+    return [*files, path]
+
+
+def _final_line(summary: HoldSummary) -> str:
+    why = {"duration": "the duration ended", "ctrl-c": "stopped by Ctrl-C", "error": "stopped by an error"}
+    seconds = summary.recoupling_seconds["median"]
+    median = f" (median {seconds:.1f} s)" if summary.recouplings else ""
+    return (
+        f"guard ended ({why[summary.stopped_by]}) after {summary.hours:.2f} h: {summary.fraction_above:.2%} of the "
+        f"time at or above {summary.threshold:g}, {summary.recouplings} re-couplings{median}, "
+        f"{summary.recouplings_reached} reached the goal"
+    )

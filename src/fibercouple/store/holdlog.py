@@ -1,0 +1,148 @@
+"""The log of ``fibercouple guard``: every power reading, every re-coupling and every event, in SQLite.
+
+Readings are many (one per period, for days), so they are committed in batches of a few seconds of wall time; a
+re-coupling and an event are committed as they end. A crash loses at most the last batch of readings.
+"""
+
+from __future__ import annotations
+
+import sqlite3
+import time
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fibercouple.errors import RunDirError
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS readings (
+    time_s REAL NOT NULL,        -- the bench's clock (s; simulated on the testbed)
+    power REAL NOT NULL,         -- coupling efficiency
+    phase TEXT NOT NULL          -- "watch": a periodic reading; "recouple": a step of a re-coupling
+);
+CREATE TABLE IF NOT EXISTS recouplings (
+    id INTEGER PRIMARY KEY,
+    start_time_s REAL, end_time_s REAL, seconds REAL,
+    start_power REAL, end_power REAL,
+    steps INTEGER, episodes INTEGER, reset_moves INTEGER,
+    reached INTEGER              -- 1: the re-coupling goal was reached
+);
+CREATE TABLE IF NOT EXISTS events (wall_time TEXT, time_s REAL, kind TEXT, message TEXT);
+"""
+
+
+@dataclass(frozen=True)
+class Recoupling:
+    """One re-coupling: from the reading below the threshold to the goal (or giving up)."""
+
+    start_time_s: float
+    end_time_s: float
+    start_power: float
+    end_power: float
+    steps: int
+    episodes: int
+    reset_moves: int
+    reached: bool
+
+    @property
+    def seconds(self) -> float:
+        """How long it took on the bench's clock (s)."""
+        return self.end_time_s - self.start_time_s
+
+
+class HoldLog:
+    """The SQLite file of one ``guard`` session.
+
+    :param path: the file; created if missing. A file of an earlier session is refused: each session has its own.
+    :param commit_every_s: wall-clock seconds between commits of readings.
+    """
+
+    def __init__(self, path: Path, commit_every_s: float = 5.0) -> None:
+        if path.exists():
+            raise RunDirError(f"{path} exists: each guard session writes a folder of its own (choose another --out)")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.path = path
+        self._db = sqlite3.connect(path)
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.executescript(_SCHEMA)
+        self._db.commit()
+        self.commit_every_s = commit_every_s
+        self._last_commit = time.monotonic()
+
+    def reading(self, time_s: float, power: float, phase: str = "watch") -> None:
+        """Log one reading (committed within ``commit_every_s``)."""
+        self._db.execute("INSERT INTO readings VALUES (?, ?, ?)", (float(time_s), float(power), phase))
+        if time.monotonic() - self._last_commit >= self.commit_every_s:
+            self.commit()
+
+    def recoupling(self, rec: Recoupling) -> None:
+        """Log a finished re-coupling (committed now, with the readings before it)."""
+        self._db.execute(
+            "INSERT INTO recouplings (start_time_s, end_time_s, seconds, start_power, end_power, steps, episodes, "
+            "reset_moves, reached) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            (
+                rec.start_time_s,
+                rec.end_time_s,
+                rec.seconds,
+                rec.start_power,
+                rec.end_power,
+                rec.steps,
+                rec.episodes,
+                rec.reset_moves,
+                int(rec.reached),
+            ),
+        )
+        self.commit()
+
+    def event(self, time_s: float, kind: str, message: str) -> None:
+        """Log an event (a laser pause, a device error, the stop), committed now."""
+        wall = datetime.now(UTC).isoformat(timespec="seconds")
+        self._db.execute("INSERT INTO events VALUES (?, ?, ?, ?)", (wall, float(time_s), kind, message))
+        self.commit()
+
+    def commit(self) -> None:
+        """Write what is pending to the file."""
+        self._db.commit()
+        self._last_commit = time.monotonic()
+
+    def close(self) -> None:
+        """Commit and close the file."""
+        self._db.commit()
+        self._db.close()
+
+    # -- reading back ------------------------------------------------------------------------------------------
+    def readings(self) -> NDArray[np.float64]:
+        """(time_s, power) of every reading, in order."""
+        rows = self._db.execute("SELECT time_s, power FROM readings ORDER BY rowid").fetchall()
+        return np.asarray(rows, dtype=np.float64).reshape(-1, 2)
+
+    def recouplings(self) -> list[Recoupling]:
+        """Every re-coupling, in order."""
+        rows = self._db.execute(
+            "SELECT start_time_s, end_time_s, start_power, end_power, steps, episodes, reset_moves, reached "
+            "FROM recouplings ORDER BY id"
+        ).fetchall()
+        return [Recoupling(r[0], r[1], r[2], r[3], int(r[4]), int(r[5]), int(r[6]), bool(r[7])) for r in rows]
+
+    def events(self) -> list[tuple[float, str, str]]:
+        """(time_s, kind, message) of every event, in order."""
+        return [tuple(r) for r in self._db.execute("SELECT time_s, kind, message FROM events ORDER BY rowid")]
+
+
+def fraction_above(readings: NDArray[np.float64], threshold: float, end_time_s: float | None = None) -> float:
+    """The share of time the power was at or above ``threshold``: each reading holds until the next one.
+
+    :param readings: (time_s, power) rows in time order.
+    :param end_time_s: when the last reading stops holding (default: its own time, so it does not count).
+    """
+    if len(readings) == 0:
+        return float("nan")
+    times = np.append(readings[:, 0], readings[-1, 0] if end_time_s is None else end_time_s)
+    spans = np.diff(times)
+    total = spans.sum()
+    if total <= 0:
+        return float(readings[0, 1] >= threshold)
+    return float(spans[readings[:, 1] >= threshold].sum() / total)
