@@ -595,7 +595,7 @@ def guard_command(
     import time
 
     from fibercouple.env import make_env
-    from fibercouple.holding.session import HoldSettings, hold_coupling, parse_duration
+    from fibercouple.holding.session import EventRelay, HoldSettings, hold_coupling, parse_duration
 
     if (run is None) == (aligner is None):
         _fail("guard needs one coupler: a run (RUN or RUN:STEP) or --aligner NAME")
@@ -629,7 +629,8 @@ def guard_command(
         max_episodes=max_episodes,
     )
     folder = out or Path("runs") / f"guard-{time.strftime('%Y%m%d-%H%M%S')}"
-    env = make_env(cfg, on_event=_echo_event)
+    events = EventRelay(echo=typer.echo)
+    env = make_env(cfg, on_event=events)
     if run is not None and env.observation_space != model.observation_space:
         env.close()
         _fail(
@@ -642,7 +643,7 @@ def guard_command(
         f"every {settings.period_s:g} s; writing {folder}"
     )
     try:
-        summary = hold_coupling(env, coupler, settings, folder, name=name, seed=cfg.seed)
+        summary = hold_coupling(env, coupler, settings, folder, name=name, seed=cfg.seed, events=events)
     finally:
         env.close()
     typer.echo("written: " + ", ".join(summary.files))

@@ -153,6 +153,29 @@ def _clock_text(seconds: float) -> str:
     return f"{h}:{m:02d}:{s:02d}"
 
 
+class EventRelay:
+    """The bench's event sink for a session: echoes each event now, and logs it once the session's log is open.
+
+    The env (and with it the table) is opened before the session's folder; this relays its laser pauses, retries
+    and stops to both.
+    """
+
+    def __init__(self, echo: Callable[[str], None] | None = None) -> None:
+        self.echo = echo
+        self._sink: Callable[[str, str], None] | None = None
+
+    def attach(self, sink: Callable[[str, str], None] | None) -> None:
+        """Log every further event with ``sink(kind, message)`` (None: stop logging)."""
+        self._sink = sink
+
+    def __call__(self, kind: str, message: str) -> None:
+        """Receive one event of the bench."""
+        if self.echo is not None:
+            self.echo(message)
+        if self._sink is not None:
+            self._sink(kind, message)
+
+
 def hold_coupling(
     env: gym.Env,
     coupler: Agent,
@@ -164,6 +187,7 @@ def hold_coupling(
     stream: TextIO | None = None,
     interval_s: float = 30.0,
     sleep: Callable[[float], None] = time.sleep,
+    events: EventRelay | None = None,
 ) -> HoldSummary:
     """Hold the coupling of ``env``'s bench with ``coupler`` (a trained agent or an aligner) until the duration ends.
 
@@ -174,6 +198,7 @@ def hold_coupling(
     :param name: what re-couples, for the files and the live line (``quadratic``, ``RUN:STEP``).
     :param seed: the first reset's seed (on the testbed it restarts the simulation).
     :param sleep: how to wait on the table's wall clock (tests pass a fake).
+    :param events: the relay the env's bench reports to; its events go to the log too.
     """
     inner = fiber_env(env)
     cfg = inner.config
@@ -183,6 +208,8 @@ def hold_coupling(
     log = HoldLog(out_dir / "guard.sqlite")
     line = _Line(stream if stream is not None else sys.stdout, interval_s)
     session = _Session(env, coupler, settings, log, line, name, sleep)
+    if events is not None:
+        events.attach(lambda kind, message: log.event(session.now(), kind, message))
     error: BaseException | None = None
     try:
         session.run(seed)
@@ -197,6 +224,8 @@ def hold_coupling(
         with contextlib.suppress(FiberCoupleError):
             inner.guard.stop()
         log.event(session.now(), "error", str(err))
+    if events is not None:
+        events.attach(None)
     summary = session.summary(str(error) if error is not None else None)
     summary.files = [str(p) for p in _write_outputs(log, summary, settings, out_dir, name)]
     log.close()

@@ -1,0 +1,176 @@
+"""``fibercouple guard``: watching the power, re-coupling after a drop, the log, the plot and Ctrl-C."""
+
+from __future__ import annotations
+
+import io
+import json
+import sqlite3
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from fibercouple.aligners import make_aligner
+from fibercouple.bench import VirtualBench, make_virtual_bench
+from fibercouple.cli import app
+from fibercouple.config import Config
+from fibercouple.env import make_env
+from fibercouple.env.fiber_env import fiber_env
+from fibercouple.errors import ConfigError
+from fibercouple.holding import HoldSettings, hold_coupling
+from fibercouple.holding.session import parse_duration
+from fibercouple.store.holdlog import HoldLog, fraction_above
+from tests.conftest import make_cfg
+from tests.unit.agents.conftest import TINY
+
+SIGMA = np.array(Config().testbed.width_steps)
+
+
+class _KnockedBench(VirtualBench):
+    """A testbed that is knocked once its clock passes ``knock_at_s``: the optimum jumps by ``offset_steps``."""
+
+    knock_at_s = 600.0
+    offset_steps = 0.5 * SIGMA * np.array([1, -1, 1, 0])
+    knocked = False
+
+    def wait(self, duration_s: float) -> float:
+        now = super().wait(duration_s)
+        if not self.knocked and now >= self.knock_at_s:
+            self.knocked = True
+            self.misalign(self.offset_steps)
+        return now
+
+
+def _knocked_env(cfg: Config) -> tuple[object, _KnockedBench]:
+    plain = make_virtual_bench(cfg)
+    bench = _KnockedBench.__new__(_KnockedBench)
+    bench.__dict__.update(plain.__dict__)
+    return make_env(cfg, bench=bench), bench
+
+
+def _settings(**kwargs: object) -> HoldSettings:
+    values: dict[str, object] = {"threshold": 0.85, "recouple_goal": 0.9, "period_s": 10.0, "duration_s": 3600.0}
+    values.update(kwargs)
+    return HoldSettings(**values)  # type: ignore[arg-type]
+
+
+def test_guard_re_couples_after_a_knock_and_logs_it(tmp_path: Path) -> None:
+    cfg = make_cfg("seed=3")
+    env, bench = _knocked_env(cfg)
+    aligner = make_aligner(cfg, np.random.default_rng(0), "quadratic")
+    stream = io.StringIO()
+    summary = hold_coupling(env, aligner, _settings(), tmp_path / "g", name="quadratic", seed=3, stream=stream)
+    assert bench.knocked
+    assert summary.stopped_by == "duration"
+    assert summary.recouplings == summary.recouplings_reached == 1
+    assert summary.end_time_s - summary.start_time_s == pytest.approx(3600.0, abs=30.0)
+    with sqlite3.connect(tmp_path / "g" / "guard.sqlite") as db:
+        rec = db.execute("SELECT start_time_s, start_power, end_power, steps, reached FROM recouplings").fetchone()
+        watch = db.execute("SELECT time_s, power FROM readings WHERE phase = 'watch' ORDER BY rowid").fetchall()
+        steps = db.execute("SELECT COUNT(*) FROM readings WHERE phase = 'recouple'").fetchone()[0]
+    start_time_s, start_power, end_power, n_steps, reached = rec
+    assert 600.0 <= start_time_s <= 620.0 and start_power < 0.85 < 0.9 < end_power and reached == 1
+    assert steps == n_steps > 0
+    # A reading every period while watching.
+    gaps = np.diff([t for t, _ in watch if t < 600.0])
+    assert np.allclose(gaps, 10.0)
+    # Time above: everything but the re-coupling (from the reading below the threshold to the goal).
+    readings = np.array([[t, p] for t, p in watch])
+    assert summary.fraction_above < 1.0
+    assert summary.fraction_above == pytest.approx(1.0 - summary.recoupling_seconds["median"] / 3600.0, abs=0.01)
+    saved = json.loads((tmp_path / "g" / "summary.json").read_text())
+    assert saved["recouplings"] == 1 and saved["stopped_by"] == "duration"
+    assert (tmp_path / "g" / "power.png").stat().st_size > 10_000
+    assert "re-coupled: P" in stream.getvalue() and "guard ended (the duration ended)" in stream.getvalue()
+    assert len(readings) > 300
+
+
+def test_ctrl_c_during_a_re_coupling_stops_the_axes_and_still_writes_everything(tmp_path: Path) -> None:
+    cfg = make_cfg()
+    env, bench = _knocked_env(cfg)
+    aligner = make_aligner(cfg, np.random.default_rng(0), "hill")
+
+    class Interrupting:
+        moves = 0
+
+        def act(self, obs: np.ndarray, env: object) -> np.ndarray:
+            self.moves += 1
+            if self.moves == 3:
+                raise KeyboardInterrupt
+            return aligner.act(obs, env)  # type: ignore[arg-type]
+
+        def begin_episode(self, info: dict) -> None:
+            aligner.begin_episode(info)
+
+        def observe(self, info: dict) -> None:
+            aligner.observe(info)
+
+    summary = hold_coupling(env, Interrupting(), _settings(), tmp_path / "g", name="hill", stream=io.StringIO())
+    assert summary.stopped_by == "ctrl-c"
+    assert fiber_env(env).guard.stopped and bench._stopped  # the bench was told to stop
+    log_path = tmp_path / "g" / "guard.sqlite"
+    with sqlite3.connect(log_path) as db:
+        kinds = [k for (k,) in db.execute("SELECT kind FROM events")]
+        n_readings = db.execute("SELECT COUNT(*) FROM readings").fetchone()[0]
+    assert kinds == ["start", "stop"] and n_readings >= 60
+    assert json.loads((tmp_path / "g" / "summary.json").read_text())["stopped_by"] == "ctrl-c"
+
+
+def test_fraction_above_holds_each_reading_until_the_next() -> None:
+    readings = np.array([[0.0, 0.9], [10.0, 0.8], [12.0, 0.95], [20.0, 0.95]])
+    # 10 s above, 2 s below, 8 s above (the last reading holds to 30 s when the session ends there: +10 s).
+    assert fraction_above(readings, 0.85) == pytest.approx(18 / 20)
+    assert fraction_above(readings, 0.85, end_time_s=30.0) == pytest.approx(28 / 30)
+    assert np.isnan(fraction_above(np.zeros((0, 2)), 0.85))
+
+
+def test_a_log_is_never_appended_to(tmp_path: Path) -> None:
+    HoldLog(tmp_path / "guard.sqlite").close()
+    with pytest.raises(Exception, match="each guard session writes a folder of its own"):
+        HoldLog(tmp_path / "guard.sqlite")
+
+
+@pytest.mark.parametrize(
+    ("text", "seconds"), [("24h", 86400.0), ("90m", 5400.0), ("30s", 30.0), ("2d", 172800.0), ("45", 45.0)]
+)
+def test_durations_read_as_people_write_them(text: str, seconds: float) -> None:
+    assert parse_duration(text) == seconds
+
+
+def test_bad_settings_are_refused_with_the_option(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="--duration 'soon'"):
+        parse_duration("soon")
+    cfg = make_cfg()
+    for settings, option in (
+        (_settings(threshold=0.95), "--threshold 0.95"),
+        (_settings(recouple_goal=0.25, threshold=0.2), "--recouple-goal 0.25"),
+        (_settings(period_s=0.0), "--period 0.0"),
+    ):
+        with pytest.raises(ConfigError, match=option):
+            settings.check(cfg)
+
+
+def test_the_guard_command_with_an_aligner_and_with_a_trained_run(tmp_path: Path) -> None:
+    runner = CliRunner()
+    result = runner.invoke(
+        app,
+        ["guard", "--aligner", "quadratic", "--config", "examples/testbed-drifting.toml", "--duration", "2h"]
+        + ["--recouple-goal", "0.9", "--out", str(tmp_path / "a")],
+    )
+    assert result.exit_code == 0, result.output
+    assert "on the testbed (simulated time)" in result.output
+    assert "guard ended (the duration ended) after 2.00 h" in result.output
+    assert (tmp_path / "a" / "power.png").is_file()
+    run = tmp_path / "run"
+    sets = [arg for s in (*TINY, "train.eval_every_steps=0") for arg in ("--set", s)]
+    trained = runner.invoke(app, ["train", "--algo", "sac", "--steps", "100", "--run-dir", str(run), *sets])
+    assert trained.exit_code == 0, trained.output
+    held = runner.invoke(app, ["guard", f"{run}:100", "--duration", "10m", "--out", str(tmp_path / "b")])
+    assert held.exit_code == 0, held.output
+    assert "guard: run:100 on the testbed" in held.output
+    assert json.loads((tmp_path / "b" / "summary.json").read_text())["coupler"] == "run:100"
+    both = runner.invoke(app, ["guard", str(run), "--aligner", "hill"])
+    assert both.exit_code == 2 and "guard needs one coupler" in both.output
+    other = runner.invoke(app, ["guard", str(run), "--set", "env.history_length=2", "--duration", "1m"])
+    assert other.exit_code == 2 and "observes (33,), this configuration gives (17,)" in other.output
