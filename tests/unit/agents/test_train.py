@@ -238,3 +238,32 @@ def test_bad_inputs_get_clear_errors(tmp_path: Path) -> None:
             reporter=quiet(),
         )
     assert not (tmp_path / "x").exists()  # refused before the run folder was made
+
+
+def test_on_a_drifting_table_a_resumed_run_follows_on_from_the_same_neutral(tmp_path: Path) -> None:
+    import pickle
+
+    overrides = [
+        *TINY,
+        "agent.algo=sac",
+        "train.total_steps=300",
+        "env.p_goal=0.5",
+        "reset.neutral_every_episodes=2",
+        "testbed.step_loss_fraction=0.05",
+        "testbed.drift_steps_per_s=[20, -10, 10, 0]",
+        "testbed.drift_random_walk_steps=[20, 20, 20, 20]",
+    ]
+    cfg = make_cfg(*overrides)
+    assert cfg.neutral_mode() == "follow"
+    train(cfg, tmp_path / "a", reporter=quiet())
+    stop = StopRequest()
+    train(cfg, tmp_path / "b", stop=stop, reporter=StopAt(170, stop))
+    with (tmp_path / "b" / "checkpoints" / "step_000000170" / "state.pkl").open("rb") as fh:
+        resetter = pickle.load(fh)["train_env"]["env"]["resetter"]
+    assert resetter["goal_positions_steps"], "the agent reached the goal before step 170: neutral has moved"
+    train(RunDir.open(tmp_path / "b").config(), tmp_path / "b", resume=True, reporter=quiet())
+    logs = [StepLog(tmp_path / r / "steps.sqlite") for r in ("a", "b")]
+    rows = [log.query("SELECT step, power, positions_steps FROM steps ORDER BY step") for log in logs]
+    assert rows[0] == rows[1] and len(rows[0]) == 300
+    phases = [log.query("SELECT reset_phases FROM episodes ORDER BY episode") for log in logs]
+    assert phases[0] == phases[1] and any("neutral" in p for (p,) in phases[0][1:])
