@@ -10,7 +10,8 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 
-def _duration(seconds: float) -> str:
+def clock_text(seconds: float) -> str:
+    """Seconds as h:mm:ss."""
     seconds = int(max(0, seconds))
     h, rem = divmod(seconds, 3600)
     m, s = divmod(rem, 60)
@@ -82,9 +83,9 @@ class Reporter:
         done = step - self.start_step
         rate = done / elapsed if elapsed > 0 else 0.0
         remaining = (self.total_steps - step) / rate if rate > 0 else float("nan")
-        left = _duration(remaining) if remaining == remaining else "?"
+        left = clock_text(remaining) if remaining == remaining else "?"
         return (
-            f"step {step}/{self.total_steps} ({step / self.total_steps:.0%}), elapsed {_duration(elapsed)}, "
+            f"step {step}/{self.total_steps} ({step / self.total_steps:.0%}), elapsed {clock_text(elapsed)}, "
             f"left {left}, {rate:.1f} steps/s; {self._status}"
         )
 

@@ -95,11 +95,27 @@ class _Run:
     ) -> None:
         self.guard = guard
         self.echo = echo
+        self.start_time_s = guard.time_s()
+        self.start_power = power
         self.power = power
         self.max_moves = max_moves
         self.moves = 0
         self.phases: list[str] = []
         self.neutral_visits = 0
+
+    def report(self, method: str, episode_index: int, target_power: float | None = None) -> ResetReport:
+        """What this run of the procedure did, from its start to now."""
+        return ResetReport(
+            method=method,
+            phases=tuple(self.phases),
+            moves=self.moves,
+            neutral_visits=self.neutral_visits,
+            start_power=self.start_power,
+            power=self.power,
+            target_power=target_power,
+            duration_s=self.guard.time_s() - self.start_time_s,
+            episode_index=episode_index,
+        )
 
     def allow(self, moves: int) -> None:
         """Raise the move cap by ``moves`` (a phase with a bound of its own, such as the first-light search)."""
@@ -193,7 +209,6 @@ class ResetProcedure:
         :param last_power: the efficiency at the end of the previous episode (read from the bench if None).
         :param last_action_steps: the previous episode's last command (for case 2's reversal).
         """
-        start_time = guard.time_s()
         power = guard.read_power() if last_power is None else float(last_power)
         run = _Run(guard, power, self.cfg.max_moves)
         target: float | None = None
@@ -209,17 +224,7 @@ class ResetProcedure:
                 f"last power {run.power:.4f}, counters {guard.positions_steps().tolist()}. Check the laser and "
                 "the fiber, or raise reset.max_moves"
             ) from None
-        report = ResetReport(
-            method=self.cfg.method,
-            phases=tuple(run.phases),
-            moves=run.moves,
-            neutral_visits=run.neutral_visits,
-            start_power=power,
-            power=run.power,
-            target_power=target,
-            duration_s=guard.time_s() - start_time,
-            episode_index=self.episode_index,
-        )
+        report = run.report(self.cfg.method, self.episode_index, target)
         self.episode_index += 1
         return report
 
@@ -293,21 +298,9 @@ class ResetProcedure:
 
         For re-coupling from a lost state without the walk down of case 1 (``fibercouple guard``).
         """
-        start_time = guard.time_s()
         run = _Run(guard, guard.read_power(), self.cfg.max_moves)
-        start_power = run.power
         self._neutral(run)
-        return ResetReport(
-            method="back_to_neutral",
-            phases=tuple(run.phases),
-            moves=run.moves,
-            neutral_visits=run.neutral_visits,
-            start_power=start_power,
-            power=run.power,
-            target_power=None,
-            duration_s=guard.time_s() - start_time,
-            episode_index=self.episode_index,
-        )
+        return run.report("back_to_neutral", self.episode_index)
 
     # -- first light ---------------------------------------------------------------------------------------------
     def find_light(
@@ -325,9 +318,7 @@ class ResetProcedure:
 
         :raises ResetError: the whole search found no light (the message says where it looked).
         """
-        start_time = guard.time_s()
         run = _Run(guard, guard.read_power(), 0, echo)
-        start_power = run.power
         centre = self.neutral_steps if centre_steps is None else np.asarray(centre_steps, dtype=np.int64)
         grid = self._search_grid(guard, centre)
         if run.power < self.cfg.neutral_below_power and not self._first_light(run, grid):
@@ -336,17 +327,7 @@ class ResetProcedure:
                 f"(last power {run.power:.4f}). Check the laser, the fiber and the reference meter, or widen "
                 "reset.search_radius_steps"
             )
-        return ResetReport(
-            method="find_light",
-            phases=tuple(run.phases),
-            moves=run.moves,
-            neutral_visits=0,
-            start_power=start_power,
-            power=run.power,
-            target_power=None,
-            duration_s=guard.time_s() - start_time,
-            episode_index=self.episode_index,
-        )
+        return run.report("find_light", self.episode_index)
 
     def _search_grid(self, guard: SafetyGuard, centre: NDArray[np.int64]) -> SearchGrid:
         cfg = self.cfg

@@ -26,6 +26,7 @@ import numpy as np
 
 from fibercouple.agents.evaluation import distribution, run_episode
 from fibercouple.agents.policies import Agent
+from fibercouple.agents.progress import clock_text
 from fibercouple.bench.protocol import Waitable
 from fibercouple.config import Config, save_config
 from fibercouple.env.fiber_env import fiber_env
@@ -144,13 +145,6 @@ def parse_duration(text: str, option: str = "--duration") -> float:
     if not (math.isfinite(value) and value > 0):
         raise ConfigError(f"{option} {text!r}: expected a duration such as 24h, 90m, 30s, 2d or a number of seconds")
     return value
-
-
-def _clock_text(seconds: float) -> str:
-    seconds = int(max(0.0, seconds))
-    h, rem = divmod(seconds, 3600)
-    m, s = divmod(rem, 60)
-    return f"{h}:{m:02d}:{s:02d}"
 
 
 class EventRelay:
@@ -331,7 +325,7 @@ class _Session:
         self.power = power
         verdict = "re-coupled" if reached else f"not re-coupled after {episodes} episodes"
         self.line.message(
-            f"[{_clock_text(rec.start_time_s - self.start_time_s)}] {verdict}: P {rec.start_power:.3f} → "
+            f"[{clock_text(rec.start_time_s - self.start_time_s)}] {verdict}: P {rec.start_power:.3f} → "
             f"{rec.end_power:.3f} in {rec.steps} steps, {rec.seconds:.1f} s"
         )
 
@@ -341,7 +335,7 @@ class _Session:
         seconds = [r.seconds for r in self.records]
         median = f", median {np.median(seconds):.1f} s" if seconds else ""
         return (
-            f"guard {self.name}: {_clock_text(self.now() - self.start_time_s)} P {self.power:.3f} "
+            f"guard {self.name}: {clock_text(self.now() - self.start_time_s)} P {self.power:.3f} "
             f"(threshold {s.threshold:g}) · above {above:.2%} · re-couplings {len(self.records)}{median}"
         )
 
