@@ -4,7 +4,7 @@ Usage: python benchmarks/unattended.py [--steps 10000] [--seeds 1] [--hours 24] 
                                        [--out benchmarks/results/unattended.json]
 
 The table is ``examples/testbed-drifting.toml``: the paper's testbed (dead zones N = 1, 1 % meter noise) whose
-optimum drifts (1.2, −0.8, 1.0, −0.6 steps/s plus a random walk of 10 steps/√s) and whose steppers lose 2 % of
+optimum drifts (2.4, −1.6, 2.0, −1.2 steps/s plus a random walk of 10 steps/√s) and whose steppers lose 2 % of
 their steps at random.
 
 1. SAC trains for ``--steps`` steps (one torch thread per run, two runs at a time) with three reset settings:
