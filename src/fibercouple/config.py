@@ -119,6 +119,9 @@ class TestbedConfig(_Section):
     move_time_per_step_s: float = Field(
         1.0 / 6000.0, ge=0, description="Travel time per step of the longest axis (s); 6000 steps ≈ 1.3 s in all."
     )
+    real_time_factor: float = Field(
+        0.0, ge=0, description="Wall seconds per simulated second of a move: 0 none, 1 real time, 0.1 ten times faster."
+    )
 
     def step_loss_fractions(self, n_axes: int) -> list[float]:
         """``step_loss_fraction`` as one value per axis."""
@@ -296,6 +299,14 @@ class TrainConfig(_Section):
     normalization_peak_power: float | None = Field(
         None, gt=0, le=1, description="Peak efficiency for the normalised return; none = testbed.amplitude."
     )
+    learner: Literal["sync", "async"] = Field(
+        "sync", description="sync: updates after each step (SB3's loop); async: updates while the motors move."
+    )
+    updates_per_step: int | None = Field(
+        None, ge=1, description="sync: gradient updates per env step; none = the algorithm's gradient_steps (1)."
+    )
+    min_updates_per_step: int = Field(1, ge=0, description="async: the step waits for at least this many updates.")
+    max_updates_per_step: int = Field(20, ge=1, description="async: at most this many updates per step.")
 
 
 class ActuatorConfig(_Section):
@@ -432,6 +443,7 @@ class Config(_Section):
 def _check_consistency(cfg: Config) -> None:
     """The checks that span sections; each raises ValueError naming the keys, the values and what is expected."""
     for check in (
+        _check_learner,
         _check_one_value_per_axis,
         _check_testbed,
         _check_thresholds_and_goals,
@@ -440,6 +452,37 @@ def _check_consistency(cfg: Config) -> None:
         _check_moves_fit_the_guard,
     ):
         check(cfg)
+
+
+_ON_POLICY = ("ppo", "a2c")
+
+
+def _check_learner(cfg: Config) -> None:
+    tr = cfg.train
+    if tr.learner == "async":
+        if cfg.agent.algo in _ON_POLICY:
+            raise ValueError(
+                f"train.learner='async' needs an off-policy algorithm with a replay buffer; agent.algo="
+                f"{cfg.agent.algo!r} learns from its own rollouts"
+            )
+        if tr.updates_per_step is not None:
+            raise ValueError(
+                f"train.updates_per_step={tr.updates_per_step} is for train.learner='sync'; the asynchronous learner "
+                "takes train.min_updates_per_step and train.max_updates_per_step"
+            )
+        if tr.min_updates_per_step > tr.max_updates_per_step:
+            raise ValueError(
+                f"train.min_updates_per_step={tr.min_updates_per_step} exceeds train.max_updates_per_step="
+                f"{tr.max_updates_per_step}"
+            )
+    if tr.updates_per_step is not None:
+        if cfg.agent.algo in _ON_POLICY:
+            raise ValueError(f"train.updates_per_step is for off-policy algorithms; agent.algo={cfg.agent.algo!r}")
+        if "gradient_steps" in cfg.agent.hyperparameters:
+            raise ValueError(
+                f"train.updates_per_step={tr.updates_per_step} and agent.hyperparameters.gradient_steps="
+                f"{cfg.agent.hyperparameters['gradient_steps']} set the same thing: keep one"
+            )
 
 
 def _check_one_value_per_axis(cfg: Config) -> None:

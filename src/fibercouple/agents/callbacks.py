@@ -293,6 +293,35 @@ class ProgressCallback(BaseCallback):
         return True
 
 
+class LearnerStatsCallback(BaseCallback):
+    """The asynchronous learner's figures: updates per step, time learning and time waiting for the bench.
+
+    Each step's figures come in ``info["learner"]`` (they also reach the step log with the step); this records
+    them in TensorBoard (``learner/*``) and shows their mean over the last ``window`` steps in the progress line.
+    """
+
+    def __init__(self, reporter: Reporter, window: int = 100) -> None:
+        """Show the figures through ``reporter``, averaged over ``window`` steps."""
+        super().__init__()
+        self.reporter = reporter
+        self.recent: deque[dict[str, float]] = deque(maxlen=window)
+
+    def _on_step(self) -> bool:
+        stats = self.locals["infos"][0].get("learner")
+        if stats is None:
+            return True
+        self.recent.append(stats)
+        for key, value in stats.items():
+            self.logger.record_mean(f"learner/{key}", value)
+        updates = np.mean([r["updates"] for r in self.recent])
+        learn = np.mean([r["learn_s"] for r in self.recent])
+        wait = np.mean([r["wait_s"] for r in self.recent])
+        self.reporter.learner_status = (
+            f"{updates:.1f} updates/step, {learn * 1e3:.0f} ms learning, {wait * 1e3:.0f} ms waiting"
+        )
+        return True
+
+
 class CheckpointCallback(BaseCallback):
     """A checkpoint every ``every_steps`` steps, and a snapshot of the env states at every safe point.
 

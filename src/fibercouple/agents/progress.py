@@ -42,6 +42,7 @@ class Reporter:
         self._t0 = time.monotonic()
         self._last_line = self._t0
         self._status = ""
+        self.learner_status = ""  # the asynchronous learner's figures, when it runs
         self._progress: Progress | None = None
         self._task = None
         if self.live:
@@ -68,6 +69,8 @@ class Reporter:
         parts = [f"goal {goal:.3f}"]
         if success_rate is not None and fail_rate is not None:
             parts.append(f"success {success_rate:.0%}, fail {fail_rate:.0%} (last 100 episodes)")
+        if self.learner_status:
+            parts.append(self.learner_status)
         self._status = ", ".join(parts)
         if self._progress is not None and self._task is not None:
             self._progress.update(self._task, completed=step, status=self._status)

@@ -31,6 +31,7 @@ from fibercouple.agents.callbacks import (
     EpisodeLogCallback,
     EvaluationCallback,
     GoalScheduleCallback,
+    LearnerStatsCallback,
     ProgressCallback,
     StopRequest,
     StopRequestCallback,
@@ -55,6 +56,7 @@ from fibercouple.agents.demonstrations import (
     load_recorded_demonstrations,
 )
 from fibercouple.agents.evaluation import IN_TRAINING_EVAL_SEED_OFFSET
+from fibercouple.agents.learner import LearnWhileMoving, learner_kwargs
 from fibercouple.agents.progress import Reporter
 from fibercouple.agents.registry import AlgorithmSpec, build_kwargs, get_algorithm, resolved_hyperparameters
 from fibercouple.agents.transfer import check_init_source, initialise_from, load_algorithm
@@ -101,7 +103,8 @@ def train(
     """
     stop = stop if stop is not None else StopRequest()
     spec = get_algorithm(cfg.agent.algo)
-    model_kwargs = build_kwargs(cfg.agent, cfg.n_axes)  # refuses bad hyperparameters before anything moves
+    # Refuses bad hyperparameters before anything moves; the learner sets the model's own updates per step.
+    model_kwargs = learner_kwargs(cfg, build_kwargs(cfg.agent, cfg.n_axes))
     if init_from is not None and not resume:
         check_init_source(cfg, init_from)  # before a run folder exists
     if demos is not None and not spec.off_policy:
@@ -143,6 +146,8 @@ def _train_in(
     stop.stoppers.extend(envs.guard_stops())
     try:
         model, state = _build_model(cfg, spec, envs, model_kwargs, checkpoint, steplog)
+        if isinstance(envs.train, LearnWhileMoving):
+            envs.train.attach(model)  # type: ignore[arg-type]  # async needs an off-policy model (config check)
         if init_from is not None and checkpoint is None:
             initialise_from(model, cfg, init_from, init_replay, steplog)
         events.model = model
@@ -254,6 +259,8 @@ class _TrainingEnvs:
         # episodes: there, checkpoints are evaluated afterwards with `fibercouple evaluate`.
         evaluate = cfg.train.eval_every_steps > 0 and cfg.bench.kind == "virtual"
         train_env = make_train_env(cfg, on_event)
+        if cfg.train.learner == "async":
+            train_env = LearnWhileMoving(train_env, cfg.train.min_updates_per_step, cfg.train.max_updates_per_step)
         try:
             return cls(train_env, make_eval_env(cfg, on_event) if evaluate else None)
         except BaseException:
@@ -447,6 +454,7 @@ class _Callbacks:
         jobs = [
             episodes,
             goals,
+            LearnerStatsCallback(reporter),
             ProgressCallback(reporter, episodes, goals),
             CheckpointCallback(callbacks.checkpointer, cfg.train.checkpoint_every_steps, snapshot=spec.off_policy),
             StopRequestCallback(stop, callbacks.checkpointer, spec.off_policy),

@@ -42,6 +42,7 @@ def make_virtual_bench(cfg: Config, rng: np.random.Generator | None = None) -> V
         move_overhead_s=tb.move_overhead_s,
         move_time_per_step_s=tb.move_time_per_step_s,
         rng=rng,
+        real_time_factor=tb.real_time_factor,
     )
 
 

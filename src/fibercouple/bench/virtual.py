@@ -7,11 +7,14 @@ the true positions only. Random step loss (missed steps the counter still counts
 and as a random walk, make it behave like a table over days. Time is simulated: a move lasts
 ``move_overhead_s + max|steps| · move_time_per_step_s`` (by default a 6000-step move takes 1.3 s, the median step
 time of the paper's lab), so time-to-couple can be reported in seconds; :meth:`VirtualBench.wait` lets simulated time
-pass without a move (a day of drift takes seconds).
+pass without a move (a day of drift takes seconds). With ``real_time_factor`` > 0 a move also takes wall time (its
+simulated duration times the factor), so that what runs while the motors move — the asynchronous learner — is tested
+without a table.
 """
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Sequence
 from typing import Any
 
@@ -41,6 +44,8 @@ class VirtualBench:
     :param move_overhead_s: duration of any move besides travel (s).
     :param move_time_per_step_s: travel time per step of the longest move (s).
     :param rng: the random source for actuator noise and meter noise.
+    :param real_time_factor: wall seconds per simulated second of a move (0: moves take no wall time; 1: real time;
+        0.1: ten times faster). A stop during the wait ends the move before the mechanism went anywhere.
     """
 
     def __init__(
@@ -59,6 +64,7 @@ class VirtualBench:
         move_overhead_s: float = 0.3,
         move_time_per_step_s: float = 1.0 / 6000.0,
         rng: np.random.Generator | None = None,
+        real_time_factor: float = 0.0,
     ) -> None:
         n = coupling.n_axes
         self.coupling = coupling
@@ -83,8 +89,11 @@ class VirtualBench:
         self.move_overhead_s = float(move_overhead_s)
         self.move_time_per_step_s = float(move_time_per_step_s)
         self._fractions = np.linspace(0.0, 1.0, in_motion_samples)[:, None]
+        if not (np.isfinite(real_time_factor) and real_time_factor >= 0):
+            raise ValueError(f"real_time_factor={real_time_factor!r}: expected a number ≥ 0")
+        self.real_time_factor = float(real_time_factor)
         self._closed = False
-        self._stopped = False
+        self._stop_event = threading.Event()
         self.restart(rng if rng is not None else np.random.default_rng())
 
     # -- state -------------------------------------------------------------------------------------------------
@@ -165,12 +174,18 @@ class VirtualBench:
     def move(self, steps: NDArray[np.int64]) -> MoveResult:
         """Move every axis by ``steps`` (simulated: the clock advances by the move's duration)."""
         self._check_open()
-        if self._stopped:
+        if self._stop_event.is_set():
             raise EmergencyStopError("the virtual bench is stopped: no move is made until clear_stop() is called")
         command = np.asarray(steps, dtype=np.int64)
         if command.shape != self._counter.shape:
             raise ValueError(f"a move needs {self.n_axes} integer steps, got shape {command.shape}")
         magnitude = np.abs(command)
+        if self.real_time_factor > 0:
+            wall_s = self.real_time_factor * (
+                self.move_overhead_s + float(magnitude.max(initial=0)) * self.move_time_per_step_s
+            )
+            if self._stop_event.wait(wall_s):
+                raise EmergencyStopError("the virtual bench was stopped during a move; the move was not made")
         lost = self.actuators.lost_steps(command, self.rng)
         # The lost steps are taken up first (dead zone, play), then the mechanism follows the counter, short of the
         # steps it misses at random (step loss, spread along the move).
@@ -228,15 +243,17 @@ class VirtualBench:
         return offsets
 
     def stop(self) -> None:
-        """Refuse every move until :meth:`clear_stop`, like the table.
+        """Refuse every move until :meth:`clear_stop`, like the table; a real-time move in flight ends at once."""
+        self._stop_event.set()
 
-        Moves are instantaneous in simulated time, so there is never one in flight to stop.
-        """
-        self._stopped = True
+    @property
+    def stopped(self) -> bool:
+        """Whether :meth:`stop` was called and not cleared."""
+        return self._stop_event.is_set()
 
     def clear_stop(self) -> None:
         """Accept moves again after :meth:`stop`."""
-        self._stopped = False
+        self._stop_event.clear()
 
     def close(self) -> None:
         """Refuse every further use."""

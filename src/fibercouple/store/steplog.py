@@ -19,8 +19,8 @@ import numpy as np
 from fibercouple.errors import RunDirError
 
 #: The layout of the log; ``PRAGMA user_version`` holds it. Version 1 (fibercouple 0.1.0) named the episodes'
-#: return column ``return``; version 2 had no ``source`` column. Both are migrated on open.
-SCHEMA_VERSION = 3
+#: return column ``return``; version 2 had no ``source`` column; version 3 no learner columns. All are migrated on open.
+SCHEMA_VERSION = 4
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS steps (
@@ -32,7 +32,9 @@ CREATE TABLE IF NOT EXISTS steps (
     action_steps TEXT,                  -- JSON list, the command sent (steps)
     positions_steps TEXT,               -- JSON list, counters after the move (steps)
     clipped_axes INTEGER, time_s REAL, outcome TEXT,
-    source TEXT                         -- NULL: the agent; "demo:<aligner>": a demonstration
+    source TEXT,                        -- NULL: the agent; "demo:<aligner>": a demonstration
+    updates INTEGER,                    -- asynchronous learner: gradient updates during the step (NULL: sync)
+    learn_s REAL, wait_s REAL           -- its wall time learning, and waiting for the bench after that (s)
 );
 CREATE TABLE IF NOT EXISTS episodes (
     episode INTEGER PRIMARY KEY,
@@ -114,6 +116,11 @@ class StepLog:
                 columns = {row[1] for row in self._db.execute(f"PRAGMA table_info({table})")}
                 if "source" not in columns:
                     self._db.execute(f"ALTER TABLE {table} ADD COLUMN source TEXT")
+        if version < 4 and "steps" in tables:
+            columns = {row[1] for row in self._db.execute("PRAGMA table_info(steps)")}
+            for column, kind in (("updates", "INTEGER"), ("learn_s", "REAL"), ("wait_s", "REAL")):
+                if column not in columns:
+                    self._db.execute(f"ALTER TABLE steps ADD COLUMN {column} {kind}")
         self._db.executescript(_SCHEMA)
         self._db.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
 
@@ -134,10 +141,12 @@ class StepLog:
         time_s: float,
         outcome: str | None,
         source: str | None = None,
+        learner: dict[str, float] | None = None,
     ) -> None:
         """One step of training (``step`` is 1-based); a step logged again replaces the first row.
 
         :param source: None for the agent's own steps, ``demo:<aligner>`` for a demonstration.
+        :param learner: the asynchronous learner's figures for the step (``updates``, ``learn_s``, ``wait_s``).
         """
         row = {
             "step": step,
@@ -155,6 +164,9 @@ class StepLog:
             "time_s": time_s,
             "outcome": outcome,
             "source": source,
+            "updates": None if learner is None else int(learner["updates"]),
+            "learn_s": None if learner is None else float(learner["learn_s"]),
+            "wait_s": None if learner is None else float(learner["wait_s"]),
         }
         self._db.execute(_insert("steps", tuple(row), replace=True), row)
 
@@ -180,6 +192,7 @@ class StepLog:
             time_s=info["time_s"],
             outcome=info["outcome"],
             source=source,
+            learner=info.get("learner"),
         )
 
     def log_episode(self, **row: Any) -> None:

@@ -108,7 +108,7 @@ def test_ctrl_c_during_a_re_coupling_stops_the_axes_and_still_writes_everything(
 
     summary = hold_coupling(env, Interrupting(), _settings(), tmp_path / "g", name="hill", stream=io.StringIO())
     assert summary.stopped_by == "ctrl-c"
-    assert fiber_env(env).guard.stopped and bench._stopped  # the bench was told to stop
+    assert fiber_env(env).guard.stopped and bench.stopped  # the bench was told to stop
     log_path = tmp_path / "g" / "guard.sqlite"
     with sqlite3.connect(log_path) as db:
         kinds = [k for (k,) in db.execute("SELECT kind FROM events")]
