@@ -517,9 +517,16 @@ def train(
         cfg = RunDir.open(resume).config(extra)
         result = run_training(cfg, resume, resume=True)
     else:
+        from fibercouple.aligners import make_aligner
+
         cfg = _load(config, extra, seed)
         result = run_training(
-            cfg, run_dir, init_from=init_from, init_replay=init_replay, demos=_demonstrations(demos, cfg)
+            cfg,
+            run_dir,
+            init_from=init_from,
+            init_replay=init_replay,
+            demos=_demonstrations(demos, cfg),
+            aligners=lambda name: make_aligner(cfg, np.random.default_rng(cfg.seed), name),
         )
     if not result.interrupted:
         typer.echo(

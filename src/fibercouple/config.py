@@ -307,6 +307,12 @@ class TrainConfig(_Section):
     )
     min_updates_per_step: int = Field(1, ge=0, description="async: the step waits for at least this many updates.")
     max_updates_per_step: int = Field(20, ge=1, description="async: at most this many updates per step.")
+    prior: list[str] = Field(
+        default_factory=list,
+        description="Prior data kept apart, mixed into every batch: NAME:EPISODES of an aligner, RUN[:STEP] buffers.",
+    )
+    prior_fraction: float = Field(0.5, ge=0, lt=1, description="The share of every batch drawn from the prior data.")
+    prior_size: int = Field(100_000, ge=1, description="Capacity of the prior buffer (transitions).")
 
 
 class ActuatorConfig(_Section):
@@ -475,6 +481,10 @@ def _check_learner(cfg: Config) -> None:
                 f"train.min_updates_per_step={tr.min_updates_per_step} exceeds train.max_updates_per_step="
                 f"{tr.max_updates_per_step}"
             )
+    if tr.prior and cfg.agent.algo in _ON_POLICY:
+        raise ValueError(
+            f"train.prior needs an off-policy algorithm with a replay buffer; agent.algo={cfg.agent.algo!r}"
+        )
     if tr.updates_per_step is not None:
         if cfg.agent.algo in _ON_POLICY:
             raise ValueError(f"train.updates_per_step is for off-policy algorithms; agent.algo={cfg.agent.algo!r}")

@@ -3,6 +3,7 @@
 A checkpoint is a folder ``checkpoints/step_<N>/`` with
 
 * ``model.zip`` — the model (SB3 ``save``: weights, optimisers, step count, the last observation);
+* ``prior_buffer.npz`` — with ``train.prior``: the prior buffer, kept apart from the online one;
 * ``replay_buffer.npz`` — the filled part of the replay buffer only (the paper's code dumped GBs every 1000 steps);
 * ``state.pkl`` — the training and evaluation envs (env, reset procedure, bench, wrappers), the callbacks (goal
   schedule, episode counters) and every random state (torch, numpy, python, the action space);
@@ -124,6 +125,23 @@ def set_random_states(model: BaseAlgorithm, states: dict[str, Any]) -> None:
 
 
 # -- replay buffer ---------------------------------------------------------------------------------------------
+#: The prior buffer of ``train.prior`` in a checkpoint, beside ``replay_buffer.npz``.
+PRIOR_BUFFER_FILE = "prior_buffer.npz"
+
+
+def load_replay_buffers(buffer: ReplayBuffer, checkpoint_path: Path) -> None:
+    """Fill ``buffer`` (and its prior buffer, if it has one) from a checkpoint's files."""
+    load_replay_buffer(buffer, checkpoint_path / "replay_buffer.npz")
+    prior = getattr(buffer, "prior", None)
+    if isinstance(prior, ReplayBuffer):
+        path = checkpoint_path / PRIOR_BUFFER_FILE
+        if not path.is_file():
+            raise CheckpointError(
+                f"{checkpoint_path} holds no prior buffer ({PRIOR_BUFFER_FILE}), yet train.prior is set"
+            )
+        load_replay_buffer(prior, path)
+
+
 def save_replay_buffer(buffer: ReplayBuffer, path: Path) -> None:
     """The filled part of ``buffer`` as a compressed-free npz (fast to write, a few MB per 1e4 steps)."""
     size = buffer.buffer_size if buffer.full else buffer.pos
@@ -282,6 +300,9 @@ def write_checkpoint(
     buffer = getattr(model, "replay_buffer", None)
     if isinstance(buffer, ReplayBuffer):
         save_replay_buffer(buffer, tmp / "replay_buffer.npz")
+        prior = getattr(buffer, "prior", None)
+        if isinstance(prior, ReplayBuffer):  # train.prior: kept apart, saved apart
+            save_replay_buffer(prior, tmp / PRIOR_BUFFER_FILE)
     with (tmp / "state.pkl").open("wb") as fh:
         pickle.dump(contents, fh, protocol=pickle.HIGHEST_PROTOCOL)
         fh.flush()

@@ -71,19 +71,23 @@ def collect_demonstrations(
     max_return: Callable[[float], float],
     report: Callable[[str], None] = lambda line: None,
     seed: int | None = None,
+    buffer: ReplayBuffer | None = None,
+    label: str = "demo",
 ) -> DemonstrationResult:
     """Run ``demos`` on ``env`` (the training env), filling ``model``'s replay buffer and counting the steps.
 
     :param seed: the first reset's seed (the run's), so that a run with demonstrations is reproducible.
+    :param buffer: where the transitions go (default: the model's replay buffer; ``train.prior``: its prior buffer).
+    :param label: the step log's source is ``<label>:<aligner>``.
     """
-    buffer = getattr(model, "replay_buffer", None)
+    buffer = buffer if buffer is not None else getattr(model, "replay_buffer", None)
     if not isinstance(buffer, ReplayBuffer):
         raise ConfigError(
             f"--demos needs an off-policy algorithm with a replay buffer; {type(model).__name__} has none"
         )
     if demos.episodes < 1:
         raise ConfigError(f"--demos {demos.name}:{demos.episodes}: expected at least one episode")
-    source = f"demo:{demos.name}"
+    source = f"{label}:{demos.name}"
     step = int(model.num_timesteps)
     reached = 0
     for episode in range(demos.episodes):

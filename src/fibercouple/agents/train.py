@@ -43,7 +43,7 @@ from fibercouple.agents.checkpoint import (
     env_state,
     find_checkpoint,
     list_checkpoints,
-    load_replay_buffer,
+    load_replay_buffers,
     read_checkpoint,
     set_env_state,
     set_random_states,
@@ -57,6 +57,7 @@ from fibercouple.agents.demonstrations import (
 )
 from fibercouple.agents.evaluation import IN_TRAINING_EVAL_SEED_OFFSET
 from fibercouple.agents.learner import LearnWhileMoving, learner_kwargs
+from fibercouple.agents.prior import fill_prior, parse_prior, prior_buffer_kwargs
 from fibercouple.agents.progress import Reporter
 from fibercouple.agents.registry import AlgorithmSpec, build_kwargs, get_algorithm, resolved_hyperparameters
 from fibercouple.agents.transfer import check_init_source, initialise_from, load_algorithm
@@ -90,6 +91,7 @@ def train(
     reporter: Reporter | None = None,
     stop: StopRequest | None = None,
     demos: Demonstrations | RecordedDemonstrations | None = None,
+    aligners: Callable[[str], Any] | None = None,
 ) -> TrainResult:
     """Train ``cfg.agent.algo`` for ``cfg.train.total_steps`` steps (in total, over all resumes).
 
@@ -100,18 +102,25 @@ def train(
     :param stop: a stop request shared with the caller (the signal handlers set it).
     :param demos: episodes of an aligner (table steps), or another run's transitions, put into the replay buffer
         first (a new run only).
+    :param aligners: builds an aligner from its name, for the ``NAME:EPISODES`` entries of ``train.prior``.
     """
     stop = stop if stop is not None else StopRequest()
     spec = get_algorithm(cfg.agent.algo)
     # Refuses bad hyperparameters before anything moves; the learner sets the model's own updates per step.
     model_kwargs = learner_kwargs(cfg, build_kwargs(cfg.agent, cfg.n_axes))
+    if cfg.train.prior:
+        for text in cfg.train.prior:
+            parse_prior(text)  # a bad source is refused before anything moves
+        model_kwargs.update(prior_buffer_kwargs(cfg.train.prior_fraction, cfg.train.prior_size))
     if init_from is not None and not resume:
         check_init_source(cfg, init_from)  # before a run folder exists
     if demos is not None and not spec.off_policy:
         raise ConfigError(f"--demos needs an off-policy algorithm with a replay buffer; {cfg.agent.algo} has none")
     run, checkpoint, notes = _open_run(cfg, run_dir, resume, model_kwargs)
     try:
-        return _train_in(run, checkpoint, notes, cfg, spec, model_kwargs, init_from, init_replay, reporter, stop, demos)
+        return _train_in(
+            run, checkpoint, notes, cfg, spec, model_kwargs, init_from, init_replay, reporter, stop, demos, aligners
+        )
     finally:
         run.release()
 
@@ -128,6 +137,7 @@ def _train_in(
     reporter: Reporter | None,
     stop: StopRequest,
     demos: Demonstrations | RecordedDemonstrations | None,
+    aligners: Callable[[str], Any] | None = None,
 ) -> TrainResult:
     steplog = StepLog(run.steplog_path)
     reporter = reporter or Reporter(
@@ -166,9 +176,23 @@ def _train_in(
                 reporter.line,
                 seed=cfg.seed,
             )
+        prior_episodes = 0
+        if cfg.train.prior and checkpoint is None:
+            peak = cfg.train.normalization_peak_power
+            prior_episodes = fill_prior(
+                model,
+                envs.train_single,
+                cfg.train.prior,
+                steplog,
+                lambda goal: envs.unwrapped.max_return(goal=goal, peak_power=peak),
+                reporter.line,
+                aligners,
+                cfg.seed if demonstrated is None else None,
+            )
         callbacks = _Callbacks.build(cfg, spec, model, envs, run, steplog, reporter, stop)
-        if isinstance(demos, Demonstrations) and demonstrated is not None:
-            callbacks.episodes.episode = demonstrated.episodes  # the agent's episodes are numbered after them
+        demo_episodes = demonstrated.episodes if isinstance(demos, Demonstrations) and demonstrated else 0
+        if demo_episodes + prior_episodes:
+            callbacks.episodes.episode = demo_episodes + prior_episodes  # the agent's episodes are numbered after them
         if demonstrated is not None:
             callbacks.goals.keep_first = int(model.replay_buffer.pos)  # type: ignore[attr-defined]
         if state is not None:
@@ -323,7 +347,7 @@ def _build_model(
     model = load_algorithm(cfg, checkpoint.path / "model.zip", envs.train)
     meta, state = read_checkpoint(checkpoint)
     if isinstance(getattr(model, "replay_buffer", None), ReplayBuffer) and meta.get("replay_buffer"):
-        load_replay_buffer(model.replay_buffer, checkpoint.path / "replay_buffer.npz")  # type: ignore[attr-defined]
+        load_replay_buffers(model.replay_buffer, checkpoint.path)  # type: ignore[attr-defined]
     envs.load_states(state)
     steplog.truncate_after(checkpoint.step)
     steplog.log_event(checkpoint.step, "resume", f"resumed from {checkpoint.path.name}")

@@ -1,0 +1,220 @@
+"""Prior data mixed into every batch: the aligners' demonstrations and other runs' replay buffers.
+
+RLPD (Ball et al., ICML 2023) samples each batch half from prior data and half from the agent's own, with the prior
+kept apart so that online data never overwrites it. :class:`PriorMixReplayBuffer` is SB3's ``ReplayBuffer`` with
+such a second buffer, ``prior``: ``sample`` draws ``round(prior_fraction · batch_size)`` transitions from it (while
+it holds any) and the rest from the online buffer. It is passed to the algorithm as its ``replay_buffer_class``,
+so nothing of the algorithm changes; the checkpoints save the prior buffer beside the online one.
+
+``train.prior`` names the sources, filled once at the start of a new run:
+
+* ``NAME:EPISODES`` — episodes of the aligner ``NAME`` on the training bench (table steps: they count towards
+  ``train.total_steps`` and are logged with the source ``prior:NAME``);
+* ``RUN`` or ``RUN:STEP`` — the replay buffer of another run's checkpoint (a pre-training on the testbed); not new
+  table steps.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium import spaces
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.type_aliases import ReplayBufferSamples
+from stable_baselines3.common.vec_env import VecNormalize
+
+from fibercouple.agents.checkpoint import find_checkpoint
+from fibercouple.agents.demonstrations import Demonstrations, collect_demonstrations
+from fibercouple.errors import ConfigError
+from fibercouple.store.run_dir import RunDir
+from fibercouple.store.steplog import StepLog
+
+
+class PriorMixReplayBuffer(ReplayBuffer):
+    """An online replay buffer with a separate ``prior`` buffer that supplies a fixed share of every batch.
+
+    :param prior_size: capacity of the prior buffer (transitions).
+    :param prior_fraction: the share of a batch drawn from the prior buffer while it holds any (0 ≤ f < 1).
+    """
+
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        device: torch.device | str = "auto",
+        n_envs: int = 1,
+        optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
+        prior_size: int = 100_000,
+        prior_fraction: float = 0.5,
+    ) -> None:
+        super().__init__(
+            buffer_size,
+            observation_space,
+            action_space,
+            device=device,
+            n_envs=n_envs,
+            optimize_memory_usage=optimize_memory_usage,
+            handle_timeout_termination=handle_timeout_termination,
+        )
+        if not 0 <= prior_fraction < 1:
+            raise ValueError(f"prior_fraction={prior_fraction!r}: expected a share in [0, 1)")
+        self.prior_fraction = float(prior_fraction)
+        self.prior = ReplayBuffer(
+            prior_size,
+            observation_space,
+            action_space,
+            device=device,
+            n_envs=1,
+            handle_timeout_termination=handle_timeout_termination,
+        )
+
+    def prior_share(self, batch_size: int) -> int:
+        """How many transitions of a batch of ``batch_size`` come from the prior buffer."""
+        if self.prior.size() == 0:
+            return 0
+        if self.size() == 0:
+            return batch_size  # nothing online yet: the prior is all there is
+        return round(self.prior_fraction * batch_size)
+
+    def sample(self, batch_size: int, env: VecNormalize | None = None) -> ReplayBufferSamples:
+        """A batch with ``prior_share(batch_size)`` prior transitions first, then online ones."""
+        n_prior = self.prior_share(batch_size)
+        if n_prior == 0:
+            return super().sample(batch_size, env)
+        prior = self.prior.sample(n_prior, env)
+        if n_prior == batch_size:
+            return prior
+        online = super().sample(batch_size - n_prior, env)
+        return ReplayBufferSamples(
+            *(
+                None if a is None or b is None else torch.cat([a, b])
+                for a, b in zip(prior, online, strict=True)  # type: ignore[arg-type]
+            )
+        )
+
+
+@dataclass(frozen=True)
+class PriorSource:
+    """One entry of ``train.prior``: ``aligner`` episodes of an aligner, or ``run``'s replay buffer."""
+
+    text: str
+    aligner: str | None = None
+    episodes: int = 0
+    run: Path | None = None
+    step: int | None = None
+
+
+def parse_prior(text: str) -> PriorSource:
+    """``NAME:EPISODES`` (an aligner) or ``RUN`` / ``RUN:STEP`` (a run folder)."""
+    head, sep, tail = text.rpartition(":")
+    if sep and tail.isdigit() and not Path(head).is_dir() and "/" not in head and Path(head).name == head:
+        if int(tail) < 1:
+            raise ConfigError(f"train.prior {text!r}: expected at least one episode")
+        return PriorSource(text, aligner=head, episodes=int(tail))
+    path, step = (Path(head), int(tail)) if sep and tail.isdigit() else (Path(text), None)
+    if not (path / "config.toml").is_file():
+        raise ConfigError(
+            f"train.prior {text!r}: expected NAME:EPISODES (an aligner, e.g. quadratic:20) or a run folder "
+            "(RUN or RUN:STEP) holding config.toml"
+        )
+    return PriorSource(text, run=path, step=step)
+
+
+def prior_buffer_kwargs(prior_fraction: float, prior_size: int) -> dict[str, Any]:
+    """The ``replay_buffer_class`` and ``replay_buffer_kwargs`` of a model with a prior buffer."""
+    return {
+        "replay_buffer_class": PriorMixReplayBuffer,
+        "replay_buffer_kwargs": {"prior_size": int(prior_size), "prior_fraction": float(prior_fraction)},
+    }
+
+
+def add_buffer_file(target: ReplayBuffer, path: Path) -> int:
+    """Append every transition of a checkpoint's buffer file (``replay_buffer.npz``) to ``target``, oldest first.
+
+    :returns: how many transitions were added.
+    :raises ConfigError: the file's transitions have another shape than ``target``'s (another observation layout).
+    """
+    with np.load(path) as data:
+        arrays = {name: data[name] for name in data.files}
+    size = len(arrays["observations"])
+    if arrays["observations"].shape[1:] != target.observations.shape[1:]:
+        raise ConfigError(
+            f"train.prior {path.parent.parent.parent}: its observations have shape {arrays['observations'].shape[2:]}, "
+            f"this run's {target.observations.shape[2:]}; pre-train with the same [env] section"
+        )
+    if arrays["actions"].shape[1:] != target.actions.shape[1:]:
+        raise ConfigError(f"train.prior {path.parent.parent.parent}: its actions have another shape than this run's")
+    pos, full = int(arrays["pos"]), bool(arrays["full"])
+    order = (np.arange(size) + pos) % size if full else np.arange(size)
+    timeouts = arrays.get("timeouts")
+    next_obs = arrays.get("next_observations")
+    for i in order:
+        truncated = bool(timeouts[i, 0]) if timeouts is not None else False
+        target.add(
+            arrays["observations"][i],
+            next_obs[i] if next_obs is not None else arrays["observations"][(i + 1) % size],
+            arrays["actions"][i],
+            arrays["rewards"][i],
+            arrays["dones"][i],
+            [{"TimeLimit.truncated": truncated}],
+        )
+    return size
+
+
+def fill_prior(
+    model: BaseAlgorithm,
+    env: gym.Env,
+    sources: list[str],
+    steplog: StepLog,
+    max_return: Callable[[float], float],
+    report: Callable[[str], None],
+    aligners: Callable[[str], Any] | None,
+    seed: int | None,
+) -> int:
+    """Fill the prior buffer of ``model`` from ``train.prior``'s ``sources``, in order; returns the aligners' episodes.
+
+    :param aligners: builds the aligner of a name (the caller's: this layer does not import the aligners).
+    """
+    buffer = getattr(model, "replay_buffer", None)
+    if not isinstance(buffer, PriorMixReplayBuffer):
+        raise ConfigError("train.prior needs the model's PriorMixReplayBuffer (an off-policy algorithm)")
+    episodes = 0
+    for text in sources:
+        source = parse_prior(text)
+        if source.aligner is not None:
+            if aligners is None:
+                raise ConfigError(
+                    f"train.prior {text!r} names an aligner: train through the fibercouple command, or pass aligners="
+                )
+            result = collect_demonstrations(
+                model,
+                env,
+                Demonstrations(aligners(source.aligner), source.episodes, source.aligner),
+                steplog,
+                max_return,
+                report,
+                seed=seed if episodes == 0 else None,
+                buffer=buffer.prior,
+                label="prior",
+            )
+            episodes += result.episodes
+            continue
+        assert source.run is not None
+        info = find_checkpoint(RunDir.open(source.run).checkpoints_dir, source.step)
+        path = info.path / "replay_buffer.npz"
+        if not path.is_file():
+            raise ConfigError(f"train.prior {text!r}: its checkpoint {info.path.name} holds no replay buffer")
+        added = add_buffer_file(buffer.prior, path)
+        message = f"prior: {added} transitions of {source.run} at step {info.step} (not new table steps)"
+        report(message)
+        steplog.log_event(int(model.num_timesteps), "prior", message)
+    return episodes

@@ -1,0 +1,105 @@
+"""Prior data: a separate buffer, a fixed share of every batch, saved with the checkpoints, never overwritten."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from gymnasium import spaces
+
+from fibercouple.agents.callbacks import StopRequest
+from fibercouple.agents.prior import PriorMixReplayBuffer, parse_prior
+from fibercouple.agents.train import load_model, train
+from fibercouple.aligners import make_aligner
+from fibercouple.errors import ConfigError
+from fibercouple.store.run_dir import RunDir
+from fibercouple.store.steplog import StepLog
+from tests.conftest import make_cfg
+from tests.unit.agents.conftest import TINY, quiet
+
+OBS = spaces.Box(-1.0, 2.0, (3,), dtype=np.float32)
+ACT = spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
+
+
+def _buffer(fraction: float) -> PriorMixReplayBuffer:
+    buffer = PriorMixReplayBuffer(100, OBS, ACT, device="cpu", prior_size=50, prior_fraction=fraction)
+    for target, reward, n in ((buffer.prior, -1.0, 30), (buffer, 1.0, 60)):
+        for _ in range(n):
+            obs = np.zeros((1, 3), dtype=np.float32)
+            target.add(obs, obs, np.zeros((1, 2), dtype=np.float32), np.array([reward]), np.array([False]), [{}])
+    return buffer
+
+
+@pytest.mark.parametrize(("fraction", "batch", "prior"), [(0.5, 256, 128), (0.25, 64, 16), (0.0, 32, 0), (0.3, 10, 3)])
+def test_the_prior_share_of_a_batch_is_the_configured_fraction(fraction: float, batch: int, prior: int) -> None:
+    buffer = _buffer(fraction)
+    sample = buffer.sample(batch)
+    rewards = sample.rewards.numpy().ravel()
+    assert len(rewards) == batch
+    assert int((rewards < 0).sum()) == prior == buffer.prior_share(batch)
+
+
+def test_online_data_never_overwrites_the_prior_buffer() -> None:
+    buffer = _buffer(0.5)
+    before = buffer.prior.rewards.copy()
+    for _ in range(500):  # the online buffer wraps round five times
+        obs = np.ones((1, 3), dtype=np.float32)
+        buffer.add(obs, obs, np.zeros((1, 2), dtype=np.float32), np.array([2.0]), np.array([False]), [{}])
+    assert np.array_equal(buffer.prior.rewards, before) and buffer.prior.size() == 30
+
+
+def test_sources_are_read_as_an_aligner_or_a_run(tmp_path: Path) -> None:
+    assert parse_prior("quadratic:20").aligner == "quadratic"
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "config.toml").write_text("")
+    source = parse_prior(f"{tmp_path / 'run'}:500")
+    assert source.run == tmp_path / "run" and source.step == 500
+    with pytest.raises(ConfigError, match="expected NAME:EPISODES"):
+        parse_prior(str(tmp_path / "nowhere"))
+    with pytest.raises(ConfigError, match=r"train.prior needs an off-policy algorithm"):
+        make_cfg("train.prior=['hill:2']", "agent.algo='ppo'")
+
+
+def test_prior_demonstrations_fill_the_prior_buffer_and_survive_a_resume(tmp_path: Path) -> None:
+    from tests.unit.agents.test_train import StopAt
+
+    cfg = make_cfg(
+        *TINY,
+        "agent.algo=sac",
+        "agent.hyperparameters={buffer_size=150}",
+        "train.total_steps=360",
+        "train.prior=['hill:3']",
+        "train.prior_fraction=0.5",
+        "train.prior_size=500",
+    )
+    stop = StopRequest()
+    aligners = lambda name: make_aligner(cfg, np.random.default_rng(0), name)  # noqa: E731
+    first = train(cfg, tmp_path / "run", stop=stop, reporter=StopAt(300, stop), aligners=aligners)
+    assert first.interrupted
+    log = StepLog(tmp_path / "run" / "steps.sqlite")
+    prior_steps = log.query("SELECT COUNT(*) FROM steps WHERE source = 'prior:hill'")[0][0]
+    assert 3 <= prior_steps <= 90  # three episodes of table steps, counted and logged
+    checkpoint = tmp_path / "run" / "checkpoints" / "step_000000300"
+    assert (checkpoint / "prior_buffer.npz").is_file()
+    with np.load(checkpoint / "prior_buffer.npz") as data:
+        saved_rewards = data["rewards"].copy()
+    assert len(saved_rewards) == prior_steps
+    train(RunDir.open(tmp_path / "run").config(), tmp_path / "run", resume=True, reporter=quiet())
+    _, step = load_model(RunDir.open(tmp_path / "run"))
+    assert step == 360
+    with np.load(tmp_path / "run" / "checkpoints" / "step_000000360" / "prior_buffer.npz") as data:
+        assert np.array_equal(data["rewards"], saved_rewards)  # 210 online steps through a 150-step buffer later
+
+
+def test_another_runs_replay_buffer_becomes_the_prior(tmp_path: Path) -> None:
+    base = [*TINY, "agent.algo=sac", "train.total_steps=120"]
+    train(make_cfg(*base), tmp_path / "pre", reporter=quiet())
+    cfg = make_cfg(*base, f"train.prior=['{tmp_path / 'pre'}']", "train.total_steps=110")
+    train(cfg, tmp_path / "fine", reporter=quiet())
+    with np.load(tmp_path / "pre" / "checkpoints" / "step_000000120" / "replay_buffer.npz") as data:
+        source = data["observations"].copy()
+    with np.load(tmp_path / "fine" / "checkpoints" / "step_000000110" / "prior_buffer.npz") as data:
+        assert np.array_equal(data["observations"], source)  # all 120 transitions, in order
+    events = StepLog(tmp_path / "fine" / "steps.sqlite").query("SELECT message FROM events WHERE kind = 'prior'")
+    assert events and "120 transitions of" in events[0][0] and "not new table steps" in events[0][0]
