@@ -88,6 +88,39 @@ class GoalConfig(_Section):
     duration_steps: int = Field(100_000, gt=0, description="Training steps until the final goal is reached.")
 
 
+class RandomizeConfig(_Section):
+    """Domain randomisation: each episode draws the testbed from these ranges ([low, high], uniform)."""
+
+    width_scale: list[float] | None = Field(
+        None, description="[low, high]: each axis' width is its configured width times U(low, high)."
+    )
+    rho: list[float] | None = Field(
+        None, description="[low, high]: the coupling ρ between the mirrors' x and y axes (two_mirror_precision)."
+    )
+    amplitude: list[float] | None = Field(None, description="[low, high]: the peak efficiency.")
+    noise_factor: list[float] | None = Field(None, description="[low, high]: the actuators' noise factor N.")
+    offset_sigma: float | None = Field(
+        None, ge=0, description="The optimum moves by U(−s, s)·σ per axis from its configured place."
+    )
+
+    @model_validator(mode="after")
+    def _ranges(self) -> RandomizeConfig:
+        limits = {"width_scale": (0.0, None), "rho": (-1.0, 1.0), "amplitude": (0.0, 1.0), "noise_factor": (0.0, None)}
+        for key, (low, high) in limits.items():
+            value = getattr(self, key)
+            if value is None:
+                continue
+            if len(value) != 2 or value[0] > value[1]:
+                raise ValueError(f"testbed.randomize.{key}={value}: expected [low, high] with low ≤ high")
+            inside = value[0] > low if key in ("width_scale", "rho", "amplitude") else value[0] >= low
+            if high is not None:
+                inside = inside and (value[1] < high if key == "rho" else value[1] <= high)
+            if not inside:
+                bounds = {"width_scale": "> 0", "rho": "in (-1, 1)", "amplitude": "in (0, 1]", "noise_factor": "≥ 0"}
+                raise ValueError(f"testbed.randomize.{key}={value}: expected values {bounds[key]}")
+        return self
+
+
 class TestbedConfig(_Section):
     """The virtual testbed: coupling model, actuator imprecision, meter noise and timing (paper, appendix C)."""
 
@@ -122,6 +155,7 @@ class TestbedConfig(_Section):
     real_time_factor: float = Field(
         0.0, ge=0, description="Wall seconds per simulated second of a move: 0 none, 1 real time, 0.1 ten times faster."
     )
+    randomize: RandomizeConfig | None = Field(None, description="Per-episode ranges (domain randomisation).")
 
     def step_loss_fractions(self, n_axes: int) -> list[float]:
         """``step_loss_fraction`` as one value per axis."""
@@ -531,6 +565,24 @@ def _check_testbed(cfg: Config) -> None:
             raise ValueError(
                 f"testbed.step_loss_fraction={tb.step_loss_fraction}: expected fractions in [0, 0.5] (0.02 loses 2 % "
                 "of a move's steps on average)"
+            )
+    rnd = tb.randomize
+    if rnd is not None:
+        if rnd.rho is not None and cfg.n_axes != 4:
+            raise ValueError(
+                f"testbed.randomize.rho couples two mirrors' x and y axes: it needs 4 axes, not {cfg.n_axes}"
+            )
+        if rnd.rho is not None and tb.precision is not None:
+            raise ValueError("testbed.randomize.rho draws the coupling: leave testbed.precision unset")
+        if rnd.amplitude is not None and rnd.amplitude[0] <= cfg.env.p_goal:
+            raise ValueError(
+                f"testbed.randomize.amplitude={rnd.amplitude} reaches down to or below env.p_goal={cfg.env.p_goal}: "
+                "some episodes could never reach the goal"
+            )
+        if rnd.noise_factor is not None and tb.noise_factor == 0:
+            raise ValueError(
+                "testbed.randomize.noise_factor needs testbed.noise_factor > 0 (the actuator model whose noise it "
+                "draws); set testbed.noise_factor to the range's high end"
             )
     if any(not (math.isfinite(v) and v >= 0) for v in tb.drift_random_walk_steps or []):
         raise ValueError(

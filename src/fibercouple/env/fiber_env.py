@@ -12,7 +12,9 @@ from numpy.typing import NDArray
 from fibercouple import ENV_ID, LAB_ENV_ID
 from fibercouple.bench.factory import EventSink, make_bench, make_guard
 from fibercouple.bench.protocol import Bench, Restartable
+from fibercouple.bench.randomize import TestbedDraw, TestbedRandomizer
 from fibercouple.bench.safety import SafetyGuard
+from fibercouple.bench.virtual import VirtualBench
 from fibercouple.config import Config
 from fibercouple.env.resets import ResetProcedure, ResetReport
 from fibercouple.env.reward import max_return, reward
@@ -126,6 +128,16 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             cfg.reset, e.p_min, self.n_axes, np.random.default_rng(0), follow=cfg.neutral_mode() == "follow"
         )
         self._neutral = np.asarray(cfg.reset.neutral_steps, dtype=np.float64)
+        # Domain randomisation (virtual testbed only): a testbed drawn for every episode, from a random source of its
+        # own so that a config without it draws exactly what it drew before.
+        self._randomizer: TestbedRandomizer | None = None
+        if cfg.testbed.randomize is not None and isinstance(self.bench, VirtualBench):
+            offset = (
+                np.zeros(self.n_axes) if cfg.testbed.optimum_offset_steps is None else cfg.testbed.optimum_offset_steps
+            )
+            self._randomizer = TestbedRandomizer(cfg.testbed.randomize, self.bench.coupling, np.asarray(offset))
+        self._randomize_rng = np.random.default_rng(0)
+        self._draw: TestbedDraw | None = None
 
         # Observation layout: leading P, n blocks of (action, [P_ave], [P_max, x_max], P), [positions].
         k, n = self.n_axes, e.history_length
@@ -192,6 +204,9 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "resetter": self.resetter.state_dict(),
             "bench": self.bench.state_dict() if isinstance(self.bench, Restartable) else None,
             "guard": {"clipped_axes_total": self.guard.clipped_axes_total, "refused_total": self.guard.refused_total},
+            "randomize": None
+            if self._randomizer is None
+            else {"rng": self._randomize_rng.bit_generator.state, "draw": self._draw},
         }
 
     def set_state(self, state: dict[str, Any]) -> None:
@@ -213,6 +228,12 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             self.bench.load_state_dict(state["bench"])
         self.guard.clipped_axes_total = int(state["guard"]["clipped_axes_total"])
         self.guard.refused_total = int(state["guard"]["refused_total"])
+        randomized = state.get("randomize")
+        if randomized is not None and self._randomizer is not None:
+            self._randomize_rng.bit_generator.state = randomized["rng"]
+            self._draw = randomized["draw"]
+            if self._draw is not None and isinstance(self.bench, VirtualBench):
+                self._randomizer.apply(self.bench, self._draw, misalign=False)  # the saved offset has drifted since
 
     def max_return(self, goal: float | None = None, peak_power: float | None = None) -> float:
         """The return of reaching the peak at t = 1 (the paper's normaliser); the peak defaults to the testbed's."""
@@ -233,6 +254,8 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             if isinstance(self.bench, Restartable):
                 self.bench.restart(np.random.default_rng(int(bench_seed)))
             self.resetter.restart(np.random.default_rng(int(reset_seed)))
+            if self._randomizer is not None:
+                self._randomize_rng = np.random.default_rng(int(self.np_random.integers(0, 2**63 - 1)))
             self._sample_rng_seeded = True
             self._power = self.guard.read_power()
             self._last_command = None
@@ -244,6 +267,10 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if options and options.get("start_here"):
             report = self._no_reset()
         else:
+            if self._randomizer is not None and isinstance(self.bench, VirtualBench):
+                self._draw = self._randomizer.draw(self._randomize_rng)
+                self._randomizer.apply(self.bench, self._draw)
+                self._power = self.guard.read_power()  # the same mirrors on another testbed
             report = self.resetter.run(self.guard, self._goal, self._power, self._last_command)
         _checked_powers(np.array([report.power]), "the power after the reset")
         self._power = p0 = report.power
@@ -262,6 +289,14 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "goal": self._goal,
             "time_s": self.guard.time_s(),
         }
+        if self._draw is not None:
+            info["testbed"] = {
+                "width_steps": self._draw.width_steps.tolist(),
+                "rho": self._draw.rho,
+                "amplitude": self._draw.amplitude,
+                "noise_factor": self._draw.noise_factor,
+                "offset_steps": self._draw.offset_steps.tolist(),
+            }
         return obs.copy(), info
 
     def step(

@@ -1,0 +1,82 @@
+"""Domain randomisation of the virtual testbed: every episode on a testbed drawn from ranges.
+
+A testbed calibrated from 1-D scans sees each axis' width and the peak, not the coupling between the mirrors, and
+its dead zones are a few measurements. An agent pre-trained on one such testbed learns that testbed. Drawing the
+widths, the coupling, the amplitude, the noise factor and the optimum's offset anew for every episode
+(``testbed.randomize``) makes it learn what every table of the family has in common, so that it keeps working on
+the table (Tobin et al. 2017, and the sim-to-real practice since).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fibercouple.bench.virtual import VirtualBench
+from fibercouple.config import RandomizeConfig
+from fibercouple.optics.actuators import BacklashActuators, DeadZoneActuators
+from fibercouple.optics.coupling import GaussianCoupling, two_mirror_precision
+
+
+@dataclass(frozen=True)
+class TestbedDraw:
+    """One episode's testbed: widths (steps), coupling ρ, amplitude, noise factor and optimum offset (steps)."""
+
+    __test__ = False  # not a pytest test class
+
+    width_steps: NDArray[np.float64]
+    rho: float | None
+    amplitude: float
+    noise_factor: float | None
+    offset_steps: NDArray[np.float64]
+
+
+class TestbedRandomizer:
+    """Draws a testbed per episode from ``cfg``'s ranges around the configured one, and applies it to a bench.
+
+    :param cfg: the ranges (``testbed.randomize``).
+    :param base: the configured coupling (its widths are scaled, its centre kept).
+    :param base_offset_steps: the configured misalignment (the drawn offset is added to it).
+    """
+
+    __test__ = False
+
+    def __init__(self, cfg: RandomizeConfig, base: GaussianCoupling, base_offset_steps: NDArray[np.float64]) -> None:
+        self.cfg = cfg
+        self.base = base
+        self.base_offset_steps = np.asarray(base_offset_steps, dtype=np.float64)
+
+    def draw(self, rng: np.random.Generator) -> TestbedDraw:
+        """One testbed, every quantity uniform in its range (per axis for the widths and the offset)."""
+        c, n = self.cfg, self.base.n_axes
+        width = np.asarray(self.base.width_steps, dtype=np.float64)
+        if c.width_scale is not None:
+            width = width * rng.uniform(c.width_scale[0], c.width_scale[1], size=n)
+        rho = None if c.rho is None else float(rng.uniform(c.rho[0], c.rho[1]))
+        amplitude = self.base.amplitude if c.amplitude is None else float(rng.uniform(c.amplitude[0], c.amplitude[1]))
+        noise = None if c.noise_factor is None else float(rng.uniform(c.noise_factor[0], c.noise_factor[1]))
+        offset = self.base_offset_steps.copy()
+        if c.offset_sigma is not None:
+            offset = offset + rng.uniform(-c.offset_sigma, c.offset_sigma, size=n) * width
+        return TestbedDraw(width, rho, amplitude, noise, offset)
+
+    def apply(self, bench: VirtualBench, draw: TestbedDraw, misalign: bool = True) -> None:
+        """Make ``bench`` the drawn testbed (positions, counters and clock stay).
+
+        :param misalign: also move the optimum to the draw's offset (not when continuing a saved state, whose
+            offset has drifted since).
+        """
+        precision = self.base.precision if draw.rho is None else two_mirror_precision(draw.rho)
+        bench.coupling = GaussianCoupling(draw.amplitude, self.base.centre_steps, draw.width_steps, precision)
+        if misalign:
+            bench.misalign(draw.offset_steps)
+        actuators = bench.actuators
+        if draw.noise_factor is not None and isinstance(actuators, DeadZoneActuators):
+            if isinstance(actuators, BacklashActuators) and actuators.noise_factor > 0:
+                actuators.width_steps = actuators.width_steps * (draw.noise_factor / actuators.noise_factor)
+                actuators.lag_steps = np.clip(
+                    actuators.lag_steps, -actuators.width_steps / 2, actuators.width_steps / 2
+                )
+            actuators.noise_factor = draw.noise_factor

@@ -1,0 +1,97 @@
+"""Domain randomisation: every episode's testbed drawn from the configured ranges, seeded, kept in checkpoints."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fibercouple.config import Config
+from fibercouple.env import make_env
+from fibercouple.env.fiber_env import fiber_env
+from fibercouple.errors import ConfigError
+from fibercouple.optics import DeadZoneActuators
+from tests.conftest import make_cfg
+
+SIGMA = np.array(Config().testbed.width_steps)
+RANGES = [
+    "testbed.noise_factor=2",
+    "testbed.randomize={width_scale=[0.8, 1.25], rho=[-0.9, 0.9], amplitude=[0.88, 0.95], "
+    "noise_factor=[0.0, 2.0], offset_sigma=0.3}",
+]
+
+
+def _draws(seed: int, episodes: int, *overrides: str) -> list[dict]:
+    env = make_env(make_cfg(*RANGES, *overrides))
+    draws = []
+    for k in range(episodes):
+        _, info = env.reset(seed=seed if k == 0 else None)
+        draws.append(info["testbed"])
+    return draws
+
+
+def test_every_episode_draws_within_the_ranges() -> None:
+    draws = _draws(0, 60)
+    widths = np.array([d["width_steps"] for d in draws]) / SIGMA
+    assert widths.min() >= 0.8 and widths.max() <= 1.25 and widths.std() > 0.05
+    rho = np.array([d["rho"] for d in draws])
+    assert rho.min() >= -0.9 and rho.max() <= 0.9 and rho.std() > 0.2
+    amplitude = np.array([d["amplitude"] for d in draws])
+    assert amplitude.min() >= 0.88 and amplitude.max() <= 0.95
+    noise = np.array([d["noise_factor"] for d in draws])
+    assert noise.min() >= 0.0 and noise.max() <= 2.0
+    offset = np.array([d["offset_steps"] for d in draws]) / widths / SIGMA
+    assert np.abs(offset).max() <= 0.3 + 1e-9
+    assert len({tuple(d["width_steps"]) for d in draws}) == 60  # a new testbed every episode
+
+
+def test_the_draws_are_seeded() -> None:
+    assert _draws(3, 5) == _draws(3, 5)
+    assert _draws(3, 5) != _draws(4, 5)
+
+
+def test_the_bench_becomes_the_drawn_testbed() -> None:
+    env = make_env(make_cfg(*RANGES))
+    _, info = env.reset(seed=1)
+    bench = fiber_env(env).bench
+    draw = info["testbed"]
+    assert np.allclose(bench.coupling.width_steps, draw["width_steps"])  # type: ignore[attr-defined]
+    assert bench.coupling.amplitude == draw["amplitude"]  # type: ignore[attr-defined]
+    precision = bench.coupling.precision  # type: ignore[attr-defined]
+    assert (precision is not None and precision[0, 2] == pytest.approx(-draw["rho"], abs=1e-9)) or draw["rho"] == 0
+    actuators = bench.actuators  # type: ignore[attr-defined]
+    assert isinstance(actuators, DeadZoneActuators) and actuators.noise_factor == draw["noise_factor"]
+    assert info["power"] >= 0.2  # the reset ran on the drawn testbed
+
+
+def test_a_checkpointed_env_continues_with_the_same_testbed_and_draws() -> None:
+    cfg = make_cfg(*RANGES)
+    a = make_env(cfg)
+    a.reset(seed=2)
+    a.step(np.zeros(4, dtype=np.float32))
+    b = make_env(cfg)
+    b.reset(seed=99)
+    fiber_env(b).set_state(fiber_env(a).get_state())
+    assert np.array_equal(fiber_env(b).bench.coupling.width_steps, fiber_env(a).bench.coupling.width_steps)  # type: ignore[attr-defined]
+    _, info_a = a.reset()
+    _, info_b = b.reset()
+    assert info_a["testbed"] == info_b["testbed"]
+
+
+def test_without_randomisation_nothing_is_drawn() -> None:
+    _, info = make_env(make_cfg()).reset(seed=0)
+    assert "testbed" not in info
+
+
+@pytest.mark.parametrize(
+    ("setting", "message"),
+    [
+        ("testbed.randomize={width_scale=[1.2, 0.8]}", r"width_scale=\[1.2, 0.8\]: expected \[low, high\]"),
+        ("testbed.randomize={rho=[-1.0, 0.5]}", r"rho=\[-1.0, 0.5\]: expected values in \(-1, 1\)"),
+        ("testbed.randomize={amplitude=[0.8, 0.9]}", r"reaches down to or below env.p_goal=0.85"),
+        ("testbed.randomize={noise_factor=[0, 1]}", r"needs testbed.noise_factor > 0"),
+        ("testbed.randomize={size=[1, 2]}", r"testbed.randomize.size: unknown key"),
+    ],
+)
+def test_bad_ranges_are_refused_with_their_key(setting: str, message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        make_cfg(setting)
