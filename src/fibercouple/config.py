@@ -305,9 +305,18 @@ class AgentConfig(_Section):
     )
     net_arch: list[int] | None = Field(None, description="Hidden layer sizes of actor and critic; none = default.")
     device: str = Field("auto", description="torch device: auto, cpu, cuda, cuda:N or mps.")
+    critic_layer_norm: bool = Field(False, description="LayerNorm after each hidden layer of the critics (sac, tqc).")
+    critic_dropout: float = Field(
+        0.0, ge=0, lt=1, description="Dropout after each hidden layer of the critics (DroQ: 0.01; sac, tqc)."
+    )
 
     @model_validator(mode="after")
     def _values_an_algorithm_can_take(self) -> AgentConfig:
+        if (self.critic_layer_norm or self.critic_dropout > 0) and self.algo not in ("sac", "tqc"):
+            raise ValueError(
+                f"agent.critic_layer_norm / agent.critic_dropout regularise the critics of sac and tqc; agent.algo="
+                f"{self.algo!r} (crossq brings its own batch renormalisation)"
+            )
         if not _DEVICE.fullmatch(self.device):
             raise ValueError(f"agent.device={self.device!r}: expected auto, cpu, cuda, cuda:N or mps")
         if self.net_arch is not None and (not self.net_arch or any(width < 1 for width in self.net_arch)):

@@ -178,6 +178,8 @@ def build_kwargs(agent: AgentConfig, n_actions: int) -> dict[str, Any]:
     policy_kwargs = {**spec.policy_kwargs, **params.pop("policy_kwargs", {})}
     if agent.net_arch is not None:
         policy_kwargs["net_arch"] = list(agent.net_arch)
+    if agent.critic_layer_norm or agent.critic_dropout > 0:
+        policy_kwargs.update(critic_layer_norm=agent.critic_layer_norm, critic_dropout=agent.critic_dropout)
     if policy_kwargs:
         params["policy_kwargs"] = policy_kwargs
     sigma = params.pop("action_noise_sigma", None)
@@ -190,6 +192,15 @@ def build_kwargs(agent: AgentConfig, n_actions: int) -> dict[str, Any]:
     return params
 
 
+def policy_for(agent: AgentConfig) -> Any:
+    """The policy the model is built with: SB3's ``MlpPolicy``, or one with regularised critics (DroQ)."""
+    if agent.critic_layer_norm or agent.critic_dropout > 0:
+        from fibercouple.agents.critics import REGULARISED_POLICIES
+
+        return REGULARISED_POLICIES[agent.algo]
+    return "MlpPolicy"
+
+
 def resolved_hyperparameters(agent: AgentConfig, n_actions: int, given: dict[str, Any] | None = None) -> dict[str, Any]:
     """Every constructor argument the model is built with, library defaults included, as plain data.
 
@@ -198,6 +209,7 @@ def resolved_hyperparameters(agent: AgentConfig, n_actions: int, given: dict[str
     spec = get_algorithm(agent.algo)
     given = build_kwargs(agent, n_actions) if given is None else given
     resolved: dict[str, Any] = {"algorithm": f"{spec.cls.__module__}.{spec.cls.__name__}"}
+    resolved["policy"] = _plain(policy_for(agent))
     for name, param in inspect.signature(spec.cls.__init__).parameters.items():
         if name in {"self", *_RESERVED_KEYS} or param.kind in (param.VAR_KEYWORD, param.VAR_POSITIONAL):
             continue

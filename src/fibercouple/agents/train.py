@@ -59,7 +59,13 @@ from fibercouple.agents.evaluation import IN_TRAINING_EVAL_SEED_OFFSET
 from fibercouple.agents.learner import LearnWhileMoving, learner_kwargs
 from fibercouple.agents.prior import fill_prior, parse_prior, prior_buffer_kwargs
 from fibercouple.agents.progress import Reporter
-from fibercouple.agents.registry import AlgorithmSpec, build_kwargs, get_algorithm, resolved_hyperparameters
+from fibercouple.agents.registry import (
+    AlgorithmSpec,
+    build_kwargs,
+    get_algorithm,
+    policy_for,
+    resolved_hyperparameters,
+)
 from fibercouple.agents.transfer import check_init_source, initialise_from, load_algorithm
 from fibercouple.config import Config
 from fibercouple.env.fiber_env import FiberCouplingEnv, fiber_env, make_env
@@ -341,7 +347,8 @@ def _build_model(
 ) -> tuple[BaseAlgorithm, dict[str, Any] | None]:
     """A fresh model, or the checkpoint's with its buffer and env states (then also the checkpoint's state)."""
     if checkpoint is None:
-        model = spec.cls("MlpPolicy", envs.train, seed=cfg.seed, device=cfg.agent.device, verbose=0, **model_kwargs)
+        policy = policy_for(cfg.agent)
+        model = spec.cls(policy, envs.train, seed=cfg.seed, device=cfg.agent.device, verbose=0, **model_kwargs)
         envs.unwrapped.set_goal(make_goal_schedule(cfg).goal_at(0))  # before learn() resets for the first episode
         return model, None
     model = load_algorithm(cfg, checkpoint.path / "model.zip", envs.train)

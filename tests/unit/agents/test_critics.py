@@ -1,0 +1,48 @@
+"""Regularised critics (DroQ: dropout and LayerNorm) for SAC and TQC, through training, checkpoints and resume."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from torch import nn
+
+from fibercouple.agents.train import load_model, train
+from fibercouple.errors import ConfigError
+from fibercouple.store.run_dir import RunDir
+from tests.conftest import make_cfg
+from tests.unit.agents.conftest import TINY, quiet
+
+
+@pytest.mark.parametrize("algo", ["sac", "tqc"])
+def test_the_critics_carry_dropout_and_layer_norm_through_a_checkpoint(algo: str, tmp_path: Path) -> None:
+    cfg = make_cfg(
+        *TINY,
+        f"agent.algo={algo}",
+        "agent.critic_layer_norm=true",
+        "agent.critic_dropout=0.01",
+        "train.updates_per_step=2",
+        "train.total_steps=120",
+    )
+    train(cfg, tmp_path / "run", reporter=quiet())
+    model, _ = load_model(RunDir.open(tmp_path / "run"))
+    for critic in (model.critic, model.critic_target):  # type: ignore[attr-defined]
+        for net in critic.q_networks:
+            kinds = [type(m) for m in net]
+            assert kinds == [nn.Linear, nn.Dropout, nn.LayerNorm, nn.ReLU, nn.Linear]  # TINY: one hidden layer of 16
+            assert net[1].p == 0.01
+    assert not any(isinstance(m, nn.LayerNorm) for m in model.actor.modules())  # type: ignore[attr-defined]
+    recorded = json.loads((tmp_path / "run" / "hyperparameters.json").read_text())
+    assert recorded["policy"].endswith(f"Regularised{algo.upper()}Policy")
+    resumed = train(
+        RunDir.open(tmp_path / "run").config(["train.total_steps=140"]), tmp_path / "run", resume=True, reporter=quiet()
+    )
+    assert resumed.steps == 140
+
+
+def test_regularised_critics_are_refused_where_they_do_not_apply() -> None:
+    with pytest.raises(ConfigError, match="regularise the critics of sac and tqc"):
+        make_cfg("agent.algo='td3'", "agent.critic_layer_norm=true")
+    with pytest.raises(ConfigError, match=r"agent\.critic_dropout"):
+        make_cfg("agent.critic_dropout=1.5")
