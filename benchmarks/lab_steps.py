@@ -1,0 +1,257 @@
+"""P1, the table steps to a deployable agent: every learner configuration, from scratch and after pre-training.
+
+Usage: python benchmarks/lab_steps.py [--budget 20000] [--seeds 3] [--eval-every 500] [--tries 100]
+                                      [--pretrain-steps 20000] [--contenders ...] [--tables a b] [--jobs 2]
+                                      [--out benchmarks/results/lab_steps.json]
+
+The "table" is (a) the paper's testbed with its dead zones (N = 1) and 1 % meter noise, or (b) the coupled testbed
+of the aligners benchmark (|ρ| 0.9, backlash play); P_goal 0.9. Every step on it counts (demonstrations included;
+the reset's moves are reported apart). Every ``--eval-every`` steps the deterministic policy takes the deployment
+test on a separate env: the until-goal protocol at P_goal 0.9 from ``--tries`` seeded starts, and it passes when
+it reaches the goal within the first episode in ≥ 90 % of them. P1 is the step count at the first pass ("> budget"
+when it never passes). Training runs in chunks of ``--eval-every`` steps, each resumed from the previous one's
+checkpoint, so the test always sees a saved model.
+
+Contenders: ``sac`` and ``crossq`` (the paper's, one update per step, from scratch); ``sac-droq-utd8`` (SAC with
+DroQ critics — LayerNorm and dropout 0.01 — at 8 updates per step, from scratch); ``pretrained`` (the same, after
+``--pretrain-steps`` steps on the separable testbed with the paper's fitted widths — what 1-D scans give — under
+domain randomisation of widths, coupling, amplitude, noise and offset; fine-tuned with ``--init-from``); and
+``pretrained+prior`` (the same, with 10 episodes of the quadratic aligner on the table and the pre-training's
+replay buffer as prior data at half of every batch). Beside each deployed agent: the best aligner on the same starts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import multiprocessing as mp
+import os
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+TABLES = {"a": "examples/testbed-paper-noisy.toml", "b": "examples/testbed-coupled-rho9.toml"}
+COMMON = [
+    "agent.algo='sac'",
+    "agent.device='cpu'",
+    "env.p_goal=0.9",
+    "train.eval_every_steps=0",
+    "train.tensorboard=false",
+]
+DROQ = ["agent.critic_layer_norm=true", "agent.critic_dropout=0.01"]
+CONTENDERS: dict[str, list[str]] = {
+    "sac": [],
+    "crossq": ["agent.algo='crossq'"],
+    "sac-droq-utd8": [*DROQ, "train.updates_per_step=8"],
+    "pretrained": [*DROQ, "train.updates_per_step=8"],
+    "pretrained+prior": [*DROQ, "train.updates_per_step=8", "train.prior_fraction=0.5"],
+}
+PRETRAIN = [
+    *DROQ,
+    "testbed.noise_factor=2",
+    "testbed.meter_noise_relative=0.01",
+    "testbed.randomize={width_scale=[0.8, 1.25], rho=[-0.9, 0.9], amplitude=[0.91, 0.94], "
+    "noise_factor=[0.0, 2.0], offset_sigma=0.3}",
+]
+DEPLOY_SEED = 7_000_003
+
+
+def _threads() -> None:
+    os.environ["OMP_NUM_THREADS"] = "1"
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def _deployment_test(run: Path, table: str, tries: int, init: Path | None = None) -> dict[str, float]:
+    from fibercouple.agents.evaluation import evaluate_common_starts
+    from fibercouple.agents.policies import ModelAgent
+    from fibercouple.agents.train import load_model
+    from fibercouple.config import load_config
+    from fibercouple.env import make_env
+    from fibercouple.store.run_dir import RunDir
+
+    model, _ = load_model(RunDir.open(init if init is not None else run))
+    env = make_env(load_config(table, ["env.p_goal=0.9"]))
+    result = evaluate_common_starts(env, ModelAgent(model), tries, seed=DEPLOY_SEED, max_episodes_per_try=1)
+    return _figures(result)
+
+
+def _figures(result: Any) -> dict[str, float]:
+    import numpy as np
+
+    summary = result.summary()
+    steps = [t.steps_in_final_episode for t in result.tries if t.reached]
+    return {
+        "first_episode_success": float(summary["first_episode_success"]),
+        "steps_median": float(np.median(steps)) if steps else float("nan"),
+        "steps_p75": float(np.percentile(steps, 75)) if steps else float("nan"),
+    }
+
+
+def pretrain(job: tuple[int, int, str]) -> str:
+    _threads()
+    from fibercouple.agents.progress import Reporter
+    from fibercouple.agents.train import train
+    from fibercouple.config import load_config
+
+    seed, steps, root = job
+    run = Path(root) / f"pretrain-seed{seed}"
+    shutil.rmtree(run, ignore_errors=True)
+    cfg = load_config(None, [*COMMON, *PRETRAIN, f"seed={seed}", f"train.total_steps={steps}"])
+    train(cfg, run, reporter=Reporter(steps, stream=io.StringIO(), live=False))
+    return str(run)
+
+
+def contend(job: tuple[str, str, int, dict[str, Any]]) -> dict[str, Any]:
+    _threads()
+    import numpy as np
+
+    from fibercouple.agents.progress import Reporter
+    from fibercouple.agents.train import train
+    from fibercouple.aligners import make_aligner
+    from fibercouple.config import load_config
+    from fibercouple.store.run_dir import RunDir
+    from fibercouple.store.steplog import StepLog
+
+    table_key, name, seed, opt = job
+    table = TABLES[table_key]
+    root = Path(opt["root"])
+    run = root / f"{table_key}-{name}-seed{seed}"
+    shutil.rmtree(run, ignore_errors=True)
+    pre = Path(opt["pretrained"][seed]) if name.startswith("pretrained") else None
+    extra = [*COMMON, *CONTENDERS[name], f"seed={seed}", f"train.checkpoint_every_steps={opt['eval_every']}"]
+    if name == "pretrained+prior":
+        extra.append(f"train.prior=['quadratic:10', '{pre}']")
+    history: list[dict[str, Any]] = []
+    t0 = time.monotonic()
+    p1: int | None = None
+    if pre is not None:
+        test = _deployment_test(run, table, opt["tries"], init=pre)
+        history.append({"step": 0, **test})
+        if test["first_episode_success"] >= 0.9 and name == "pretrained":
+            p1 = 0
+    step = 0
+    while p1 is None and step < opt["budget"]:
+        step = min(opt["budget"], step + opt["eval_every"])
+        cfg = load_config(table, [*extra, f"train.total_steps={step}"])
+        quiet = Reporter(step, stream=io.StringIO(), live=False)
+        if not (run / "config.toml").is_file():
+            aligners = lambda n, c=cfg: make_aligner(c, np.random.default_rng(seed), n)  # noqa: E731
+            train(cfg, run, init_from=None if pre is None else str(pre), reporter=quiet, aligners=aligners)
+        else:
+            train(RunDir.open(run).config([f"train.total_steps={step}"]), run, resume=True, reporter=quiet)
+        done = int(StepLog(run / "steps.sqlite").query("SELECT MAX(step) FROM steps")[0][0] or step)
+        test = _deployment_test(run, table, opt["tries"])
+        history.append({"step": done, **test})
+        if test["first_episode_success"] >= 0.9:
+            p1 = done
+        step = max(step, done)
+    reset_moves = 0
+    if (run / "steps.sqlite").is_file():
+        reset_moves = int(StepLog(run / "steps.sqlite").query("SELECT SUM(reset_moves) FROM episodes")[0][0] or 0)
+    return {
+        "table": table_key,
+        "contender": name,
+        "seed": seed,
+        "p1": p1,
+        "budget": opt["budget"],
+        "reset_moves": reset_moves,
+        "history": history,
+        "deployed": history[-1] if history else None,
+        "wall_s": time.monotonic() - t0,
+    }
+
+
+def aligner_figures(table_key: str, tries: int) -> dict[str, dict[str, float]]:
+    import numpy as np
+
+    from fibercouple.agents.evaluation import evaluate_common_starts
+    from fibercouple.aligners import make_aligner
+    from fibercouple.config import load_config
+    from fibercouple.env import make_env
+
+    cfg = load_config(TABLES[table_key], ["env.p_goal=0.9"])
+    out = {}
+    for method in ("quadratic", "separable"):
+        result = evaluate_common_starts(
+            make_env(cfg), make_aligner(cfg, np.random.default_rng(0), method), tries, seed=DEPLOY_SEED
+        )
+        out[method] = _figures(result)
+    return out
+
+
+def main() -> None:
+    import numpy as np
+
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--budget", type=int, default=20_000)
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--eval-every", type=int, default=500)
+    parser.add_argument("--tries", type=int, default=100)
+    parser.add_argument("--pretrain-steps", type=int, default=20_000)
+    parser.add_argument("--contenders", nargs="*", default=list(CONTENDERS), choices=list(CONTENDERS))
+    parser.add_argument("--tables", nargs="*", default=list(TABLES), choices=list(TABLES))
+    parser.add_argument("--jobs", type=int, default=2, help="training processes at a time (≤ the cores)")
+    parser.add_argument("--root", type=Path, default=Path("benchmarks/results/lab-steps-runs"))
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/lab_steps.json"))
+    args = parser.parse_args()
+    args.root.mkdir(parents=True, exist_ok=True)
+    t0 = time.monotonic()
+    seeds = list(range(args.seeds))
+    ctx = mp.get_context("spawn")
+    pretrained: dict[int, str] = {}
+    with ctx.Pool(args.jobs) as pool:
+        if any(c.startswith("pretrained") for c in args.contenders):
+            runs = pool.map(pretrain, [(s, args.pretrain_steps, str(args.root)) for s in seeds])
+            pretrained = dict(zip(seeds, runs, strict=True))
+        opt = {
+            "root": str(args.root),
+            "budget": args.budget,
+            "eval_every": args.eval_every,
+            "tries": args.tries,
+            "pretrained": pretrained,
+        }
+        jobs = [(t, c, s, opt) for t in args.tables for c in args.contenders for s in seeds]
+        results = pool.map(contend, jobs, chunksize=1)
+    aligners = {t: aligner_figures(t, args.tries) for t in args.tables}
+    print(f"P1: table steps to first-episode success ≥ 90 % at P_goal 0.9 ({args.tries} tries), budget {args.budget}")
+    print(f"{'table':<6} {'contender':<18} {'P1 median':>10} {'range':>16} {'1st ep.':>8} {'steps med':>9} {'p75':>5}")
+    for t in args.tables:
+        for c in args.contenders:
+            rows = [r for r in results if r["table"] == t and r["contender"] == c]
+            p1 = [r["p1"] if r["p1"] is not None else np.inf for r in rows]
+            median = np.median(p1)
+            text = lambda v: f"> {args.budget}" if not np.isfinite(v) else f"{v:.0f}"  # noqa: E731
+            deployed = [r["deployed"] for r in rows if r["deployed"]]
+            first = np.median([d["first_episode_success"] for d in deployed]) if deployed else np.nan
+            steps = np.median([d["steps_median"] for d in deployed]) if deployed else np.nan
+            p75 = np.median([d["steps_p75"] for d in deployed]) if deployed else np.nan
+            spread = f"{text(min(p1))} – {text(max(p1))}"
+            print(f"{t:<6} {c:<18} {text(median):>10} {spread:>16} {first:>8.0%} {steps:>9.1f} {p75:>5.1f}")
+        for method, fig in aligners[t].items():
+            print(
+                f"{t:<6} {'aligner ' + method:<18} {'0':>10} {'':>16} {fig['first_episode_success']:>8.0%} "
+                f"{fig['steps_median']:>9.1f} {fig['steps_p75']:>5.1f}"
+            )
+    wall = time.monotonic() - t0
+    print(f"wall time {wall / 60:.1f} min")
+    args.out.write_text(
+        json.dumps(
+            {
+                "args": {k: str(v) for k, v in vars(args).items()},
+                "results": results,
+                "aligners": aligners,
+                "wall_s": wall,
+            },
+            indent=2,
+        )
+        + "\n"
+    )
+    print(f"written: {args.out}")
+
+
+if __name__ == "__main__":
+    main()
