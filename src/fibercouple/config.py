@@ -309,9 +309,21 @@ class AgentConfig(_Section):
     critic_dropout: float = Field(
         0.0, ge=0, lt=1, description="Dropout after each hidden layer of the critics (DroQ: 0.01; sac, tqc)."
     )
+    critic_ensemble: int | None = Field(
+        None, ge=2, description="REDQ (sac): N critics, the target's minimum over a random subset of them."
+    )
+    critic_target_subset: int = Field(2, ge=1, description="REDQ: M, the size of the target's random subset.")
 
     @model_validator(mode="after")
     def _values_an_algorithm_can_take(self) -> AgentConfig:
+        if self.critic_ensemble is not None:
+            if self.algo != "sac":
+                raise ValueError(f"agent.critic_ensemble (REDQ) is for agent.algo='sac', not {self.algo!r}")
+            if not 1 <= self.critic_target_subset <= self.critic_ensemble:
+                raise ValueError(
+                    f"agent.critic_target_subset={self.critic_target_subset}: expected 1 … agent.critic_ensemble="
+                    f"{self.critic_ensemble}"
+                )
         if (self.critic_layer_norm or self.critic_dropout > 0) and self.algo not in ("sac", "tqc"):
             raise ValueError(
                 f"agent.critic_layer_norm / agent.critic_dropout regularise the critics of sac and tqc; agent.algo="

@@ -178,8 +178,10 @@ def build_kwargs(agent: AgentConfig, n_actions: int) -> dict[str, Any]:
     policy_kwargs = {**spec.policy_kwargs, **params.pop("policy_kwargs", {})}
     if agent.net_arch is not None:
         policy_kwargs["net_arch"] = list(agent.net_arch)
-    if agent.critic_layer_norm or agent.critic_dropout > 0:
+    if agent.critic_layer_norm or agent.critic_dropout > 0 or agent.critic_ensemble is not None:
         policy_kwargs.update(critic_layer_norm=agent.critic_layer_norm, critic_dropout=agent.critic_dropout)
+    if agent.critic_ensemble is not None:
+        policy_kwargs.update(n_critics=agent.critic_ensemble, critic_target_subset=agent.critic_target_subset)
     if policy_kwargs:
         params["policy_kwargs"] = policy_kwargs
     sigma = params.pop("action_noise_sigma", None)
@@ -194,7 +196,7 @@ def build_kwargs(agent: AgentConfig, n_actions: int) -> dict[str, Any]:
 
 def policy_for(agent: AgentConfig) -> Any:
     """The policy the model is built with: SB3's ``MlpPolicy``, or one with regularised critics (DroQ)."""
-    if agent.critic_layer_norm or agent.critic_dropout > 0:
+    if agent.critic_layer_norm or agent.critic_dropout > 0 or agent.critic_ensemble is not None:
         from fibercouple.agents.critics import REGULARISED_POLICIES
 
         return REGULARISED_POLICIES[agent.algo]

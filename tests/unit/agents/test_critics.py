@@ -46,3 +46,43 @@ def test_regularised_critics_are_refused_where_they_do_not_apply() -> None:
         make_cfg("agent.algo='td3'", "agent.critic_layer_norm=true")
     with pytest.raises(ConfigError, match=r"agent\.critic_dropout"):
         make_cfg("agent.critic_dropout=1.5")
+
+
+def test_redq_takes_a_random_subset_in_the_target_and_the_mean_for_the_actor(tmp_path: Path) -> None:
+    import torch
+
+    cfg = make_cfg(
+        *TINY,
+        "agent.algo=sac",
+        "agent.critic_ensemble=5",
+        "agent.critic_target_subset=2",
+        "agent.critic_layer_norm=true",
+        "train.updates_per_step=3",
+        "train.total_steps=120",
+    )
+    train(cfg, tmp_path / "run", reporter=quiet())
+    model, _ = load_model(RunDir.open(tmp_path / "run"))
+    critic, target = model.critic, model.critic_target  # type: ignore[attr-defined]
+    assert len(critic.q_networks) == len(target.q_networks) == 5
+    obs = torch.zeros((4, *model.observation_space.shape))  # type: ignore[misc]
+    actions = torch.zeros((4, 4))
+    assert len(critic(obs, actions)) == 5  # the critic loss sees every head
+    heads = [torch.cat(critic(obs, actions), dim=1)]
+    chosen = set()
+    for _ in range(20):
+        subset = target(obs, actions)
+        assert len(subset) == 2
+        values = torch.cat(subset, dim=1)[0]
+        all_target = torch.cat(tuple(net(torch.cat([obs, actions], dim=1)) for net in target.q_networks), dim=1)[0]
+        chosen.add(tuple(int((all_target == v).nonzero()[0]) for v in values))
+    assert len(chosen) > 3  # a fresh subset at every call
+    pi_actions = torch.zeros((4, 4), requires_grad=True)
+    (mean,) = critic(obs, pi_actions)  # the actor's loss: one head, the ensemble mean
+    assert torch.allclose(mean, heads[0].mean(dim=1, keepdim=True))
+
+
+def test_redq_settings_are_checked() -> None:
+    with pytest.raises(ConfigError, match=r"agent.critic_ensemble \(REDQ\) is for agent.algo='sac'"):
+        make_cfg("agent.algo='tqc'", "agent.critic_ensemble=10")
+    with pytest.raises(ConfigError, match=r"agent.critic_target_subset=12: expected 1 … agent.critic_ensemble=10"):
+        make_cfg("agent.algo='sac'", "agent.critic_ensemble=10", "agent.critic_target_subset=12")
