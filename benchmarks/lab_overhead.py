@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import socket
 import statistics
 import subprocess
 import sys
@@ -23,29 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-from fibercouple.bench.emulators.lab import PAPER_ACTUATOR_SERIALS, PAPER_FIBER_METER, PAPER_REFERENCE_METER
+from _emulated import free_ports, lab_section, wait_for_port
 from fibercouple.config import Config, config_from_dict, config_to_dict, save_config
 from fibercouple.env import make_env
-
-
-def _free_ports(n: int) -> list[int]:
-    sockets = [socket.socket() for _ in range(n)]
-    for s in sockets:
-        s.bind(("127.0.0.1", 0))
-    ports = [s.getsockname()[1] for s in sockets]
-    for s in sockets:
-        s.close()
-    return ports
-
-
-def _wait_for_port(port: int, timeout_s: float = 30.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.2)
-    raise TimeoutError(f"the emulator did not open port {port}")
 
 
 def main() -> None:
@@ -58,17 +37,10 @@ def main() -> None:
     # The emulators run in a process of their own, as real instruments would: in this process they would compete
     # with the code under test for the interpreter lock.
     axes = Config().testbed.axis_names
-    ports = _free_ports(len(axes) + 2)
+    ports = free_ports(len(axes) + 2)
     data = config_to_dict(Config())
     data["bench"] = {"kind": "lab"}
-    data["lab"] = {
-        "actuators": [
-            {"name": n, "serial": s, "connection": f"socket://127.0.0.1:{p}"}
-            for n, s, p in zip(axes, PAPER_ACTUATOR_SERIALS, ports[: len(axes)], strict=True)
-        ],
-        "fiber_meter": {"resource": f"TCPIP::127.0.0.1::{ports[-2]}::SOCKET", "serial": PAPER_FIBER_METER},
-        "reference_meter": {"resource": f"TCPIP::127.0.0.1::{ports[-1]}::SOCKET", "serial": PAPER_REFERENCE_METER},
-    }
+    data["lab"] = lab_section(list(axes), ports)
     cfg = config_from_dict(data)
     config_path = args.out.parent / "lab_overhead.toml"
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -88,7 +60,7 @@ def main() -> None:
         stdout=subprocess.DEVNULL,
     )
     try:
-        _wait_for_port(ports[-1])
+        wait_for_port(ports[-1])
         env = make_env(cfg)
         env.reset(seed=0)
         bench = env.unwrapped.bench

@@ -20,7 +20,6 @@ import argparse
 import io
 import json
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -31,6 +30,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np
 import torch
+
+from _emulated import free_ports, lab_section, wait_for_port
 
 CONFIGS = {
     "sac": ["agent.algo='sac'"],
@@ -61,36 +62,15 @@ def updates_per_second(overrides: list[str], threads: int, seconds: float) -> fl
     return done / (time.perf_counter() - start)
 
 
-def _free_ports(n: int) -> list[int]:
-    sockets = [socket.socket() for _ in range(n)]
-    for s in sockets:
-        s.bind(("127.0.0.1", 0))
-    ports = [s.getsockname()[1] for s in sockets]
-    for s in sockets:
-        s.close()
-    return ports
-
-
-def _wait_for_port(port: int, timeout_s: float = 30.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.2)
-    raise TimeoutError(f"the emulator did not open port {port}")
-
-
 def async_on_the_emulated_table(steps: int, velocity: float, root: Path) -> dict[str, float]:
     from fibercouple.agents.progress import Reporter
     from fibercouple.agents.train import train
-    from fibercouple.bench.emulators.lab import PAPER_ACTUATOR_SERIALS, PAPER_FIBER_METER, PAPER_REFERENCE_METER
     from fibercouple.config import Config, config_from_dict, config_to_dict, save_config
     from fibercouple.store.steplog import StepLog
 
     torch.set_num_threads(1)
     axes = Config().testbed.axis_names
-    ports = _free_ports(len(axes) + 2)
+    ports = free_ports(len(axes) + 2)
     learning_starts = steps // 3
     data = config_to_dict(Config())
     data["agent"] = {"algo": "sac", "device": "cpu", "hyperparameters": {"learning_starts": learning_starts}}
@@ -103,14 +83,7 @@ def async_on_the_emulated_table(steps: int, velocity: float, root: Path) -> dict
         "tensorboard": False,
     }
     data["bench"] = {"kind": "lab"}
-    data["lab"] = {
-        "actuators": [
-            {"name": n, "serial": s, "connection": f"socket://127.0.0.1:{p}"}
-            for n, s, p in zip(axes, PAPER_ACTUATOR_SERIALS, ports[: len(axes)], strict=True)
-        ],
-        "fiber_meter": {"resource": f"TCPIP::127.0.0.1::{ports[-2]}::SOCKET", "serial": PAPER_FIBER_METER},
-        "reference_meter": {"resource": f"TCPIP::127.0.0.1::{ports[-1]}::SOCKET", "serial": PAPER_REFERENCE_METER},
-    }
+    data["lab"] = lab_section(list(axes), ports)
     cfg = config_from_dict(data)
     config_path = root / "lab.toml"
     save_config(cfg, config_path)
@@ -120,7 +93,7 @@ def async_on_the_emulated_table(steps: int, velocity: float, root: Path) -> dict
         stdout=subprocess.DEVNULL,
     )
     try:
-        _wait_for_port(ports[-1])
+        wait_for_port(ports[-1])
         train(cfg, root / "run", reporter=Reporter(steps, stream=io.StringIO(), live=False))
     finally:
         emulator.terminate()

@@ -43,3 +43,35 @@ def default_ctrl_c() -> None:
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+class Command:
+    """A ``fibercouple`` command in a subprocess, its output read line by line as it comes; Ctrl-C reaches it."""
+
+    def __init__(self, *args: str) -> None:
+        import subprocess
+        import sys
+
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "fibercouple.cli", *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            preexec_fn=default_ctrl_c,
+        )
+        self.lines: list[str] = []
+
+    def read_until(self, text: str) -> None:
+        """Read lines until one contains ``text``; fails with the output if the command ends first."""
+        assert self.proc.stdout is not None
+        while not any(text in line for line in self.lines):
+            self.lines.append(self.proc.stdout.readline())
+            assert self.lines[-1] or self.proc.poll() is None, "".join(self.lines)
+
+    def interrupt(self, timeout_s: float = 60.0) -> str:
+        """Send Ctrl-C, wait for the end; the whole output."""
+        import signal
+
+        self.proc.send_signal(signal.SIGINT)
+        return "".join(self.lines) + self.proc.communicate(timeout=timeout_s)[0]

@@ -31,7 +31,7 @@ from fibercouple.config import Config, load_config, save_config
 from fibercouple.errors import CheckpointError, ConfigError, InUseError, RunAbortedError, SafetyLimitError
 from fibercouple.store.run_dir import RunDir
 from fibercouple.store.steplog import StepLog
-from tests.conftest import default_ctrl_c
+from tests.conftest import Command, default_ctrl_c
 from tests.integration.conftest import lab_config
 from tests.unit.agents.conftest import TINY
 
@@ -334,21 +334,9 @@ def test_fault_switches_parse_and_refuse_with_the_syntax() -> None:
 
 
 def test_lab_emulate_runs_a_planned_fault(tmp_path: Path) -> None:
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "fibercouple.cli", "lab", "emulate", "--fault", "laser-off:0.5+0.5"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-        preexec_fn=default_ctrl_c,
-    )
-    assert proc.stdout is not None
-    lines: list[str] = []
-    while not any("fault cleared" in line for line in lines):
-        lines.append(proc.stdout.readline())
-        assert lines[-1] or proc.poll() is None, "".join(lines)
-    proc.send_signal(2)
-    out = "".join(lines) + proc.communicate(timeout=30)[0]
+    emulator = Command("lab", "emulate", "--fault", "laser-off:0.5+0.5")
+    emulator.read_until("fault cleared")
+    out = emulator.interrupt(timeout_s=30)
     assert "fault planned: laser-off at 0.5 s for 0.5 s" in out
     assert "fault started: laser-off" in out and "emulated table stopped" in out
 

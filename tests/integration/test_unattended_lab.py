@@ -60,44 +60,23 @@ def test_guard_on_the_emulated_table_re_couples_after_a_knock_waits_for_the_lase
     tmp_path: Path, emulated: EmulatedLab
 ) -> None:
     import json
-    import os
-    import signal
     import sqlite3
-    import subprocess
-    import sys
 
-    from tests.conftest import default_ctrl_c
+    from tests.conftest import Command
 
     path = tmp_path / "lab.toml"
     save_config(lab_config(emulated), path)
     out = tmp_path / "guard"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "fibercouple.cli", "guard", "--aligner", "quadratic", "--config", str(path)]
-        + ["--period", "0.2s", "--out", str(out)],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-        preexec_fn=default_ctrl_c,
-    )
-    assert proc.stdout is not None
-    lines: list[str] = []
-
-    def read_until(text: str) -> None:
-        while not any(text in line for line in lines):
-            lines.append(proc.stdout.readline())  # type: ignore[union-attr]
-            assert lines[-1] or proc.poll() is None, "".join(lines)
-
-    read_until("guard: quadratic on the table")
+    guard = Command("guard", "--aligner", "quadratic", "--config", str(path), "--period", "0.2s", "--out", str(out))
+    guard.read_until("guard: quadratic on the table")
     _knock(emulated, [0.6 * SIGMA[0], -0.6 * SIGMA[1], 0, 0])
-    read_until("re-coupled: P")
+    guard.read_until("re-coupled: P")
     emulated.laser(False)  # the laser pauses the session as it pauses training, and the log says so
-    read_until("pausing until")
+    guard.read_until("pausing until")
     emulated.laser(True)
-    read_until("resuming")
-    proc.send_signal(signal.SIGINT)
-    output = "".join(lines) + proc.communicate(timeout=60)[0]
-    assert proc.returncode == 130, output
+    guard.read_until("resuming")
+    output = guard.interrupt()
+    assert guard.proc.returncode == 130, output
     assert "guard ended (stopped by Ctrl-C)" in output
     assert emulated.table.efficiency() > 0.85
     summary = json.loads((out / "summary.json").read_text())
