@@ -1,8 +1,8 @@
 """P1, the table steps to a deployable agent: every learner configuration, from scratch and after pre-training.
 
-Usage: python benchmarks/lab_steps.py [--budget 20000] [--seeds 3] [--eval-every 500] [--tries 100]
-                                      [--pretrain-steps 20000] [--contenders ...] [--tables a b] [--jobs 2]
-                                      [--out benchmarks/results/lab_steps.json]
+Usage: python benchmarks/lab_steps.py [--budget 20000] [--seeds 3] [--eval-every 500] [--tries 100] [--utd 8]
+                                      [--pretrain-steps 20000] [--reuse-pretrained] [--contenders ...]
+                                      [--tables a b] [--jobs 2] [--out benchmarks/results/lab_steps.json]
 
 The "table" is (a) the paper's testbed with its dead zones (N = 1) and 1 % meter noise, or (b) the coupled testbed
 of the aligners benchmark (|ρ| 0.9, backlash play); P_goal 0.9. Every step on it counts (demonstrations included;
@@ -12,12 +12,13 @@ it reaches the goal within the first episode in ≥ 90 % of them. P1 is the step
 when it never passes). Training runs in chunks of ``--eval-every`` steps, each resumed from the previous one's
 checkpoint, so the test always sees a saved model.
 
-Contenders: ``sac`` and ``crossq`` (the paper's, one update per step, from scratch); ``sac-droq-utd8`` (SAC with
-DroQ critics — LayerNorm and dropout 0.01 — at 8 updates per step, from scratch); ``pretrained`` (the same, after
-``--pretrain-steps`` steps on the separable testbed with the paper's fitted widths — what 1-D scans give — under
-domain randomisation of widths, coupling, amplitude, noise and offset; fine-tuned with ``--init-from``); and
-``pretrained+prior`` (the same, with 10 episodes of the quadratic aligner on the table and the pre-training's
-replay buffer as prior data at half of every batch). Beside each deployed agent: the best aligner on the same starts.
+Contenders: ``sac`` and ``crossq`` (the paper's, one update per step, from scratch); ``sac-droq-highutd``
+(SAC with DroQ critics, LayerNorm and dropout 0.01, at ``--utd`` updates per step, from scratch); ``pretrained``
+(the same after ``--pretrain-steps`` steps on the separable testbed with the paper's fitted widths, which is what
+1-D scans give, under domain randomisation of the widths, the coupling, the amplitude, the noise and the offset;
+fine-tuned with ``--init-from``); ``pretrained+prior`` (the same with 10 episodes of the quadratic aligner on the
+table and the pre-training's replay buffer as prior data, half of every batch). Beside each deployed agent: the
+model-based aligners on the same starts.
 """
 
 from __future__ import annotations
@@ -44,10 +45,11 @@ DROQ = ["agent.critic_layer_norm=true", "agent.critic_dropout=0.01"]
 CONTENDERS: dict[str, list[str]] = {
     "sac": [],
     "crossq": ["agent.algo='crossq'"],
-    "sac-droq-utd8": [*DROQ, "train.updates_per_step=8"],
-    "pretrained": [*DROQ, "train.updates_per_step=8"],
-    "pretrained+prior": [*DROQ, "train.updates_per_step=8", "train.prior_fraction=0.5"],
+    "sac-droq-highutd": [*DROQ],
+    "pretrained": [*DROQ],
+    "pretrained+prior": [*DROQ, "train.prior_fraction=0.5"],
 }
+HIGH_UTD = ("sac-droq-highutd", "pretrained", "pretrained+prior")
 PRETRAIN = [
     *DROQ,
     "testbed.noise_factor=2",
@@ -91,14 +93,16 @@ def _figures(result: Any) -> dict[str, float]:
     }
 
 
-def pretrain(job: tuple[int, int, str]) -> str:
+def pretrain(job: tuple[int, int, str, bool]) -> str:
     _threads()
     from fibercouple.agents.progress import Reporter
     from fibercouple.agents.train import train
     from fibercouple.config import load_config
 
-    seed, steps, root = job
+    seed, steps, root, reuse = job
     run = Path(root) / f"pretrain-seed{seed}"
+    if reuse and (run / "checkpoints" / f"step_{steps:09d}" / "meta.json").is_file():
+        return str(run)  # a finished pre-training of an earlier call
     shutil.rmtree(run, ignore_errors=True)
     cfg = load_config(None, [*COMMON, *PRETRAIN, f"seed={seed}", f"train.total_steps={steps}"])
     train(cfg, run, reporter=Reporter(steps, stream=io.StringIO(), live=False))
@@ -123,6 +127,8 @@ def contend(job: tuple[str, str, int, dict[str, Any]]) -> dict[str, Any]:
     shutil.rmtree(run, ignore_errors=True)
     pre = Path(opt["pretrained"][seed]) if name.startswith("pretrained") else None
     extra = [*COMMON, *CONTENDERS[name], f"seed={seed}", f"train.checkpoint_every_steps={opt['eval_every']}"]
+    if name in HIGH_UTD:
+        extra.append(f"train.updates_per_step={opt['utd']}")
     if name == "pretrained+prior":
         extra.append(f"train.prior=['quadratic:10', '{pre}']")
     history: list[dict[str, Any]] = []
@@ -194,24 +200,29 @@ def main() -> None:
     parser.add_argument("--pretrain-steps", type=int, default=20_000)
     parser.add_argument("--contenders", nargs="*", default=list(CONTENDERS), choices=list(CONTENDERS))
     parser.add_argument("--tables", nargs="*", default=list(TABLES), choices=list(TABLES))
+    parser.add_argument("--first-seed", type=int, default=0)
+    parser.add_argument("--utd", type=int, default=8, help="updates per step of the high-UTD contenders")
+    parser.add_argument("--reuse-pretrained", action="store_true", help="keep finished pre-trainings in --root")
     parser.add_argument("--jobs", type=int, default=2, help="training processes at a time (≤ the cores)")
     parser.add_argument("--root", type=Path, default=Path("benchmarks/results/lab-steps-runs"))
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/lab_steps.json"))
     args = parser.parse_args()
     args.root.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
-    seeds = list(range(args.seeds))
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     ctx = mp.get_context("spawn")
     pretrained: dict[int, str] = {}
     with ctx.Pool(args.jobs) as pool:
         if any(c.startswith("pretrained") for c in args.contenders):
-            runs = pool.map(pretrain, [(s, args.pretrain_steps, str(args.root)) for s in seeds])
+            jobs_pre = [(s, args.pretrain_steps, str(args.root), args.reuse_pretrained) for s in seeds]
+            runs = pool.map(pretrain, jobs_pre)
             pretrained = dict(zip(seeds, runs, strict=True))
         opt = {
             "root": str(args.root),
             "budget": args.budget,
             "eval_every": args.eval_every,
             "tries": args.tries,
+            "utd": args.utd,
             "pretrained": pretrained,
         }
         jobs = [(t, c, s, opt) for t in args.tables for c in args.contenders for s in seeds]
