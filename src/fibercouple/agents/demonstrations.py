@@ -88,6 +88,7 @@ def collect_demonstrations(
     if demos.episodes < 1:
         raise ConfigError(f"--demos {demos.name}:{demos.episodes}: expected at least one episode")
     source = f"{label}:{demos.name}"
+    what = "demonstration" if label == "demo" else "prior episode"
     step = int(model.num_timesteps)
     reached = 0
     for episode in range(demos.episodes):
@@ -135,7 +136,7 @@ def collect_demonstrations(
                 source=source,
             )
         report(
-            f"demonstration {episode + 1}/{demos.episodes} by {demos.name}: {outcome or 'truncated'} after {t} steps "
+            f"{what} {episode + 1}/{demos.episodes} by {demos.name}: {outcome or 'truncated'} after {t} steps "
             f"(P {info['power']:.3f}); {step} table steps so far"
         )
     transitions = step - int(model.num_timesteps)
