@@ -105,19 +105,20 @@ class RandomizeConfig(_Section):
 
     @model_validator(mode="after")
     def _ranges(self) -> RandomizeConfig:
-        limits = {"width_scale": (0.0, None), "rho": (-1.0, 1.0), "amplitude": (0.0, 1.0), "noise_factor": (0.0, None)}
-        for key, (low, high) in limits.items():
+        allowed = {
+            "width_scale": (lambda v: v > 0, "> 0"),
+            "rho": (lambda v: -1 < v < 1, "in (-1, 1)"),
+            "amplitude": (lambda v: 0 < v <= 1, "in (0, 1]"),
+            "noise_factor": (lambda v: v >= 0, "≥ 0"),
+        }
+        for key, (ok, bounds) in allowed.items():
             value = getattr(self, key)
             if value is None:
                 continue
             if len(value) != 2 or value[0] > value[1]:
                 raise ValueError(f"testbed.randomize.{key}={value}: expected [low, high] with low ≤ high")
-            inside = value[0] > low if key in ("width_scale", "rho", "amplitude") else value[0] >= low
-            if high is not None:
-                inside = inside and (value[1] < high if key == "rho" else value[1] <= high)
-            if not inside:
-                bounds = {"width_scale": "> 0", "rho": "in (-1, 1)", "amplitude": "in (0, 1]", "noise_factor": "≥ 0"}
-                raise ValueError(f"testbed.randomize.{key}={value}: expected values {bounds[key]}")
+            if not all(ok(v) for v in value):
+                raise ValueError(f"testbed.randomize.{key}={value}: expected values {bounds}")
         return self
 
 

@@ -116,7 +116,7 @@ class PriorSource:
 def parse_prior(text: str) -> PriorSource:
     """``NAME:EPISODES`` (an aligner) or ``RUN`` / ``RUN:STEP`` (a run folder)."""
     head, sep, tail = text.rpartition(":")
-    if sep and tail.isdigit() and not Path(head).is_dir() and "/" not in head and Path(head).name == head:
+    if sep and tail.isdigit() and Path(head).name == head and not Path(head).is_dir():
         if int(tail) < 1:
             raise ConfigError(f"train.prior {text!r}: expected at least one episode")
         return PriorSource(text, aligner=head, episodes=int(tail))
@@ -156,12 +156,11 @@ def add_buffer_file(target: ReplayBuffer, path: Path) -> int:
     pos, full = int(arrays["pos"]), bool(arrays["full"])
     order = (np.arange(size) + pos) % size if full else np.arange(size)
     timeouts = arrays.get("timeouts")
-    next_obs = arrays.get("next_observations")
     for i in order:
         truncated = bool(timeouts[i, 0]) if timeouts is not None else False
         target.add(
             arrays["observations"][i],
-            next_obs[i] if next_obs is not None else arrays["observations"][(i + 1) % size],
+            arrays["next_observations"][i],
             arrays["actions"][i],
             arrays["rewards"][i],
             arrays["dones"][i],

@@ -32,6 +32,16 @@ class TestbedDraw:
     noise_factor: float | None
     offset_steps: NDArray[np.float64]
 
+    def as_info(self) -> dict[str, object]:
+        """The draw as plain data, for the reset's ``info["testbed"]``."""
+        return {
+            "width_steps": self.width_steps.tolist(),
+            "rho": self.rho,
+            "amplitude": self.amplitude,
+            "noise_factor": self.noise_factor,
+            "offset_steps": self.offset_steps.tolist(),
+        }
+
 
 class TestbedRandomizer:
     """Draws a testbed per episode from ``cfg``'s ranges around the configured one, and applies it to a bench.

@@ -180,12 +180,9 @@ class VirtualBench:
         if command.shape != self._counter.shape:
             raise ValueError(f"a move needs {self.n_axes} integer steps, got shape {command.shape}")
         magnitude = np.abs(command)
-        if self.real_time_factor > 0:
-            wall_s = self.real_time_factor * (
-                self.move_overhead_s + float(magnitude.max(initial=0)) * self.move_time_per_step_s
-            )
-            if self._stop_event.wait(wall_s):
-                raise EmergencyStopError("the virtual bench was stopped during a move; the move was not made")
+        duration = self.move_overhead_s + float(magnitude.max(initial=0)) * self.move_time_per_step_s
+        if self.real_time_factor > 0 and self._stop_event.wait(self.real_time_factor * duration):
+            raise EmergencyStopError("the virtual bench was stopped during a move; the move was not made")
         lost = self.actuators.lost_steps(command, self.rng)
         # The lost steps are taken up first (dead zone, play), then the mechanism follows the counter, short of the
         # steps it misses at random (step loss, spread along the move).
@@ -193,7 +190,6 @@ class VirtualBench:
         if self.step_loss is not None:
             moved = moved * (1.0 - self.step_loss.fractions(self.rng))
         path = self._true + np.sign(command) * moved
-        duration = self.move_overhead_s + float(magnitude.max(initial=0)) * self.move_time_per_step_s
         times = self._fractions[:, 0] * duration
         offsets = self._drifted_offsets(times)
         in_motion = self._measure(self.coupling.efficiency(path, offsets))

@@ -290,13 +290,7 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "time_s": self.guard.time_s(),
         }
         if self._draw is not None:
-            info["testbed"] = {
-                "width_steps": self._draw.width_steps.tolist(),
-                "rho": self._draw.rho,
-                "amplitude": self._draw.amplitude,
-                "noise_factor": self._draw.noise_factor,
-                "offset_steps": self._draw.offset_steps.tolist(),
-            }
+            info["testbed"] = self._draw.as_info()
         return obs.copy(), info
 
     def step(

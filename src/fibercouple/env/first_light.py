@@ -17,6 +17,7 @@ from __future__ import annotations
 import itertools
 from collections.abc import Iterator
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -45,7 +46,15 @@ class SearchGrid:
         return self.radius_steps // self.spacing_steps if self.spacing_steps > 0 else 0
 
     def shell(self, index: int) -> NDArray[np.int64]:
-        """The points of shell ``index`` (≥ 1) inside the window, one row each, in the order they are visited."""
+        """The points of shell ``index`` (1 … ``shells``) inside the window, one row each, in the order visited."""
+        return self._shells[index - 1]
+
+    @cached_property
+    def _shells(self) -> list[NDArray[np.int64]]:
+        # Built once: the search walks them, and its size and description count them.
+        return [self._build_shell(index) for index in range(1, self.shells + 1)]
+
+    def _build_shell(self, index: int) -> NDArray[np.int64]:
         k = self.centre_steps.size
         units = np.array(
             [p for p in itertools.product(range(-index, index + 1), repeat=k) if max(abs(c) for c in p) == index],
@@ -57,12 +66,12 @@ class SearchGrid:
 
     def points(self) -> Iterator[NDArray[np.int64]]:
         """Every point of the search, shell by shell."""
-        for index in range(1, self.shells + 1):
-            yield from self.shell(index)
+        for shell in self._shells:
+            yield from shell
 
     def size(self) -> int:
         """How many points the whole search visits."""
-        return sum(len(self.shell(index)) for index in range(1, self.shells + 1))
+        return sum(len(shell) for shell in self._shells)
 
     def describe(self) -> str:
         """The searched region in words, for an error message."""

@@ -221,7 +221,8 @@ def hold_coupling(
     if events is not None:
         events.attach(None)
     summary = session.summary(str(error) if error is not None else None)
-    summary.files = [str(p) for p in _write_outputs(log, summary, settings, out_dir, name)]
+    spans = [(r.start_time_s, r.end_time_s) for r in session.records]
+    summary.files = [str(p) for p in _write_outputs(log, summary, settings, out_dir, name, spans)]
     log.close()
     line.message(_final_line(summary))
     if error is not None:
@@ -361,9 +362,15 @@ class _Session:
         )
 
 
-def _write_outputs(log: HoldLog, summary: HoldSummary, settings: HoldSettings, out_dir: Path, name: str) -> list[Path]:
+def _write_outputs(
+    log: HoldLog,
+    summary: HoldSummary,
+    settings: HoldSettings,
+    out_dir: Path,
+    name: str,
+    spans: list[tuple[float, float]],
+) -> list[Path]:
     readings = log.readings()
-    spans = [(r.start_time_s, r.end_time_s) for r in log.recouplings()]
     files = [out_dir / "guard.sqlite"]
     if len(readings):
         title = f"guard {name}: {summary.fraction_above:.2%} of the time at or above {settings.threshold:g}"

@@ -119,18 +119,6 @@ class HoldLog:
         rows = self._db.execute("SELECT time_s, power FROM readings ORDER BY rowid").fetchall()
         return np.asarray(rows, dtype=np.float64).reshape(-1, 2)
 
-    def recouplings(self) -> list[Recoupling]:
-        """Every re-coupling, in order."""
-        rows = self._db.execute(
-            "SELECT start_time_s, end_time_s, start_power, end_power, steps, episodes, reset_moves, reached "
-            "FROM recouplings ORDER BY id"
-        ).fetchall()
-        return [Recoupling(r[0], r[1], r[2], r[3], int(r[4]), int(r[5]), int(r[6]), bool(r[7])) for r in rows]
-
-    def events(self) -> list[tuple[float, str, str]]:
-        """(time_s, kind, message) of every event, in order."""
-        return [tuple(r) for r in self._db.execute("SELECT time_s, kind, message FROM events ORDER BY rowid")]
-
 
 def fraction_above(readings: NDArray[np.float64], threshold: float, end_time_s: float | None = None) -> float:
     """The share of time the power was at or above ``threshold``: each reading holds until the next one.
