@@ -40,6 +40,10 @@ config_app = typer.Typer(no_args_is_help=True, help="Show and check configuratio
 app.add_typer(config_app, name="config")
 lab_app = typer.Typer(no_args_is_help=True, help="The real optical table: check it, or emulate it on this computer.")
 app.add_typer(lab_app, name="lab")
+study_app = typer.Typer(
+    no_args_is_help=True, help="The paper's studies (and your own): grids of settings × seeds, run and reported."
+)
+app.add_typer(study_app, name="study")
 
 ConfigOption = Annotated[Path | None, typer.Option("--config", "-c", help="A TOML config file.", exists=False)]
 SetOption = Annotated[
@@ -656,6 +660,110 @@ def guard_command(
     typer.echo("written: " + ", ".join(summary.files))
     if summary.stopped_by == "ctrl-c":
         raise typer.Exit(130)
+
+
+class Scale(StrEnum):
+    """How much of a study to run."""
+
+    full = "full"
+    reduced = "reduced"
+    smoke = "smoke"
+
+
+class Executor(StrEnum):
+    """Where the runs of a study run."""
+
+    local = "local"
+    ray = "ray"
+
+
+@study_app.command("list")
+def study_list() -> None:
+    """The studies shipped with fibercouple, with their runs at each scale."""
+    from fibercouple.studies.spec import catalog_names, load_study, plan_runs
+
+    for name in catalog_names():
+        spec = load_study(name)
+        counts = "/".join(str(len(plan_runs(spec, scale).runs)) for scale in ("full", "reduced", "smoke"))
+        typer.echo(f"{name:<28} {counts:>11} runs  {spec.title}")
+    typer.echo("(runs at the full / reduced / smoke scale; `fibercouple study show NAME` for the details)")
+
+
+@study_app.command("show")
+def study_show(
+    study: Annotated[str, typer.Argument(help="A shipped study's name or a study TOML file.")],
+    scale: Annotated[Scale, typer.Option(help="full, reduced or smoke.")] = Scale.full,
+    set_: SetOption = None,
+) -> None:
+    """What a study varies and fixes, where it differs from the authors' code, and its runs at a scale."""
+    from fibercouple.studies.report import describe_study
+
+    typer.echo(describe_study(study, scale.value, list(set_ or [])))
+
+
+@study_app.command("run")
+def study_run(
+    study: Annotated[str, typer.Argument(help="A shipped study's name or a study TOML file.")],
+    scale: Annotated[Scale, typer.Option(help="full (the paper's), reduced or smoke.")] = Scale.full,
+    executor: Annotated[Executor, typer.Option(help="local (a process pool) or ray.")] = Executor.local,
+    jobs: Annotated[int | None, typer.Option(min=1, help="Runs at a time (default: the cores).")] = None,
+    out: Annotated[Path | None, typer.Option(help="The study folder (default: studies/<name>-<scale>).")] = None,
+    set_: SetOption = None,
+    report: Annotated[bool, typer.Option(help="Write the report when every run is done.")] = True,
+) -> None:
+    """Run every run of a study that is not done yet (again on the same folder: finish or resume it)."""
+    from fibercouple.studies.runner import open_study, run_study
+    from fibercouple.studies.spec import load_study
+
+    name = load_study(study).name
+    folder = out or Path("studies") / f"{name}-{scale.value}"
+    scaled = open_study(study, folder, scale.value, list(set_ or []))
+    result = run_study(scaled, folder, executor.value, jobs, echo=typer.echo)
+    typer.echo(
+        f"{len(result.done)} runs done now, {len(result.skipped)} before, {len(result.failed)} failed, "
+        f"{len(result.interrupted)} interrupted, {len(result.not_started)} not started; {result.wall_s / 60:.1f} min"
+    )
+    if result.interrupted or result.not_started:
+        raise typer.Exit(130)
+    if report and not result.failed:
+        from fibercouple.studies.report import write_report
+
+        written = write_report(folder)
+        typer.echo(f"report: {written.markdown}")
+    if result.failed:
+        _fail(f"{len(result.failed)} runs failed: {', '.join(result.failed)}; `fibercouple study status {folder}`", 1)
+
+
+@study_app.command("status")
+def study_status(folder: Annotated[Path, typer.Argument(help="The study folder.")]) -> None:
+    """Each run of a study folder: done, running, interrupted, failed or pending, and its steps."""
+    from fibercouple.studies.runner import status_table
+
+    typer.echo(status_table(folder))
+
+
+@study_app.command("report")
+def study_report(
+    folder: Annotated[Path, typer.Argument(help="The study folder.")],
+    reps: Annotated[int, typer.Option(min=100, help="Bootstrap resamples of the IQM's confidence intervals.")] = 5000,
+) -> None:
+    """Tables and figures of a study folder (the paper's metric, IQM with 95 % CIs, p_goal, until-goal) in report.md."""
+    from fibercouple.studies.report import write_report
+
+    written = write_report(folder, reps=reps)
+    typer.echo(written.table)
+    typer.echo("written: " + ", ".join(str(f) for f in written.files))
+
+
+@app.command()
+def plot(
+    paths: Annotated[list[Path], typer.Argument(help="Run folders or study folders.")],
+    out: Annotated[Path, typer.Option(help="The PNG to write.")] = Path("learning-curves.png"),
+) -> None:
+    """Learning curves in the paper's metric (normalised return, ewm-smoothed, ± 2σ over seeds) of runs or studies."""
+    from fibercouple.studies.report import plot_paths
+
+    typer.echo(f"written: {plot_paths(paths, out)}")
 
 
 def _demonstrations(spec: str | None, cfg: Config) -> Any:

@@ -175,8 +175,10 @@ class TestbedConfig(_Section):
 class ResetConfig(_Section):
     """The reset procedure (the paper's §3; appendix C's methods B and C)."""
 
-    method: Literal["paper", "neutral", "random_box"] = Field(
-        "paper", description="paper (A), neutral every episode (B), uniform random box (C, virtual only)."
+    method: Literal["paper", "neutral", "random_box", "authors"] = Field(
+        "paper",
+        description="paper (A), neutral every episode (B), uniform random box (C, virtual only); authors: what the "
+        "authors' code does (SPEC §1.5, virtual only), for point-by-point comparisons with the paper's curves.",
     )
     neutral_steps: list[float] = Field(default_factory=lambda: list(paper_data.CENTRE_STEPS))
     neutral: Literal["auto", "fixed", "follow"] = Field(
@@ -205,6 +207,9 @@ class ResetConfig(_Section):
     final_random_step_steps: int = Field(1000, ge=0, description="Final random steps: ± steps per axis.")
     max_moves: int = Field(500, ge=1, description="A reset that needs more moves stops with an error.")
     box_half_width_steps: int = Field(21_000, ge=0, description="Method C: half width of the box (4.2e4 / 2).")
+    authors_radius_steps: int = Field(
+        109_227, ge=0, description="authors: every reset starts at a random position within ± this of neutral."
+    )
 
     @model_validator(mode="after")
     def _scale_ordered(self) -> ResetConfig:
@@ -665,10 +670,10 @@ def _check_lab_section(cfg: Config) -> None:
             )
         if lab.fiber_meter is None or lab.reference_meter is None:
             raise ValueError("bench.kind='lab' needs [lab.fiber_meter] and [lab.reference_meter]")
-    if cfg.reset.method == "random_box" and cfg.bench.kind != "virtual":
+    if cfg.reset.method in ("random_box", "authors") and cfg.bench.kind != "virtual":
         raise ValueError(
-            f"reset.method='random_box' needs bench.kind='virtual' (got {cfg.bench.kind!r}): open-loop actuators "
-            "cannot reach random absolute positions reliably"
+            f"reset.method={cfg.reset.method!r} needs bench.kind='virtual' (got {cfg.bench.kind!r}): open-loop "
+            "actuators cannot reach random absolute positions reliably"
         )
 
 

@@ -43,6 +43,10 @@ from fibercouple.config import ResetConfig
 from fibercouple.env.first_light import SearchGrid
 from fibercouple.errors import ResetError
 
+#: ``authors``: the amplitude the authors' reset helpers leave out of their fit, and their "no light" level (SPEC §1.5).
+AUTHORS_FIT_AMPLITUDE = 0.92
+AUTHORS_DARK_POWER = 0.04
+
 
 @dataclass(frozen=True)
 class ResetReport:
@@ -215,6 +219,8 @@ class ResetProcedure:
         try:
             if self.cfg.method == "random_box":
                 self._random_box(run)
+            elif self.cfg.method == "authors":
+                target = self._authors(run, goal)
             else:
                 target = self._paper(run, goal, last_action_steps)
         except _BudgetExhaustedError:
@@ -462,6 +468,59 @@ class ResetProcedure:
         # than have the guard refuse them (a refusal would end the run).
         down, up = run.guard.room_steps()
         return np.clip(step, down, up)
+
+    # -- the authors' code ----------------------------------------------------------------------------------------
+    def _authors(self, run: _Run, goal: float) -> float | None:
+        """SPEC §1.5 step by step: a fresh random start, case 3, case 1, then the authors' climb; no final steps."""
+        cfg = self.cfg
+        run.enter("random_start")
+        radius = cfg.authors_radius_steps
+        run.move_to(self.neutral_steps + self.rng.integers(-radius, radius, size=self.n_axes, endpoint=True))
+        if self.episode_index % cfg.neutral_every_episodes == 0 or run.power < cfg.neutral_below_power:
+            self._authors_neutral(run)
+        target: float | None = None
+        if run.power > self.p_min:
+            target = float(self.rng.uniform(self.p_min + cfg.target_margin, goal))
+            run.enter("walk_down")
+            while run.power > target:
+                run.move(self._random_steps(run, cfg.random_step_steps))
+        self._authors_climb(run)
+        return target
+
+    def _authors_neutral(self, run: _Run) -> None:
+        # The authors' thresholds are applied to P / 0.92 (their fit omits the amplitude).
+        run.enter("neutral")
+        run.neutral_visits += 1
+        run.move_to(self.neutral_steps)
+        for _ in range(self.cfg.neutral_search_moves):
+            if run.power / AUTHORS_FIT_AMPLITUDE > AUTHORS_DARK_POWER:
+                return
+            run.move(self._random_steps(run, self.cfg.neutral_search_step_steps))
+
+    def _authors_climb(self, run: _Run) -> None:
+        """``move_power_up``: per axis in random order, undo and flip after a drop, then keep going while it rises."""
+        cfg = self.cfg
+        directions = self.rng.choice(np.array([-1, 1]), size=self.n_axes)
+        while run.power / AUTHORS_FIT_AMPLITUDE < self.p_min:
+            if run.power / AUTHORS_FIT_AMPLITUDE < AUTHORS_DARK_POWER:
+                self._authors_neutral(run)
+                continue
+            run.enter("hill_climb")
+            for axis in self.rng.permutation(self.n_axes):
+                before = run.power
+                step = self._axis_step(run, axis, directions[axis])
+                if run.move(step) < before - cfg.hill_drop_tolerance:
+                    run.move(-step)
+                    directions[axis] = -directions[axis]
+                while run.power / AUTHORS_FIT_AMPLITUDE < self.p_min:
+                    before = run.power
+                    step = self._axis_step(run, axis, directions[axis])
+                    if run.move(step) < before:
+                        run.move(-step)
+                        break
+                if run.power / AUTHORS_FIT_AMPLITUDE >= self.p_min:
+                    return
+            directions = -directions
 
     # -- method C ----------------------------------------------------------------------------------------------
     def _random_box(self, run: _Run) -> None:

@@ -1,13 +1,15 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from fibercouple.bench import SafetyGuard, make_guard, make_virtual_bench
-from fibercouple.config import Config
+from fibercouple.config import Config, load_config
 from fibercouple.env import FiberCouplingEnv, ResetError, ResetProcedure, make_env
+from fibercouple.errors import ConfigError
 from tests.conftest import make_cfg
 
 MU = np.array(Config().testbed.centre_steps)
@@ -198,3 +200,34 @@ def test_resets_use_the_previous_episode() -> None:
     _, info = env.reset()  # episode 1 starts from episode 0's state, not from a fresh random draw
     assert info["reset"]["episode_index"] == 1
     assert "neutral" not in info["reset"]["phases"]
+
+
+def test_the_authors_reset_reproduces_their_start_powers() -> None:
+    """SPEC §1.5: a fresh random start every time, the walk down, the climb to P/0.92 ≥ P_min, no final steps.
+
+    Their reset study (r = 24000) measured start powers ≥ 0.184 (P_min = 0.2 times the 0.92 their fit leaves out)
+    with a median of 0.21–0.24 over its setups; this reading of their code gives 0.26 for method A.
+    """
+    _, guard, procedure = _setup("reset.method='authors'", "reset.authors_radius_steps=24000")
+    reports = [procedure.run(guard, goal=0.85, last_power=0.5) for _ in range(500)]
+    powers = np.array([r.power for r in reports])
+    assert powers.min() >= 0.2 * 0.92 and powers.min() < 0.19  # the climb stops just above 0.184
+    assert 0.21 <= float(np.median(powers)) <= 0.30
+    assert all(r.phases[0] == "random_start" and "final_random" not in r.phases for r in reports)
+    # every tenth reset goes to neutral (the peak) before the walk down
+    assert all("neutral" in r.phases for r in reports[::10])
+
+
+def test_the_authors_reset_ignores_the_previous_episode() -> None:
+    def starts(last_power: float) -> list[float]:
+        _, guard, procedure = _setup("reset.method='authors'", seed=3)
+        return [procedure.run(guard, goal=0.85, last_power=last_power).power for _ in range(20)]
+
+    assert starts(0.01) == starts(0.8)
+
+
+@pytest.mark.parametrize("method", ["authors", "random_box"])
+def test_resets_to_absolute_positions_need_the_testbed(method: str) -> None:
+    lab = Path(__file__).resolve().parents[3] / "examples" / "lab-emulated.toml"
+    with pytest.raises(ConfigError, match=f"reset.method='{method}' needs bench.kind='virtual'"):
+        load_config(lab, [f"reset.method='{method}'"])

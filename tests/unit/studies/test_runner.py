@@ -1,0 +1,139 @@
+"""``study run``: every run in its own folder, a report, finished runs skipped, interrupted ones resumed, a crash
+retried once without stopping the others; the local process pool and (when installed) Ray."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import time
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from fibercouple.cli import app
+from fibercouple.errors import ConfigError
+from fibercouple.studies.report import write_report
+from fibercouple.studies.runner import load_study_folder, open_study, run_status, run_study
+from tests.conftest import Command
+
+pytestmark = pytest.mark.slow
+runner = CliRunner()
+
+STUDY = """
+name = "tiny"
+title = "Two histories"
+paper = "none"
+base = [
+    "agent.algo='sac'", "agent.net_arch=[16]", "agent.hyperparameters={buffer_size=2000, learning_starts=50}",
+    "agent.device='cpu'", "train.checkpoint_every_steps=100", "train.eval_every_steps=150", "train.eval_episodes=2",
+    "train.tensorboard=false",
+]
+grid = { "env.history_length" = [2, 3] }
+seeds = 1
+steps = %d
+until_goal_tries = 2
+marks_steps = [150]
+"""
+
+
+def _study(tmp_path: Path, steps: int = 300) -> Path:
+    path = tmp_path / "tiny.toml"
+    path.write_text(STUDY % steps)
+    return path
+
+
+def _quiet(_: str) -> None:
+    pass
+
+
+def test_a_study_runs_every_run_in_its_folder_and_reports(tmp_path: Path) -> None:
+    folder = tmp_path / "study"
+    scaled = open_study(_study(tmp_path), folder)
+    result = run_study(scaled, folder, jobs=2, echo=_quiet)
+    assert sorted(result.done) == ["history_length-2_seed0", "history_length-3_seed0"] and not result.failed
+    for run in scaled.runs:
+        run_dir = folder / "runs" / run.name
+        assert (run_dir / "config.toml").is_file() and (run_dir / "steps.sqlite").is_file()
+        status = json.loads((run_dir / "study_run.json").read_text())
+        assert status["status"] == "done" and status["until_goal"]["tries"] == 2
+        assert (run_dir / "evaluations" / "until-goal-step300.json").is_file()
+        assert run_status(folder, run) == ("done", 300)
+    written = write_report(folder, reps=200)
+    text = written.markdown.read_text()
+    assert "| history_length=2 |" in text and "| history_length=3 |" in text
+    assert "paper @ 150" in text and "IQM @ 300" in text
+    for name in ("curves.png", "bars.png", "curves.csv"):
+        assert (folder / name).stat().st_size > 0
+    # the same again: nothing to do
+    again = run_study(load_study_folder(folder), folder, jobs=2, echo=_quiet)
+    assert sorted(again.skipped) == sorted(result.done) and not again.done
+
+
+def test_a_folder_of_another_study_is_refused(tmp_path: Path) -> None:
+    folder = tmp_path / "study"
+    open_study(_study(tmp_path), folder)
+    with pytest.raises(ConfigError, match="holds the study 'tiny' at scale 'full'"):
+        open_study(_study(tmp_path), folder, "smoke")
+    with pytest.raises(ConfigError, match="is not a study folder"):
+        load_study_folder(tmp_path)
+
+
+def test_a_crashed_run_is_retried_once_and_never_stops_the_others(tmp_path: Path) -> None:
+    folder = tmp_path / "study"
+    scaled = open_study(_study(tmp_path, steps=120), folder)
+    (folder / "runs").mkdir()
+    (folder / "runs" / "history_length-2_seed0").write_text("not a folder")  # its run cannot start
+    lines: list[str] = []
+    result = run_study(scaled, folder, jobs=1, echo=lines.append)
+    assert list(result.failed) == ["history_length-2_seed0"]
+    assert result.done == ["history_length-3_seed0"]
+    assert sum("trying it once more" in line for line in lines) == 1
+    assert any("FAILED history_length-2_seed0" in line for line in lines)
+
+
+def test_an_interrupted_study_resumes_and_skips_the_finished_runs(tmp_path: Path) -> None:
+    folder = tmp_path / "study"
+    study = _study(tmp_path, steps=1000)
+    command = Command("study", "run", str(study), "--out", str(folder), "--jobs", "1", "--no-report")
+    command.read_until("to run on local")
+    scaled = load_study_folder(folder)
+    first, second = scaled.runs
+    # wait until the first run has a checkpoint, then Ctrl-C
+    deadline = time.monotonic() + 120
+    while run_status(folder, first)[1] < 200:
+        assert time.monotonic() < deadline, "no checkpoint within 2 minutes"
+        time.sleep(0.5)
+    output = command.interrupt()
+    assert command.proc.returncode == 130, output
+    assert "run the same command again to continue" in output
+    status, steps = run_status(folder, first)
+    assert status == "interrupted" and 0 < steps < 1000
+    assert run_status(folder, second)[0] == "pending"
+    # again: the interrupted run continues from its checkpoint, the other starts
+    result = run_study(scaled, folder, jobs=1, echo=_quiet)
+    assert sorted(result.done) == [first.name, second.name]
+    log = (folder / "runs" / first.name / "train.log").read_text()
+    assert log.count("--- attempt") == 2
+    assert "from step 0 to 1000" in log and f"from step {steps} to 1000" in log
+    assert run_study(scaled, folder, jobs=1, echo=_quiet).skipped == [first.name, second.name]
+
+
+@pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="Ray is not installed (the cluster extra)")
+def test_the_ray_executor_on_a_local_ray(tmp_path: Path) -> None:
+    folder = tmp_path / "study"
+    scaled = open_study(_study(tmp_path, steps=120), folder)
+    result = run_study(scaled, folder, executor="ray", jobs=2, echo=_quiet)
+    assert sorted(result.done) == [r.name for r in scaled.runs] and not result.failed
+
+
+def test_the_commands(tmp_path: Path) -> None:
+    listed = runner.invoke(app, ["study", "list"])
+    assert listed.exit_code == 0 and "algorithms" in listed.output and "reset_methods" in listed.output
+    shown = runner.invoke(app, ["study", "show", "algorithms", "--scale", "reduced"])
+    assert shown.exit_code == 0, shown.output
+    assert "9 runs (3 groups × 3 seeds) of 10000 steps" in shown.output
+    assert "differs from the authors' code" in shown.output
+    bad = runner.invoke(app, ["study", "run", "algorithms", "--set", "env.p_goal=7", "--out", str(tmp_path / "x")])
+    assert bad.exit_code == 2 and "env.p_goal" in bad.output
+    assert not (tmp_path / "x").exists()  # a bad setting is refused before anything is written

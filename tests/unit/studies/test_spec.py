@@ -1,0 +1,130 @@
+"""Study files: the shipped ones are valid, a study round-trips, and a bad one is refused with its name."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import tomli_w
+
+from fibercouple.config import config_from_dict
+from fibercouple.errors import ConfigError
+from fibercouple.studies.spec import catalog_names, load_study, parse_study, plan_runs, study_text
+
+GOOD = """
+name = "tiny"
+base = ["env.p_goal=0.85"]
+grid = { "agent.algo" = ["sac", "tqc"], "env.history_length" = [2, 4] }
+seeds = 3
+steps = 5000
+"""
+
+#: SPEC §3: every experiment script of the authors' Virtual_testbed/ has a study.
+PAPER_STUDIES = {
+    "reward_prefactors",
+    "reward_alpha_beta_step",
+    "reward_alpha_beta_goal",
+    "reward_alpha_beta_fail",
+    "episode_length",
+    "episode_length_max_action",
+    "p_goal",
+    "goal_step_curriculum",
+    "goal_linear_curriculum",
+    "history_length",
+    "observation_ablations",
+    "max_action",
+    "algorithms",
+    "reset_methods",
+    "noise_factor",
+    "replay_at_goal_change",
+    "pretraining_transfer",
+}
+
+
+def test_every_study_of_the_paper_is_shipped_and_valid() -> None:
+    assert set(catalog_names()) >= PAPER_STUDIES
+    for name in catalog_names():
+        spec = load_study(name)
+        assert spec.name == name
+        assert spec.paper, f"{name} says where the paper shows it"
+        for scale in ("full", "reduced", "smoke"):
+            assert plan_runs(spec, scale).runs
+
+
+def test_a_study_round_trips() -> None:
+    spec = parse_study(GOOD)
+    again = parse_study(tomli_w.dumps(spec.model_dump(exclude_defaults=True)))
+    assert again == spec
+
+
+def test_the_grid_times_the_seeds() -> None:
+    scaled = plan_runs(parse_study(GOOD), "full", ["train.eval_episodes=7"])
+    assert len(scaled.runs) == 2 * 2 * 3
+    assert len({r.name for r in scaled.runs}) == 12  # one folder each
+    run = next(r for r in scaled.runs if r.values == {"agent.algo": "tqc", "env.history_length": 2} and r.seed == 1)
+    cfg = config_from_dict({}, run.overrides)
+    assert (cfg.agent.algo, cfg.env.history_length, cfg.seed, cfg.train.total_steps) == ("tqc", 2, 1, 5000)
+    assert cfg.env.p_goal == 0.85 and cfg.train.eval_episodes == 7  # the base and the extra settings
+    assert run.group == "algo=tqc history_length=2"
+
+
+def test_scales() -> None:
+    spec = load_study("algorithms")
+    full, reduced, smoke = (plan_runs(spec, s) for s in ("full", "reduced", "smoke"))
+    assert (len(full.runs), full.steps) == (7 * 3 * 5, 100_000)
+    # reduced: SAC, TQC and CrossQ at 0.85, 3 seeds, 1e4 steps (about an hour on 2 cores)
+    assert {r.values["agent.algo"] for r in reduced.runs} == {"sac", "tqc", "crossq"}
+    assert (len(reduced.runs), reduced.steps) == (9, 10_000)
+    assert smoke.steps < 100 and smoke.seeds == 1
+    # the longest runs are planned to start first (CrossQ is the slowest per step)
+    assert max(reduced.runs, key=lambda r: r.cost).values["agent.algo"] == "crossq"
+
+
+def test_variants_and_pretraining() -> None:
+    spec = load_study("pretraining_transfer")
+    runs = plan_runs(spec, "full").runs
+    by_variant = {r.values["variant"]: r for r in runs if r.seed == 0}
+    assert by_variant["scratch"].pretrain is None
+    assert by_variant["pretrained_replay"].pretrain == {
+        "steps": 100_000,
+        "set": ["testbed.noise_factor=0.0"],
+        "replay": True,
+    }
+    assert plan_runs(spec, "reduced").runs[-1].pretrain["steps"] == 10_000  # type: ignore[index]
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (GOOD + "colour = 'blue'\n", "colour: unknown key"),
+        ('name = "x"\nsteps = 10\n', "needs a grid or variants"),
+        ('name = "x"\ngrid = { "agent.algo" = [] }\n', "grid key 'agent.algo' has no values"),
+        ('name = "x"\ngrid = { "agent.algo" = ["sac", "rainbow"] }\n', "run algo-rainbow_seed0"),
+        ('name = "x"\ngrid = { "env.p_goal" = [0.9] }\nbase = ["env.nonsense=1"]\n', "nonsense"),
+        ('name = "x"\ngrid = { "env.p_goal" = [0.9] }\nbase = ["env.p_goal"]\n', "expected section.key=value"),
+        ('name = "a b"\ngrid = { "env.p_goal" = [0.9] }\n', "it names a folder"),
+        (GOOD + '[scale.reduced]\ngrid = { "agent.algo" = ["ppo"] }\n', "not in the grid"),
+        (GOOD + '[scale.reduced]\ngrid = { "env.p_goal" = [0.9] }\n', "not a key of the grid"),
+        (GOOD + "[scale.huge]\nsteps = 1\n", "scale.huge"),
+        ("name = ", "not valid TOML"),
+    ],
+)
+def test_a_bad_study_is_refused_with_its_name(text: str, message: str) -> None:
+    with pytest.raises(ConfigError, match=r"study mine\.toml") as err:
+        parse_study(text, "mine.toml")
+    assert message in str(err.value)
+
+
+def test_an_unknown_study_names_the_shipped_ones(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="algorithms"):
+        study_text("no_such_study")
+    with pytest.raises(ConfigError, match="does not exist"):
+        study_text(tmp_path / "missing.toml")
+    path = tmp_path / "mine.toml"
+    path.write_text(GOOD)
+    assert load_study(path).name == "tiny"
+
+
+def test_a_bad_scale_is_refused() -> None:
+    with pytest.raises(ConfigError, match="--scale 'huge'"):
+        plan_runs(parse_study(GOOD), "huge")
