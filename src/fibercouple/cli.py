@@ -725,7 +725,9 @@ def study_run(
     )
     if result.interrupted or result.not_started:
         raise typer.Exit(130)
-    if report and not result.failed:
+    if result.elsewhere:
+        typer.echo(f"{len(result.elsewhere)} runs are being trained by another process; report when they are done")
+    elif report and not result.failed:
         from fibercouple.studies.report import write_report
 
         written = write_report(folder)

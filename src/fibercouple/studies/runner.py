@@ -49,6 +49,7 @@ class StudyRun:
     interrupted: list[str]
     wall_s: float
     not_started: list[str] = field(default_factory=list)
+    elsewhere: list[str] = field(default_factory=list)  # being trained by another process
 
 
 # -- the study folder ---------------------------------------------------------------------------------------------
@@ -128,14 +129,18 @@ def run_study(
     started = time.monotonic()
     todo: list[RunPlan] = []
     skipped: list[RunPlan] = []
+    elsewhere: list[RunPlan] = []
     for run in scaled.runs:
-        (skipped if run_status(folder, run)[0] == "done" else todo).append(run)
+        status = run_status(folder, run)[0]
+        (skipped if status == "done" else elsewhere if status == "running" else todo).append(run)
     todo.sort(key=lambda r: -r.cost)  # the longest first: the pool ends sooner
     echo(
         f"study {scaled.spec.name} ({scaled.scale}): {len(scaled.runs)} runs of {scaled.steps} steps, "
         f"{len(skipped)} done already, {len(todo)} to run on {executor} with {jobs} at a time; folder {folder}"
     )
-    result = StudyRun(folder, [], [r.name for r in skipped], {}, [], 0.0)
+    if elsewhere:
+        echo(f"  left to the process that is training them: {', '.join(r.name for r in elsewhere)}")
+    result = StudyRun(folder, [], [r.name for r in skipped], {}, [], 0.0, elsewhere=[r.name for r in elsewhere])
     run_all = _run_ray if executor == "ray" else _run_local
     try:
         for outcome in run_all(todo, folder, jobs, echo):

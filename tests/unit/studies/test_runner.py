@@ -65,6 +65,16 @@ def test_a_study_runs_every_run_in_its_folder_and_reports(tmp_path: Path) -> Non
     assert "paper @ 150" in text and "IQM @ 300" in text
     for name in ("curves.png", "bars.png", "curves.csv"):
         assert (folder / name).stat().st_size > 0
+    # the commands on the finished folder: status, report, plot of the study and of one of its runs
+    status = runner.invoke(app, ["study", "status", str(folder)])
+    assert status.exit_code == 0 and "2 done" in status.output, status.output
+    report = runner.invoke(app, ["study", "report", str(folder), "--reps", "200"])
+    assert report.exit_code == 0 and "| history_length=3 |" in report.output, report.output
+    png = tmp_path / "curves.png"
+    plotted = runner.invoke(app, ["plot", str(folder), str(folder / "runs" / scaled.runs[0].name), "--out", str(png)])
+    assert plotted.exit_code == 0 and png.stat().st_size > 0, plotted.output
+    bad = runner.invoke(app, ["plot", str(tmp_path)])
+    assert bad.exit_code == 2 and "neither a run folder" in bad.output
     # the same again: nothing to do
     again = run_study(load_study_folder(folder), folder, jobs=2, echo=_quiet)
     assert sorted(again.skipped) == sorted(result.done) and not again.done
@@ -137,3 +147,13 @@ def test_the_commands(tmp_path: Path) -> None:
     bad = runner.invoke(app, ["study", "run", "algorithms", "--set", "env.p_goal=7", "--out", str(tmp_path / "x")])
     assert bad.exit_code == 2 and "env.p_goal" in bad.output
     assert not (tmp_path / "x").exists()  # a bad setting is refused before anything is written
+
+
+def test_a_shipped_study_at_smoke_scale(tmp_path: Path) -> None:
+    out = tmp_path / "resets"
+    result = runner.invoke(app, ["study", "run", "reset_methods", "--scale", "smoke", "--out", str(out), "--jobs", "2"])
+    assert result.exit_code == 0, result.output
+    assert sorted(p.name for p in (out / "runs").iterdir()) == ["A_seed0", "B_seed0"]
+    text = (out / "report.md").read_text()
+    assert "Reset methods A, B and C" in text and "| A |" in text and "| B |" in text
+    assert "scale **smoke**" in text
