@@ -44,11 +44,14 @@ def plot_until_goal(
     return save_figure(fig, path)
 
 
-def save_figure(fig: Figure, path: str | Path) -> Path:
-    """Lay out ``fig``, write it to ``path`` (its folder made if needed) and free it."""
+def save_figure(fig: Figure, path: str | Path, fit_outside: bool = False) -> Path:
+    """Lay out ``fig``, write it to ``path`` (its folder made if needed) and free it.
+
+    :param fit_outside: grow the saved image to hold what lies outside the axes (a legend beside them).
+    """
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
+    fig.savefig(path, bbox_inches="tight" if fit_outside else None)
     plt.close(fig)
     return path

@@ -39,7 +39,7 @@ def plot_learning_curves(stats: Mapping[str, pd.DataFrame], path: str | Path, ti
         s = stats[group]
         colour = colours[k % len(colours)]
         ax.fill_between(s["step"], s["lower"], s["upper"], color=colour, alpha=0.25, lw=0)
-        ax.plot(s["step"], s["mean"], color=colour, lw=1.5)
+        ax.plot(s["step"], s["mean"], color=colour, lw=1.5, marker="o" if len(s) < 3 else None)  # a point shows
         ax.set_title(group, fontsize=9)
         ax.grid(alpha=0.3)
     for ax in flat[len(groups) :]:
@@ -49,7 +49,6 @@ def plot_learning_curves(stats: Mapping[str, pd.DataFrame], path: str | Path, ti
     flat[0].set_ylabel(_YLABEL, fontsize=8)
     if title:
         fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
     return save_figure(fig, path)
 
 
@@ -61,7 +60,7 @@ def plot_bars(
     :param values: group → one (value, low, high) per mark (NaN where no run got that far).
     """
     groups = list(values)
-    fig, ax = plt.subplots(figsize=(max(5.0, 1.1 * len(marks) * max(1, len(groups)) * 0.4 + 2), 3.6), dpi=120)
+    fig, ax = plt.subplots(figsize=(max(4.0, 0.3 * len(marks) * len(groups) + 1.5), 3.6), dpi=120)
     width = 0.8 / max(1, len(groups))
     x = np.arange(len(marks))
     for k, group in enumerate(groups):
@@ -72,8 +71,7 @@ def plot_bars(
     ax.set_xlabel("training steps")
     ax.set_ylabel(_YLABEL, fontsize=8)
     ax.grid(axis="y", alpha=0.3)
-    ax.legend(fontsize=7, ncol=min(4, len(groups)))
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     if title:
         ax.set_title(title, fontsize=10)
-    fig.tight_layout()
-    return save_figure(fig, path)
+    return save_figure(fig, path, fit_outside=True)

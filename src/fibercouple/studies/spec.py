@@ -249,6 +249,49 @@ def _run_config(name: str, overrides: list[str]) -> Config:
 
 
 # -- expanding ----------------------------------------------------------------------------------------------------
+#: Relative CPU time per step of each algorithm at the paper's sizes (benchmarks/learner_speed.py).
+_COST_PER_STEP = {"sac": 1.0, "td3": 0.8, "ddpg": 0.7, "tqc": 2.3, "crossq": 10.0, "ppo": 0.3, "a2c": 0.3}
+
+
+@dataclass
+class _AtScale:
+    """What a study runs at one scale."""
+
+    steps: int
+    seeds: int
+    grid: dict[str, list[GridValue]]
+    variants: list[Variant]
+    overrides: list[str]
+    until_goal_tries: int
+    pretrain_steps: int | None  # None: each variant's own (cut like the steps below the full scale)
+
+
+def _at_scale(spec: StudySpec, scale: str) -> _AtScale:
+    at = _AtScale(spec.steps, spec.seeds, dict(spec.grid), list(spec.variants), [], spec.until_goal_tries, None)
+    if scale == "reduced":
+        at.steps = max(1, spec.steps // _DEFAULT_REDUCED_FRACTION)
+        at.seeds = min(spec.seeds, _DEFAULT_REDUCED_SEEDS)
+        at.until_goal_tries = min(at.until_goal_tries, 20)
+    elif scale == "smoke":
+        at.steps, at.seeds, at.until_goal_tries = _SMOKE_STEPS, 1, min(at.until_goal_tries, 2)
+        at.grid = {k: v[:_SMOKE_VALUES] for k, v in at.grid.items()}
+        at.variants = at.variants[:_SMOKE_VALUES]
+        at.overrides = list(_SMOKE_SET)
+        at.pretrain_steps = _SMOKE_STEPS
+    chosen = spec.scale.get(scale) if scale in ("reduced", "smoke") else None  # type: ignore[call-overload]
+    if chosen is not None:
+        at.steps = chosen.steps or at.steps
+        at.seeds = chosen.seeds or at.seeds
+        at.grid.update(chosen.grid or {})
+        if chosen.variants is not None:
+            at.variants = [v for v in spec.variants if v.name in chosen.variants]
+        at.overrides += chosen.set
+        if chosen.until_goal_tries is not None:
+            at.until_goal_tries = chosen.until_goal_tries
+        at.pretrain_steps = chosen.pretrain_steps or at.pretrain_steps
+    return at
+
+
 def plan_runs(spec: StudySpec, scale: str = "full", extra: list[str] | None = None) -> ScaledStudy:
     """The runs of ``spec`` at ``scale``: the grid's combinations × the variants × the seeds.
 
@@ -259,71 +302,44 @@ def plan_runs(spec: StudySpec, scale: str = "full", extra: list[str] | None = No
     extra = list(extra or [])
     for text in extra:
         parse_override(text)
-    chosen = spec.scale.get(scale) if scale != "full" else None  # type: ignore[call-overload]
-    grid = dict(spec.grid)
-    variants = list(spec.variants)
-    steps, seeds, scale_set = spec.steps, spec.seeds, []
-    tries = spec.until_goal_tries
-    pretrain_steps: int | None = None
-    if scale == "reduced":
-        steps = max(1, spec.steps // _DEFAULT_REDUCED_FRACTION)
-        seeds = min(spec.seeds, _DEFAULT_REDUCED_SEEDS)
-        tries = min(tries, 20)
-    elif scale == "smoke":
-        steps, seeds, tries = _SMOKE_STEPS, 1, min(tries, 2)
-        grid = {k: v[:_SMOKE_VALUES] for k, v in grid.items()}
-        variants = variants[:_SMOKE_VALUES]
-        scale_set = list(_SMOKE_SET)
-        pretrain_steps = _SMOKE_STEPS
-    if chosen is not None:
-        steps = chosen.steps or steps
-        seeds = chosen.seeds or seeds
-        grid.update(chosen.grid or {})
-        if chosen.variants is not None:
-            variants = [v for v in spec.variants if v.name in chosen.variants]
-        scale_set += chosen.set
-        tries = chosen.until_goal_tries if chosen.until_goal_tries is not None else tries
-        pretrain_steps = chosen.pretrain_steps or pretrain_steps
+    at = _at_scale(spec, scale)
+    keys = list(at.grid)
+    variants: list[Variant | None] = list(at.variants) or [None]
     runs = []
-    keys = list(grid)
-    chosen_variants: list[Variant | None] = list(variants) or [None]
-    for variant in chosen_variants:
-        for combo in itertools.product(*(grid[k] for k in keys)):
+    for variant in variants:
+        for combo in itertools.product(*(at.grid[k] for k in keys)):
             values = dict(zip(keys, combo, strict=True))
-            grid_set = [f"{k}={_toml_value(v)}" for k, v in values.items()]
-            label_parts = ([variant.name] if variant else []) + [
-                f"{k.rsplit('.', 1)[-1]}={_label(v)}" for k, v in values.items()
-            ]
-            group = " ".join(label_parts)
-            for k in range(seeds):
-                seed = spec.seed_start + k
-                overrides = (
-                    list(spec.base)
-                    + (list(variant.set) if variant else [])
-                    + grid_set
-                    + scale_set
-                    + extra
-                    + [f"seed={seed}", f"train.total_steps={steps}"]
-                )
+            labels = [f"{k.rsplit('.', 1)[-1]}={_label(v)}" for k, v in values.items()]
+            group = " ".join(([variant.name] if variant else []) + labels)
+            common = (
+                list(spec.base)
+                + (list(variant.set) if variant else [])
+                + [f"{k}={_toml_value(v)}" for k, v in values.items()]
+                + at.overrides
+                + extra
+            )
+            pretrain = _pretrain(variant, scale, at.pretrain_steps)
+            for seed in range(spec.seed_start, spec.seed_start + at.seeds):
                 name = f"{_slug(group)}_seed{seed}"
+                overrides = common + [f"seed={seed}", f"train.total_steps={at.steps}"]
                 cfg = _run_config(name, overrides)
-                if cfg.train.eval_every_steps > steps:  # evaluate at the end of a run shorter than the period
-                    overrides.append(f"train.eval_every_steps={steps}")
-                pretrain = _pretrain(variant, scale, pretrain_steps)
+                if cfg.train.eval_every_steps > at.steps:  # evaluate at the end of a run shorter than the period
+                    overrides.append(f"train.eval_every_steps={at.steps}")
+                steps_in_all = at.steps + (pretrain["steps"] if pretrain else 0)
                 runs.append(
                     RunPlan(
                         name=name,
                         group=group,
                         values={**({"variant": variant.name} if variant else {}), **values},
                         seed=seed,
-                        steps=steps,
+                        steps=at.steps,
                         overrides=overrides,
-                        until_goal_tries=tries,
+                        until_goal_tries=at.until_goal_tries,
                         pretrain=pretrain,
-                        cost=_COST_PER_STEP.get(cfg.agent.algo, 1.0) * (steps + (pretrain["steps"] if pretrain else 0)),
+                        cost=_COST_PER_STEP.get(cfg.agent.algo, 1.0) * steps_in_all,
                     )
                 )
-    return ScaledStudy(spec=spec, scale=scale, steps=steps, seeds=seeds, extra=extra, runs=runs)
+    return ScaledStudy(spec=spec, scale=scale, steps=at.steps, seeds=at.seeds, extra=extra, runs=runs)
 
 
 def _pretrain(variant: Variant | None, scale: str, steps: int | None) -> dict[str, Any] | None:
@@ -333,10 +349,6 @@ def _pretrain(variant: Variant | None, scale: str, steps: int | None) -> dict[st
     if steps is None:
         steps = p.steps if scale == "full" else max(1, p.steps // _DEFAULT_REDUCED_FRACTION)
     return {"steps": steps, "set": list(p.set), "replay": p.replay}
-
-
-#: Relative CPU time per step of each algorithm at the paper's sizes (benchmarks/learner_speed.py).
-_COST_PER_STEP = {"sac": 1.0, "td3": 0.8, "ddpg": 0.7, "tqc": 2.3, "crossq": 10.0, "ppo": 0.3, "a2c": 0.3}
 
 
 def _toml_value(value: Any) -> str:
