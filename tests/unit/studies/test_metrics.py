@@ -105,3 +105,47 @@ def test_value_at_takes_the_last_point_logged() -> None:
     assert metrics.value_at(curve, 250) == 2.0
     assert metrics.value_at(curve, 300) == 3.0
     assert math.isnan(metrics.value_at(curve, 50))
+
+
+def _log(path: Path, returns: list[float], episode_steps: int = 250) -> Path:
+    log = StepLog(path)
+    row = dict.fromkeys(("start_power", "end_power", "goal", "normalized_return", "reset_moves", "reset_s"), 0.0)
+    row.update(steps=episode_steps, outcome="truncated", reset_phases="", time_s=0.0, source=None)
+    for k, value in enumerate(returns):
+        log.log_episode(
+            episode=k, start_step=k * episode_steps + 1, end_step=(k + 1) * episode_steps, episode_return=value, **row
+        )
+    log.close()
+    return path
+
+
+def test_the_papers_metric_end_to_end_on_hand_made_step_logs(tmp_path: Path) -> None:
+    """Two runs of 8 episodes of 250 steps: SB3 logs ep_rew_mean at steps 1000 and 2000 (episodes 4 and 8)."""
+    cfg = make_cfg()
+    r_max = metrics.r_max(cfg)
+    runs = {"a": [10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0], "b": [0.0] * 4 + [100.0] * 4}
+    curves = []
+    for name, returns in runs.items():
+        episodes = metrics.read_episodes(_log(tmp_path / f"{name}.sqlite", returns))
+        curves.append(metrics.smooth(metrics.ep_rew_mean(episodes, "sac"), r_max))
+    # by hand: x1 = mean of episodes 1-4, x2 = mean of 1-8, over R_max; ewm(α = 0.01) with weights 0.99, 1
+    w = np.array([0.99, 1.0])
+    expected = {}
+    for name, returns in runs.items():
+        x = np.array([np.mean(returns[:4]), np.mean(returns)]) / r_max
+        mean = (w * x).sum() / w.sum()
+        biased = (w * (x - mean) ** 2).sum() / w.sum()
+        std = math.sqrt(biased * w.sum() ** 2 / (w.sum() ** 2 - (w**2).sum()))  # pandas' bias correction
+        expected[name] = (x[0], mean, std)
+    for curve, name in zip(curves, runs, strict=True):
+        assert curve["step"].tolist() == [1000, 2000]
+        assert curve["smoothed"].tolist() == pytest.approx([expected[name][0], expected[name][1]])
+        assert curve["ewmstd"].iloc[1] == pytest.approx(expected[name][2])
+    stats = metrics.aggregate(curves)
+    at_2000 = stats[stats["step"] == 2000].iloc[0]
+    m = [expected[n][1] for n in runs]
+    s = [expected[n][2] for n in runs]
+    mean = np.mean(m)
+    std = math.sqrt(np.mean([mi**2 + si**2 for mi, si in zip(m, s, strict=True)]) - mean**2)
+    assert at_2000["mean"] == pytest.approx(mean)
+    assert (at_2000["lower"], at_2000["upper"]) == pytest.approx((mean - 2 * std, mean + 2 * std))
