@@ -231,3 +231,13 @@ def test_resets_to_absolute_positions_need_the_testbed(method: str) -> None:
     lab = Path(__file__).resolve().parents[3] / "examples" / "lab-emulated.toml"
     with pytest.raises(ConfigError, match=f"reset.method='{method}' needs bench.kind='virtual'"):
         load_config(lab, [f"reset.method='{method}'"])
+
+
+def test_the_env_runs_the_authors_reset() -> None:
+    env = make_env(make_cfg("reset.method='authors'"))
+    env.reset(seed=1)
+    for _ in range(5):
+        env.step(env.action_space.sample())
+        _, info = env.reset()
+        assert info["reset"]["method"] == "authors" and info["reset"]["phases"][0] == "random_start"
+        assert info["power"] >= 0.2 * 0.92
