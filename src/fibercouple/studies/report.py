@@ -130,9 +130,16 @@ def _groups(results: list[RunResult]) -> dict[str, list[RunResult]]:
 
 
 def _marks(scaled: ScaledStudy) -> list[int]:
-    marks = [m for m in scaled.spec.marks_steps if m <= scaled.steps]
-    if scaled.steps not in marks:
-        marks.append(scaled.steps)
+    """The study's marked steps up to the run length, and the end.
+
+    A short run (a reduced scale) that would keep fewer than three gets its quarters too (on the paper's 500-step
+    grid where it is long enough).
+    """
+    steps = scaled.steps
+    marks = sorted({m for m in scaled.spec.marks_steps if m <= steps} | {steps})
+    if len(marks) < 3:
+        grid = metrics.ROUND_STEPS if steps >= 4 * metrics.ROUND_STEPS else 1
+        marks = sorted({max(grid, round(steps * q / 4 / grid) * grid) for q in (1, 2, 3)} | set(marks))
     return marks
 
 
