@@ -1,5 +1,25 @@
-"""Studies above the agents and the aligners: comparisons of contenders on identical starts."""
+"""Studies above the agents and the aligners.
+
+The paper's experiments as grids of settings × seeds, run and reported (:mod:`~fibercouple.studies.spec`,
+:mod:`~fibercouple.studies.runner`, :mod:`~fibercouple.studies.report`), and comparisons of contenders on identical
+starts (:mod:`~fibercouple.studies.compare`).
+"""
 
 from fibercouple.studies.compare import Comparison, Contender, agent_contender, aligner_contender, compare
+from fibercouple.studies.report import write_report
+from fibercouple.studies.runner import open_study, run_study
+from fibercouple.studies.spec import StudySpec, load_study, plan_runs
 
-__all__ = ["Comparison", "Contender", "agent_contender", "aligner_contender", "compare"]
+__all__ = [
+    "Comparison",
+    "Contender",
+    "StudySpec",
+    "agent_contender",
+    "aligner_contender",
+    "compare",
+    "load_study",
+    "open_study",
+    "plan_runs",
+    "run_study",
+    "write_report",
+]
