@@ -35,6 +35,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from fibercouple.agents.learner import learner_kwargs
+from fibercouple.agents.registry import build_kwargs, get_algorithm
 from fibercouple.config import Config, config_from_dict, parse_override
 from fibercouple.errors import ConfigError
 
@@ -48,13 +50,10 @@ _DEFAULT_REDUCED_FRACTION = 10
 _DEFAULT_REDUCED_SEEDS = 3
 _SMOKE_STEPS = 64
 _SMOKE_VALUES = 2
-#: Settings of a smoke run that keep it to seconds (evaluations of a handful of episodes, frequent checkpoints).
-_SMOKE_SET = (
-    "train.eval_episodes=3",
-    "train.checkpoint_every_steps=32",
-    "train.tensorboard=false",
-    "agent.hyperparameters.learning_starts=16",
-)
+#: Settings of a smoke run that keep it to seconds (evaluations of a handful of episodes, frequent checkpoints);
+#: an off-policy algorithm also starts learning early, so that its updates run too.
+_SMOKE_SET = ("train.eval_episodes=3", "train.checkpoint_every_steps=32", "train.tensorboard=false")
+_SMOKE_OFF_POLICY_SET = ("agent.hyperparameters.learning_starts=16",)
 
 
 class _Strict(BaseModel):
@@ -248,6 +247,25 @@ def _run_config(name: str, overrides: list[str]) -> Config:
         raise ConfigError(f"run {name}: {err}") from None
 
 
+def _check_trainable(name: str, cfg: Config) -> None:
+    """Refuse what training would refuse before it starts.
+
+    Hyperparameters the algorithm does not take, a learner that does not fit it: checked here, so that a study stops
+    before its first run rather than failing run by run.
+    """
+    key = (cfg.agent.model_dump_json(), cfg.train.model_dump_json(), cfg.n_axes)
+    if key in _TRAINABLE:
+        return
+    try:
+        learner_kwargs(cfg, build_kwargs(cfg.agent, cfg.n_axes))
+    except ConfigError as err:
+        raise ConfigError(f"run {name}: {err}") from None
+    _TRAINABLE.add(key)
+
+
+_TRAINABLE: set[tuple[str, str, int]] = set()
+
+
 # -- expanding ----------------------------------------------------------------------------------------------------
 #: Relative CPU time per step of each algorithm at the paper's sizes (benchmarks/learner_speed.py).
 _COST_PER_STEP = {"sac": 1.0, "td3": 0.8, "ddpg": 0.7, "tqc": 2.3, "crossq": 10.0, "ppo": 0.3, "a2c": 0.3}
@@ -311,18 +329,21 @@ def plan_runs(spec: StudySpec, scale: str = "full", extra: list[str] | None = No
             values = dict(zip(keys, combo, strict=True))
             labels = [f"{k.rsplit('.', 1)[-1]}={_label(v)}" for k, v in values.items()]
             group = " ".join(([variant.name] if variant else []) + labels)
-            common = (
+            head = (
                 list(spec.base)
                 + (list(variant.set) if variant else [])
                 + [f"{k}={_toml_value(v)}" for k, v in values.items()]
-                + at.overrides
-                + extra
             )
+            scale_set = list(at.overrides)
+            if scale == "smoke" and get_algorithm(_run_config(group, head + extra).agent.algo).off_policy:
+                scale_set += _SMOKE_OFF_POLICY_SET
+            common = head + scale_set + extra
             pretrain = _pretrain(variant, scale, at.pretrain_steps)
             for seed in range(spec.seed_start, spec.seed_start + at.seeds):
                 name = f"{_slug(group)}_seed{seed}"
                 overrides = common + [f"seed={seed}", f"train.total_steps={at.steps}"]
                 cfg = _run_config(name, overrides)
+                _check_trainable(name, cfg)
                 if cfg.train.eval_every_steps > at.steps:  # evaluate at the end of a run shorter than the period
                     overrides.append(f"train.eval_every_steps={at.steps}")
                 steps_in_all = at.steps + (pretrain["steps"] if pretrain else 0)

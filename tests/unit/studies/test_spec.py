@@ -107,6 +107,7 @@ def test_variants_and_pretraining() -> None:
         (GOOD + '[scale.reduced]\ngrid = { "env.p_goal" = [0.9] }\n', "not a key of the grid"),
         (GOOD + "[scale.huge]\nsteps = 1\n", "scale.huge"),
         ("name = ", "not valid TOML"),
+        ('name = "x"\ngrid = { "agent.algo" = ["ppo"] }\nbase = ["agent.hyperparameters.tau=0.1"]\n', "tau not"),
     ],
 )
 def test_a_bad_study_is_refused_with_its_name(text: str, message: str) -> None:
@@ -123,6 +124,15 @@ def test_an_unknown_study_names_the_shipped_ones(tmp_path: Path) -> None:
     path = tmp_path / "mine.toml"
     path.write_text(GOOD)
     assert load_study(path).name == "tiny"
+
+
+def test_smoke_runs_start_learning_early_where_the_algorithm_has_a_replay_buffer() -> None:
+    text = 'name = "x"\ngrid = { "agent.algo" = ["sac", "ppo"] }\n'
+    runs = {r.values["agent.algo"]: r for r in plan_runs(parse_study(text), "smoke").runs}
+    sac, ppo = (config_from_dict({}, runs[a].overrides) for a in ("sac", "ppo"))
+    assert sac.agent.hyperparameters == {"learning_starts": 16}
+    assert ppo.agent.hyperparameters == {}  # PPO takes no learning_starts
+    assert sac.train.total_steps == 64 and sac.train.eval_episodes == 3
 
 
 def test_a_bad_scale_is_refused() -> None:
