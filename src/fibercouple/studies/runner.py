@@ -195,7 +195,7 @@ def _run_local(todo: list[RunPlan], folder: Path, jobs: int, echo: Callable[[str
                 process, run, attempt = running.pop(sentinel)
                 process.join()
                 status = _status_after(process.exitcode, folder, run, attempt)
-                if status["status"] == "failed" and attempt < ATTEMPTS:
+                if status["status"] == "failed" and status.get("retry", True) and attempt < ATTEMPTS:
                     echo(f"  {run.name} failed ({status.get('error')}); trying it once more")
                     queue.insert(0, (run, attempt + 1))
                     continue
@@ -265,7 +265,7 @@ def _run_ray(todo: list[RunPlan], folder: Path, jobs: int, echo: Callable[[str],
                     "status": "failed",
                     "error": repr(err),
                 }
-            if status["status"] == "failed" and attempt < ATTEMPTS:
+            if status["status"] == "failed" and status.get("retry", True) and attempt < ATTEMPTS:
                 echo(f"  {run.name} failed ({status.get('error')}); trying it once more")
                 submit(run, attempt + 1)
             else:

@@ -17,6 +17,8 @@ import traceback
 from pathlib import Path
 from typing import Any
 
+from fibercouple.errors import ConfigError
+
 STATUS_FILE = "study_run.json"
 LOG_FILE = "train.log"
 PRETRAIN_DIR = "pretrain"
@@ -65,6 +67,7 @@ def execute_run(plan: dict[str, Any], study_dir: str, attempt: int = 1) -> dict[
         except BaseException as err:
             traceback.print_exc(file=log)
             status.update(status="failed", error=f"{type(err).__name__}: {err}")
+            status["retry"] = not isinstance(err, ConfigError)  # a setting fails the same way again
             if isinstance(err, KeyboardInterrupt):
                 status["status"] = "interrupted"
     status["wall_s"] = round(time.monotonic() - started, 1)
