@@ -6,6 +6,8 @@ from pathlib import Path
 
 import pytest
 import tomli_w
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from fibercouple.config import config_from_dict
 from fibercouple.errors import ConfigError
@@ -138,3 +140,29 @@ def test_smoke_runs_start_learning_early_where_the_algorithm_has_a_replay_buffer
 def test_a_bad_scale_is_refused() -> None:
     with pytest.raises(ConfigError, match="--scale 'huge'"):
         plan_runs(parse_study(GOOD), "huge")
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    histories=st.lists(st.integers(1, 8), min_size=1, max_size=3, unique=True),
+    lengths=st.lists(st.integers(5, 60), min_size=1, max_size=3, unique=True),
+    seeds=st.integers(1, 4),
+    seed_start=st.integers(0, 100),
+)
+def test_a_plan_has_one_run_per_combination_and_seed(
+    histories: list[int], lengths: list[int], seeds: int, seed_start: int
+) -> None:
+    grid = {"env.history_length": histories, "env.max_episode_steps": lengths}
+    spec = parse_study(tomli_w.dumps({"name": "p", "grid": grid, "seeds": seeds, "seed_start": seed_start}))
+    runs = plan_runs(spec).runs
+    assert len(runs) == len(histories) * len(lengths) * seeds
+    assert len({r.name for r in runs}) == len(runs)  # one folder each
+    seen = set()
+    for run in runs:
+        cfg = config_from_dict({}, run.overrides)
+        seen.add((cfg.env.history_length, cfg.env.max_episode_steps, cfg.seed))
+        assert run.values == {
+            "env.history_length": cfg.env.history_length,
+            "env.max_episode_steps": cfg.env.max_episode_steps,
+        }
+    assert seen == {(h, t, s) for h in histories for t in lengths for s in range(seed_start, seed_start + seeds)}
