@@ -96,6 +96,18 @@ class ProcessLock:
         self.release()
 
 
+def in_use(path: str | Path) -> bool:
+    """Whether a process holds the lock at ``path`` (a probe: the holder's line in the file is left as it is)."""
+    path = Path(path)
+    if not path.is_file():
+        return False
+    with path.open("a+", encoding="utf-8") as fh:
+        if not _try_lock(fh):
+            return True
+        _unlock(fh)
+    return False
+
+
 def lock_dir() -> Path:
     """Where the table's locks live: ``$FIBERCOUPLE_LOCK_DIR``, or a folder in the system's temporary folder."""
     env = os.environ.get("FIBERCOUPLE_LOCK_DIR")

@@ -8,7 +8,6 @@ Ctrl-C (or killed) goes on as if nothing had happened, losing at most the steps 
 
 from __future__ import annotations
 
-import json
 import signal
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -373,7 +372,7 @@ def load_model(
 
 
 def _record_hyperparameters(model: BaseAlgorithm, run: RunDir) -> None:
-    values = json.loads(run.hyperparameters_path.read_text())
+    values = run.hyperparameters()
     scalars = {k: v for k, v in values.items() if isinstance(v, int | float | str | bool)}
     model.logger.record("hparams", HParam(scalars, {"fibercouple/normalized_return": 0.0}))
 

@@ -507,17 +507,10 @@ class ResetProcedure:
                 continue
             run.enter("hill_climb")
             for axis in self.rng.permutation(self.n_axes):
-                before = run.power
-                step = self._axis_step(run, axis, directions[axis])
-                if run.move(step) < before - cfg.hill_drop_tolerance:
-                    run.move(-step)
+                if not self._try_step(run, axis, directions[axis], cfg.hill_drop_tolerance):
                     directions[axis] = -directions[axis]
-                while run.power / AUTHORS_FIT_AMPLITUDE < self.p_min:
-                    before = run.power
-                    step = self._axis_step(run, axis, directions[axis])
-                    if run.move(step) < before:
-                        run.move(-step)
-                        break
+                while run.power / AUTHORS_FIT_AMPLITUDE < self.p_min and self._try_step(run, axis, directions[axis]):
+                    pass  # keep going while the power rises
                 if run.power / AUTHORS_FIT_AMPLITUDE >= self.p_min:
                     return
             directions = -directions

@@ -26,7 +26,7 @@ from typing import Any
 
 from fibercouple.config import Config, load_config, save_config
 from fibercouple.errors import RunDirError
-from fibercouple.locks import ProcessLock
+from fibercouple.locks import ProcessLock, in_use
 
 _PACKAGES = ("fibercouple", "numpy", "gymnasium", "stable-baselines3", "sb3-contrib", "torch", "pydantic")
 
@@ -66,13 +66,21 @@ class RunDir:
     def acquire(self) -> None:
         """Lock the folder for this process; a second process that trains or resumes it is refused."""
         if self._lock is None:
-            self._lock = ProcessLock(self.path / ".lock", f"the run {self.path}")
+            self._lock = ProcessLock(self._lock_path, f"the run {self.path}")
 
     def release(self) -> None:
         """Let another process use the folder."""
         if self._lock is not None:
             self._lock.release()
             self._lock = None
+
+    def in_use(self) -> bool:
+        """Whether a process (this one or another) holds the folder's lock: it is training or resuming the run."""
+        return self._lock is not None or in_use(self._lock_path)
+
+    @property
+    def _lock_path(self) -> Path:
+        return self.path / ".lock"
 
     def has_checkpoint(self) -> bool:
         """Whether the run wrote at least one complete checkpoint."""
@@ -186,3 +194,8 @@ class RunDir:
     def manifest(self) -> dict[str, Any]:
         """The run's manifest (empty if missing)."""
         return json.loads(self.manifest_path.read_text()) if self.manifest_path.is_file() else {}
+
+    def hyperparameters(self) -> dict[str, Any]:
+        """The run's resolved hyperparameters (empty if missing)."""
+        path = self.hyperparameters_path
+        return dict(json.loads(path.read_text())) if path.is_file() else {}

@@ -23,7 +23,6 @@ bootstrap confidence intervals: what the RL literature recommends for a handful 
 
 from __future__ import annotations
 
-import sqlite3
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,6 +32,7 @@ import pandas as pd
 
 from fibercouple.config import Config
 from fibercouple.env.reward import max_return
+from fibercouple.store.steplog import StepLog
 
 #: SB3's window of ``ep_rew_mean`` (``stats_window_size``) and the trainer's ``log_interval`` (off-policy).
 WINDOW_EPISODES = 100
@@ -46,12 +46,12 @@ ROUND_STEPS = 500
 
 def read_episodes(steplog: Path) -> pd.DataFrame:
     """The agent's own episodes of a run (no demonstrations or prior data): end step and return, in order."""
-    uri = f"file:{steplog}?mode=ro"
-    with sqlite3.connect(uri, uri=True) as db:
-        frame = pd.read_sql_query(
-            "SELECT episode, end_step, episode_return FROM episodes WHERE source IS NULL ORDER BY episode", db
-        )
-    return frame
+    log = StepLog(steplog)  # through the store: a log of an older layout is migrated first
+    try:
+        rows = log.query("SELECT episode, end_step, episode_return FROM episodes WHERE source IS NULL ORDER BY episode")
+    finally:
+        log.close()
+    return pd.DataFrame(rows, columns=["episode", "end_step", "episode_return"])
 
 
 def r_max(cfg: Config) -> float:

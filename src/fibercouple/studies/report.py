@@ -9,8 +9,6 @@ CSV (``curves.csv``), so a figure can be redrawn elsewhere.
 
 from __future__ import annotations
 
-import json
-import sqlite3
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,6 +19,7 @@ import pandas as pd
 from fibercouple.errors import ConfigError
 from fibercouple.plots.study_curves import plot_bars, plot_learning_curves
 from fibercouple.store.run_dir import RunDir
+from fibercouple.store.steplog import StepLog
 from fibercouple.studies import metrics
 from fibercouple.studies.runner import load_study_folder, run_status
 from fibercouple.studies.spec import ScaledStudy, load_study, plan_runs
@@ -89,7 +88,8 @@ def _run_result(run_dir: Path, name: str, group: str, seed: int, status: str) ->
         return result
     cfg = run.config()
     episodes = metrics.read_episodes(run.steplog_path)
-    raw = metrics.ep_rew_mean(episodes, cfg.agent.algo, _n_steps(run))
+    n_steps = run.hyperparameters().get("n_steps")
+    raw = metrics.ep_rew_mean(episodes, cfg.agent.algo, int(n_steps) if n_steps is not None else None)
     result.curve = metrics.smooth(raw, metrics.r_max(cfg))
     evaluation = _last_evaluation(run.steplog_path)
     if evaluation is not None:
@@ -99,19 +99,13 @@ def _run_result(run_dir: Path, name: str, group: str, seed: int, status: str) ->
     return result
 
 
-def _n_steps(run: RunDir) -> int | None:
-    try:
-        hyper = json.loads(run.hyperparameters_path.read_text())
-    except (OSError, ValueError):
-        return None
-    value = hyper.get("n_steps") if isinstance(hyper, dict) else None
-    return int(value) if value is not None else None
-
-
 def _last_evaluation(steplog: Path) -> tuple[float, float] | None:
-    with sqlite3.connect(f"file:{steplog}?mode=ro", uri=True) as db:
-        row = db.execute("SELECT p_goal, p_fail FROM evaluations ORDER BY step DESC LIMIT 1").fetchone()
-    return (float(row[0]), float(row[1])) if row else None
+    log = StepLog(steplog)
+    try:
+        rows = log.query("SELECT p_goal, p_fail FROM evaluations ORDER BY step DESC LIMIT 1")
+    finally:
+        log.close()
+    return (float(rows[0][0]), float(rows[0][1])) if rows else None
 
 
 def gather(folder: Path, scaled: ScaledStudy) -> list[RunResult]:

@@ -6,7 +6,8 @@ folder again must match), ``runs/<name>/`` (ordinary run folders: ``evaluate``, 
 skips its finished runs and resumes the interrupted ones from their checkpoints. A run that fails is reported and
 tried once more (from its last checkpoint); it never stops the others.
 
-Executors: ``local``, a pool of processes (one torch thread each; ``jobs`` defaults to the cores), and ``ray``,
+Executors: ``local``, a process of its own per run (one torch thread each; ``jobs`` at a time, by default the
+cores), and ``ray``,
 Ray core tasks of one CPU each (``ray.init()`` joins the cluster of ``RAY_ADDRESS`` when it is set, else starts
 Ray on this machine); with Ray the study folder must be on a path every node sees.
 """
@@ -27,8 +28,8 @@ from typing import Any
 
 import tomli_w
 
-from fibercouple.errors import ConfigError, InUseError
-from fibercouple.locks import ProcessLock
+from fibercouple.errors import ConfigError
+from fibercouple.store.run_dir import RunDir
 from fibercouple.studies.spec import RunPlan, ScaledStudy, parse_study, plan_runs, study_text
 from fibercouple.studies.worker import STATUS_FILE, detach_from_terminal, execute_run, read_status
 
@@ -96,20 +97,11 @@ def run_status(folder: Path, run: RunPlan) -> tuple[str, int]:
     status = read_status(run_dir)
     if status is not None and status.get("status") == "done":
         return "done", steps
-    if (run_dir / ".lock").is_file() and _locked(run_dir):
+    if RunDir(run_dir).in_use():
         return "running", steps
     if status is not None:
         return str(status["status"]), steps
     return ("interrupted" if steps else "pending"), steps
-
-
-def _locked(run_dir: Path) -> bool:
-    try:
-        lock = ProcessLock(run_dir / ".lock", f"the run {run_dir}")
-    except InUseError:
-        return True
-    lock.release()
-    return False
 
 
 # -- running ------------------------------------------------------------------------------------------------------
@@ -195,7 +187,7 @@ def _run_local(todo: list[RunPlan], folder: Path, jobs: int, echo: Callable[[str
                 process, run, attempt = running.pop(sentinel)
                 process.join()
                 status = _status_after(process.exitcode, folder, run, attempt)
-                if status["status"] == "failed" and status.get("retry", True) and attempt < ATTEMPTS:
+                if _retry(status, attempt):
                     echo(f"  {run.name} failed ({status.get('error')}); trying it once more")
                     queue.insert(0, (run, attempt + 1))
                     continue
@@ -221,13 +213,17 @@ def _status_after(exitcode: int | None, folder: Path, run: RunPlan, attempt: int
     if status is not None:
         return status
     why = f"killed by signal {-exitcode}" if exitcode is not None and exitcode < 0 else f"exit status {exitcode}"
-    return {
-        "name": run.name,
-        "group": run.group,
-        "attempt": attempt,
-        "status": "failed",
-        "error": f"its process ended ({why}) without a result",
-    }
+    return _failure(run, attempt, f"its process ended ({why}) without a result")
+
+
+def _failure(run: RunPlan, attempt: int, error: str) -> dict[str, Any]:
+    """The status of a run whose process or task died before it could write its own."""
+    return {"name": run.name, "group": run.group, "attempt": attempt, "status": "failed", "error": error}
+
+
+def _retry(status: dict[str, Any], attempt: int) -> bool:
+    """Whether a run gets another attempt: it failed, not on a setting (that would fail the same way), once."""
+    return status["status"] == "failed" and bool(status.get("retry", True)) and attempt < ATTEMPTS
 
 
 def _run_ray(todo: list[RunPlan], folder: Path, jobs: int, echo: Callable[[str], None]) -> Iterator[dict[str, Any]]:
@@ -258,14 +254,8 @@ def _run_ray(todo: list[RunPlan], folder: Path, jobs: int, echo: Callable[[str],
             try:
                 status = ray.get(ready[0])
             except Exception as err:  # the task's worker died
-                status = {
-                    "name": run.name,
-                    "group": run.group,
-                    "attempt": attempt,
-                    "status": "failed",
-                    "error": repr(err),
-                }
-            if status["status"] == "failed" and status.get("retry", True) and attempt < ATTEMPTS:
+                status = _failure(run, attempt, repr(err))
+            if _retry(status, attempt):
                 echo(f"  {run.name} failed ({status.get('error')}); trying it once more")
                 submit(run, attempt + 1)
             else:

@@ -3,7 +3,7 @@
 A study file is TOML::
 
     name = "algorithms"
-    title = "Algorithms at three goals (Fig. 7)"
+    title = "Seven algorithms at three goals"
     base = ["env.p_goal=0.85"]               # overrides of every run
     grid = { "agent.algo" = ["sac", "tqc"] }  # every combination of these values
     seeds = 5
@@ -25,10 +25,11 @@ or an override that does not make a valid configuration is refused with its name
 
 from __future__ import annotations
 
+import functools
 import itertools
 import re
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
@@ -40,7 +41,6 @@ from fibercouple.agents.registry import build_kwargs, get_algorithm
 from fibercouple.config import Config, config_from_dict, parse_override
 from fibercouple.errors import ConfigError
 
-Scale = Literal["full", "reduced", "smoke"]
 SCALES: tuple[str, ...] = ("full", "reduced", "smoke")
 GridValue = bool | int | float | str | list[Any]
 
@@ -156,17 +156,7 @@ class RunPlan:
 
     def as_dict(self) -> dict[str, Any]:
         """The plan as plain data, for another process or a Ray task."""
-        return {
-            "name": self.name,
-            "group": self.group,
-            "values": self.values,
-            "seed": self.seed,
-            "steps": self.steps,
-            "overrides": self.overrides,
-            "until_goal_tries": self.until_goal_tries,
-            "pretrain": self.pretrain,
-            "cost": self.cost,
-        }
+        return asdict(self)
 
 
 @dataclass(frozen=True)
@@ -203,8 +193,12 @@ def study_text(name_or_path: str | Path) -> tuple[str, str]:
     return resource.read_text(), f"{name_or_path} (shipped)"
 
 
+@functools.lru_cache(maxsize=32)
 def parse_study(text: str, source: str = "<text>") -> StudySpec:
-    """Validate a study's TOML text, and every configuration it would run; raises :class:`ConfigError`."""
+    """Validate a study's TOML text, and every configuration it would run; raises :class:`ConfigError`.
+
+    Cached (a study is immutable): reading a study and then opening its folder checks it once.
+    """
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:

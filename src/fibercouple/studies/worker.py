@@ -77,25 +77,18 @@ def execute_run(plan: dict[str, Any], study_dir: str, attempt: int = 1) -> dict[
 
 def _train_and_test(plan: dict[str, Any], study_dir: Path, run_dir: Path, log: Any) -> dict[str, Any]:
     from fibercouple.agents.checkpoint import list_checkpoints
-    from fibercouple.agents.progress import Reporter
     from fibercouple.agents.reports import evaluate_run
-    from fibercouple.agents.train import train
-    from fibercouple.config import config_from_dict
-    from fibercouple.store.run_dir import RunDir
 
-    done = list_checkpoints(run_dir / "checkpoints")
-    if not done or done[-1].step < plan["steps"]:
-        reporter = Reporter(plan["steps"], done[-1].step if done else 0, 60.0, stream=log, live=False)
-        if done:  # interrupted: continue with the run's own saved configuration
-            cfg = RunDir.open(run_dir).config([f"train.total_steps={plan['steps']}"])
-            result = train(cfg, run_dir, resume=True, reporter=reporter)
-        else:
-            init_from = _pretrain(plan, study_dir, log) if plan.get("pretrain") else None
-            init_replay = bool(plan["pretrain"]["replay"]) if plan.get("pretrain") else False
-            cfg = config_from_dict({}, plan["overrides"])
-            result = train(cfg, run_dir, init_from=init_from, init_replay=init_replay, reporter=reporter)
-        if result.interrupted:
-            return {"status": "interrupted", "steps": result.steps}
+    init: dict[str, Any] = {}
+    pretrain = plan.get("pretrain")
+    if pretrain and not list_checkpoints(run_dir / "checkpoints"):  # a run that has started has its start already
+        folder = study_dir / PRETRAIN_DIR / plan["name"]
+        print(f"pretraining {pretrain['steps']} steps in {folder}", flush=True)
+        if _train_to(folder, pretrain["steps"], plan["overrides"] + pretrain["set"], log):
+            return {"status": "interrupted"}
+        init = {"init_from": str(folder), "init_replay": bool(pretrain["replay"])}
+    if _train_to(run_dir, plan["steps"], plan["overrides"], log, **init):
+        return {"status": "interrupted"}
     out: dict[str, Any] = {"status": "done", "steps": plan["steps"]}
     if plan["until_goal_tries"] > 0:
         report = evaluate_run(run_dir, "until-goal", tries=plan["until_goal_tries"])
@@ -104,21 +97,25 @@ def _train_and_test(plan: dict[str, Any], study_dir: Path, run_dir: Path, log: A
     return out
 
 
-def _pretrain(plan: dict[str, Any], study_dir: Path, log: Any) -> str:
-    """The pretraining run of ``plan`` (trained or resumed first); returns its folder for ``--init-from``."""
+def _train_to(folder: Path, steps: int, overrides: list[str], log: Any, **start: Any) -> bool:
+    """Train the run in ``folder`` to ``steps``; return whether it was interrupted.
+
+    A run with a checkpoint continues from it with its saved configuration; a new one starts from ``overrides``
+    (and ``start``: ``init_from``, ``init_replay``).
+    """
     from fibercouple.agents.checkpoint import list_checkpoints
     from fibercouple.agents.progress import Reporter
     from fibercouple.agents.train import train
     from fibercouple.config import config_from_dict
+    from fibercouple.store.run_dir import RunDir
 
-    spec = plan["pretrain"]
-    folder = study_dir / PRETRAIN_DIR / plan["name"]
-    pre_cfg = config_from_dict({}, plan["overrides"] + spec["set"] + [f"train.total_steps={spec['steps']}"])
     done = list_checkpoints(folder / "checkpoints")
-    if not done or done[-1].step < spec["steps"]:
-        print(f"pretraining {spec['steps']} steps in {folder}", flush=True)
-        reporter = Reporter(spec["steps"], done[-1].step if done else 0, 60.0, stream=log, live=False)
-        result = train(pre_cfg, folder, resume=bool(done), reporter=reporter)
-        if result.interrupted:
-            raise KeyboardInterrupt
-    return str(folder)
+    if done and done[-1].step >= steps:
+        return False
+    reporter = Reporter(steps, done[-1].step if done else 0, 60.0, stream=log, live=False)
+    total = [f"train.total_steps={steps}"]
+    if done:  # interrupted: it continues as it began
+        result = train(RunDir.open(folder).config(total), folder, resume=True, reporter=reporter)
+    else:
+        result = train(config_from_dict({}, overrides + total), folder, reporter=reporter, **start)
+    return result.interrupted
