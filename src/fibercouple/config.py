@@ -210,6 +210,18 @@ class ResetConfig(_Section):
     authors_radius_steps: int = Field(
         109_227, ge=0, description="authors: every reset starts at a random position within ± this of neutral."
     )
+    authors_neutral: Literal["random", "peak"] = Field(
+        "random",
+        description="authors: the 'neutral' visit of their testbed's unpublished helper. random: a fresh random "
+        "position within ±authors_radius_steps of neutral (the reading that reproduces their reset samples); peak: "
+        "neutral itself.",
+    )
+    authors_max_draws: int = Field(
+        10_000,
+        ge=1,
+        description="authors: a reset that needs more fresh draws than this stops with an error (their code has no "
+        "cap); each draw restarts the count of max_moves.",
+    )
 
     @model_validator(mode="after")
     def _scale_ordered(self) -> ResetConfig:

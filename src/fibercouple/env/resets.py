@@ -488,14 +488,33 @@ class ResetProcedure:
         return target
 
     def _authors_neutral(self, run: _Run) -> None:
-        # The authors' thresholds are applied to P / 0.92 (their fit omits the amplitude).
+        """The authors' "to neutral": with ``authors_neutral = "random"`` a fresh draw within ±r of neutral.
+
+        Their testbed's helper (``to_neutral_positions_random_steps(startvalues_mean, initial_radius, …)``) is not
+        published; only a fresh random position reproduces their reset samples (docs/studies.md). Each draw
+        restarts the move count, as their code had no cap; ``authors_max_draws`` bounds the draws instead.
+        """
+        cfg = self.cfg
         run.enter("neutral")
         run.neutral_visits += 1
-        run.move_to(self.neutral_steps)
-        for _ in range(self.cfg.neutral_search_moves):
+        if run.neutral_visits > cfg.authors_max_draws:
+            raise ResetError(
+                f"reset {self.episode_index}: {cfg.authors_max_draws} fresh draws within "
+                f"±reset.authors_radius_steps={cfg.authors_radius_steps} of neutral found no reading above "
+                f"P/{AUTHORS_FIT_AMPLITUDE} = {AUTHORS_DARK_POWER} (reset.method='authors'): lower "
+                "reset.authors_radius_steps or raise reset.authors_max_draws"
+            )
+        run.max_moves = run.moves + cfg.max_moves
+        target = self.neutral_steps
+        if cfg.authors_neutral == "random":
+            radius = cfg.authors_radius_steps
+            target = target + self.rng.integers(-radius, radius, size=self.n_axes, endpoint=True)
+        run.move_to(target)
+        # Published: up to neutral_search_moves cumulative random steps while P/0.92 ≤ 0.04.
+        for _ in range(cfg.neutral_search_moves):
             if run.power / AUTHORS_FIT_AMPLITUDE > AUTHORS_DARK_POWER:
                 return
-            run.move(self._random_steps(run, self.cfg.neutral_search_step_steps))
+            run.move(self._random_steps(run, cfg.neutral_search_step_steps))
 
     def _authors_climb(self, run: _Run) -> None:
         """``move_power_up``: per axis in random order, undo and flip after a drop, then keep going while it rises."""
