@@ -205,17 +205,68 @@ def test_resets_use_the_previous_episode() -> None:
 def test_the_authors_reset_reproduces_their_start_powers() -> None:
     """SPEC §1.5: a fresh random start every time, the walk down, the climb to P/0.92 ≥ P_min, no final steps.
 
-    Their reset study (r = 24000) measured start powers ≥ 0.184 (P_min = 0.2 times the 0.92 their fit leaves out)
-    with a median of 0.21–0.24 over its setups; this reading of their code gives 0.26 for method A.
+    Their reset study (r = 24000, method A) measured start powers ≥ 0.184 (P_min = 0.2 times the 0.92 their fit
+    leaves out) with medians of 0.211 and 0.213; the neutral visit is a fresh draw within ±r (docs/studies.md).
     """
     _, guard, procedure = _setup("reset.method='authors'", "reset.authors_radius_steps=24000")
     reports = [procedure.run(guard, goal=0.85, last_power=0.5) for _ in range(500)]
     powers = np.array([r.power for r in reports])
     assert powers.min() >= 0.2 * 0.92 and powers.min() < 0.19  # the climb stops just above 0.184
-    assert 0.21 <= float(np.median(powers)) <= 0.30
+    assert 0.195 <= float(np.median(powers)) <= 0.225
     assert all(r.phases[0] == "random_start" and "final_random" not in r.phases for r in reports)
-    # every tenth reset goes to neutral (the peak) before the walk down
+    # every tenth reset visits neutral before the walk down
     assert all("neutral" in r.phases for r in reports[::10])
+
+
+class _Recorder:
+    """A guard's ``move_to`` targets, recorded as they pass."""
+
+    def __init__(self, guard: SafetyGuard) -> None:
+        self.targets: list[np.ndarray] = []
+        move_to = guard.move_to
+
+        def recording(target: np.ndarray) -> object:
+            self.targets.append(np.asarray(target).copy())
+            return move_to(target)
+
+        guard.move_to = recording  # type: ignore[method-assign]
+
+
+@pytest.mark.parametrize(("reading", "at_neutral"), [("random", False), ("peak", True)])
+def test_the_authors_neutral_visit_is_a_fresh_draw_or_the_peak(reading: str, at_neutral: bool) -> None:
+    radius = 21000
+    _, guard, procedure = _setup(
+        "reset.method='authors'",
+        f"reset.authors_radius_steps={radius}",
+        "reset.neutral_every_episodes=1",
+        f"reset.authors_neutral='{reading}'",
+    )
+    recorder = _Recorder(guard)
+    visits = []
+    for _ in range(20):
+        recorder.targets.clear()
+        procedure.run(guard, goal=0.85)
+        visits.append(recorder.targets[1])  # the random start, then the neutral visit (then perhaps more)
+    offsets = np.abs(np.array(visits) - procedure.neutral_steps)
+    assert (offsets <= radius).all()
+    assert (offsets == 0).all() == at_neutral
+
+
+def test_the_authors_reset_stops_after_too_many_draws() -> None:
+    # ±1e6 steps around neutral is dark nearly everywhere: the draws never find light.
+    _, guard, procedure = _setup(
+        "reset.method='authors'", "reset.authors_radius_steps=1000000", "reset.authors_max_draws=3"
+    )
+    with pytest.raises(ResetError, match=r"3 fresh draws within ±reset.authors_radius_steps=1000000"):
+        procedure.run(guard, goal=0.85)
+
+
+def test_each_authors_draw_restarts_the_move_count() -> None:
+    # At the training scripts' ±109 227 a reset needs dozens of draws, hundreds of moves in all (docs/studies.md).
+    _, guard, procedure = _setup("reset.method='authors'", "reset.max_moves=60")
+    reports = [procedure.run(guard, goal=0.85) for _ in range(5)]
+    assert max(r.moves for r in reports) > 60
+    assert all(r.power >= 0.2 * 0.92 for r in reports)
 
 
 def test_the_authors_reset_ignores_the_previous_episode() -> None:
