@@ -18,10 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from fibercouple.agents.evaluation import evaluate_common_starts
 from fibercouple.aligners import ALIGNERS, make_aligner
 from fibercouple.config import load_config
 from fibercouple.env import make_env
+from fibercouple.episodes.protocols import evaluate_common_starts
 
 TESTBEDS = {
     "paper N=1": "examples/testbed-paper-noisy.toml",

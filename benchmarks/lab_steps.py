@@ -68,16 +68,16 @@ def _threads() -> None:
 
 
 def _deployment_test(run: Path, table: str, tries: int, init: Path | None = None) -> dict[str, float]:
-    from fibercouple.agents.evaluation import evaluate_common_starts
-    from fibercouple.agents.policies import ModelAgent
+    from fibercouple.agents.policies import ModelPolicy
     from fibercouple.agents.train import load_model
     from fibercouple.config import load_config
     from fibercouple.env import make_env
+    from fibercouple.episodes.protocols import evaluate_common_starts
     from fibercouple.store.run_dir import RunDir
 
     model, _ = load_model(RunDir.open(init if init is not None else run))
     env = make_env(load_config(table, ["env.p_goal=0.9"]))
-    result = evaluate_common_starts(env, ModelAgent(model), tries, seed=DEPLOY_SEED, max_episodes_per_try=1)
+    result = evaluate_common_starts(env, ModelPolicy(model), tries, seed=DEPLOY_SEED, max_episodes_per_try=1)
     return _figures(result)
 
 
@@ -174,10 +174,10 @@ def contend(job: tuple[str, str, int, dict[str, Any]]) -> dict[str, Any]:
 def aligner_figures(table_key: str, tries: int) -> dict[str, dict[str, float]]:
     import numpy as np
 
-    from fibercouple.agents.evaluation import evaluate_common_starts
     from fibercouple.aligners import make_aligner
     from fibercouple.config import load_config
     from fibercouple.env import make_env
+    from fibercouple.episodes.protocols import evaluate_common_starts
 
     cfg = load_config(TABLES[table_key], ["env.p_goal=0.9"])
     out = {}

@@ -86,7 +86,7 @@ def _train(job: tuple[str, int, int, str]) -> dict[str, Any]:
 def _guard(coupler: str, run_dir: str | None, goal: float, threshold: float, hours: float, out: Path) -> dict:
     import numpy as np
 
-    from fibercouple.agents.policies import ModelAgent
+    from fibercouple.agents.policies import ModelPolicy
     from fibercouple.agents.train import load_model
     from fibercouple.aligners import make_aligner
     from fibercouple.config import load_config
@@ -102,7 +102,7 @@ def _guard(coupler: str, run_dir: str | None, goal: float, threshold: float, hou
         run = RunDir.open(run_dir)
         cfg = run.config()
         model, _ = load_model(run)
-        agent = ModelAgent(model)
+        agent = ModelPolicy(model)
     settings = HoldSettings(threshold=threshold, recouple_goal=goal, period_s=10.0, duration_s=hours * 3600.0)
     folder = out / f"guard-{coupler}-{goal:g}"
     if folder.exists():

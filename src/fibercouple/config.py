@@ -266,52 +266,7 @@ AlgorithmName = Literal["sac", "tqc", "crossq", "td3", "ddpg", "ppo", "a2c"]
 #: The range of a KST101 position counter (signed 32 bits).
 COUNTER_LIMIT_STEPS = 2**31 - 1
 
-#: What a hyperparameter of the registry's algorithms may be: (kinds accepted, lowest, highest, what it is).
-#: Bounds are inclusive; ``None`` leaves a side open. Keys not listed are checked by the algorithm's signature.
-_HYPERPARAMETER_RULES: dict[str, tuple[tuple[type, ...], float | None, float | None, str]] = {
-    "learning_rate": ((int, float), 1e-12, None, "a positive number"),
-    "buffer_size": ((int,), 1, None, "a whole number of transitions ≥ 1"),
-    "learning_starts": ((int,), 0, None, "a whole number of steps ≥ 0"),
-    "batch_size": ((int,), 1, None, "a whole number ≥ 1"),
-    "tau": ((int, float), 1e-12, 1, "a number in (0, 1]"),
-    "gamma": ((int, float), 0, 1, "a number in [0, 1]"),
-    "train_freq": ((int,), 1, None, "a whole number of steps ≥ 1"),
-    "gradient_steps": ((int,), -1, None, "a whole number ≥ 1, or -1 (as many as env steps)"),
-    "target_update_interval": ((int,), 1, None, "a whole number ≥ 1"),
-    "policy_delay": ((int,), 1, None, "a whole number ≥ 1"),
-    "target_policy_noise": ((int, float), 0, None, "a number ≥ 0"),
-    "target_noise_clip": ((int, float), 0, None, "a number ≥ 0"),
-    "action_noise_sigma": ((int, float), 0, None, "a number ≥ 0"),
-    "top_quantiles_to_drop_per_net": ((int,), 0, None, "a whole number ≥ 0"),
-    "n_steps": ((int,), 1, None, "a whole number ≥ 1"),
-    "n_epochs": ((int,), 1, None, "a whole number ≥ 1"),
-    "gae_lambda": ((int, float), 0, 1, "a number in [0, 1]"),
-    "clip_range": ((int, float), 1e-12, None, "a positive number"),
-    "vf_coef": ((int, float), 0, None, "a number ≥ 0"),
-    "max_grad_norm": ((int, float), 1e-12, None, "a positive number"),
-    "rms_prop_eps": ((int, float), 1e-12, None, "a positive number"),
-}
 _DEVICE = re.compile(r"auto|cpu|cuda(:\d+)?|mps")
-
-
-def _check_hyperparameter(key: str, value: Any) -> None:
-    rule = _HYPERPARAMETER_RULES.get(key)
-    if key == "ent_coef":
-        if isinstance(value, str) and re.fullmatch(r"auto(_\d+(\.\d*)?(e-?\d+)?)?", value):
-            return
-        rule = ((int, float), 0, None, "a number ≥ 0, 'auto' or 'auto_<initial value>'")
-    if rule is None:
-        return
-    kinds, low, high, expected = rule
-    ok = isinstance(value, kinds) and not isinstance(value, bool)
-    if ok and isinstance(value, float):
-        ok = math.isfinite(value)
-    if ok and low is not None:
-        ok = value >= low and not (key == "gradient_steps" and value == 0)
-    if ok and high is not None:
-        ok = value <= high
-    if not ok:
-        raise ValueError(f"agent.hyperparameters.{key}={value!r}: expected {expected}")
 
 
 class AgentConfig(_Section):
@@ -333,26 +288,18 @@ class AgentConfig(_Section):
     critic_target_subset: int = Field(2, ge=1, description="REDQ: M, the size of the target's random subset.")
 
     @model_validator(mode="after")
-    def _values_an_algorithm_can_take(self) -> AgentConfig:
-        if self.critic_ensemble is not None:
-            if self.algo != "sac":
-                raise ValueError(f"agent.critic_ensemble (REDQ) is for agent.algo='sac', not {self.algo!r}")
-            if not 1 <= self.critic_target_subset <= self.critic_ensemble:
-                raise ValueError(
-                    f"agent.critic_target_subset={self.critic_target_subset}: expected 1 … agent.critic_ensemble="
-                    f"{self.critic_ensemble}"
-                )
-        if (self.critic_layer_norm or self.critic_dropout > 0) and self.algo not in ("sac", "tqc"):
+    def _shapes(self) -> AgentConfig:
+        # What each algorithm accepts (critic options, hyperparameter values) is the registry's to say:
+        # fibercouple.agents.registry.check_settings.
+        if self.critic_ensemble is not None and not 1 <= self.critic_target_subset <= self.critic_ensemble:
             raise ValueError(
-                f"agent.critic_layer_norm / agent.critic_dropout regularise the critics of sac and tqc; agent.algo="
-                f"{self.algo!r} (crossq brings its own batch renormalisation)"
+                f"agent.critic_target_subset={self.critic_target_subset}: expected 1 … agent.critic_ensemble="
+                f"{self.critic_ensemble}"
             )
         if not _DEVICE.fullmatch(self.device):
             raise ValueError(f"agent.device={self.device!r}: expected auto, cpu, cuda, cuda:N or mps")
         if self.net_arch is not None and (not self.net_arch or any(width < 1 for width in self.net_arch)):
             raise ValueError(f"agent.net_arch={self.net_arch}: expected one or more layer widths, each ≥ 1")
-        for key, value in self.hyperparameters.items():
-            _check_hyperparameter(key, value)
         return self
 
 
@@ -380,6 +327,11 @@ class TrainConfig(_Section):
     )
     min_updates_per_step: int = Field(1, ge=0, description="async: the step waits for at least this many updates.")
     max_updates_per_step: int = Field(20, ge=1, description="async: at most this many updates per step.")
+    demos: str | None = Field(
+        None,
+        description="Demonstrations at the head of the replay buffer before the agent learns (a new run only): "
+        "NAME:EPISODES of an aligner (table steps) or RUN[:STEP] (another run's transitions, not new table steps).",
+    )
     prior: list[str] = Field(
         default_factory=list,
         description="Prior data kept apart, mixed into every batch: NAME:EPISODES of an aligner, RUN[:STEP] buffers.",
@@ -533,17 +485,10 @@ def _check_consistency(cfg: Config) -> None:
         check(cfg)
 
 
-_ON_POLICY = ("ppo", "a2c")
-
-
 def _check_learner(cfg: Config) -> None:
+    # Which algorithms can learn asynchronously or from prior data is the registry's to say (check_settings).
     tr = cfg.train
     if tr.learner == "async":
-        if cfg.agent.algo in _ON_POLICY:
-            raise ValueError(
-                f"train.learner='async' needs an off-policy algorithm with a replay buffer; agent.algo="
-                f"{cfg.agent.algo!r} learns from its own rollouts"
-            )
         if tr.updates_per_step is not None:
             raise ValueError(
                 f"train.updates_per_step={tr.updates_per_step} is for train.learner='sync'; the asynchronous learner "
@@ -553,18 +498,6 @@ def _check_learner(cfg: Config) -> None:
             raise ValueError(
                 f"train.min_updates_per_step={tr.min_updates_per_step} exceeds train.max_updates_per_step="
                 f"{tr.max_updates_per_step}"
-            )
-    if tr.prior and cfg.agent.algo in _ON_POLICY:
-        raise ValueError(
-            f"train.prior needs an off-policy algorithm with a replay buffer; agent.algo={cfg.agent.algo!r}"
-        )
-    if tr.updates_per_step is not None:
-        if cfg.agent.algo in _ON_POLICY:
-            raise ValueError(f"train.updates_per_step is for off-policy algorithms; agent.algo={cfg.agent.algo!r}")
-        if "gradient_steps" in cfg.agent.hyperparameters:
-            raise ValueError(
-                f"train.updates_per_step={tr.updates_per_step} and agent.hyperparameters.gradient_steps="
-                f"{cfg.agent.hyperparameters['gradient_steps']} set the same thing: keep one"
             )
 
 

@@ -10,7 +10,8 @@
 SB3's off-policy loop calls ``on_step`` after ``env.step`` but *before* the transition reaches the replay buffer,
 so stopping from ``on_step`` would lose a transition that the env has already lived through. Everything that needs
 a consistent state (checkpoints, evaluations, honouring Ctrl-C) therefore happens in ``on_rollout_start``, which
-off-policy algorithms reach before every env step (``train_freq`` = 1 step) and on-policy ones before every rollout.
+off-policy algorithms reach before every env step and on-policy ones before every rollout. That holds for
+``train_freq = 1`` only, which :func:`fibercouple.agents.registry.check_settings` therefore requires.
 """
 
 from __future__ import annotations
@@ -26,11 +27,12 @@ import numpy as np
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 
-from fibercouple.agents.evaluation import evaluate_episodes
-from fibercouple.agents.policies import ModelAgent
+from fibercouple.agents.policies import ModelPolicy
 from fibercouple.agents.progress import Reporter
+from fibercouple.agents.runlog import RunLog
 from fibercouple.env.fiber_env import fiber_env
 from fibercouple.env.goals import GoalSchedule
+from fibercouple.episodes.protocols import evaluate_episodes
 from fibercouple.store.steplog import StepLog
 
 
@@ -77,6 +79,7 @@ class EpisodeLogCallback(BaseCallback):
     :param max_return: the normalising return for a goal (``FiberCouplingEnv.max_return``).
     :param axis_names: the bench's axes, for the TensorBoard position curves.
     :param log_steps: also write one row per step.
+    :param first_episode: the number of the agent's first episode (after the demonstration and prior episodes).
     """
 
     def __init__(
@@ -85,6 +88,7 @@ class EpisodeLogCallback(BaseCallback):
         max_return: Callable[[float], float],
         axis_names: tuple[str, ...],
         log_steps: bool = True,
+        first_episode: int = 0,
     ) -> None:
         """See the class docstring."""
         super().__init__()
@@ -92,7 +96,7 @@ class EpisodeLogCallback(BaseCallback):
         self.max_return = max_return
         self.axis_names = axis_names
         self.log_steps = log_steps
-        self.episode = 0
+        self.episode = first_episode
         self.episode_start_step = 0
         self.episode_start: dict[str, Any] = {}
         self.episode_return = 0.0
@@ -203,31 +207,24 @@ class EpisodeLogCallback(BaseCallback):
 class GoalScheduleCallback(BaseCallback):
     """The goal curriculum: the goal of step s applies from the next episode on, never half way through one.
 
-    When an episode starts with a new goal, the change is logged once (step log and ``report``) and the replay
-    buffer is cleared if ``clear_replay``.
+    When an episode starts with a new goal, the change is logged once (the run's log) and the replay buffer is
+    cleared if ``clear_replay``.
 
     :param schedule: the goal as a function of the training step.
+    :param log: the run's log (None: the change is not logged).
     :param clear_replay: ``train.replay_on_goal_change == "clear"``.
-    :param report: receives the sentence that announces a goal change (the progress display).
+    :param keep_first: the first entries of the replay buffer that a clear keeps (demonstrations).
     """
 
-    def __init__(
-        self,
-        schedule: GoalSchedule,
-        steplog: StepLog | None,
-        clear_replay: bool,
-        report: Callable[[str], None] = lambda message: None,
-    ) -> None:
+    def __init__(self, schedule: GoalSchedule, log: RunLog | None, clear_replay: bool, keep_first: int = 0) -> None:
         """See the class docstring."""
         super().__init__()
         self.schedule = schedule
-        self.steplog = steplog
+        self.log = log
         self.clear_replay = clear_replay
-        self.report = report
         self.goal_requested: float | None = None
         self.goal_active: float | None = None
-        #: The first entries of the replay buffer that a clear keeps (demonstrations, prior data).
-        self.keep_first = 0
+        self.keep_first = keep_first
 
     def state_dict(self) -> dict[str, Any]:
         """The goals requested and in effect, and the kept head of the buffer, for a checkpoint."""
@@ -273,9 +270,8 @@ class GoalScheduleCallback(BaseCallback):
                 buffer.reset()
                 self.keep_first = 0
                 message += "; replay buffer cleared"
-        if self.steplog is not None:
-            self.steplog.log_event(self.num_timesteps, "goal_change", message)
-        self.report(message)
+        if self.log is not None:
+            self.log.event("goal_change", message, self.num_timesteps)
 
 
 class ProgressCallback(BaseCallback):
@@ -391,8 +387,7 @@ class EvaluationCallback(BaseCallback):
         self,
         env: gym.Env,
         goals: GoalScheduleCallback,
-        steplog: StepLog | None,
-        report: Callable[[str], None],
+        log: RunLog,
         every_steps: int,
         episodes: int = 100,
         goal: str = "final",
@@ -401,8 +396,7 @@ class EvaluationCallback(BaseCallback):
         super().__init__()
         self.env = env
         self.goals = goals
-        self.steplog = steplog
-        self.report = report
+        self.log = log
         self.every_steps = every_steps
         self.episodes = episodes
         self.goal = goal
@@ -429,7 +423,7 @@ class EvaluationCallback(BaseCallback):
         if self.goal == "current" and self.goals.goal_requested is not None:
             inner.set_goal(self.goals.goal_requested)
         t0 = time.monotonic()
-        result = evaluate_episodes(self.env, ModelAgent(self.model, deterministic=True), self.episodes)
+        result = evaluate_episodes(self.env, ModelPolicy(self.model, deterministic=True), self.episodes)
         wall = time.monotonic() - t0
         self.last_step = step
         goal = inner.goal
@@ -438,8 +432,8 @@ class EvaluationCallback(BaseCallback):
         self.logger.record("eval/mean_final_power", result.mean_final_power)
         self.logger.record("eval/normalized_return", result.mean_return / inner.max_return(goal))
         self.logger.dump(step)
-        if self.steplog is not None:
-            self.steplog.log_evaluation(
+        if self.log.steplog is not None:
+            self.log.steplog.log_evaluation(
                 step=step,
                 goal=goal,
                 episodes=result.episodes,
@@ -450,7 +444,7 @@ class EvaluationCallback(BaseCallback):
                 median_steps_to_goal=result.steps_to_goal["median"],
                 wall_s=wall,
             )
-        self.report(
+        self.log.line(
             f"evaluation at step {step}: goal {goal:.3f}, p_goal {result.p_goal:.2f}, p_fail {result.p_fail:.2f}, "
             f"mean final power {result.mean_final_power:.3f} ({result.episodes} episodes, {wall:.0f} s)"
         )

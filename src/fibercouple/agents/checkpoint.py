@@ -38,9 +38,11 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import VecEnv
 
+from fibercouple.agents.registry import get_algorithm
+from fibercouple.config import Config
 from fibercouple.env.fiber_env import FiberCouplingEnv
 from fibercouple.errors import CheckpointError
-from fibercouple.store.run_dir import package_versions
+from fibercouple.store.run_dir import RunDir, package_versions
 
 PREFIX = "step_"
 _TMP_PREFIX = ".tmp-"
@@ -362,3 +364,98 @@ def _fsync_dir(path: Path) -> None:
         os.fsync(fd)
     finally:
         os.close(fd)
+
+
+# -- models ------------------------------------------------------------------------------------------------------
+def load_algorithm(cfg: Config, path: Path, env: VecEnv | None) -> BaseAlgorithm:
+    """The model saved at ``path`` (a ``model.zip``), attached to ``env`` if given."""
+    spec = get_algorithm(cfg.agent.algo)
+    try:
+        # force_reset=False: continue from the saved last observation instead of resetting the env.
+        return spec.cls.load(path, env=env, device=cfg.agent.device, force_reset=False)
+    except (zipfile.BadZipFile, EOFError, OSError, pickle.UnpicklingError) as err:
+        raise CheckpointError(f"the model {path} cannot be read ({err}); the file is damaged") from None
+    except ValueError as err:  # SB3 checks the spaces
+        raise CheckpointError(f"the checkpoint {path} does not fit this configuration: {err}") from None
+
+
+def load_model(
+    run: RunDir, step: int | None = None, env: VecEnv | None = None, on_damaged: Callable[[str], None] | None = None
+) -> tuple[BaseAlgorithm, int]:
+    """The model of ``run`` at checkpoint ``step`` (the newest intact one if None), for evaluation or fine-tuning.
+
+    :param on_damaged: receives a sentence for each damaged checkpoint that was skipped.
+    """
+    info = find_checkpoint(run.checkpoints_dir, step, on_damaged)
+    return load_algorithm(run.config(), info.path / "model.zip", env), info.step
+
+
+# -- a run's checkpointer -----------------------------------------------------------------------------------------
+EnvStates = tuple[dict[str, Any], dict[str, Any] | None]
+
+
+class RunCheckpointer:
+    """Writes a run's checkpoints: the model, its buffer, the env states and the callbacks' states.
+
+    Before each env step of an off-policy algorithm it keeps a snapshot of the env states, so that a step that
+    fails half way (a device error) is saved as if it never happened.
+
+    :param checkpoints_dir: the run's ``checkpoints/`` folder.
+    :param train_env: the training env (a one-env vector env); ``eval_env`` the evaluation env, if any.
+    :param keep: the last K checkpoints are kept.
+    :param callbacks_state: returns the callbacks' states at the time of a save.
+    :param on_saved: told the step and folder name of each checkpoint written (the run's log).
+    """
+
+    def __init__(
+        self,
+        checkpoints_dir: Path,
+        model: BaseAlgorithm,
+        train_env: VecEnv,
+        eval_env: gym.Env | None,
+        keep: int,
+        callbacks_state: Callable[[], dict[str, Any]],
+        on_saved: Callable[[int, str], None] = lambda step, name: None,
+    ) -> None:
+        """See the class docstring."""
+        self.checkpoints_dir, self.model, self.keep = checkpoints_dir, model, keep
+        self.train_env, self.eval_env = train_env, eval_env
+        self.callbacks_state, self.on_saved = callbacks_state, on_saved
+        self.last_step: int | None = None
+        self._snapshot: EnvStates | None = None
+
+    def env_states(self) -> EnvStates:
+        """The states of the training env and of the evaluation env (None without one)."""
+        evaluation = None if self.eval_env is None else env_state(self.eval_env)
+        return env_state(_single_env(self.train_env)), evaluation
+
+    def save(self, env_states: EnvStates | None = None) -> CheckpointInfo:
+        """Write a checkpoint of the current state (with ``env_states`` taken earlier, if given)."""
+        info = write_checkpoint(
+            self.checkpoints_dir,
+            self.model,
+            self.train_env,
+            self.eval_env,
+            self.callbacks_state(),
+            self.keep,
+            env_states,
+        )
+        self.on_saved(info.step, info.path.name)
+        self.last_step = info.step
+        return info
+
+    def save_if_new(self, step: int) -> None:
+        """Write a checkpoint unless one was written at ``step``."""
+        if step != self.last_step:
+            self.save()
+
+    def snapshot(self) -> None:
+        """Remember the env states of this safe point."""
+        self._snapshot = self.env_states()
+
+    def save_last_safe_point(self) -> CheckpointInfo | None:
+        """After a step failed half way: a checkpoint of the last safe point, or the latest one written."""
+        if self._snapshot is not None:
+            return self.save(self._snapshot)
+        checkpoints = list_checkpoints(self.checkpoints_dir)
+        return checkpoints[-1] if checkpoints else None

@@ -136,7 +136,3 @@ class RegularisedTQCPolicy(TQCPolicy, _Regularised):
         data = super()._get_constructor_parameters()
         data.update(critic_layer_norm=self.critic_layer_norm, critic_dropout=self.critic_dropout)
         return data
-
-
-#: The regularised policy of each algorithm that has one.
-REGULARISED_POLICIES: dict[str, type] = {"sac": RegularisedSACPolicy, "tqc": RegularisedTQCPolicy}

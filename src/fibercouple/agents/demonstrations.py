@@ -6,30 +6,30 @@ env's own observation and reward, ahead of the agent's, so the first ``n`` entri
 demonstrations; the trainer keeps them when a goal change clears the buffer, and they are saved with every
 checkpoint like the rest of the buffer.
 
-``--demos RUN`` takes the transitions of another run's step log instead (a previous day's training on the same
-table, say): the observations are rebuilt with this env's own encoding from the logged readings, the actions are the
-commands that were sent, the rewards those that were logged. They are not new table steps: they do not count
-towards ``train.total_steps``.
+``train.demos = "RUN"`` (or ``RUN:STEP``: its episodes that ended by then) takes the transitions of another run's
+step log instead (a previous day's training on the same table, say): the observations are rebuilt with this env's
+own encoding from the logged readings, the actions are the commands that were sent, the rewards those that were
+logged. They are not new table steps: they do not count towards ``train.total_steps``.
 
-The policy is any object with the episode hooks of :func:`fibercouple.agents.evaluation.run_episode`
-(``begin_episode``, ``act``, ``observe``): an aligner of :mod:`fibercouple.aligners`, which this layer does not import.
+The policy is any :class:`~fibercouple.episodes.Policy` (an aligner, usually); its hooks are called as in
+:func:`fibercouple.episodes.run_episode`.
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.buffers import ReplayBuffer
 
+from fibercouple.agents.runlog import RunLog
 from fibercouple.config import Config
 from fibercouple.env.fiber_env import fiber_env
+from fibercouple.episodes import Policy
 from fibercouple.errors import ConfigError
 from fibercouple.store.run_dir import RunDir
 from fibercouple.store.steplog import StepLog
@@ -42,16 +42,20 @@ _LAYOUT_KEYS = ("history_length", "obs_power_average", "obs_power_max", "obs_pos
 class Demonstrations:
     """What to demonstrate: ``episodes`` episodes of ``policy``, named ``name`` in the step log."""
 
-    policy: Any
+    policy: Policy
     episodes: int
     name: str
 
 
 @dataclass(frozen=True)
 class RecordedDemonstrations:
-    """The transitions of the run in ``run_dir`` (its step log), as demonstrations."""
+    """The transitions of the run in ``run_dir`` (its step log), as demonstrations.
+
+    :param up_to_step: only its episodes that ended by this step (all of them if None).
+    """
 
     run_dir: Path
+    up_to_step: int | None = None
 
 
 @dataclass(frozen=True)
@@ -67,15 +71,14 @@ def collect_demonstrations(
     model: BaseAlgorithm,
     env: gym.Env,
     demos: Demonstrations,
-    steplog: StepLog | None,
-    max_return: Callable[[float], float],
-    report: Callable[[str], None] = lambda line: None,
+    log: RunLog | None,
     seed: int | None = None,
     buffer: ReplayBuffer | None = None,
     label: str = "demo",
 ) -> DemonstrationResult:
     """Run ``demos`` on ``env`` (the training env), filling ``model``'s replay buffer and counting the steps.
 
+    :param log: the run's log (None: nothing logged or shown).
     :param seed: the first reset's seed (the run's), so that a run with demonstrations is reproducible.
     :param buffer: where the transitions go (default: the model's replay buffer; ``train.prior``: its prior buffer).
     :param label: the step log's source is ``<label>:<aligner>``.
@@ -83,13 +86,15 @@ def collect_demonstrations(
     buffer = buffer if buffer is not None else getattr(model, "replay_buffer", None)
     if not isinstance(buffer, ReplayBuffer):
         raise ConfigError(
-            f"--demos needs an off-policy algorithm with a replay buffer; {type(model).__name__} has none"
+            f"train.demos needs an off-policy algorithm with a replay buffer; {type(model).__name__} has none"
         )
     if demos.episodes < 1:
-        raise ConfigError(f"--demos {demos.name}:{demos.episodes}: expected at least one episode")
+        raise ConfigError(f"train.demos {demos.name}:{demos.episodes}: expected at least one episode")
     source = f"{label}:{demos.name}"
     what = "demonstration" if label == "demo" else "prior episode"
     step = int(model.num_timesteps)
+    steplog = None if log is None else log.steplog
+    max_return = fiber_env(env).max_return
     reached = 0
     for episode in range(demos.episodes):
         obs, info = env.reset(seed=seed if episode == 0 else None)
@@ -135,15 +140,16 @@ def collect_demonstrations(
                 time_s=float(info["time_s"]) - start_time,
                 source=source,
             )
-        report(
-            f"{what} {episode + 1}/{demos.episodes} by {demos.name}: {outcome or 'truncated'} after {t} steps "
-            f"(P {info['power']:.3f}); {step} table steps so far"
-        )
+        if log is not None:
+            log.line(
+                f"{what} {episode + 1}/{demos.episodes} by {demos.name}: {outcome or 'truncated'} after {t} steps "
+                f"(P {info['power']:.3f}); {step} table steps so far"
+            )
     transitions = step - int(model.num_timesteps)
     model.num_timesteps = step
-    if steplog is not None:
-        steplog.log_event(
-            step, "demonstrations", f"{transitions} transitions of {demos.episodes} episodes by {demos.name}"
+    if log is not None:
+        log.event(
+            "demonstrations", f"{transitions} transitions of {demos.episodes} episodes by {demos.name}", step, False
         )
     return DemonstrationResult(transitions, demos.episodes, reached)
 
@@ -153,14 +159,13 @@ def load_recorded_demonstrations(
     env: gym.Env,
     cfg: Config,
     demos: RecordedDemonstrations,
-    steplog: StepLog | None,
-    report: Callable[[str], None] = lambda line: None,
+    log: RunLog | None,
 ) -> DemonstrationResult:
     """Put the complete episodes of another run's step log into ``model``'s replay buffer (see the module docstring)."""
     buffer = getattr(model, "replay_buffer", None)
     if not isinstance(buffer, ReplayBuffer):
         raise ConfigError(
-            f"--demos needs an off-policy algorithm with a replay buffer; {type(model).__name__} has none"
+            f"train.demos needs an off-policy algorithm with a replay buffer; {type(model).__name__} has none"
         )
     source = RunDir.open(demos.run_dir)
     source_cfg = source.config()
@@ -168,28 +173,36 @@ def load_recorded_demonstrations(
         mine, theirs = getattr(cfg.env, key), getattr(source_cfg.env, key)
         if mine != theirs:
             raise ConfigError(
-                f"--demos {demos.run_dir}: that run had env.{key}={theirs!r}, this one {mine!r}; its observations "
-                "cannot be rebuilt for this run"
+                f"train.demos {str(demos.run_dir)!r}: that run had env.{key}={theirs!r}, this one {mine!r}; its "
+                "observations cannot be rebuilt for this run"
             )
     if cfg.env.obs_positions:
-        raise ConfigError(f"--demos {demos.run_dir}: with env.obs_positions the positions after each reset are needed")
+        raise ConfigError(
+            f"train.demos {str(demos.run_dir)!r}: with env.obs_positions the positions after each reset are needed"
+        )
     if source_cfg.n_axes != cfg.n_axes:
-        raise ConfigError(f"--demos {demos.run_dir}: that run moved {source_cfg.n_axes} axes, this one {cfg.n_axes}")
+        raise ConfigError(
+            f"train.demos {str(demos.run_dir)!r}: that run moved {source_cfg.n_axes} axes, this one {cfg.n_axes}"
+        )
     inner = fiber_env(env)
-    log = StepLog(source.steplog_path)
+    recorded = StepLog(source.steplog_path)
     try:
-        episodes = log.query(
+        episodes = recorded.query(
             "SELECT episode, start_step, end_step, start_power FROM episodes ORDER BY start_step, episode"
         )
         rows = {
             r[0]: r
-            for r in log.query("SELECT step, t, power, reward, p_ave, p_max, x_max, action_steps, outcome FROM steps")
+            for r in recorded.query(
+                "SELECT step, t, power, reward, p_ave, p_max, x_max, action_steps, outcome FROM steps"
+            )
         }
     finally:
-        log.close()
+        recorded.close()
     transitions, used, reached = 0, 0, 0
     horizon = cfg.env.max_episode_steps
     for _, start, end, start_power in episodes:
+        if demos.up_to_step is not None and int(end) > demos.up_to_step:
+            continue
         steps = [rows.get(k) for k in range(int(start), int(end) + 1)]
         if not steps or any(r is None for r in steps):
             continue  # an episode whose steps were not all logged (train.log_steps off, or cut by a resume)
@@ -213,9 +226,8 @@ def load_recorded_demonstrations(
             reached += outcome == "goal"
         used += 1
     if transitions == 0:
-        raise ConfigError(f"--demos {demos.run_dir}: its step log holds no complete episode")
+        raise ConfigError(f"train.demos {str(demos.run_dir)!r}: its step log holds no complete episode")
     message = f"{transitions} transitions of {used} episodes from {demos.run_dir} (not new table steps)"
-    report(f"demonstrations: {message}")
-    if steplog is not None:
-        steplog.log_event(int(model.num_timesteps), "demonstrations", message)
+    if log is not None:
+        log.event("demonstrations", f"demonstrations: {message}", int(model.num_timesteps))
     return DemonstrationResult(transitions, used, reached)

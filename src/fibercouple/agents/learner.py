@@ -25,11 +25,13 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
 
 from fibercouple.config import Config
+from fibercouple.errors import ConfigError
 
 
 @dataclass
@@ -85,8 +87,10 @@ class LearnWhileMoving(VecEnvWrapper):
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bench-step")
         self._in_flight: Future[VecEnvStepReturn] | None = None
 
-    def attach(self, model: OffPolicyAlgorithm) -> None:
+    def attach(self, model: BaseAlgorithm) -> None:
         """Learn for ``model`` (its replay buffer, its networks) from the next step on."""
+        if not isinstance(model, OffPolicyAlgorithm):  # check_settings refuses async for the others
+            raise ConfigError(f"train.learner='async' needs an off-policy algorithm; {type(model).__name__} is not")
         self.model = model
 
     def reset(self) -> Any:

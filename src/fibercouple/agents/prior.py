@@ -16,8 +16,6 @@ so nothing of the algorithm changes; the checkpoints save the prior buffer besid
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -32,9 +30,10 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from fibercouple.agents.checkpoint import find_checkpoint
 from fibercouple.agents.demonstrations import Demonstrations, collect_demonstrations
+from fibercouple.agents.runlog import RunLog
+from fibercouple.agents.sources import parse_source, source_aligner
+from fibercouple.config import Config
 from fibercouple.errors import ConfigError
-from fibercouple.store.run_dir import RunDir
-from fibercouple.store.steplog import StepLog
 
 
 class PriorMixReplayBuffer(ReplayBuffer):
@@ -102,33 +101,6 @@ class PriorMixReplayBuffer(ReplayBuffer):
         )
 
 
-@dataclass(frozen=True)
-class PriorSource:
-    """One entry of ``train.prior``: ``aligner`` episodes of an aligner, or ``run``'s replay buffer."""
-
-    text: str
-    aligner: str | None = None
-    episodes: int = 0
-    run: Path | None = None
-    step: int | None = None
-
-
-def parse_prior(text: str) -> PriorSource:
-    """``NAME:EPISODES`` (an aligner) or ``RUN`` / ``RUN:STEP`` (a run folder)."""
-    head, sep, tail = text.rpartition(":")
-    if sep and tail.isdigit() and Path(head).name == head and not Path(head).is_dir():
-        if int(tail) < 1:
-            raise ConfigError(f"train.prior {text!r}: expected at least one episode")
-        return PriorSource(text, aligner=head, episodes=int(tail))
-    path, step = (Path(head), int(tail)) if sep and tail.isdigit() else (Path(text), None)
-    if not (path / "config.toml").is_file():
-        raise ConfigError(
-            f"train.prior {text!r}: expected NAME:EPISODES (an aligner, e.g. quadratic:20) or a run folder "
-            "(RUN or RUN:STEP) holding config.toml"
-        )
-    return PriorSource(text, run=path, step=step)
-
-
 def prior_buffer_kwargs(prior_fraction: float, prior_size: int) -> dict[str, Any]:
     """The ``replay_buffer_class`` and ``replay_buffer_kwargs`` of a model with a prior buffer."""
     return {
@@ -169,38 +141,23 @@ def add_buffer_file(target: ReplayBuffer, path: Path) -> int:
     return size
 
 
-def fill_prior(
-    model: BaseAlgorithm,
-    env: gym.Env,
-    sources: list[str],
-    steplog: StepLog,
-    max_return: Callable[[float], float],
-    report: Callable[[str], None],
-    aligners: Callable[[str], Any] | None,
-    seed: int | None,
-) -> int:
-    """Fill the prior buffer of ``model`` from ``train.prior``'s ``sources``, in order; returns the aligners' episodes.
+def fill_prior(model: BaseAlgorithm, env: gym.Env, cfg: Config, log: RunLog, seed: int | None) -> int:
+    """Fill the prior buffer of ``model`` from ``train.prior``'s sources, in order; returns the aligners' episodes.
 
-    :param aligners: builds the aligner of a name (the caller's: this layer does not import the aligners).
+    :param seed: the first aligner episode's reset seed (the run's, when nothing ran before it).
     """
     buffer = getattr(model, "replay_buffer", None)
     if not isinstance(buffer, PriorMixReplayBuffer):
         raise ConfigError("train.prior needs the model's PriorMixReplayBuffer (an off-policy algorithm)")
     episodes = 0
-    for text in sources:
-        source = parse_prior(text)
+    for text in cfg.train.prior:
+        source = parse_source(text, "train.prior")
         if source.aligner is not None:
-            if aligners is None:
-                raise ConfigError(
-                    f"train.prior {text!r} names an aligner: train through the fibercouple command, or pass aligners="
-                )
             result = collect_demonstrations(
                 model,
                 env,
-                Demonstrations(aligners(source.aligner), source.episodes, source.aligner),
-                steplog,
-                max_return,
-                report,
+                Demonstrations(source_aligner(source, cfg, cfg.seed), source.episodes, source.aligner),
+                log,
                 seed=seed if episodes == 0 else None,
                 buffer=buffer.prior,
                 label="prior",
@@ -208,12 +165,10 @@ def fill_prior(
             episodes += result.episodes
             continue
         assert source.run is not None
-        info = find_checkpoint(RunDir.open(source.run).checkpoints_dir, source.step)
+        info = find_checkpoint(source.run.open().checkpoints_dir, source.run.step)
         path = info.path / "replay_buffer.npz"
         if not path.is_file():
             raise ConfigError(f"train.prior {text!r}: its checkpoint {info.path.name} holds no replay buffer")
         added = add_buffer_file(buffer.prior, path)
-        message = f"prior: {added} transitions of {source.run} at step {info.step} (not new table steps)"
-        report(message)
-        steplog.log_event(int(model.num_timesteps), "prior", message)
+        log.event("prior", f"prior: {added} transitions of {source.run.path} at step {info.step} (not new table steps)")
     return episodes

@@ -11,6 +11,8 @@ used; set ``agent.hyperparameters = {learning_rate = 1e-3}`` for the library's.
 from __future__ import annotations
 
 import inspect
+import math
+import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -18,7 +20,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 
-from fibercouple.config import AgentConfig
+from fibercouple.config import AgentConfig, Config
 from fibercouple.errors import ConfigError
 
 _OFF_POLICY_COMMON: dict[str, Any] = {
@@ -33,13 +35,33 @@ _OFF_POLICY_COMMON: dict[str, Any] = {
 
 @dataclass(frozen=True)
 class AlgorithmSpec:
-    """An algorithm of the registry: how to import it and the paper's hyperparameters for it."""
+    """An algorithm of the registry: everything fibercouple knows of it, in one place.
+
+    :param name: the name of ``agent.algo``.
+    :param loader: imports its class (on first use: sb3-contrib loads only when needed).
+    :param hyperparameters: the paper's values (appendix D), written out.
+    :param off_policy: it learns from a replay buffer (so it can take demonstrations, prior data, the
+        asynchronous learner and more updates per step).
+    :param policy_kwargs: the paper's network settings.
+    :param critic_options: the ``agent.critic_*`` options it takes: ``layer_norm``, ``dropout``, ``ensemble``.
+    :param regularised_policy: imports the policy its critic options build (:mod:`fibercouple.agents.critics`).
+    :param log_interval: ``learn()``'s ``log_interval`` (episodes between SB3's log points off-policy, rollouts
+        on-policy): SB3's defaults, which the paper's curves were logged with.
+    """
 
     name: str
     loader: Callable[[], type[BaseAlgorithm]]
     hyperparameters: dict[str, Any]
     off_policy: bool
     policy_kwargs: dict[str, Any] = field(default_factory=dict)
+    critic_options: frozenset[str] = frozenset()
+    regularised_policy: Callable[[], type] | None = None
+    log_interval: int = 4
+
+    @property
+    def n_steps(self) -> int | None:
+        """An on-policy algorithm's rollout length (its paper value), None off-policy."""
+        return None if self.off_policy else int(self.hyperparameters["n_steps"])
 
     @property
     def cls(self) -> type[BaseAlgorithm]:
@@ -52,6 +74,15 @@ def _sb3(name: str) -> Callable[[], type[BaseAlgorithm]]:
         import stable_baselines3
 
         return getattr(stable_baselines3, name)
+
+    return load
+
+
+def _critics(name: str) -> Callable[[], type]:
+    def load() -> type:
+        from fibercouple.agents import critics
+
+        return getattr(critics, name)
 
     return load
 
@@ -78,12 +109,16 @@ ALGORITHMS: dict[str, AlgorithmSpec] = {
         },
         off_policy=True,
         policy_kwargs={"n_critics": 2, "n_quantiles": 25},
+        critic_options=frozenset({"layer_norm", "dropout"}),
+        regularised_policy=_critics("RegularisedTQCPolicy"),
     ),
     "sac": AlgorithmSpec(
         "sac",
         _sb3("SAC"),
         {**_OFF_POLICY_COMMON, "learning_rate": 3e-4, "tau": 0.005, "target_update_interval": 1},
         off_policy=True,
+        critic_options=frozenset({"layer_norm", "dropout", "ensemble"}),
+        regularised_policy=_critics("RegularisedSACPolicy"),
     ),
     "crossq": AlgorithmSpec(
         "crossq",
@@ -128,6 +163,7 @@ ALGORITHMS: dict[str, AlgorithmSpec] = {
             "max_grad_norm": 0.5,
         },
         off_policy=False,
+        log_interval=1,
     ),
     "a2c": AlgorithmSpec(
         "a2c",
@@ -144,6 +180,7 @@ ALGORITHMS: dict[str, AlgorithmSpec] = {
             "use_rms_prop": True,
         },
         off_policy=False,
+        log_interval=100,
     ),
 }
 
@@ -159,6 +196,105 @@ def get_algorithm(name: str) -> AlgorithmSpec:
         return ALGORITHMS[name.lower()]
     except KeyError:
         raise ConfigError(f"unknown algorithm {name!r}: expected one of {', '.join(ALGORITHMS)}") from None
+
+
+#: What a hyperparameter of the registry's algorithms may be: (kinds accepted, lowest, highest, what it is).
+#: Bounds are inclusive; ``None`` leaves a side open. Keys not listed are checked by the algorithm's signature.
+_HYPERPARAMETER_RULES: dict[str, tuple[tuple[type, ...], float | None, float | None, str]] = {
+    "learning_rate": ((int, float), 1e-12, None, "a positive number"),
+    "buffer_size": ((int,), 1, None, "a whole number of transitions ≥ 1"),
+    "learning_starts": ((int,), 0, None, "a whole number of steps ≥ 0"),
+    "batch_size": ((int,), 1, None, "a whole number ≥ 1"),
+    "tau": ((int, float), 1e-12, 1, "a number in (0, 1]"),
+    "gamma": ((int, float), 0, 1, "a number in [0, 1]"),
+    "train_freq": ((int,), 1, None, "a whole number of steps ≥ 1"),
+    "gradient_steps": ((int,), -1, None, "a whole number ≥ 1, or -1 (as many as env steps)"),
+    "target_update_interval": ((int,), 1, None, "a whole number ≥ 1"),
+    "policy_delay": ((int,), 1, None, "a whole number ≥ 1"),
+    "target_policy_noise": ((int, float), 0, None, "a number ≥ 0"),
+    "target_noise_clip": ((int, float), 0, None, "a number ≥ 0"),
+    "action_noise_sigma": ((int, float), 0, None, "a number ≥ 0"),
+    "top_quantiles_to_drop_per_net": ((int,), 0, None, "a whole number ≥ 0"),
+    "n_steps": ((int,), 1, None, "a whole number ≥ 1"),
+    "n_epochs": ((int,), 1, None, "a whole number ≥ 1"),
+    "gae_lambda": ((int, float), 0, 1, "a number in [0, 1]"),
+    "clip_range": ((int, float), 1e-12, None, "a positive number"),
+    "vf_coef": ((int, float), 0, None, "a number ≥ 0"),
+    "max_grad_norm": ((int, float), 1e-12, None, "a positive number"),
+    "rms_prop_eps": ((int, float), 1e-12, None, "a positive number"),
+}
+
+
+def _check_hyperparameter(key: str, value: Any) -> None:
+    rule = _HYPERPARAMETER_RULES.get(key)
+    if key == "ent_coef":
+        if isinstance(value, str) and re.fullmatch(r"auto(_\d+(\.\d*)?(e-?\d+)?)?", value):
+            return
+        rule = ((int, float), 0, None, "a number ≥ 0, 'auto' or 'auto_<initial value>'")
+    if rule is None:
+        return
+    kinds, low, high, expected = rule
+    ok = isinstance(value, kinds) and not isinstance(value, bool)
+    if ok and isinstance(value, float):
+        ok = math.isfinite(value)
+    if ok and low is not None:
+        ok = value >= low and not (key == "gradient_steps" and value == 0)
+    if ok and high is not None:
+        ok = value <= high
+    if not ok:
+        raise ConfigError(f"agent.hyperparameters.{key}={value!r}: expected {expected}")
+
+
+def check_settings(cfg: Config) -> None:
+    """Refuse, with the key, the value and what is expected, what ``cfg.agent.algo`` cannot do.
+
+    Hyperparameter values, the critic options it takes, and the training settings that need a replay buffer.
+    Called before any run folder is made or anything moves (``train``, studies, ``config show``).
+
+    :raises ConfigError: the first setting that does not fit.
+    """
+    agent, tr = cfg.agent, cfg.train
+    spec = get_algorithm(agent.algo)
+    for key, value in agent.hyperparameters.items():
+        _check_hyperparameter(key, value)
+    asked = {
+        "ensemble": ("agent.critic_ensemble (REDQ)", agent.critic_ensemble is not None),
+        "layer_norm": ("agent.critic_layer_norm", agent.critic_layer_norm),
+        "dropout": ("agent.critic_dropout", agent.critic_dropout > 0),
+    }
+    for option, (key, used) in asked.items():
+        if used and option not in spec.critic_options:
+            takers = [name for name, other in ALGORITHMS.items() if option in other.critic_options]
+            raise ConfigError(
+                f"{key} is for agent.algo {' or '.join(repr(t) for t in takers)}, not {agent.algo!r}"
+                + (" (crossq brings its own batch renormalisation)" if agent.algo == "crossq" else "")
+            )
+    if spec.off_policy:
+        train_freq = {**spec.hyperparameters, **agent.hyperparameters}.get("train_freq", 1)
+        if train_freq != 1:
+            raise ConfigError(
+                f"agent.hyperparameters.train_freq={train_freq!r}: expected 1. The trainer's safe points (checkpoints, "
+                "Ctrl-C, the snapshot a failed step falls back on) come before every env step only with train_freq "
+                "= 1; for more updates per step set train.updates_per_step"
+            )
+        if tr.updates_per_step is not None and "gradient_steps" in agent.hyperparameters:
+            raise ConfigError(
+                f"train.updates_per_step={tr.updates_per_step} and agent.hyperparameters.gradient_steps="
+                f"{agent.hyperparameters['gradient_steps']} set the same thing: keep one"
+            )
+        return
+    needs_buffer = {
+        "train.learner='async'": tr.learner == "async",
+        f"train.updates_per_step={tr.updates_per_step}": tr.updates_per_step is not None,
+        f"train.demos={tr.demos!r}": tr.demos is not None,
+        "train.prior": bool(tr.prior),
+    }
+    for key, used in needs_buffer.items():
+        if used:
+            raise ConfigError(
+                f"{key} needs an off-policy algorithm with a replay buffer; agent.algo={agent.algo!r} learns from "
+                "its own rollouts"
+            )
 
 
 def build_kwargs(agent: AgentConfig, n_actions: int) -> dict[str, Any]:
@@ -196,10 +332,9 @@ def build_kwargs(agent: AgentConfig, n_actions: int) -> dict[str, Any]:
 
 def policy_for(agent: AgentConfig) -> Any:
     """The policy the model is built with: SB3's ``MlpPolicy``, or one with regularised critics (DroQ)."""
-    if agent.critic_layer_norm or agent.critic_dropout > 0 or agent.critic_ensemble is not None:
-        from fibercouple.agents.critics import REGULARISED_POLICIES
-
-        return REGULARISED_POLICIES[agent.algo]
+    regularised = get_algorithm(agent.algo).regularised_policy
+    if regularised is not None and (agent.critic_layer_norm or agent.critic_dropout > 0 or agent.critic_ensemble):
+        return regularised()
     return "MlpPolicy"
 
 

@@ -11,17 +11,18 @@ from typing import Any
 
 import numpy as np
 
-from fibercouple.agents.evaluation import (
+from fibercouple.agents.checkpoint import load_model
+from fibercouple.agents.policies import ModelPolicy
+from fibercouple.bench.factory import EventSink
+from fibercouple.config import Config, load_config
+from fibercouple.env.fiber_env import fiber_env, make_env
+from fibercouple.episodes import Policy
+from fibercouple.episodes.protocols import (
     EVALUATE_COMMAND_SEED_OFFSET,
     evaluate_episodes,
     evaluate_shift,
     evaluate_until_goal,
 )
-from fibercouple.agents.policies import Agent, ModelAgent
-from fibercouple.agents.train import load_model
-from fibercouple.bench.factory import EventSink
-from fibercouple.config import Config
-from fibercouple.env.fiber_env import fiber_env, make_env
 from fibercouple.errors import ConfigError
 from fibercouple.store.run_dir import RunDir
 from fibercouple.store.steplog import StepLog
@@ -53,19 +54,22 @@ def evaluate_run(
     episodes: int = 100,
     deterministic: bool = True,
     seed: int | None = None,
+    config: Path | None = None,
     overrides: list[str] | None = None,
     on_event: EventSink | None = None,
 ) -> Report:
     """Evaluate the checkpoint at ``step`` (latest if None) of ``run_dir``.
 
+    :param config: the test conditions (a TOML file); default: the run's own configuration. ``overrides`` apply
+        to either.
     :param on_event: also receives the bench's pauses, retries and stops, which go to the run's step log too.
     """
     if protocol not in PROTOCOLS:
         raise ConfigError(f"protocol={protocol!r}: expected one of {', '.join(PROTOCOLS)}")
     run = RunDir.open(run_dir)
-    cfg = run.config(overrides)
+    cfg = load_config(config, overrides or []) if config is not None else run.config(overrides)
     model, step = load_model(run, step)
-    agent = ModelAgent(model, deterministic=deterministic)
+    policy = ModelPolicy(model, deterministic=deterministic, name=f"{run.path.name}@{step}")
     steplog = StepLog(run.steplog_path)
 
     def record(kind: str, message: str) -> None:
@@ -74,25 +78,24 @@ def evaluate_run(
             on_event(kind, message)
 
     try:
-        return evaluate_agent(
+        return evaluate_policy(
             cfg,
-            agent,
+            policy,
             protocol,
             run.evaluations_dir,
             step=step,
             tries=tries,
             episodes=episodes,
             seed=seed,
-            model_obs_shape=model.observation_space.shape,
             on_event=record,
         )
     finally:
         steplog.close()
 
 
-def evaluate_agent(
+def evaluate_policy(
     cfg: Config,
-    agent: Agent,
+    policy: Policy,
     protocol: str,
     out_dir: Path,
     *,
@@ -100,14 +103,15 @@ def evaluate_agent(
     tries: int = 100,
     episodes: int = 100,
     seed: int | None = None,
-    model_obs_shape: tuple[int, ...] | None = None,
     on_event: EventSink | None = None,
 ) -> Report:
-    """Run ``protocol`` with ``agent`` on a fresh env of ``cfg``; write the results into ``out_dir``."""
+    """Run ``protocol`` with ``policy`` on a fresh env of ``cfg``; write the results into ``out_dir``."""
     env = make_env(cfg, on_event=on_event)
-    if model_obs_shape is not None and env.observation_space.shape != model_obs_shape:
+    shape = policy.observation_shape
+    if shape is not None and env.observation_space.shape != shape:
+        env.close()
         raise ConfigError(
-            f"the model observes shape {model_obs_shape} but this configuration gives "
+            f"the model observes shape {shape} but this configuration gives "
             f"{env.observation_space.shape}: only settings that keep the observation may be changed"
         )
     seed = cfg.seed + EVALUATE_COMMAND_SEED_OFFSET if seed is None else seed
@@ -120,7 +124,7 @@ def evaluate_agent(
     files: list[Path] = []
     try:
         if protocol == "episodes":
-            result = evaluate_episodes(env, agent, episodes)
+            result = evaluate_episodes(env, policy, episodes)
             summary = result.summary()
             files.append(
                 _write_csv(
@@ -143,7 +147,7 @@ def evaluate_agent(
             )
             table = _episodes_table(summary, goal)
         elif protocol == "until-goal":
-            until = evaluate_until_goal(env, agent, tries)
+            until = evaluate_until_goal(env, policy, tries)
             summary = until.summary()
             files.append(_write_csv(out_dir / f"{stem}.csv", ["try", "reset_number", "time_in_s", "Power"], until.rows))
             files.append(
@@ -162,7 +166,7 @@ def evaluate_agent(
             )
             table = _until_goal_table(summary, goal)
         else:
-            shift = evaluate_shift(env, agent, episodes, np.random.default_rng(seed))
+            shift = evaluate_shift(env, policy, episodes, np.random.default_rng(seed))
             summary = {"results": [asdict(s) for s in shift]}
             files.append(
                 _write_csv(

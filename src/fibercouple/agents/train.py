@@ -1,4 +1,4 @@
-"""Training, top to bottom: open the run, build the envs and the model, the callbacks, learn, handle a failure.
+"""Training on one screen: open the run's log, build the envs and the model, start it, the callbacks, learn.
 
 A run lives in one folder (:mod:`fibercouple.store.run_dir`). It writes a checkpoint every
 ``train.checkpoint_every_steps`` steps and when it stops; ``resume=True`` continues from the latest checkpoint with
@@ -11,7 +11,7 @@ from __future__ import annotations
 import signal
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
 from types import FrameType
@@ -38,42 +38,36 @@ from fibercouple.agents.callbacks import (
 )
 from fibercouple.agents.checkpoint import (
     CheckpointInfo,
+    RunCheckpointer,
     clean_incomplete,
-    env_state,
     find_checkpoint,
-    list_checkpoints,
+    load_algorithm,
     load_replay_buffers,
     read_checkpoint,
     set_env_state,
     set_random_states,
-    write_checkpoint,
 )
-from fibercouple.agents.demonstrations import (
-    Demonstrations,
-    RecordedDemonstrations,
-    collect_demonstrations,
-    load_recorded_demonstrations,
-)
-from fibercouple.agents.evaluation import IN_TRAINING_EVAL_SEED_OFFSET
 from fibercouple.agents.learner import LearnWhileMoving, learner_kwargs
-from fibercouple.agents.prior import fill_prior, parse_prior, prior_buffer_kwargs
+from fibercouple.agents.prior import prior_buffer_kwargs
 from fibercouple.agents.progress import Reporter
 from fibercouple.agents.registry import (
     AlgorithmSpec,
     build_kwargs,
+    check_settings,
     get_algorithm,
     policy_for,
     resolved_hyperparameters,
 )
-from fibercouple.agents.transfer import check_init_source, initialise_from, load_algorithm
+from fibercouple.agents.runlog import RunLog
+from fibercouple.agents.sources import RunRef
+from fibercouple.agents.start import Started, StartFrom, start_model
 from fibercouple.config import Config
 from fibercouple.env.fiber_env import FiberCouplingEnv, fiber_env, make_env
 from fibercouple.env.goals import make_goal_schedule
-from fibercouple.errors import BenchError, ConfigError, EmergencyStopError, RunAbortedError, RunDirError
+from fibercouple.episodes.protocols import IN_TRAINING_EVAL_SEED_OFFSET
+from fibercouple.errors import BenchError, EmergencyStopError, RunAbortedError, RunDirError
 from fibercouple.store.run_dir import RunDir
 from fibercouple.store.steplog import StepLog
-
-EnvStates = tuple[dict[str, Any], dict[str, Any] | None]
 
 
 @dataclass(frozen=True)
@@ -91,136 +85,100 @@ def train(
     run_dir: str | Path | None = None,
     *,
     resume: bool = False,
-    init_from: str | None = None,
+    init_from: str | RunRef | None = None,
     init_replay: bool = False,
     reporter: Reporter | None = None,
     stop: StopRequest | None = None,
-    demos: Demonstrations | RecordedDemonstrations | None = None,
-    aligners: Callable[[str], Any] | None = None,
 ) -> TrainResult:
     """Train ``cfg.agent.algo`` for ``cfg.train.total_steps`` steps (in total, over all resumes).
+
+    What a new run starts from besides ``init_from`` is in the configuration (``train.demos``, ``train.prior``),
+    so a resumed run and a study's runs see it too.
 
     :param run_dir: the run folder (default: ``runs/<algo>-<time>``); with ``resume``, the run to continue.
     :param init_from: ``RUN`` or ``RUN:STEP``: start from that checkpoint's learned state (``init_replay``: and
         its replay buffer).
     :param reporter: the progress display (default: a bar on a terminal, lines otherwise).
     :param stop: a stop request shared with the caller (the signal handlers set it).
-    :param demos: episodes of an aligner (table steps), or another run's transitions, put into the replay buffer
-        first (a new run only).
-    :param aligners: builds an aligner from its name, for the ``NAME:EPISODES`` entries of ``train.prior``.
     """
-    stop = stop if stop is not None else StopRequest()
-    spec = get_algorithm(cfg.agent.algo)
-    # Refuses bad hyperparameters before anything moves; the learner sets the model's own updates per step.
-    model_kwargs = learner_kwargs(cfg, build_kwargs(cfg.agent, cfg.n_axes))
-    if cfg.train.prior:
-        for text in cfg.train.prior:
-            parse_prior(text)  # a bad source is refused before anything moves
-        model_kwargs.update(prior_buffer_kwargs(cfg.train.prior_fraction, cfg.train.prior_size))
-    if init_from is not None and not resume:
-        check_init_source(cfg, init_from)  # before a run folder exists
-    if demos is not None and not spec.off_policy:
-        raise ConfigError(f"--demos needs an off-policy algorithm with a replay buffer; {cfg.agent.algo} has none")
-    run, checkpoint, notes = _open_run(cfg, run_dir, resume, model_kwargs)
+    # Everything that can be refused is refused here, before a run folder exists or anything moves.
+    check_settings(cfg)
+    recipe = _ModelRecipe.of(cfg)
+    start = StartFrom() if resume else StartFrom.of(cfg, init_from, init_replay)
+    opened = _open_run(cfg, run_dir, resume, recipe.kwargs)
     try:
-        return _train_in(
-            run, checkpoint, notes, cfg, spec, model_kwargs, init_from, init_replay, reporter, stop, demos, aligners
-        )
+        return _train_in(opened, cfg, recipe, start, reporter, stop or StopRequest())
     finally:
-        run.release()
+        opened.run.release()
 
 
 def _train_in(
-    run: RunDir,
-    checkpoint: CheckpointInfo | None,
-    notes: list[str],
+    opened: _OpenedRun,
     cfg: Config,
-    spec: AlgorithmSpec,
-    model_kwargs: dict[str, Any],
-    init_from: str | None,
-    init_replay: bool,
+    recipe: _ModelRecipe,
+    start: StartFrom,
     reporter: Reporter | None,
     stop: StopRequest,
-    demos: Demonstrations | RecordedDemonstrations | None,
-    aligners: Callable[[str], Any] | None = None,
 ) -> TrainResult:
-    steplog = StepLog(run.steplog_path)
-    reporter = reporter or Reporter(
-        cfg.train.total_steps, checkpoint.step if checkpoint else 0, cfg.train.progress_interval_s
-    )
-    for note in notes:
-        reporter.line(note)
-        steplog.log_event(checkpoint.step if checkpoint else 0, "note", note)
-    events = _BenchEvents(steplog, reporter)
+    reporter = reporter or Reporter(cfg.train.total_steps, opened.start_step, cfg.train.progress_interval_s)
+    log = RunLog(StepLog(opened.run.steplog_path), reporter)
     try:
-        envs = _TrainingEnvs.build(cfg, events.record)
-    except BaseException:
-        steplog.close()
-        reporter.close()
-        raise
-    stop.stoppers.extend(envs.guard_stops())
-    try:
-        model, state = _build_model(cfg, spec, envs, model_kwargs, checkpoint, steplog)
-        if isinstance(envs.train, LearnWhileMoving):
-            envs.train.attach(model)  # type: ignore[arg-type]  # async needs an off-policy model (config check)
-        if init_from is not None and checkpoint is None:
-            initialise_from(model, cfg, init_from, init_replay, steplog)
-        events.model = model
-        model.set_logger(configure(str(run.tensorboard_dir), ["tensorboard"] if cfg.train.tensorboard else []))
-        demonstrated = None
-        if isinstance(demos, RecordedDemonstrations) and checkpoint is None:
-            demonstrated = load_recorded_demonstrations(model, envs.train_single, cfg, demos, steplog, reporter.line)
-        elif isinstance(demos, Demonstrations) and checkpoint is None:
-            peak = cfg.train.normalization_peak_power
-            demonstrated = collect_demonstrations(
-                model,
-                envs.train_single,
-                demos,
-                steplog,
-                lambda goal: envs.unwrapped.max_return(goal=goal, peak_power=peak),
-                reporter.line,
-                seed=cfg.seed,
-            )
-        prior_episodes = 0
-        if cfg.train.prior and checkpoint is None:
-            peak = cfg.train.normalization_peak_power
-            prior_episodes = fill_prior(
-                model,
-                envs.train_single,
-                cfg.train.prior,
-                steplog,
-                lambda goal: envs.unwrapped.max_return(goal=goal, peak_power=peak),
-                reporter.line,
-                aligners,
-                cfg.seed if demonstrated is None else None,
-            )
-        callbacks = _Callbacks.build(cfg, spec, model, envs, run, steplog, reporter, stop)
-        demo_episodes = demonstrated.episodes if isinstance(demos, Demonstrations) and demonstrated else 0
-        if demo_episodes + prior_episodes:
-            callbacks.episodes.episode = demo_episodes + prior_episodes  # the agent's episodes are numbered after them
-        if demonstrated is not None:
-            callbacks.goals.keep_first = int(model.replay_buffer.pos)  # type: ignore[attr-defined]
-        if state is not None:
-            callbacks.load_state_dict(state["callbacks"])
-            set_random_states(model, state["random"])  # after load(), which reseeds everything
-        elif cfg.train.tensorboard:
-            _record_hyperparameters(model, run)
-        return _learn(cfg, model, envs, callbacks, run, reporter, stop, checkpoint)
+        for note in opened.notes:
+            log.event("note", note, opened.start_step)
+        envs = _TrainingEnvs.build(cfg, log)
+        try:
+            stop.stoppers.extend(envs.guard_stops())
+            model, state = _build_model(cfg, recipe, envs, opened, log)
+            started = start_model(model, envs.train_single, cfg, start, log) if state is None else Started()
+            callbacks = _Callbacks(cfg, recipe.spec, model, envs, opened.run, log, stop, started)
+            if state is not None:
+                callbacks.load_state_dict(state["callbacks"])
+                set_random_states(model, state["random"])  # after load(), which reseeds everything
+            elif cfg.train.tensorboard:
+                _record_hyperparameters(model, opened.run)
+            return _learn(cfg, model, envs, callbacks, log, stop)
+        finally:
+            envs.close()  # first: closing the table may still report (a stop that failed) to the log
     finally:
-        envs.close()  # first: closing the table may still report (a stop that failed) to the log
-        steplog.close()
-        reporter.close()
+        log.close()
 
 
-# -- 1. the run folder --------------------------------------------------------------------------------------------
+# -- 1. the model's recipe and the run folder ---------------------------------------------------------------------
+@dataclass(frozen=True)
+class _ModelRecipe:
+    """The algorithm and the keyword arguments its model is built with (hyperparameters, learner, prior buffer)."""
+
+    spec: AlgorithmSpec
+    kwargs: dict[str, Any]
+
+    @classmethod
+    def of(cls, cfg: Config) -> _ModelRecipe:
+        # The learner sets the model's own updates per step; train.prior its replay buffer's class.
+        kwargs = learner_kwargs(cfg, build_kwargs(cfg.agent, cfg.n_axes))
+        if cfg.train.prior:
+            kwargs.update(prior_buffer_kwargs(cfg.train.prior_fraction, cfg.train.prior_size))
+        return cls(get_algorithm(cfg.agent.algo), kwargs)
+
+
+@dataclass(frozen=True)
+class _OpenedRun:
+    """A run folder locked for this process, the checkpoint to continue from, and sentences about what was found."""
+
+    run: RunDir
+    checkpoint: CheckpointInfo | None = None
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def start_step(self) -> int:
+        return self.checkpoint.step if self.checkpoint else 0
+
+
 def default_run_dir(cfg: Config, root: Path = Path("runs")) -> Path:
     """``runs/<algo>-<date>-<time>``."""
     return root / f"{cfg.agent.algo}-{datetime.now().strftime('%Y%m%d-%H%M%S')}"
 
 
-def _open_run(
-    cfg: Config, run_dir: str | Path | None, resume: bool, model_kwargs: dict[str, Any]
-) -> tuple[RunDir, CheckpointInfo | None, list[str]]:
+def _open_run(cfg: Config, run_dir: str | Path | None, resume: bool, model_kwargs: dict[str, Any]) -> _OpenedRun:
     """A new run folder, or the interrupted one and its newest intact checkpoint; locked for this process.
 
     A run that never wrote a checkpoint starts again from step 0, with its saved configuration on ``resume``. The
@@ -229,7 +187,7 @@ def _open_run(
     hyperparameters = resolved_hyperparameters(cfg.agent, cfg.n_axes, model_kwargs)
     if not resume:
         run = RunDir.create(run_dir or default_run_dir(cfg), cfg, hyperparameters)
-        return run, None, [run.note] if run.note else []
+        return _OpenedRun(run, None, [run.note] if run.note else [])
     if run_dir is None:
         raise RunDirError("resume needs the run folder")
     run = RunDir.open(run_dir)
@@ -238,7 +196,7 @@ def _open_run(
         if not run.has_checkpoint():
             run.clear_history()
             run.write(cfg, hyperparameters)
-            return (
+            return _OpenedRun(
                 run,
                 None,
                 [
@@ -258,13 +216,14 @@ def _open_run(
     except BaseException:
         run.release()
         raise
-    return run, checkpoint, notes
+    return _OpenedRun(run, checkpoint, notes)
 
 
 # -- 2. the envs --------------------------------------------------------------------------------------------------
-def make_train_env(cfg: Config, on_event: Callable[[str, str], None] | None = None) -> VecEnv:
-    """The training env: bench → guard → env → TimeLimit → Monitor, in a one-env DummyVecEnv."""
-    return DummyVecEnv([lambda: Monitor(make_env(cfg, on_event=on_event))])
+def make_train_env(cfg: Config, on_event: Callable[[str, str], None] | None = None) -> tuple[VecEnv, gym.Env]:
+    """The training env: bench → guard → env → TimeLimit → Monitor, in a one-env DummyVecEnv (and that env)."""
+    single = Monitor(make_env(cfg, on_event=on_event))
+    return DummyVecEnv([lambda: single]), single
 
 
 def make_eval_env(cfg: Config, on_event: Callable[[str, str], None] | None = None) -> gym.Env:
@@ -277,29 +236,25 @@ def make_eval_env(cfg: Config, on_event: Callable[[str, str], None] | None = Non
 
 @dataclass
 class _TrainingEnvs:
-    """The training env and, on the virtual testbed, the evaluation env."""
+    """The training env (as the model sees it, and on its own) and, on the virtual testbed, the evaluation env."""
 
     train: VecEnv
+    train_single: gym.Env
     eval: gym.Env | None
 
     @classmethod
-    def build(cls, cfg: Config, on_event: Callable[[str, str], None]) -> _TrainingEnvs:
+    def build(cls, cfg: Config, log: RunLog) -> _TrainingEnvs:
         # On a real table an evaluation env would drive the same mirrors as the training env and break its
         # episodes: there, checkpoints are evaluated afterwards with `fibercouple evaluate`.
         evaluate = cfg.train.eval_every_steps > 0 and cfg.bench.kind == "virtual"
-        train_env = make_train_env(cfg, on_event)
+        train_env, single = make_train_env(cfg, log.bench_event)
         if cfg.train.learner == "async":
             train_env = LearnWhileMoving(train_env, cfg.train.min_updates_per_step, cfg.train.max_updates_per_step)
         try:
-            return cls(train_env, make_eval_env(cfg, on_event) if evaluate else None)
+            return cls(train_env, single, make_eval_env(cfg, log.bench_event) if evaluate else None)
         except BaseException:
             train_env.close()
             raise
-
-    @property
-    def train_single(self) -> gym.Env:
-        env: gym.Env = self.train.envs[0]  # type: ignore[attr-defined]
-        return env
 
     @property
     def unwrapped(self) -> FiberCouplingEnv:
@@ -308,9 +263,6 @@ class _TrainingEnvs:
     def guard_stops(self) -> list[Callable[[], None]]:
         envs = [self.unwrapped] + ([] if self.eval is None else [fiber_env(self.eval)])
         return [env.guard.stop for env in envs]
-
-    def states(self) -> EnvStates:
-        return env_state(self.train_single), None if self.eval is None else env_state(self.eval)
 
     def load_states(self, state: dict[str, Any]) -> None:
         set_env_state(self.train_single, state["train_env"])
@@ -323,52 +275,37 @@ class _TrainingEnvs:
             self.eval.close()
 
 
-class _BenchEvents:
-    """Where the benches report pauses, retries and stops: the progress display and the step log."""
-
-    def __init__(self, steplog: StepLog, reporter: Reporter) -> None:
-        self.steplog, self.reporter = steplog, reporter
-        self.model: BaseAlgorithm | None = None
-
-    def record(self, kind: str, message: str) -> None:
-        self.reporter.line(message)
-        self.steplog.log_event(0 if self.model is None else int(self.model.num_timesteps), kind, message)
-
-
 # -- 3. the model -------------------------------------------------------------------------------------------------
 def _build_model(
-    cfg: Config,
-    spec: AlgorithmSpec,
-    envs: _TrainingEnvs,
-    model_kwargs: dict[str, Any],
-    checkpoint: CheckpointInfo | None,
-    steplog: StepLog,
+    cfg: Config, recipe: _ModelRecipe, envs: _TrainingEnvs, opened: _OpenedRun, log: RunLog
 ) -> tuple[BaseAlgorithm, dict[str, Any] | None]:
-    """A fresh model, or the checkpoint's with its buffer and env states (then also the checkpoint's state)."""
-    if checkpoint is None:
-        policy = policy_for(cfg.agent)
-        model = spec.cls(policy, envs.train, seed=cfg.seed, device=cfg.agent.device, verbose=0, **model_kwargs)
-        envs.unwrapped.set_goal(make_goal_schedule(cfg).goal_at(0))  # before learn() resets for the first episode
-        return model, None
-    model = load_algorithm(cfg, checkpoint.path / "model.zip", envs.train)
-    meta, state = read_checkpoint(checkpoint)
-    if isinstance(getattr(model, "replay_buffer", None), ReplayBuffer) and meta.get("replay_buffer"):
-        load_replay_buffers(model.replay_buffer, checkpoint.path)  # type: ignore[attr-defined]
-    envs.load_states(state)
-    steplog.truncate_after(checkpoint.step)
-    steplog.log_event(checkpoint.step, "resume", f"resumed from {checkpoint.path.name}")
-    return model, state
+    """A fresh model, or the checkpoint's with its buffer and env states (then also the checkpoint's state).
 
-
-def load_model(
-    run: RunDir, step: int | None = None, env: VecEnv | None = None, on_damaged: Callable[[str], None] | None = None
-) -> tuple[BaseAlgorithm, int]:
-    """The model of ``run`` at checkpoint ``step`` (the newest intact one if None), for evaluation or fine-tuning.
-
-    :param on_damaged: receives a sentence for each damaged checkpoint that was skipped.
+    Either way it is attached to the asynchronous learner (if any), logs to the run's TensorBoard folder, and is
+    where the run's log takes its step count from.
     """
-    info = find_checkpoint(run.checkpoints_dir, step, on_damaged)
-    return load_algorithm(run.config(), info.path / "model.zip", env), info.step
+    checkpoint = opened.checkpoint
+    state: dict[str, Any] | None = None
+    if checkpoint is None:
+        model = recipe.spec.cls(
+            policy_for(cfg.agent), envs.train, seed=cfg.seed, device=cfg.agent.device, verbose=0, **recipe.kwargs
+        )
+        envs.unwrapped.set_goal(make_goal_schedule(cfg).goal_at(0))  # before learn() resets for the first episode
+    else:
+        model = load_algorithm(cfg, checkpoint.path / "model.zip", envs.train)
+        meta, state = read_checkpoint(checkpoint)
+        buffer = getattr(model, "replay_buffer", None)
+        if isinstance(buffer, ReplayBuffer) and meta.get("replay_buffer"):
+            load_replay_buffers(buffer, checkpoint.path)
+        envs.load_states(state)
+        assert log.steplog is not None
+        log.steplog.truncate_after(checkpoint.step)
+        log.event("resume", f"resumed from {checkpoint.path.name}", checkpoint.step, show=False)
+    if isinstance(envs.train, LearnWhileMoving):
+        envs.train.attach(model)
+    log.step = lambda: int(model.num_timesteps)
+    model.set_logger(configure(str(opened.run.tensorboard_dir), ["tensorboard"] if cfg.train.tensorboard else []))
+    return model, state
 
 
 def _record_hyperparameters(model: BaseAlgorithm, run: RunDir) -> None:
@@ -377,120 +314,57 @@ def _record_hyperparameters(model: BaseAlgorithm, run: RunDir) -> None:
     model.logger.record("hparams", HParam(scalars, {"fibercouple/normalized_return": 0.0}))
 
 
-# -- 4. checkpoints and callbacks ---------------------------------------------------------------------------------
-class RunCheckpointer:
-    """Writes the run's checkpoints: the model, its buffer, the env states and the callbacks' states.
-
-    Before each env step of an off-policy algorithm it keeps a snapshot of the env states, so that a step that
-    fails half way (a device error) is saved as if it never happened.
-    """
+# -- 4. the callbacks ---------------------------------------------------------------------------------------------
+class _Callbacks:
+    """The callbacks of a run, by job, built with everything they need; :attr:`all` is what ``learn`` gets."""
 
     def __init__(
         self,
-        run: RunDir,
-        model: BaseAlgorithm,
-        envs: _TrainingEnvs,
-        steplog: StepLog,
-        keep: int,
-        callbacks_state: Callable[[], dict[str, Any]],
-    ) -> None:
-        """See the class docstring; ``callbacks_state`` returns the callbacks' states at the time of a save."""
-        self.run, self.model, self.envs, self.steplog, self.keep = run, model, envs, steplog, keep
-        self.callbacks_state = callbacks_state
-        self.last_step: int | None = None
-        self._snapshot: EnvStates | None = None
-
-    def save(self, env_states: EnvStates | None = None) -> CheckpointInfo:
-        """Write a checkpoint of the current state (with ``env_states`` taken earlier, if given)."""
-        info = write_checkpoint(
-            self.run.checkpoints_dir,
-            self.model,
-            self.envs.train,
-            self.envs.eval,
-            self.callbacks_state(),
-            self.keep,
-            env_states,
-        )
-        self.steplog.log_event(info.step, "checkpoint", info.path.name)
-        self.last_step = info.step
-        return info
-
-    def save_if_new(self, step: int) -> None:
-        """Write a checkpoint unless one was written at ``step``."""
-        if step != self.last_step:
-            self.save()
-
-    def snapshot(self) -> None:
-        """Remember the env states of this safe point."""
-        self._snapshot = self.envs.states()
-
-    def save_last_safe_point(self) -> CheckpointInfo | None:
-        """After a step failed half way: a checkpoint of the last safe point, or the latest one written."""
-        if self._snapshot is not None:
-            return self.save(self._snapshot)
-        checkpoints = list_checkpoints(self.run.checkpoints_dir)
-        return checkpoints[-1] if checkpoints else None
-
-
-@dataclass
-class _Callbacks:
-    """The callbacks of a run, by job; :attr:`all` is what ``learn`` gets."""
-
-    episodes: EpisodeLogCallback
-    goals: GoalScheduleCallback
-    evaluation: EvaluationCallback | None
-    checkpointer: RunCheckpointer
-    all: CallbackList
-
-    @classmethod
-    def build(
-        cls,
         cfg: Config,
         spec: AlgorithmSpec,
         model: BaseAlgorithm,
         envs: _TrainingEnvs,
         run: RunDir,
-        steplog: StepLog,
-        reporter: Reporter,
+        log: RunLog,
         stop: StopRequest,
-    ) -> _Callbacks:
-        peak = cfg.train.normalization_peak_power
-        episodes = EpisodeLogCallback(
-            steplog,
-            lambda goal: envs.unwrapped.max_return(goal=goal, peak_power=peak),
+        started: Started,
+    ) -> None:
+        tr = cfg.train
+        self.run = run
+        self.episodes = EpisodeLogCallback(
+            log.steplog,
+            envs.unwrapped.max_return,
             tuple(envs.unwrapped.guard.axis_names),
-            cfg.train.log_steps,
+            tr.log_steps,
+            started.episodes,
         )
-        goals = GoalScheduleCallback(
-            make_goal_schedule(cfg), steplog, cfg.train.replay_on_goal_change == "clear", reporter.line
+        self.goals = GoalScheduleCallback(
+            make_goal_schedule(cfg), log, tr.replay_on_goal_change == "clear", started.keep_first
         )
-        evaluation = (
+        self.evaluation = (
             None
             if envs.eval is None
-            else EvaluationCallback(
-                envs.eval,
-                goals,
-                steplog,
-                reporter.line,
-                cfg.train.eval_every_steps,
-                cfg.train.eval_episodes,
-                cfg.train.eval_goal,
-            )
+            else EvaluationCallback(envs.eval, self.goals, log, tr.eval_every_steps, tr.eval_episodes, tr.eval_goal)
         )
-        callbacks = cls(episodes, goals, evaluation, None, None)  # type: ignore[arg-type]
-        callbacks.checkpointer = RunCheckpointer(
-            run, model, envs, steplog, cfg.train.keep_checkpoints, callbacks.state_dict
+        self.checkpointer = RunCheckpointer(
+            run.checkpoints_dir,
+            model,
+            envs.train,
+            envs.eval,
+            tr.keep_checkpoints,
+            self.state_dict,
+            lambda step, name: log.event("checkpoint", name, step, show=False),
         )
         jobs = [
-            episodes,
-            goals,
-            LearnerStatsCallback(reporter),
-            ProgressCallback(reporter, episodes, goals),
-            CheckpointCallback(callbacks.checkpointer, cfg.train.checkpoint_every_steps, snapshot=spec.off_policy),
-            StopRequestCallback(stop, callbacks.checkpointer, spec.off_policy),
+            self.episodes,
+            self.goals,
+            LearnerStatsCallback(log.reporter),
+            ProgressCallback(log.reporter, self.episodes, self.goals),
+            CheckpointCallback(self.checkpointer, tr.checkpoint_every_steps, snapshot=spec.off_policy),
+            StopRequestCallback(stop, self.checkpointer, spec.off_policy),
         ]
-        callbacks.all = CallbackList(jobs + ([] if evaluation is None else [evaluation]))
-        return callbacks
+        self.log_interval = spec.log_interval
+        self.all = CallbackList(jobs + ([] if self.evaluation is None else [self.evaluation]))
 
     def state_dict(self) -> dict[str, Any]:
         return {
@@ -510,21 +384,15 @@ class _Callbacks:
 
 # -- 5. learn, and what happens when it stops ---------------------------------------------------------------------
 def _learn(
-    cfg: Config,
-    model: BaseAlgorithm,
-    envs: _TrainingEnvs,
-    callbacks: _Callbacks,
-    run: RunDir,
-    reporter: Reporter,
-    stop: StopRequest,
-    checkpoint: CheckpointInfo | None,
+    cfg: Config, model: BaseAlgorithm, envs: _TrainingEnvs, callbacks: _Callbacks, log: RunLog, stop: StopRequest
 ) -> TrainResult:
+    run = callbacks.run
     if cfg.train.eval_every_steps and envs.eval is None:
-        reporter.line(
+        log.line(
             "no evaluation during training on the table (it would move the same mirrors); evaluate "
             f"checkpoints afterwards with: fibercouple evaluate {run.path}"
         )
-    reporter.line(
+    log.line(
         f"training {cfg.agent.algo} in {run.path} from step {model.num_timesteps} to {cfg.train.total_steps} "
         f"(goal {envs.unwrapped.goal:.3f}, seed {cfg.seed}); Ctrl-C stops safely"
     )
@@ -533,13 +401,15 @@ def _learn(
     try:
         if remaining > 0:
             with _stop_on_signals(stop):
-                model.learn(remaining, callback=callbacks.all, reset_num_timesteps=False, log_interval=4)
+                model.learn(
+                    remaining, callback=callbacks.all, reset_num_timesteps=False, log_interval=callbacks.log_interval
+                )
         if callbacks.evaluation is not None and callbacks.evaluation.last_step != model.num_timesteps:
             callbacks.evaluation.evaluate(int(model.num_timesteps))  # the final model is always evaluated
         return TrainResult(run.path, int(model.num_timesteps), False, callbacks.checkpointer.save())
     except TrainingInterrupted as why:
         last = find_checkpoint(run.checkpoints_dir)
-        reporter.line(
+        log.line(
             f"stopped ({why}) at step {last.step}; checkpoint written. {_table_state(envs.unwrapped)}{resume_hint}"
         )
         return TrainResult(run.path, int(model.num_timesteps), True, last)
@@ -549,11 +419,11 @@ def _learn(
         saved = callbacks.checkpointer.save_last_safe_point()
         where = f"checkpoint at step {saved.step}" if saved else "no checkpoint yet"
         if isinstance(err, EmergencyStopError) and stop.requested:
-            reporter.line(
+            log.line(
                 f"stopped ({stop.reason}): every axis was stopped; {where}. {_table_state(envs.unwrapped)}{resume_hint}"
             )
             return TrainResult(run.path, int(model.num_timesteps), True, saved)
-        callbacks.checkpointer.steplog.log_event(int(model.num_timesteps), "error", str(err))
+        log.event("error", str(err), int(model.num_timesteps), show=False)
         raise RunAbortedError(
             f"{err}\n{where}; {_table_state(envs.unwrapped)}after fixing the cause, continue with: "
             f"fibercouple train --resume {run.path}"

@@ -9,41 +9,15 @@ of TD3 and the target updates follow. The replay buffer only comes along with ``
 
 from __future__ import annotations
 
-import pickle
-import zipfile
-from pathlib import Path
-
 import torch
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.vec_env import VecEnv
 
-from fibercouple.agents.checkpoint import CheckpointInfo, find_checkpoint, load_replay_buffer
-from fibercouple.agents.registry import get_algorithm
+from fibercouple.agents.checkpoint import CheckpointInfo, find_checkpoint, load_algorithm, load_replay_buffer
+from fibercouple.agents.runlog import RunLog
+from fibercouple.agents.sources import RunRef
 from fibercouple.config import Config
 from fibercouple.errors import CheckpointError, RunDirError
-from fibercouple.store.run_dir import RunDir
-from fibercouple.store.steplog import StepLog
-
-
-def load_algorithm(cfg: Config, path: Path, env: VecEnv | None) -> BaseAlgorithm:
-    """The model saved at ``path`` (a ``model.zip``), attached to ``env`` if given."""
-    spec = get_algorithm(cfg.agent.algo)
-    try:
-        # force_reset=False: continue from the saved last observation instead of resetting the env.
-        return spec.cls.load(path, env=env, device=cfg.agent.device, force_reset=False)
-    except (zipfile.BadZipFile, EOFError, OSError, pickle.UnpicklingError) as err:
-        raise CheckpointError(f"the model {path} cannot be read ({err}); the file is damaged") from None
-    except ValueError as err:  # SB3 checks the spaces
-        raise CheckpointError(f"the checkpoint {path} does not fit this configuration: {err}") from None
-
-
-def parse_init_from(text: str) -> tuple[Path, int | None]:
-    """``RUN`` or ``RUN:STEP``."""
-    path, sep, step = text.rpartition(":")
-    if sep and step.isdigit():
-        return Path(path), int(step)
-    return Path(text), None
 
 
 def learned_tensors(model: BaseAlgorithm) -> list[str]:
@@ -68,11 +42,10 @@ def copy_learned_state(source: BaseAlgorithm, target: BaseAlgorithm) -> None:
         target._n_updates = source._n_updates
 
 
-def check_init_source(cfg: Config, init_from: str) -> tuple[Config, CheckpointInfo]:
+def check_init_source(cfg: Config, init_from: RunRef) -> tuple[Config, CheckpointInfo]:
     """The configuration and the intact checkpoint that ``--init-from`` names; refused if it cannot serve ``cfg``."""
-    path, step = parse_init_from(init_from)
     try:
-        source = RunDir.open(path)
+        source = init_from.open()
     except RunDirError as err:
         raise RunDirError(f"--init-from {init_from}: {err}") from None
     source_cfg = source.config()
@@ -82,12 +55,12 @@ def check_init_source(cfg: Config, init_from: str) -> tuple[Config, CheckpointIn
             "the weights only fit the same algorithm"
         )
     try:
-        return source_cfg, find_checkpoint(source.checkpoints_dir, step)
+        return source_cfg, find_checkpoint(source.checkpoints_dir, init_from.step)
     except CheckpointError as err:
         raise CheckpointError(f"--init-from {init_from}: {err}") from None
 
 
-def initialise_from(model: BaseAlgorithm, cfg: Config, init_from: str, init_replay: bool, steplog: StepLog) -> None:
+def initialise_from(model: BaseAlgorithm, cfg: Config, init_from: RunRef, init_replay: bool, log: RunLog) -> None:
     """Start ``model`` from the learned state (and optionally the replay buffer) of another run's checkpoint."""
     source_cfg, info = check_init_source(cfg, init_from)
     other = load_algorithm(source_cfg, info.path / "model.zip", None)
@@ -111,6 +84,4 @@ def initialise_from(model: BaseAlgorithm, cfg: Config, init_from: str, init_repl
             raise CheckpointError(f"--init-replay: {cfg.agent.algo} has no replay buffer")
         load_replay_buffer(buffer, info.path / "replay_buffer.npz")
     carried = ", ".join(["weights", "optimisers", *learned_tensors(other)])
-    steplog.log_event(
-        0, "init_from", f"{carried} from {info.path}" + (" with its replay buffer" if init_replay else "")
-    )
+    log.event("init_from", f"{carried} from {info.path}" + (" with its replay buffer" if init_replay else ""), 0, False)

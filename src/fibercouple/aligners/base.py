@@ -7,21 +7,22 @@ the true positions or the optimum, so what works here works on the table. Its st
 learn the table) and round-trips through :meth:`Aligner.state_dict`; its randomness comes from the generator it is
 given.
 
-The hooks follow the episode loop of :func:`fibercouple.agents.evaluation.run_episode`: ``begin_episode(info)`` after
-each reset, ``act(obs, env)`` for each move, ``observe(info)`` after it.
+An aligner is a :class:`~fibercouple.episodes.Policy`: the episode loop (:func:`fibercouple.episodes.run_episode`)
+calls ``begin_episode(info)`` after each reset, ``act(obs, env)`` for each move, ``observe(info)`` after it.
 """
 
 from __future__ import annotations
 
-from abc import ABC, abstractmethod
+from abc import abstractmethod
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
 from fibercouple.config import Config
+from fibercouple.episodes.policy import Policy
 from fibercouple.errors import ConfigError
 
 #: Readings below this are noise, not light: their logarithm would dominate a fit.
@@ -58,7 +59,7 @@ class MoveSeen:
         return self.counters_before + np.outer(fractions, self.counters_after - self.counters_before)
 
 
-class Aligner(ABC):
+class Aligner(Policy):
     """A training-free policy that couples the light by moving the axes through the env.
 
     :param cfg: the configuration (``[aligner]``, the env's a_max and goal, the calibrated widths).
@@ -66,7 +67,8 @@ class Aligner(ABC):
     """
 
     #: The name in the registry and on the command line.
-    name: ClassVar[str]
+    name: str
+    kind = "aligner"
 
     def __init__(self, cfg: Config, rng: np.random.Generator) -> None:
         """See the class docstring."""
@@ -116,7 +118,7 @@ class Aligner(ABC):
         self.learn(move)
 
     # -- what each aligner decides -------------------------------------------------------------------------------
-    def start_episode(self) -> None:  # noqa: B027 - optional hook
+    def start_episode(self) -> None:
         """Called after each reset (``counters`` and ``power`` are set)."""
 
     @abstractmethod
@@ -151,7 +153,7 @@ class Aligner(ABC):
         """What this aligner learned about the table (none by default)."""
         return {}
 
-    def load_learned_state(self, state: dict[str, Any]) -> None:  # noqa: B027 - optional hook
+    def load_learned_state(self, state: dict[str, Any]) -> None:
         """Restore :meth:`learned_state`."""
 
     # -- helpers -----------------------------------------------------------------------------------------------

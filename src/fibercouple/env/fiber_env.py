@@ -17,7 +17,7 @@ from fibercouple.bench.safety import SafetyGuard
 from fibercouple.bench.virtual import VirtualBench
 from fibercouple.config import Config
 from fibercouple.env.resets import ResetProcedure, ResetReport
-from fibercouple.env.reward import max_return, reward
+from fibercouple.env.reward import reward, run_max_return
 from fibercouple.errors import BenchError
 
 #: Declared range of every efficiency in the observation.
@@ -235,11 +235,9 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             if self._draw is not None and isinstance(self.bench, VirtualBench):
                 self._randomizer.apply(self.bench, self._draw, misalign=False)  # the saved offset has drifted since
 
-    def max_return(self, goal: float | None = None, peak_power: float | None = None) -> float:
-        """The return of reaching the peak at t = 1 (the paper's normaliser); the peak defaults to the testbed's."""
-        peak = self.config.testbed.amplitude if peak_power is None else peak_power
-        g = self._goal if goal is None else goal
-        return max_return(peak, self.horizon, self.p_fail, g, self.p_min, self.config.reward)
+    def max_return(self, goal: float | None = None) -> float:
+        """The paper's normaliser at ``goal`` (default: the goal in effect); see :func:`.reward.run_max_return`."""
+        return run_max_return(self.config, self._goal if goal is None else goal)
 
     # -- gymnasium API -----------------------------------------------------------------------------------------
     def reset(

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from fibercouple.config import RewardConfig
+from fibercouple.config import Config, RewardConfig
 
 
 def reward(
@@ -45,6 +45,18 @@ def max_return(peak_power: float, horizon: int, p_fail: float, p_goal: float, p_
     if peak_power <= p_goal:
         raise ValueError(f"peak_power={peak_power} must exceed p_goal={p_goal} for the goal to be reachable")
     return reward(peak_power, 1, horizon, p_fail, p_goal, p_min, c)
+
+
+def normalizing_peak_power(cfg: Config) -> float:
+    """The peak of the normaliser: ``train.normalization_peak_power``, or the testbed's amplitude."""
+    return cfg.train.normalization_peak_power or cfg.testbed.amplitude
+
+
+def run_max_return(cfg: Config, goal: float | None = None) -> float:
+    """The normaliser of a run's returns at ``goal`` (default ``env.p_goal``): one definition for every figure."""
+    env = cfg.env
+    g = env.p_goal if goal is None else goal
+    return max_return(normalizing_peak_power(cfg), env.max_episode_steps, env.p_fail, g, env.p_min, cfg.reward)
 
 
 def normalized_return(

@@ -24,12 +24,12 @@ from typing import Any, TextIO
 import gymnasium as gym
 import numpy as np
 
-from fibercouple.agents.evaluation import distribution, run_episode
-from fibercouple.agents.policies import Agent
 from fibercouple.agents.progress import clock_text
 from fibercouple.bench.protocol import Waitable
 from fibercouple.config import Config, save_config
 from fibercouple.env.fiber_env import fiber_env
+from fibercouple.episodes import Policy, run_episode
+from fibercouple.episodes.protocols import distribution
 from fibercouple.errors import ConfigError, FiberCoupleError
 from fibercouple.plots.holding import plot_holding
 from fibercouple.store.holdlog import HoldLog, Recoupling, fraction_above
@@ -163,45 +163,46 @@ class EventRelay:
         self._sink = sink
 
     def __call__(self, kind: str, message: str) -> None:
-        """Receive one event of the bench."""
-        if self.echo is not None:
-            self.echo(message)
+        """Receive one event of the bench: logged first, then shown, so a shown event is never missing."""
         if self._sink is not None:
             self._sink(kind, message)
+        if self.echo is not None:
+            self.echo(message)
 
 
 def hold_coupling(
     env: gym.Env,
-    coupler: Agent,
+    policy: Policy,
     settings: HoldSettings,
     out_dir: Path,
     *,
-    name: str,
+    name: str | None = None,
     seed: int | None = None,
     stream: TextIO | None = None,
     interval_s: float = 30.0,
     sleep: Callable[[float], None] = time.sleep,
     events: EventRelay | None = None,
 ) -> HoldSummary:
-    """Hold the coupling of ``env``'s bench with ``coupler`` (a trained agent or an aligner) until the duration ends.
+    """Hold the coupling of ``env``'s bench with ``policy`` (a trained agent or an aligner) until the duration ends.
 
-    Writes ``out_dir``: ``config.toml``, ``guard.sqlite`` (readings, re-couplings, events), ``power.png`` and
+    Writes ``out_dir``: ``config.toml``, ``hold.sqlite`` (readings, re-couplings, events), ``power.png`` and
     ``summary.json``. Ctrl-C stops every axis at once and still writes them (``stopped_by = "ctrl-c"``); a bench
     error stops the axes, writes them, and is raised.
 
-    :param name: what re-couples, for the files and the live line (``quadratic``, ``RUN:STEP``).
+    :param name: what re-couples, for the files and the live line (default: the policy's name).
     :param seed: the first reset's seed (on the testbed it restarts the simulation).
     :param sleep: how to wait on the table's wall clock (tests pass a fake).
     :param events: the relay the env's bench reports to; its events go to the log too.
     """
+    name = name or policy.name
     inner = fiber_env(env)
     cfg = inner.config
     settings.check(cfg)
     out_dir.mkdir(parents=True, exist_ok=True)
     save_config(cfg, out_dir / "config.toml")
-    log = HoldLog(out_dir / "guard.sqlite")
+    log = HoldLog(out_dir / "hold.sqlite")
     line = _Line(stream if stream is not None else sys.stdout, interval_s)
-    session = _Session(env, coupler, settings, log, line, name, sleep)
+    session = _Session(env, policy, settings, log, line, name, sleep)
     if events is not None:
         events.attach(lambda kind, message: log.event(session.now(), kind, message))
     error: BaseException | None = None
@@ -236,7 +237,7 @@ class _Session:
     def __init__(
         self,
         env: gym.Env,
-        coupler: Agent,
+        policy: Policy,
         settings: HoldSettings,
         log: HoldLog,
         line: _Line,
@@ -245,7 +246,7 @@ class _Session:
     ) -> None:
         self.env = env
         self.inner = fiber_env(env)
-        self.coupler = coupler
+        self.policy = policy
         self.settings = settings
         self.log = log
         self.line = line
@@ -313,7 +314,7 @@ class _Session:
                 self.log.event(self.now(), "neutral", f"power {power:.4f}: back to neutral ({report.moves} moves)")
                 self.reading(self.now(), report.power, "recouple")
             obs, info = self.env.reset(options={"start_here": True})
-            record = run_episode(self.env, self.coupler, obs, info)
+            record = run_episode(self.env, self.policy, obs, info)
             episodes += 1
             steps += record.steps
             for t, p in record.trace[1:]:
@@ -371,7 +372,7 @@ def _write_outputs(
     spans: list[tuple[float, float]],
 ) -> list[Path]:
     readings = log.readings()
-    files = [out_dir / "guard.sqlite"]
+    files = [out_dir / "hold.sqlite"]
     if len(readings):
         title = f"guard {name}: {summary.fraction_above:.2%} of the time at or above {settings.threshold:g}"
         files.append(

@@ -5,17 +5,14 @@ The paper's experiments as grids of settings × seeds, run and reported (:mod:`~
 starts (:mod:`~fibercouple.studies.compare`).
 """
 
-from fibercouple.studies.compare import Comparison, Contender, agent_contender, aligner_contender, compare
+from fibercouple.studies.compare import Comparison, compare
 from fibercouple.studies.report import write_report
 from fibercouple.studies.runner import open_study, run_study
 from fibercouple.studies.spec import StudySpec, load_study, plan_runs
 
 __all__ = [
     "Comparison",
-    "Contender",
     "StudySpec",
-    "agent_contender",
-    "aligner_contender",
     "compare",
     "load_study",
     "open_study",

@@ -1,7 +1,7 @@
 """Trained agents and aligners side by side, on identical starts: ``fibercouple compare``.
 
 Every contender runs on a fresh env of one configuration, and try k of every contender begins with
-``reset(seed=seed + k)`` (:func:`~fibercouple.agents.evaluation.evaluate_common_starts`): the same start power and
+``reset(seed=seed + k)`` (:func:`~fibercouple.episodes.protocols.evaluate_common_starts`): the same start power and
 positions for all. Agents act deterministically; aligners keep what they learn from one try to the next, as they
 would on a table. The results go to ``compare.json`` (one entry per contender, with the keys of ``evaluate``'s
 until-goal JSON), a CSV of the tries per contender (start power and counters included) and a PNG of the steps to
@@ -19,33 +19,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from fibercouple.agents.evaluation import UntilGoalResult, evaluate_common_starts
-from fibercouple.agents.policies import Agent, ModelAgent
-from fibercouple.agents.train import load_model
-from fibercouple.agents.transfer import parse_init_from
-from fibercouple.aligners import make_aligner
 from fibercouple.bench.factory import EventSink
 from fibercouple.config import Config
 from fibercouple.env.fiber_env import fiber_env, make_env
+from fibercouple.episodes import Policy
+from fibercouple.episodes.protocols import UntilGoalResult, evaluate_common_starts
 from fibercouple.errors import ConfigError
 from fibercouple.plots.steps_ecdf import plot_steps_ecdf
-from fibercouple.store.run_dir import RunDir
 
 PROTOCOLS = ("until-goal", "episodes")
 #: until-goal: a try gives up after this many episodes (the paper's test never gave up).
 MAX_EPISODES_PER_TRY = 100
-
-
-@dataclass
-class Contender:
-    """One policy in the comparison: a trained agent (a run's checkpoint) or an aligner."""
-
-    name: str
-    kind: str  # "agent" or "aligner"
-    agent: Agent
-    observation_shape: tuple[int, ...] | None = None
 
 
 @dataclass
@@ -58,22 +42,9 @@ class Comparison:
     files: list[Path]
 
 
-def agent_contender(spec: str) -> Contender:
-    """``RUN`` or ``RUN:STEP``: that run's model (the newest intact checkpoint by default), acting deterministically."""
-    path, step = parse_init_from(spec)
-    run = RunDir.open(path)
-    model, step = load_model(run, step)
-    return Contender(f"{run.path.name}@{step}", "agent", ModelAgent(model), tuple(model.observation_space.shape or ()))
-
-
-def aligner_contender(name: str, cfg: Config, seed: int) -> Contender:
-    """The aligner ``name``, seeded from ``seed``."""
-    return Contender(name, "aligner", make_aligner(cfg, np.random.default_rng(seed), name))
-
-
 def compare(
     cfg: Config,
-    contenders: list[Contender],
+    contenders: list[Policy],
     out_dir: Path,
     *,
     protocol: str = "until-goal",
@@ -83,6 +54,8 @@ def compare(
     progress: Callable[[str], None] = lambda line: None,
 ) -> Comparison:
     """Run every contender from the same ``tries`` starts and write the comparison into ``out_dir``.
+
+    :param contenders: policies (a run's agent or an aligner: :func:`~fibercouple.agents.sources.load_policy`).
 
     :param protocol: ``until-goal`` (episodes until the goal, at most 100 per try) or ``episodes`` (one episode
         per start: first-episode success only).
@@ -107,7 +80,7 @@ def compare(
                 )
             fiber_env(env).set_goal(cfg.env.p_goal)
             progress(f"{contender.name}: {tries} tries ...")
-            result = evaluate_common_starts(env, contender.agent, tries, seed, per_try)
+            result = evaluate_common_starts(env, contender, tries, seed, per_try)
         finally:
             env.close()
         results[contender.name] = result

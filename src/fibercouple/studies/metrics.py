@@ -2,10 +2,10 @@
 
 **The paper's metric** (SPEC §1.4), computed the paper's way so a curve can be set beside the paper's:
 
-1. ``ep_rew_mean`` as SB3 logs it: the mean return of the last 100 episodes of the agent, written when an
-   off-policy algorithm ends its every 4th episode (``learn(log_interval=4)``, as the trainer calls it), and after
-   every rollout of ``n_steps`` steps (PPO, ``log_interval=1``) or every 100 rollouts (A2C, its default), at the step
-   count of that moment;
+1. ``ep_rew_mean`` as SB3 logs it: the mean return of the last 100 episodes of the agent, written at the
+   algorithm's ``log_interval`` (its registry entry, SB3's defaults, as the trainer calls ``learn``): when an
+   off-policy algorithm ends its every 4th episode, and after every rollout of ``n_steps`` steps (PPO) or every 100
+   rollouts (A2C), at the step count of that moment;
 2. divided by R_max, the return of reaching the peak at t = 1 at the run's final goal (peak 0.92 on the testbed,
    ``train.normalization_peak_power`` if set);
 3. smoothed per run with pandas' ``ewm(alpha=0.01)`` (mean and ``std``);
@@ -30,16 +30,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from fibercouple.agents.registry import get_algorithm
 from fibercouple.config import Config
-from fibercouple.env.reward import max_return
+from fibercouple.env.reward import run_max_return
 from fibercouple.store.steplog import StepLog
 
-#: SB3's window of ``ep_rew_mean`` (``stats_window_size``) and the trainer's ``log_interval`` (off-policy).
+#: SB3's window of ``ep_rew_mean`` (``stats_window_size``).
 WINDOW_EPISODES = 100
-OFF_POLICY_LOG_EVERY_EPISODES = 4
-#: ``learn()``'s default ``log_interval`` of the on-policy algorithms: rollouts between log points.
-ON_POLICY_LOG_ROLLOUTS = {"ppo": 1, "a2c": 100}
-DEFAULT_N_STEPS = {"ppo": 2048, "a2c": 5}
 EWM_ALPHA = 0.01
 ROUND_STEPS = 500
 
@@ -56,9 +53,7 @@ def read_episodes(steplog: Path) -> pd.DataFrame:
 
 def r_max(cfg: Config) -> float:
     """The paper's normaliser: the return of reaching the peak at t = 1 at the run's final goal."""
-    peak = cfg.train.normalization_peak_power or cfg.testbed.amplitude
-    env = cfg.env
-    return max_return(peak, env.max_episode_steps, env.p_fail, env.p_goal, env.p_min, cfg.reward)
+    return run_max_return(cfg)
 
 
 def ep_rew_mean(episodes: pd.DataFrame, algo: str, n_steps: int | None = None) -> pd.DataFrame:
@@ -68,13 +63,14 @@ def ep_rew_mean(episodes: pd.DataFrame, algo: str, n_steps: int | None = None) -
     if len(returns) == 0:
         return pd.DataFrame({"step": np.array([], dtype=np.int64), "value": np.array([], dtype=float)})
     window = pd.Series(returns).rolling(WINDOW_EPISODES, min_periods=1).mean().to_numpy()
-    if algo in ON_POLICY_LOG_ROLLOUTS:
-        period = (n_steps or DEFAULT_N_STEPS[algo]) * ON_POLICY_LOG_ROLLOUTS[algo]
+    spec = get_algorithm(algo)
+    if not spec.off_policy:
+        period = (n_steps or spec.n_steps or 1) * spec.log_interval
         steps = np.arange(period, int(ends[-1]) + 1, period, dtype=np.int64)
         done = np.searchsorted(ends, steps, side="right")  # episodes ended by each log point
         keep = done > 0  # SB3 logs no ep_rew_mean before the first episode ends
         return pd.DataFrame({"step": steps[keep], "value": window[done[keep] - 1]})
-    index = np.arange(OFF_POLICY_LOG_EVERY_EPISODES - 1, len(returns), OFF_POLICY_LOG_EVERY_EPISODES)
+    index = np.arange(spec.log_interval - 1, len(returns), spec.log_interval)
     return pd.DataFrame({"step": ends[index], "value": window[index]})
 
 

@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fibercouple.agents.evaluation import evaluate_episodes, evaluate_shift, evaluate_until_goal
-from fibercouple.agents.policies import HoldAgent, OracleAgent
-from fibercouple.agents.reports import evaluate_agent
+from fibercouple.agents.reports import evaluate_policy
 from fibercouple.env import make_env
+from fibercouple.episodes import HoldPolicy, OraclePolicy
+from fibercouple.episodes.protocols import evaluate_episodes, evaluate_shift, evaluate_until_goal
 from tests.conftest import make_cfg
 
 #: Large enough moves that the oracle reaches the peak from any start with P ≥ P_min in one step.
@@ -24,7 +24,7 @@ def _env(*overrides: str):  # type: ignore[no-untyped-def]
 
 
 def test_the_oracle_reaches_the_goal_in_one_step_every_time() -> None:
-    result = evaluate_episodes(_env(*REACH), OracleAgent(), 50)
+    result = evaluate_episodes(_env(*REACH), OraclePolicy(), 50)
     assert result.p_goal == 1.0 and result.p_fail == 0.0
     assert result.steps_to_goal == {"median": 1.0, "p75": 1.0, "p90": 1.0, "max": 1.0}
     assert result.mean_final_power == pytest.approx(0.92)
@@ -33,7 +33,7 @@ def test_the_oracle_reaches_the_goal_in_one_step_every_time() -> None:
 
 def test_until_goal_with_the_oracle() -> None:
     env = _env(*REACH)
-    result = evaluate_until_goal(env, OracleAgent(), 20)
+    result = evaluate_until_goal(env, OraclePolicy(), 20)
     summary = result.summary()
     assert summary["reached"] == 1.0 and summary["first_episode_success"] == 1.0
     assert summary["steps_to_goal"] == {"median": 1.0, "p75": 1.0, "p90": 1.0, "max": 1.0}
@@ -48,14 +48,14 @@ def test_until_goal_with_the_oracle() -> None:
 
 def test_until_goal_counts_resets_and_gives_up() -> None:
     # Holding still never reaches the goal: every episode is truncated and the try gives up.
-    result = evaluate_until_goal(_env("env.max_episode_steps=3"), HoldAgent(), 2, max_episodes_per_try=4)
+    result = evaluate_until_goal(_env("env.max_episode_steps=3"), HoldPolicy(), 2, max_episodes_per_try=4)
     assert [t.reached for t in result.tries] == [False, False]
     assert [t.resets for t in result.tries] == [3, 3]
     assert math.isnan(result.summary()["seconds_to_goal"]["median"])
 
 
 def test_holding_still_keeps_the_start_power() -> None:
-    result = evaluate_episodes(_env("env.max_episode_steps=5"), HoldAgent(), 10)
+    result = evaluate_episodes(_env("env.max_episode_steps=5"), HoldPolicy(), 10)
     assert result.p_goal == 0.0 and result.p_fail == 0.0
     assert all(r.outcome == "truncated" and r.steps == 5 for r in result.records)
     assert result.mean_final_power == pytest.approx(np.mean([r.start_power for r in result.records]))
@@ -63,7 +63,7 @@ def test_holding_still_keeps_the_start_power() -> None:
 
 def test_shift_protocol_moves_the_optimum() -> None:
     env = _env(*REACH)
-    results = evaluate_shift(env, OracleAgent(), 10, np.random.default_rng(0))
+    results = evaluate_shift(env, OraclePolicy(), 10, np.random.default_rng(0))
     assert [r.k for r in results] == [0, 1, 2, 3, 4]
     assert all(r.p_goal == 1.0 for r in results)  # the oracle knows where the optimum went
     assert np.array_equal(env.unwrapped.bench.optimum_steps(), env.unwrapped.bench.coupling.centre_steps)
@@ -71,7 +71,7 @@ def test_shift_protocol_moves_the_optimum() -> None:
 
 def test_reports_are_written(tmp_path: Path) -> None:
     cfg = make_cfg(*REACH)
-    report = evaluate_agent(cfg, OracleAgent(), "until-goal", tmp_path, step=5, tries=5)
+    report = evaluate_policy(cfg, OraclePolicy(), "until-goal", tmp_path, step=5, tries=5)
     names = sorted(p.name for p in report.files)
     assert names == [
         "until-goal-step5-tries.csv",
@@ -82,5 +82,10 @@ def test_reports_are_written(tmp_path: Path) -> None:
     assert json.loads((tmp_path / "until-goal-step5.json").read_text())["first_episode_success"] == 1.0
     assert "reached 100%" in report.table
     assert (tmp_path / "until-goal-step5.csv").read_text().startswith("try,reset_number,time_in_s,Power")
+    class SevenWide(OraclePolicy):
+        @property
+        def observation_shape(self) -> tuple[int, ...]:
+            return (7,)
+
     with pytest.raises(ValueError, match="observes shape"):
-        evaluate_agent(cfg, OracleAgent(), "episodes", tmp_path, model_obs_shape=(7,))
+        evaluate_policy(cfg, SevenWide(), "episodes", tmp_path)

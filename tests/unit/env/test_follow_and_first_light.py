@@ -95,12 +95,12 @@ def test_follow_survives_a_checkpoint_and_a_fresh_sequence_forgets() -> None:
 
 
 def test_the_env_notes_its_goal_states_and_its_checkpoint_keeps_them() -> None:
-    from fibercouple.agents.policies import OracleAgent
+    from fibercouple.episodes import OraclePolicy
 
     cfg = make_cfg("reset.neutral='follow'", "testbed.drift_steps_per_s=[20, 0, 0, 0]")
     env = make_env(cfg)
     obs, _ = env.reset(seed=0)
-    agent = OracleAgent()
+    agent = OraclePolicy()
     terminated = False
     while not terminated:
         obs, _, terminated, truncated, info = env.step(agent.act(obs, env))

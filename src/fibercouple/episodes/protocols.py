@@ -19,8 +19,9 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
-from fibercouple.agents.policies import Agent
 from fibercouple.bench.virtual import VirtualBench
+from fibercouple.episodes.loop import EpisodeRecord, run_episode
+from fibercouple.episodes.policy import Policy
 from fibercouple.errors import ConfigError
 from fibercouple.optics.coupling import shifted_offsets
 
@@ -28,57 +29,6 @@ from fibercouple.optics.coupling import shifted_offsets
 #: the evaluations during training, and those of ``fibercouple evaluate``.
 IN_TRAINING_EVAL_SEED_OFFSET = 1_000_003
 EVALUATE_COMMAND_SEED_OFFSET = 2_000_003
-
-
-@dataclass
-class EpisodeRecord:
-    """One episode: powers are efficiencies, times on the bench's clock (s)."""
-
-    start_power: float
-    end_power: float
-    steps: int
-    outcome: str  # "goal", "fail" or "truncated"
-    episode_return: float
-    start_time_s: float
-    end_time_s: float
-    reset_s: float
-    trace: list[tuple[float, float]] = field(default_factory=list)  # (time_s, power), P_0 first
-
-
-def run_episode(env: gym.Env, agent: Agent, obs: np.ndarray, info: dict[str, Any]) -> EpisodeRecord:
-    """Run one episode from a fresh reset (``obs``, ``info``) to its end.
-
-    An agent with ``begin_episode(info)`` and ``observe(info)`` (an aligner) is also shown the reset's and each
-    step's ``info``.
-    """
-    record = EpisodeRecord(
-        start_power=float(info["power"]),
-        end_power=float(info["power"]),
-        steps=0,
-        outcome="truncated",
-        episode_return=0.0,
-        start_time_s=float(info["time_s"]),
-        end_time_s=float(info["time_s"]),
-        reset_s=float(info["reset"]["duration_s"]),
-        trace=[(float(info["time_s"]), float(info["power"]))],
-    )
-    begin, observe = getattr(agent, "begin_episode", None), getattr(agent, "observe", None)
-    if begin is not None:  # an aligner: it learns from what the table shows, not from the observation alone
-        begin(info)
-    done = False
-    while not done:
-        obs, reward, terminated, truncated, info = env.step(agent.act(obs, env))
-        if observe is not None:
-            observe(info)
-        record.steps += 1
-        record.episode_return += float(reward)
-        record.trace.append((float(info["time_s"]), float(info["power"])))
-        done = terminated or truncated
-        if terminated:
-            record.outcome = info["outcome"]
-    record.end_power = float(info["power"])
-    record.end_time_s = float(info["time_s"])
-    return record
 
 
 def distribution(values: list[float]) -> dict[str, float]:
@@ -111,14 +61,14 @@ class EpisodesResult:
         return {k: v for k, v in asdict(self).items() if k != "records"}
 
 
-def evaluate_episodes(env: gym.Env, agent: Agent, episodes: int) -> EpisodesResult:
+def evaluate_episodes(env: gym.Env, policy: Policy, episodes: int) -> EpisodesResult:
     """Run ``episodes`` episodes, each after a reset of ``env`` (its sequence continues, it is not reseeded)."""
     if episodes < 1:
         raise ValueError(f"episodes={episodes}: expected at least 1")
     records = []
     for _ in range(episodes):
         obs, info = env.reset()
-        records.append(run_episode(env, agent, obs, info))
+        records.append(run_episode(env, policy, obs, info))
     outcomes = [r.outcome for r in records]
     return EpisodesResult(
         episodes=episodes,
@@ -166,7 +116,7 @@ class UntilGoalResult:
 
 def _run_try(
     env: gym.Env,
-    agent: Agent,
+    policy: Policy,
     k: int,
     obs: NDArray[np.float32],
     info: dict[str, Any],
@@ -177,7 +127,7 @@ def _run_try(
     t0, resets = float(info["time_s"]), 0
     rows.append((k, 0, 0.0, float(info["power"])))
     while True:
-        episode = run_episode(env, agent, obs, info)
+        episode = run_episode(env, policy, obs, info)
         rows.extend((k, resets, t - t0, p) for t, p in episode.trace[1:])
         if episode.outcome == "goal":
             return TryRecord(k, True, episode.end_time_s - t0, resets, episode.steps)
@@ -188,7 +138,7 @@ def _run_try(
         rows.append((k, resets, float(info["time_s"]) - t0, float(info["power"])))
 
 
-def evaluate_until_goal(env: gym.Env, agent: Agent, tries: int, max_episodes_per_try: int = 100) -> UntilGoalResult:
+def evaluate_until_goal(env: gym.Env, policy: Policy, tries: int, max_episodes_per_try: int = 100) -> UntilGoalResult:
     """The paper's reset-until-goal test (see the module docstring); a try gives up after ``max_episodes_per_try``."""
     if tries < 1:
         raise ValueError(f"tries={tries}: expected at least 1")
@@ -196,13 +146,13 @@ def evaluate_until_goal(env: gym.Env, agent: Agent, tries: int, max_episodes_per
     rows: list[tuple[int, int, float, float]] = []
     obs, info = env.reset()
     for k in range(tries):
-        records.append(_run_try(env, agent, k, obs, info, max_episodes_per_try, rows))
+        records.append(_run_try(env, policy, k, obs, info, max_episodes_per_try, rows))
         obs, info = env.reset()
     return UntilGoalResult(records, rows)
 
 
 def evaluate_common_starts(
-    env: gym.Env, agent: Agent, tries: int, seed: int, max_episodes_per_try: int = 1
+    env: gym.Env, policy: Policy, tries: int, seed: int, max_episodes_per_try: int = 1
 ) -> UntilGoalResult:
     """The until-goal protocol from starts that do not depend on the agent: try k begins with ``reset(seed=seed + k)``.
 
@@ -219,7 +169,7 @@ def evaluate_common_starts(
     for k in range(tries):
         obs, info = env.reset(seed=seed + k)
         starts.append((float(info["power"]), [int(x) for x in info["positions_steps"]]))
-        records.append(_run_try(env, agent, k, obs, info, max_episodes_per_try, rows))
+        records.append(_run_try(env, policy, k, obs, info, max_episodes_per_try, rows))
     return UntilGoalResult(records, rows, starts)
 
 
@@ -235,7 +185,7 @@ class ShiftResult:
 
 
 def evaluate_shift(
-    env: gym.Env, agent: Agent, episodes: int, rng: np.random.Generator, ks: range = range(5)
+    env: gym.Env, policy: Policy, episodes: int, rng: np.random.Generator, ks: range = range(5)
 ) -> list[ShiftResult]:
     """The shifted-means test: before each episode, k random coordinates of the optimum move by ±σ."""
     inner = env.unwrapped
@@ -249,7 +199,7 @@ def evaluate_shift(
         for _ in range(episodes):
             bench.misalign(shifted_offsets(width, k, rng))
             obs, info = env.reset(options={"measure_power": True})
-            records.append(run_episode(env, agent, obs, info))
+            records.append(run_episode(env, policy, obs, info))
         outcomes = [r.outcome for r in records]
         results.append(
             ShiftResult(

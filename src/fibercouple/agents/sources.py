@@ -1,0 +1,109 @@
+"""One grammar for what a run starts from, and for the policy a command runs.
+
+* A **run reference** is ``RUN`` or ``RUN:STEP``: a run folder, and a checkpoint step (the newest intact one when no
+  step is given). ``--init-from``, ``evaluate``, ``compare``, ``hold`` and the run entries below take it.
+* A **source** is ``NAME:EPISODES`` (that many episodes of the aligner ``NAME`` on the training bench: table steps)
+  or a run reference (data another run recorded: not new table steps). ``train.demos`` and ``train.prior`` take it.
+* A **policy** is a run reference (its trained agent, acting deterministically) or an aligner's name:
+  :func:`load_policy`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fibercouple.agents.checkpoint import load_model
+from fibercouple.agents.policies import ModelPolicy
+from fibercouple.aligners import ALIGNERS, Aligner, make_aligner
+from fibercouple.config import Config
+from fibercouple.episodes import Policy
+from fibercouple.errors import ConfigError, RunDirError
+from fibercouple.store.run_dir import RunDir
+
+
+@dataclass(frozen=True)
+class RunRef:
+    """``RUN`` or ``RUN:STEP``: a run folder and, if given, the step of one of its checkpoints."""
+
+    path: Path
+    step: int | None = None
+
+    @classmethod
+    def parse(cls, text: str | Path) -> RunRef:
+        """``RUN:STEP`` when the part after the last colon is a number, else ``RUN``."""
+        head, sep, tail = str(text).rpartition(":")
+        if sep and tail.isdigit():
+            return cls(Path(head), int(tail))
+        return cls(Path(text))
+
+    def open(self) -> RunDir:
+        """The run folder (refused with a sentence if it is not one)."""
+        return RunDir.open(self.path)
+
+    def __str__(self) -> str:
+        return str(self.path) if self.step is None else f"{self.path}:{self.step}"
+
+
+@dataclass(frozen=True)
+class Source:
+    """One entry of ``train.demos`` or ``train.prior``: aligner episodes, or a run's recorded data."""
+
+    text: str
+    aligner: str | None = None
+    episodes: int = 0
+    run: RunRef | None = None
+
+    @property
+    def name(self) -> str:
+        """The aligner's name, or the run folder's."""
+        return self.aligner if self.aligner is not None else str(self.run)
+
+
+def parse_source(text: str, setting: str) -> Source:
+    """``NAME:EPISODES`` (an aligner) or ``RUN`` / ``RUN:STEP`` (a run folder holding ``config.toml``).
+
+    :param setting: the setting or option the text came from, for the error message.
+    """
+    head, sep, tail = text.rpartition(":")
+    if sep and tail.isdigit() and Path(head).name == head and not Path(head).is_dir():
+        if head not in ALIGNERS:
+            raise ConfigError(f"{setting} {text!r}: {head!r} is not an aligner; expected one of {', '.join(ALIGNERS)}")
+        if int(tail) < 1:
+            raise ConfigError(f"{setting} {text!r}: expected at least one episode")
+        return Source(text, aligner=head, episodes=int(tail))
+    ref = RunRef.parse(text)
+    if not (ref.path / "config.toml").is_file():
+        raise ConfigError(
+            f"{setting} {text!r}: expected NAME:EPISODES (an aligner, e.g. quadratic:20) or a run folder "
+            "(RUN or RUN:STEP) holding config.toml"
+        )
+    return Source(text, run=ref)
+
+
+def source_aligner(source: Source, cfg: Config, seed: int) -> Aligner:
+    """The aligner of an aligner ``source``, seeded with ``seed``."""
+    assert source.aligner is not None
+    return make_aligner(cfg, np.random.default_rng(seed), source.aligner)
+
+
+def load_policy(text: str, cfg: Config, seed: int | None = None, deterministic: bool = True) -> Policy:
+    """The policy that ``text`` names: an aligner's name, or a run reference (its agent).
+
+    :param cfg: the configuration an aligner is built with (a run's agent brings its own).
+    :param seed: the aligner's seed (default ``cfg.seed``).
+    :raises ConfigError: ``text`` is neither; :class:`RunDirError` or :class:`CheckpointError` for a damaged run.
+    """
+    if text in ALIGNERS:
+        return make_aligner(cfg, np.random.default_rng(cfg.seed if seed is None else seed), text)
+    ref = RunRef.parse(text)
+    if not ref.path.is_dir():
+        raise ConfigError(f"{text!r} is neither an aligner ({', '.join(ALIGNERS)}) nor a run folder (RUN or RUN:STEP)")
+    try:
+        run = ref.open()
+    except RunDirError as err:
+        raise RunDirError(f"{text}: {err}") from None
+    model, step = load_model(run, ref.step)
+    return ModelPolicy(model, deterministic=deterministic, name=f"{run.path.name}@{step}")

@@ -1,0 +1,5 @@
+"""``python -m fibercouple.cli``."""
+
+from fibercouple.cli import main
+
+main()

@@ -1,0 +1,111 @@
+"""What every command shares: the error sentences, the options every command takes, options → settings."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any, NoReturn
+
+import typer
+from typer.core import TyperArgument, TyperGroup, TyperOption
+
+from fibercouple.config import Config, load_config
+from fibercouple.errors import ConfigError, FiberCoupleError
+
+
+class Commands(TyperGroup):
+    """The command groups: commands in the order of the workflow, errors of fibercouple's family as sentences.
+
+    A command that raises an error of the family ends with that error's sentence: exit status 2 for a setting
+    (:class:`ConfigError`), 1 for anything else of the family. Other exceptions are programming mistakes and keep
+    their traceback.
+    """
+
+    def list_commands(self, ctx: Any) -> list[str]:
+        """The commands in the order of the workflow (:data:`WORKFLOW`), not alphabetically."""
+        rank = {name: i for i, name in enumerate(WORKFLOW)}
+        return sorted(self.commands, key=lambda name: rank.get(name, len(rank)))
+
+    def invoke(self, ctx: Any) -> Any:
+        """Run the command; an error of the family becomes its sentence."""
+        try:
+            return super().invoke(ctx)
+        except FiberCoupleError as err:
+            fail(str(err), code=2 if isinstance(err, ConfigError) else 1)
+
+
+#: The order in which ``--help`` lists the commands: how a lab meets them, from configuring to the table's tools.
+WORKFLOW = (
+    *("config", "rollout", "align", "train", "evaluate", "compare", "hold", "study", "plot", "lab", "calibrate"),
+    *("list", "show", "run", "status", "report"),  # study (config has show alone)
+    *("check", "find-light", "scan", "dead-zone", "emulate"),  # lab
+)
+
+
+def _value_name(self: TyperOption, ctx: Any) -> str | None:
+    # Help shows what an option takes in words (FILE, N, KEY=VALUE, a|b), not Python types (<list[str]>, <bool>).
+    if self.metavar is not None:
+        return self.metavar
+    if self.is_flag:
+        return None
+    kind = getattr(self, "type", None)
+    choices = getattr(kind, "choices", None)
+    if choices:
+        return "|".join(str(c) for c in choices)
+    name = str(getattr(kind, "name", "value"))
+    return {"integer": "N", "float": "X", "path": "PATH", "text": "TEXT"}.get(name, name.upper())
+
+
+TyperOption.display_type_rich = _value_name  # type: ignore[method-assign]
+TyperArgument.display_type_rich = lambda self, ctx: None  # type: ignore[method-assign]  # its name says it
+
+#: Every command takes -h as well as --help.
+CONTEXT = {"help_option_names": ["-h", "--help"]}
+
+ConfigOption = Annotated[
+    Path | None, typer.Option("--config", "-c", help="A TOML config file.", exists=False, metavar="FILE")
+]
+SetOption = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--set",
+        "-s",
+        help="Override a setting: section.key=value (repeatable), e.g. env.p_goal=0.9.",
+        metavar="KEY=VALUE",
+    ),
+]
+SeedOption = Annotated[int | None, typer.Option(min=0, help="Seed (overrides the config's seed).")]
+GoalOption = Annotated[float | None, typer.Option(help="The power to reach (env.p_goal).", metavar="P")]
+MaxEpisodesOption = Annotated[int, typer.Option(min=1, help="Give up after this many episodes.", metavar="N")]
+
+
+def overrides(set_: list[str] | None, flags: dict[str, Any] | None = None) -> list[str]:
+    """``--set`` values, then each flag that was given as ``key=value`` (a flag wins over ``--set``)."""
+    result = list(set_ or [])
+    for key, value in (flags or {}).items():
+        if value is not None:
+            result.append(f"{key}={value!r}")
+    return result
+
+
+def settings(config: Path | None, set_: list[str] | None, flags: dict[str, Any] | None = None) -> Config:
+    """The configuration of a command: the defaults, ``--config``, ``--set``, then the command's own flags.
+
+    :param flags: setting → the flag's value (None: not given), e.g. ``{"env.p_goal": goal, "seed": seed}``.
+    """
+    return load_config(config, overrides(set_, flags))
+
+
+def echo_event(kind: str, message: str) -> None:
+    """Show a bench event (a laser pause or resume, a retry, a failed stop) as it happens."""
+    typer.echo(message)
+
+
+def fail(message: str, code: int = 2) -> NoReturn:
+    """Print ``message`` as one line on standard error and end the command with exit status ``code``."""
+    typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
+    raise typer.Exit(code)
+
+
+def sub_app(help_text: str) -> typer.Typer:
+    """A command group (``config``, ``study``, ``lab``) with the shared conventions."""
+    return typer.Typer(cls=Commands, no_args_is_help=True, help=help_text, context_settings=CONTEXT)

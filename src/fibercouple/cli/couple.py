@@ -1,0 +1,220 @@
+"""Commands that couple without training: ``rollout`` (scripted policies), ``align`` and ``hold``."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from fibercouple.cli.common import (
+    ConfigOption,
+    GoalOption,
+    MaxEpisodesOption,
+    SeedOption,
+    SetOption,
+    echo_event,
+    fail,
+    overrides,
+    settings,
+)
+
+
+def rollout(
+    config: ConfigOption = None,
+    set_: SetOption = None,
+    policy: Annotated[str, typer.Option(help="random: uniform actions; hold: no moves.", metavar="random|hold")] = (
+        "random"
+    ),
+    episodes: Annotated[int, typer.Option(min=1, help="Number of episodes.", metavar="N")] = 10,
+    goal: GoalOption = None,
+    seed: SeedOption = None,
+) -> None:
+    """Run episodes with a scripted policy and print one line per episode and a summary."""
+    from fibercouple.env import make_env
+    from fibercouple.episodes import SCRIPTED, EpisodeRecord, run_episodes
+
+    if policy not in SCRIPTED:
+        fail(f"--policy {policy!r}: expected one of {', '.join(SCRIPTED)}")
+    cfg = settings(config, set_, {"env.p_goal": goal, "seed": seed})
+    env = make_env(cfg, on_event=echo_event)
+    env.action_space.seed(cfg.seed)
+    on_table = cfg.bench.kind == "lab"
+    bench = "the table" if on_table else f"noise factor {cfg.testbed.noise_factor} ({cfg.testbed.actuator_model})"
+    typer.echo(
+        f"rollout: {episodes} episodes, policy {policy}, P_goal {cfg.env.p_goal}, P_fail {cfg.env.p_fail}, "
+        f"{bench}, seed {cfg.seed}"
+    )
+    typer.echo(f"{'episode':>7} {'start P':>8} {'end P':>7} {'steps':>5} {'outcome':>9} {'time s':>7} {'reset s':>8}")
+
+    def show(episode: int, r: EpisodeRecord) -> None:
+        typer.echo(
+            f"{episode:>7} {r.start_power:>8.3f} {r.end_power:>7.3f} {r.steps:>5} {r.outcome:>9} "
+            f"{r.end_time_s - r.start_time_s:>7.1f} {r.reset_s:>8.1f}"
+        )
+
+    records: list[EpisodeRecord] = []
+    try:
+        run_episodes(env, SCRIPTED[policy](), episodes, seed=cfg.seed, on_episode=show, records=records)
+    except KeyboardInterrupt:
+        # A move in flight was stopped by the bench; the summary covers the episodes that ended.
+        typer.echo(
+            f"stopped by Ctrl-C after {len(records)} complete episodes" + (", every axis stopped" if on_table else "")
+        )
+        _rollout_summary(records, on_table)
+        raise typer.Exit(130) from None
+    finally:
+        env.close()
+    _rollout_summary(records, on_table)
+
+
+def _rollout_summary(records: list[Any], on_table: bool) -> None:
+    from fibercouple.episodes import summarize_episodes
+
+    if not records:
+        return
+    s = summarize_episodes(records)
+    typer.echo(
+        f"summary: {s['episodes']} episodes, goal {s['goal']:.0%}, fail {s['fail']:.0%}, "
+        f"truncated {s['truncated']:.0%}; mean end power {s['mean_end_power']:.3f}; "
+        f"median steps {s['median_steps']:.0f}; {'time' if on_table else 'simulated time'} {s['end_time_s']:.0f} s"
+    )
+
+
+def align(
+    config: ConfigOption = None,
+    set_: SetOption = None,
+    aligner: Annotated[
+        str | None,
+        typer.Option(
+            "--aligner",
+            help="quadratic, separable, hill, spsa, nelder-mead or random (aligner.method).",
+            metavar="NAME",
+        ),
+    ] = None,
+    goal: GoalOption = None,
+    state: Annotated[
+        Path | None,
+        typer.Option(help="The aligner's learned state: read if it exists, written at the end.", metavar="FILE"),
+    ] = None,
+    max_episodes: MaxEpisodesOption = 10,
+    seed: SeedOption = None,
+) -> None:
+    """Couple now, without any training: a model-based aligner moves the mirrors until the goal is reached."""
+    import numpy as np
+
+    from fibercouple.aligners import make_aligner
+    from fibercouple.aligners.session import align_now, load_state, save_state
+    from fibercouple.env import make_env
+
+    cfg = settings(config, set_, {"aligner.method": aligner, "env.p_goal": goal, "seed": seed})
+    policy = make_aligner(cfg, np.random.default_rng(cfg.seed))
+    known = state is not None and state.is_file()
+    if state is not None and known:
+        load_state(policy, state)
+    on_table = cfg.bench.kind == "lab"
+    where = "the table" if on_table else f"the testbed (noise factor {cfg.testbed.noise_factor})"
+    plural = "" if policy.episodes == 1 else "s"
+    learned = (
+        f"state from {state} ({policy.episodes} episode{plural}, {policy.moves} moves)" if known else "a fresh state"
+    )
+    typer.echo(f"align: {policy.name} on {where}, goal {cfg.env.p_goal:.3f}, seed {cfg.seed}; {learned}")
+    env = make_env(cfg, on_event=echo_event)
+    try:
+        result = align_now(env, policy, cfg.env.p_goal, max_episodes, seed=cfg.seed, echo=typer.echo)
+    except KeyboardInterrupt:
+        fail("align stopped by Ctrl-C" + (": every axis was stopped" if on_table else ""), code=130)
+    finally:
+        env.close()
+        if state is not None:
+            save_state(policy, state)
+    clock = "s" if on_table else "s on the testbed's clock"
+    kept = f"; state saved to {state}" if state is not None else ""
+    if result.reached:
+        typer.echo(
+            f"coupled: P {result.power:.3f} ≥ {cfg.env.p_goal:g} after {result.moves} moves in {result.episodes} "
+            f"episode{'s' if result.episodes > 1 else ''} ({result.seconds:.1f} {clock}){kept}"
+        )
+        return
+    typer.echo(
+        f"not coupled: P {result.power:.3f} < {cfg.env.p_goal:g} after {result.moves} moves in {result.episodes} "
+        f"episodes ({result.seconds:.1f} {clock}){kept}"
+    )
+    raise typer.Exit(1)
+
+
+def hold(
+    run: Annotated[
+        str | None,
+        typer.Argument(help="Re-couple with the agent of this run: RUN or RUN:STEP (or use --aligner).", metavar="RUN"),
+    ] = None,
+    aligner: Annotated[
+        str | None,
+        typer.Option(help="Re-couple with this aligner instead: quadratic, separable, hill, …", metavar="NAME"),
+    ] = None,
+    config: ConfigOption = None,
+    set_: SetOption = None,
+    threshold: Annotated[
+        float | None,
+        typer.Option(help="Re-couple when the power falls below this (default: the goal − 0.05).", metavar="P"),
+    ] = None,
+    goal: Annotated[
+        float | None, typer.Option(help="A re-coupling ends above this power (default: env.p_goal).", metavar="P")
+    ] = None,
+    period: Annotated[str, typer.Option(help="Time between two readings, e.g. 10s or 1m.", metavar="TIME")] = "10s",
+    duration: Annotated[
+        str | None, typer.Option(help="How long to hold, e.g. 24h (default: until Ctrl-C).", metavar="TIME")
+    ] = None,
+    max_episodes: Annotated[
+        int, typer.Option(min=1, help="Episodes per re-coupling before it waits.", metavar="N")
+    ] = 10,
+    out: Annotated[
+        Path | None, typer.Option(help="Folder for the log and the plot (default: runs/hold-<time>).", metavar="DIR")
+    ] = None,
+    seed: SeedOption = None,
+) -> None:
+    """Hold the coupling: read the power every period and re-couple with an agent or an aligner when it drops.
+
+    Everything goes to a folder: hold.sqlite (readings, re-couplings, events), power.png and summary.json. On the
+    virtual testbed time is simulated, so a day of drift takes seconds. Ctrl-C stops the motors at once.
+    """
+    from fibercouple.agents.sources import RunRef, load_policy
+    from fibercouple.env import make_env
+    from fibercouple.holding.session import EventRelay, HoldSettings, hold_coupling, parse_duration
+
+    if (run is None) == (aligner is None):
+        fail("hold needs one policy: a run (RUN or RUN:STEP) or --aligner NAME")
+    extra = overrides(set_, {"seed": seed})
+    cfg = RunRef.parse(run).open().config(extra) if run is not None and config is None else settings(config, extra)
+    policy = load_policy(run if run is not None else str(aligner), cfg)
+    recouple_goal = cfg.env.p_goal if goal is None else goal
+    hold_settings = HoldSettings(
+        threshold=recouple_goal - 0.05 if threshold is None else threshold,
+        recouple_goal=recouple_goal,
+        period_s=parse_duration(period, "--period"),
+        duration_s=None if duration is None else parse_duration(duration),
+        max_episodes=max_episodes,
+    )
+    folder = out or Path("runs") / f"hold-{time.strftime('%Y%m%d-%H%M%S')}"
+    events = EventRelay(echo=typer.echo)
+    env = make_env(cfg, on_event=events)
+    shape = policy.observation_shape
+    if shape is not None and env.observation_space.shape != shape:
+        env.close()
+        fail(
+            f"the agent of {run} observes {shape}, this configuration gives {env.observation_space.shape}: hold "
+            "with the run's own [env] section"
+        )
+    where = "the table" if cfg.bench.kind == "lab" else "the testbed (simulated time)"
+    typer.echo(
+        f"hold: {policy.name} on {where}; threshold {hold_settings.threshold:g}, goal {hold_settings.recouple_goal:g}, "
+        f"a reading every {hold_settings.period_s:g} s; writing {folder}"
+    )
+    try:
+        summary = hold_coupling(env, policy, hold_settings, folder, seed=cfg.seed, events=events)
+    finally:
+        env.close()
+    typer.echo("written: " + ", ".join(summary.files))
+    if summary.stopped_by == "ctrl-c":
+        raise typer.Exit(130)

@@ -1,0 +1,237 @@
+"""``fibercouple lab``: the real optical table, and ``calibrate``, which fits a testbed to what it measured.
+
+The table's commands: check, scan, dead-zone, find-light, and emulate (an emulated table on this computer).
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+import typer
+
+from fibercouple.cli.common import ConfigOption, SetOption, echo_event, fail, overrides, settings, sub_app
+from fibercouple.config import Config
+
+lab_app = sub_app("The real optical table: check it, or emulate it on this computer.")
+
+
+@lab_app.command("emulate")
+def lab_emulate(
+    config: ConfigOption = None,
+    set_: SetOption = None,
+    velocity: Annotated[float, typer.Option(help="Controller velocity (steps/s).")] = 10_000.0,
+    seed: Annotated[int, typer.Option(help="Seed of the emulated optics.")] = 0,
+    fault: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="A fault to rehearse, KIND[@TARGET][:T[+D][xN]] (repeatable): drop, freeze, laser-off, nan, "
+            "over-range or vanish, T seconds after the start, for D seconds; e.g. nan@fiber:20+5, vanish:60."
+        ),
+    ] = None,
+) -> None:
+    """Run emulated KST101 controllers and PM160 meters on loopback until Ctrl-C, driven by the virtual testbed.
+
+    With a lab config (examples/lab-emulated.toml) they listen on its ports; otherwise on free ones, and the lab
+    section to use is printed. --fault rehearses what the table and its meters can do to a run (docs/lab.md).
+    """
+    import signal
+    import time
+
+    import tomli_w
+
+    from fibercouple.bench.emulators import EmulatedLab
+    from fibercouple.bench.emulators.faults import FaultSchedule, parse_fault
+
+    cfg = settings(config, set_)
+    faults = [parse_fault(text, tuple(cfg.testbed.axis_names)) for text in fault or []]
+    lab = EmulatedLab(cfg, velocity_steps_per_s=velocity, ports=cfg.bench.kind == "lab", seed=seed)
+    try:
+        lab_cfg = lab.start()
+    except OSError as err:
+        fail(f"cannot open the emulator ports ({err}); is another emulator running?", code=1)
+
+    def on_term(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, on_term)  # a service manager stops it with SIGTERM
+    typer.echo("emulated table running (Ctrl-C stops it); the lab section that reaches it:\n")
+    typer.echo(tomli_w.dumps({"bench": {"kind": "lab"}, "lab": lab_cfg.model_dump(mode="json", exclude_none=True)}))
+    schedule = FaultSchedule(lab, faults, report=typer.echo)
+    for planned in faults:
+        typer.echo(f"fault planned: {planned.describe()}")
+    schedule.start()
+    try:
+        while True:
+            time.sleep(1)
+    except KeyboardInterrupt:
+        typer.echo("emulated table stopped")
+    finally:
+        schedule.cancel()
+        lab.close()
+
+
+@lab_app.command("check")
+def lab_check(
+    config: ConfigOption = None,
+    set_: SetOption = None,
+    wiggle: Annotated[int, typer.Option(min=1, help="Steps of the wiggle test per axis.")] = 2000,
+) -> None:
+    """Find every device, compare it with the config, read back its settings and wiggle each axis. Never homes."""
+    from fibercouple.bench.lab.check import run_lab_check
+
+    cfg = settings(config, set_)
+    try:
+        report = run_lab_check(cfg, wiggle, echo=typer.echo)
+    except KeyboardInterrupt:
+        fail("lab check stopped by Ctrl-C; the axis in motion was stopped and the devices closed", code=130)
+    if not report.ok:
+        raise typer.Exit(1)
+
+
+@contextlib.contextmanager
+def _lab_session(config: Path | None, set_: list[str] | None, what: str) -> Iterator[tuple[Config, Any, Any]]:
+    """The table's bench and guard for one command; errors and Ctrl-C end it with a sentence, the devices closed."""
+    from fibercouple.bench.factory import make_guard
+    from fibercouple.bench.lab import open_lab_bench
+
+    cfg = settings(config, set_)
+    if cfg.bench.kind != "lab":
+        fail("this command needs a lab configuration (bench.kind = 'lab'; see examples/lab-emulated.toml)")
+    bench = open_lab_bench(cfg.lab, on_event=echo_event)
+    try:
+        yield cfg, bench, make_guard(cfg, bench)
+    except KeyboardInterrupt:
+        # The move in flight was stopped by the bench; the procedure then took its axis back to the start.
+        fail(f"{what} stopped by Ctrl-C, nothing written; {_counters(bench)}", code=130)
+    finally:
+        bench.close()
+
+
+def _counters(bench: Any) -> str:
+    try:
+        positions = bench.positions_steps()
+    except Exception:  # the reason it cannot be read is already on the screen
+        return "the counters could not be read back"
+    return "counters now " + ", ".join(f"{n} {int(p)}" for n, p in zip(bench.axis_names, positions, strict=True))
+
+
+@lab_app.command("scan")
+def lab_scan(
+    axis: Annotated[str, typer.Option(help="The axis to scan, e.g. m1x.")],
+    config: ConfigOption = None,
+    set_: SetOption = None,
+    range_steps: Annotated[int, typer.Option("--range", min=1, help="Scan width (steps), centred here.")] = 150_000,
+    points: Annotated[int, typer.Option(min=4, help="Number of points.")] = 41,
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="CSV file to write.", metavar="FILE")] = None,
+) -> None:
+    """A 1-D scan of one axis through the peak (the others stay); writes Position, Power as the paper's data."""
+    from fibercouple.bench.lab.calibration import scan_axis, write_scan_csv
+
+    with _lab_session(config, set_, "the scan") as (_, bench, guard):
+        positions, powers = scan_axis(guard, bench, axis, range_steps, points, echo=typer.echo)
+    path = write_scan_csv(out or Path(f"scan_{axis}.csv"), positions, powers)
+    typer.echo(f"written: {path}")
+
+
+@lab_app.command("dead-zone")
+def lab_dead_zone(
+    axis: Annotated[str, typer.Option(help="The axis to measure, e.g. m1x.")],
+    config: ConfigOption = None,
+    set_: SetOption = None,
+    repeats: Annotated[int, typer.Option(min=1, help="Number of measurements.")] = 100,
+    far_steps: Annotated[int, typer.Option(min=1, help="How far to move out first (steps).")] = 20_000,
+    min_change: Annotated[float, typer.Option(help="Efficiency change that counts as a response.")] = 0.002,
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="CSV file to write.", metavar="FILE")] = None,
+) -> None:
+    """The paper's dead-zone procedure (appendix B). Start on the slope of the peak, not on top of it."""
+    from fibercouple.bench.lab.calibration import measure_dead_zone, write_dead_zone_csv
+
+    with _lab_session(config, set_, "the dead-zone measurement") as (_, bench, guard):
+        zones = measure_dead_zone(guard, bench, axis, repeats, far_steps, min_change=min_change, echo=typer.echo)
+    path = write_dead_zone_csv(out or Path(f"dead_zone_{axis}.csv"), zones)
+    typer.echo(f"dead zone of {axis}: median {np.median(zones):.0f} steps, max {zones.max()}; written: {path}")
+
+
+@lab_app.command("find-light")
+def lab_find_light(
+    config: ConfigOption = None,
+    set_: SetOption = None,
+    here: Annotated[
+        bool, typer.Option("--here", help="Search around the counters as they are, not reset.neutral_steps.")
+    ] = False,
+    radius: Annotated[
+        int | None, typer.Option(min=1, help="Search out to ± this many steps per axis (reset.search_radius_steps).")
+    ] = None,
+    spacing: Annotated[int | None, typer.Option(min=1, help="Grid spacing (reset.search_spacing_steps).")] = None,
+    threshold: Annotated[
+        float | None, typer.Option(help="A reading above this is light (reset.search_threshold).")
+    ] = None,
+) -> None:
+    """Find light again after the table was knocked: an expanding square over every axis, then a climb.
+
+    Stops at the first reading above the threshold and climbs, one axis after the other, to
+    reset.neutral_below_power; every move passes through the safety guard and stays in its window.
+    """
+    from fibercouple.env.resets import ResetProcedure
+
+    extra = overrides(
+        set_,
+        {
+            "reset.search_radius_steps": radius,
+            "reset.search_spacing_steps": spacing,
+            "reset.search_threshold": threshold,
+        },
+    )
+    with _lab_session(config, extra, "the first-light search") as (cfg, bench, guard):
+        procedure = ResetProcedure(cfg.reset, cfg.env.p_min, cfg.n_axes, np.random.default_rng(cfg.seed))
+        centre = bench.positions_steps() if here else None
+        where = "the counters as they are" if here else f"reset.neutral_steps {procedure.neutral_steps.tolist()}"
+        typer.echo(f"find-light: P {guard.read_power():.4f}; searching around {where}")
+        report = procedure.find_light(guard, centre, echo=typer.echo)
+        counters = bench.positions_steps()
+    if report.moves == 0:
+        typer.echo(f"light already: P {report.power:.4f} ≥ reset.neutral_below_power; nothing moved")
+        return
+    typer.echo(
+        f"light found: P {report.power:.4f} after {report.moves} moves ({report.duration_s:.0f} s); counters "
+        f"{counters.tolist()}. To make them neutral: --set 'reset.neutral_steps={counters.tolist()}'"
+    )
+
+
+def _is_dead_zone_csv(path: Path) -> bool:
+    try:
+        with path.open() as fh:
+            return "Difference start-end" in fh.readline()
+    except OSError:
+        return False
+
+
+def calibrate(
+    scans: Annotated[list[Path], typer.Argument(help="One scan CSV per axis, in axis order.")],
+    dead_zone: Annotated[list[Path] | None, typer.Option("--dead-zone", help="One dead-zone CSV per axis.")] = None,
+    axes: Annotated[str, typer.Option(help="Axis names, comma-separated.")] = "m1x,m1y,m2x,m2y",
+    amplitude: Annotated[float, typer.Option(help="Peak efficiency of the table.")] = 0.92,
+    out: Annotated[Path, typer.Option("--out", "-o", help="TOML file to write.", metavar="FILE")] = Path(
+        "testbed.toml"
+    ),
+) -> None:
+    """Fit a virtual testbed to your table's scans and dead zones; use it with --config to pre-train."""
+    import tomli_w
+
+    from fibercouple.config import config_from_dict
+    from fibercouple.optics.calibration import calibrate_testbed
+
+    # `--dead-zone A B C` hands only A to the option and B C to the positional list: sort them by their header.
+    scan_files = [p for p in scans if not _is_dead_zone_csv(p)]
+    dead_zone_files = list(dead_zone or []) + [p for p in scans if _is_dead_zone_csv(p)]
+    sections = calibrate_testbed(scan_files, dead_zone_files or None, axes.split(","), amplitude)
+    config_from_dict(sections)  # the result must be a valid configuration
+    out.write_text(tomli_w.dumps(sections))
+    tb = sections["testbed"]
+    for name, mu, sigma in zip(tb["axis_names"], tb["centre_steps"], tb["width_steps"], strict=True):  # type: ignore[call-overload]
+        typer.echo(f"  {name}: centre {mu:.0f} steps, width {sigma:.0f} steps")
+    typer.echo(f"written: {out}; pre-train on it with: fibercouple train --config {out}")
