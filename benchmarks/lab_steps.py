@@ -68,8 +68,8 @@ def _threads() -> None:
 
 
 def _deployment_test(run: Path, table: str, tries: int, init: Path | None = None) -> dict[str, float]:
+    from fibercouple.agents.checkpoint import load_model
     from fibercouple.agents.policies import ModelPolicy
-    from fibercouple.agents.train import load_model
     from fibercouple.config import load_config
     from fibercouple.env import make_env
     from fibercouple.episodes.protocols import evaluate_common_starts
@@ -111,11 +111,9 @@ def pretrain(job: tuple[int, int, str, bool]) -> str:
 
 def contend(job: tuple[str, str, int, dict[str, Any]]) -> dict[str, Any]:
     _threads()
-    import numpy as np
 
     from fibercouple.agents.progress import Reporter
     from fibercouple.agents.train import train
-    from fibercouple.aligners import make_aligner
     from fibercouple.config import load_config
     from fibercouple.store.run_dir import RunDir
     from fibercouple.store.steplog import StepLog
@@ -145,8 +143,7 @@ def contend(job: tuple[str, str, int, dict[str, Any]]) -> dict[str, Any]:
         cfg = load_config(table, [*extra, f"train.total_steps={step}"])
         quiet = Reporter(step, stream=io.StringIO(), live=False)
         if not (run / "config.toml").is_file():
-            aligners = lambda n, c=cfg: make_aligner(c, np.random.default_rng(seed), n)  # noqa: E731
-            train(cfg, run, init_from=None if pre is None else str(pre), reporter=quiet, aligners=aligners)
+            train(cfg, run, init_from=None if pre is None else str(pre), reporter=quiet)
         else:
             train(RunDir.open(run).config([f"train.total_steps={step}"]), run, resume=True, reporter=quiet)
         done = int(StepLog(run / "steps.sqlite").query("SELECT MAX(step) FROM steps")[0][0] or step)

@@ -11,7 +11,7 @@ their steps at random.
    ``follow`` (the default there: neutral follows the goal states, first-light search on), ``fixed`` with the
    first-light search, and ``fixed`` without it (the behaviour before both existed). For each: whether it finished,
    and if not the step, the simulated hours and the reset at which the ``ResetError`` ended it.
-2. ``guard`` holds the coupling for ``--hours`` simulated hours with the quadratic aligner and with the agent of the
+2. ``hold`` holds the coupling for ``--hours`` simulated hours with the quadratic aligner and with the agent of the
    ``follow`` run: the share of time at or above the threshold, the re-couplings and their durations. The agent
    was trained for P_goal 0.85, so both re-couple to 0.85 with threshold 0.80; the aligner also to 0.9 with 0.85.
 """
@@ -83,28 +83,17 @@ def _train(job: tuple[str, int, int, str]) -> dict[str, Any]:
     }
 
 
-def _guard(coupler: str, run_dir: str | None, goal: float, threshold: float, hours: float, out: Path) -> dict:
-    import numpy as np
-
-    from fibercouple.agents.policies import ModelPolicy
-    from fibercouple.agents.train import load_model
-    from fibercouple.aligners import make_aligner
+def _hold(coupler: str, run_dir: str | None, goal: float, threshold: float, hours: float, out: Path) -> dict:
+    from fibercouple.agents.sources import load_policy
     from fibercouple.config import load_config
     from fibercouple.env import make_env
     from fibercouple.holding import HoldSettings, hold_coupling
     from fibercouple.store.run_dir import RunDir
 
-    cfg = load_config(TABLE)
-    agent: Any
-    if run_dir is None:
-        agent = make_aligner(cfg, np.random.default_rng(0), coupler)
-    else:
-        run = RunDir.open(run_dir)
-        cfg = run.config()
-        model, _ = load_model(run)
-        agent = ModelPolicy(model)
+    cfg = load_config(TABLE) if run_dir is None else RunDir.open(run_dir).config()
+    agent = load_policy(coupler if run_dir is None else run_dir, cfg, seed=0)
     settings = HoldSettings(threshold=threshold, recouple_goal=goal, period_s=10.0, duration_s=hours * 3600.0)
-    folder = out / f"guard-{coupler}-{goal:g}"
+    folder = out / f"hold-{coupler}-{goal:g}"
     if folder.exists():
         import shutil
 
@@ -154,24 +143,24 @@ def main() -> None:
             f"{r['episodes']:>8}  {error}"
         )
     agent_run = next((r["run_dir"] for r in training if r["variant"] == "follow" and r["finished"]), None)
-    guards = [
-        _guard("quadratic", None, 0.85, 0.80, args.hours, args.runs),
-        _guard("quadratic", None, 0.90, 0.85, args.hours, args.runs),
+    holds = [
+        _hold("quadratic", None, 0.85, 0.80, args.hours, args.runs),
+        _hold("quadratic", None, 0.90, 0.85, args.hours, args.runs),
     ]
     if agent_run is not None:
-        guards.append(_guard("sac-follow", agent_run, 0.85, 0.80, args.hours, args.runs))
-    print(f"\n2. guard for {args.hours:g} simulated hours on {TABLE}")
+        holds.append(_hold("sac-follow", agent_run, 0.85, 0.80, args.hours, args.runs))
+    print(f"\n2. hold for {args.hours:g} simulated hours on {TABLE}")
     print(
         f"{'coupler':<12} {'goal':>5} {'thresh':>6} {'above':>8} {'re-couplings':>12} {'median s':>8} {'p90 s':>6} "
         f"{'wall s':>6}"
     )
-    for g in guards:
+    for g in holds:
         print(
             f"{g['coupler']:<12} {g['goal']:>5.2f} {g['threshold']:>6.2f} {g['fraction_above']:>8.2%} "
             f"{g['recouplings']:>12} {g['median_s']:>8.1f} {g['p90_s']:>6.1f} {g['wall_s']:>6.1f}"
         )
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({"table": TABLE, "training": training, "guard": guards}, indent=2) + "\n")
+    args.out.write_text(json.dumps({"table": TABLE, "training": training, "hold": holds}, indent=2) + "\n")
     print(f"\nwritten: {args.out}")
 
 

@@ -20,9 +20,9 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from fibercouple.agents.checkpoint import list_checkpoints
+from fibercouple.agents.checkpoint import list_checkpoints, load_model
 from fibercouple.agents.progress import Reporter
-from fibercouple.agents.train import load_model, train
+from fibercouple.agents.train import train
 from fibercouple.bench.emulators import EmulatedLab
 from fibercouple.bench.emulators.faults import Fault, FaultSchedule, apply, parse_fault
 from fibercouple.bench.lab import open_lab_bench

@@ -12,8 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fibercouple.agents.checkpoint import load_model
 from fibercouple.agents.progress import Reporter
-from fibercouple.agents.train import RunAbortedError, load_model, train
+from fibercouple.agents.train import RunAbortedError, train
 from fibercouple.bench import SafetyLimitError, make_guard
 from fibercouple.bench.emulators import EmulatedLab
 from fibercouple.bench.lab.bench import open_lab_bench

@@ -81,7 +81,7 @@ def test_guard_on_the_emulated_table_re_couples_after_a_knock_waits_for_the_lase
     assert emulated.table.efficiency() > 0.85
     summary = json.loads((out / "summary.json").read_text())
     assert summary["stopped_by"] == "ctrl-c" and summary["recouplings_reached"] >= 1
-    with sqlite3.connect(out / "guard.sqlite") as db:
+    with sqlite3.connect(out / "hold.sqlite") as db:
         kinds = [k for (k,) in db.execute("SELECT kind FROM events")]
     assert kinds[0] == "start" and kinds[-1] == "stop"
     assert "laser_pause" in kinds and "laser_resume" in kinds

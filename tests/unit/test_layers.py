@@ -1,7 +1,7 @@
 """The layers of the design: a module never imports a layer above its own.
 
-From the top: cli → agents, aligners → env → bench → config → optics (agents and aligners do not import each
-other). The optics are pure numpy; the config takes the paper's
+From the top: cli → studies, holding → agents → aligners → episodes → env → bench → config → optics (agents
+may use aligners, never the reverse). The optics are pure numpy; the config takes the paper's
 figures from them as defaults and is read by every layer above. ``errors`` imports nothing, ``locks`` only
 ``errors``, and both may be imported by all. The bench's core never imports the lab side (``bench.lab``) or the
 emulators (``bench.emulators``); the emulators need only the config and the optics, like ophyd-async's ``sim/``.
@@ -29,10 +29,11 @@ ALLOWED = {
     "env": {"env", "bench", "optics", "config"},
     "store": {"store", "config", "optics"},
     "plots": {"plots", "config", "optics"},
-    "agents": {"agents", "env", "bench", "optics", "store", "plots", "config"},
-    "aligners": {"aligners", "env", "config"},
-    "studies": {"studies", "agents", "aligners", "env", "bench", "optics", "store", "plots", "config"},
-    "holding": {"holding", "agents", "aligners", "env", "bench", "optics", "store", "plots", "config"},
+    "episodes": {"episodes", "env", "bench", "optics", "config"},
+    "aligners": {"aligners", "episodes", "env", "config"},
+    "agents": {"agents", "aligners", "episodes", "env", "bench", "optics", "store", "plots", "config"},
+    "studies": {"studies", "agents", "aligners", "episodes", "env", "bench", "optics", "store", "plots", "config"},
+    "holding": {"holding", "agents", "aligners", "episodes", "env", "bench", "optics", "store", "plots", "config"},
 }
 SUBLAYERS = ("bench.lab", "bench.emulators")
 LEAVES = ("errors", "locks")

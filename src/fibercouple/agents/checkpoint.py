@@ -13,7 +13,8 @@ It is written into a temporary folder that is renamed into place only when compl
 writing leaves the previous checkpoint intact; incomplete folders are ignored and cleaned up. The last K are kept.
 Before a checkpoint is used its files are checked against the sizes and checksums of its manifest: a damaged one (a
 disk error, a truncated copy) is skipped with a warning that names the file, and the newest intact one is used.
-:func:`checkpoint_contents` lists what goes in, in one place.
+:func:`checkpoint_contents` lists what goes in, in one place. :class:`RunCheckpointer` writes a run's checkpoints;
+:func:`load_model` reads a run's model back (for evaluation, fine-tuning or holding).
 """
 
 from __future__ import annotations

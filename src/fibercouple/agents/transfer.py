@@ -1,4 +1,4 @@
-"""Loading a saved model, and starting a new run from another run's learned state (``--init-from``).
+"""Starting a new run from another run's learned state (``--init-from``).
 
 SB3's ``get_parameters()`` holds the networks (target networks included, and CrossQ's batch-norm statistics) and the
 optimiser states, but not the learned tensors outside a module: SAC's, TQC's and CrossQ's entropy coefficient

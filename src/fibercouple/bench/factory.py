@@ -9,6 +9,7 @@ from typing import cast
 import numpy as np
 
 from fibercouple.bench.protocol import Bench
+from fibercouple.bench.randomize import TestbedRandomizer
 from fibercouple.bench.safety import SafetyGuard
 from fibercouple.bench.virtual import VirtualBench
 from fibercouple.config import Config
@@ -28,6 +29,10 @@ def make_virtual_bench(cfg: Config, rng: np.random.Generator | None = None) -> V
     dead_zones = None if tb.dead_zone_files is None else [load_dead_zone_csv(p) for p in tb.dead_zone_files]
     actuators = make_actuators(tb.actuator_model, cfg.n_axes, tb.noise_factor, dead_zones)
     step_loss = tb.step_loss_fractions(cfg.n_axes)
+    randomizer = None
+    if tb.randomize is not None:
+        offset = np.zeros(cfg.n_axes) if tb.optimum_offset_steps is None else np.asarray(tb.optimum_offset_steps)
+        randomizer = TestbedRandomizer(tb.randomize, coupling, offset)
     return VirtualBench(
         coupling,
         start_steps=np.rint(cfg.reset.neutral_steps).astype(np.int64),
@@ -43,6 +48,7 @@ def make_virtual_bench(cfg: Config, rng: np.random.Generator | None = None) -> V
         move_time_per_step_s=tb.move_time_per_step_s,
         rng=rng,
         real_time_factor=tb.real_time_factor,
+        randomizer=randomizer,
     )
 
 

@@ -112,6 +112,19 @@ class Restartable(Protocol):
         """Continue from :meth:`state_dict`."""
         ...
 
+    @property
+    def varies(self) -> bool:
+        """Whether every episode runs on a testbed drawn anew (domain randomisation)."""
+        ...
+
+    def seed_variation(self, rng: np.random.Generator) -> None:
+        """The random source of those draws."""
+        ...
+
+    def new_episode(self) -> dict[str, Any] | None:
+        """An episode begins: draw its testbed if the bench varies; returns the draw as plain data (None if not)."""
+        ...
+
 
 @runtime_checkable
 class Waitable(Protocol):

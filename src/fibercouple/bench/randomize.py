@@ -4,20 +4,24 @@ A testbed calibrated from 1-D scans sees each axis' width and the peak, not the 
 its dead zones are a few measurements. An agent pre-trained on one such testbed learns that testbed. Drawing the
 widths, the coupling, the amplitude, the noise factor and the optimum's offset anew for every episode
 (``testbed.randomize``) makes it learn what every table of the family has in common, so that it keeps working on
-the table (Tobin et al. 2017, and the sim-to-real practice since).
+the table (Tobin et al. 2017, and the sim-to-real practice since). The virtual bench holds its randomiser and draws
+a testbed when an episode begins (:meth:`~fibercouple.bench.virtual.VirtualBench.new_episode`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
-from fibercouple.bench.virtual import VirtualBench
 from fibercouple.config import RandomizeConfig
 from fibercouple.optics.actuators import BacklashActuators, DeadZoneActuators
 from fibercouple.optics.coupling import GaussianCoupling, two_mirror_precision
+
+if TYPE_CHECKING:  # the bench holds its randomiser: a type only, not an import cycle
+    from fibercouple.bench.virtual import VirtualBench
 
 
 @dataclass(frozen=True)

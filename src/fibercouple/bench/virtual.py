@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -25,6 +25,9 @@ from fibercouple.bench.protocol import MoveResult
 from fibercouple.errors import BenchClosedError, EmergencyStopError
 from fibercouple.optics.actuators import ActuatorModel, IdealActuators, StepLoss
 from fibercouple.optics.coupling import GaussianCoupling
+
+if TYPE_CHECKING:
+    from fibercouple.bench.randomize import TestbedDraw, TestbedRandomizer
 
 
 class VirtualBench:
@@ -46,6 +49,8 @@ class VirtualBench:
     :param rng: the random source for actuator noise and meter noise.
     :param real_time_factor: wall seconds per simulated second of a move (0: moves take no wall time; 1: real time;
         0.1: ten times faster). A stop during the wait ends the move before the mechanism went anywhere.
+    :param randomizer: draws a testbed for every episode (domain randomisation, ``testbed.randomize``), from a random
+        source of its own (:meth:`seed_variation`) so that a bench without one draws exactly what it drew before.
     """
 
     def __init__(
@@ -65,8 +70,12 @@ class VirtualBench:
         move_time_per_step_s: float = 1.0 / 6000.0,
         rng: np.random.Generator | None = None,
         real_time_factor: float = 0.0,
+        randomizer: TestbedRandomizer | None = None,
     ) -> None:
         n = coupling.n_axes
+        self.randomizer = randomizer
+        self._variation_rng = np.random.default_rng(0)
+        self.draw: TestbedDraw | None = None
         self.coupling = coupling
         self._axis_names = tuple(axis_names)
         self._start = np.asarray(start_steps, dtype=np.int64).reshape(-1)
@@ -107,7 +116,7 @@ class VirtualBench:
         self.actuators.restart(rng)
 
     def state_dict(self) -> dict[str, Any]:
-        """Counters, true positions, clock, misalignment, actuator state and random state."""
+        """Counters, true positions, clock, misalignment, actuator state, random state and the episode's draw."""
         return {
             "counter_steps": self._counter.tolist(),
             "true_steps": self._true.tolist(),
@@ -115,6 +124,9 @@ class VirtualBench:
             "time_s": self._time_s,
             "rng": self.rng.bit_generator.state,
             "actuators": self.actuators.state_dict(),
+            "variation": None
+            if self.randomizer is None
+            else {"rng": self._variation_rng.bit_generator.state, "draw": self.draw},
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -125,6 +137,30 @@ class VirtualBench:
         self._time_s = float(state["time_s"])
         self.rng.bit_generator.state = state["rng"]
         self.actuators.load_state_dict(state["actuators"])
+        variation = state.get("variation")  # none in a checkpoint of a bench that did not vary
+        if variation is not None and self.randomizer is not None:
+            self._variation_rng.bit_generator.state = variation["rng"]
+            self.draw = variation["draw"]
+            if self.draw is not None:
+                self.randomizer.apply(self, self.draw, misalign=False)  # the saved offset has drifted since
+
+    # -- a testbed per episode (domain randomisation) -----------------------------------------------------------
+    @property
+    def varies(self) -> bool:
+        """Whether each episode runs on a testbed drawn anew (``testbed.randomize``)."""
+        return self.randomizer is not None
+
+    def seed_variation(self, rng: np.random.Generator) -> None:
+        """The random source of the testbed draws."""
+        self._variation_rng = rng
+
+    def new_episode(self) -> dict[str, Any] | None:
+        """An episode begins: with a randomiser, draw its testbed and become it; returns the draw (None without)."""
+        if self.randomizer is None:
+            return None
+        self.draw = self.randomizer.draw(self._variation_rng)
+        self.randomizer.apply(self, self.draw)
+        return self.draw.as_info()
 
     # -- the Bench protocol --------------------------------------------------------------------------------------
     @property

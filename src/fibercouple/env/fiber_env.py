@@ -12,9 +12,7 @@ from numpy.typing import NDArray
 from fibercouple import ENV_ID, LAB_ENV_ID
 from fibercouple.bench.factory import EventSink, make_bench, make_guard
 from fibercouple.bench.protocol import Bench, Restartable
-from fibercouple.bench.randomize import TestbedDraw, TestbedRandomizer
 from fibercouple.bench.safety import SafetyGuard
-from fibercouple.bench.virtual import VirtualBench
 from fibercouple.config import Config
 from fibercouple.env.resets import ResetProcedure, ResetReport
 from fibercouple.env.reward import reward, run_max_return
@@ -128,16 +126,11 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             cfg.reset, e.p_min, self.n_axes, np.random.default_rng(0), follow=cfg.neutral_mode() == "follow"
         )
         self._neutral = np.asarray(cfg.reset.neutral_steps, dtype=np.float64)
-        # Domain randomisation (virtual testbed only): a testbed drawn for every episode, from a random source of its
-        # own so that a config without it draws exactly what it drew before.
-        self._randomizer: TestbedRandomizer | None = None
-        if cfg.testbed.randomize is not None and isinstance(self.bench, VirtualBench):
-            offset = (
-                np.zeros(self.n_axes) if cfg.testbed.optimum_offset_steps is None else cfg.testbed.optimum_offset_steps
-            )
-            self._randomizer = TestbedRandomizer(cfg.testbed.randomize, self.bench.coupling, np.asarray(offset))
-        self._randomize_rng = np.random.default_rng(0)
-        self._draw: TestbedDraw | None = None
+        # Domain randomisation: the (virtual) bench draws a testbed for every episode.
+        self._varied: Restartable | None = (
+            self.bench if isinstance(self.bench, Restartable) and self.bench.varies else None
+        )
+        self._draw: dict[str, Any] | None = None
 
         # Observation layout: leading P, n blocks of (action, [P_ave], [P_max, x_max], P), [positions].
         k, n = self.n_axes, e.history_length
@@ -204,9 +197,7 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "resetter": self.resetter.state_dict(),
             "bench": self.bench.state_dict() if isinstance(self.bench, Restartable) else None,
             "guard": {"clipped_axes_total": self.guard.clipped_axes_total, "refused_total": self.guard.refused_total},
-            "randomize": None
-            if self._randomizer is None
-            else {"rng": self._randomize_rng.bit_generator.state, "draw": self._draw},
+            "draw": self._draw,
         }
 
     def set_state(self, state: dict[str, Any]) -> None:
@@ -225,15 +216,16 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._sample_rng_seeded = bool(state["sample_rng_seeded"])
         self.resetter.load_state_dict(state["resetter"])
         if state["bench"] is not None and isinstance(self.bench, Restartable):
-            self.bench.load_state_dict(state["bench"])
+            bench_state = dict(state["bench"])
+            old = state.get("randomize")  # a checkpoint from when the env held the testbed's draws
+            if old is not None:
+                bench_state["variation"] = old
+            self.bench.load_state_dict(bench_state)
+        self._draw = state.get("draw")
+        if self._draw is None and state.get("randomize") and state["randomize"]["draw"] is not None:
+            self._draw = state["randomize"]["draw"].as_info()
         self.guard.clipped_axes_total = int(state["guard"]["clipped_axes_total"])
         self.guard.refused_total = int(state["guard"]["refused_total"])
-        randomized = state.get("randomize")
-        if randomized is not None and self._randomizer is not None:
-            self._randomize_rng.bit_generator.state = randomized["rng"]
-            self._draw = randomized["draw"]
-            if self._draw is not None and isinstance(self.bench, VirtualBench):
-                self._randomizer.apply(self.bench, self._draw, misalign=False)  # the saved offset has drifted since
 
     def max_return(self, goal: float | None = None) -> float:
         """The paper's normaliser at ``goal`` (default: the goal in effect); see :func:`.reward.run_max_return`."""
@@ -252,8 +244,8 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             if isinstance(self.bench, Restartable):
                 self.bench.restart(np.random.default_rng(int(bench_seed)))
             self.resetter.restart(np.random.default_rng(int(reset_seed)))
-            if self._randomizer is not None:
-                self._randomize_rng = np.random.default_rng(int(self.np_random.integers(0, 2**63 - 1)))
+            if self._varied is not None:
+                self._varied.seed_variation(np.random.default_rng(int(self.np_random.integers(0, 2**63 - 1))))
             self._sample_rng_seeded = True
             self._power = self.guard.read_power()
             self._last_command = None
@@ -265,9 +257,8 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if options and options.get("start_here"):
             report = self._no_reset()
         else:
-            if self._randomizer is not None and isinstance(self.bench, VirtualBench):
-                self._draw = self._randomizer.draw(self._randomize_rng)
-                self._randomizer.apply(self.bench, self._draw)
+            if self._varied is not None:
+                self._draw = self._varied.new_episode()
                 self._power = self.guard.read_power()  # the same mirrors on another testbed
             report = self.resetter.run(self.guard, self._goal, self._power, self._last_command)
         _checked_powers(np.array([report.power]), "the power after the reset")
@@ -288,7 +279,7 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "time_s": self.guard.time_s(),
         }
         if self._draw is not None:
-            info["testbed"] = self._draw.as_info()
+            info["testbed"] = self._draw
         return obs.copy(), info
 
     def step(

@@ -1,4 +1,4 @@
-"""One ``guard`` session: read the power every period; below the threshold, re-couple until the goal is met.
+"""One ``hold`` session: read the power every period; below the threshold, re-couple until the goal is met.
 
 Every move is an env step or a reset move, so it passes through the safety guard. Time is the bench's clock: on
 the virtual testbed it is simulated (waiting is :meth:`~fibercouple.bench.VirtualBench.wait`, so a day of drift
@@ -37,7 +37,7 @@ from fibercouple.store.holdlog import HoldLog, Recoupling, fraction_above
 
 @dataclass(frozen=True)
 class HoldSettings:
-    """What a ``guard`` session watches for and how it re-couples.
+    """What a ``hold`` session watches for and how it re-couples.
 
     :param threshold: re-couple when a reading falls below this efficiency.
     :param recouple_goal: a re-coupling ends when the power exceeds this (the env's goal while re-coupling).
@@ -57,12 +57,11 @@ class HoldSettings:
         lowest = cfg.env.p_min + cfg.reset.target_margin
         if not 0 < self.threshold <= self.recouple_goal:
             raise ConfigError(
-                f"--threshold {self.threshold}: expected a power above 0 and at most --recouple-goal "
-                f"{self.recouple_goal}"
+                f"--threshold {self.threshold}: expected a power above 0 and at most --goal {self.recouple_goal}"
             )
         if not lowest < self.recouple_goal <= 1:
             raise ConfigError(
-                f"--recouple-goal {self.recouple_goal}: expected a power in ({lowest:g}, 1] (above env.p_min + "
+                f"--goal {self.recouple_goal}: expected a power in ({lowest:g}, 1] (above env.p_min + "
                 "reset.target_margin)"
             )
         if not (math.isfinite(self.period_s) and self.period_s > 0):
@@ -337,7 +336,7 @@ class _Session:
         seconds = [r.seconds for r in self.records]
         median = f", median {np.median(seconds):.1f} s" if seconds else ""
         return (
-            f"guard {self.name}: {clock_text(self.now() - self.start_time_s)} P {self.power:.3f} "
+            f"hold {self.name}: {clock_text(self.now() - self.start_time_s)} P {self.power:.3f} "
             f"(threshold {s.threshold:g}) · above {above:.2%} · re-couplings {len(self.records)}{median}"
         )
 
@@ -374,7 +373,7 @@ def _write_outputs(
     readings = log.readings()
     files = [out_dir / "hold.sqlite"]
     if len(readings):
-        title = f"guard {name}: {summary.fraction_above:.2%} of the time at or above {settings.threshold:g}"
+        title = f"hold {name}: {summary.fraction_above:.2%} of the time at or above {settings.threshold:g}"
         files.append(
             plot_holding(readings, spans, settings.threshold, settings.recouple_goal, out_dir / "power.png", title)
         )
@@ -390,7 +389,7 @@ def _final_line(summary: HoldSummary) -> str:
     seconds = summary.recoupling_seconds["median"]
     median = f" (median {seconds:.1f} s)" if summary.recouplings else ""
     return (
-        f"guard ended ({why[summary.stopped_by]}) after {summary.hours:.2f} h: {summary.fraction_above:.2%} of the "
+        f"hold ended ({why[summary.stopped_by]}) after {summary.hours:.2f} h: {summary.fraction_above:.2%} of the "
         f"time at or above {summary.threshold:g}, {summary.recouplings} re-couplings{median}, "
         f"{summary.recouplings_reached} reached the goal"
     )

@@ -1,4 +1,4 @@
-"""Power against time while ``fibercouple guard`` holds the coupling, the re-couplings marked."""
+"""Power against time while ``fibercouple hold`` holds the coupling, the re-couplings marked."""
 
 from __future__ import annotations
 

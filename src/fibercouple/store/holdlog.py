@@ -1,4 +1,4 @@
-"""The log of ``fibercouple guard``: every power reading, every re-coupling and every event, in SQLite.
+"""The log of ``fibercouple hold``: every power reading, every re-coupling and every event, in SQLite.
 
 Readings are many (one per period, for days), so they are committed in batches of a few seconds of wall time; a
 re-coupling and an event are committed as they end. A crash loses at most the last batch of readings.
@@ -54,7 +54,7 @@ class Recoupling:
 
 
 class HoldLog:
-    """The SQLite file of one ``guard`` session.
+    """The SQLite file of one ``hold`` session.
 
     :param path: the file; created if missing. A file of an earlier session is refused: each session has its own.
     :param commit_every_s: wall-clock seconds between commits of readings.
@@ -62,7 +62,7 @@ class HoldLog:
 
     def __init__(self, path: Path, commit_every_s: float = 5.0) -> None:
         if path.exists():
-            raise RunDirError(f"{path} exists: each guard session writes a folder of its own (choose another --out)")
+            raise RunDirError(f"{path} exists: each hold session writes a folder of its own (choose another --out)")
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
         self._db = sqlite3.connect(path)

@@ -37,7 +37,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from fibercouple.agents.learner import learner_kwargs
-from fibercouple.agents.registry import build_kwargs, get_algorithm
+from fibercouple.agents.registry import build_kwargs, check_settings, get_algorithm
 from fibercouple.config import Config, config_from_dict, parse_override
 from fibercouple.errors import ConfigError
 
@@ -251,6 +251,7 @@ def _check_trainable(name: str, cfg: Config) -> None:
     if key in _TRAINABLE:
         return
     try:
+        check_settings(cfg)
         learner_kwargs(cfg, build_kwargs(cfg.agent, cfg.n_axes))
     except ConfigError as err:
         raise ConfigError(f"run {name}: {err}") from None

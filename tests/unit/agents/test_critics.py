@@ -8,7 +8,9 @@ from pathlib import Path
 import pytest
 from torch import nn
 
-from fibercouple.agents.train import load_model, train
+from fibercouple.agents.checkpoint import load_model
+from fibercouple.agents.registry import check_settings
+from fibercouple.agents.train import train
 from fibercouple.errors import ConfigError
 from fibercouple.store.run_dir import RunDir
 from tests.conftest import make_cfg
@@ -42,8 +44,12 @@ def test_the_critics_carry_dropout_and_layer_norm_through_a_checkpoint(algo: str
 
 
 def test_regularised_critics_are_refused_where_they_do_not_apply() -> None:
-    with pytest.raises(ConfigError, match="regularise the critics of sac and tqc"):
-        make_cfg("agent.algo='td3'", "agent.critic_layer_norm=true")
+    with pytest.raises(ConfigError, match=r"agent\.critic_layer_norm is for agent\.algo 'tqc' or 'sac', not 'td3'"):
+        check_settings(make_cfg("agent.algo='td3'", "agent.critic_layer_norm=true"))
+    with pytest.raises(ConfigError, match="crossq brings its own batch renormalisation"):
+        check_settings(make_cfg("agent.algo='crossq'", "agent.critic_dropout=0.01"))
+    with pytest.raises(ConfigError, match=r"agent\.critic_ensemble \(REDQ\) is for agent\.algo 'sac', not 'tqc'"):
+        check_settings(make_cfg("agent.algo='tqc'", "agent.critic_ensemble=4"))
     with pytest.raises(ConfigError, match=r"agent\.critic_dropout"):
         make_cfg("agent.critic_dropout=1.5")
 
@@ -82,7 +88,7 @@ def test_redq_takes_a_random_subset_in_the_target_and_the_mean_for_the_actor(tmp
 
 
 def test_redq_settings_are_checked() -> None:
-    with pytest.raises(ConfigError, match=r"agent.critic_ensemble \(REDQ\) is for agent.algo='sac'"):
-        make_cfg("agent.algo='tqc'", "agent.critic_ensemble=10")
+    with pytest.raises(ConfigError, match=r"agent.critic_ensemble \(REDQ\) is for agent.algo 'sac'"):
+        check_settings(make_cfg("agent.algo='tqc'", "agent.critic_ensemble=10"))
     with pytest.raises(ConfigError, match=r"agent.critic_target_subset=12: expected 1 … agent.critic_ensemble=10"):
         make_cfg("agent.algo='sac'", "agent.critic_ensemble=10", "agent.critic_target_subset=12")

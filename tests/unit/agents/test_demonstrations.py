@@ -9,10 +9,7 @@ import numpy as np
 import pytest
 
 from fibercouple.agents.callbacks import StopRequest
-from fibercouple.agents.demonstrations import Demonstrations, RecordedDemonstrations
 from fibercouple.agents.train import train
-from fibercouple.aligners import make_aligner
-from fibercouple.config import Config
 from fibercouple.errors import ConfigError
 from fibercouple.store.run_dir import RunDir
 from fibercouple.store.steplog import StepLog
@@ -21,10 +18,7 @@ from tests.unit.agents.conftest import TINY, quiet
 from tests.unit.agents.test_train import StopAt
 
 SETTINGS = [*TINY, "agent.algo=sac", "env.p_goal=0.88"]
-
-
-def _demos(cfg: Config, episodes: int = 3) -> Demonstrations:
-    return Demonstrations(make_aligner(cfg, np.random.default_rng(cfg.seed), "separable"), episodes, "separable")
+DEMOS = "train.demos='separable:3'"
 
 
 def _buffer(run: Path, step: int) -> dict[str, np.ndarray]:
@@ -33,8 +27,8 @@ def _buffer(run: Path, step: int) -> dict[str, np.ndarray]:
 
 
 def test_demonstrations_come_first_and_count_as_table_steps(tmp_path: Path) -> None:
-    cfg = make_cfg(*SETTINGS, "train.total_steps=150")
-    result = train(cfg, tmp_path / "run", reporter=quiet(), demos=_demos(cfg))
+    cfg = make_cfg(*SETTINGS, "train.total_steps=150", DEMOS)
+    result = train(cfg, tmp_path / "run", reporter=quiet())
     assert result.steps == 150
     log = StepLog(tmp_path / "run" / "steps.sqlite")
     demo_steps = log.query("SELECT COUNT(*), MIN(step), MAX(step) FROM steps WHERE source = 'demo:separable'")[0]
@@ -52,10 +46,10 @@ def test_demonstrations_come_first_and_count_as_table_steps(tmp_path: Path) -> N
 
 
 def test_a_run_with_demonstrations_resumes_exactly(tmp_path: Path) -> None:
-    cfg = make_cfg(*SETTINGS, "train.total_steps=200")
-    train(cfg, tmp_path / "a", reporter=quiet(), demos=_demos(cfg))
+    cfg = make_cfg(*SETTINGS, "train.total_steps=200", DEMOS)
+    train(cfg, tmp_path / "a", reporter=quiet())
     stop = StopRequest()
-    first = train(cfg, tmp_path / "b", stop=stop, reporter=StopAt(130, stop), demos=_demos(cfg))
+    first = train(cfg, tmp_path / "b", stop=stop, reporter=StopAt(130, stop))
     assert first.interrupted
     train(RunDir.open(tmp_path / "b").config(), tmp_path / "b", resume=True, reporter=quiet())
     a, b = _buffer(tmp_path / "a", 200), _buffer(tmp_path / "b", 200)
@@ -74,8 +68,9 @@ def test_a_goal_change_that_clears_the_buffer_keeps_the_demonstrations(tmp_path:
         "goal.duration_steps=160",
         "train.replay_on_goal_change='clear'",
         "train.total_steps=200",
+        DEMOS,
     )
-    train(cfg, tmp_path / "run", reporter=quiet(), demos=_demos(cfg))
+    train(cfg, tmp_path / "run", reporter=quiet())
     log = StepLog(tmp_path / "run" / "steps.sqlite")
     demo_rewards = [r for (r,) in log.query("SELECT reward FROM steps WHERE source = 'demo:separable' ORDER BY step")]
     (message,) = log.query("SELECT message FROM events WHERE kind = 'goal_change'")[0]
@@ -88,9 +83,9 @@ def test_a_goal_change_that_clears_the_buffer_keeps_the_demonstrations(tmp_path:
 
 
 def test_demonstrations_need_a_replay_buffer(tmp_path: Path) -> None:
-    cfg = make_cfg(*TINY, "agent.algo=ppo", "agent.hyperparameters={n_steps=64, batch_size=32}")
-    with pytest.raises(ConfigError, match="--demos needs an off-policy algorithm"):
-        train(cfg, tmp_path / "run", reporter=quiet(), demos=_demos(cfg))
+    cfg = make_cfg(*TINY, "agent.algo=ppo", "agent.hyperparameters={n_steps=64, batch_size=32}", DEMOS)
+    with pytest.raises(ConfigError, match=r"train\.demos='separable:3' needs an off-policy algorithm"):
+        train(cfg, tmp_path / "run", reporter=quiet())
     assert not (tmp_path / "run").exists()  # refused before the run folder was made
 
 
@@ -103,8 +98,13 @@ def test_another_runs_step_log_becomes_demonstrations_with_the_same_observations
     log = StepLog(tmp_path / "source" / "steps.sqlite")
     complete = log.query("SELECT COALESCE(SUM(steps), 0) FROM episodes")[0][0]
     log.close()
-    cfg = make_cfg(*SETTINGS, "train.total_steps=50", "agent.hyperparameters={buffer_size=2000, learning_starts=1000}")
-    result = train(cfg, tmp_path / "run", reporter=quiet(), demos=RecordedDemonstrations(tmp_path / "source"))
+    cfg = make_cfg(
+        *SETTINGS,
+        "train.total_steps=50",
+        "agent.hyperparameters={buffer_size=2000, learning_starts=1000}",
+        f"train.demos='{tmp_path / 'source'}'",
+    )
+    result = train(cfg, tmp_path / "run", reporter=quiet())
     assert result.steps == 50  # another run's transitions are not new table steps
     mine = _buffer(tmp_path / "run", 50)
     assert int(mine["pos"]) == complete + 50
@@ -116,6 +116,6 @@ def test_another_runs_step_log_becomes_demonstrations_with_the_same_observations
 
 def test_recorded_demonstrations_must_share_the_observation_layout(tmp_path: Path) -> None:
     train(make_cfg(*SETTINGS, "train.total_steps=60"), tmp_path / "source", reporter=quiet())
-    cfg = make_cfg(*SETTINGS, "train.total_steps=60", "env.history_length=2")
+    cfg = make_cfg(*SETTINGS, "train.total_steps=60", "env.history_length=2", f"train.demos='{tmp_path / 'source'}'")
     with pytest.raises(ConfigError, match=r"that run had env\.history_length=4, this one 2"):
-        train(cfg, tmp_path / "run", reporter=quiet(), demos=RecordedDemonstrations(tmp_path / "source"))
+        train(cfg, tmp_path / "run", reporter=quiet())

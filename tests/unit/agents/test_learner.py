@@ -13,6 +13,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from fibercouple.agents.callbacks import StopRequest
 from fibercouple.agents.progress import Reporter
+from fibercouple.agents.registry import check_settings
 from fibercouple.agents.train import train
 from fibercouple.errors import ConfigError
 from fibercouple.store.run_dir import RunDir
@@ -141,10 +142,14 @@ def test_ctrl_c_during_a_learning_batch_stops_the_motors_at_once(tmp_path: Path)
 
 def test_bad_learner_settings_are_refused_with_their_keys() -> None:
     with pytest.raises(ConfigError, match=r"train.learner='async' needs an off-policy algorithm"):
-        make_cfg("train.learner='async'", "agent.algo='ppo'")
+        check_settings(make_cfg("train.learner='async'", "agent.algo='ppo'"))
     with pytest.raises(ConfigError, match=r"train.min_updates_per_step=5 exceeds train.max_updates_per_step=2"):
         make_cfg("train.learner='async'", "train.min_updates_per_step=5", "train.max_updates_per_step=2")
     with pytest.raises(ConfigError, match=r"train.updates_per_step=4 and agent.hyperparameters.gradient_steps=2"):
-        make_cfg("train.updates_per_step=4", "agent.hyperparameters={gradient_steps=2}")
+        check_settings(make_cfg("train.updates_per_step=4", "agent.hyperparameters={gradient_steps=2}"))
+    with pytest.raises(ConfigError, match=r"train_freq=4: expected 1"):
+        check_settings(make_cfg("agent.hyperparameters={train_freq=4}"))
+    with pytest.raises(ConfigError, match=r"train.updates_per_step=2 needs an off-policy algorithm"):
+        check_settings(make_cfg("train.updates_per_step=2", "agent.algo='a2c'"))
     with pytest.raises(ConfigError, match=r"train.updates_per_step=4 is for train.learner='sync'"):
         make_cfg("train.updates_per_step=4", "train.learner='async'")

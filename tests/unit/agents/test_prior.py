@@ -9,9 +9,11 @@ import pytest
 from gymnasium import spaces
 
 from fibercouple.agents.callbacks import StopRequest
-from fibercouple.agents.prior import PriorMixReplayBuffer, parse_prior
-from fibercouple.agents.train import load_model, train
-from fibercouple.aligners import make_aligner
+from fibercouple.agents.checkpoint import load_model
+from fibercouple.agents.prior import PriorMixReplayBuffer
+from fibercouple.agents.registry import check_settings
+from fibercouple.agents.sources import RunRef, parse_source
+from fibercouple.agents.train import train
 from fibercouple.errors import ConfigError
 from fibercouple.store.run_dir import RunDir
 from fibercouple.store.steplog import StepLog
@@ -50,15 +52,17 @@ def test_online_data_never_overwrites_the_prior_buffer() -> None:
 
 
 def test_sources_are_read_as_an_aligner_or_a_run(tmp_path: Path) -> None:
-    assert parse_prior("quadratic:20").aligner == "quadratic"
+    assert parse_source("quadratic:20", "train.prior").aligner == "quadratic"
     (tmp_path / "run").mkdir()
     (tmp_path / "run" / "config.toml").write_text("")
-    source = parse_prior(f"{tmp_path / 'run'}:500")
-    assert source.run == tmp_path / "run" and source.step == 500
+    source = parse_source(f"{tmp_path / 'run'}:500", "train.prior")
+    assert source.run == RunRef(tmp_path / "run", 500)
     with pytest.raises(ConfigError, match="expected NAME:EPISODES"):
-        parse_prior(str(tmp_path / "nowhere"))
+        parse_source(str(tmp_path / "nowhere"), "train.prior")
+    with pytest.raises(ConfigError, match=r"train.prior 'magic:3': 'magic' is not an aligner"):
+        parse_source("magic:3", "train.prior")
     with pytest.raises(ConfigError, match=r"train.prior needs an off-policy algorithm"):
-        make_cfg("train.prior=['hill:2']", "agent.algo='ppo'")
+        check_settings(make_cfg("train.prior=['hill:2']", "agent.algo='ppo'"))
 
 
 def test_prior_demonstrations_fill_the_prior_buffer_and_survive_a_resume(tmp_path: Path) -> None:
@@ -74,8 +78,7 @@ def test_prior_demonstrations_fill_the_prior_buffer_and_survive_a_resume(tmp_pat
         "train.prior_size=500",
     )
     stop = StopRequest()
-    aligners = lambda name: make_aligner(cfg, np.random.default_rng(0), name)  # noqa: E731
-    first = train(cfg, tmp_path / "run", stop=stop, reporter=StopAt(300, stop), aligners=aligners)
+    first = train(cfg, tmp_path / "run", stop=stop, reporter=StopAt(300, stop))
     assert first.interrupted
     log = StepLog(tmp_path / "run" / "steps.sqlite")
     prior_steps = log.query("SELECT COUNT(*) FROM steps WHERE source = 'prior:hill'")[0][0]

@@ -8,9 +8,9 @@ import pytest
 
 import fibercouple.agents.checkpoint as checkpoint_module
 from fibercouple.agents.callbacks import StopRequest
-from fibercouple.agents.checkpoint import CheckpointError, list_checkpoints
+from fibercouple.agents.checkpoint import CheckpointError, list_checkpoints, load_model
 from fibercouple.agents.progress import Reporter
-from fibercouple.agents.train import load_model, train
+from fibercouple.agents.train import train
 from fibercouple.errors import ConfigError
 from fibercouple.store.run_dir import RunDir, RunDirError
 from fibercouple.store.steplog import StepLog

@@ -137,7 +137,7 @@ def test_align_couples_and_its_state_carries_to_the_next_call(tmp_path: Path) ->
 
 
 def test_align_refuses_a_bad_method_and_a_foreign_state(tmp_path: Path) -> None:
-    bad = runner.invoke(app, ["align", "--method", "magic"])
+    bad = runner.invoke(app, ["align", "--aligner", "magic"])
     assert bad.exit_code == 2 and "aligner.method='magic'" in bad.output
     foreign = tmp_path / "x.state"
     foreign.write_text("not a state")

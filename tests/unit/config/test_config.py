@@ -4,6 +4,7 @@ from pathlib import Path
 
 import pytest
 
+from fibercouple.agents.registry import check_settings
 from fibercouple.config import Config, ConfigError, config_to_dict, load_config, parse_override, save_config
 
 
@@ -108,8 +109,9 @@ def test_values_an_algorithm_can_take_pass() -> None:
 
 @pytest.mark.parametrize(("overrides", "key", "allowed"), BAD, ids=[b[1] for b in BAD])
 def test_bad_values_are_refused_with_key_value_and_range(overrides: list[str], key: str, allowed: str) -> None:
+    # What an algorithm takes is the registry's to check (before a run starts), the rest the config's (on loading).
     with pytest.raises(ConfigError) as err:
-        load_config(None, overrides)
+        check_settings(load_config(None, overrides))
     assert key in str(err.value)
     assert allowed in str(err.value)
 

@@ -65,7 +65,7 @@ def test_guard_re_couples_after_a_knock_and_logs_it(tmp_path: Path) -> None:
     assert summary.stopped_by == "duration"
     assert summary.recouplings == summary.recouplings_reached == 1
     assert summary.end_time_s - summary.start_time_s == pytest.approx(3600.0, abs=30.0)
-    with sqlite3.connect(tmp_path / "g" / "guard.sqlite") as db:
+    with sqlite3.connect(tmp_path / "g" / "hold.sqlite") as db:
         rec = db.execute("SELECT start_time_s, start_power, end_power, steps, reached FROM recouplings").fetchone()
         watch = db.execute("SELECT time_s, power FROM readings WHERE phase = 'watch' ORDER BY rowid").fetchall()
         steps = db.execute("SELECT COUNT(*) FROM readings WHERE phase = 'recouple'").fetchone()[0]
@@ -82,7 +82,7 @@ def test_guard_re_couples_after_a_knock_and_logs_it(tmp_path: Path) -> None:
     saved = json.loads((tmp_path / "g" / "summary.json").read_text())
     assert saved["recouplings"] == 1 and saved["stopped_by"] == "duration"
     assert (tmp_path / "g" / "power.png").stat().st_size > 10_000
-    assert "re-coupled: P" in stream.getvalue() and "guard ended (the duration ended)" in stream.getvalue()
+    assert "re-coupled: P" in stream.getvalue() and "hold ended (the duration ended)" in stream.getvalue()
     assert len(readings) > 300
 
 
@@ -109,7 +109,7 @@ def test_ctrl_c_during_a_re_coupling_stops_the_axes_and_still_writes_everything(
     summary = hold_coupling(env, Interrupting(), _settings(), tmp_path / "g", name="hill", stream=io.StringIO())
     assert summary.stopped_by == "ctrl-c"
     assert fiber_env(env).guard.stopped and bench.stopped  # the bench was told to stop
-    log_path = tmp_path / "g" / "guard.sqlite"
+    log_path = tmp_path / "g" / "hold.sqlite"
     with sqlite3.connect(log_path) as db:
         kinds = [k for (k,) in db.execute("SELECT kind FROM events")]
         n_readings = db.execute("SELECT COUNT(*) FROM readings").fetchone()[0]
@@ -126,9 +126,9 @@ def test_fraction_above_holds_each_reading_until_the_next() -> None:
 
 
 def test_a_log_is_never_appended_to(tmp_path: Path) -> None:
-    HoldLog(tmp_path / "guard.sqlite").close()
-    with pytest.raises(Exception, match="each guard session writes a folder of its own"):
-        HoldLog(tmp_path / "guard.sqlite")
+    HoldLog(tmp_path / "hold.sqlite").close()
+    with pytest.raises(Exception, match="each hold session writes a folder of its own"):
+        HoldLog(tmp_path / "hold.sqlite")
 
 
 @pytest.mark.parametrize(
@@ -144,7 +144,7 @@ def test_bad_settings_are_refused_with_the_option(tmp_path: Path) -> None:
     cfg = make_cfg()
     for settings, option in (
         (_settings(threshold=0.95), "--threshold 0.95"),
-        (_settings(recouple_goal=0.25, threshold=0.2), "--recouple-goal 0.25"),
+        (_settings(recouple_goal=0.25, threshold=0.2), "--goal 0.25"),
         (_settings(period_s=0.0), "--period 0.0"),
     ):
         with pytest.raises(ConfigError, match=option):
@@ -155,22 +155,23 @@ def test_the_guard_command_with_an_aligner_and_with_a_trained_run(tmp_path: Path
     runner = CliRunner()
     result = runner.invoke(
         app,
-        ["guard", "--aligner", "quadratic", "--config", "examples/testbed-drifting.toml", "--duration", "2h"]
-        + ["--recouple-goal", "0.9", "--out", str(tmp_path / "a")],
+        ["hold", "--aligner", "quadratic", "--config", "examples/testbed-drifting.toml", "--duration", "2h"]
+        + ["--goal", "0.9", "--out", str(tmp_path / "a")],
     )
     assert result.exit_code == 0, result.output
     assert "on the testbed (simulated time)" in result.output
-    assert "guard ended (the duration ended) after 2.00 h" in result.output
+    assert "hold ended (the duration ended) after 2.00 h" in result.output
     assert (tmp_path / "a" / "power.png").is_file()
     run = tmp_path / "run"
     sets = [arg for s in (*TINY, "train.eval_every_steps=0") for arg in ("--set", s)]
     trained = runner.invoke(app, ["train", "--algo", "sac", "--steps", "100", "--run-dir", str(run), *sets])
     assert trained.exit_code == 0, trained.output
+    # guard is the former name of hold, kept for scripts that use it
     held = runner.invoke(app, ["guard", f"{run}:100", "--duration", "10m", "--out", str(tmp_path / "b")])
     assert held.exit_code == 0, held.output
-    assert "guard: run:100 on the testbed" in held.output
-    assert json.loads((tmp_path / "b" / "summary.json").read_text())["coupler"] == "run:100"
-    both = runner.invoke(app, ["guard", str(run), "--aligner", "hill"])
-    assert both.exit_code == 2 and "guard needs one coupler" in both.output
-    other = runner.invoke(app, ["guard", str(run), "--set", "env.history_length=2", "--duration", "1m"])
+    assert "hold: run@100 on the testbed" in held.output
+    assert json.loads((tmp_path / "b" / "summary.json").read_text())["coupler"] == "run@100"
+    both = runner.invoke(app, ["hold", str(run), "--aligner", "hill"])
+    assert both.exit_code == 2 and "hold needs one policy" in both.output
+    other = runner.invoke(app, ["hold", str(run), "--set", "env.history_length=2", "--duration", "1m"])
     assert other.exit_code == 2 and "observes (33,), this configuration gives (17,)" in other.output
