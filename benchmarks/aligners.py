@@ -21,7 +21,7 @@ import numpy as np
 from fibercouple.aligners import ALIGNERS, make_aligner
 from fibercouple.config import load_config
 from fibercouple.env import make_env
-from fibercouple.episodes.protocols import evaluate_common_starts
+from fibercouple.episodes.evaluation import evaluate_common_starts
 
 TESTBEDS = {
     "paper N=1": "examples/testbed-paper-noisy.toml",

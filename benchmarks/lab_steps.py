@@ -72,7 +72,7 @@ def _deployment_test(run: Path, table: str, tries: int, init: Path | None = None
     from fibercouple.agents.policies import ModelPolicy
     from fibercouple.config import load_config
     from fibercouple.env import make_env
-    from fibercouple.episodes.protocols import evaluate_common_starts
+    from fibercouple.episodes.evaluation import evaluate_common_starts
     from fibercouple.store.run_dir import RunDir
 
     model, _ = load_model(RunDir.open(init if init is not None else run))
@@ -174,7 +174,7 @@ def aligner_figures(table_key: str, tries: int) -> dict[str, dict[str, float]]:
     from fibercouple.aligners import make_aligner
     from fibercouple.config import load_config
     from fibercouple.env import make_env
-    from fibercouple.episodes.protocols import evaluate_common_starts
+    from fibercouple.episodes.evaluation import evaluate_common_starts
 
     cfg = load_config(TABLES[table_key], ["env.p_goal=0.9"])
     out = {}

@@ -66,9 +66,9 @@ def test_guard_on_the_emulated_table_re_couples_after_a_knock_waits_for_the_lase
 
     path = tmp_path / "lab.toml"
     save_config(lab_config(emulated), path)
-    out = tmp_path / "guard"
-    guard = Command("guard", "--aligner", "quadratic", "--config", str(path), "--period", "0.2s", "--out", str(out))
-    guard.read_until("guard: quadratic on the table")
+    out = tmp_path / "hold"
+    guard = Command("hold", "--aligner", "quadratic", "--config", str(path), "--period", "0.2s", "--out", str(out))
+    guard.read_until("hold: quadratic on the table")
     _knock(emulated, [0.6 * SIGMA[0], -0.6 * SIGMA[1], 0, 0])
     guard.read_until("re-coupled: P")
     emulated.laser(False)  # the laser pauses the session as it pauses training, and the log says so
@@ -77,7 +77,7 @@ def test_guard_on_the_emulated_table_re_couples_after_a_knock_waits_for_the_lase
     guard.read_until("resuming")
     output = guard.interrupt()
     assert guard.proc.returncode == 130, output
-    assert "guard ended (stopped by Ctrl-C)" in output
+    assert "hold ended (stopped by Ctrl-C)" in output
     assert emulated.table.efficiency() > 0.85
     summary = json.loads((out / "summary.json").read_text())
     assert summary["stopped_by"] == "ctrl-c" and summary["recouplings_reached"] >= 1

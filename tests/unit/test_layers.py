@@ -106,7 +106,7 @@ def test_the_leaves_import_nothing_of_the_layers() -> None:
 
 def test_importing_the_env_loads_no_driver_library() -> None:
     code = (
-        "import sys, fibercouple.env, fibercouple.bench, fibercouple.episodes.protocols; "
+        "import sys, fibercouple.env, fibercouple.bench, fibercouple.episodes.evaluation; "
         "loaded = sorted(m for m in sys.modules if m.split('.')[0] in {'pylablib', 'pyvisa', 'pyvisa_py', 'serial'} "
         "or m.startswith(('fibercouple.bench.lab', 'fibercouple.bench.emulators'))); print(loaded)"
     )

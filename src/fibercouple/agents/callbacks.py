@@ -32,7 +32,7 @@ from fibercouple.agents.progress import Reporter
 from fibercouple.agents.runlog import RunLog
 from fibercouple.env.fiber_env import fiber_env
 from fibercouple.env.goals import GoalSchedule
-from fibercouple.episodes.protocols import evaluate_episodes
+from fibercouple.episodes.evaluation import evaluate_episodes
 from fibercouple.store.steplog import StepLog
 
 

@@ -17,7 +17,7 @@ from fibercouple.bench.factory import EventSink
 from fibercouple.config import Config, load_config
 from fibercouple.env.fiber_env import fiber_env, make_env
 from fibercouple.episodes import Policy
-from fibercouple.episodes.protocols import (
+from fibercouple.episodes.evaluation import (
     EVALUATE_COMMAND_SEED_OFFSET,
     evaluate_episodes,
     evaluate_shift,

@@ -64,7 +64,7 @@ from fibercouple.agents.start import Started, StartFrom, start_model
 from fibercouple.config import Config
 from fibercouple.env.fiber_env import FiberCouplingEnv, fiber_env, make_env
 from fibercouple.env.goals import make_goal_schedule
-from fibercouple.episodes.protocols import IN_TRAINING_EVAL_SEED_OFFSET
+from fibercouple.episodes.evaluation import IN_TRAINING_EVAL_SEED_OFFSET
 from fibercouple.errors import BenchError, EmergencyStopError, RunAbortedError, RunDirError
 from fibercouple.store.run_dir import RunDir
 from fibercouple.store.steplog import StepLog
@@ -102,7 +102,6 @@ def train(
     :param stop: a stop request shared with the caller (the signal handlers set it).
     """
     # Everything that can be refused is refused here, before a run folder exists or anything moves.
-    check_settings(cfg)
     recipe = _ModelRecipe.of(cfg)
     start = StartFrom() if resume else StartFrom.of(cfg, init_from, init_replay)
     opened = _open_run(cfg, run_dir, resume, recipe.kwargs)
@@ -153,6 +152,8 @@ class _ModelRecipe:
 
     @classmethod
     def of(cls, cfg: Config) -> _ModelRecipe:
+        """Refuse what the algorithm cannot do (the registry's rules), then the model's keyword arguments."""
+        check_settings(cfg)
         # The learner sets the model's own updates per step; train.prior its replay buffer's class.
         kwargs = learner_kwargs(cfg, build_kwargs(cfg.agent, cfg.n_axes))
         if cfg.train.prior:

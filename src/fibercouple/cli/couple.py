@@ -105,7 +105,7 @@ def align(
     import numpy as np
 
     from fibercouple.aligners import make_aligner
-    from fibercouple.aligners.session import align_now, load_state, save_state
+    from fibercouple.aligners.align import align_now, load_state, save_state
     from fibercouple.env import make_env
 
     cfg = settings(config, set_, {"aligner.method": aligner, "env.p_goal": goal, "seed": seed})

@@ -93,7 +93,7 @@ def lab_check(
 
 
 @contextlib.contextmanager
-def _lab_session(config: Path | None, set_: list[str] | None, what: str) -> Iterator[tuple[Config, Any, Any]]:
+def _on_the_table(config: Path | None, set_: list[str] | None, what: str) -> Iterator[tuple[Config, Any, Any]]:
     """The table's bench and guard for one command; errors and Ctrl-C end it with a sentence, the devices closed."""
     from fibercouple.bench.factory import make_guard
     from fibercouple.bench.lab import open_lab_bench
@@ -131,7 +131,7 @@ def lab_scan(
     """A 1-D scan of one axis through the peak (the others stay); writes Position, Power as the paper's data."""
     from fibercouple.bench.lab.calibration import scan_axis, write_scan_csv
 
-    with _lab_session(config, set_, "the scan") as (_, bench, guard):
+    with _on_the_table(config, set_, "the scan") as (_, bench, guard):
         positions, powers = scan_axis(guard, bench, axis, range_steps, points, echo=typer.echo)
     path = write_scan_csv(out or Path(f"scan_{axis}.csv"), positions, powers)
     typer.echo(f"written: {path}")
@@ -150,7 +150,7 @@ def lab_dead_zone(
     """The paper's dead-zone procedure (appendix B). Start on the slope of the peak, not on top of it."""
     from fibercouple.bench.lab.calibration import measure_dead_zone, write_dead_zone_csv
 
-    with _lab_session(config, set_, "the dead-zone measurement") as (_, bench, guard):
+    with _on_the_table(config, set_, "the dead-zone measurement") as (_, bench, guard):
         zones = measure_dead_zone(guard, bench, axis, repeats, far_steps, min_change=min_change, echo=typer.echo)
     path = write_dead_zone_csv(out or Path(f"dead_zone_{axis}.csv"), zones)
     typer.echo(f"dead zone of {axis}: median {np.median(zones):.0f} steps, max {zones.max()}; written: {path}")
@@ -186,7 +186,7 @@ def lab_find_light(
             "reset.search_threshold": threshold,
         },
     )
-    with _lab_session(config, extra, "the first-light search") as (cfg, bench, guard):
+    with _on_the_table(config, extra, "the first-light search") as (cfg, bench, guard):
         procedure = ResetProcedure(cfg.reset, cfg.env.p_min, cfg.n_axes, np.random.default_rng(cfg.seed))
         centre = bench.positions_steps() if here else None
         where = "the counters as they are" if here else f"reset.neutral_steps {procedure.neutral_steps.tolist()}"

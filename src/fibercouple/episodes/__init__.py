@@ -2,7 +2,7 @@
 
 :class:`Policy` (act, with ``begin_episode`` and ``observe`` as hooks) and the scripted policies
 (:mod:`~fibercouple.episodes.policy`), one episode or many (:mod:`~fibercouple.episodes.loop`), and the paper's
-evaluation protocols (:mod:`~fibercouple.episodes.protocols`). This layer knows the env, not how a policy was made.
+evaluation protocols (:mod:`~fibercouple.episodes.evaluation`). This layer knows the env, not how a policy was made.
 """
 
 from fibercouple.episodes.loop import EpisodeRecord, run_episode, run_episodes, summarize_episodes

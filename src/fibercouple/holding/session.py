@@ -29,7 +29,7 @@ from fibercouple.bench.protocol import Waitable
 from fibercouple.config import Config, save_config
 from fibercouple.env.fiber_env import fiber_env
 from fibercouple.episodes import Policy, run_episode
-from fibercouple.episodes.protocols import distribution
+from fibercouple.episodes.evaluation import distribution
 from fibercouple.errors import ConfigError, FiberCoupleError
 from fibercouple.plots.holding import plot_holding
 from fibercouple.store.holdlog import HoldLog, Recoupling, fraction_above

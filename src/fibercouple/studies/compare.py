@@ -1,7 +1,7 @@
 """Trained agents and aligners side by side, on identical starts: ``fibercouple compare``.
 
 Every contender runs on a fresh env of one configuration, and try k of every contender begins with
-``reset(seed=seed + k)`` (:func:`~fibercouple.episodes.protocols.evaluate_common_starts`): the same start power and
+``reset(seed=seed + k)`` (:func:`~fibercouple.episodes.evaluation.evaluate_common_starts`): the same start power and
 positions for all. Agents act deterministically; aligners keep what they learn from one try to the next, as they
 would on a table. The results go to ``compare.json`` (one entry per contender, with the keys of ``evaluate``'s
 until-goal JSON), a CSV of the tries per contender (start power and counters included) and a PNG of the steps to
@@ -23,7 +23,7 @@ from fibercouple.bench.factory import EventSink
 from fibercouple.config import Config
 from fibercouple.env.fiber_env import fiber_env, make_env
 from fibercouple.episodes import Policy
-from fibercouple.episodes.protocols import UntilGoalResult, evaluate_common_starts
+from fibercouple.episodes.evaluation import UntilGoalResult, evaluate_common_starts
 from fibercouple.errors import ConfigError
 from fibercouple.plots.steps_ecdf import plot_steps_ecdf
 

@@ -10,7 +10,7 @@ import pytest
 from fibercouple.agents.reports import evaluate_policy
 from fibercouple.env import make_env
 from fibercouple.episodes import HoldPolicy, OraclePolicy
-from fibercouple.episodes.protocols import evaluate_episodes, evaluate_shift, evaluate_until_goal
+from fibercouple.episodes.evaluation import evaluate_episodes, evaluate_shift, evaluate_until_goal
 from tests.conftest import make_cfg
 
 #: Large enough moves that the oracle reaches the peak from any start with P ≥ P_min in one step.
@@ -82,6 +82,7 @@ def test_reports_are_written(tmp_path: Path) -> None:
     assert json.loads((tmp_path / "until-goal-step5.json").read_text())["first_episode_success"] == 1.0
     assert "reached 100%" in report.table
     assert (tmp_path / "until-goal-step5.csv").read_text().startswith("try,reset_number,time_in_s,Power")
+
     class SevenWide(OraclePolicy):
         @property
         def observation_shape(self) -> tuple[int, ...]:

@@ -12,7 +12,7 @@ from fibercouple.aligners import ALIGNERS, QuadraticAligner, make_aligner
 from fibercouple.bench import MoveResult, make_virtual_bench
 from fibercouple.config import Config
 from fibercouple.env import make_env
-from fibercouple.episodes.protocols import evaluate_episodes, evaluate_until_goal
+from fibercouple.episodes.evaluation import evaluate_episodes, evaluate_until_goal
 from fibercouple.errors import ConfigError
 from fibercouple.optics.coupling import two_mirror_precision
 from tests.conftest import make_cfg
