@@ -159,3 +159,44 @@ def test_train_with_demonstrations_shows_them(tmp_path: Path) -> None:
     assert bad.exit_code == 2 and "expected NAME:EPISODES" in bad.output
     again = runner.invoke(app, ["train", "--resume", str(run), "--demos", "separable:2"])
     assert again.exit_code == 2 and "its demonstrations too" in again.output
+
+
+def test_help_lists_the_workflow_in_order_without_type_noise() -> None:
+    result = runner.invoke(app, ["-h"], terminal_width=200)
+    assert result.exit_code == 0, result.output
+    listed = re.findall(r"^│ (\w[\w-]*) ", result.output, re.M)
+    commands = [name for name in listed if name not in ("--version", "--help")]
+    assert commands == [
+        "config", "rollout", "align", "train", "evaluate", "compare", "hold", "study", "plot", "lab", "calibrate"
+    ]  # fmt: skip
+    assert "guard" not in commands  # the former name of hold still runs, but is not listed
+    for command in ("train", "hold", "evaluate", "compare", "lab scan"):
+        shown = runner.invoke(app, [*command.split(), "--help"], terminal_width=200).output
+        assert "<bool>" not in shown and "<list" not in shown and "<str>" not in shown and "<int" not in shown, shown
+    assert "KEY=VALUE" in runner.invoke(app, ["train", "-h"], terminal_width=200).output
+
+
+def test_version() -> None:
+    from importlib.metadata import version
+
+    result = runner.invoke(app, ["--version"])
+    assert result.exit_code == 0 and result.output.strip() == f"fibercouple {version('fibercouple')}"
+
+
+def test_evaluate_takes_a_step_in_the_run_and_test_conditions_of_its_own(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    trained = runner.invoke(
+        app, ["train", "--algo", "sac", "--steps", "100", "--out", str(run), *_sets(*TINY, "train.eval_every_steps=0")]
+    )
+    assert trained.exit_code == 0, trained.output
+    conditions = tmp_path / "harsh.toml"
+    conditions.write_text("[testbed]\nnoise_factor = 3.0\n[env]\np_goal = 0.8\n")
+    result = runner.invoke(
+        app, ["evaluate", f"{run}:100", "--protocol", "episodes", "--episodes", "3", "--config", str(conditions)]
+    )
+    assert result.exit_code == 0, result.output
+    assert "episodes: 3 at goal 0.8" in result.output  # the test's conditions, not the run's 0.85
+    saved = (run / "evaluations" / "episodes-step100.json").read_text()
+    assert '"goal": 0.8,' in saved and '"step": 100,' in saved
+    twice = runner.invoke(app, ["evaluate", f"{run}:100", "--step", "100"])
+    assert twice.exit_code == 2 and "the step is given twice" in twice.output

@@ -68,3 +68,18 @@ def test_reaching_the_goal_always_beats_any_step(p_step: float, t_step: int, p_g
 @given(st.floats(0.0, 0.0499), st.integers(1, 30), st.floats(0.05, 0.85), st.integers(1, 30))
 def test_failing_is_always_worse_than_staying(p_fail: float, t_fail: int, p_step: float, t_step: int) -> None:
     assert reward(p_fail, t_fail, 30, 0.05, 0.85, 0.2, C) < reward(p_step, t_step, 30, 0.05, 0.85, 0.2, C)
+
+
+def test_one_normaliser_serves_the_episodes_the_evaluations_and_the_studies() -> None:
+    from fibercouple.env import make_env
+    from fibercouple.env.reward import run_max_return
+    from fibercouple.studies.metrics import r_max
+    from tests.conftest import make_cfg
+
+    plain, peaked = make_cfg(), make_cfg("train.normalization_peak_power=0.93")
+    assert run_max_return(peaked) > run_max_return(plain)  # a higher peak, a larger largest return
+    for cfg in (plain, peaked):
+        env = make_env(cfg)
+        assert env.unwrapped.max_return(0.8) == run_max_return(cfg, 0.8)  # the training episodes' and the evaluations'
+        assert env.unwrapped.max_return() == run_max_return(cfg) == r_max(cfg)  # and the study's
+        env.close()
