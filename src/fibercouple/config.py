@@ -261,8 +261,6 @@ class SafetyConfig(_Section):
         return self
 
 
-AlgorithmName = Literal["sac", "tqc", "crossq", "td3", "ddpg", "ppo", "a2c"]
-
 #: The range of a KST101 position counter (signed 32 bits).
 COUNTER_LIMIT_STEPS = 2**31 - 1
 
@@ -272,7 +270,12 @@ _DEVICE = re.compile(r"auto|cpu|cuda(:\d+)?|mps")
 class AgentConfig(_Section):
     """The learning algorithm and its hyperparameters (the paper's appendix D unless overridden)."""
 
-    algo: AlgorithmName = Field("tqc", description="The algorithm (the paper's main experiments used TQC).")
+    algo: str = Field(
+        "tqc",
+        pattern=r"^[a-z][a-z0-9_]*$",
+        description="The algorithm, a name of the registry (fibercouple.agents.registry): sac, tqc, crossq, td3, ddpg, "
+        "ppo or a2c (the paper's main experiments used TQC).",
+    )
     hyperparameters: dict[str, Any] = Field(
         default_factory=dict, description="Overrides of the paper's hyperparameters, e.g. {learning_rate = 1e-3}."
     )

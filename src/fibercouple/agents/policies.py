@@ -15,10 +15,14 @@ class ModelPolicy(Policy):
 
     kind = "agent"
 
-    def __init__(self, model: BaseAlgorithm, deterministic: bool = True, name: str = "agent") -> None:
+    def __init__(
+        self, model: BaseAlgorithm, deterministic: bool = True, name: str = "agent", step: int | None = None
+    ) -> None:
         self.model = model
         self.deterministic = deterministic
         self.name = name
+        #: The checkpoint's training step, when it came from a run.
+        self.step = step
 
     @property
     def observation_shape(self) -> tuple[int, ...] | None:

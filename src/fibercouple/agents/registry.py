@@ -195,7 +195,7 @@ def get_algorithm(name: str) -> AlgorithmSpec:
     try:
         return ALGORITHMS[name.lower()]
     except KeyError:
-        raise ConfigError(f"unknown algorithm {name!r}: expected one of {', '.join(ALGORITHMS)}") from None
+        raise ConfigError(f"agent.algo={name!r}: unknown algorithm, expected one of {', '.join(ALGORITHMS)}") from None
 
 
 #: What a hyperparameter of the registry's algorithms may be: (kinds accepted, lowest, highest, what it is).

@@ -11,8 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from fibercouple.agents.checkpoint import load_model
-from fibercouple.agents.policies import ModelPolicy
+from fibercouple.agents.sources import RunRef, load_agent
 from fibercouple.bench.factory import EventSink
 from fibercouple.config import Config, load_config
 from fibercouple.env.fiber_env import fiber_env, make_env
@@ -68,8 +67,8 @@ def evaluate_run(
         raise ConfigError(f"protocol={protocol!r}: expected one of {', '.join(PROTOCOLS)}")
     run = RunDir.open(run_dir)
     cfg = load_config(config, overrides or []) if config is not None else run.config(overrides)
-    model, step = load_model(run, step)
-    policy = ModelPolicy(model, deterministic=deterministic, name=f"{run.path.name}@{step}")
+    policy = load_agent(RunRef(run.path, step), deterministic=deterministic)
+    step = policy.step if policy.step is not None else 0
     steplog = StepLog(run.steplog_path)
 
     def record(kind: str, message: str) -> None:

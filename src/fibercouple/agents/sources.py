@@ -89,21 +89,36 @@ def source_aligner(source: Source, cfg: Config, seed: int) -> Aligner:
     return make_aligner(cfg, np.random.default_rng(seed), source.aligner)
 
 
+def load_agent(ref: RunRef | str, deterministic: bool = True) -> ModelPolicy:
+    """The trained agent of a run reference: its checkpoint at the step (the newest intact one by default).
+
+    :raises RunDirError: the folder is not a run; :class:`CheckpointError`: it has no usable checkpoint.
+    """
+    ref = RunRef.parse(ref) if isinstance(ref, str) else ref
+    try:
+        run = ref.open()
+    except RunDirError as err:
+        raise RunDirError(f"{ref}: {err}") from None
+    model, step = load_model(run, ref.step)
+    return ModelPolicy(model, deterministic=deterministic, name=f"{run.path.name}@{step}", step=step)
+
+
+def load_aligner(name: str, cfg: Config, seed: int | None = None) -> Aligner:
+    """The aligner ``name``, built with ``cfg`` and seeded with ``seed`` (default ``cfg.seed``)."""
+    return make_aligner(cfg, np.random.default_rng(cfg.seed if seed is None else seed), name)
+
+
 def load_policy(text: str, cfg: Config, seed: int | None = None, deterministic: bool = True) -> Policy:
-    """The policy that ``text`` names: an aligner's name, or a run reference (its agent).
+    """The policy that ``text`` names: a run reference (its agent) or an aligner's name.
+
+    A folder of that name wins over an aligner of that name (a run called ``quadratic``).
 
     :param cfg: the configuration an aligner is built with (a run's agent brings its own).
     :param seed: the aligner's seed (default ``cfg.seed``).
     :raises ConfigError: ``text`` is neither; :class:`RunDirError` or :class:`CheckpointError` for a damaged run.
     """
+    if RunRef.parse(text).path.is_dir():
+        return load_agent(text, deterministic)
     if text in ALIGNERS:
-        return make_aligner(cfg, np.random.default_rng(cfg.seed if seed is None else seed), text)
-    ref = RunRef.parse(text)
-    if not ref.path.is_dir():
-        raise ConfigError(f"{text!r} is neither an aligner ({', '.join(ALIGNERS)}) nor a run folder (RUN or RUN:STEP)")
-    try:
-        run = ref.open()
-    except RunDirError as err:
-        raise RunDirError(f"{text}: {err}") from None
-    model, step = load_model(run, ref.step)
-    return ModelPolicy(model, deterministic=deterministic, name=f"{run.path.name}@{step}")
+        return load_aligner(text, cfg, seed)
+    raise ConfigError(f"{text!r} is neither an aligner ({', '.join(ALIGNERS)}) nor a run folder (RUN or RUN:STEP)")

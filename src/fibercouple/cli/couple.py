@@ -179,7 +179,7 @@ def hold(
     Everything goes to a folder: hold.sqlite (readings, re-couplings, events), power.png and summary.json. On the
     virtual testbed time is simulated, so a day of drift takes seconds. Ctrl-C stops the motors at once.
     """
-    from fibercouple.agents.sources import RunRef, load_policy
+    from fibercouple.agents.sources import RunRef, load_agent, load_aligner
     from fibercouple.env import make_env
     from fibercouple.holding.session import EventRelay, HoldSettings, hold_coupling, parse_duration
 
@@ -187,7 +187,7 @@ def hold(
         fail("hold needs one policy: a run (RUN or RUN:STEP) or --aligner NAME")
     extra = overrides(set_, {"seed": seed})
     cfg = RunRef.parse(run).open().config(extra) if run is not None and config is None else settings(config, extra)
-    policy = load_policy(run if run is not None else str(aligner), cfg)
+    policy = load_agent(run) if run is not None else load_aligner(str(aligner), cfg)
     recouple_goal = cfg.env.p_goal if goal is None else goal
     hold_settings = HoldSettings(
         threshold=recouple_goal - 0.05 if threshold is None else threshold,

@@ -165,14 +165,16 @@ def compare(
 
     The test conditions are --config (with --set), or the first run's configuration when --config is not given.
     """
-    from fibercouple.agents.sources import RunRef, load_policy
+    from fibercouple.agents.sources import RunRef, load_agent, load_aligner
+    from fibercouple.episodes import Policy
     from fibercouple.studies import compare as run_comparison
 
     runs = list(runs or [])
     extra = overrides(set_, {"env.p_goal": goal})
     cfg = RunRef.parse(runs[0]).open().config(extra) if runs and config is None else settings(config, extra)
     names = [n.strip() for n in (aligners or "").split(",") if n.strip()]
-    contenders = [load_policy(text, cfg) for text in [*runs, *names]]
+    contenders: list[Policy] = [load_agent(text) for text in runs]
+    contenders += [load_aligner(name, cfg) for name in names]
     if cfg.bench.kind == "lab" and not yes:
         typer.confirm(
             f"compare moves the mirrors of the table for {len(contenders)} × {tries} tries; go on?", abort=True

@@ -3,6 +3,7 @@ from __future__ import annotations
 import pytest
 
 from fibercouple.agents import ALGORITHMS, build_kwargs, get_algorithm, resolved_hyperparameters
+from fibercouple.agents.registry import check_settings
 from fibercouple.config import AgentConfig, ConfigError
 from tests.conftest import make_cfg
 
@@ -41,9 +42,9 @@ def test_resolved_values_include_library_defaults() -> None:
 def test_unknown_names_are_refused() -> None:
     with pytest.raises(ValueError, match=r"lr not accepted by sac; valid keys: .*learning_rate"):
         build_kwargs(AgentConfig(algo="sac", hyperparameters={"lr": 1e-3}), 4)
-    with pytest.raises(ValueError, match="unknown algorithm 'dqn'"):
+    with pytest.raises(ValueError, match=r"agent\.algo='dqn': unknown algorithm, expected one of tqc, sac"):
         get_algorithm("dqn")
     with pytest.raises(ConfigError, match=r"agent\.algo='dqn'"):
-        make_cfg("agent.algo=dqn")
+        check_settings(make_cfg("agent.algo=dqn"))
     with pytest.raises(ValueError, match="action_noise_sigma"):
         build_kwargs(AgentConfig(algo="ppo", hyperparameters={"action_noise_sigma": 0.1}), 4)

@@ -49,4 +49,4 @@ def test_compare_refuses_nothing_to_compare_and_a_bad_protocol(tmp_path: Path) -
     nothing = runner.invoke(app, ["compare", "--out", str(tmp_path / "x")])
     assert nothing.exit_code == 2 and "nothing to compare" in nothing.output
     bad = runner.invoke(app, ["compare", "--aligners", "magic", "--out", str(tmp_path / "y")])
-    assert bad.exit_code == 2 and "'magic' is neither an aligner" in bad.output
+    assert bad.exit_code == 2 and "aligner 'magic' is not one of" in bad.output
