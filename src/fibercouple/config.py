@@ -381,18 +381,42 @@ class LabConfig(_Section):
     )
     laser_min_reference_w: float = Field(3e-4, ge=0, description="Pause below this reference power (W).")
     laser_resume_reference_w: float = Field(3.5e-4, ge=0, description="Resume at or above this (W).")
-    laser_settle_s: float = Field(2.0, ge=0, description="Wait after the laser is back before going on (s).")
-    laser_poll_s: float = Field(1.0, gt=0, description="Sleep between reference checks while paused (s).")
-    laser_timeout_s: float = Field(600.0, gt=0, description="Give up after the laser has been off this long (s).")
-    sample_period_s: float = Field(
-        0.002, ge=0, description="Pause between in-motion readings (s); 0 reads as fast as the meter answers."
+    # Every time below is finite and bounded: an infinite timeout turns a safety stop off, and sleeps beyond these
+    # bounds overflow the timers they feed.
+    laser_settle_s: float = Field(
+        2.0, ge=0, le=3600, allow_inf_nan=False, description="Wait after the laser is back before going on (s)."
     )
-    poll_period_s: float = Field(0.002, gt=0, description="Pause between 'still moving?' queries (s).")
-    settle_s: float = Field(0.005, ge=0, description="Wait after all axes stopped before the settled reading (s).")
-    move_timeout_s: float = Field(30.0, gt=0, description="A move that takes longer is stopped (s).")
-    io_timeout_s: float = Field(1.0, gt=0, description="Timeout of one device query (s).")
+    laser_poll_s: float = Field(
+        1.0, gt=0, le=600, allow_inf_nan=False, description="Sleep between reference checks while paused (s)."
+    )
+    laser_timeout_s: float = Field(
+        600.0, gt=0, le=86_400, allow_inf_nan=False, description="Give up after the laser has been off this long (s)."
+    )
+    sample_period_s: float = Field(
+        0.002,
+        ge=0,
+        le=10,
+        allow_inf_nan=False,
+        description="Pause between in-motion readings (s); 0 reads as fast as the meter answers.",
+    )
+    poll_period_s: float = Field(
+        0.002, gt=0, le=10, allow_inf_nan=False, description="Pause between 'still moving?' queries (s)."
+    )
+    settle_s: float = Field(
+        0.005,
+        ge=0,
+        le=60,
+        allow_inf_nan=False,
+        description="Wait after all axes stopped before the settled reading (s).",
+    )
+    move_timeout_s: float = Field(
+        30.0, gt=0, le=3600, allow_inf_nan=False, description="A move that takes longer is stopped (s)."
+    )
+    io_timeout_s: float = Field(1.0, gt=0, le=600, allow_inf_nan=False, description="Timeout of one device query (s).")
     retries: int = Field(3, ge=0, description="Retries of a failed device query.")
-    retry_backoff_s: float = Field(0.2, ge=0, description="First wait before a retry; doubles each time (s).")
+    retry_backoff_s: float = Field(
+        0.2, ge=0, le=60, allow_inf_nan=False, description="First wait before a retry; doubles each time (s)."
+    )
 
     @model_validator(mode="after")
     def _laser_pair(self) -> LabConfig:

@@ -160,7 +160,7 @@ def hold(
         typer.Option(help="Re-couple when the power falls below this (default: the goal − 0.05).", metavar="P"),
     ] = None,
     goal: Annotated[
-        float | None, typer.Option(help="A re-coupling ends above this power (default: env.p_goal).", metavar="P")
+        float | None, typer.Option(help="A re-coupling ends above this power (env.p_goal).", metavar="P")
     ] = None,
     period: Annotated[str, typer.Option(help="Time between two readings, e.g. 10s or 1m.", metavar="TIME")] = "10s",
     duration: Annotated[
@@ -185,10 +185,11 @@ def hold(
 
     if (run is None) == (aligner is None):
         fail("hold needs one policy: a run (RUN or RUN:STEP) or --aligner NAME")
-    extra = overrides(set_, {"seed": seed})
+    # --goal is env.p_goal, as everywhere: a goal the testbed cannot reach is refused as align refuses it.
+    extra = overrides(set_, {"env.p_goal": goal, "seed": seed})
     cfg = RunRef.parse(run).open().config(extra) if run is not None and config is None else settings(config, extra)
     policy = load_agent(run) if run is not None else load_aligner(str(aligner), cfg)
-    recouple_goal = cfg.env.p_goal if goal is None else goal
+    recouple_goal = cfg.env.p_goal
     hold_settings = HoldSettings(
         threshold=recouple_goal - 0.05 if threshold is None else threshold,
         recouple_goal=recouple_goal,

@@ -83,7 +83,7 @@ def lab_check(
     """Find every device, compare it with the config, read back its settings and wiggle each axis. Never homes."""
     from fibercouple.bench.lab.check import run_lab_check
 
-    cfg = settings(config, set_)
+    cfg = _lab_settings(config, set_)
     try:
         report = run_lab_check(cfg, wiggle, echo=typer.echo)
     except KeyboardInterrupt:
@@ -98,9 +98,7 @@ def _on_the_table(config: Path | None, set_: list[str] | None, what: str) -> Ite
     from fibercouple.bench.factory import make_guard
     from fibercouple.bench.lab import open_lab_bench
 
-    cfg = settings(config, set_)
-    if cfg.bench.kind != "lab":
-        fail("this command needs a lab configuration (bench.kind = 'lab'; see examples/lab-emulated.toml)")
+    cfg = _lab_settings(config, set_)
     bench = open_lab_bench(cfg.lab, on_event=echo_event)
     try:
         yield cfg, bench, make_guard(cfg, bench)
@@ -109,6 +107,14 @@ def _on_the_table(config: Path | None, set_: list[str] | None, what: str) -> Ite
         fail(f"{what} stopped by Ctrl-C, nothing written; {_counters(bench)}", code=130)
     finally:
         bench.close()
+
+
+def _lab_settings(config: Path | None, set_: list[str] | None) -> Config:
+    """The configuration of a command on the table; refused with a sentence when it is not a lab configuration."""
+    cfg = settings(config, set_)
+    if cfg.bench.kind != "lab":
+        fail("this command needs a lab configuration (bench.kind = 'lab'; see examples/lab-emulated.toml)")
+    return cfg
 
 
 def _counters(bench: Any) -> str:

@@ -200,3 +200,18 @@ def test_evaluate_takes_a_step_in_the_run_and_test_conditions_of_its_own(tmp_pat
     assert '"goal": 0.8,' in saved and '"step": 100,' in saved
     twice = runner.invoke(app, ["evaluate", f"{run}:100", "--step", "100"])
     assert twice.exit_code == 2 and "the step is given twice" in twice.output
+
+
+def test_lab_commands_without_a_lab_configuration_say_what_they_need() -> None:
+    for command in (["lab", "check"], ["lab", "scan", "--axis", "m1x"], ["lab", "find-light"]):
+        result = runner.invoke(app, command)
+        assert result.exit_code == 2, result.output
+        assert "needs a lab configuration (bench.kind = 'lab'" in result.output
+
+
+def test_hold_refuses_a_goal_the_testbed_cannot_reach(tmp_path: Path) -> None:
+    align = runner.invoke(app, ["align", "--goal", "0.95"])
+    hold = runner.invoke(app, ["hold", "--aligner", "quadratic", "--goal", "0.95", "--out", str(tmp_path / "h")])
+    for result in (align, hold):
+        assert result.exit_code == 2 and "env.p_goal=0.95 is not below the testbed's peak" in result.output
+    assert not (tmp_path / "h").exists()

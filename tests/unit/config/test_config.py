@@ -134,3 +134,14 @@ def test_missing_and_broken_files(tmp_path: Path) -> None:
     broken.write_text("[env\np_goal = ")
     with pytest.raises(ConfigError, match="not valid TOML"):
         load_config(broken)
+
+
+@pytest.mark.parametrize(
+    "setting",
+    ["lab.io_timeout_s=inf", "lab.settle_s=nan", "lab.poll_period_s=inf", "lab.move_timeout_s=inf",
+     "lab.laser_timeout_s=1e9", "lab.retry_backoff_s=-1"],
+)  # fmt: skip
+def test_lab_times_are_finite_and_bounded(setting: str) -> None:
+    lab = Path(__file__).resolve().parents[3] / "examples" / "lab-emulated.toml"
+    with pytest.raises(ConfigError, match=setting.split("=")[0].replace(".", r"\.")):
+        load_config(lab, [setting])
