@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import json
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -23,6 +22,7 @@ from fibercouple.episodes.evaluation import (
     evaluate_until_goal,
 )
 from fibercouple.errors import ConfigError
+from fibercouple.store.jsonfile import write_json
 from fibercouple.store.run_dir import RunDir
 from fibercouple.store.steplog import StepLog
 
@@ -185,7 +185,7 @@ def evaluate_policy(
         env.close()
     summary = {"protocol": protocol, "step": step, "goal": goal, "seed": seed, **summary}
     json_path = out_dir / f"{stem}.json"
-    json_path.write_text(json.dumps(summary, indent=2, default=float))
+    write_json(json_path, summary)
     files.insert(0, json_path)
     return Report(protocol, step, summary, table, files)
 

@@ -12,7 +12,6 @@ back to neutral (which follows the table) and searches for light there.
 from __future__ import annotations
 
 import contextlib
-import json
 import math
 import sys
 import time
@@ -33,6 +32,7 @@ from fibercouple.episodes.evaluation import distribution
 from fibercouple.errors import ConfigError, FiberCoupleError
 from fibercouple.plots.holding import plot_holding
 from fibercouple.store.holdlog import HoldLog, Recoupling, fraction_above
+from fibercouple.store.jsonfile import write_json
 
 
 @dataclass(frozen=True)
@@ -380,7 +380,7 @@ def _write_outputs(
     path = out_dir / "summary.json"
     data: dict[str, Any] = asdict(summary)
     data["files"] = [str(f) for f in [*files, path]]
-    path.write_text(json.dumps(data, indent=2, allow_nan=True) + "\n")
+    write_json(path, data)
     return [*files, path]
 
 

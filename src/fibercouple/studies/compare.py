@@ -11,7 +11,6 @@ the goal of every contender on one axis.
 from __future__ import annotations
 
 import csv
-import json
 import math
 import re
 from collections.abc import Callable
@@ -26,6 +25,7 @@ from fibercouple.episodes import Policy
 from fibercouple.episodes.evaluation import UntilGoalResult, evaluate_common_starts
 from fibercouple.errors import ConfigError
 from fibercouple.plots.steps_ecdf import plot_steps_ecdf
+from fibercouple.store.jsonfile import write_json
 
 PROTOCOLS = ("until-goal", "episodes")
 #: until-goal: a try gives up after this many episodes (the paper's test never gave up).
@@ -88,7 +88,7 @@ def compare(
         files.append(_write_tries(out_dir / f"{_file_stem(contender.name)}.csv", result))
     meta = {"protocol": protocol, "goal": cfg.env.p_goal, "seed": seed, "tries": tries}
     json_path = out_dir / "compare.json"
-    json_path.write_text(json.dumps({**meta, "contenders": summaries}, indent=2, default=float))
+    write_json(json_path, {**meta, "contenders": summaries})
     steps = {n: [t.steps_in_final_episode for t in r.tries if t.reached] for n, r in results.items()}
     png = plot_steps_ecdf(steps, tries, out_dir / "compare.png", title=f"{protocol}, goal {cfg.env.p_goal:g}")
     return Comparison(summaries, results, _table(summaries, meta), [json_path, *files, png])

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from fibercouple.errors import ConfigError
+from fibercouple.store.jsonfile import write_json
 
 STATUS_FILE = "study_run.json"
 LOG_FILE = "train.log"
@@ -71,7 +72,7 @@ def execute_run(plan: dict[str, Any], study_dir: str, attempt: int = 1) -> dict[
             if isinstance(err, KeyboardInterrupt):
                 status["status"] = "interrupted"
     status["wall_s"] = round(time.monotonic() - started, 1)
-    (run_dir / STATUS_FILE).write_text(json.dumps(status, indent=2))
+    write_json(run_dir / STATUS_FILE, status)
     return status
 
 

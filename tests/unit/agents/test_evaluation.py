@@ -90,3 +90,10 @@ def test_reports_are_written(tmp_path: Path) -> None:
 
     with pytest.raises(ValueError, match="observes shape"):
         evaluate_policy(cfg, SevenWide(), "episodes", tmp_path)
+
+
+def test_an_evaluation_that_never_reaches_the_goal_writes_strict_json(tmp_path: Path) -> None:
+    cfg = make_cfg("env.max_episode_steps=3")
+    evaluate_policy(cfg, HoldPolicy(), "episodes", tmp_path, episodes=2)
+    saved = json.loads((tmp_path / "episodes-step0.json").read_text(), parse_constant=lambda c: pytest.fail(c))
+    assert saved["p_goal"] == 0.0 and saved["steps_to_goal"]["median"] is None

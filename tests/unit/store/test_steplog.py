@@ -62,3 +62,17 @@ def test_a_log_of_a_newer_layout_is_refused(tmp_path: Path) -> None:
         db.execute(f"PRAGMA user_version = {SCHEMA_VERSION + 1}")
     with pytest.raises(RunDirError, match=f"step log version {SCHEMA_VERSION + 1}.*upgrade fibercouple"):
         StepLog(path)
+
+
+def test_json_files_hold_null_where_a_figure_does_not_exist(tmp_path: Path) -> None:
+    import json
+
+    import numpy as np
+
+    from fibercouple.store.jsonfile import write_json
+
+    path = write_json(
+        tmp_path / "s.json", {"median": float("nan"), "p90": np.float64("inf"), "n": np.int64(3), "a": [1.5]}
+    )
+    strict = json.loads(path.read_text(), parse_constant=lambda name: pytest.fail(f"bare {name} in the file"))
+    assert strict == {"median": None, "p90": None, "n": 3, "a": [1.5]}

@@ -1,0 +1,34 @@
+"""JSON files that other programs can read: what is not a number is written as ``null``, never as a bare ``NaN``.
+
+Python's ``json`` writes ``NaN`` and ``Infinity`` by default, which is not JSON: ``jq``, JavaScript and most other
+readers refuse such a file. A figure that does not exist (the median steps of a test that never reached the goal)
+is ``null`` instead.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+
+def plain_json(value: Any) -> Any:
+    """``value`` with every non-finite float as None and numpy scalars as Python numbers (lists and dicts walked)."""
+    if isinstance(value, Mapping):
+        return {str(k): plain_json(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [plain_json(v) for v in value]
+    item = getattr(value, "item", None)  # a numpy scalar
+    if callable(item) and not isinstance(value, str | bytes):
+        value = item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def write_json(path: Path, data: Any) -> Path:
+    """Write ``data`` to ``path`` as strict JSON (indented, a newline at the end)."""
+    path.write_text(json.dumps(plain_json(data), indent=2, allow_nan=False) + "\n")
+    return path
