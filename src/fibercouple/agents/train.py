@@ -65,7 +65,7 @@ from fibercouple.config import Config
 from fibercouple.env.fiber_env import FiberCouplingEnv, fiber_env, make_env
 from fibercouple.env.goals import make_goal_schedule
 from fibercouple.episodes.evaluation import IN_TRAINING_EVAL_SEED_OFFSET
-from fibercouple.errors import BenchError, EmergencyStopError, RunAbortedError, RunDirError
+from fibercouple.errors import BenchError, ConfigError, EmergencyStopError, RunAbortedError, RunDirError
 from fibercouple.store.run_dir import RunDir
 from fibercouple.store.steplog import StepLog
 
@@ -103,8 +103,13 @@ def train(
     """
     # Everything that can be refused is refused here, before a run folder exists or anything moves.
     recipe = _ModelRecipe.of(cfg)
+    total, rounded = on_policy_total_steps(cfg)
+    if rounded is not None:
+        cfg = cfg.model_copy(update={"train": cfg.train.model_copy(update={"total_steps": total})})
     start = StartFrom() if resume else StartFrom.of(cfg, init_from, init_replay)
     opened = _open_run(cfg, run_dir, resume, recipe.kwargs)
+    if rounded is not None:
+        opened.notes.append(rounded)
     try:
         return _train_in(opened, cfg, recipe, start, reporter, stop or StopRequest())
     finally:
@@ -142,6 +147,34 @@ def _train_in(
         log.close()
 
 
+def _check_device(device: str) -> None:
+    # A device that is not there would make SB3 fall back to the CPU without a word.
+    import torch
+
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError(f"agent.device={device!r}: torch finds no CUDA device on this machine; use 'auto' or 'cpu'")
+    if device == "mps" and not torch.backends.mps.is_available():
+        raise ConfigError("agent.device='mps': this machine has no Apple GPU (MPS); use 'auto' or 'cpu'")
+
+
+def on_policy_total_steps(cfg: Config) -> tuple[int, str | None]:
+    """The steps an algorithm really trains, and a sentence when that is more than ``train.total_steps``.
+
+    An on-policy algorithm ends ``learn`` only after a whole rollout of ``n_steps`` steps.
+    """
+    spec = get_algorithm(cfg.agent.algo)
+    if spec.off_policy:
+        return cfg.train.total_steps, None
+    n_steps = int(cfg.agent.hyperparameters.get("n_steps", spec.n_steps or 1))
+    total = -(-cfg.train.total_steps // n_steps) * n_steps
+    if total == cfg.train.total_steps:
+        return total, None
+    return total, (
+        f"train.total_steps={cfg.train.total_steps} becomes {total}: {cfg.agent.algo} collects n_steps = {n_steps} "
+        "steps per update and stops only after a whole rollout"
+    )
+
+
 # -- 1. the model's recipe and the run folder ---------------------------------------------------------------------
 @dataclass(frozen=True)
 class _ModelRecipe:
@@ -154,6 +187,7 @@ class _ModelRecipe:
     def of(cls, cfg: Config) -> _ModelRecipe:
         """Refuse what the algorithm cannot do (the registry's rules), then the model's keyword arguments."""
         check_settings(cfg)
+        _check_device(cfg.agent.device)
         # The learner sets the model's own updates per step; train.prior its replay buffer's class.
         kwargs = learner_kwargs(cfg, build_kwargs(cfg.agent, cfg.n_axes))
         if cfg.train.prior:

@@ -73,6 +73,20 @@ def align_now(
     return AlignResult(False, float(info["power"]), moves, max_episodes, float(info["time_s"]) - t0)
 
 
+def check_state_path(path: Path) -> None:
+    """Refuse, before anything moves, a state path that could not be written at the end (a folder, no parent).
+
+    :raises ConfigError: naming ``--state`` and what is wrong with the path.
+    """
+    if path.is_dir():
+        raise ConfigError(f"--state {path} is a folder: give a file, e.g. {path / 'aligner.state'}")
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise ConfigError(f"--state {path}: its folder {parent} does not exist")
+    if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise ConfigError(f"--state {path} cannot be written (no permission): the learned state would be lost")
+
+
 def save_state(aligner: Aligner, path: Path) -> Path:
     """Write the aligner's learned state to ``path`` (atomically: a crash leaves the previous file)."""
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -105,10 +105,12 @@ def align(
     import numpy as np
 
     from fibercouple.aligners import make_aligner
-    from fibercouple.aligners.align import align_now, load_state, save_state
+    from fibercouple.aligners.align import align_now, check_state_path, load_state, save_state
     from fibercouple.env import make_env
 
     cfg = settings(config, set_, {"aligner.method": aligner, "env.p_goal": goal, "seed": seed})
+    if state is not None:
+        check_state_path(state)  # the learned state must be kept: refused before anything moves
     policy = make_aligner(cfg, np.random.default_rng(cfg.seed))
     known = state is not None and state.is_file()
     if state is not None and known:

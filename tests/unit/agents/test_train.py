@@ -267,3 +267,29 @@ def test_on_a_drifting_table_a_resumed_run_follows_on_from_the_same_neutral(tmp_
     assert rows[0] == rows[1] and len(rows[0]) == 300
     phases = [log.query("SELECT reset_phases FROM episodes ORDER BY episode") for log in logs]
     assert phases[0] == phases[1] and any("neutral" in p for (p,) in phases[0][1:])
+
+
+def test_an_on_policy_run_says_it_trains_whole_rollouts(tmp_path: Path) -> None:
+    from fibercouple.agents.train import on_policy_total_steps
+
+    cfg = make_cfg("agent.net_arch=[16]", "train.eval_every_steps=0", "agent.algo=a2c", "train.total_steps=12")
+    total, sentence = on_policy_total_steps(cfg)
+    assert total == 15 and "train.total_steps=12 becomes 15: a2c collects n_steps = 5" in str(sentence)
+    assert on_policy_total_steps(make_cfg("agent.algo=sac", "train.total_steps=12")) == (12, None)
+    result = train(cfg, tmp_path / "run", reporter=quiet())
+    assert result.steps == 15
+    assert RunDir.open(tmp_path / "run").config().train.total_steps == 15  # the folder says what it trained
+    log = StepLog(tmp_path / "run" / "steps.sqlite")
+    notes = [m for (m,) in log.query("SELECT message FROM events WHERE kind = 'note'")]
+    log.close()
+    assert any("becomes 15" in note for note in notes)
+
+
+def test_a_device_that_is_not_there_is_refused(tmp_path: Path) -> None:
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("this machine has CUDA")
+    with pytest.raises(ConfigError, match=r"agent\.device='cuda:1': torch finds no CUDA device"):
+        train(make_cfg(*TINY, "agent.device='cuda:1'"), tmp_path / "run", reporter=quiet())
+    assert not (tmp_path / "run").exists()

@@ -215,3 +215,11 @@ def test_hold_refuses_a_goal_the_testbed_cannot_reach(tmp_path: Path) -> None:
     for result in (align, hold):
         assert result.exit_code == 2 and "env.p_goal=0.95 is not below the testbed's peak" in result.output
     assert not (tmp_path / "h").exists()
+
+
+def test_align_refuses_a_state_path_it_could_not_write_before_anything_moves(tmp_path: Path) -> None:
+    folder = runner.invoke(app, ["align", "--state", str(tmp_path)])
+    assert folder.exit_code == 2 and f"--state {tmp_path} is a folder" in folder.output
+    assert "align:" not in folder.output  # refused before the aligner started
+    nowhere = runner.invoke(app, ["align", "--state", str(tmp_path / "no" / "such" / "a.state")])
+    assert nowhere.exit_code == 2 and "does not exist" in nowhere.output
