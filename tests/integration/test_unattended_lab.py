@@ -41,6 +41,23 @@ def test_lab_find_light_finds_the_light_again_after_a_knock(tmp_path: Path, emul
     assert np.all(np.abs(counters - MU) <= 40_000 + 10_000)  # the grid, then climbs of at most a few steps
 
 
+def test_lab_find_light_goes_to_neutral_first_and_keeps_a_better_neutral(tmp_path: Path, emulated: EmulatedLab) -> None:
+    from typer.testing import CliRunner
+
+    from fibercouple.cli import app
+
+    axis = emulated.table.axes[0]  # the mirrors were moved off by hand: light, but dim; neutral is still the peak
+    axis.counter = axis.mechanism = axis._target = float(MU[0] + 2 * SIGMA[0])
+    assert 0.09 < emulated.table.efficiency() < 0.2
+    path = tmp_path / "lab.toml"
+    save_config(lab_config(emulated), path)
+    result = CliRunner().invoke(app, ["lab", "find-light", "--config", str(path)])
+    assert result.exit_code == 0, result.output
+    assert "centre: P 0.9" in result.output and "light at neutral" in result.output
+    assert "reset.neutral_steps=" not in result.output  # nothing worse than neutral is suggested
+    assert emulated.table.efficiency() > 0.9
+
+
 def test_lab_find_light_says_where_it_looked_when_the_fiber_is_dark(tmp_path: Path, emulated: EmulatedLab) -> None:
     from typer.testing import CliRunner
 

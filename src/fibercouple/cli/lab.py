@@ -196,15 +196,25 @@ def lab_find_light(
         procedure = ResetProcedure(cfg.reset, cfg.env.p_min, cfg.n_axes, np.random.default_rng(cfg.seed))
         centre = bench.positions_steps() if here else None
         where = "the counters as they are" if here else f"reset.neutral_steps {procedure.neutral_steps.tolist()}"
-        typer.echo(f"find-light: P {guard.read_power():.4f}; searching around {where}")
+        typer.echo(f"find-light: P {guard.read_power():.4f} here; searching around {where}, that first")
         report = procedure.find_light(guard, centre, echo=typer.echo)
         counters = bench.positions_steps()
-    if report.moves == 0:
-        typer.echo(f"light already: P {report.power:.4f} ≥ reset.neutral_below_power; nothing moved")
+    centre_power = report.power if report.centre_power is None else report.centre_power
+    if report.power <= centre_power:
+        at = "here" if here else "at neutral"
+        typer.echo(f"light {at}: P {report.power:.4f} ≥ reset.neutral_below_power; nothing else to do")
         return
-    typer.echo(
+    found = (
         f"light found: P {report.power:.4f} after {report.moves} moves ({report.duration_s:.0f} s); counters "
-        f"{counters.tolist()}. To make them neutral: --set 'reset.neutral_steps={counters.tolist()}'"
+        f"{counters.tolist()}"
+    )
+    if here:
+        typer.echo(found)
+        return
+    # A new neutral is suggested only when it is better than the old one (it always is here: neutral was dark).
+    typer.echo(
+        f"{found}, better than neutral's P {centre_power:.4f}. To make them neutral: "
+        f"--set 'reset.neutral_steps={counters.tolist()}'"
     )
 
 

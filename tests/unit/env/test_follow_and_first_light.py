@@ -191,3 +191,23 @@ def test_find_light_on_its_own_does_not_move_when_there_is_light() -> None:
 def test_search_settings_are_checked() -> None:
     with pytest.raises(ConfigError, match=r"reset.search_radius_steps=5000 is below reset.search_spacing_steps=20000"):
         make_cfg("reset.search_radius_steps=5000")
+
+
+def test_find_light_tries_neutral_first_and_reports_what_it_read_there() -> None:
+    # The mirrors were moved off (P ~0.13, light but dim) while neutral is still the peak: neutral is the answer.
+    cfg = make_cfg()
+    bench = _RecordingBench(make_virtual_bench(cfg, np.random.default_rng(0)))
+    guard = make_guard(cfg, bench)  # type: ignore[arg-type]
+    guard.move_to(np.rint(np.array(cfg.reset.neutral_steps) + 2.0 * SIGMA * np.array([1, 0, 0, 0])).astype(np.int64))
+    assert 0.09 < guard.read_power() < 0.2
+    moved = len(bench.commands)
+    lines: list[str] = []
+    report = _procedure(cfg, follow=False).find_light(guard, echo=lines.append)
+    assert report.centre_power is not None and report.centre_power > 0.9  # neutral read first
+    assert report.power == report.centre_power and report.phases == ("neutral",)  # back, and no search
+    assert len(bench.commands) == 2 * moved  # the way back in as many guarded chunks as the way out
+    assert lines[0].startswith("  centre: P 0.9")
+    # With no light at neutral, what the search found is reported beside the centre's reading.
+    cfg, bench, guard = _lost_table()
+    report = _procedure(cfg, follow=False).find_light(guard)
+    assert report.centre_power is not None and report.centre_power < cfg.reset.search_threshold < report.power

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -117,15 +118,24 @@ class ResetBase:
     ) -> ResetReport:
         """Search for light around ``centre_steps`` (default: neutral) and climb to ``reset.neutral_below_power``.
 
-        This is ``fibercouple lab find-light``: the first-light search of a reset, on its own. It starts with a
-        reading where the bench is; if that is light enough, nothing moves.
+        This is ``fibercouple lab find-light``: the first-light search of a reset, on its own. The centre is the
+        search's first point: the bench goes there and reads (it does not move when it is there already); if that
+        is light enough, the search ends there. The report's ``centre_power`` is that reading, so that a caller can
+        tell whether what the search found is better than the centre.
 
-        :param echo: receives a line per point of the search and one when the climb ends.
+        :param echo: receives a line for the centre, one per point of the search and one when the climb ends.
 
         :raises ResetError: the whole search found no light (the message says where it looked).
         """
         run = ResetRun(guard, guard.read_power(), 0, echo)
         centre = self.neutral_steps if centre_steps is None else np.asarray(centre_steps, dtype=np.int64)
+        if np.any(guard.positions_steps() != centre):
+            run.enter("neutral" if centre_steps is None else "centre")
+            run.allow(max(1, -(-int(np.abs(centre - guard.positions_steps()).max()) // guard.max_reset_step_steps)))
+            run.move_to(centre)
+        centre_power = run.power
+        if echo is not None:
+            echo(f"  centre: P {centre_power:.4f} at {centre.tolist()}")
         grid = self._search_grid(guard, centre)
         if run.power < self.cfg.neutral_below_power and not self._first_light(run, grid):
             raise ResetError(
@@ -133,7 +143,7 @@ class ResetBase:
                 f"(last power {run.power:.4f}). Check the laser, the fiber and the reference meter, or widen "
                 "reset.search_radius_steps"
             )
-        return run.report("find_light", self.episode_index)
+        return replace(run.report("find_light", self.episode_index), centre_power=centre_power)
 
     def _search_grid(self, guard: SafetyGuard, centre: NDArray[np.int64]) -> SearchGrid:
         cfg = self.cfg

@@ -24,6 +24,7 @@ class ResetReport:
     :param target_power: case 1's drawn target, if case 1 ran.
     :param duration_s: time the reset took on the bench's clock (s).
     :param episode_index: 0 for the first reset after a restart.
+    :param centre_power: ``find_light``: the reading at the centre of the search (neutral, or where the bench was).
     """
 
     method: str
@@ -35,6 +36,7 @@ class ResetReport:
     target_power: float | None
     duration_s: float
     episode_index: int
+    centre_power: float | None = None
 
     def as_info(self) -> dict[str, Any]:
         """The report as plain data, for the env's ``info``."""
@@ -48,6 +50,7 @@ class ResetReport:
             "target_power": self.target_power,
             "duration_s": self.duration_s,
             "episode_index": self.episode_index,
+            "centre_power": self.centre_power,
         }
 
 
