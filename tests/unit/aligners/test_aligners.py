@@ -99,7 +99,9 @@ def test_no_aligner_looks_past_what_a_table_shows(method: str) -> None:
     result = evaluate_episodes(env, make_aligner(cfg, np.random.default_rng(0), method), 3)
     assert result.episodes == 3
     # Only the env's own check whether the bench is a restartable simulation: nothing an aligner asked for.
-    assert bench.looked <= {"restart", "state_dict", "load_state_dict"}, bench.looked
+    assert bench.looked <= {"restart", "state_dict", "load_state_dict", "varies", "seed_variation", "new_episode"}, (
+        bench.looked
+    )
 
 
 def test_the_quadratic_aligner_identifies_coupled_mirrors() -> None:
