@@ -69,9 +69,9 @@ class Command:
             self.lines.append(self.proc.stdout.readline())
             assert self.lines[-1] or self.proc.poll() is None, "".join(self.lines)
 
-    def interrupt(self, timeout_s: float = 60.0) -> str:
-        """Send Ctrl-C, wait for the end; the whole output."""
+    def interrupt(self, timeout_s: float = 60.0, signum: int | None = None) -> str:
+        """Send Ctrl-C (or ``signum``, e.g. SIGTERM), wait for the end; the whole output."""
         import signal
 
-        self.proc.send_signal(signal.SIGINT)
+        self.proc.send_signal(signal.SIGINT if signum is None else signum)
         return "".join(self.lines) + self.proc.communicate(timeout=timeout_s)[0]

@@ -264,8 +264,11 @@ def test_rollout_with_a_lab_config_runs_on_the_emulated_table(tmp_path: Path, em
     assert sum(moves) > 0  # the episode's moves reached the emulated controllers through the real driver
 
 
+@pytest.mark.parametrize(
+    ("signum", "name", "status"), [(signal.SIGINT, "Ctrl-C", 130), (signal.SIGTERM, "SIGTERM", 143)]
+)
 def test_ctrl_c_during_a_scan_takes_the_axis_back_and_says_where_the_axes_stand(
-    tmp_path: Path, emulated: EmulatedLab
+    tmp_path: Path, emulated: EmulatedLab, signum: int, name: str, status: int
 ) -> None:
     import subprocess
     import sys
@@ -289,9 +292,9 @@ def test_ctrl_c_during_a_scan_takes_the_axis_back_and_says_where_the_axes_stand(
     while not any("point 11/401" in line for line in lines):
         lines.append(proc.stdout.readline())
         assert lines[-1] or proc.poll() is None, "".join(lines)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(signum)  # SIGTERM as systemd, Slurm and `timeout` send it: the same stop as Ctrl-C
     out = "".join(lines) + proc.communicate(timeout=60)[0]
-    assert proc.returncode == 130, out
-    assert f"the scan stopped by Ctrl-C, nothing written; counters now m1x {start}," in out
+    assert proc.returncode == status, out
+    assert f"the scan stopped by {name}, nothing written; counters now m1x {start}," in out
     assert round(emulated.table.axes[0].counter) == start
     assert not (tmp_path / "scan.csv").exists()

@@ -78,6 +78,8 @@ class TrainResult:
     steps: int
     interrupted: bool
     checkpoint: CheckpointInfo | None
+    #: what stopped an interrupted run: the signal's name (``SIGINT``, ``SIGTERM``) or a stop request's reason.
+    stopped_by: str = ""
 
 
 def train(
@@ -447,7 +449,7 @@ def _learn(
         log.line(
             f"stopped ({why}) at step {last.step}; checkpoint written. {_table_state(envs.unwrapped)}{resume_hint}"
         )
-        return TrainResult(run.path, int(model.num_timesteps), True, last)
+        return TrainResult(run.path, int(model.num_timesteps), True, last, str(why))
     except BenchError as err:
         # A step failed half way. The model and buffer are as at the last safe point, and so is the env state
         # saved with them: the failed step never happened, as far as the run is concerned.
@@ -457,7 +459,7 @@ def _learn(
             log.line(
                 f"stopped ({stop.reason}): every axis was stopped; {where}. {_table_state(envs.unwrapped)}{resume_hint}"
             )
-            return TrainResult(run.path, int(model.num_timesteps), True, saved)
+            return TrainResult(run.path, int(model.num_timesteps), True, saved, stop.reason)
         log.event("error", str(err), int(model.num_timesteps), show=False)
         raise RunAbortedError(
             f"{err}\n{where}; {_table_state(envs.unwrapped)}after fixing the cause, continue with: "

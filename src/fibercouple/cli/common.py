@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import signal
+import threading
 from pathlib import Path
+from types import FrameType
 from typing import Annotated, Any, NoReturn
 
 import typer
@@ -26,11 +29,46 @@ class Commands(TyperGroup):
         return sorted(self.commands, key=lambda name: rank.get(name, len(rank)))
 
     def invoke(self, ctx: Any) -> Any:
-        """Run the command; an error of the family becomes its sentence."""
+        """Run the command; an error of the family becomes its sentence, SIGTERM is Ctrl-C with exit status 143."""
+        previous = _stop_on_sigterm()
         try:
             return super().invoke(ctx)
         except FiberCoupleError as err:
             fail(str(err), code=2 if isinstance(err, ConfigError) else 1)
+        except typer.Exit as done:
+            if done.exit_code == 130 and _STOP.signal == "SIGTERM":
+                raise typer.Exit(143) from None  # 128 + SIGTERM, as a service manager expects
+            raise
+        finally:
+            if previous is not None:
+                signal.signal(signal.SIGTERM, previous)
+
+
+class _Stop:
+    """Which signal stopped the command: Ctrl-C (SIGINT) unless SIGTERM arrived."""
+
+    signal = "SIGINT"
+
+
+_STOP = _Stop()
+
+
+def _interrupt(signum: int, frame: FrameType | None) -> None:
+    _STOP.signal = "SIGTERM"
+    raise KeyboardInterrupt
+
+
+def _stop_on_sigterm() -> Any:
+    # systemd, Slurm and `timeout` stop a command with SIGTERM: every command that moves treats it as Ctrl-C (every
+    # axis stopped, its log and summary written), then exits with 143.
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.signal(signal.SIGTERM, _interrupt)
+
+
+def stopped_by() -> str:
+    """The name of what stopped the command, for its last sentence: ``Ctrl-C`` or ``SIGTERM``."""
+    return "SIGTERM" if _STOP.signal == "SIGTERM" else "Ctrl-C"
 
 
 #: The order in which ``--help`` lists the commands: how a lab meets them, from configuring to the table's tools.

@@ -18,6 +18,7 @@ from fibercouple.cli.common import (
     fail,
     overrides,
     settings,
+    stopped_by,
 )
 
 
@@ -60,7 +61,8 @@ def rollout(
     except KeyboardInterrupt:
         # A move in flight was stopped by the bench; the summary covers the episodes that ended.
         typer.echo(
-            f"stopped by Ctrl-C after {len(records)} complete episodes" + (", every axis stopped" if on_table else "")
+            f"stopped by {stopped_by()} after {len(records)} complete episodes"
+            + (", every axis stopped" if on_table else "")
         )
         _rollout_summary(records, on_table)
         raise typer.Exit(130) from None
@@ -126,7 +128,7 @@ def align(
     try:
         result = align_now(env, policy, cfg.env.p_goal, max_episodes, seed=cfg.seed, echo=typer.echo)
     except KeyboardInterrupt:
-        fail("align stopped by Ctrl-C" + (": every axis was stopped" if on_table else ""), code=130)
+        fail(f"align stopped by {stopped_by()}" + (": every axis was stopped" if on_table else ""), code=130)
     finally:
         env.close()
         if state is not None:

@@ -13,7 +13,16 @@ from typing import Annotated, Any
 import numpy as np
 import typer
 
-from fibercouple.cli.common import ConfigOption, SetOption, echo_event, fail, overrides, settings, sub_app
+from fibercouple.cli.common import (
+    ConfigOption,
+    SetOption,
+    echo_event,
+    fail,
+    overrides,
+    settings,
+    stopped_by,
+    sub_app,
+)
 from fibercouple.config import Config
 
 lab_app = sub_app("The real optical table: check it, or emulate it on this computer.")
@@ -87,7 +96,7 @@ def lab_check(
     try:
         report = run_lab_check(cfg, wiggle, echo=typer.echo)
     except KeyboardInterrupt:
-        fail("lab check stopped by Ctrl-C; the axis in motion was stopped and the devices closed", code=130)
+        fail(f"lab check stopped by {stopped_by()}; the axis in motion was stopped and the devices closed", code=130)
     if not report.ok:
         raise typer.Exit(1)
 
@@ -104,7 +113,7 @@ def _on_the_table(config: Path | None, set_: list[str] | None, what: str) -> Ite
         yield cfg, bench, make_guard(cfg, bench)
     except KeyboardInterrupt:
         # The move in flight was stopped by the bench; the procedure then took its axis back to the start.
-        fail(f"{what} stopped by Ctrl-C, nothing written; {_counters(bench)}", code=130)
+        fail(f"{what} stopped by {stopped_by()}, nothing written; {_counters(bench)}", code=130)
     finally:
         bench.close()
 

@@ -17,6 +17,7 @@ from fibercouple.cli.common import (
     fail,
     overrides,
     settings,
+    stopped_by,
 )
 
 PROTOCOLS = ("episodes", "until-goal", "shift")
@@ -73,7 +74,7 @@ def train(
             f"done: {result.steps} steps in {result.run_dir}; evaluate with: fibercouple evaluate {result.run_dir}"
         )
     else:
-        raise typer.Exit(130)
+        raise typer.Exit(143 if result.stopped_by == "SIGTERM" else 130)
 
 
 def evaluate(
@@ -122,7 +123,11 @@ def evaluate(
             on_event=echo_event,
         )
     except KeyboardInterrupt:
-        fail("stopped by Ctrl-C before the evaluation ended; nothing was written (a move in flight was stopped)", 130)
+        fail(
+            f"stopped by {stopped_by()} before the evaluation ended; nothing was written (a move in flight was "
+            "stopped)",
+            130,
+        )
     typer.echo(report.table)
     typer.echo("written: " + ", ".join(str(f) for f in report.files))
 
@@ -192,7 +197,7 @@ def compare(
             progress=typer.echo,
         )
     except KeyboardInterrupt:
-        fail("compare stopped by Ctrl-C before it ended; a move in flight was stopped", code=130)
+        fail(f"compare stopped by {stopped_by()} before it ended; a move in flight was stopped", code=130)
     typer.echo(result.table)
     typer.echo("written: " + ", ".join(str(f) for f in result.files))
 
