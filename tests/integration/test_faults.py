@@ -226,6 +226,27 @@ def test_resume_skips_a_damaged_checkpoint_and_names_the_file(damaged: str, tmp_
     assert "from step 100 to 250" in result.output
 
 
+def test_commands_that_load_a_run_say_which_step_they_used_when_the_newest_is_damaged(tmp_path: Path) -> None:
+    train(load_config(None, [*TINY, "agent.algo=sac", "train.total_steps=200"]), tmp_path / "run", reporter=_quiet())
+    newest = tmp_path / "run" / "checkpoints" / "step_000000200" / "model.zip"
+    newest.write_bytes(newest.read_bytes()[:100])
+    said = f"warning: checkpoint {newest.parent} is damaged: model.zip has 100 bytes"
+    used = "using the checkpoint of step 100, the newest intact one"
+    run = str(tmp_path / "run")
+    for command in (
+        ["evaluate", run, "--protocol", "episodes", "--episodes", "2"],
+        ["compare", run, "--tries", "2", "--out", str(tmp_path / "c")],
+        ["hold", run, "--duration", "1m", "--out", str(tmp_path / "h")],
+    ):
+        result = runner.invoke(app, command)
+        assert result.exit_code == 0, result.output
+        assert said in result.output and used in result.output, result.output
+        strict = runner.invoke(app, [*command[:2], "--strict", *command[2:]])
+        assert strict.exit_code == 1 and "--strict: refused" in strict.output, strict.output
+    assert (tmp_path / "run" / "evaluations" / "episodes-step100.json").is_file()  # named after the step it used
+    assert "run@100" in (tmp_path / "c" / "compare.json").read_text()
+
+
 def test_init_from_a_damaged_checkpoint_names_the_file(tmp_path: Path) -> None:
     train(load_config(None, [*TINY, "agent.algo=sac", "train.total_steps=100"]), tmp_path / "pre", reporter=_quiet())
     buffer = tmp_path / "pre" / "checkpoints" / "step_000000100" / "replay_buffer.npz"

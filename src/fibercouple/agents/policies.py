@@ -23,6 +23,8 @@ class ModelPolicy(Policy):
         self.name = name
         #: The checkpoint's training step, when it came from a run.
         self.step = step
+        #: Sentences about how it was loaded (a damaged newest checkpoint skipped), for the user.
+        self.notes: list[str] = []
 
     @property
     def observation_shape(self) -> tuple[int, ...] | None:

@@ -165,7 +165,10 @@ def fill_prior(model: BaseAlgorithm, env: gym.Env, cfg: Config, log: RunLog, see
             episodes += result.episodes
             continue
         assert source.run is not None
-        info = find_checkpoint(source.run.open().checkpoints_dir, source.run.step)
+        skipped: list[str] = []
+        info = find_checkpoint(source.run.open().checkpoints_dir, source.run.step, skipped.append)
+        for message in skipped:  # a damaged newest checkpoint: said, with the step that is used instead
+            log.event("warning", f"train.prior {text!r}: {message}; using step {info.step}")
         path = info.path / "replay_buffer.npz"
         if not path.is_file():
             raise ConfigError(f"train.prior {text!r}: its checkpoint {info.path.name} holds no replay buffer")

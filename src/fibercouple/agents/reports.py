@@ -56,19 +56,25 @@ def evaluate_run(
     config: Path | None = None,
     overrides: list[str] | None = None,
     on_event: EventSink | None = None,
+    strict: bool = False,
 ) -> Report:
     """Evaluate the checkpoint at ``step`` (latest if None) of ``run_dir``.
 
     :param config: the test conditions (a TOML file); default: the run's own configuration. ``overrides`` apply
         to either.
+    :param strict: refuse a run whose newest checkpoint is damaged (by default the newest intact one is used, and
+        ``on_event`` is told).
     :param on_event: also receives the bench's pauses, retries and stops, which go to the run's step log too.
     """
     if protocol not in PROTOCOLS:
         raise ConfigError(f"protocol={protocol!r}: expected one of {', '.join(PROTOCOLS)}")
     run = RunDir.open(run_dir)
     cfg = load_config(config, overrides or []) if config is not None else run.config(overrides)
-    policy = load_agent(RunRef(run.path, step), deterministic=deterministic)
+    policy = load_agent(RunRef(run.path, step), deterministic=deterministic, strict=strict)
     step = policy.step if policy.step is not None else 0
+    for note in policy.notes:
+        if on_event is not None:
+            on_event("warning", f"warning: {note}")
     steplog = StepLog(run.steplog_path)
 
     def record(kind: str, message: str) -> None:

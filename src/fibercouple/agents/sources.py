@@ -20,7 +20,7 @@ from fibercouple.agents.policies import ModelPolicy
 from fibercouple.aligners import ALIGNERS, Aligner, make_aligner
 from fibercouple.config import Config
 from fibercouple.episodes import Policy
-from fibercouple.errors import ConfigError, RunDirError
+from fibercouple.errors import CheckpointError, ConfigError, RunDirError
 from fibercouple.store.run_dir import RunDir
 
 
@@ -89,18 +89,33 @@ def source_aligner(source: Source, cfg: Config, seed: int) -> Aligner:
     return make_aligner(cfg, np.random.default_rng(seed), source.aligner)
 
 
-def load_agent(ref: RunRef | str, deterministic: bool = True) -> ModelPolicy:
+def load_agent(ref: RunRef | str, deterministic: bool = True, strict: bool = False) -> ModelPolicy:
     """The trained agent of a run reference: its checkpoint at the step (the newest intact one by default).
 
-    :raises RunDirError: the folder is not a run; :class:`CheckpointError`: it has no usable checkpoint.
+    When the newest checkpoint is damaged, the newest intact one is used and the policy's ``notes`` say so, naming
+    the damaged file and the step used; with ``strict`` that is refused instead.
+
+    :raises RunDirError: the folder is not a run; :class:`CheckpointError`: it has no usable checkpoint (or, with
+        ``strict``, its newest one is damaged).
     """
     ref = RunRef.parse(ref) if isinstance(ref, str) else ref
     try:
         run = ref.open()
     except RunDirError as err:
         raise RunDirError(f"{ref}: {err}") from None
-    model, step = load_model(run, ref.step)
-    return ModelPolicy(model, deterministic=deterministic, name=f"{run.path.name}@{step}", step=step)
+    skipped: list[str] = []
+    model, step = load_model(run, ref.step, on_damaged=skipped.append)
+    notes = []
+    if skipped:
+        if strict:
+            raise CheckpointError(
+                f"{'; '.join(skipped)}. --strict: refused (the newest intact checkpoint of {run.path} is of step "
+                f"{step})"
+            )
+        notes.append(f"{'; '.join(skipped)}. {run.path}: using the checkpoint of step {step}, the newest intact one")
+    policy = ModelPolicy(model, deterministic=deterministic, name=f"{run.path.name}@{step}", step=step)
+    policy.notes.extend(notes)
+    return policy
 
 
 def load_aligner(name: str, cfg: Config, seed: int | None = None) -> Aligner:

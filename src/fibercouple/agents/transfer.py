@@ -9,6 +9,8 @@ of TD3 and the target updates follow. The replay buffer only comes along with ``
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.buffers import ReplayBuffer
@@ -42,8 +44,13 @@ def copy_learned_state(source: BaseAlgorithm, target: BaseAlgorithm) -> None:
         target._n_updates = source._n_updates
 
 
-def check_init_source(cfg: Config, init_from: RunRef) -> tuple[Config, CheckpointInfo]:
-    """The configuration and the intact checkpoint that ``--init-from`` names; refused if it cannot serve ``cfg``."""
+def check_init_source(
+    cfg: Config, init_from: RunRef, on_damaged: Callable[[str], None] | None = None
+) -> tuple[Config, CheckpointInfo]:
+    """The configuration and the intact checkpoint that ``--init-from`` names; refused if it cannot serve ``cfg``.
+
+    :param on_damaged: told of each damaged checkpoint skipped for an older one.
+    """
     try:
         source = init_from.open()
     except RunDirError as err:
@@ -55,14 +62,16 @@ def check_init_source(cfg: Config, init_from: RunRef) -> tuple[Config, Checkpoin
             "the weights only fit the same algorithm"
         )
     try:
-        return source_cfg, find_checkpoint(source.checkpoints_dir, init_from.step)
+        return source_cfg, find_checkpoint(source.checkpoints_dir, init_from.step, on_damaged)
     except CheckpointError as err:
         raise CheckpointError(f"--init-from {init_from}: {err}") from None
 
 
 def initialise_from(model: BaseAlgorithm, cfg: Config, init_from: RunRef, init_replay: bool, log: RunLog) -> None:
     """Start ``model`` from the learned state (and optionally the replay buffer) of another run's checkpoint."""
-    source_cfg, info = check_init_source(cfg, init_from)
+    source_cfg, info = check_init_source(
+        cfg, init_from, lambda message: log.event("warning", f"--init-from: {message}")
+    )
     other = load_algorithm(source_cfg, info.path / "model.zip", None)
     if other.observation_space.shape != model.observation_space.shape:
         raise CheckpointError(

@@ -114,6 +114,12 @@ SetOption = Annotated[
 SeedOption = Annotated[int | None, typer.Option(min=0, help="Seed (overrides the config's seed).")]
 GoalOption = Annotated[float | None, typer.Option(help="The power to reach (env.p_goal).", metavar="P")]
 MaxEpisodesOption = Annotated[int, typer.Option(min=1, help="Give up after this many episodes.", metavar="N")]
+StrictOption = Annotated[
+    bool,
+    typer.Option(
+        "--strict", help="Refuse a run whose newest checkpoint is damaged (default: use the newest intact one, said)."
+    ),
+]
 
 
 def overrides(set_: list[str] | None, flags: dict[str, Any] | None = None) -> list[str]:

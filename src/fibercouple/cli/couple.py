@@ -14,6 +14,7 @@ from fibercouple.cli.common import (
     MaxEpisodesOption,
     SeedOption,
     SetOption,
+    StrictOption,
     echo_event,
     fail,
     overrides,
@@ -177,6 +178,7 @@ def hold(
         Path | None, typer.Option(help="Folder for the log and the plot (default: runs/hold-<time>).", metavar="DIR")
     ] = None,
     seed: SeedOption = None,
+    strict: StrictOption = False,
 ) -> None:
     """Hold the coupling: read the power every period and re-couple with an agent or an aligner when it drops.
 
@@ -185,6 +187,7 @@ def hold(
     """
     from fibercouple.agents.sources import RunRef, load_agent, load_aligner
     from fibercouple.env import make_env
+    from fibercouple.episodes import Policy
     from fibercouple.holding.session import EventRelay, HoldSettings, hold_coupling, parse_duration
 
     if (run is None) == (aligner is None):
@@ -192,7 +195,14 @@ def hold(
     # --goal is env.p_goal, as everywhere: a goal the testbed cannot reach is refused as align refuses it.
     extra = overrides(set_, {"env.p_goal": goal, "seed": seed})
     cfg = RunRef.parse(run).open().config(extra) if run is not None and config is None else settings(config, extra)
-    policy = load_agent(run) if run is not None else load_aligner(str(aligner), cfg)
+    policy: Policy
+    if run is not None:
+        agent = load_agent(run, strict=strict)
+        for note in agent.notes:
+            typer.echo(f"warning: {note}")
+        policy = agent
+    else:
+        policy = load_aligner(str(aligner), cfg)
     recouple_goal = cfg.env.p_goal
     hold_settings = HoldSettings(
         threshold=recouple_goal - 0.05 if threshold is None else threshold,

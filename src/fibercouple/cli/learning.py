@@ -13,6 +13,7 @@ from fibercouple.cli.common import (
     GoalOption,
     SeedOption,
     SetOption,
+    StrictOption,
     echo_event,
     fail,
     overrides,
@@ -101,6 +102,7 @@ def evaluate(
         ),
     ] = None,
     set_: SetOption = None,
+    strict: StrictOption = False,
 ) -> None:
     """Test a trained agent with one of the paper's protocols; results go to RUN/evaluations/."""
     from fibercouple.agents.reports import evaluate_run
@@ -121,6 +123,7 @@ def evaluate(
             config=config,
             overrides=overrides(set_, {"env.p_goal": goal}),
             on_event=echo_event,
+            strict=strict,
         )
     except KeyboardInterrupt:
         fail(
@@ -165,6 +168,7 @@ def compare(
     yes: Annotated[bool, typer.Option("--yes", "-y", help="On the table: do not ask before moving the mirrors.")] = (
         False
     ),
+    strict: StrictOption = False,
 ) -> None:
     """Compare trained agents and aligners on identical starts: one table, compare.json, a CSV each and a plot.
 
@@ -178,7 +182,11 @@ def compare(
     extra = overrides(set_, {"env.p_goal": goal})
     cfg = RunRef.parse(runs[0]).open().config(extra) if runs and config is None else settings(config, extra)
     names = [n.strip() for n in (aligners or "").split(",") if n.strip()]
-    contenders: list[Policy] = [load_agent(text) for text in runs]
+    agents = [load_agent(text, strict=strict) for text in runs]
+    for agent in agents:
+        for note in agent.notes:
+            typer.echo(f"warning: {note}")
+    contenders: list[Policy] = list(agents)
     contenders += [load_aligner(name, cfg) for name in names]
     if cfg.bench.kind == "lab" and not yes:
         typer.confirm(
