@@ -777,9 +777,30 @@ def config_to_dict(cfg: Config) -> dict[str, Any]:
     return cfg.model_dump(mode="json", exclude_none=True)
 
 
-def dump_config(cfg: Config) -> str:
-    """The configuration as TOML text."""
-    return tomli_w.dumps(config_to_dict(cfg))
+def dump_config(cfg: Config, show_unset: bool = False) -> str:
+    """The configuration as TOML text.
+
+    :param show_unset: also list the keys whose value is none (TOML has no null) as comments under their section,
+        with what they do, so that every key can be found (``fibercouple config show``).
+    """
+    text = tomli_w.dumps(config_to_dict(cfg))
+    if not show_unset:
+        return text
+    lines = text.splitlines()
+    for name in type(cfg).model_fields:
+        section = getattr(cfg, name)
+        if not isinstance(section, BaseModel):
+            continue
+        unset = [
+            f"# {key} = none" + (f": {info.description.rstrip('.')}" if info.description else "")
+            for key, info in type(section).model_fields.items()
+            if getattr(section, key) is None
+        ]
+        header = f"[{name}]"
+        if unset and header in lines:
+            at = lines.index(header) + 1
+            lines[at:at] = unset
+    return "\n".join(lines) + "\n"
 
 
 def save_config(cfg: Config, path: str | Path) -> Path:

@@ -257,6 +257,7 @@ def check_settings(cfg: Config) -> None:
     spec = get_algorithm(agent.algo)
     for key, value in agent.hyperparameters.items():
         _check_hyperparameter(key, value)
+    build_kwargs(agent, cfg.n_axes)  # names the algorithm does not take
     asked = {
         "ensemble": ("agent.critic_ensemble (REDQ)", agent.critic_ensemble is not None),
         "layer_norm": ("agent.critic_layer_norm", agent.critic_layer_norm),

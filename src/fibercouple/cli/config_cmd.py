@@ -17,4 +17,4 @@ def config_show(config: ConfigOption = None, set_: SetOption = None) -> None:
 
     cfg = settings(config, set_)
     check_settings(cfg)
-    typer.echo(dump_config(cfg), nl=False)
+    typer.echo(dump_config(cfg, show_unset=True), nl=False)

@@ -223,3 +223,17 @@ def test_align_refuses_a_state_path_it_could_not_write_before_anything_moves(tmp
     assert "align:" not in folder.output  # refused before the aligner started
     nowhere = runner.invoke(app, ["align", "--state", str(tmp_path / "no" / "such" / "a.state")])
     assert nowhere.exit_code == 2 and "does not exist" in nowhere.output
+
+
+def test_config_show_lists_every_key_and_checks_what_train_checks() -> None:
+    import tomllib
+
+    from fibercouple.config import Config
+
+    shown = runner.invoke(app, ["config", "show"])
+    assert shown.exit_code == 0
+    assert "# precision = none: " in shown.output and "# demos = none: " in shown.output
+    assert "# start = none: " in shown.output and "# net_arch = none: " in shown.output
+    assert Config.model_validate(tomllib.loads(shown.output)) == Config()  # the comments change nothing
+    refused = runner.invoke(app, ["config", "show", "--set", "agent.hyperparameters={lr=1e-3}"])
+    assert refused.exit_code == 2 and "lr not accepted by tqc" in refused.output
