@@ -349,9 +349,13 @@ def test_fault_switches_parse_and_refuse_with_the_syntax() -> None:
         ("nan@m1x", "nan takes one of fiber, reference"),
         ("vanish:1+2", "vanish does not clear by itself"),
         ("laser-off:1x2", "only drop takes a count"),
+        ("drop:9999999999", r"T=9999999999 s is more than a day"),  # it overflowed the emulator's timer thread
+        ("laser-off:1+100000", r"D=100000 s is more than a day"),
     ]:
         with pytest.raises(ConfigError, match=message):
             parse_fault(bad, axes)
+    shown = runner.invoke(app, ["lab", "emulate", "-h"], terminal_width=200).output
+    assert "KIND[@TARGET][:T[+D][xN]]" in shown  # the whole syntax, brackets and all
 
 
 def test_lab_emulate_runs_a_planned_fault(tmp_path: Path) -> None:

@@ -37,7 +37,7 @@ def lab_emulate(
     fault: Annotated[
         list[str] | None,
         typer.Option(
-            help="A fault to rehearse, KIND[@TARGET][:T[+D][xN]] (repeatable): drop, freeze, laser-off, nan, "
+            help="A fault to rehearse, KIND\\[@TARGET]\\[:T\\[+D]\\[xN]] (repeatable): drop, freeze, laser-off, nan, "
             "over-range or vanish, T seconds after the start, for D seconds; e.g. nan@fiber:20+5, vanish:60."
         ),
     ] = None,

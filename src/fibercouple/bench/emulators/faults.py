@@ -61,6 +61,10 @@ class Fault:
         return f"{what} {when}"
 
 
+#: The latest start and the longest duration of a rehearsed fault (s).
+MAX_FAULT_TIME_S = 86_400.0
+
+
 def parse_fault(text: str, axis_names: tuple[str, ...]) -> Fault:
     """``KIND[@TARGET][:WHEN]`` (see the module docstring); a bad one is a ConfigError that shows the syntax."""
     match = _SYNTAX.fullmatch(text.strip())
@@ -81,6 +85,10 @@ def parse_fault(text: str, axis_names: tuple[str, ...]) -> Fault:
         raise ConfigError(f"--fault {text!r}: only drop takes a count (xN)")
     if match["duration"] is not None and kind in ("vanish", "freeze", "drop"):
         raise ConfigError(f"--fault {text!r}: {kind} does not clear by itself, so it takes no +D")
+    for part, value in (("T", match["at"]), ("D", match["duration"])):
+        # A timer thread takes at most about 49 days; a rehearsal is minutes long.
+        if value is not None and float(value) > MAX_FAULT_TIME_S:
+            raise ConfigError(f"--fault {text!r}: {part}={value} s is more than a day ({MAX_FAULT_TIME_S:g} s)")
     return Fault(
         kind=kind,
         target=target,
