@@ -6,6 +6,7 @@ FiberCoupleError
 │   └── MissingExtraError   a driver library of an optional extra is not installed (also an ImportError)
 ├── DataFileError           a calibration or measurement file is missing or cannot be read (also a ValueError)
 ├── InUseError              another process holds the run folder or the table
+├── LockFileError           the lock file of a run folder or an instrument cannot be made
 ├── BenchError              the bench could not do what was asked; nothing unsafe happened
 │   ├── DeviceError         an instrument failed or does not match the configuration
 │   │   └── DeviceTimeoutError
@@ -21,9 +22,10 @@ FiberCoupleError
     └── RunAbortedError     training stopped on a bench error; the message says how to continue
 ```
 
-:mod:`fibercouple.locks` raises :class:`InUseError`. The command line catches :class:`FiberCoupleError` once and
-prints its message as one line. Anything else — a ``ValueError`` or ``TypeError`` from a programming mistake — keeps
-its traceback. This module imports nothing from
+:mod:`fibercouple.locks` raises :class:`InUseError` and :class:`LockFileError`. The command line catches
+:class:`FiberCoupleError` once and prints its message as one line, and an ``OSError`` of the file system (a path
+that cannot be made, a full disk) as a sentence that names the path. Anything else — a ``ValueError`` or
+``TypeError`` from a programming mistake — keeps its traceback. This module imports nothing from
 the package, so every layer may raise these errors; the layers re-export the ones they own.
 """
 
@@ -58,6 +60,10 @@ class DataFileError(FiberCoupleError, ValueError):
 
 class InUseError(FiberCoupleError):
     """Another process holds the run folder or the instrument; the message names its PID and command."""
+
+
+class LockFileError(FiberCoupleError):
+    """The lock file of a run folder or an instrument cannot be made (a folder that does not exist, no permission)."""
 
 
 # -- the bench ------------------------------------------------------------------------------------------------

@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 from typing import IO
 
-from fibercouple.errors import InUseError
+from fibercouple.errors import InUseError, LockFileError
 
 if sys.platform == "win32":  # pragma: no cover - the lab PCs that run Windows
     import msvcrt
@@ -59,8 +59,15 @@ class ProcessLock:
         """Take the lock at once, or raise :class:`~fibercouple.errors.InUseError` naming its holder."""
         self.path = Path(path)
         self.what = what
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fh = self.path.open("a+", encoding="utf-8")
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            fh = self.path.open("a+", encoding="utf-8")
+        except OSError as err:
+            hint = " (the folder of FIBERCOUPLE_LOCK_DIR)" if os.environ.get("FIBERCOUPLE_LOCK_DIR") else ""
+            raise LockFileError(
+                f"the lock of {what} cannot be made at {self.path}{hint}: {err.strerror or err}; choose a folder "
+                "this user can write"
+            ) from None
         if not _try_lock(fh):
             fh.seek(0)
             holder = fh.read().strip() or "another process"

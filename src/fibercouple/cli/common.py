@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import signal
 import threading
 from pathlib import Path
@@ -35,6 +36,9 @@ class Commands(TyperGroup):
             return super().invoke(ctx)
         except FiberCoupleError as err:
             fail(str(err), code=2 if isinstance(err, ConfigError) else 1)
+        except OSError as err:
+            # The file system said no (a path that cannot be made, a full disk): a sentence, not a traceback.
+            fail(_file_system_sentence(err), code=1)
         except typer.Exit as done:
             if done.exit_code == 130 and _STOP.signal == "SIGTERM":
                 raise typer.Exit(143) from None  # 128 + SIGTERM, as a service manager expects
@@ -42,6 +46,16 @@ class Commands(TyperGroup):
         finally:
             if previous is not None:
                 signal.signal(signal.SIGTERM, previous)
+
+
+def _file_system_sentence(err: OSError) -> str:
+    where = f" {err.filename}" if err.filename else ""
+    if err.errno == errno.ENOSPC:
+        return (
+            f"the disk is full{where and ' at' + where}: free some space, then run the same command again (what was "
+            "written before, older checkpoints included, is intact)"
+        )
+    return f"cannot use{where}: {err.strerror or err}; choose another path (--out) or check its permissions"
 
 
 class _Stop:

@@ -237,3 +237,29 @@ def test_config_show_lists_every_key_and_checks_what_train_checks() -> None:
     assert Config.model_validate(tomllib.loads(shown.output)) == Config()  # the comments change nothing
     refused = runner.invoke(app, ["config", "show", "--set", "agent.hyperparameters={lr=1e-3}"])
     assert refused.exit_code == 2 and "lr not accepted by tqc" in refused.output
+
+
+def test_paths_that_cannot_be_used_end_with_a_sentence(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    a_file = tmp_path / "file"
+    a_file.write_text("")
+    for command in (
+        ["hold", "--aligner", "quadratic", "--duration", "1m", "--out", str(a_file)],
+        ["compare", "--aligners", "quadratic", "--tries", "1", "--out", str(a_file / "x")],
+        ["train", "--steps", "10", "--out", str(a_file / "run")],
+    ):
+        result = runner.invoke(app, command)
+        assert (result.exit_code == 1 and result.exception is None) or isinstance(result.exception, SystemExit)
+        assert f"cannot use {a_file}" in result.output and "Traceback" not in result.output, result.output
+    monkeypatch.setenv("FIBERCOUPLE_LOCK_DIR", str(a_file / "locks"))
+    lab = Path(__file__).resolve().parents[3] / "examples" / "lab-emulated.toml"
+    locked = runner.invoke(app, ["lab", "check", "--config", str(lab)])
+    assert locked.exit_code == 1 and "cannot be made at" in locked.output and "FIBERCOUPLE_LOCK_DIR" in locked.output
+
+
+def test_a_full_disk_is_a_sentence() -> None:
+    import errno
+
+    from fibercouple.cli.common import _file_system_sentence
+
+    sentence = _file_system_sentence(OSError(errno.ENOSPC, "No space left on device", "runs/a/checkpoints"))
+    assert sentence.startswith("the disk is full at runs/a/checkpoints: free some space")
