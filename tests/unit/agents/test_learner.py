@@ -69,16 +69,36 @@ def test_updates_per_step_k_performs_exactly_k_updates_per_env_step(
 def test_the_asynchronous_learner_updates_while_the_testbed_moves(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    from fibercouple.bench.virtual import VirtualBench
+
     watch = _Watch()
+    move = VirtualBench.move
+
+    waited_at: set[int] = set()
+
+    def slow_move(self: VirtualBench, steps: np.ndarray) -> object:
+        # The agent's move of each step is in flight until the learner has made two updates (or 20 s passed): a step
+        # can only end with two or more updates if they ran while the motors moved, however busy the machine is.
+        # (The reset moves of the same step do not wait: the learner may have made its maximum by then.)
+        model = getattr(watch, "model", None)  # set once learning starts
+        in_worker = threading.current_thread() is not threading.main_thread()
+        if in_worker and model is not None and model.num_timesteps > 100 and model.num_timesteps not in waited_at:
+            waited_at.add(model.num_timesteps)
+            first, deadline = int(model._n_updates), time.monotonic() + 20.0
+            while int(model._n_updates) < first + 2 and time.monotonic() < deadline:
+                time.sleep(0.001)
+        return move(self, steps)
+
+    monkeypatch.setattr(VirtualBench, "move", slow_move)
     _learn_with(
-        ["train.learner='async'", "train.max_updates_per_step=8", "train.total_steps=160", *REAL_TIME],
+        ["train.learner='async'", "train.max_updates_per_step=8", "train.total_steps=160"],
         tmp_path,
         watch,
         monkeypatch,
     )
     per_step = np.diff(watch.updates[100:])
-    assert per_step.max() <= 8 and per_step.min() >= 1
-    assert per_step.mean() > 1.5  # a 26 ms move holds several 2-ms updates of the tiny networks
+    assert per_step.max() <= 8
+    assert per_step[1:].min() >= 2  # updates ran while each move was in flight (step 101 began before learning)
     # The policy that acts changes from step to step once learning has begun.
     assert np.all(np.diff(watch.actor[101:]) != 0)
     log = StepLog(tmp_path / "run" / "steps.sqlite")
