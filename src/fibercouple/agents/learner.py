@@ -87,6 +87,16 @@ class LearnWhileMoving(VecEnvWrapper):
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bench-step")
         self._in_flight: Future[VecEnvStepReturn] | None = None
 
+    @property
+    def reset_infos(self) -> list[dict[str, Any]]:
+        """The wrapped env's: what its last resets reported (the episode log and the goal schedule read them)."""
+        return self.venv.reset_infos
+
+    @reset_infos.setter
+    def reset_infos(self, value: list[dict[str, Any]]) -> None:
+        # VecEnv.__init__ gives every wrapper a list of its own, which no reset would ever fill: keep the env's.
+        pass
+
     def attach(self, model: BaseAlgorithm) -> None:
         """Learn for ``model`` (its replay buffer, its networks) from the next step on."""
         if not isinstance(model, OffPolicyAlgorithm):  # check_settings refuses async for the others

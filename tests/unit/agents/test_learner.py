@@ -173,3 +173,18 @@ def test_bad_learner_settings_are_refused_with_their_keys() -> None:
         check_settings(make_cfg("train.updates_per_step=2", "agent.algo='a2c'"))
     with pytest.raises(ConfigError, match=r"train.updates_per_step=4 is for train.learner='sync'"):
         make_cfg("train.updates_per_step=4", "train.learner='async'")
+
+
+def test_the_asynchronous_learner_logs_episodes_as_the_synchronous_one_does(tmp_path: Path) -> None:
+    columns = "start_power, goal, normalized_return, reset_moves, reset_s, reset_phases, episode_return, outcome"
+    rows = {}
+    for learner in ("sync", "async"):
+        cfg = make_cfg(*TINY, "agent.algo=sac", f"train.learner='{learner}'", "train.total_steps=150")
+        train(cfg, tmp_path / learner, reporter=quiet())
+        log = StepLog(tmp_path / learner / "steps.sqlite")
+        rows[learner] = log.query(f"SELECT {columns} FROM episodes ORDER BY episode")
+        log.close()
+    assert rows["async"] and len(rows["async"][0]) == len(columns.split(", "))
+    for sync_row, async_row in zip(rows["sync"], rows["async"], strict=False):
+        assert [v is None for v in async_row] == [v is None for v in sync_row]  # the same columns are filled
+    assert all(r[0] is not None and r[1] == 0.85 and r[2] is not None and r[3] > 0 for r in rows["async"])
