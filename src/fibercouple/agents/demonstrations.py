@@ -28,14 +28,11 @@ from stable_baselines3.common.buffers import ReplayBuffer
 
 from fibercouple.agents.runlog import RunLog
 from fibercouple.config import Config
-from fibercouple.env.fiber_env import fiber_env
+from fibercouple.env.fiber_env import fiber_env, layout_difference
 from fibercouple.episodes import Policy
 from fibercouple.errors import ConfigError
 from fibercouple.store.run_dir import RunDir
 from fibercouple.store.steplog import StepLog
-
-#: The env settings that shape an observation: a recorded run must share them to be rebuilt.
-_LAYOUT_KEYS = ("history_length", "obs_power_average", "obs_power_max", "obs_positions", "max_action_steps")
 
 
 @dataclass(frozen=True)
@@ -169,13 +166,12 @@ def load_recorded_demonstrations(
         )
     source = RunDir.open(demos.run_dir)
     source_cfg = source.config()
-    for key in _LAYOUT_KEYS:
-        mine, theirs = getattr(cfg.env, key), getattr(source_cfg.env, key)
-        if mine != theirs:
-            raise ConfigError(
-                f"train.demos {str(demos.run_dir)!r}: that run had env.{key}={theirs!r}, this one {mine!r}; its "
-                "observations cannot be rebuilt for this run"
-            )
+    differs = layout_difference(cfg, source_cfg)
+    if differs is not None:
+        raise ConfigError(
+            f"train.demos {str(demos.run_dir)!r}: that run had {differs}; its observations cannot be rebuilt for "
+            "this run"
+        )
     if cfg.env.obs_positions:
         raise ConfigError(
             f"train.demos {str(demos.run_dir)!r}: with env.obs_positions the positions after each reset are needed"

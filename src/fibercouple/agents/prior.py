@@ -33,6 +33,7 @@ from fibercouple.agents.demonstrations import Demonstrations, collect_demonstrat
 from fibercouple.agents.runlog import RunLog
 from fibercouple.agents.sources import parse_source, source_aligner
 from fibercouple.config import Config
+from fibercouple.env.fiber_env import layout_difference
 from fibercouple.errors import ConfigError
 
 
@@ -165,8 +166,12 @@ def fill_prior(model: BaseAlgorithm, env: gym.Env, cfg: Config, log: RunLog, see
             episodes += result.episodes
             continue
         assert source.run is not None
+        run = source.run.open()
+        differs = layout_difference(cfg, run.config())
+        if differs is not None:  # the same shape may mean other numbers: compared by the settings
+            raise ConfigError(f"train.prior {text!r}: that run had {differs}; its transitions mean other observations")
         skipped: list[str] = []
-        info = find_checkpoint(source.run.open().checkpoints_dir, source.run.step, skipped.append)
+        info = find_checkpoint(run.checkpoints_dir, source.run.step, skipped.append)
         for message in skipped:  # a damaged newest checkpoint: said, with the step that is used instead
             log.event("warning", f"train.prior {text!r}: {message}; using step {info.step}")
         path = info.path / "replay_buffer.npz"

@@ -32,6 +32,7 @@ from fibercouple.agents.runlog import RunLog
 from fibercouple.agents.sources import RunRef, Source, parse_source, source_aligner
 from fibercouple.agents.transfer import check_init_source, initialise_from
 from fibercouple.config import Config
+from fibercouple.env.fiber_env import layout_difference
 from fibercouple.errors import ConfigError
 
 
@@ -52,9 +53,22 @@ class StartFrom:
         if ref is not None:
             check_init_source(cfg, ref)
         for text in cfg.train.prior:
-            parse_source(text, "train.prior")
+            _check_run_source(
+                cfg, parse_source(text, "train.prior"), "train.prior", "its transitions mean other observations"
+            )
         demos = None if cfg.train.demos is None else parse_source(cfg.train.demos, "train.demos")
+        if demos is not None:
+            _check_run_source(cfg, demos, "train.demos", "its observations cannot be rebuilt for this run")
         return cls(ref, init_replay, demos)
+
+
+def _check_run_source(cfg: Config, source: Source, setting: str, what: str) -> None:
+    # The same shape may mean other numbers: another run's data is compared by the settings of its observations.
+    if source.run is None:
+        return
+    differs = layout_difference(cfg, source.run.open().config())
+    if differs is not None:
+        raise ConfigError(f"{setting} {source.text!r}: that run had {differs}; {what}")
 
 
 @dataclass(frozen=True)

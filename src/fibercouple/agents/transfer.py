@@ -19,6 +19,7 @@ from fibercouple.agents.checkpoint import CheckpointInfo, find_checkpoint, load_
 from fibercouple.agents.runlog import RunLog
 from fibercouple.agents.sources import RunRef
 from fibercouple.config import Config
+from fibercouple.env.fiber_env import layout_difference
 from fibercouple.errors import CheckpointError, RunDirError
 
 
@@ -61,6 +62,9 @@ def check_init_source(
             f"--init-from {init_from}: that run trained {source_cfg.agent.algo}, this one {cfg.agent.algo}; "
             "the weights only fit the same algorithm"
         )
+    differs = layout_difference(cfg, source_cfg)
+    if differs is not None:  # the same shape may mean other numbers: compared by the settings
+        raise CheckpointError(f"--init-from {init_from}: that run had {differs}; its weights read other observations")
     try:
         return source_cfg, find_checkpoint(source.checkpoints_dir, init_from.step, on_damaged)
     except CheckpointError as err:

@@ -434,6 +434,25 @@ def _checked_powers(values: NDArray[np.float64], what: str) -> NDArray[np.float6
     return values
 
 
+#: The settings that shape an observation: what a run's data or weights fit, besides the number of axes.
+OBSERVATION_KEYS = ("history_length", "obs_power_average", "obs_power_max", "obs_positions", "max_action_steps")
+
+
+def layout_difference(mine: Config, theirs: Config) -> str | None:
+    """The first setting in which two configurations' observations differ, as a sentence part; None if they agree.
+
+    The shape alone does not tell: ``obs_power_average = false`` with ``obs_positions = true`` gives as many
+    numbers as the paper's layout, in another meaning.
+    """
+    if tuple(mine.testbed.axis_names) != tuple(theirs.testbed.axis_names):
+        return f"testbed.axis_names={list(theirs.testbed.axis_names)!r}, this one {list(mine.testbed.axis_names)!r}"
+    for key in OBSERVATION_KEYS:
+        a, b = getattr(mine.env, key), getattr(theirs.env, key)
+        if a != b:
+            return f"env.{key}={b!r}, this one {a!r}"
+    return None
+
+
 def fiber_env(env: gym.Env) -> FiberCouplingEnv:
     """The :class:`FiberCouplingEnv` inside ``env``'s wrappers."""
     inner = env.unwrapped

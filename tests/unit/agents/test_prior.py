@@ -14,7 +14,7 @@ from fibercouple.agents.prior import PriorMixReplayBuffer
 from fibercouple.agents.registry import check_settings
 from fibercouple.agents.sources import RunRef, parse_source
 from fibercouple.agents.train import train
-from fibercouple.errors import ConfigError
+from fibercouple.errors import CheckpointError, ConfigError
 from fibercouple.store.run_dir import RunDir
 from fibercouple.store.steplog import StepLog
 from tests.conftest import make_cfg
@@ -106,3 +106,16 @@ def test_another_runs_replay_buffer_becomes_the_prior(tmp_path: Path) -> None:
         assert np.array_equal(data["observations"], source)  # all 120 transitions, in order
     events = StepLog(tmp_path / "fine" / "steps.sqlite").query("SELECT message FROM events WHERE kind = 'prior'")
     assert events and "120 transitions of" in events[0][0] and "not new table steps" in events[0][0]
+
+
+def test_runs_whose_observations_mean_other_things_are_refused_though_their_shape_is_the_same(tmp_path: Path) -> None:
+    # no power average but the positions: 33 numbers, as the paper's layout, with another meaning
+    other = [*TINY, "agent.algo=sac", "env.obs_power_average=false", "env.obs_positions=true", "train.total_steps=100"]
+    train(make_cfg(*other), tmp_path / "other", reporter=quiet())
+    mine = [*TINY, "agent.algo=sac", "train.total_steps=50"]
+    assert make_cfg(*other).env != make_cfg(*mine).env
+    with pytest.raises(ConfigError, match=r"that run had env\.obs_power_average=False, this one True"):
+        train(make_cfg(*mine, f"train.prior=['{tmp_path / 'other'}']"), tmp_path / "prior", reporter=quiet())
+    with pytest.raises(CheckpointError, match=r"that run had env\.obs_power_average=False, this one True"):
+        train(make_cfg(*mine), tmp_path / "init", init_from=str(tmp_path / "other"), reporter=quiet())
+    assert not (tmp_path / "init").exists() and not (tmp_path / "prior").exists()  # refused before anything
