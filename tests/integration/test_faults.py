@@ -395,3 +395,45 @@ def test_evaluate_on_the_table_shows_and_logs_a_laser_pause(emulated: EmulatedLa
     kinds = log.query("SELECT step, kind FROM events WHERE message LIKE 'evaluate: laser check%'")
     log.close()
     assert (40, "laser_pause") in kinds and (40, "laser_resume") in kinds
+
+
+# -- a run's history is never destroyed by a command -------------------------------------------------------------
+def test_resume_never_overwrites_a_step_log_it_cannot_continue(tmp_path: Path) -> None:
+    import shutil
+
+    run = tmp_path / "run"
+    train(load_config(None, [*TINY, "agent.algo=sac", "train.total_steps=200"]), run, reporter=_quiet())
+    shutil.rmtree(run / "checkpoints")
+
+    def history() -> list[tuple[object, ...]]:
+        log = StepLog(run / "steps.sqlite")
+        try:
+            return log.query("SELECT step, power, reward FROM steps ORDER BY step")
+        finally:
+            log.close()
+
+    before = history()
+    for command in (["train", "--resume", str(run), "--steps", "300"], ["train", "--out", str(run), *_sets(*TINY)]):
+        refused = runner.invoke(app, command)
+        assert refused.exit_code == 1 and "200 logged steps but no checkpoint" in refused.output, refused.output
+        assert history() == before and len(before) == 200
+
+
+def test_an_emptied_or_damaged_step_log_is_said_kept_aside_and_the_run_goes_on(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    train(load_config(None, [*TINY, "agent.algo=sac", "train.total_steps=200"]), run, reporter=_quiet())
+    (run / "steps.sqlite").write_bytes(b"")
+    for leftover in ("steps.sqlite-wal", "steps.sqlite-shm"):
+        (run / leftover).unlink(missing_ok=True)
+    emptied = runner.invoke(app, ["train", "--resume", str(run), "--steps", "250"])
+    assert emptied.exit_code == 0, emptied.output
+    assert "holds no steps though the checkpoint is at step 200" in emptied.output
+    (run / "steps.sqlite").write_bytes(b"this is not a database" * 100)
+    for command in (["evaluate", str(run), "--protocol", "episodes", "--episodes", "1"], ["plot", str(run)]):
+        said = runner.invoke(app, command)
+        assert said.exit_code == 1 and "is damaged" in said.output and "Traceback" not in said.output, said.output
+    resumed = runner.invoke(app, ["train", "--resume", str(run), "--steps", "300"])
+    assert resumed.exit_code == 0, resumed.output
+    assert "It is kept as" in resumed.output and f"done: 300 steps in {run}" in resumed.output
+    kept = list(run.glob("steps.sqlite.damaged-*"))
+    assert len(kept) == 1 and kept[0].read_bytes().startswith(b"this is not a database")

@@ -67,7 +67,7 @@ from fibercouple.env.goals import make_goal_schedule
 from fibercouple.episodes.evaluation import IN_TRAINING_EVAL_SEED_OFFSET
 from fibercouple.errors import BenchError, ConfigError, EmergencyStopError, RunAbortedError, RunDirError
 from fibercouple.store.run_dir import RunDir
-from fibercouple.store.steplog import StepLog
+from fibercouple.store.steplog import DamagedLogError, StepLog
 
 
 @dataclass(frozen=True)
@@ -230,6 +230,14 @@ def _open_run(cfg: Config, run_dir: str | Path | None, resume: bool, model_kwarg
     run = RunDir.open(run_dir)
     run.acquire()
     try:
+        notes: list[str] = []
+        logged = _logged_steps(run, notes)
+        if not run.has_checkpoint() and logged:
+            raise RunDirError(
+                f"{run.path} has {logged} logged steps but no checkpoint to continue from (its checkpoints/ folder "
+                "is empty or gone): resuming would overwrite that history. Start a new run (--out NEW); this "
+                "folder stays as it is"
+            )
         if not run.has_checkpoint():
             run.clear_history()
             run.write(cfg, hyperparameters)
@@ -241,8 +249,12 @@ def _open_run(cfg: Config, run_dir: str | Path | None, resume: bool, model_kwarg
                     "starting it from step 0 with its saved configuration"
                 ],
             )
-        notes: list[str] = []
         checkpoint = find_checkpoint(run.checkpoints_dir, on_damaged=notes.append)
+        if logged == 0 and checkpoint.step > 0:  # (None: a damaged log, set aside and said so)
+            notes.append(
+                f"warning: the step log {run.steplog_path} holds no steps though the checkpoint is at step "
+                f"{checkpoint.step} (the file was emptied or replaced): its history is lost; it goes on from there"
+            )
         if checkpoint.step >= cfg.train.total_steps:
             more = "" if checkpoint.step > cfg.train.total_steps else " already"
             raise RunDirError(
@@ -254,6 +266,16 @@ def _open_run(cfg: Config, run_dir: str | Path | None, resume: bool, model_kwarg
         run.release()
         raise
     return _OpenedRun(run, checkpoint, notes)
+
+
+def _logged_steps(run: RunDir, notes: list[str]) -> int | None:
+    """The steps the run's log holds; a damaged log is set aside (kept, with a note): None."""
+    try:
+        return run.logged_steps()
+    except DamagedLogError as err:
+        aside = run.set_log_aside()
+        notes.append(f"warning: {err}. It is kept as {aside}; a new log starts at the checkpoint's step")
+        return None
 
 
 # -- 2. the envs --------------------------------------------------------------------------------------------------

@@ -27,6 +27,7 @@ from typing import Any
 from fibercouple.config import Config, load_config, save_config
 from fibercouple.errors import RunDirError
 from fibercouple.locks import ProcessLock, in_use
+from fibercouple.store.steplog import DamagedLogError, StepLog
 
 _PACKAGES = ("fibercouple", "numpy", "gymnasium", "stable-baselines3", "sb3-contrib", "torch", "pydantic")
 
@@ -86,6 +87,29 @@ class RunDir:
         """Whether the run wrote at least one complete checkpoint."""
         return any((d / "meta.json").is_file() for d in self.checkpoints_dir.glob("step_*"))
 
+    def logged_steps(self) -> int:
+        """The steps the run's step log holds (0 without a log).
+
+        :raises DamagedLogError: the log cannot be read.
+        """
+        if not self.steplog_path.is_file():
+            return 0
+        log = StepLog(self.steplog_path)
+        try:
+            return int(log.query("SELECT COUNT(*) FROM steps")[0][0])
+        finally:
+            log.close()
+
+    def set_log_aside(self) -> Path:
+        """Move a damaged step log out of the way (kept beside it, with the time in its name); returns where."""
+        from datetime import datetime
+
+        aside = self.path / f"steps.sqlite.damaged-{datetime.now().strftime('%Y%m%d-%H%M%S')}"
+        self.steplog_path.rename(aside)
+        for suffix in ("-wal", "-shm"):
+            (self.path / f"steps.sqlite{suffix}").unlink(missing_ok=True)
+        return aside
+
     def clear_history(self) -> None:
         """Forget the logs of a run that never wrote a checkpoint, so it starts again from step 0."""
         for name in ("steps.sqlite", "steps.sqlite-wal", "steps.sqlite-shm"):
@@ -139,7 +163,7 @@ class RunDir:
         """
         run = cls(path)
         if run.path.exists() and not run.path.is_dir():
-            raise RunDirError(f"--run-dir {run.path} is a file, not a folder")
+            raise RunDirError(f"--out {run.path} is a file, not a folder")
         run.path.mkdir(parents=True, exist_ok=True)
         run.acquire()
         try:
@@ -147,7 +171,16 @@ class RunDir:
                 if run.has_checkpoint():
                     raise RunDirError(
                         f"{run.path} already holds a run; continue it with `fibercouple train --resume {run.path}` "
-                        "or choose another --run-dir"
+                        "or choose another --out"
+                    )
+                try:
+                    logged: int | str = run.logged_steps()
+                except DamagedLogError:
+                    logged = "a damaged log of"
+                if logged:
+                    raise RunDirError(
+                        f"{run.path} holds {logged} logged steps but no checkpoint: reusing it would overwrite that "
+                        "history; choose another --out (this folder stays as it is)"
                     )
                 run.clear_history()
                 run.note = (

@@ -86,6 +86,10 @@ def _insert(table: str, columns: Sequence[str], replace: bool = False) -> str:
     return f"{verb} INTO {table} ({', '.join(columns)}) VALUES ({', '.join(':' + c for c in columns)})"
 
 
+class DamagedLogError(RunDirError):
+    """A step log that SQLite cannot read (a truncated copy, a file of something else); the message says what to do."""
+
+
 class StepLog:
     """The SQLite log of one run (``steps.sqlite`` in the run folder)."""
 
@@ -94,9 +98,17 @@ class StepLog:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
-        self._db.execute("PRAGMA journal_mode=WAL")
-        self._db.execute("PRAGMA synchronous=NORMAL")
-        self._open_schema()
+        try:
+            self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute("PRAGMA synchronous=NORMAL")
+            self._open_schema()
+            self._db.execute("SELECT COUNT(*) FROM steps").fetchone()  # a half-written file fails here
+        except sqlite3.DatabaseError as err:
+            self._db.close()
+            raise DamagedLogError(
+                f"the step log {self.path} is damaged ({err}); nothing was changed in it. `fibercouple train "
+                "--resume` keeps it aside and continues from the last checkpoint with a new log"
+            ) from None
 
     def _open_schema(self) -> None:
         version = int(self._db.execute("PRAGMA user_version").fetchone()[0])
