@@ -42,13 +42,9 @@ from fibercouple.errors import ResetError
 
 
 class ResetProcedure(PaperReset, AuthorsReset, RandomBoxReset):
-    """The reset procedure of ``cfg.method`` for a bench of ``n_axes`` axes.
+    """The reset procedure of ``cfg.method`` for a bench of ``n_axes`` axes (built as :class:`.base.ResetBase`).
 
-    :param cfg: the reset settings.
-    :param p_min: P_min (the reset ends at or above it).
-    :param n_axes: number of axes.
-    :param rng: the random source (random steps, targets, the hill climb's axis order and step sizes).
-    :param follow: neutral follows the goal states (``reset.neutral = "follow"``) instead of staying fixed.
+    Each method's moves live in a module of its own (``paper``, ``authors``, ``box``); :meth:`run` picks one.
     """
 
     def run(
