@@ -23,7 +23,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: setup
-	$(BIN)/fibercouple train --algo $(DEMO_ALGO) --steps $(DEMO_STEPS) --run-dir $(DEMO_RUN) --set train.eval_every_steps=10000
+	$(BIN)/fibercouple train --algo $(DEMO_ALGO) --steps $(DEMO_STEPS) --out $(DEMO_RUN) --set train.eval_every_steps=10000
 	$(BIN)/fibercouple evaluate $(DEMO_RUN) --protocol until-goal --tries 100
 
 test: setup
