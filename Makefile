@@ -14,11 +14,15 @@ DEMO_RUN := runs/demo-$(shell date +%Y%m%d-%H%M%S)
 
 setup: $(STAMP)
 
-# torch is installed first and pinned to the CPU build: a bare requirement would pull a multi-GB CUDA build.
+# torch is installed first and pinned: a bare requirement would pull a multi-GB CUDA build. On a machine whose
+# package index does not give the CPU build, name PyTorch's CPU index: make test TORCH_INDEX=https://download.pytorch.org/whl/cpu
+TORCH_INDEX ?=
+TORCH_FROM := $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX),)
+
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet torch==2.13.0
+	$(BIN)/python -m pip install --quiet $(TORCH_FROM) torch==2.13.0
 	$(BIN)/python -m pip install --quiet -e ".[dev,lab]"
 	touch $(STAMP)
 
