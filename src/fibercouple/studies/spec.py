@@ -313,9 +313,9 @@ def plan_runs(spec: StudySpec, scale: str = "full", extra: list[str] | None = No
     if scale not in SCALES:
         raise ConfigError(f"--scale {scale!r}: expected one of {', '.join(SCALES)}")
     extra = list(extra or [])
-    for text in extra:
-        parse_override(text)
     at = _at_scale(spec, scale)
+    for text in extra:
+        _check_extra(spec, at, text)
     keys = list(at.grid)
     variants: list[Variant | None] = list(at.variants) or [None]
     runs = []
@@ -356,6 +356,30 @@ def plan_runs(spec: StudySpec, scale: str = "full", extra: list[str] | None = No
                     )
                 )
     return ScaledStudy(spec=spec, scale=scale, steps=at.steps, seeds=at.seeds, extra=extra, runs=runs)
+
+
+def _check_extra(spec: StudySpec, at: _AtScale, text: str) -> None:
+    """Refuse a ``study run --set`` that the study would quietly override or that would mislabel its groups."""
+    key = ".".join(parse_override(text)[0])
+    if key in at.grid:
+        values = ", ".join(_label(v) for v in at.grid[key])
+        raise ConfigError(
+            f"--set {text}: the study varies {key} over its grid ({values}) and names its groups by it; one value "
+            f"would run every group at it under those names. Write a study file of your own with that grid "
+            f"(`fibercouple study show {spec.name}` shows this one)"
+        )
+    for variant in at.variants:
+        if any(".".join(parse_override(v)[0]) == key for v in variant.set):
+            raise ConfigError(
+                f"--set {text}: the study's variant {variant.name} sets {key}, which is what the variants compare; "
+                "write a study file of your own to change it"
+            )
+    if key in ("train.total_steps", "seed"):
+        what = f"its scale's {at.steps} steps" if key == "train.total_steps" else f"its {at.seeds} seeds"
+        raise ConfigError(
+            f"--set {text}: a study sets {key} itself ({what}); choose another --scale, or write a study file "
+            "with the steps and seeds you want"
+        )
 
 
 def _pretrain(variant: Variant | None, scale: str, steps: int | None) -> dict[str, Any] | None:

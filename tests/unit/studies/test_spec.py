@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -166,3 +167,18 @@ def test_a_plan_has_one_run_per_combination_and_seed(
             "env.max_episode_steps": cfg.env.max_episode_steps,
         }
     assert seen == {(h, t, s) for h in histories for t in lengths for s in range(seed_start, seed_start + seeds)}
+
+
+@pytest.mark.parametrize(
+    ("study", "setting", "said"),
+    [
+        ("algorithms", "env.p_goal=0.9", "the study varies env.p_goal over its grid (0.8, 0.85)"),  # smoke
+        ("reset_methods", "reset.method='authors'", "the study's variant A sets reset.method"),
+        ("algorithms", "train.total_steps=1500", "a study sets train.total_steps itself (its scale's 64 steps)"),
+        ("algorithms", "seed=3", "a study sets seed itself (its 1 seeds)"),
+    ],
+)
+def test_a_set_the_study_would_override_or_mislabel_is_refused(study: str, setting: str, said: str) -> None:
+    with pytest.raises(ConfigError, match=re.escape(said)):
+        plan_runs(load_study(study), "smoke", [setting])
+    assert plan_runs(load_study("algorithms"), "smoke", ["testbed.noise_factor=1"]).runs  # any other key is fine
