@@ -26,7 +26,7 @@ def test_sigterm_stops_a_hold_writes_everything_and_exits_143(tmp_path: Path) ->
 
 def test_sigterm_stops_a_rollout_with_its_summary() -> None:
     rollout = Command("rollout", "--episodes", "100000", "--set", "testbed.real_time_factor=0.01")
-    rollout.read_until("episode")
+    rollout.read_until("start P")  # the table's header: the episodes have begun
     output = rollout.interrupt(signum=signal.SIGTERM)
     assert rollout.proc.returncode == 143, output
     assert "stopped by SIGTERM after" in output

@@ -451,15 +451,16 @@ def _learn(
             "no evaluation during training on the table (it would move the same mirrors); evaluate "
             f"checkpoints afterwards with: fibercouple evaluate {run.path}"
         )
-    log.line(
-        f"training {cfg.agent.algo} in {run.path} from step {model.num_timesteps} to {cfg.train.total_steps} "
-        f"(goal {envs.unwrapped.goal:.3f}, seed {cfg.seed}); Ctrl-C stops safely"
-    )
     remaining = cfg.train.total_steps - model.num_timesteps
     resume_hint = f"Continue with:\n  fibercouple train --resume {run.path}"
     try:
-        if remaining > 0:
-            with _stop_on_signals(stop):
+        # The handlers are in place before the line that promises them: a signal right after it is a safe stop.
+        with _stop_on_signals(stop):
+            log.line(
+                f"training {cfg.agent.algo} in {run.path} from step {model.num_timesteps} to {cfg.train.total_steps} "
+                f"(goal {envs.unwrapped.goal:.3f}, seed {cfg.seed}); Ctrl-C stops safely"
+            )
+            if remaining > 0:
                 model.learn(
                     remaining, callback=callbacks.all, reset_num_timesteps=False, log_interval=callbacks.log_interval
                 )

@@ -33,7 +33,10 @@ class Commands(TyperGroup):
         """Run the command; an error of the family becomes its sentence, SIGTERM is Ctrl-C with exit status 143."""
         previous = _stop_on_sigterm()
         try:
-            return super().invoke(ctx)
+            try:
+                return super().invoke(ctx)
+            except KeyboardInterrupt:  # a stop where the command had nothing of its own to write
+                fail(f"stopped by {stopped_by()}", code=130)
         except FiberCoupleError as err:
             fail(str(err), code=2 if isinstance(err, ConfigError) else 1)
         except OSError as err:
