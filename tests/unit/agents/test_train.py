@@ -225,7 +225,9 @@ def test_bad_inputs_get_clear_errors(tmp_path: Path) -> None:
     with pytest.raises(RunDirError, match="already holds a run"):
         train(cfg, tmp_path / "run", reporter=quiet())
     other = make_cfg(*TINY, "agent.algo=sac", "train.total_steps=120", "env.history_length=6")
-    with pytest.raises(CheckpointError, match=r"observations have shape \(33,\), this run's \(49,\)"):
+    with pytest.raises(
+        CheckpointError, match=r"that run had env\.history_length=4, this one 6; its weights read other"
+    ):
         train(other, tmp_path / "other", init_from=str(tmp_path / "run"), reporter=quiet())
     with pytest.raises(CheckpointError, match="trained sac, this one tqc"):
         train(make_cfg(*TINY, "agent.algo=tqc"), tmp_path / "tqc", init_from=str(tmp_path / "run"), reporter=quiet())
