@@ -40,15 +40,8 @@ def rollout(
     if policy not in SCRIPTED:
         fail(f"--policy {policy!r}: expected one of {', '.join(SCRIPTED)}")
     cfg = settings(config, set_, {"env.p_goal": goal, "seed": seed})
-    env = make_env(cfg, on_event=echo_event)
-    env.action_space.seed(cfg.seed)
     on_table = cfg.bench.kind == "lab"
     bench = "the table" if on_table else f"noise factor {cfg.testbed.noise_factor} ({cfg.testbed.actuator_model})"
-    typer.echo(
-        f"rollout: {episodes} episodes, policy {policy}, P_goal {cfg.env.p_goal}, P_fail {cfg.env.p_fail}, "
-        f"{bench}, seed {cfg.seed}"
-    )
-    typer.echo(f"{'episode':>7} {'start P':>8} {'end P':>7} {'steps':>5} {'outcome':>9} {'time s':>7} {'reset s':>8}")
 
     def show(episode: int, r: EpisodeRecord) -> None:
         typer.echo(
@@ -57,7 +50,16 @@ def rollout(
         )
 
     records: list[EpisodeRecord] = []
-    try:
+    env = make_env(cfg, on_event=echo_event)
+    try:  # from the first line on, a stop ends with the summary of the episodes that ended
+        env.action_space.seed(cfg.seed)
+        typer.echo(
+            f"rollout: {episodes} episodes, policy {policy}, P_goal {cfg.env.p_goal}, P_fail {cfg.env.p_fail}, "
+            f"{bench}, seed {cfg.seed}"
+        )
+        typer.echo(
+            f"{'episode':>7} {'start P':>8} {'end P':>7} {'steps':>5} {'outcome':>9} {'time s':>7} {'reset s':>8}"
+        )
         run_episodes(env, SCRIPTED[policy](), episodes, seed=cfg.seed, on_episode=show, records=records)
     except KeyboardInterrupt:
         # A move in flight was stopped by the bench; the summary covers the episodes that ended.
