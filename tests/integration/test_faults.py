@@ -366,6 +366,27 @@ def test_lab_emulate_runs_a_planned_fault(tmp_path: Path) -> None:
     assert "fault started: laser-off" in out and "emulated table stopped" in out
 
 
+def test_two_emulated_tables_on_one_computer_with_port_bases_of_their_own(tmp_path: Path) -> None:
+    import socket
+
+    with socket.socket() as probe:  # a free range: the OS's choice of a port, and the next ones after it
+        probe.bind(("127.0.0.1", 0))
+        base = probe.getsockname()[1]
+    base = min(base, 64000)
+    lab = "examples/lab-emulated.toml"
+    first = Command("lab", "emulate", "--config", lab, "--port-base", str(base))
+    first.read_until("emulated table running")
+    try:
+        second = Command("lab", "emulate", "--config", lab, "--port-base", str(base + 10))
+        second.read_until(f"127.0.0.1::{base + 15}::SOCKET")  # the reference meter, after the fiber meter
+        out = second.interrupt(timeout_s=30)
+        assert f"socket://127.0.0.1:{base + 10}" in out and f"127.0.0.1::{base + 14}::SOCKET" in out, out
+        clash = runner.invoke(app, ["lab", "emulate", "--config", lab, "--port-base", str(base)])
+        assert clash.exit_code == 1 and "--port-base" in clash.output, clash.output
+    finally:
+        first.interrupt(timeout_s=30)
+
+
 def _sets(*settings: str) -> list[str]:
     return [arg for s in settings for arg in ("--set", s)]
 

@@ -34,6 +34,16 @@ def lab_emulate(
     set_: SetOption = None,
     velocity: Annotated[float, typer.Option(help="Controller velocity (steps/s).")] = 10_000.0,
     seed: Annotated[int, typer.Option(help="Seed of the emulated optics.")] = 0,
+    port_base: Annotated[
+        int | None,
+        typer.Option(
+            min=1024,
+            max=65000,
+            help="Listen on consecutive ports from this one (the controllers, then the two meters), so that two "
+            "emulators on one computer do not collide.",
+            metavar="PORT",
+        ),
+    ] = None,
     fault: Annotated[
         list[str] | None,
         typer.Option(
@@ -44,8 +54,8 @@ def lab_emulate(
 ) -> None:
     """Run emulated KST101 controllers and PM160 meters on loopback until Ctrl-C, driven by the virtual testbed.
 
-    With a lab config (examples/lab-emulated.toml) they listen on its ports; otherwise on free ones, and the lab
-    section to use is printed. --fault rehearses what the table and its meters can do to a run (docs/lab.md).
+    With a lab config (examples/lab-emulated.toml) they listen on its ports, with --port-base on consecutive ports
+    from that one, otherwise on free ones; the lab section that reaches them is printed. --fault rehearses what the table and its meters can do to a run (docs/lab.md).
     """
     import signal
     import time
@@ -57,11 +67,15 @@ def lab_emulate(
 
     cfg = settings(config, set_)
     faults = [parse_fault(text, tuple(cfg.testbed.axis_names)) for text in fault or []]
-    lab = EmulatedLab(cfg, velocity_steps_per_s=velocity, ports=cfg.bench.kind == "lab", seed=seed)
+    lab = EmulatedLab(cfg, velocity_steps_per_s=velocity, ports=cfg.bench.kind == "lab", seed=seed, port_base=port_base)
     try:
         lab_cfg = lab.start()
     except OSError as err:
-        fail(f"cannot open the emulator ports ({err}); is another emulator running?", code=1)
+        fail(
+            f"cannot open the emulator ports ({err}); is another emulator running? Give it other ports with "
+            "--port-base, or none at all (without a lab config it takes free ones)",
+            code=1,
+        )
 
     def on_term(signum: int, frame: object) -> None:
         raise KeyboardInterrupt

@@ -37,6 +37,8 @@ class EmulatedLab:
     :param velocity_steps_per_s: the controllers' velocity (the real default depends on the cube's settings).
     :param time_scale: emulated seconds per real second.
     :param ports: take the ports from ``cfg.lab`` (True) or let the OS choose free ones (False, for tests).
+    :param port_base: listen on consecutive ports from this one instead (the controllers in axis order, then the
+        fiber meter and the reference meter), so that two emulated tables on one computer do not collide.
     """
 
     cfg: Config
@@ -44,6 +46,7 @@ class EmulatedLab:
     time_scale: float = 1.0
     ports: bool = False
     seed: int = 0
+    port_base: int | None = None
     controllers: list[KST101Emulator] = field(default_factory=list)
     fiber: PM160Emulator | None = None
     reference: PM160Emulator | None = None
@@ -81,20 +84,25 @@ class EmulatedLab:
             given = lab.actuators[i] if i < len(lab.actuators) else None
             serial = given.serial if given else (PAPER_ACTUATOR_SERIALS[i] if i < 4 else f"2600{i:04d}")
             port = _port(given.connection if given else None) if self.ports else 0
-            self.controllers.append(KST101Emulator(serial, self.table, i, port=port))
+            self.controllers.append(KST101Emulator(serial, self.table, i, port=self._port_of(i, port)))
         fiber_serial = lab.fiber_meter.serial if lab.fiber_meter else PAPER_FIBER_METER
         reference_serial = lab.reference_meter.serial if lab.reference_meter else PAPER_REFERENCE_METER
         self.fiber = PM160Emulator(
             fiber_serial,
             self.table.fiber_power_w,
-            port=_port(lab.fiber_meter.resource) if self.ports and lab.fiber_meter else 0,
+            port=self._port_of(cfg.n_axes, _port(lab.fiber_meter.resource) if self.ports and lab.fiber_meter else 0),
         )
         self.reference = PM160Emulator(
             reference_serial,
             self.table.reference_power_w,
-            port=_port(lab.reference_meter.resource) if self.ports and lab.reference_meter else 0,
+            port=self._port_of(
+                cfg.n_axes + 1, _port(lab.reference_meter.resource) if self.ports and lab.reference_meter else 0
+            ),
         )
         self._ticking = threading.Event()
+
+    def _port_of(self, index: int, configured: int) -> int:
+        return configured if self.port_base is None else self.port_base + index
 
     # -- running -----------------------------------------------------------------------------------------------
     def start(self) -> LabConfig:
