@@ -21,11 +21,22 @@ ALIGNERS: dict[str, type[Aligner]] = {
 
 
 def make_aligner(cfg: Config, rng: np.random.Generator | None = None, method: str | None = None) -> Aligner:
-    """The aligner ``method`` (default ``cfg.aligner.method``), seeded with ``rng`` (default: from ``cfg.seed``)."""
+    """The aligner ``method`` (default ``cfg.aligner.method``), seeded with ``rng`` (default: from ``cfg.seed``).
+
+    It pins numpy's BLAS to one thread for the process: a least-squares fit summed in another order by more threads
+    takes another path through a hold or a comparison, so the figures would depend on ``OMP_NUM_THREADS``.
+    """
     name = method or cfg.aligner.method
     if name not in ALIGNERS:
         raise ConfigError(f"aligner {name!r} is not one of {', '.join(ALIGNERS)}")
+    _one_blas_thread()
     return ALIGNERS[name](cfg, rng if rng is not None else np.random.default_rng(cfg.seed))
+
+
+def _one_blas_thread() -> None:
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1, user_api="blas")  # for the rest of the process; the aligners' matrices are small
 
 
 __all__ = [

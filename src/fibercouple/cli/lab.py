@@ -55,7 +55,8 @@ def lab_emulate(
     """Run emulated KST101 controllers and PM160 meters on loopback until Ctrl-C, driven by the virtual testbed.
 
     With a lab config (examples/lab-emulated.toml) they listen on its ports, with --port-base on consecutive ports
-    from that one, otherwise on free ones; the lab section that reaches them is printed. --fault rehearses what the table and its meters can do to a run (docs/lab.md).
+    from that one, otherwise on free ones; the lab section that reaches them is printed. --fault rehearses what the
+    table and its meters can do to a run (docs/lab.md).
     """
     import signal
     import time
