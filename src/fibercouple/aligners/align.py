@@ -2,26 +2,30 @@
 
 This is ``fibercouple align``: what a lab runs each morning before any agent is trained. Each call starts from the
 bench as it is (one reset, then episodes until the goal); the aligner's state file carries what it learned about the
-table (its optimum, its curvature) to the next call.
+table (its optimum, its curvature) to the next call. The file is JSON (arrays tagged with their dtype): reading it
+cannot run code, so a state file from a colleague or another machine is safe to load.
 """
 
 from __future__ import annotations
 
+import json
 import os
-import pickle
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 
 from fibercouple.aligners.base import Aligner
 from fibercouple.env.fiber_env import fiber_env
 from fibercouple.errors import ConfigError
 
-#: What a state file begins with, so that a wrong file is refused with a sentence.
-_MAGIC = "fibercouple-aligner-state/1"
+#: The format a state file names, so that a wrong file is refused with a sentence.
+_MAGIC = "fibercouple-aligner-state/2"
+#: The first bytes of the pickles that state files were before (format 1): refused, as a pickle can run code.
+_PICKLE_START = (b"\x80",)
 
 
 @dataclass(frozen=True)
@@ -91,8 +95,8 @@ def save_state(aligner: Aligner, path: Path) -> Path:
     """Write the aligner's learned state to ``path`` (atomically: a crash leaves the previous file)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with tmp.open("wb") as fh:
-        pickle.dump({"format": _MAGIC, "state": aligner.state_dict()}, fh, protocol=pickle.HIGHEST_PROTOCOL)
+    with tmp.open("w", encoding="utf-8") as fh:
+        json.dump({"format": _MAGIC, "state": _plain(aligner.state_dict())}, fh)
         fh.flush()
         os.fsync(fh.fileno())
     os.replace(tmp, path)
@@ -100,15 +104,44 @@ def save_state(aligner: Aligner, path: Path) -> Path:
 
 
 def load_state(aligner: Aligner, path: Path) -> None:
-    """Continue ``aligner`` from the state a previous call saved to ``path``.
+    """Continue ``aligner`` from the state a previous call saved to ``path`` (JSON: reading it runs no code).
 
-    The file is a pickle: load only state files of your own.
+    :raises ConfigError: the file is not a state of this format (an older pickle, another file), or not of this
+        aligner's method.
     """
     try:
-        with path.open("rb") as fh:
-            data: Any = pickle.load(fh)
-    except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ValueError) as err:
+        raw = path.read_bytes()
+    except OSError as err:
+        raise ConfigError(f"--state {path} cannot be read as an aligner state ({err.strerror or err})") from None
+    if raw.startswith(_PICKLE_START):
+        raise ConfigError(
+            f"--state {path} is an aligner state of an older fibercouple (a pickle, which can run code when read): it "
+            "is not read. Delete it; the next `fibercouple align --state` learns the table again and writes JSON"
+        )
+    try:
+        data: Any = json.loads(raw, object_hook=_tagged)
+    except (UnicodeDecodeError, ValueError) as err:
         raise ConfigError(f"--state {path} cannot be read as an aligner state ({err})") from None
     if not isinstance(data, dict) or data.get("format") != _MAGIC:
         raise ConfigError(f"--state {path} is not an aligner state written by fibercouple align")
     aligner.load_state_dict(data["state"])
+
+
+def _plain(value: Any) -> Any:
+    """A state as JSON data: arrays tagged with their dtype and shape, numpy scalars as numbers, tuples as lists."""
+    if isinstance(value, np.ndarray):
+        return {"__ndarray__": value.tolist(), "dtype": str(value.dtype), "shape": list(value.shape)}
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _tagged(obj: dict[str, Any]) -> Any:
+    if "__ndarray__" in obj:
+        array = np.asarray(obj["__ndarray__"], dtype=np.dtype(obj["dtype"]))
+        return array.reshape(obj["shape"])
+    return obj

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import pickle
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -159,3 +161,31 @@ def test_the_model_aligners_find_an_optimum_the_config_does_not_know(method: str
     env.reset(seed=3)
     summary = evaluate_until_goal(env, make_aligner(cfg, np.random.default_rng(0), method), 10, 5).summary()
     assert summary["reached"] == 1.0, summary
+
+
+def test_a_state_file_is_json_that_round_trips_and_a_pickle_is_never_read(tmp_path: Path) -> None:
+    import os
+
+    from fibercouple.aligners.align import align_now, load_state, save_state
+
+    cfg = Config()
+    first = make_aligner(cfg, np.random.default_rng(0), "quadratic")
+    env = make_env(cfg)
+    align_now(env, first, 0.9, 3, seed=0, echo=lambda line: None)
+    path = save_state(first, tmp_path / "a.state")
+    json.loads(path.read_text())  # plain JSON, readable by anything
+    again = make_aligner(cfg, np.random.default_rng(5), "quadratic")
+    load_state(again, path)
+    a, b = first.state_dict(), again.state_dict()
+    assert a.keys() == b.keys() and a["rng"] == b["rng"]
+    assert np.array_equal(a["h"], b["h"]) and np.array_equal(a["optimum"], b["optimum"])
+
+    class Payload:  # what a crafted state file would do when unpickled
+        def __reduce__(self) -> tuple[object, tuple[str]]:
+            return (os.system, (f"touch {tmp_path / 'ran'}",))
+
+    crafted = tmp_path / "crafted.state"
+    crafted.write_bytes(pickle.dumps(Payload()))
+    with pytest.raises(ConfigError, match="a pickle, which can run code when read"):
+        load_state(again, crafted)
+    assert not (tmp_path / "ran").exists()
