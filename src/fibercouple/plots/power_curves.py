@@ -12,19 +12,31 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
+#: The time axis of the paper's Figure 4c (s).
+PAPER_HORIZON_S = 30.0
+
+
+def time_axis_end(data: np.ndarray, tries: int) -> float | None:
+    """Where the time axis ends to show every one of the first ``tries`` tries to its end (s); None without data."""
+    if not data.size:
+        return None
+    plotted = data[np.isin(data[:, 0], np.unique(data[:, 0])[:tries])]
+    return float(max(plotted[:, 2].max(), 1.0)) * 1.02
+
 
 def plot_until_goal(
     rows: Sequence[tuple[int, int, float, float]],
     goal: float,
     path: str | Path,
     tries: int = 10,
-    horizon_s: float | None = 30.0,
+    horizon_s: float | None = None,
     title: str = "",
 ) -> Path:
     """Plot the first ``tries`` tries: efficiency against time since the try's first reset, with the goal.
 
     :param rows: (try, reset_number, time_s, power) as written by the until-goal protocol.
-    :param horizon_s: the time axis ends here (the paper shows 30 s); None shows everything.
+    :param horizon_s: the time axis ends here; None (the default) shows every plotted try to its end, with the
+        paper's 30 s (its Figure 4c) marked.
     """
     data = np.asarray(rows, dtype=float)
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
@@ -33,11 +45,13 @@ def plot_until_goal(
             sel = data[data[:, 0] == k]
             ax.step(sel[:, 2], sel[:, 3], where="post", lw=1.0, alpha=0.8, label=f"try {int(k) + 1}")
     ax.axhline(goal, color="k", ls="--", lw=1.0, label=f"goal {goal:g}")
+    end = time_axis_end(data, tries) if horizon_s is None else horizon_s
+    if horizon_s is None and end is not None and end > PAPER_HORIZON_S:
+        ax.axvline(PAPER_HORIZON_S, color="0.5", ls=":", lw=1.0, label="the paper's 30 s")
     ax.set_xlabel("time since the first reset (s)")
     ax.set_ylabel("coupling efficiency")
     ax.set_ylim(0, 1)
-    if horizon_s is not None:
-        ax.set_xlim(0, horizon_s)
+    ax.set_xlim(0, end)
     ax.set_title(title or f"until-goal test, first {min(tries, len(np.unique(data[:, 0])) if data.size else 0)} tries")
     ax.legend(fontsize=7, ncol=2, loc="lower right")
     ax.grid(alpha=0.3)

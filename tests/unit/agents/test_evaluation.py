@@ -97,3 +97,14 @@ def test_an_evaluation_that_never_reaches_the_goal_writes_strict_json(tmp_path: 
     evaluate_policy(cfg, HoldPolicy(), "episodes", tmp_path, episodes=2)
     saved = json.loads((tmp_path / "episodes-step0.json").read_text(), parse_constant=lambda c: pytest.fail(c))
     assert saved["p_goal"] == 0.0 and saved["steps_to_goal"]["median"] is None
+
+
+def test_the_until_goal_plot_shows_every_plotted_try_to_its_end() -> None:
+    from fibercouple.plots.power_curves import time_axis_end
+
+    rows = [(0, 0, 0.0, 0.2), (0, 0, 12.0, 0.9), (1, 0, 0.0, 0.1), (1, 1, 95.0, 0.3), (1, 1, 126.8, 0.9)]
+    data = np.asarray(rows, dtype=float)
+    end = time_axis_end(data, tries=10)
+    assert end is not None and end >= 126.8  # a slow try's success is on the plot, not cut at 30 s
+    end_first = time_axis_end(data, tries=1)
+    assert end_first is not None and 12.0 <= end_first < 30.0
