@@ -11,6 +11,19 @@ from numpy.typing import NDArray
 from fibercouple.plots.power_curves import plt, save_figure
 
 
+def power_axis(power: NDArray[np.float64], threshold: float, goal: float) -> tuple[float, float]:
+    """The power axis: the readings (but the lowest 1 %), the threshold and the goal, with a margin; within [0, 1].
+
+    A hold keeps the power in a narrow band (0.85–0.93, say): a 0–1 axis would flatten it.
+    """
+    values = np.asarray(power, dtype=float)
+    values = values[np.isfinite(values)]
+    low = min(threshold, float(np.percentile(values, 1))) if values.size else threshold
+    high = max(goal, float(values.max())) if values.size else goal
+    margin = 0.1 * max(high - low, 0.02)
+    return max(0.0, low - margin), min(1.0, high + margin)
+
+
 def plot_holding(
     readings: NDArray[np.float64],
     recouplings_s: Sequence[tuple[float, float]],
@@ -19,7 +32,7 @@ def plot_holding(
     path: str | Path,
     title: str = "",
 ) -> Path:
-    """Plot every reading against time, shade each re-coupling, and draw the threshold and the goal.
+    """Plot every reading against time, mark each re-coupling, and draw the threshold and the goal.
 
     :param readings: (time_s, power) rows in time order (the bench's clock).
     :param recouplings_s: (start, end) of each re-coupling on the same clock (s).
@@ -29,24 +42,19 @@ def plot_holding(
     scale, unit = (3600.0, "h") if span > 2 * 3600 else (60.0, "min") if span > 120 else (1.0, "s")
     t0 = float(data[0, 0]) if len(data) else 0.0
     fig, ax = plt.subplots(figsize=(8.0, 3.6), dpi=120)
+    low, high = power_axis(data[:, 1], threshold, goal)
     if len(data):
         ax.plot((data[:, 0] - t0) / scale, data[:, 1], lw=0.8, color="tab:blue", label="coupling efficiency")
-    for k, (start, end) in enumerate(recouplings_s):
-        ax.axvspan(
-            (start - t0) / scale,
-            max(end - t0, start - t0 + 1e-9) / scale,
-            color="tab:orange",
-            alpha=0.35,
-            lw=0,
-            label="re-coupling" if k == 0 else None,
-        )
-        ax.axvline((start - t0) / scale, color="tab:orange", lw=0.6, alpha=0.8)
+    if recouplings_s:
+        # A tick at the foot of the plot per re-coupling: a hundred shaded bands would hide the power.
+        starts = np.array([(start - t0) / scale for start, _ in recouplings_s])
+        ax.plot(starts, np.full(starts.size, low), ls="", marker="|", ms=10, color="tab:orange", label="re-coupling")
     ax.axhline(threshold, color="tab:red", ls=":", lw=1.0, label=f"threshold {threshold:g}")
     ax.axhline(goal, color="k", ls="--", lw=1.0, label=f"re-coupling goal {goal:g}")
     ax.set_xlabel(f"time ({unit})")
     ax.set_ylabel("coupling efficiency")
-    ax.set_ylim(0, 1)
-    ax.legend(loc="lower left", fontsize="small", ncols=2)
+    ax.set_ylim(low, high)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), fontsize="small", ncols=4, frameon=False)
     if title:
         ax.set_title(title)
-    return save_figure(fig, path)
+    return save_figure(fig, path, fit_outside=True)

@@ -175,3 +175,12 @@ def test_the_guard_command_with_an_aligner_and_with_a_trained_run(tmp_path: Path
     assert both.exit_code == 2 and "hold needs one policy" in both.output
     other = runner.invoke(app, ["hold", str(run), "--set", "env.history_length=2", "--duration", "1m"])
     assert other.exit_code == 2 and "observes (33,), this configuration gives (17,)" in other.output
+
+
+def test_the_power_plot_zooms_to_the_signal() -> None:
+    from fibercouple.plots.holding import power_axis
+
+    power = np.concatenate([np.full(990, 0.9), np.linspace(0.86, 0.93, 9), [0.0]])  # one dark reading in 1000
+    low, high = power_axis(power, threshold=0.85, goal=0.9)
+    assert 0.8 < low < 0.85 and 0.93 < high < 0.96  # not 0 … 1: the 0.85–0.93 band fills the plot
+    assert power_axis(np.array([0.1, 0.95]), 0.85, 0.9) == pytest.approx((0.0, 1.0), abs=0.1)
