@@ -28,6 +28,7 @@ from fibercouple.studies.reset_samples import (
     AUTHORS_SAMPLES,
     compare_start_powers,
     read_authors_reset_samples,
+    simulate_resets,
     simulate_start_powers,
     summarize,
 )
@@ -108,11 +109,17 @@ def main() -> None:
             )
 
     started = time.perf_counter()
-    training = summarize(ours(("reset.method='authors'", "reset.authors_radius_steps=109227"), 0))
+    reports = simulate_resets(("reset.method='authors'", "reset.authors_radius_steps=109227"), args.resets, args.goal)
+    wall = time.perf_counter() - started
+    training = summarize(np.array([r.power for r in reports]))
+    training["median_moves"] = float(np.median([r.moves for r in reports]))
+    training["median_draws"] = float(np.median([r.neutral_visits for r in reports]))
+    training["wall_s_per_reset"] = wall / args.resets
     print(
         f"\nthe authors' training radius ±109 227 (no sample of theirs): median {training['median']:.3f}, "
-        f"p25 {training['p25']:.3f}, p75 {training['p75']:.3f}, min {training['min']:.3f} "
-        f"({time.perf_counter() - started:.0f} s for {args.resets} resets)"
+        f"p25 {training['p25']:.3f}, p75 {training['p75']:.3f}, min {training['min']:.3f}; a reset takes a median of "
+        f"{training['median_draws']:.0f} fresh draws and {training['median_moves']:.0f} moves "
+        f"({training['wall_s_per_reset']:.2f} s of wall time each here)"
     )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     result = {"resets": args.resets, "goal": args.goal, "samples": rows, "rejected": rejected, "r109227": training}

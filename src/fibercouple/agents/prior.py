@@ -31,9 +31,8 @@ from stable_baselines3.common.vec_env import VecNormalize
 from fibercouple.agents.checkpoint import find_checkpoint
 from fibercouple.agents.demonstrations import Demonstrations, collect_demonstrations
 from fibercouple.agents.runlog import RunLog
-from fibercouple.agents.sources import parse_source, source_aligner
+from fibercouple.agents.sources import load_aligner, parse_source
 from fibercouple.config import Config
-from fibercouple.env.fiber_env import layout_difference
 from fibercouple.errors import ConfigError
 
 
@@ -157,7 +156,7 @@ def fill_prior(model: BaseAlgorithm, env: gym.Env, cfg: Config, log: RunLog, see
             result = collect_demonstrations(
                 model,
                 env,
-                Demonstrations(source_aligner(source, cfg, cfg.seed), source.episodes, source.aligner),
+                Demonstrations(load_aligner(source.aligner, cfg, cfg.seed), source.episodes, source.aligner),
                 log,
                 seed=seed if episodes == 0 else None,
                 buffer=buffer.prior,
@@ -166,10 +165,7 @@ def fill_prior(model: BaseAlgorithm, env: gym.Env, cfg: Config, log: RunLog, see
             episodes += result.episodes
             continue
         assert source.run is not None
-        run = source.run.open()
-        differs = layout_difference(cfg, run.config())
-        if differs is not None:  # the same shape may mean other numbers: compared by the settings
-            raise ConfigError(f"train.prior {text!r}: that run had {differs}; its transitions mean other observations")
+        run = source.run.open()  # its observation settings were compared before anything started (StartFrom.of)
         skipped: list[str] = []
         info = find_checkpoint(run.checkpoints_dir, source.run.step, skipped.append)
         for message in skipped:  # a damaged newest checkpoint: said, with the step that is used instead

@@ -83,12 +83,6 @@ def parse_source(text: str, setting: str) -> Source:
     return Source(text, run=ref)
 
 
-def source_aligner(source: Source, cfg: Config, seed: int) -> Aligner:
-    """The aligner of an aligner ``source``, seeded with ``seed``."""
-    assert source.aligner is not None
-    return make_aligner(cfg, np.random.default_rng(seed), source.aligner)
-
-
 def load_agent(ref: RunRef | str, deterministic: bool = True, strict: bool = False) -> ModelPolicy:
     """The trained agent of a run reference: its checkpoint at the step (the newest intact one by default).
 

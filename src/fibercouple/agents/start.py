@@ -21,6 +21,7 @@ import gymnasium as gym
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.buffers import ReplayBuffer
 
+from fibercouple.agents.checkpoint import CheckpointInfo
 from fibercouple.agents.demonstrations import (
     Demonstrations,
     RecordedDemonstrations,
@@ -29,7 +30,7 @@ from fibercouple.agents.demonstrations import (
 )
 from fibercouple.agents.prior import fill_prior
 from fibercouple.agents.runlog import RunLog
-from fibercouple.agents.sources import RunRef, Source, parse_source, source_aligner
+from fibercouple.agents.sources import RunRef, Source, load_aligner, parse_source
 from fibercouple.agents.transfer import check_init_source, initialise_from
 from fibercouple.config import Config
 from fibercouple.env.fiber_env import layout_difference
@@ -43,6 +44,9 @@ class StartFrom:
     init_from: RunRef | None = None
     init_replay: bool = False
     demos: Source | None = None
+    #: ``init_from``'s configuration and checkpoint, found (and verified) once, and what was said on the way.
+    init_source: tuple[Config, CheckpointInfo] | None = None
+    init_warnings: tuple[str, ...] = ()
 
     @classmethod
     def of(cls, cfg: Config, init_from: str | RunRef | None = None, init_replay: bool = False) -> StartFrom:
@@ -50,8 +54,8 @@ class StartFrom:
         if init_replay and init_from is None:
             raise ConfigError("--init-replay takes the replay buffer of --init-from's run: give --init-from RUN too")
         ref = RunRef.parse(init_from) if isinstance(init_from, str) else init_from
-        if ref is not None:
-            check_init_source(cfg, ref)
+        warnings: list[str] = []
+        source = None if ref is None else check_init_source(cfg, ref, warnings.append)
         for text in cfg.train.prior:
             _check_run_source(
                 cfg, parse_source(text, "train.prior"), "train.prior", "its transitions mean other observations"
@@ -59,7 +63,7 @@ class StartFrom:
         demos = None if cfg.train.demos is None else parse_source(cfg.train.demos, "train.demos")
         if demos is not None:
             _check_run_source(cfg, demos, "train.demos", "its observations cannot be rebuilt for this run")
-        return cls(ref, init_replay, demos)
+        return cls(ref, init_replay, demos, source, tuple(warnings))
 
 
 def _check_run_source(cfg: Config, source: Source, setting: str, what: str) -> None:
@@ -85,12 +89,14 @@ class Started:
 
 def start_model(model: BaseAlgorithm, env: gym.Env, cfg: Config, start: StartFrom, log: RunLog) -> Started:
     """Do what ``start`` says to the new ``model`` on the training ``env`` (unwrapped of its vector env)."""
-    if start.init_from is not None:
-        initialise_from(model, cfg, start.init_from, start.init_replay, log)
+    if start.init_from is not None and start.init_source is not None:
+        for message in start.init_warnings:
+            log.event("warning", f"--init-from: {message}")
+        initialise_from(model, cfg, start.init_from, start.init_source, start.init_replay, log)
     demo_episodes, keep_first = 0, 0
     if start.demos is not None:
         if start.demos.aligner is not None:
-            aligner = source_aligner(start.demos, cfg, cfg.seed)
+            aligner = load_aligner(start.demos.aligner, cfg, cfg.seed)
             demos = Demonstrations(aligner, start.demos.episodes, start.demos.aligner)
             demo_episodes = collect_demonstrations(model, env, demos, log, seed=cfg.seed).episodes
         else:

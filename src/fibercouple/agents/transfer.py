@@ -71,11 +71,19 @@ def check_init_source(
         raise CheckpointError(f"--init-from {init_from}: {err}") from None
 
 
-def initialise_from(model: BaseAlgorithm, cfg: Config, init_from: RunRef, init_replay: bool, log: RunLog) -> None:
-    """Start ``model`` from the learned state (and optionally the replay buffer) of another run's checkpoint."""
-    source_cfg, info = check_init_source(
-        cfg, init_from, lambda message: log.event("warning", f"--init-from: {message}")
-    )
+def initialise_from(
+    model: BaseAlgorithm,
+    cfg: Config,
+    init_from: RunRef,
+    source: tuple[Config, CheckpointInfo],
+    init_replay: bool,
+    log: RunLog,
+) -> None:
+    """Start ``model`` from the learned state (and optionally the replay buffer) of another run's checkpoint.
+
+    :param source: that run's configuration and checkpoint, as :func:`check_init_source` found them.
+    """
+    source_cfg, info = source
     other = load_algorithm(source_cfg, info.path / "model.zip", None)
     if other.observation_space.shape != model.observation_space.shape:
         raise CheckpointError(

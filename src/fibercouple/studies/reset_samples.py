@@ -20,7 +20,7 @@ from scipy import stats
 
 from fibercouple.bench import make_guard, make_virtual_bench
 from fibercouple.config import load_config
-from fibercouple.env import ResetProcedure
+from fibercouple.env import ResetProcedure, ResetReport
 from fibercouple.errors import DataFileError
 
 _AUTHORS = "reset.method='authors'"
@@ -111,10 +111,8 @@ def read_authors_reset_samples(path: str | Path) -> dict[str, NDArray[np.float64
     return {name: np.array(values) for name, values in samples.items()}
 
 
-def simulate_start_powers(
-    overrides: Sequence[str], resets: int, goal: float = 0.85, seed: int = 0
-) -> NDArray[np.float64]:
-    """The start power of ``resets`` resets in a row on the paper's testbed (N = 0) with ``overrides``.
+def simulate_resets(overrides: Sequence[str], resets: int, goal: float = 0.85, seed: int = 0) -> list[ResetReport]:
+    """``resets`` resets in a row on the paper's testbed (N = 0) with ``overrides``: what each did.
 
     The reset procedure runs on its own, as in the authors' reset study: no agent acts in between (their reset
     starts from a fresh random position and ignores the previous episode). The bench and the procedure draw from
@@ -123,7 +121,14 @@ def simulate_start_powers(
     cfg = load_config(None, [*overrides, f"env.p_goal={goal}"])
     guard = make_guard(cfg, make_virtual_bench(cfg, np.random.default_rng(seed)))
     procedure = ResetProcedure(cfg.reset, cfg.env.p_min, cfg.n_axes, np.random.default_rng(seed + 1))
-    return np.array([procedure.run(guard, goal=goal).power for _ in range(resets)])
+    return [procedure.run(guard, goal=goal) for _ in range(resets)]
+
+
+def simulate_start_powers(
+    overrides: Sequence[str], resets: int, goal: float = 0.85, seed: int = 0
+) -> NDArray[np.float64]:
+    """The start power of each of :func:`simulate_resets`' resets."""
+    return np.array([report.power for report in simulate_resets(overrides, resets, goal, seed)])
 
 
 @dataclass(frozen=True)
