@@ -18,6 +18,7 @@ The policy is any :class:`~fibercouple.episodes.Policy` (an aligner, usually); i
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -72,13 +73,21 @@ def collect_demonstrations(
     seed: int | None = None,
     buffer: ReplayBuffer | None = None,
     label: str = "demo",
+    already: int = 0,
+    first_episode: int = 0,
+    on_episode: Callable[[], None] | None = None,
 ) -> DemonstrationResult:
     """Run ``demos`` on ``env`` (the training env), filling ``model``'s replay buffer and counting the steps.
+
+    ``model.num_timesteps`` counts each episode's steps when it ends, so that the end of every episode is a safe
+    point: ``on_episode`` is called there (the trainer checkpoints, or stops, at it).
 
     :param log: the run's log (None: nothing logged or shown).
     :param seed: the first reset's seed (the run's), so that a run with demonstrations is reproducible.
     :param buffer: where the transitions go (default: the model's replay buffer; ``train.prior``: its prior buffer).
     :param label: the step log's source is ``<label>:<aligner>``.
+    :param already: the episodes of ``demos`` already run (a resumed start): the rest are run.
+    :param first_episode: the step log's number of the first episode run here.
     """
     buffer = buffer if buffer is not None else getattr(model, "replay_buffer", None)
     if not isinstance(buffer, ReplayBuffer):
@@ -89,12 +98,13 @@ def collect_demonstrations(
         raise ConfigError(f"train.demos {demos.name}:{demos.episodes}: expected at least one episode")
     source = f"{label}:{demos.name}"
     what = "demonstration" if label == "demo" else "prior episode"
-    step = int(model.num_timesteps)
+    first_step = step = int(model.num_timesteps)
     steplog = None if log is None else log.steplog
     max_return = fiber_env(env).max_return
     reached = 0
-    for episode in range(demos.episodes):
-        obs, info = env.reset(seed=seed if episode == 0 else None)
+    for index in range(already, demos.episodes):
+        episode = first_episode + index - already
+        obs, info = env.reset(seed=seed if index == already else None)
         demos.policy.begin_episode(info)
         start_power, start_step, start_time = float(info["power"]), step + 1, float(info["time_s"])
         reset = info.get("reset", {})
@@ -137,18 +147,18 @@ def collect_demonstrations(
                 time_s=float(info["time_s"]) - start_time,
                 source=source,
             )
+        model.num_timesteps = step
         if log is not None:
             log.line(
-                f"{what} {episode + 1}/{demos.episodes} by {demos.name}: {outcome or 'truncated'} after {t} steps "
+                f"{what} {index + 1}/{demos.episodes} by {demos.name}: {outcome or 'truncated'} after {t} steps "
                 f"(P {info['power']:.3f}); {step} table steps so far"
             )
-    transitions = step - int(model.num_timesteps)
-    model.num_timesteps = step
+        if on_episode is not None:
+            on_episode()
+    transitions, episodes = step - first_step, demos.episodes - already
     if log is not None:
-        log.event(
-            "demonstrations", f"{transitions} transitions of {demos.episodes} episodes by {demos.name}", step, False
-        )
-    return DemonstrationResult(transitions, demos.episodes, reached)
+        log.event("demonstrations", f"{transitions} transitions of {episodes} episodes by {demos.name}", step, False)
+    return DemonstrationResult(transitions, episodes, reached)
 
 
 def load_recorded_demonstrations(

@@ -19,7 +19,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import torch
 from gymnasium import spaces
@@ -29,10 +28,8 @@ from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
 from fibercouple.agents.checkpoint import find_checkpoint
-from fibercouple.agents.demonstrations import Demonstrations, collect_demonstrations
 from fibercouple.agents.runlog import RunLog
-from fibercouple.agents.sources import load_aligner, parse_source
-from fibercouple.config import Config
+from fibercouple.agents.sources import RunRef
 from fibercouple.errors import ConfigError
 
 
@@ -141,38 +138,27 @@ def add_buffer_file(target: ReplayBuffer, path: Path) -> int:
     return size
 
 
-def fill_prior(model: BaseAlgorithm, env: gym.Env, cfg: Config, log: RunLog, seed: int | None) -> int:
-    """Fill the prior buffer of ``model`` from ``train.prior``'s sources, in order; returns the aligners' episodes.
-
-    :param seed: the first aligner episode's reset seed (the run's, when nothing ran before it).
-    """
+def prior_buffer_of(model: BaseAlgorithm) -> PriorMixReplayBuffer:
+    """The replay buffer of a model built with :func:`prior_buffer_kwargs`."""
     buffer = getattr(model, "replay_buffer", None)
     if not isinstance(buffer, PriorMixReplayBuffer):
         raise ConfigError("train.prior needs the model's PriorMixReplayBuffer (an off-policy algorithm)")
-    episodes = 0
-    for text in cfg.train.prior:
-        source = parse_source(text, "train.prior")
-        if source.aligner is not None:
-            result = collect_demonstrations(
-                model,
-                env,
-                Demonstrations(load_aligner(source.aligner, cfg, cfg.seed), source.episodes, source.aligner),
-                log,
-                seed=seed if episodes == 0 else None,
-                buffer=buffer.prior,
-                label="prior",
-            )
-            episodes += result.episodes
-            continue
-        assert source.run is not None
-        run = source.run.open()  # its observation settings were compared before anything started (StartFrom.of)
-        skipped: list[str] = []
-        info = find_checkpoint(run.checkpoints_dir, source.run.step, skipped.append)
-        for message in skipped:  # a damaged newest checkpoint: said, with the step that is used instead
-            log.event("warning", f"train.prior {text!r}: {message}; using step {info.step}")
-        path = info.path / "replay_buffer.npz"
-        if not path.is_file():
-            raise ConfigError(f"train.prior {text!r}: its checkpoint {info.path.name} holds no replay buffer")
-        added = add_buffer_file(buffer.prior, path)
-        log.event("prior", f"prior: {added} transitions of {source.run.path} at step {info.step} (not new table steps)")
-    return episodes
+    return buffer
+
+
+def add_prior_run(buffer: PriorMixReplayBuffer, source: RunRef, text: str, log: RunLog) -> int:
+    """Put the replay buffer of ``source``'s checkpoint into ``buffer``'s prior part; returns the transitions added.
+
+    :param text: the ``train.prior`` entry, for messages.
+    """
+    run = source.open()  # its observation settings were compared before anything started (StartFrom.of)
+    skipped: list[str] = []
+    info = find_checkpoint(run.checkpoints_dir, source.step, skipped.append)
+    for message in skipped:  # a damaged newest checkpoint: said, with the step that is used instead
+        log.event("warning", f"train.prior {text!r}: {message}; using step {info.step}")
+    path = info.path / "replay_buffer.npz"
+    if not path.is_file():
+        raise ConfigError(f"train.prior {text!r}: its checkpoint {info.path.name} holds no replay buffer")
+    added = add_buffer_file(buffer.prior, path)
+    log.event("prior", f"prior: {added} transitions of {source.path} at step {info.step} (not new table steps)")
+    return added

@@ -60,7 +60,7 @@ from fibercouple.agents.registry import (
 )
 from fibercouple.agents.runlog import RunLog
 from fibercouple.agents.sources import RunRef
-from fibercouple.agents.start import Started, StartFrom, start_model
+from fibercouple.agents.start import BufferMarks, StartFrom, StartProgress, start_model
 from fibercouple.config import Config
 from fibercouple.env.fiber_env import FiberCouplingEnv, fiber_env, make_env
 from fibercouple.env.goals import make_goal_schedule
@@ -135,14 +135,15 @@ def _train_in(
         try:
             stop.stoppers.extend(envs.guard_stops())
             model, state = _build_model(cfg, recipe, envs, opened, log)
-            started = start_model(model, envs.train_single, cfg, start, log) if state is None else Started()
-            callbacks = _Callbacks(cfg, recipe.spec, model, envs, opened.run, log, stop, started)
+            callbacks = _Callbacks(cfg, recipe.spec, model, envs, opened.run, log, stop)
             if state is not None:
                 callbacks.load_state_dict(state["callbacks"])
                 set_random_states(model, state["random"])  # after load(), which reseeds everything
+                if not callbacks.start.complete:  # stopped during its demonstrations: they go on
+                    start = StartFrom.of(cfg)
             elif cfg.train.tensorboard:
                 _record_hyperparameters(model, opened.run)
-            return _learn(cfg, model, envs, callbacks, log, stop)
+            return _learn(cfg, model, envs, callbacks, log, stop, start)
         finally:
             envs.close()  # first: closing the table may still report (a stop that failed) to the log
     finally:
@@ -386,20 +387,14 @@ class _Callbacks:
         run: RunDir,
         log: RunLog,
         stop: StopRequest,
-        started: Started,
     ) -> None:
         tr = cfg.train
         self.run = run
+        self.start = StartProgress()
         self.episodes = EpisodeLogCallback(
-            log.steplog,
-            envs.unwrapped.max_return,
-            tuple(envs.unwrapped.guard.axis_names),
-            tr.log_steps,
-            started.episodes,
+            log.steplog, envs.unwrapped.max_return, tuple(envs.unwrapped.guard.axis_names), tr.log_steps
         )
-        self.goals = GoalScheduleCallback(
-            make_goal_schedule(cfg), log, tr.replay_on_goal_change == "clear", started.keep_first
-        )
+        self.goals = GoalScheduleCallback(make_goal_schedule(cfg), log, tr.replay_on_goal_change == "clear")
         self.evaluation = (
             None
             if envs.eval is None
@@ -425,11 +420,17 @@ class _Callbacks:
         self.log_interval = spec.log_interval
         self.all = CallbackList(jobs + ([] if self.evaluation is None else [self.evaluation]))
 
+    def started(self) -> None:
+        """The start is complete: the agent's episodes are numbered after its, and a clear keeps the demonstrations."""
+        self.episodes.episode = self.start.episodes
+        self.goals.keep_first = self.start.keep_first
+
     def state_dict(self) -> dict[str, Any]:
         return {
             "episodes": self.episodes.state_dict(),
             "goals": self.goals.state_dict(),
             "evaluation": None if self.evaluation is None else self.evaluation.state_dict(),
+            "start": self.start.state_dict(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -437,13 +438,53 @@ class _Callbacks:
             state = {"episodes": state["episodes"], "goals": state["control"], "evaluation": state["control"]}
         self.episodes.load_state_dict(state["episodes"])
         self.goals.load_state_dict(state["goals"])
+        self.start = StartProgress.from_state(state.get("start"))
         if self.evaluation is not None and state["evaluation"] is not None:
             self.evaluation.load_state_dict(state["evaluation"])
 
 
 # -- 5. learn, and what happens when it stops ---------------------------------------------------------------------
+class _StartSafePoints:
+    """The safe points of the start (:func:`~fibercouple.agents.start.start_model`): the end of each episode.
+
+    Each is remembered (the env states, where the buffers end) and checkpointed when ``every_steps`` have passed
+    since the last checkpoint (the first always: a run stopped in its first demonstration resumes too); a stop
+    request ends the run there. After a failed step, :meth:`cut` takes the episode cut short out of the buffers, so
+    that the checkpoint of the last safe point holds what it held then.
+    """
+
+    def __init__(
+        self, model: BaseAlgorithm, checkpointer: RunCheckpointer, stop: StopRequest, every_steps: int
+    ) -> None:
+        """See the class docstring."""
+        self.model, self.checkpointer, self.stop, self.every_steps = model, checkpointer, stop, every_steps
+        self.marks = BufferMarks(model)
+        self.active = True
+
+    def __call__(self) -> None:
+        step = int(self.model.num_timesteps)
+        self.checkpointer.snapshot()
+        self.marks.mark()
+        if self.stop.requested:
+            self.checkpointer.save_if_new(step)
+            raise TrainingInterrupted(self.stop.reason)
+        last = self.checkpointer.last_step
+        if last is None or (self.every_steps > 0 and step - last >= self.every_steps):
+            self.checkpointer.save()
+
+    def cut(self) -> None:
+        if self.active:
+            self.marks.cut()
+
+
 def _learn(
-    cfg: Config, model: BaseAlgorithm, envs: _TrainingEnvs, callbacks: _Callbacks, log: RunLog, stop: StopRequest
+    cfg: Config,
+    model: BaseAlgorithm,
+    envs: _TrainingEnvs,
+    callbacks: _Callbacks,
+    log: RunLog,
+    stop: StopRequest,
+    start: StartFrom,
 ) -> TrainResult:
     run = callbacks.run
     if cfg.train.eval_every_steps and envs.eval is None:
@@ -451,11 +492,16 @@ def _learn(
             "no evaluation during training on the table (it would move the same mirrors); evaluate "
             f"checkpoints afterwards with: fibercouple evaluate {run.path}"
         )
-    remaining = cfg.train.total_steps - model.num_timesteps
     resume_hint = f"Continue with:\n  fibercouple train --resume {run.path}"
+    safe_points = _StartSafePoints(model, callbacks.checkpointer, stop, cfg.train.checkpoint_every_steps)
     try:
         # The handlers are in place before the line that promises them: a signal right after it is a safe stop.
         with _stop_on_signals(stop):
+            if not callbacks.start.complete:
+                start_model(model, envs.train_single, cfg, start, log, callbacks.start, safe_points)
+                callbacks.started()
+            safe_points.active = False
+            remaining = cfg.train.total_steps - model.num_timesteps
             log.line(
                 f"training {cfg.agent.algo} in {run.path} from step {model.num_timesteps} to {cfg.train.total_steps} "
                 f"(goal {envs.unwrapped.goal:.3f}, seed {cfg.seed}); Ctrl-C stops safely"
@@ -476,6 +522,7 @@ def _learn(
     except BenchError as err:
         # A step failed half way. The model and buffer are as at the last safe point, and so is the env state
         # saved with them: the failed step never happened, as far as the run is concerned.
+        safe_points.cut()
         saved = callbacks.checkpointer.save_last_safe_point()
         where = f"checkpoint at step {saved.step}" if saved else "no checkpoint yet"
         if isinstance(err, EmergencyStopError) and stop.requested:

@@ -3,14 +3,20 @@ source, survive a resume exactly and are kept when a goal change clears the buff
 
 from __future__ import annotations
 
+import io
+import itertools
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from fibercouple.agents.callbacks import StopRequest
+from fibercouple.agents.checkpoint import list_checkpoints
+from fibercouple.agents.progress import Reporter
 from fibercouple.agents.train import train
-from fibercouple.errors import ConfigError
+from fibercouple.bench.protocol import MoveResult
+from fibercouple.bench.virtual import VirtualBench
+from fibercouple.errors import ConfigError, DeviceError, RunAbortedError
 from fibercouple.store.run_dir import RunDir
 from fibercouple.store.steplog import StepLog
 from tests.conftest import make_cfg
@@ -119,3 +125,100 @@ def test_recorded_demonstrations_must_share_the_observation_layout(tmp_path: Pat
     cfg = make_cfg(*SETTINGS, "train.total_steps=60", "env.history_length=2", f"train.demos='{tmp_path / 'source'}'")
     with pytest.raises(ConfigError, match=r"that run had env\.history_length=4, this one 2"):
         train(cfg, tmp_path / "run", reporter=quiet())
+
+
+# -- a start stopped or failed half way -----------------------------------------------------------------------------
+class StopAtLine(Reporter):
+    """A progress display that asks for a stop (as Ctrl-C would) when a line starting with ``prefix`` is shown."""
+
+    def __init__(self, prefix: str, stop: StopRequest) -> None:
+        super().__init__(1, stream=io.StringIO(), live=False)
+        self.prefix, self.stop = prefix, stop
+
+    def line(self, message: str) -> None:
+        if message.startswith(self.prefix):
+            self.stop.request("SIGINT")
+
+
+def _episodes(run: Path) -> list[tuple[int, int, int, str | None]]:
+    log = StepLog(run / "steps.sqlite")
+    try:
+        return log.query("SELECT episode, start_step, end_step, source FROM episodes ORDER BY start_step")  # type: ignore[return-value]
+    finally:
+        log.close()
+
+
+def _complete_demos(run: Path) -> list[tuple[int, int, int, str | None]]:
+    episodes = _episodes(run)
+    steps = [end - start + 1 for _, start, end, _ in episodes]
+    assert [e[0] for e in episodes] == list(range(len(episodes)))  # numbered once each, demonstrations first
+    assert episodes[0][1] == 1 and all(b[1] == a[2] + 1 for a, b in itertools.pairwise(episodes))
+    assert sum(steps) <= 150
+    return episodes
+
+
+def test_a_stop_during_the_demonstrations_checkpoints_and_the_resume_runs_the_rest(tmp_path: Path) -> None:
+    cfg = make_cfg(*SETTINGS, "train.total_steps=150", "train.demos='separable:5'")
+    stop = StopRequest()
+    first = train(cfg, tmp_path / "run", stop=stop, reporter=StopAtLine("demonstration 2/5", stop))
+    assert first.interrupted and first.stopped_by == "SIGINT"
+    demos = [e for e in _episodes(tmp_path / "run") if e[3] == "demo:separable"]
+    assert len(demos) == 2 and first.checkpoint is not None and first.checkpoint.step == demos[-1][2]
+    assert len(_buffer(tmp_path / "run", first.checkpoint.step)["rewards"]) == demos[-1][2]
+
+    result = train(RunDir.open(tmp_path / "run").config(), tmp_path / "run", resume=True, reporter=quiet())
+    assert result.steps == 150 and not result.interrupted
+    episodes = _complete_demos(tmp_path / "run")
+    sources = [e[3] for e in episodes]
+    assert sources[:5] == ["demo:separable"] * 5  # the other three, then the agent's
+    assert "demo:separable" not in sources[5:]
+    assert _buffer(tmp_path / "run", 150)["rewards"].shape[0] == 150
+
+
+def test_a_device_fault_during_a_prior_episode_leaves_a_checkpoint_of_the_episodes_before_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    cfg = make_cfg(
+        *SETTINGS,
+        "train.total_steps=150",
+        "train.demos='separable:2'",
+        "train.prior=['hill:3']",
+        "train.prior_size=500",
+    )
+    moves = {"n": 0}
+    original = VirtualBench.move
+
+    def unplug_later(self: VirtualBench, steps: np.ndarray) -> MoveResult:
+        if "prior:hill" in str(_sources(tmp_path / "run")) and moves["n"] == 0:
+            moves["n"] += 1  # the first move of the second prior episode fails half way
+        elif moves["n"]:
+            moves["n"] += 1
+            if moves["n"] == 3:
+                raise DeviceError("actuator m1x", "stopped answering")
+        return original(self, steps)
+
+    monkeypatch.setattr(VirtualBench, "move", unplug_later)
+    with pytest.raises(RunAbortedError, match="checkpoint at step") as err:
+        train(cfg, tmp_path / "run", reporter=quiet())
+    monkeypatch.undo()
+    assert f"fibercouple train --resume {tmp_path / 'run'}" in str(err.value)
+    done = _episodes(tmp_path / "run")
+    last = list_checkpoints(tmp_path / "run" / "checkpoints")[-1]
+    assert last.step == done[-1][2]  # the end of the last whole episode: the one cut short is not in it
+    with np.load(last.path / "prior_buffer.npz") as data:
+        assert len(data["rewards"]) == sum(e[2] - e[1] + 1 for e in done if e[3] == "prior:hill")
+    assert len(_buffer(tmp_path / "run", last.step)["rewards"]) == sum(
+        e[2] - e[1] + 1 for e in done if e[3] == "demo:separable"
+    )
+
+    result = train(RunDir.open(tmp_path / "run").config(), tmp_path / "run", resume=True, reporter=quiet())
+    assert result.steps == 150
+    episodes = _complete_demos(tmp_path / "run")
+    assert [e[3] for e in episodes[:5]] == ["demo:separable"] * 2 + ["prior:hill"] * 3
+    assert "prior:hill" not in [e[3] for e in episodes[5:]]
+
+
+def _sources(run: Path) -> list[str | None]:
+    if not (run / "steps.sqlite").is_file():
+        return []
+    return [e[3] for e in _episodes(run)]
