@@ -298,7 +298,24 @@ def write_checkpoint(
     tmp = checkpoints_dir / f"{_TMP_PREFIX}{PREFIX}{step:09d}-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
-    contents = checkpoint_contents(model, train_env, eval_env, callbacks_state, env_states)
+    try:
+        _write_contents(tmp, model, checkpoint_contents(model, train_env, eval_env, callbacks_state, env_states))
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)  # a full disk, say: the folder stays as it was
+        raise
+    if final.exists():
+        shutil.rmtree(final)
+    os.replace(tmp, final)
+    _fsync_dir(checkpoints_dir)
+    for old in list_checkpoints(checkpoints_dir)[:-keep]:
+        shutil.rmtree(old.path, ignore_errors=True)
+    clean_incomplete(checkpoints_dir)
+    return CheckpointInfo(step, final)
+
+
+def _write_contents(tmp: Path, model: BaseAlgorithm, contents: dict[str, Any]) -> None:
+    """The files of a checkpoint, in ``tmp``: the model, its buffers, the state, and last the fingerprints."""
+    step = int(model.num_timesteps)
     model.save(tmp / "model.zip")
     buffer = getattr(model, "replay_buffer", None)
     if isinstance(buffer, ReplayBuffer):
@@ -320,14 +337,6 @@ def write_checkpoint(
     }
     meta["files"] = {f.name: _fingerprint(f) for f in sorted(tmp.iterdir())}
     _write_synced(tmp / "meta.json", json.dumps(meta, indent=2))
-    if final.exists():
-        shutil.rmtree(final)
-    os.replace(tmp, final)
-    _fsync_dir(checkpoints_dir)
-    for old in list_checkpoints(checkpoints_dir)[:-keep]:
-        shutil.rmtree(old.path, ignore_errors=True)
-    clean_incomplete(checkpoints_dir)
-    return CheckpointInfo(step, final)
 
 
 def clean_incomplete(checkpoints_dir: Path) -> None:

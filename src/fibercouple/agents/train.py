@@ -8,7 +8,9 @@ Ctrl-C (or killed) goes on as if nothing had happened, losing at most the steps 
 
 from __future__ import annotations
 
+import errno
 import signal
+import sqlite3
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -41,6 +43,7 @@ from fibercouple.agents.checkpoint import (
     RunCheckpointer,
     clean_incomplete,
     find_checkpoint,
+    list_checkpoints,
     load_algorithm,
     load_replay_buffers,
     read_checkpoint,
@@ -535,8 +538,36 @@ def _learn(
             f"{err}\n{where}; {_table_state(envs.unwrapped)}after fixing the cause, continue with: "
             f"fibercouple train --resume {run.path}"
         ) from err
+    except (OSError, sqlite3.OperationalError) as err:
+        if not _is_disk_failure(err, run.path):
+            raise
+        last = list_checkpoints(run.checkpoints_dir)
+        kept = f"its last checkpoint is step {last[-1].step}" if last else "it has no checkpoint yet"
+        raise RunAbortedError(
+            f"{_disk_sentence(err)} at step {model.num_timesteps}: what was being written there was not kept, and "
+            f"{run.path} holds what it held before ({kept}). {_table_state(envs.unwrapped)}Free some space, then "
+            f"continue with: fibercouple train --resume {run.path}"
+        ) from err
     finally:
         model.logger.close()
+
+
+def _is_disk_failure(err: OSError | sqlite3.OperationalError, run: Path) -> bool:
+    """A write into the run folder failed (a full disk, a quota, a file system gone read-only)."""
+    if isinstance(err, sqlite3.OperationalError):
+        return "disk" in str(err)  # "database or disk is full", "disk I/O error"
+    if err.errno in (errno.ENOSPC, errno.EDQUOT, errno.EROFS):
+        return True
+    return err.filename is not None and Path(err.filename).resolve().is_relative_to(run.resolve())
+
+
+def _disk_sentence(err: OSError | sqlite3.OperationalError) -> str:
+    if isinstance(err, sqlite3.OperationalError):
+        return f"the step log could not be written ({err})"
+    where = f" ({err.filename})" if err.filename else ""
+    if err.errno in (errno.ENOSPC, errno.EDQUOT):
+        return f"the disk is full{where}"
+    return f"the run folder could not be written{where}: {err.strerror or err}"
 
 
 @contextmanager

@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import errno
 import json
 from pathlib import Path
 
@@ -11,7 +12,7 @@ from fibercouple.agents.callbacks import StopRequest
 from fibercouple.agents.checkpoint import CheckpointError, list_checkpoints, load_model
 from fibercouple.agents.progress import Reporter
 from fibercouple.agents.train import train
-from fibercouple.errors import ConfigError
+from fibercouple.errors import ConfigError, RunAbortedError
 from fibercouple.store.run_dir import RunDir, RunDirError
 from fibercouple.store.steplog import StepLog
 from tests.conftest import make_cfg
@@ -102,7 +103,7 @@ def test_resume_after_an_interrupt_continues_exactly(tmp_path: Path) -> None:
     assert episodes[0] == episodes[1]
 
 
-def test_a_crash_while_writing_a_checkpoint_keeps_the_previous_one(
+def test_a_full_disk_while_writing_a_checkpoint_keeps_the_folder_as_it_was(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     cfg = make_cfg(*TINY, "agent.algo=sac", "train.total_steps=300")
@@ -113,16 +114,21 @@ def test_a_crash_while_writing_a_checkpoint_keeps_the_previous_one(
         calls["n"] += 1
         if calls["n"] == 2:
             path.write_bytes(b"half a file")
-            raise OSError("disk unplugged")
+            raise OSError(errno.ENOSPC, "No space left on device", str(path))
         original(buffer, path)
 
     monkeypatch.setattr(checkpoint_module, "save_replay_buffer", crash_on_second)
-    with pytest.raises(OSError, match="disk unplugged"):
+    with pytest.raises(RunAbortedError) as err:
         train(cfg, tmp_path / "run", reporter=quiet())
     monkeypatch.undo()
+    assert str(err.value).startswith("the disk is full (")
+    assert "at step 200" in str(err.value) and "its last checkpoint is step 100" in str(err.value)
+    assert f"continue with: fibercouple train --resume {tmp_path / 'run'}" in str(err.value)
     complete = list_checkpoints(tmp_path / "run" / "checkpoints")
     assert [c.step for c in complete] == [100]
-    assert any(p.name.startswith(".tmp-") for p in (tmp_path / "run" / "checkpoints").iterdir())
+    assert not any(p.name.startswith(".tmp-") for p in (tmp_path / "run" / "checkpoints").iterdir())  # as it was
+    stale = tmp_path / "run" / "checkpoints" / ".tmp-step_000000300-1"  # what a process killed while writing leaves
+    stale.mkdir()
     result = train(cfg, tmp_path / "run", resume=True, reporter=quiet())
     assert result.steps == 300
     assert not any(p.name.startswith(".tmp-") for p in (tmp_path / "run" / "checkpoints").iterdir())
@@ -295,3 +301,24 @@ def test_a_device_that_is_not_there_is_refused(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match=r"agent\.device='cuda:1': torch finds no CUDA device"):
         train(make_cfg(*TINY, "agent.device='cuda:1'"), tmp_path / "run", reporter=quiet())
     assert not (tmp_path / "run").exists()
+
+
+def test_a_full_disk_under_the_step_log_ends_in_a_sentence_and_the_run_resumes(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import sqlite3
+
+    cfg = make_cfg(*TINY, "agent.algo=sac", "train.total_steps=200")
+    original = StepLog.log_episode
+
+    def full_after_150(self: StepLog, **row: object) -> None:
+        if int(row["end_step"]) > 150:  # type: ignore[call-overload]
+            raise sqlite3.OperationalError("database or disk is full")
+        original(self, **row)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(StepLog, "log_episode", full_after_150)
+    with pytest.raises(RunAbortedError, match=r"^the step log could not be written \(database or disk is full\)"):
+        train(cfg, tmp_path / "run", reporter=quiet())
+    monkeypatch.undo()
+    assert [c.step for c in list_checkpoints(tmp_path / "run" / "checkpoints")] == [100]
+    assert train(cfg, tmp_path / "run", resume=True, reporter=quiet()).steps == 200
