@@ -541,8 +541,8 @@ def _learn(
     except (OSError, sqlite3.OperationalError) as err:
         if not _is_disk_failure(err, run.path):
             raise
-        last = list_checkpoints(run.checkpoints_dir)
-        kept = f"its last checkpoint is step {last[-1].step}" if last else "it has no checkpoint yet"
+        complete = list_checkpoints(run.checkpoints_dir)
+        kept = f"its last checkpoint is step {complete[-1].step}" if complete else "it has no checkpoint yet"
         raise RunAbortedError(
             f"{_disk_sentence(err)} at step {model.num_timesteps}: what was being written there was not kept, and "
             f"{run.path} holds what it held before ({kept}). {_table_state(envs.unwrapped)}Free some space, then "
