@@ -98,8 +98,37 @@ def test_guard_on_the_emulated_table_re_couples_after_a_knock_waits_for_the_lase
     assert emulated.table.efficiency() > 0.85
     summary = json.loads((out / "summary.json").read_text())
     assert summary["stopped_by"] == "ctrl-c" and summary["recouplings_reached"] >= 1
+    # The pause is told apart: not counted as coupled time, nor as lost time.
+    assert summary["laser_pauses"] == 1 and 0 < summary["laser_off_s"] < summary["end_time_s"] - summary["start_time_s"]
+    assert "the laser was off" in output and "in 1 pause (not counted)" in output
     with sqlite3.connect(out / "hold.sqlite") as db:
         kinds = [k for (k,) in db.execute("SELECT kind FROM events")]
     assert kinds[0] == "start" and kinds[-1] == "stop"
     assert "laser_pause" in kinds and "laser_resume" in kinds
     assert not any(axis.moving for axis in emulated.table.axes)
+
+
+def test_a_watching_guard_polls_the_controllers_and_ends_when_one_freezes(
+    tmp_path: Path, emulated: EmulatedLab
+) -> None:
+    import json
+    import time
+
+    from fibercouple.bench.emulators.faults import Fault, apply
+    from tests.conftest import Command
+
+    path = tmp_path / "lab.toml"
+    save_config(lab_config(emulated), path)
+    out = tmp_path / "hold"
+    guard = Command("hold", "--aligner", "quadratic", "--config", str(path), "--period", "0.2s", "--out", str(out))
+    guard.read_until("hold: quadratic on the table")
+    assert emulated.table.efficiency() > 0.85  # nothing to re-couple: the guard only watches
+    time.sleep(1.0)  # a few readings
+    apply(emulated, Fault("freeze", "m2y"))
+    output = "".join(guard.lines) + guard.proc.communicate(timeout=120)[0]
+    assert guard.proc.returncode == 1, output
+    assert "m2y" in output and "hold ended (stopped by an error)" in output
+    assert "Traceback" not in output
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["stopped_by"] == "error" and "m2y" in summary["error"] and summary["recouplings"] == 0
+    assert summary["readings"] >= 2 and "position query failed" in summary["error"]

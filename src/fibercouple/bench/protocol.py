@@ -136,3 +136,16 @@ class Waitable(Protocol):
     def wait(self, duration_s: float) -> float:
         """Advance the clock by ``duration_s`` seconds; returns the clock (s)."""
         ...
+
+
+@runtime_checkable
+class Pollable(Protocol):
+    """A bench whose controllers can be asked how they are, without a move (the table).
+
+    A bench that only watches (``hold`` between re-couplings) polls them, so that a controller that froze or was
+    moved by someone else is noticed then, not at the next move.
+    """
+
+    def poll_positions(self) -> NDArray[np.int64]:
+        """Ask every controller for its counter now (steps); one that does not answer is a device error."""
+        ...

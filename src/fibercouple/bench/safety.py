@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from fibercouple.bench.protocol import Bench, MoveResult
+from fibercouple.bench.protocol import Bench, MoveResult, Pollable
 from fibercouple.errors import EmergencyStopError, SafetyLimitError
 
 
@@ -76,6 +76,12 @@ class SafetyGuard:
 
     def positions_steps(self) -> NDArray[np.int64]:
         """The bench's counters (steps)."""
+        return self.bench.positions_steps()
+
+    def poll_positions(self) -> NDArray[np.int64]:
+        """The counters asked of every controller now (a :class:`Pollable` bench), else the bench's counters."""
+        if isinstance(self.bench, Pollable):
+            return self.bench.poll_positions()
         return self.bench.positions_steps()
 
     def read_power(self) -> float:

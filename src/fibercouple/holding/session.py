@@ -31,7 +31,7 @@ from fibercouple.episodes import Policy, run_episode
 from fibercouple.episodes.evaluation import distribution
 from fibercouple.errors import ConfigError, FiberCoupleError
 from fibercouple.plots.holding import plot_holding
-from fibercouple.store.holdlog import HoldLog, Recoupling, fraction_above
+from fibercouple.store.holdlog import HoldLog, Recoupling, dark_overlap_s, fraction_above
 from fibercouple.store.jsonfile import write_json
 
 
@@ -76,8 +76,10 @@ class HoldSettings:
 class HoldSummary:
     """How a session went; written to ``summary.json``.
 
-    :param fraction_above: the share of the session's time with the power at or above the threshold.
+    :param fraction_above: the share of the session's time with the laser on that the power was at or above the
+        threshold (the laser's pauses count neither way: there was no light to couple).
     :param stopped_by: ``duration``, ``ctrl-c`` or ``error``.
+    :param laser_off_s: the seconds the laser was off (the bench's laser pauses), and ``laser_pauses`` how often.
     """
 
     coupler: str
@@ -93,6 +95,8 @@ class HoldSummary:
     recoupling_seconds: dict[str, float]
     recoupling_steps: dict[str, float]
     stopped_by: str
+    laser_off_s: float = 0.0
+    laser_pauses: int = 0
     error: str | None = None
     files: list[str] = field(default_factory=list)
 
@@ -203,7 +207,7 @@ def hold_coupling(
     line = _Line(stream if stream is not None else sys.stdout, interval_s)
     session = _Session(env, policy, settings, log, line, name, sleep)
     if events is not None:
-        events.attach(lambda kind, message: log.event(session.now(), kind, message))
+        events.attach(session.event)
     error: BaseException | None = None
     try:
         session.run(seed)
@@ -259,14 +263,49 @@ class _Session:
         self._last: tuple[float, float] | None = None
         self._above_s = 0.0
         self._total_s = 0.0
+        #: [start, end] of each laser pause (end NaN while it lasts), on the bench's clock.
+        self._dark: list[list[float]] = []
+        self._counters: np.ndarray | None = None
+
+    def event(self, kind: str, message: str) -> None:
+        """An event of the bench: logged; a laser pause opens a dark span, its end closes it."""
+        now = self.now()
+        self.log.event(now, kind, message)
+        if kind == "laser_pause":
+            self._dark.append([now, math.nan])
+        elif kind == "laser_resume" and self._dark and math.isnan(self._dark[-1][1]):
+            self._dark[-1][1] = now
+
+    def dark_spans(self, end_s: float) -> list[tuple[float, float]]:
+        """The laser's pauses as (start, end) (s); one that lasts still ends at ``end_s``."""
+        return [(a, end_s if math.isnan(b) else b) for a, b in self._dark]
 
     def reading(self, time_s: float, power: float, phase: str = "watch") -> None:
         self.log.reading(time_s, power, phase)
         if self._last is not None:
-            span = time_s - self._last[0]
+            start = self._last[0]
+            dark = dark_overlap_s(np.array([start]), np.array([time_s]), self.dark_spans(time_s))[0]
+            span = time_s - start - dark
             self._total_s += span
             self._above_s += span if self._last[1] >= self.settings.threshold else 0.0
         self._last = (time_s, power)
+
+    def poll(self) -> None:
+        """Ask every controller for its counter (a frozen one fails here); say so if one changed by itself."""
+        counters = self.inner.guard.poll_positions()
+        if self._counters is not None and not np.array_equal(counters, self._counters):
+            changed = {
+                name: int(d)
+                for name, d in zip(self.inner.guard.axis_names, counters - self._counters, strict=True)
+                if d
+            }
+            message = (
+                f"the counters changed while nothing was sent: {changed} (steps); another program moved the "
+                "mirrors, or a controller was reset"
+            )
+            self.log.event(self.now(), "moved", message)
+            self.line.message(f"warning: {message}")
+        self._counters = counters
 
     def now(self) -> float:
         return self.inner.guard.time_s()
@@ -289,18 +328,21 @@ class _Session:
         self.power = float(info["power"])
         end = math.inf if s.duration_s is None else self.start_time_s + s.duration_s
         self.log.event(now, "start", f"holding with {self.name}: threshold {s.threshold}, goal {s.recouple_goal}")
+        self.poll()
         while True:
             self.reading(now, self.power)
             if self.power < s.threshold:
                 self._recouple(self.power, now)
+                self._counters = self.inner.guard.positions_steps()  # where the re-coupling left them
             self.line.status(self._status())
             now = self.now()
             if now >= end:
                 break
             # The next reading a period after this one (or after the re-coupling), never past the end.
             self.wait(min(s.period_s, end - now))
-            now = self.now()
             self.power = self.inner.guard.read_power()
+            now = self.now()  # after the reading: a laser pause during it is part of the span it closes
+            self.poll()
 
     def _recouple(self, power: float, start_time_s: float) -> None:
         inner, s = self.inner, self.settings
@@ -344,6 +386,7 @@ class _Session:
         s = self.settings
         readings = self.log.readings()
         end = self.now() if math.isfinite(self.start_time_s) else math.nan
+        dark = self.dark_spans(end)
         return HoldSummary(
             coupler=self.name,
             threshold=s.threshold,
@@ -352,12 +395,14 @@ class _Session:
             start_time_s=self.start_time_s,
             end_time_s=end,
             readings=len(readings),
-            fraction_above=fraction_above(readings, s.threshold, end),
+            fraction_above=fraction_above(readings, s.threshold, end, dark),
             recouplings=len(self.records),
             recouplings_reached=sum(r.reached for r in self.records),
             recoupling_seconds=distribution([r.seconds for r in self.records]),
             recoupling_steps=distribution([float(r.steps) for r in self.records]),
             stopped_by=self.stopped_by,
+            laser_off_s=float(sum(b - a for a, b in dark)),
+            laser_pauses=len(dark),
             error=error,
         )
 
@@ -386,10 +431,19 @@ def _write_outputs(
 
 def _final_line(summary: HoldSummary) -> str:
     why = {"duration": "the duration ended", "ctrl-c": "stopped by Ctrl-C", "error": "stopped by an error"}
+    if summary.readings == 0:
+        return f"hold ended ({why[summary.stopped_by]}) before its first reading"
     seconds = summary.recoupling_seconds["median"]
     median = f" (median {seconds:.1f} s)" if summary.recouplings else ""
+    laser = ""
+    if summary.laser_pauses:
+        laser = (
+            f"; the laser was off {summary.laser_off_s:.1f} s in {summary.laser_pauses} "
+            f"pause{'s' if summary.laser_pauses > 1 else ''} (not counted)"
+        )
+    on = " with the laser on" if summary.laser_pauses else ""
     return (
         f"hold ended ({why[summary.stopped_by]}) after {summary.hours:.2f} h: {summary.fraction_above:.2%} of the "
-        f"time at or above {summary.threshold:g}, {summary.recouplings} re-couplings{median}, "
-        f"{summary.recouplings_reached} reached the goal"
+        f"time{on} at or above {summary.threshold:g}, {summary.recouplings} re-couplings{median}, "
+        f"{summary.recouplings_reached} reached the goal{laser}"
     )

@@ -7,7 +7,9 @@ re-coupling and an event are committed as they end. A crash loses at most the la
 from __future__ import annotations
 
 import sqlite3
+import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -65,7 +67,9 @@ class HoldLog:
             raise RunDirError(f"{path} exists: each hold session writes a folder of its own (choose another --out)")
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
-        self._db = sqlite3.connect(path)
+        # The table's controllers report retries from their worker threads: one connection, one lock.
+        self._db = sqlite3.connect(path, check_same_thread=False)
+        self._lock = threading.RLock()
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.executescript(_SCHEMA)
         self._db.commit()
@@ -74,12 +78,18 @@ class HoldLog:
 
     def reading(self, time_s: float, power: float, phase: str = "watch") -> None:
         """Log one reading (committed within ``commit_every_s``)."""
-        self._db.execute("INSERT INTO readings VALUES (?, ?, ?)", (float(time_s), float(power), phase))
-        if time.monotonic() - self._last_commit >= self.commit_every_s:
-            self.commit()
+        with self._lock:
+            self._db.execute("INSERT INTO readings VALUES (?, ?, ?)", (float(time_s), float(power), phase))
+            if time.monotonic() - self._last_commit >= self.commit_every_s:
+                self.commit()
 
     def recoupling(self, rec: Recoupling) -> None:
         """Log a finished re-coupling (committed now, with the readings before it)."""
+        with self._lock:
+            self._insert_recoupling(rec)
+            self.commit()
+
+    def _insert_recoupling(self, rec: Recoupling) -> None:
         self._db.execute(
             "INSERT INTO recouplings (start_time_s, end_time_s, seconds, start_power, end_power, steps, episodes, "
             "reset_moves, reached) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
@@ -95,23 +105,25 @@ class HoldLog:
                 int(rec.reached),
             ),
         )
-        self.commit()
 
     def event(self, time_s: float, kind: str, message: str) -> None:
         """Log an event (a laser pause, a device error, the stop), committed now."""
         wall = datetime.now(UTC).isoformat(timespec="seconds")
-        self._db.execute("INSERT INTO events VALUES (?, ?, ?, ?)", (wall, float(time_s), kind, message))
-        self.commit()
+        with self._lock:
+            self._db.execute("INSERT INTO events VALUES (?, ?, ?, ?)", (wall, float(time_s), kind, message))
+            self.commit()
 
     def commit(self) -> None:
         """Write what is pending to the file."""
-        self._db.commit()
-        self._last_commit = time.monotonic()
+        with self._lock:
+            self._db.commit()
+            self._last_commit = time.monotonic()
 
     def close(self) -> None:
         """Commit and close the file."""
-        self._db.commit()
-        self._db.close()
+        with self._lock:
+            self._db.commit()
+            self._db.close()
 
     # -- reading back ------------------------------------------------------------------------------------------
     def readings(self) -> NDArray[np.float64]:
@@ -120,17 +132,33 @@ class HoldLog:
         return np.asarray(rows, dtype=np.float64).reshape(-1, 2)
 
 
-def fraction_above(readings: NDArray[np.float64], threshold: float, end_time_s: float | None = None) -> float:
+def fraction_above(
+    readings: NDArray[np.float64],
+    threshold: float,
+    end_time_s: float | None = None,
+    dark_s: Sequence[tuple[float, float]] = (),
+) -> float:
     """The share of time the power was at or above ``threshold``: each reading holds until the next one.
 
     :param readings: (time_s, power) rows in time order.
     :param end_time_s: when the last reading stops holding (default: its own time, so it does not count).
+    :param dark_s: (start, end) of the spans the laser was off: they count neither way (no light to couple).
     """
     if len(readings) == 0:
         return float("nan")
     times = np.append(readings[:, 0], readings[-1, 0] if end_time_s is None else end_time_s)
-    spans = np.diff(times)
+    spans = np.diff(times) - dark_overlap_s(times[:-1], times[1:], dark_s)
     total = spans.sum()
     if total <= 0:
         return float(readings[0, 1] >= threshold)
     return float(spans[readings[:, 1] >= threshold].sum() / total)
+
+
+def dark_overlap_s(
+    starts: NDArray[np.float64], ends: NDArray[np.float64], dark_s: Sequence[tuple[float, float]]
+) -> NDArray[np.float64]:
+    """For each span [start, end]: the seconds of it that fall in one of the ``dark_s`` spans (disjoint)."""
+    overlap = np.zeros(np.shape(starts), dtype=np.float64)
+    for a, b in dark_s:
+        overlap += np.clip(np.minimum(ends, b) - np.maximum(starts, a), 0.0, None)
+    return overlap

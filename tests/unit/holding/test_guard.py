@@ -184,3 +184,13 @@ def test_the_power_plot_zooms_to_the_signal() -> None:
     low, high = power_axis(power, threshold=0.85, goal=0.9)
     assert 0.8 < low < 0.85 and 0.93 < high < 0.96  # not 0 … 1: the 0.85–0.93 band fills the plot
     assert power_axis(np.array([0.1, 0.95]), 0.85, 0.9) == pytest.approx((0.0, 1.0), abs=0.1)
+
+
+def test_the_laser_s_pauses_count_neither_as_coupled_nor_as_lost_time() -> None:
+    readings = np.array([[0.0, 0.9], [10.0, 0.8], [20.0, 0.9]])
+    assert fraction_above(readings, 0.85, 30.0) == pytest.approx(20 / 30)
+    # Dark from 5 to 15 s: 5 s of the first span (above) and 5 s of the second (below) drop out.
+    assert fraction_above(readings, 0.85, 30.0, [(5.0, 15.0)]) == pytest.approx(15 / 20)
+    # Dark through the whole below span: only coupled time is left.
+    assert fraction_above(readings, 0.85, 30.0, [(10.0, 20.0)]) == pytest.approx(1.0)
+    assert fraction_above(readings, 0.85, 30.0, [(2.0, 4.0), (25.0, 30.0)]) == pytest.approx(13 / 23)

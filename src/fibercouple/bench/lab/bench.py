@@ -149,6 +149,12 @@ class LabBench:
             self._positions = self._read_positions()
         return self._positions.copy()
 
+    def poll_positions(self) -> NDArray[np.int64]:
+        """Ask every controller for its counter now (steps): a frozen one fails here, after its retries."""
+        self._check_open()
+        self._positions = self._read_positions()
+        return self._positions.copy()
+
     def _read_positions(self) -> NDArray[np.int64]:
         return self._collect_positions(self._submit_positions())
 
