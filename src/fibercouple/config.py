@@ -429,6 +429,29 @@ class LabConfig(_Section):
             )
         return self
 
+    @model_validator(mode="after")
+    def _one_instrument_each(self) -> LabConfig:
+        # One controller driven as two axes would move two mirrors' worth with one motor (and lock itself out).
+        seen: dict[str, str] = {}
+        for actuator in self.actuators:
+            if actuator.serial in seen:
+                raise ValueError(
+                    f"lab.actuators: axes {seen[actuator.serial]} and {actuator.name} both name the controller "
+                    f"{actuator.serial}; each axis needs its own controller (its own serial number)"
+                )
+            seen[actuator.serial] = actuator.name
+        names = [a.name for a in self.actuators]
+        if len(set(names)) != len(names):
+            twice = sorted({n for n in names if names.count(n) > 1})
+            raise ValueError(f"lab.actuators: the axis name {twice[0]!r} is given twice; each axis needs its own name")
+        meters = [m for m in (self.fiber_meter, self.reference_meter) if m is not None]
+        if len(meters) == 2 and meters[0].serial == meters[1].serial:
+            raise ValueError(
+                f"lab.fiber_meter and lab.reference_meter both name the meter {meters[0].serial}; they must be two "
+                "meters (one behind the fiber, one on the reference arm)"
+            )
+        return self
+
 
 AlignerName = Literal["random", "hill", "separable", "quadratic", "spsa", "nelder-mead"]
 

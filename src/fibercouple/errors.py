@@ -84,6 +84,10 @@ class DeviceError(BenchError):
         self.detail = message  # the message without the device's name
 
 
+class IdentityError(DeviceError):
+    """An instrument answered, and it is not the one the configuration names (another serial number or model)."""
+
+
 class DeviceTimeoutError(DeviceError):
     """An instrument did not answer in time."""
 

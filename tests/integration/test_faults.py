@@ -96,6 +96,8 @@ def test_the_table_vanishing_during_training_ends_in_one_sentence_with_a_checkpo
     assert list_checkpoints(tmp_path / "run" / "checkpoints")
     stop_failures = [e for e in events if "the other axes are still told to stop" in e]
     assert len(stop_failures) <= 4  # one per controller at most, not one per attempt
+    decided = events.index(stop_failures[0])  # the first failure that used up its retries stops every axis
+    assert not [e for e in events[decided:] if "retrying" in e]  # and nothing is retried after it
     log = StepLog(tmp_path / "run" / "steps.sqlite")  # the log was closed cleanly, after the bench
     assert log.query("SELECT COUNT(*) FROM events WHERE kind = 'error'")[0][0] == 1
     log.close()
@@ -358,12 +360,19 @@ def test_fault_switches_parse_and_refuse_with_the_syntax() -> None:
     assert "KIND[@TARGET][:T[+D][xN]]" in shown  # the whole syntax, brackets and all
 
 
-def test_lab_emulate_runs_a_planned_fault(tmp_path: Path) -> None:
+def test_lab_emulate_runs_a_planned_fault_counting_from_the_first_connection(tmp_path: Path) -> None:
+    import socket
+
     emulator = Command("lab", "emulate", "--fault", "laser-off:0.5+0.5")
-    emulator.read_until("fault cleared")
+    emulator.read_until("fault planned")
+    time.sleep(1.5)  # nobody has connected yet: the fault's clock has not started
+    port = int(re.search(r"socket://127\.0\.0\.1:(\d+)", "".join(emulator.lines)).group(1))  # type: ignore[union-attr]
+    with socket.create_connection(("127.0.0.1", port)):
+        emulator.read_until("fault cleared")
     out = emulator.interrupt(timeout_s=30)
     assert "fault planned: laser-off at 0.5 s for 0.5 s" in out
-    assert "fault started: laser-off" in out and "emulated table stopped" in out
+    assert out.index("first connection: the planned faults count from now") < out.index("fault started: laser-off")
+    assert "emulated table stopped" in out
 
 
 def test_two_emulated_tables_on_one_computer_with_port_bases_of_their_own(tmp_path: Path) -> None:

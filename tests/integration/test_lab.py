@@ -230,6 +230,29 @@ def test_a_dropped_reply_is_retried(emulated: EmulatedLab) -> None:
         bench.close()
 
 
+def test_a_reply_lost_while_connecting_is_retried_and_a_wrong_identity_is_not(emulated: EmulatedLab) -> None:
+    events: list[tuple[str, str]] = []
+    cfg = lab_config(emulated)
+    emulated.controller("m2x").faults.drop_replies = 1  # its answer to the identity query at connection
+    emulated.reference.faults.drop_replies = 1
+    bench = open_lab_bench(cfg.lab, on_event=lambda kind, message: events.append((kind, message)))
+    try:
+        assert bench.positions_steps().shape == (4,)
+    finally:
+        bench.close()
+    retried = sorted(message.split(":")[0] for kind, message in events if kind == "retry")
+    assert retried == ["actuator m2x (KST101 26003852)", "reference meter (PM160 1922850)"], events
+    assert all("connecting failed" in message for _, message in events)
+
+    data = cfg.lab.model_dump()
+    data["actuators"][0]["serial"] = "26000001"
+    wrong = type(cfg.lab).model_validate(data)
+    events.clear()
+    with pytest.raises(DeviceError, match="serial number is 26004585, the config expects 26000001"):
+        open_lab_bench(wrong, on_event=lambda kind, message: events.append((kind, message)))
+    assert events == []  # an answer that names another controller will not change: not retried
+
+
 def test_a_move_that_does_not_finish_in_time_stops_every_axis() -> None:
     lab = EmulatedLab(Config(), velocity_steps_per_s=1000.0)
     lab.start()

@@ -535,7 +535,7 @@ def _learn(
             return TrainResult(run.path, int(model.num_timesteps), True, saved, stop.reason)
         log.event("error", str(err), int(model.num_timesteps), show=False)
         raise RunAbortedError(
-            f"{err}\n{where}; {_table_state(envs.unwrapped)}after fixing the cause, continue with: "
+            f"{err}\n{where}. {_table_state(envs.unwrapped)}After fixing the cause, continue with: "
             f"fibercouple train --resume {run.path}"
         ) from err
     except (OSError, sqlite3.OperationalError) as err:

@@ -48,7 +48,8 @@ def lab_emulate(
         list[str] | None,
         typer.Option(
             help="A fault to rehearse, KIND\\[@TARGET]\\[:T\\[+D]\\[xN]] (repeatable): drop, freeze, laser-off, nan, "
-            "over-range or vanish, T seconds after the start, for D seconds; e.g. nan@fiber:20+5, vanish:60."
+            "over-range or vanish, T seconds after the first connection to the table, for D seconds; e.g. "
+            "nan@fiber:20+5, vanish:60."
         ),
     ] = None,
 ) -> None:
@@ -87,7 +88,7 @@ def lab_emulate(
     schedule = FaultSchedule(lab, faults, report=typer.echo)
     for planned in faults:
         typer.echo(f"fault planned: {planned.describe()}")
-    schedule.start()
+    schedule.start(after=lab.connected)  # the times count from the client's first connection, not from now
     try:
         while True:
             time.sleep(1)

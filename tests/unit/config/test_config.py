@@ -145,3 +145,22 @@ def test_lab_times_are_finite_and_bounded(setting: str) -> None:
     lab = Path(__file__).resolve().parents[3] / "examples" / "lab-emulated.toml"
     with pytest.raises(ConfigError, match=setting.split("=")[0].replace(".", r"\.")):
         load_config(lab, [setting])
+
+
+def test_one_controller_or_meter_named_twice_is_refused() -> None:
+    from fibercouple.errors import ConfigError
+
+    axes = "lab.actuators=[{name='m1x', serial='26004585'}, {name='m1y', serial='26004585'}]"
+    with pytest.raises(
+        ConfigError, match="axes m1x and m1y both name the controller 26004585; each axis needs its own"
+    ):
+        load_config(None, [axes])
+    twice = "lab.actuators=[{name='m1x', serial='26004585'}, {name='m1x', serial='26004587'}]"
+    with pytest.raises(ConfigError, match="the axis name 'm1x' is given twice"):
+        load_config(None, [twice])
+    meters = [
+        "lab.fiber_meter={resource='USB0::1::INSTR', serial='1922851'}",
+        "lab.reference_meter={resource='USB0::2::INSTR', serial='1922851'}",
+    ]
+    with pytest.raises(ConfigError, match="both name the meter 1922851"):
+        load_config(None, meters)

@@ -14,6 +14,7 @@ import socketserver
 import struct
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from fibercouple.bench.emulators.loopback import serve, shut
@@ -62,6 +63,8 @@ class KST101Emulator:
     backlash_steps: int = 0
     faults: Faults = field(default_factory=Faults)
     received: list[Received] = field(default_factory=list)
+    #: called as each client connects (the emulated table starts its fault clock at the first).
+    on_connect: Callable[[], None] | None = None
 
     def __post_init__(self) -> None:
         self._server: socketserver.ThreadingTCPServer | None = None
@@ -91,6 +94,8 @@ class KST101Emulator:
         self._clients.clear()
 
     def _serve(self, sock: socket.socket) -> None:
+        if self.on_connect is not None:
+            self.on_connect()
         self._clients.append(sock)
         try:
             while True:

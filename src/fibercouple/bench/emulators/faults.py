@@ -9,9 +9,10 @@
 | ``over-range`` | ``fiber`` (default) or ``reference`` | the meter answers its over-range marker, 9.9e37 |
 | ``vanish`` | — | every instrument disappears (USB unplugged, power cut): connections cut, ports closed |
 
-``WHEN`` is ``T`` (seconds after the emulator starts, default 0) or ``T+D`` (then for D seconds, after which the
-fault clears; ``vanish`` and ``freeze`` never clear). For ``drop``, ``WHEN`` may end in ``xN`` for N replies:
-``drop@m2x:30x3`` drops three replies of m2x's controller 30 s after the start.
+``WHEN`` is ``T`` (seconds after the first client connects to any of the table's instruments, default 0) or
+``T+D`` (then for D seconds, after which the fault clears; ``vanish`` and ``freeze`` never clear). For ``drop``,
+``WHEN`` may end in ``xN`` for N replies: ``drop@m2x:30x3`` drops three replies of m2x's controller 30 s after the
+first connection.
 """
 
 from __future__ import annotations
@@ -134,8 +135,24 @@ class FaultSchedule:
         self._stop = threading.Event()
         self._timers: list[threading.Timer] = []
 
-    def start(self) -> None:
-        """Arm every fault of the plan, counting from now."""
+    def start(self, after: threading.Event | None = None) -> None:
+        """Arm every fault of the plan, counting from now, or from when ``after`` is set (the first connection)."""
+        if after is not None:
+
+            def arm_when_set() -> None:
+                while not after.wait(0.05):
+                    if self._stop.is_set():
+                        return
+                if not self._stop.is_set():
+                    if self.faults:
+                        self.report("first connection: the planned faults count from now")
+                    self._arm_all()
+
+            threading.Thread(target=arm_when_set, name="fault-clock", daemon=True).start()
+            return
+        self._arm_all()
+
+    def _arm_all(self) -> None:
         for fault in self.faults:
             self._arm(fault.at_s, fault, True)
             if fault.duration_s is not None:

@@ -100,6 +100,11 @@ class EmulatedLab:
             ),
         )
         self._ticking = threading.Event()
+        #: set when the first client connects to any of the instruments (``lab emulate``'s fault clock starts then).
+        self.connected = threading.Event()
+        for controller in self.controllers:
+            controller.on_connect = self.connected.set
+        self.fiber.on_connect = self.reference.on_connect = self.connected.set
 
     def _port_of(self, index: int, configured: int) -> int:
         return configured if self.port_base is None else self.port_base + index

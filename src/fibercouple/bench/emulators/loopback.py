@@ -32,6 +32,8 @@ def serve(host: str, port: int, serve_connection: Callable[[socket.socket], None
             server.connections.add(self.request)
             try:
                 serve_connection(self.request)
+            except OSError:  # the client went away (or the instrument was unplugged): the connection just ends
+                pass
             finally:
                 server.connections.discard(self.request)
 

@@ -56,6 +56,8 @@ class PM160Emulator:
     host: str = "127.0.0.1"
     faults: MeterFaults = field(default_factory=MeterFaults)
     received: list[str] = field(default_factory=list)
+    #: called as each client connects (the emulated table starts its fault clock at the first).
+    on_connect: Callable[[], None] | None = None
 
     def __post_init__(self) -> None:
         self.wavelength_nm = 1064.0
@@ -91,6 +93,8 @@ class PM160Emulator:
 
     def _serve(self, sock: socket.socket) -> None:
         """Answer one connection: lines of ``;``-separated commands, one reply line per query."""
+        if self.on_connect is not None:
+            self.on_connect()
         with sock.makefile("rb") as rfile, sock.makefile("wb") as wfile:
             for raw in rfile:
                 line = raw.decode(errors="replace").strip()

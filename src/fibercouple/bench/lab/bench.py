@@ -20,7 +20,7 @@ from typing import Any, Protocol, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
-from fibercouple.bench.lab.devices.errors import DeviceError
+from fibercouple.bench.lab.devices.errors import DeviceError, IdentityError
 from fibercouple.bench.lab.devices.kinesis import ControllerInfo, ControllerSettings
 from fibercouple.bench.lab.devices.powermeter import MeterInfo, is_power
 from fibercouple.bench.lab.laser import LaserSuspender
@@ -115,6 +115,9 @@ class LabBench:
         self._stop = threading.Event()
         self._closed = False
         self._unreachable: set[str] = set()  # controllers whose stop failed since they last answered (reported once)
+        # Set once a failure is decided (an instrument failed all its retries): the queries in flight beside it end
+        # at their next failure instead of retrying on, so the error is the last thing said. Cleared by clear_stop.
+        self._failed = threading.Event()
         self._in_move = False
         # Counters read back after the last move. Nothing else moves the axes between moves, so the guard's check
         # before the next move can use them instead of four more queries; any doubt (a stop, an error) clears them.
@@ -320,8 +323,9 @@ class LabBench:
             self.stop_all()
 
     def clear_stop(self) -> None:
-        """Accept moves again after :meth:`stop`."""
+        """Accept moves again after :meth:`stop` (and retry failed queries again after a decided failure)."""
         self._stop.clear()
+        self._failed.clear()
 
     def stop_all(self) -> None:
         """Send a stop to every axis now; a failure is reported once per axis, and the others are still stopped.
@@ -363,7 +367,10 @@ class LabBench:
             try:
                 result = fn()
             except DeviceError as err:
+                if self._failed.is_set():  # decided elsewhere: no retries, and nothing more said
+                    raise
                 if attempt == self.cfg.retries:
+                    self._failed.set()
                     self.stop_all()  # whatever failed, nothing moves on without it
                     raise DeviceError(
                         label, f"{what} failed {attempt + 1} times (last: {_detail(err)}); every axis was told to stop"
@@ -395,12 +402,25 @@ def open_lab_bench(cfg: LabConfig, on_event: Callable[[str, str], None] | None =
     assert cfg.fiber_meter is not None and cfg.reference_meter is not None
     meters = (("fiber", cfg.fiber_meter), ("reference", cfg.reference_meter))
     # Each instrument has its own connection, and a KST101 takes a few hundred ms to open: open them side by side.
+    # A reply lost while connecting is retried like any other (a connection that cannot be made at all, too).
     with ThreadPoolExecutor(max_workers=len(cfg.actuators) + 2, thread_name_prefix="open") as pool:
         futures: list[Future[Any]] = [
-            pool.submit(KinesisActuator, a.name, a.connection or a.serial, a.serial, a.model, cfg.io_timeout_s)
+            pool.submit(
+                _open_with_retries,
+                cfg,
+                on_event,
+                lambda a=a: KinesisActuator(a.name, a.connection or a.serial, a.serial, a.model, cfg.io_timeout_s),
+            )
             for a in cfg.actuators
         ] + [
-            pool.submit(VisaPowerMeter, name, m.resource, m.serial, m.model, cfg.wavelength_nm, cfg.io_timeout_s)
+            pool.submit(
+                _open_with_retries,
+                cfg,
+                on_event,
+                lambda name=name, m=m: VisaPowerMeter(
+                    name, m.resource, m.serial, m.model, cfg.wavelength_nm, cfg.io_timeout_s
+                ),
+            )
             for name, m in meters
         ]
         wait(futures)
@@ -415,6 +435,27 @@ def open_lab_bench(cfg: LabConfig, on_event: Callable[[str, str], None] | None =
     devices = [f.result() for f in futures]
     n = len(cfg.actuators)
     return LabBench(devices[:n], devices[n], devices[n + 1], cfg, on_event, locks)
+
+
+def _open_with_retries(cfg: LabConfig, on_event: Callable[[str, str], None] | None, open_device: Callable[[], T]) -> T:
+    """``open_device()``, retried on a device error (``lab.retries``, doubling ``lab.retry_backoff_s``).
+
+    A wrong identity (another serial number or model) is not retried: the answer came, and it will not change.
+    """
+    delay = cfg.retry_backoff_s
+    for attempt in range(cfg.retries + 1):
+        try:
+            return open_device()
+        except IdentityError:
+            raise
+        except DeviceError as err:
+            if attempt == cfg.retries:
+                raise DeviceError(err.device, f"connecting failed {attempt + 1} times (last: {_detail(err)})") from None
+            if on_event is not None:
+                on_event("retry", f"{err.device}: connecting failed ({_detail(err)}); retrying in {delay:g} s")
+            time.sleep(delay)
+            delay *= 2
+    raise AssertionError("unreachable")
 
 
 def lock_table(cfg: LabConfig) -> list[ProcessLock]:
