@@ -10,9 +10,10 @@ from typing import Any
 
 import numpy as np
 
+from fibercouple.agents.conditions import agent_test_conditions
 from fibercouple.agents.sources import RunRef, load_agent
 from fibercouple.bench.factory import EventSink
-from fibercouple.config import Config, load_config
+from fibercouple.config import Config
 from fibercouple.env.fiber_env import fiber_env, make_env
 from fibercouple.episodes import Policy
 from fibercouple.episodes.evaluation import (
@@ -69,7 +70,7 @@ def evaluate_run(
     if protocol not in PROTOCOLS:
         raise ConfigError(f"protocol={protocol!r}: expected one of {', '.join(PROTOCOLS)}")
     run = RunDir.open(run_dir)
-    cfg = load_config(config, overrides or []) if config is not None else run.config(overrides)
+    cfg = agent_test_conditions(run.config(), config, overrides or [])
     policy = load_agent(RunRef(run.path, step), deterministic=deterministic, strict=strict)
     step = policy.step if policy.step is not None else 0
     for note in policy.notes:

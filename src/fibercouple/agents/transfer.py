@@ -84,7 +84,7 @@ def initialise_from(
     :param source: that run's configuration and checkpoint, as :func:`check_init_source` found them.
     """
     source_cfg, info = source
-    other = load_algorithm(source_cfg, info.path / "model.zip", None)
+    other = load_algorithm(source_cfg, info.path / "model.zip", None, safe=True)
     if other.observation_space.shape != model.observation_space.shape:
         raise CheckpointError(
             f"--init-from {init_from}: its observations have shape {other.observation_space.shape}, this run's "

@@ -187,6 +187,7 @@ def hold(
     Everything goes to a folder: hold.sqlite (readings, re-couplings, events), power.png and summary.json. On the
     virtual testbed time is simulated, so a day of drift takes seconds. Ctrl-C stops the motors at once.
     """
+    from fibercouple.agents.conditions import agent_test_conditions
     from fibercouple.agents.sources import RunRef, load_agent, load_aligner
     from fibercouple.env import make_env
     from fibercouple.episodes import Policy
@@ -196,7 +197,10 @@ def hold(
         fail("hold needs one policy: a run (RUN or RUN:STEP) or --aligner NAME")
     # --goal is env.p_goal, as everywhere: a goal the testbed cannot reach is refused as align refuses it.
     extra = overrides(set_, {"env.p_goal": goal, "seed": seed})
-    cfg = RunRef.parse(run).open().config(extra) if run is not None and config is None else settings(config, extra)
+    if run is not None:  # where the agent holds is the test's, how it was trained is the run's
+        cfg = agent_test_conditions(RunRef.parse(run).open().config(), config, extra)
+    else:
+        cfg = settings(config, extra)
     policy: Policy
     if run is not None:
         agent = load_agent(run, strict=strict)

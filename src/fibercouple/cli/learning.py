@@ -174,13 +174,17 @@ def compare(
 
     The test conditions are --config (with --set), or the first run's configuration when --config is not given.
     """
+    from fibercouple.agents.conditions import agent_test_conditions
     from fibercouple.agents.sources import RunRef, load_agent, load_aligner
     from fibercouple.episodes import Policy
     from fibercouple.studies import compare as run_comparison
 
     runs = list(runs or [])
     extra = overrides(set_, {"env.p_goal": goal})
-    cfg = RunRef.parse(runs[0]).open().config(extra) if runs and config is None else settings(config, extra)
+    if runs:  # the first run's observation settings; the rest of the test conditions are --config's (or its own)
+        cfg = agent_test_conditions(RunRef.parse(runs[0]).open().config(), config, extra)
+    else:
+        cfg = settings(config, extra)
     names = [n.strip() for n in (aligners or "").split(",") if n.strip()]
     agents = [load_agent(text, strict=strict) for text in runs]
     for agent in agents:

@@ -51,15 +51,39 @@ def study_run(
     ] = None,
     set_: SetOption = None,
     report: Annotated[bool, typer.Option(help="Write the report when every run is done.")] = True,
+    yes: Annotated[
+        bool, typer.Option("--yes", "-y", help="Start a full-scale study without asking (its cost is still shown).")
+    ] = False,
 ) -> None:
-    """Run every run of a study that is not done yet (again on the same folder: finish or resume it)."""
-    from fibercouple.studies.runner import open_study, run_study
-    from fibercouple.studies.spec import load_study
+    """Run every run of a study that is not done yet (again on the same folder: finish or resume it).
+
+    Before a full-scale study of more than a core-hour it shows the runs and the core-hours they take, and asks
+    (--yes does not ask; without a terminal, --yes is needed).
+    """
+    import os
+    import sys
+
+    from fibercouple.studies.estimate import CONFIRM_ABOVE_CORE_HOURS, estimate
+    from fibercouple.studies.runner import open_study, run_status, run_study
+    from fibercouple.studies.spec import load_study, plan_runs
 
     if executor not in ("local", "ray"):
         fail(f"--executor {executor!r}: expected local or ray")
-    name = load_study(study).name
-    folder = out or Path("studies") / f"{name}-{_scale(scale)}"
+    spec = load_study(study)
+    folder = out or Path("studies") / f"{spec.name}-{_scale(scale)}"
+    planned = plan_runs(spec, scale, list(set_ or []))
+    todo = [r for r in planned.runs if run_status(folder, r)[0] != "done"]
+    cost = estimate([r.cost for r in todo], jobs or os.cpu_count() or 1)
+    typer.echo(f"to run: {cost.sentence()}")
+    if scale == "full" and cost.core_hours > CONFIRM_ABOVE_CORE_HOURS and not yes:
+        if not sys.stdin.isatty():
+            fail(
+                f"a full-scale study of about {cost.core_hours:.0f} core-hours: add --yes to start it, or try "
+                "--scale reduced (a tenth of the steps, at most 3 seeds) first",
+                code=2,
+            )
+        if not typer.confirm("start it?", default=False):
+            fail("not started: nothing was written", code=1)
     scaled = open_study(study, folder, scale, list(set_ or []))
     result = run_study(scaled, folder, executor, jobs, echo=typer.echo)
     typer.echo(

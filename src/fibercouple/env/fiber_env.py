@@ -136,22 +136,9 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         k, n = self.n_axes, e.history_length
         self._block = k + 1 + int(e.obs_power_average) + 2 * int(e.obs_power_max)
         self._history_size = 1 + self._block * n
-        size = self._history_size + (k if e.obs_positions else 0)
-        # Efficiencies get generous bounds: a reading outside [-1, 2] would mean a broken meter or calibration.
-        low = np.full(size, POWER_BOUNDS[0], dtype=np.float32)
-        high = np.full(size, POWER_BOUNDS[1], dtype=np.float32)
-        for j in range(n):
-            start = 1 + j * self._block
-            low[start : start + k], high[start : start + k] = -1.0, 1.0
-            if e.obs_power_max:
-                x_max_index = start + k + int(e.obs_power_average) + 1
-                low[x_max_index], high[x_max_index] = 0.0, 1.0
-        if e.obs_positions:
-            window_lo, window_hi = cfg.window_steps()
-            low[self._history_size :] = (np.asarray(window_lo) - self._neutral) / e.position_scale_steps
-            high[self._history_size :] = (np.asarray(window_hi) - self._neutral) / e.position_scale_steps
-        self.observation_space = spaces.Box(low, high, dtype=np.float32)
-        self.action_space = spaces.Box(-1.0, 1.0, (k,), dtype=np.float32)
+        observation_space, action_space = spaces_of(cfg)
+        self.observation_space, self.action_space = observation_space, action_space  # type: ignore[assignment]
+        size = observation_space.shape[0]
 
         self._obs = np.zeros(size, dtype=np.float32)
         self._step = 0
@@ -436,6 +423,30 @@ def _checked_powers(values: NDArray[np.float64], what: str) -> NDArray[np.float6
 
 #: The settings that shape an observation: what a run's data or weights fit, besides the number of axes.
 OBSERVATION_KEYS = ("history_length", "obs_power_average", "obs_power_max", "obs_positions", "max_action_steps")
+
+
+def spaces_of(cfg: Config) -> tuple[spaces.Box, spaces.Box]:
+    """The observation and action spaces of an env of ``cfg`` (see the class docstring), without building one."""
+    e, k = cfg.env, cfg.n_axes
+    n = e.history_length
+    block = k + 1 + int(e.obs_power_average) + 2 * int(e.obs_power_max)
+    history_size = 1 + block * n
+    size = history_size + (k if e.obs_positions else 0)
+    # Efficiencies get generous bounds: a reading outside [-1, 2] would mean a broken meter or calibration.
+    low = np.full(size, POWER_BOUNDS[0], dtype=np.float32)
+    high = np.full(size, POWER_BOUNDS[1], dtype=np.float32)
+    for j in range(n):
+        start = 1 + j * block
+        low[start : start + k], high[start : start + k] = -1.0, 1.0
+        if e.obs_power_max:
+            x_max_index = start + k + int(e.obs_power_average) + 1
+            low[x_max_index], high[x_max_index] = 0.0, 1.0
+    if e.obs_positions:
+        neutral = np.asarray(cfg.reset.neutral_steps, dtype=np.float64)
+        window_lo, window_hi = cfg.window_steps()
+        low[history_size:] = (np.asarray(window_lo) - neutral) / e.position_scale_steps
+        high[history_size:] = (np.asarray(window_hi) - neutral) / e.position_scale_steps
+    return spaces.Box(low, high, dtype=np.float32), spaces.Box(-1.0, 1.0, (k,), dtype=np.float32)
 
 
 def layout_difference(mine: Config, theirs: Config) -> str | None:

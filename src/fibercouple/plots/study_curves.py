@@ -42,6 +42,17 @@ def plot_learning_curves(stats: Mapping[str, pd.DataFrame], path: str | Path, ti
         ax.plot(s["step"], s["mean"], color=colour, lw=1.5, marker="o" if len(s) < 3 else None)  # a point shows
         ax.set_title(group, fontsize=9)
         ax.grid(alpha=0.3)
+        if len(s) < 2:  # one log point is no curve: say so rather than show a lone dot as a result
+            ax.text(
+                0.5,
+                0.5,
+                "too short for a curve:\none log point",
+                transform=ax.transAxes,
+                ha="center",
+                va="center",
+                fontsize=8,
+                color="0.4",
+            )
     for ax in flat[len(groups) :]:
         ax.set_visible(False)
     for ax in flat[: len(groups)]:

@@ -83,10 +83,20 @@ def smooth(curve: pd.DataFrame, normaliser: float) -> pd.DataFrame:
     )
 
 
-def aggregate(curves: list[pd.DataFrame]) -> pd.DataFrame:
+def round_steps_for(run_steps: int) -> int:
+    """The grid a group's curves are averaged on: the paper's 500 steps, or an eighth of a run too short for it.
+
+    A run of fewer than 2000 steps (a smoke or reduced scale) would collapse onto one or two points of the paper's
+    grid; its curve keeps about eight instead. Figures set beside the paper's come from runs long enough for 500.
+    """
+    return ROUND_STEPS if run_steps >= 4 * ROUND_STEPS else max(1, run_steps // 8)
+
+
+def aggregate(curves: list[pd.DataFrame], round_steps: int = ROUND_STEPS) -> pd.DataFrame:
     """The paper's mean and ± 2σ band over the runs of one group.
 
-    Columns: ``step`` (rounded to 500), ``mean``, ``std``, ``lower``, ``upper``, ``runs`` (runs with a point there).
+    Columns: ``step`` (rounded to ``round_steps``, the paper's 500 by default), ``mean``, ``std``, ``lower``,
+    ``upper``, ``runs`` (runs with a point there).
     """
     rows = []
     for k, curve in enumerate(curves):
@@ -97,7 +107,7 @@ def aggregate(curves: list[pd.DataFrame]) -> pd.DataFrame:
     if not rows:
         return pd.DataFrame(columns=["step", "mean", "std", "lower", "upper", "runs"])
     points = pd.concat(rows, ignore_index=True)
-    points["step"] = (np.round(points["step"] / ROUND_STEPS) * ROUND_STEPS).astype(np.int64)
+    points["step"] = (np.round(points["step"] / round_steps) * round_steps).astype(np.int64)
     points["second_moment"] = points["smoothed"] ** 2 + points["ewmstd"] ** 2
     grouped = points.groupby("step")
     mean = grouped["smoothed"].mean()

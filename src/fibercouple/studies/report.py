@@ -9,6 +9,7 @@ CSV (``curves.csv``), so a figure can be redrawn elsewhere.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,6 +22,7 @@ from fibercouple.plots.study_curves import plot_bars, plot_learning_curves
 from fibercouple.store.run_dir import RunDir
 from fibercouple.store.steplog import StepLog
 from fibercouple.studies import metrics
+from fibercouple.studies.estimate import estimate
 from fibercouple.studies.runner import load_study_folder, run_status
 from fibercouple.studies.spec import ScaledStudy, load_study, plan_runs
 from fibercouple.studies.worker import read_status
@@ -74,6 +76,8 @@ def describe_study(name_or_path: str, scale: str = "full", extra: list[str] | No
         f"  at scale {scale}: {len(scaled.runs)} runs ({len(groups)} groups × {scaled.seeds} seeds) of "
         f"{scaled.steps} steps, until-goal test of {scaled.runs[0].until_goal_tries} tries per final model"
     )
+    cost = estimate([r.cost for r in scaled.runs], os.cpu_count() or 1)
+    lines.append(f"  cost: {cost.sentence()}")
     for group in groups:
         lines.append(f"    {group}")
     return "\n".join(lines)
@@ -161,7 +165,8 @@ def write_report(folder: Path, reps: int = 5000) -> WrittenReport:
     results = gather(folder, scaled)
     groups = _groups(results)
     marks = _marks(scaled)
-    stats = {g: metrics.aggregate([r.curve for r in runs]) for g, runs in groups.items()}
+    grid = metrics.round_steps_for(scaled.steps)
+    stats = {g: metrics.aggregate([r.curve for r in runs], grid) for g, runs in groups.items()}
     iqms = {
         m: metrics.iqm({g: np.array([metrics.value_at(r.curve, m) for r in runs]) for g, runs in groups.items()}, reps)
         for m in marks
@@ -196,8 +201,9 @@ def write_report(folder: Path, reps: int = 5000) -> WrittenReport:
         "## Normalised return",
         "",
         "Paper: the paper's metric (SB3's `ep_rew_mean` over the last 100 episodes / R_max, `ewm(alpha=0.01)`, mean "
-        "over seeds ± 2σ). IQM: interquartile mean over seeds of the unsmoothed value, [95 % stratified-bootstrap "
-        "CI] (rliable).",
+        f"over seeds ± 2σ, at steps rounded to {grid}"
+        + ("" if grid == metrics.ROUND_STEPS else f", not the paper's {metrics.ROUND_STEPS}: the runs are short")
+        + "). IQM: interquartile mean over seeds of the unsmoothed value, [95 % stratified-bootstrap CI] (rliable).",
         "",
         metric_table,
         "",
@@ -275,10 +281,14 @@ def plot_paths(paths: list[Path], out: Path) -> Path:
         path = Path(path)
         if (path / "study.toml").is_file():
             scaled = load_study_folder(path)
+            grid = metrics.round_steps_for(scaled.steps)
             for g, runs in _groups(gather(path, scaled)).items():
-                stats[f"{scaled.spec.name}: {g}" if len(paths) > 1 else g] = metrics.aggregate([r.curve for r in runs])
+                name = f"{scaled.spec.name}: {g}" if len(paths) > 1 else g
+                stats[name] = metrics.aggregate([r.curve for r in runs], grid)
         elif (path / "config.toml").is_file():
-            stats[path.name] = metrics.aggregate([_run_result(path, path.name, path.name, 0, "").curve])
+            steps = RunDir.open(path).config().train.total_steps
+            grid = metrics.round_steps_for(steps)
+            stats[path.name] = metrics.aggregate([_run_result(path, path.name, path.name, 0, "").curve], grid)
         else:
             raise ConfigError(f"{path} is neither a run folder (config.toml) nor a study folder (study.toml)")
     return plot_learning_curves(stats, out)

@@ -40,19 +40,21 @@ from fibercouple.agents.learner import learner_kwargs
 from fibercouple.agents.registry import build_kwargs, check_settings, get_algorithm
 from fibercouple.config import Config, config_from_dict, parse_override
 from fibercouple.errors import ConfigError
+from fibercouple.studies.estimate import seconds_per_step
 
 SCALES: tuple[str, ...] = ("full", "reduced", "smoke")
 GridValue = bool | int | float | str | list[Any]
 
 #: What a scale changes when a study file does not say: reduced trains a tenth of the steps with at most 3 seeds;
-#: smoke trains a few dozen steps of one seed for the first two values of each grid key (seconds per run, for CI).
+#: smoke trains a few hundred steps of one seed for the first two values of each grid key (seconds per run, for CI):
+#: enough episodes for a learning curve of several points, so that a smoke report shows its figures working.
 _DEFAULT_REDUCED_FRACTION = 10
 _DEFAULT_REDUCED_SEEDS = 3
-_SMOKE_STEPS = 64
+_SMOKE_STEPS = 256
 _SMOKE_VALUES = 2
 #: Settings of a smoke run that keep it to seconds (evaluations of a handful of episodes, frequent checkpoints);
 #: an off-policy algorithm also starts learning early, so that its updates run too.
-_SMOKE_SET = ("train.eval_episodes=3", "train.checkpoint_every_steps=32", "train.tensorboard=false")
+_SMOKE_SET = ("train.eval_episodes=3", "train.checkpoint_every_steps=128", "train.tensorboard=false")
 _SMOKE_OFF_POLICY_SET = ("agent.hyperparameters.learning_starts=16",)
 
 
@@ -152,7 +154,7 @@ class RunPlan:
     overrides: list[str]
     until_goal_tries: int
     pretrain: dict[str, Any] | None = None
-    cost: float = 1.0  # relative CPU time, to start the longest runs first
+    cost: float = 1.0  # estimated seconds on one core (studies.estimate): the longest start first
 
     def as_dict(self) -> dict[str, Any]:
         """The plan as plain data, for another process or a Ray task."""
@@ -262,8 +264,6 @@ _TRAINABLE: set[tuple[str, str, int]] = set()
 
 
 # -- expanding ----------------------------------------------------------------------------------------------------
-#: Relative CPU time per step of each algorithm at the paper's sizes (benchmarks/learner_speed.py).
-_COST_PER_STEP = {"sac": 1.0, "td3": 0.8, "ddpg": 0.7, "tqc": 2.3, "crossq": 10.0, "ppo": 0.3, "a2c": 0.3}
 
 
 @dataclass
@@ -352,7 +352,7 @@ def plan_runs(spec: StudySpec, scale: str = "full", extra: list[str] | None = No
                         overrides=overrides,
                         until_goal_tries=at.until_goal_tries,
                         pretrain=pretrain,
-                        cost=_COST_PER_STEP.get(cfg.agent.algo, 1.0) * steps_in_all,
+                        cost=seconds_per_step(cfg.agent.algo) * steps_in_all,
                     )
                 )
     return ScaledStudy(spec=spec, scale=scale, steps=at.steps, seeds=at.seeds, extra=extra, runs=runs)

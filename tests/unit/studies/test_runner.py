@@ -8,6 +8,7 @@ import json
 import time
 from pathlib import Path
 
+import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
@@ -147,6 +148,13 @@ def test_the_commands(tmp_path: Path) -> None:
     bad = runner.invoke(app, ["study", "run", "algorithms", "--set", "env.p_goal=7", "--out", str(tmp_path / "x")])
     assert bad.exit_code == 2 and "env.p_goal" in bad.output
     assert not (tmp_path / "x").exists()  # a bad setting is refused before anything is written
+    full = runner.invoke(app, ["study", "run", "algorithms", "--out", str(tmp_path / "full")])
+    assert full.exit_code == 2, full.output
+    assert "to run: 105 runs, about" in full.output and "core-hours" in full.output
+    assert "add --yes to start it, or try --scale reduced" in full.output
+    assert not (tmp_path / "full").exists()  # asked, not answered: nothing started, nothing written
+    cost = runner.invoke(app, ["study", "show", "algorithms", "--scale", "reduced"]).output
+    assert "cost: 9 runs, about" in cost
 
 
 def test_a_shipped_study_at_smoke_scale(tmp_path: Path) -> None:
@@ -156,4 +164,7 @@ def test_a_shipped_study_at_smoke_scale(tmp_path: Path) -> None:
     assert sorted(p.name for p in (out / "runs").iterdir()) == ["A_seed0", "B_seed0"]
     text = (out / "report.md").read_text()
     assert "Reset methods A, B and C" in text and "| A |" in text and "| B |" in text
-    assert "scale **smoke**" in text
+    assert "scale **smoke**" in text and "at steps rounded to 32, not the paper's 500" in text
+    curves = pd.read_csv(out / "curves.csv")
+    assert sorted(curves["group"].unique()) == ["A", "B"]
+    assert all(n >= 2 for n in curves.groupby("group").size())  # a curve, not a dot: the report's figures show

@@ -78,7 +78,7 @@ def test_scales() -> None:
     # reduced: SAC, TQC and CrossQ at 0.85, 3 seeds, 1e4 steps (about an hour on 2 cores)
     assert {r.values["agent.algo"] for r in reduced.runs} == {"sac", "tqc", "crossq"}
     assert (len(reduced.runs), reduced.steps) == (9, 10_000)
-    assert smoke.steps < 100 and smoke.seeds == 1
+    assert smoke.steps == 256 and smoke.seeds == 1
     # the longest runs are planned to start first (CrossQ is the slowest per step)
     assert max(reduced.runs, key=lambda r: r.cost).values["agent.algo"] == "crossq"
 
@@ -135,7 +135,7 @@ def test_smoke_runs_start_learning_early_where_the_algorithm_has_a_replay_buffer
     sac, ppo = (config_from_dict({}, runs[a].overrides) for a in ("sac", "ppo"))
     assert sac.agent.hyperparameters == {"learning_starts": 16}
     assert ppo.agent.hyperparameters == {}  # PPO takes no learning_starts
-    assert sac.train.total_steps == 64 and sac.train.eval_episodes == 3
+    assert sac.train.total_steps == 256 and sac.train.eval_episodes == 3
 
 
 def test_a_bad_scale_is_refused() -> None:
@@ -174,7 +174,7 @@ def test_a_plan_has_one_run_per_combination_and_seed(
     [
         ("algorithms", "env.p_goal=0.9", "the study varies env.p_goal over its grid (0.8, 0.85)"),  # smoke
         ("reset_methods", "reset.method='authors'", "the study's variant A sets reset.method"),
-        ("algorithms", "train.total_steps=1500", "a study sets train.total_steps itself (its scale's 64 steps)"),
+        ("algorithms", "train.total_steps=1500", "a study sets train.total_steps itself (its scale's 256 steps)"),
         ("algorithms", "seed=3", "a study sets seed itself (its 1 seeds)"),
     ],
 )
@@ -182,3 +182,17 @@ def test_a_set_the_study_would_override_or_mislabel_is_refused(study: str, setti
     with pytest.raises(ConfigError, match=re.escape(said)):
         plan_runs(load_study(study), "smoke", [setting])
     assert plan_runs(load_study("algorithms"), "smoke", ["testbed.noise_factor=1"]).runs  # any other key is fine
+
+
+def test_a_study_s_cost_comes_from_the_measured_training_rates() -> None:
+    from fibercouple.studies.estimate import STEPS_PER_S, estimate
+
+    runs = plan_runs(load_study("algorithms"), "reduced").runs
+    for run in runs:
+        algo = run.values["agent.algo"]
+        assert run.cost == pytest.approx(run.steps / STEPS_PER_S[algo])
+    cost = estimate([r.cost for r in runs], 2)
+    assert cost.runs == 9 and cost.core_hours == pytest.approx(sum(r.cost for r in runs) / 3600)
+    assert cost.wall_hours == pytest.approx(max(cost.core_hours / 2, max(r.cost for r in runs) / 3600))
+    assert estimate([3600.0 * 5], 8).wall_hours == pytest.approx(5.0)  # never less than the longest run
+    assert estimate([], 2).sentence().startswith("0 runs, about 0.00 core-hours")
