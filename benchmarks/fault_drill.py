@@ -13,6 +13,17 @@ the fault starts at a training step (``--at-step``). The table printed and saved
 * resumed — whether ``train --resume`` then continued from it, after the fault was cleared (for ``vanish``, on a new
   emulated table at the same addresses);
 * transitions lost — steps that happened before the stop but are not in the checkpoint.
+
+``drop@m2x while connecting`` loses the controller's first reply, before training starts (a retried connection).
+
+Then the cases around the training, each with what it must do and whether it held:
+
+* a truncated newest ``model.zip`` under ``evaluate``, ``compare`` and ``hold``: each says which file is damaged and
+  which step it used instead, and ``--strict`` refuses;
+* Ctrl-C right after a laser pause ended (``hold`` on the emulated table): the ``laser_resume`` event is in the log;
+* SIGTERM to ``hold`` on the emulated table: exit status 143, every axis told to stop, the summary written;
+* Ctrl-C during demonstrations (``--demos quadratic:6`` on the emulated table): a checkpoint of the last whole
+  demonstration, and ``--resume`` runs the rest before the agent's own steps.
 """
 
 from __future__ import annotations
@@ -21,6 +32,10 @@ import argparse
 import io
 import json
 import os
+import signal
+import sqlite3
+import subprocess
+import sys
 import tempfile
 import time
 from dataclasses import asdict, dataclass
@@ -34,7 +49,7 @@ from fibercouple.agents.progress import Reporter
 from fibercouple.agents.train import train
 from fibercouple.bench.emulators import EmulatedLab
 from fibercouple.bench.emulators.faults import Fault, FaultSchedule, apply
-from fibercouple.config import Config, config_from_dict, config_to_dict, load_config
+from fibercouple.config import Config, config_from_dict, config_to_dict, load_config, save_config
 from fibercouple.errors import FiberCoupleError
 from fibercouple.store.run_dir import RunDir
 from fibercouple.store.steplog import StepLog
@@ -49,7 +64,10 @@ DRILL = [
     ("over-range@fiber", Fault("over-range", "fiber")),
     ("nan@reference:0+2", Fault("nan", "reference", duration_s=2.0)),
     ("vanish", Fault("vanish")),
+    ("drop@m2x while connecting", Fault("drop", "m2x", count=1)),
 ]
+#: The faults that start before the training does (at the first connection).
+BEFORE_START = {"drop@m2x while connecting"}
 TIMING = {
     "laser_poll_s": 0.05,
     "laser_settle_s": 0.1,
@@ -122,7 +140,10 @@ def drill(name: str, fault: Fault, at_step: int, steps: int, root: Path) -> Dril
     lab.start()
     run = root / name.replace("@", "-").replace(":", "-").replace("+", "-")
     cfg = _config(lab, steps)
-    reporter = FaultAt(at_step, lab, fault)
+    reporter = FaultAt(-1 if name in BEFORE_START else at_step, lab, fault)
+    if name in BEFORE_START:
+        reporter.fired_at = time.monotonic()
+        apply(lab, fault)
     error: str | None = None
     try:
         train(cfg, run, reporter=reporter)
@@ -171,6 +192,168 @@ def drill(name: str, fault: Fault, at_step: int, steps: int, root: Path) -> Dril
     )
 
 
+@dataclass
+class CaseResult:
+    case: str
+    expected: str
+    held: bool
+    seen: str
+
+
+def _command(*args: str, timeout_s: float = 300.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "fibercouple.cli", *args], capture_output=True, text=True, timeout=timeout_s
+    )
+
+
+def damaged_newest_checkpoint(root: Path) -> list[CaseResult]:
+    cfg = load_config(
+        None,
+        [
+            "agent.algo=sac",
+            "agent.net_arch=[16]",
+            "agent.device='cpu'",
+            "train.total_steps=200",
+            "train.checkpoint_every_steps=100",
+            "train.eval_every_steps=0",
+        ],
+    )
+    run = root / "damaged"
+    train(cfg, run, reporter=Reporter(1, stream=io.StringIO(), live=False))
+    newest = run / "checkpoints" / "step_000000200" / "model.zip"
+    newest.write_bytes(newest.read_bytes()[:100])
+    said, used = f"checkpoint {newest.parent} is damaged", "using the checkpoint of step 100"
+    results = []
+    for name, command in (
+        ("evaluate", ["evaluate", str(run), "--protocol", "episodes", "--episodes", "2"]),
+        ("compare", ["compare", str(run), "--tries", "2", "--out", str(root / "compare")]),
+        ("hold", ["hold", str(run), "--duration", "1m", "--out", str(root / "hold")]),
+    ):
+        loose = _command(*command)
+        strict = _command(*command[:2], "--strict", *command[2:])
+        held = loose.returncode == 0 and said in loose.stdout and used in loose.stdout
+        held = held and strict.returncode == 1 and "--strict: refused" in strict.stdout + strict.stderr
+        results.append(
+            CaseResult(
+                f"truncated newest model.zip, {name}",
+                "names the file and the step used; --strict refuses",
+                held,
+                f"exit {loose.returncode} / --strict exit {strict.returncode}",
+            )
+        )
+    return results
+
+
+def _emulated_hold(root: Path, name: str) -> tuple[EmulatedLab, list[str], subprocess.Popen[str], Path]:
+    lab = EmulatedLab(Config(), velocity_steps_per_s=200_000.0)
+    lab.start()
+    cfg = config_from_dict(
+        {
+            **config_to_dict(Config()),
+            "bench": {"kind": "lab"},
+            "lab": {**lab.lab_config().model_dump(mode="json", exclude_none=True), **TIMING},
+        }
+    )
+    path = root / f"{name}.toml"
+    save_config(cfg, path)
+    out = root / name
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "fibercouple.cli", "hold", "--aligner", "quadratic", "--config", str(path)]
+        + ["--period", "0.2s", "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    return lab, [], proc, out
+
+
+def _read_until(proc: subprocess.Popen[str], lines: list[str], text: str) -> None:
+    assert proc.stdout is not None
+    while not any(text in line for line in lines):
+        line = proc.stdout.readline()
+        if not line and proc.poll() is not None:
+            raise RuntimeError("".join(lines))
+        lines.append(line)
+
+
+def ctrl_c_right_after_an_event(root: Path) -> CaseResult:
+    lab, lines, proc, out = _emulated_hold(root, "event")
+    try:
+        _read_until(proc, lines, "hold: quadratic on the table")
+        lab.laser(False)
+        _read_until(proc, lines, "pausing until")
+        lab.laser(True)
+        _read_until(proc, lines, "resuming")
+        proc.send_signal(signal.SIGINT)  # at once, right after the line
+        proc.communicate(timeout=60)
+    finally:
+        lab.close()
+    with sqlite3.connect(out / "hold.sqlite") as db:
+        kinds = [k for (k,) in db.execute("SELECT kind FROM events")]
+    held = proc.returncode == 130 and "laser_resume" in kinds
+    return CaseResult("Ctrl-C right after a shown event", "the event is in the log", held, f"events {kinds}")
+
+
+def sigterm_to_hold(root: Path) -> CaseResult:
+    lab, lines, proc, out = _emulated_hold(root, "sigterm")
+    try:
+        _read_until(proc, lines, "hold: quadratic on the table")
+        time.sleep(1.0)
+        sent = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        output = proc.communicate(timeout=60)[0]
+        stops = [
+            min((r.time_s for r in c.received if r.message_id == MOVE_STOP and r.time_s >= sent), default=None)
+            for c in lab.controllers
+        ]
+    finally:
+        lab.close()
+    summary = json.loads((out / "summary.json").read_text()) if (out / "summary.json").is_file() else {}
+    held = proc.returncode == 143 and all(t is not None for t in stops) and summary.get("stopped_by") == "ctrl-c"
+    held = held and "Traceback" not in output
+    return CaseResult(
+        "SIGTERM to hold on the table",
+        "exit 143, every axis told to stop, summary written",
+        held,
+        f"exit {proc.returncode}, {sum(t is not None for t in stops)}/4 axes stopped",
+    )
+
+
+def ctrl_c_during_demonstrations(root: Path) -> CaseResult:
+    from fibercouple.agents.callbacks import StopRequest
+
+    lab = EmulatedLab(Config(), velocity_steps_per_s=200_000.0)
+    lab.start()
+    try:
+        cfg = _config(lab, 120)
+        cfg = cfg.model_copy(update={"train": cfg.train.model_copy(update={"demos": "quadratic:6"})})
+        stop = StopRequest()
+
+        class StopAtSecondDemo(Reporter):
+            def line(self, message: str) -> None:
+                if message.startswith("demonstration 2/6"):
+                    stop.request("SIGINT")
+
+        run = root / "demos"
+        first = train(cfg, run, stop=stop, reporter=StopAtSecondDemo(1, stream=io.StringIO(), live=False))
+        resumed = train(
+            RunDir.open(run).config(), run, resume=True, reporter=Reporter(1, stream=io.StringIO(), live=False)
+        )
+    finally:
+        lab.close()
+    log = StepLog(run / "steps.sqlite")
+    demos = log.query("SELECT COUNT(*) FROM episodes WHERE source = 'demo:quadratic'")[0][0]
+    log.close()
+    held = first.interrupted and first.checkpoint is not None and resumed.steps == 120 and demos == 6
+    return CaseResult(
+        "Ctrl-C during --demos quadratic:6",
+        "a checkpoint of the last whole demonstration; --resume runs the rest",
+        held,
+        f"stopped at step {first.checkpoint.step if first.checkpoint else None}, {demos}/6 demonstrations after resume",
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--at-step", type=int, default=65)
@@ -193,8 +376,22 @@ def main() -> None:
         resumed = "—" if r.resumed is None else ("yes" if r.resumed else "NO")
         checkpoint = "—" if r.checkpoint is None else str(r.checkpoint)
         print(f"{r.fault:<20} {stopped:>13} {checkpoint:>10} {resumed:>8} {r.transitions_lost!s:>16}  {r.outcome}")
+    cases: list[CaseResult] = []
+    with tempfile.TemporaryDirectory(prefix="fibercouple-drill-") as root:
+        for case in (
+            damaged_newest_checkpoint,
+            lambda r: [ctrl_c_right_after_an_event(r)],
+            lambda r: [sigterm_to_hold(r)],
+            lambda r: [ctrl_c_during_demonstrations(r)],
+        ):
+            cases += case(Path(root))
+    print(f"\n{'case':<44} {'held':>5}  expected; seen")
+    for c in cases:
+        print(f"{c.case:<44} {'yes' if c.held else 'NO':>5}  {c.expected}; {c.seen}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps([asdict(r) for r in results], indent=2))
+    args.out.write_text(
+        json.dumps({"faults": [asdict(r) for r in results], "cases": [asdict(c) for c in cases]}, indent=2)
+    )
     print(f"written: {args.out}")
 
 

@@ -441,7 +441,7 @@ def safe_replacements(cfg: Config, path: Path) -> dict[str, Any]:
     policy_class = spec.cls.policy_aliases[policy] if isinstance(policy, str) else policy
     # The policy's keyword arguments as the algorithm completes them (A2C adds its RMSprop optimiser), from a model
     # built as SB3's own load builds it before it reads the file.
-    unbuilt = spec.cls(policy=policy_class, env=None, device="cpu", _init_setup_model=False, **kwargs)
+    unbuilt = spec.cls(policy=policy_class, env=None, device="cpu", _init_setup_model=False, **kwargs)  # type: ignore[call-arg]
     known: dict[str, Any] = {
         **dict.fromkeys(_RESUME_ONLY),
         "policy_class": policy_class,

@@ -90,7 +90,10 @@ def compare(
     json_path = out_dir / "compare.json"
     write_json(json_path, {**meta, "contenders": summaries})
     steps = {n: [t.steps_in_final_episode for t in r.tries if t.reached] for n, r in results.items()}
-    png = plot_steps_ecdf(steps, tries, out_dir / "compare.png", title=f"{protocol}, goal {cfg.env.p_goal:g}")
+    seconds = {n: [t.seconds_to_goal for t in r.tries if t.reached] for n, r in results.items()}
+    png = plot_steps_ecdf(
+        steps, tries, out_dir / "compare.png", title=f"{protocol}, goal {cfg.env.p_goal:g}", seconds=seconds
+    )
     return Comparison(summaries, results, _table(summaries, meta), [json_path, *files, png])
 
 

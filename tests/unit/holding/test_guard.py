@@ -174,7 +174,7 @@ def test_the_guard_command_with_an_aligner_and_with_a_trained_run(tmp_path: Path
     both = runner.invoke(app, ["hold", str(run), "--aligner", "hill"])
     assert both.exit_code == 2 and "hold needs one policy" in both.output
     other = runner.invoke(app, ["hold", str(run), "--set", "env.history_length=2", "--duration", "1m"])
-    assert other.exit_code == 2 and "observes (33,), this configuration gives (17,)" in other.output
+    assert other.exit_code == 2 and "set env.history_length=2, but the agent was trained with 4" in other.output
 
 
 def test_the_power_plot_zooms_to_the_signal() -> None:

@@ -6,6 +6,7 @@ import csv
 import json
 from pathlib import Path
 
+import pytest
 from typer.testing import CliRunner
 
 from fibercouple.agents.train import train
@@ -50,3 +51,23 @@ def test_compare_refuses_nothing_to_compare_and_a_bad_protocol(tmp_path: Path) -
     assert nothing.exit_code == 2 and "nothing to compare" in nothing.output
     bad = runner.invoke(app, ["compare", "--aligners", "magic", "--out", str(tmp_path / "y")])
     assert bad.exit_code == 2 and "aligner 'magic' is not one of" in bad.output
+
+
+def test_the_comparison_plot_keeps_coincident_curves_apart_and_shows_seconds(monkeypatch: pytest.MonkeyPatch) -> None:
+    import fibercouple.plots.steps_ecdf as module
+
+    figures = []
+    monkeypatch.setattr(module, "save_figure", lambda fig, path: figures.append(fig) or Path(path))
+    same = [2.0, 3.0, 3.0, 5.0]
+    module.plot_steps_ecdf(
+        {"quadratic": same, "separable": same, "agent": [4.0]},
+        5,
+        "compare.png",
+        seconds={"quadratic": [3.0, 4.0, 4.0, 6.0], "separable": [3.0, 4.0, 4.0, 6.0], "agent": [600.0]},
+    )
+    steps_ax, seconds_ax = figures[0].axes
+    curves = [line for line in steps_ax.get_lines() if len(line.get_xdata()) > 1]
+    assert len(curves) == 3
+    styles = {(c.get_linestyle(), c.get_linewidth()) for c in curves}
+    assert len(styles) == 3  # two identical curves are drawn so that both show
+    assert "seconds to the goal" in seconds_ax.get_xlabel() and seconds_ax.get_xscale() == "log"  # 3 s to 600 s

@@ -130,12 +130,30 @@ def test_an_interrupted_study_resumes_and_skips_the_finished_runs(tmp_path: Path
     assert run_study(scaled, folder, jobs=1, echo=_quiet).skipped == [first.name, second.name]
 
 
-@pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="Ray is not installed (the cluster extra)")
-def test_the_ray_executor_on_a_local_ray(tmp_path: Path) -> None:
+@pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="Ray is not installed (the dev extra has it)")
+def test_the_ray_executor_on_a_local_ray_resumes_retries_and_skips(tmp_path: Path) -> None:
+    from fibercouple.agents.callbacks import StopRequest
+    from fibercouple.agents.train import train
+    from fibercouple.config import config_from_dict
+    from tests.unit.agents.test_train import StopAt
+
     folder = tmp_path / "study"
-    scaled = open_study(_study(tmp_path, steps=120), folder)
-    result = run_study(scaled, folder, executor="ray", jobs=2, echo=_quiet)
-    assert sorted(result.done) == [r.name for r in scaled.runs] and not result.failed
+    scaled = open_study(_study(tmp_path, steps=200), folder)
+    first, second = scaled.runs
+    # The first run was interrupted at step 100 (a checkpoint there); the second cannot start (its folder is a file).
+    stop = StopRequest()
+    cfg = config_from_dict({}, [*first.overrides, "train.total_steps=200"])
+    assert train(cfg, folder / "runs" / first.name, stop=stop, reporter=StopAt(100, stop)).interrupted
+    (folder / "runs" / second.name).write_text("not a folder")
+    lines: list[str] = []
+    result = run_study(scaled, folder, executor="ray", jobs=2, echo=lines.append)
+    assert result.done == [first.name] and list(result.failed) == [second.name]
+    assert sum("trying it once more" in line for line in lines) == 1  # a failed task is retried once
+    log = (folder / "runs" / first.name / "train.log").read_text()
+    assert "from step 100 to 200" in log  # resumed from its checkpoint, not started again
+    (folder / "runs" / second.name).unlink()
+    again = run_study(scaled, folder, executor="ray", jobs=2, echo=_quiet)
+    assert again.skipped == [first.name] and again.done == [second.name] and not again.failed
 
 
 def test_the_commands(tmp_path: Path) -> None:
