@@ -368,14 +368,14 @@ def main() -> None:
             t0 = time.monotonic()
             results.append(drill(name, fault, args.at_step, args.steps, Path(root)))
             print(f"  {name}: done in {time.monotonic() - t0:.0f} s", flush=True)
-    header = f"{'fault':<20} {'stopped in ms':>13} {'checkpoint':>10} {'resumed':>8} {'transitions lost':>16}  outcome"
+    header = f"{'fault':<27} {'stopped in ms':>13} {'checkpoint':>10} {'resumed':>8} {'transitions lost':>16}  outcome"
     print(header)
     for r in results:
         gone = r.stopped_ms is None and r.outcome.startswith("stopped")
         stopped = "unreachable" if gone else "—" if r.stopped_ms is None else f"{r.stopped_ms:.0f}"
         resumed = "—" if r.resumed is None else ("yes" if r.resumed else "NO")
         checkpoint = "—" if r.checkpoint is None else str(r.checkpoint)
-        print(f"{r.fault:<20} {stopped:>13} {checkpoint:>10} {resumed:>8} {r.transitions_lost!s:>16}  {r.outcome}")
+        print(f"{r.fault:<27} {stopped:>13} {checkpoint:>10} {resumed:>8} {r.transitions_lost!s:>16}  {r.outcome}")
     cases: list[CaseResult] = []
     with tempfile.TemporaryDirectory(prefix="fibercouple-drill-") as root:
         for case in (

@@ -10,6 +10,7 @@ import pytest
 from fibercouple.bench.emulators import EmulatedLab
 from fibercouple.config import Config, save_config
 from fibercouple.optics import GaussianCoupling
+from tests.conftest import Command
 from tests.integration.conftest import lab_config
 
 pytestmark = pytest.mark.slow
@@ -73,19 +74,23 @@ def test_lab_find_light_says_where_it_looked_when_the_fiber_is_dark(tmp_path: Pa
     assert "no light: 80 points of a grid of 20000 steps out to ±20000 steps per axis" in result.output
 
 
+def _hold_quadratic(tmp_path: Path, emulated: EmulatedLab) -> tuple[Command, Path]:
+    """``hold --aligner quadratic`` on the emulated table, a reading every 0.2 s, read up to its first line."""
+    path = tmp_path / "lab.toml"
+    save_config(lab_config(emulated), path)
+    out = tmp_path / "hold"
+    guard = Command("hold", "--aligner", "quadratic", "--config", str(path), "--period", "0.2s", "--out", str(out))
+    guard.read_until("hold: quadratic on the table")
+    return guard, out
+
+
 def test_guard_on_the_emulated_table_re_couples_after_a_knock_waits_for_the_laser_and_stops_on_ctrl_c(
     tmp_path: Path, emulated: EmulatedLab
 ) -> None:
     import json
     import sqlite3
 
-    from tests.conftest import Command
-
-    path = tmp_path / "lab.toml"
-    save_config(lab_config(emulated), path)
-    out = tmp_path / "hold"
-    guard = Command("hold", "--aligner", "quadratic", "--config", str(path), "--period", "0.2s", "--out", str(out))
-    guard.read_until("hold: quadratic on the table")
+    guard, out = _hold_quadratic(tmp_path, emulated)
     _knock(emulated, [0.6 * SIGMA[0], -0.6 * SIGMA[1], 0, 0])
     guard.read_until("re-coupled: P")
     emulated.laser(False)  # the laser pauses the session as it pauses training, and the log says so
@@ -115,13 +120,8 @@ def test_a_watching_guard_polls_the_controllers_and_ends_when_one_freezes(
     import time
 
     from fibercouple.bench.emulators.faults import Fault, apply
-    from tests.conftest import Command
 
-    path = tmp_path / "lab.toml"
-    save_config(lab_config(emulated), path)
-    out = tmp_path / "hold"
-    guard = Command("hold", "--aligner", "quadratic", "--config", str(path), "--period", "0.2s", "--out", str(out))
-    guard.read_until("hold: quadratic on the table")
+    guard, out = _hold_quadratic(tmp_path, emulated)
     assert emulated.table.efficiency() > 0.85  # nothing to re-couple: the guard only watches
     time.sleep(1.0)  # a few readings
     apply(emulated, Fault("freeze", "m2y"))

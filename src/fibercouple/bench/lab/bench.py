@@ -115,9 +115,10 @@ class LabBench:
         self._stop = threading.Event()
         self._closed = False
         self._unreachable: set[str] = set()  # controllers whose stop failed since they last answered (reported once)
-        # Set once a failure is decided (an instrument failed all its retries): the queries in flight beside it end
-        # at their next failure instead of retrying on, so the error is the last thing said. Cleared by clear_stop.
-        self._failed = threading.Event()
+        # The first failure decided (an instrument failed all its retries): the queries in flight beside it end at
+        # their next failure with this same error instead of retrying on, so that it is the last thing said and the
+        # one the user reads. Cleared by clear_stop.
+        self._decided: DeviceError | None = None
         self._in_move = False
         # Counters read back after the last move. Nothing else moves the axes between moves, so the guard's check
         # before the next move can use them instead of four more queries; any doubt (a stop, an error) clears them.
@@ -325,7 +326,7 @@ class LabBench:
     def clear_stop(self) -> None:
         """Accept moves again after :meth:`stop` (and retry failed queries again after a decided failure)."""
         self._stop.clear()
-        self._failed.clear()
+        self._decided = None
 
     def stop_all(self) -> None:
         """Send a stop to every axis now; a failure is reported once per axis, and the others are still stopped.
@@ -367,14 +368,15 @@ class LabBench:
             try:
                 result = fn()
             except DeviceError as err:
-                if self._failed.is_set():  # decided elsewhere: no retries, and nothing more said
-                    raise
+                decided = self._decided
+                if decided is not None:  # decided elsewhere: no retries, nothing more said, the same error
+                    raise decided from None
                 if attempt == self.cfg.retries:
-                    self._failed.set()
-                    self.stop_all()  # whatever failed, nothing moves on without it
-                    raise DeviceError(
+                    self._decided = DeviceError(
                         label, f"{what} failed {attempt + 1} times (last: {_detail(err)}); every axis was told to stop"
-                    ) from None
+                    )
+                    self.stop_all()  # whatever failed, nothing moves on without it
+                    raise self._decided from None
                 self.on_event("retry", f"{label}: {what} failed ({_detail(err)}); retrying in {delay:g} s")
                 time.sleep(delay)
                 delay *= 2
