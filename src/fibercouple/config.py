@@ -14,13 +14,17 @@ import re
 import tomllib
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
+import numpy as np
 import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from fibercouple.errors import ConfigError
 from fibercouple.optics import paper_data
+
+if TYPE_CHECKING:
+    from fibercouple.optics.coupling import Coupling
 
 
 class _Section(BaseModel):
@@ -122,13 +126,95 @@ class RandomizeConfig(_Section):
         return self
 
 
+class BeamMode(_Section):
+    """One mode of the incoming beam: ``hg = [m, n]`` (Hermite–Gauss) or ``lg = [p, l]`` (Laguerre–Gauss), a weight."""
+
+    hg: list[int] | None = Field(None, description="[m, n]: the Hermite–Gauss mode HG_mn.")
+    lg: list[int] | None = Field(None, description="[p, l]: the Laguerre–Gauss mode LG_pl (through its HG expansion).")
+    weight: list[float] = Field(default_factory=lambda: [1.0, 0.0], description="[re, im]: the mode's complex weight.")
+
+    @model_validator(mode="after")
+    def _one_kind(self) -> BeamMode:
+        if (self.hg is None) == (self.lg is None):
+            raise ValueError("testbed.beam.modes: each mode is either hg = [m, n] or lg = [p, l]")
+        order = self.hg if self.hg is not None else self.lg
+        assert order is not None
+        if len(order) != 2:
+            raise ValueError(f"testbed.beam.modes: {order} needs two numbers")
+        if self.hg is not None and (min(self.hg) < 0 or max(self.hg) > 8):
+            raise ValueError(f"testbed.beam.modes: hg = {self.hg}: expected orders 0 to 8")
+        if self.lg is not None and (self.lg[0] < 0 or 2 * self.lg[0] + abs(self.lg[1]) > 8):
+            raise ValueError(f"testbed.beam.modes: lg = {self.lg}: expected p ≥ 0 and 2p + |l| ≤ 8")
+        if len(self.weight) != 2 or not all(math.isfinite(v) for v in self.weight):
+            raise ValueError(f"testbed.beam.modes: weight = {self.weight}: expected [re, im]")
+        return self
+
+
+class BeamConfig(_Section):
+    """The table's optics for ``testbed.model = "beam"`` (``fibercouple.optics.beam``).
+
+    The defaults: a 1064 nm beam of 1.2 mm waist, mirrors 10 cm apart and 20 cm before an 11 mm lens, a fiber of
+    6.2 µm mode-field diameter; the tilts per step make the 1-D widths the paper's (within 0.01 %).
+    """
+
+    wavelength_nm: float = Field(1064.0, gt=0, allow_inf_nan=False, description="The light's wavelength (nm).")
+    waist_um: float = Field(1200.0, gt=0, allow_inf_nan=False, description="The incoming beam's waist radius (µm).")
+    waist_before_mirror1_m: float = Field(
+        0.0, allow_inf_nan=False, description="Where that waist is, before mirror 1 (m; negative: after it)."
+    )
+    mirror_gap_m: float = Field(0.10, ge=0, allow_inf_nan=False, description="Mirror 1 to mirror 2 (m).")
+    mirror_to_lens_m: float = Field(0.20, ge=0, allow_inf_nan=False, description="Mirror 2 to the coupling lens (m).")
+    focal_mm: float = Field(11.0, gt=0, allow_inf_nan=False, description="The coupling lens' focal length (mm).")
+    focus_error_um: float = Field(
+        0.0, allow_inf_nan=False, description="The fiber face's distance from the lens' focal plane (µm)."
+    )
+    fiber_mfd_um: float = Field(
+        6.2, gt=0, allow_inf_nan=False, description="The fiber's mode-field diameter at the wavelength (µm)."
+    )
+    tilt_per_step_nrad: list[float] = Field(
+        default_factory=lambda: [8.271, 5.181, 7.785, 5.558],
+        description="Each axis' mirror tilt per motor step (nrad): the actuator's travel per step over the mount's "
+        "lever arm (m1x, m1y, m2x, m2y).",
+    )
+    crosstalk: float = Field(
+        0.0, gt=-1, lt=1, description="The share of a mount's y tilt that also tilts its x (and the other way)."
+    )
+    modes: list[BeamMode] = Field(
+        default_factory=lambda: [BeamMode(hg=[0, 0])], min_length=1, description="The incoming beam's modes."
+    )
+
+    @model_validator(mode="after")
+    def _tilts(self) -> BeamConfig:
+        if len(self.tilt_per_step_nrad) != 4 or not all(math.isfinite(v) and v != 0 for v in self.tilt_per_step_nrad):
+            raise ValueError(
+                f"testbed.beam.tilt_per_step_nrad={self.tilt_per_step_nrad}: expected 4 non-zero tilts "
+                "(m1x, m1y, m2x, m2y)"
+            )
+        if all(v == 0 for m in self.modes for v in m.weight):
+            raise ValueError("testbed.beam.modes: every weight is zero; the beam carries no light")
+        return self
+
+
 class TestbedConfig(_Section):
     """The virtual testbed: coupling model, actuator imprecision, meter noise and timing (paper, appendix C)."""
 
     __test__ = False  # not a pytest test class
 
     axis_names: list[str] = Field(default_factory=lambda: list(paper_data.AXIS_NAMES), min_length=1)
-    amplitude: float = Field(paper_data.AMPLITUDE, gt=0, le=1, description="Peak efficiency.")
+    model: Literal["gaussian", "beam"] = Field(
+        "gaussian",
+        description="gaussian: the paper's fit (centres, widths, precision); beam: the efficiency computed from "
+        "[testbed.beam], the table's optics (centre_steps is where the beam is on the fiber's axis).",
+    )
+    beam: BeamConfig | None = Field(
+        None, description="The optics of testbed.model = 'beam' (none: the defaults of [testbed.beam])."
+    )
+    amplitude: float = Field(
+        paper_data.AMPLITUDE,
+        gt=0,
+        le=1,
+        description="Peak efficiency (with model = 'beam': the losses besides the mode overlap).",
+    )
     centre_steps: list[float] = Field(default_factory=lambda: list(paper_data.CENTRE_STEPS))
     width_steps: list[float] = Field(default_factory=lambda: list(paper_data.WIDTH_STEPS))
     precision: list[list[float]] | None = Field(
@@ -157,6 +243,38 @@ class TestbedConfig(_Section):
         0.0, ge=0, description="Wall seconds per simulated second of a move: 0 none, 1 real time, 0.1 ten times faster."
     )
     randomize: RandomizeConfig | None = Field(None, description="Per-episode ranges (domain randomisation).")
+
+    def coupling(self) -> Coupling:
+        """The coupling model described here: the paper's Gaussian fit, or the efficiency of the table's optics."""
+        from fibercouple.optics.beam import BeamCoupling, BeamGeometry, modes_from_settings
+        from fibercouple.optics.coupling import GaussianCoupling
+
+        if self.model == "gaussian":
+            return GaussianCoupling(
+                amplitude=self.amplitude,
+                centre_steps=np.asarray(self.centre_steps),
+                width_steps=np.asarray(self.width_steps),
+                precision=None if self.precision is None else np.asarray(self.precision),
+            )
+        beam = self.beam or BeamConfig()
+        geometry = BeamGeometry(
+            wavelength_m=beam.wavelength_nm * 1e-9,
+            waist_m=beam.waist_um * 1e-6,
+            waist_before_mirror1_m=beam.waist_before_mirror1_m,
+            mirror_gap_m=beam.mirror_gap_m,
+            mirror_to_lens_m=beam.mirror_to_lens_m,
+            focal_m=beam.focal_mm * 1e-3,
+            focus_error_m=beam.focus_error_um * 1e-6,
+            fiber_mode_radius_m=beam.fiber_mfd_um * 0.5e-6,
+        )
+        return BeamCoupling(
+            amplitude=self.amplitude,
+            centre_steps=np.asarray(self.centre_steps),
+            tilt_per_step_rad=np.asarray(beam.tilt_per_step_nrad) * 1e-9,
+            geometry=geometry,
+            modes=modes_from_settings([m.model_dump(exclude_none=True) for m in beam.modes]),
+            crosstalk=beam.crosstalk,
+        )
 
     def step_loss_fractions(self, n_axes: int) -> list[float]:
         """``step_loss_fraction`` as one value per axis."""
@@ -588,6 +706,23 @@ def _check_testbed(cfg: Config) -> None:
                 f"testbed.step_loss_fraction={tb.step_loss_fraction}: expected fractions in [0, 0.5] (0.02 loses 2 % "
                 "of a move's steps on average)"
             )
+    if tb.model == "beam":
+        if cfg.n_axes != 4:
+            raise ValueError(
+                f"testbed.model='beam' steers one beam with two mirrors: it needs 4 axes (m1x, m1y, m2x, m2y), not "
+                f"{cfg.n_axes}"
+            )
+        if tb.precision is not None:
+            raise ValueError(
+                "testbed.model='beam' computes the coupling from the optics: leave testbed.precision unset"
+            )
+        if tb.randomize is not None:
+            raise ValueError(
+                "testbed.randomize draws the widths and coupling of testbed.model='gaussian'; with the beam model "
+                "leave it unset"
+            )
+    elif tb.beam is not None:
+        raise ValueError("testbed.beam describes the optics of testbed.model='beam': set that too, or leave it out")
     rnd = tb.randomize
     if rnd is not None:
         if rnd.rho is not None and cfg.n_axes != 4:

@@ -20,18 +20,14 @@ from fibercouple.optics.coupling import GaussianCoupling
 def make_virtual_bench(cfg: Config, rng: np.random.Generator | None = None) -> VirtualBench:
     """The virtual testbed described by ``cfg.testbed``, starting at ``cfg.reset.neutral_steps``."""
     tb = cfg.testbed
-    coupling = GaussianCoupling(
-        amplitude=tb.amplitude,
-        centre_steps=np.asarray(tb.centre_steps),
-        width_steps=np.asarray(tb.width_steps),
-        precision=None if tb.precision is None else np.asarray(tb.precision),
-    )
+    coupling = tb.coupling()
     dead_zones = None if tb.dead_zone_files is None else [load_dead_zone_csv(p) for p in tb.dead_zone_files]
     actuators = make_actuators(tb.actuator_model, cfg.n_axes, tb.noise_factor, dead_zones)
     step_loss = tb.step_loss_fractions(cfg.n_axes)
     randomizer = None
     if tb.randomize is not None:
         offset = np.zeros(cfg.n_axes) if tb.optimum_offset_steps is None else np.asarray(tb.optimum_offset_steps)
+        assert isinstance(coupling, GaussianCoupling)  # the config allows randomisation of the Gaussian model only
         randomizer = TestbedRandomizer(tb.randomize, coupling, offset)
     return VirtualBench(
         coupling,

@@ -24,7 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 from fibercouple.bench.protocol import MoveResult
 from fibercouple.errors import BenchClosedError, EmergencyStopError
 from fibercouple.optics.actuators import ActuatorModel, IdealActuators, StepLoss
-from fibercouple.optics.coupling import GaussianCoupling
+from fibercouple.optics.coupling import Coupling
 
 if TYPE_CHECKING:
     from fibercouple.bench.randomize import TestbedDraw, TestbedRandomizer
@@ -55,7 +55,7 @@ class VirtualBench:
 
     def __init__(
         self,
-        coupling: GaussianCoupling,
+        coupling: Coupling,
         start_steps: ArrayLike,
         axis_names: Sequence[str],
         *,

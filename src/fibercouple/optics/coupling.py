@@ -12,9 +12,37 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+
+class Coupling(Protocol):
+    """What a bench needs of a coupling model: the efficiency of positions, the optimum, the number of axes."""
+
+    @property
+    def amplitude(self) -> float:
+        """The efficiency scale (the peak of the Gaussian model)."""
+        ...
+
+    @property
+    def width_steps(self) -> NDArray[np.float64]:
+        """σ per axis (steps), as a 1-D scan through the optimum shows it."""
+        ...
+
+    @property
+    def n_axes(self) -> int:
+        """The number of axes."""
+        ...
+
+    def efficiency(self, positions_steps: ArrayLike, offset_steps: ArrayLike | None = None) -> NDArray[np.float64]:
+        """Efficiency at ``positions_steps`` (shape ``(..., n_axes)``); ``offset_steps`` shifts the optimum."""
+        ...
+
+    def optimum_steps(self, offset_steps: ArrayLike | None = None) -> NDArray[np.float64]:
+        """Positions of the peak (steps)."""
+        ...
 
 
 @dataclass(frozen=True)

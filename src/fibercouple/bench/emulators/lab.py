@@ -18,7 +18,6 @@ from fibercouple.bench.emulators.scpi import PM160Emulator
 from fibercouple.bench.emulators.table import EmulatedTable
 from fibercouple.config import ActuatorConfig, Config, LabConfig, MeterConfig
 from fibercouple.optics.actuators import load_dead_zone_csv, paper_dead_zones
-from fibercouple.optics.coupling import GaussianCoupling
 
 #: The paper lab's serial numbers (SPEC §2.1), used when the config names none.
 PAPER_ACTUATOR_SERIALS = ("26004585", "26004587", "26003852", "26003794")
@@ -63,12 +62,7 @@ class EmulatedLab:
             plays = [tb.noise_factor * float(z.sample(rng)) for z in zones]
         else:
             plays = [0.0] * cfg.n_axes
-        coupling = GaussianCoupling(
-            tb.amplitude,
-            np.asarray(tb.centre_steps),
-            np.asarray(tb.width_steps),
-            None if tb.precision is None else np.asarray(tb.precision),
-        )
+        coupling = tb.coupling()  # the paper's fit or the optics of a beam testbed, as the virtual bench's
         lab = cfg.lab
         self.table = EmulatedTable(
             coupling,

@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from fibercouple.optics import paper_data
-from fibercouple.optics.coupling import GaussianCoupling
+from fibercouple.optics.coupling import Coupling
 
 
 @dataclass
@@ -94,7 +94,7 @@ class EmulatedTable:
 
     def __init__(
         self,
-        coupling: GaussianCoupling,
+        coupling: Coupling,
         start_steps: ArrayLike,
         play_steps: Sequence[float] | None = None,
         velocity_steps_per_s: float = 10_000.0,

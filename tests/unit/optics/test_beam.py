@@ -1,0 +1,154 @@
+"""The beam model: closed-form overlaps against numerical integration and the textbook losses, the landscapes of
+higher-order modes, the coupling that two mirrors imply, and its settings."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from numpy.polynomial import hermite as herm
+
+from fibercouple.config import load_config
+from fibercouple.env import make_env
+from fibercouple.errors import ConfigError
+from fibercouple.optics.beam import BeamCoupling, BeamGeometry, hermite_overlaps, laguerre_as_hermite
+
+LAMBDA = 1064e-9
+K = 2 * math.pi / LAMBDA
+W_FIBER = 3.1e-6
+MATCHED = complex(0.0, math.pi * W_FIBER**2 / LAMBDA)  # the fiber's own mode, waist at the face
+PAPER_WIDTHS = np.array([11994.0, 19145.0, 12769.0, 17885.0])
+
+
+def _numerical(m: int, q: complex, offset: float, tilt: float) -> complex:
+    x = np.linspace(-80e-6, 80e-6, 160_001)
+    inv_q = 1 / q
+    w = math.sqrt(-2 / (K * inv_q.imag))
+    gouy = math.atan2(q.real, q.imag)
+    fiber = (2 / math.pi) ** 0.25 / math.sqrt(W_FIBER) * np.exp(-(x**2) / W_FIBER**2)
+    y = x - offset
+    beam = (
+        (2 / math.pi) ** 0.25
+        / math.sqrt(2**m * math.factorial(m) * w)
+        * herm.hermval(math.sqrt(2) * y / w, [0] * m + [1])
+        * np.exp(-0.5j * K * inv_q * y**2 + 1j * (m + 0.5) * gouy + 1j * K * tilt * x)
+    )
+    return complex(np.trapezoid(fiber * beam, x))
+
+
+@pytest.mark.parametrize("q", [MATCHED, complex(25e-6, math.pi * (4.2e-6) ** 2 / LAMBDA)])
+@pytest.mark.parametrize(("offset", "tilt"), [(0.0, 0.0), (2.1e-6, 0.0), (0.0, 0.04), (-1.3e-6, 0.025)])
+def test_the_closed_form_overlaps_match_a_numerical_integration(q: complex, offset: float, tilt: float) -> None:
+    closed = hermite_overlaps(4, q, W_FIBER, K, np.array(offset), np.array(tilt))
+    for m in range(5):
+        assert closed[m] == pytest.approx(_numerical(m, q, offset, tilt), abs=1e-7)
+
+
+def test_the_textbook_losses_of_matched_gaussians() -> None:
+    offsets = np.array([0.0, 1e-6, 3.1e-6, 5e-6])
+    loss = np.abs(hermite_overlaps(0, MATCHED, W_FIBER, K, offsets, np.zeros(4))[:, 0]) ** 2
+    assert loss == pytest.approx(np.exp(-(offsets**2) / W_FIBER**2))  # offset only
+    tilts = np.array([0.0, 0.02, 0.05])
+    loss = np.abs(hermite_overlaps(0, MATCHED, W_FIBER, K, np.zeros(3), tilts)[:, 0]) ** 2
+    assert loss == pytest.approx(np.exp(-((math.pi * W_FIBER * tilts / LAMBDA) ** 2)))  # tilt only
+    for w in (2e-6, 4.5e-6):  # waist mismatch, both waists at the face
+        q = complex(0.0, math.pi * w**2 / LAMBDA)
+        loss = abs(hermite_overlaps(0, q, W_FIBER, K, np.array(0.0), np.array(0.0))[0]) ** 2
+        assert loss == pytest.approx(2 * w * W_FIBER / (w**2 + W_FIBER**2))
+
+
+def _matched_coupling(modes: dict[tuple[int, int], complex]) -> BeamCoupling:
+    # The lens' focus matches the fiber: a collimated waist at the lens, w0 = λf/(π w_fiber).
+    focal = 11e-3
+    geometry = BeamGeometry(waist_m=LAMBDA * focal / (math.pi * W_FIBER), waist_before_mirror1_m=-0.3, focal_m=focal)
+    return BeamCoupling(1.0, np.zeros(4), np.full(4, 5e-9), geometry, modes)
+
+
+def _counters_for(coupling: BeamCoupling, at_fiber: list[float]) -> np.ndarray:
+    """The counters that put the beam at (Δx, Δy, tx, ty) on the fiber face."""
+    return np.linalg.solve(coupling._to_fiber, np.asarray(at_fiber)) + coupling.centre_steps
+
+
+def test_a_tem00_beam_peaks_on_axis_and_an_hg10_beam_on_the_coherent_state_ring() -> None:
+    tem00 = _matched_coupling({(0, 0): 1.0})
+    assert float(tem00.efficiency(np.zeros(4))) == pytest.approx(1.0, abs=1e-5)  # matched but for the lens
+    assert np.allclose(tem00.optimum_steps(), 0.0, atol=1.0)
+    hg10 = _matched_coupling({(1, 0): 1.0})
+    assert float(hg10.efficiency(np.zeros(4))) == pytest.approx(0.0, abs=1e-12)  # zero on axis
+    # ⟨0|α⟩ for HG1 with α = Δ/w: |α|² e^{−|α|²}, largest (1/e) at Δ = ±w.
+    for alpha in (0.5, 1.0, 1.5):
+        on_ring = float(hg10.efficiency(_counters_for(hg10, [alpha * W_FIBER, 0.0, 0.0, 0.0])))
+        assert on_ring == pytest.approx(alpha**2 * math.exp(-(alpha**2)), rel=1e-4)
+    best = hg10.optimum_steps()
+    # Two lobes, found by the search (within the lens's small focus shift: its waist is 73 nm before the face).
+    assert float(hg10.efficiency(best)) == pytest.approx(math.exp(-1), rel=2e-3)
+
+
+def test_a_donut_beam_is_dark_on_axis_and_the_same_all_round_its_ring() -> None:
+    assert laguerre_as_hermite(0, 1) == pytest.approx({(1, 0): 2**-0.5, (0, 1): -1j * 2**-0.5})
+    donut = _matched_coupling(laguerre_as_hermite(0, 1))
+    assert float(donut.efficiency(np.zeros(4))) == pytest.approx(0.0, abs=1e-12)
+    ring = [
+        float(donut.efficiency(_counters_for(donut, [W_FIBER * math.cos(phi), W_FIBER * math.sin(phi), 0.0, 0.0])))
+        for phi in np.linspace(0.0, 2 * math.pi, 7)
+    ]
+    assert ring == pytest.approx([math.exp(-1) / 2] * 7, rel=1e-4)
+    assert max(ring) - min(ring) < 1e-9  # the same all round
+
+
+def test_two_mirrors_couple_as_the_ray_optics_say_and_the_defaults_keep_the_paper_s_widths() -> None:
+    coupling = load_config(None, ["testbed.model='beam'"]).testbed.coupling()
+    assert isinstance(coupling, BeamCoupling)
+    equivalent = coupling.equivalent_gaussian()
+    assert equivalent.width_steps == pytest.approx(PAPER_WIDTHS, rel=1e-3)
+    # For near-matched modes −ln η ≈ Δ²/w² + t²/θ² per plane (θ = λ/πw): H = 2 Tᵀ diag(…) T in steps.
+    theta = LAMBDA / (math.pi * W_FIBER)
+    t = coupling._to_fiber
+    analytic = 2 * t.T @ np.diag([W_FIBER**-2] * 2 + [theta**-2] * 2) @ t
+    d = 1 / np.sqrt(np.diag(analytic))
+    assert equivalent.precision == pytest.approx(analytic * np.outer(d, d), abs=2e-3)
+    assert equivalent.correlation[0, 2] < -0.99 and equivalent.correlation[0, 1] == pytest.approx(0.0, abs=1e-6)
+    assert equivalent.amplitude == pytest.approx(0.92 * 0.9989, rel=1e-3)  # the small mode mismatch of the default
+
+
+def test_the_env_runs_on_a_beam_testbed() -> None:
+    env = make_env(
+        load_config(None, ["testbed.model='beam'", "testbed.beam={modes=[{hg=[0,0]}, {hg=[1,0], weight=[0.22, 0]}]}"])
+    )
+    obs, info = env.reset(seed=0)
+    assert 0.0 <= info["power"] <= 0.92
+    for _ in range(5):
+        obs, _, _, _, info = env.step(env.action_space.sample())
+        assert np.all(np.isfinite(obs)) and 0.0 <= info["power"] <= 0.92
+
+
+@pytest.mark.parametrize(
+    ("settings", "message"),
+    [
+        (
+            [
+                "testbed.model='beam'",
+                "testbed.axis_names=['a', 'b']",
+                "testbed.centre_steps=[0, 0]",
+                "testbed.width_steps=[1, 1]",
+                "reset.neutral_steps=[0, 0]",
+            ],
+            "it needs 4 axes",
+        ),
+        (
+            ["testbed.model='beam'", "testbed.precision=[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]"],
+            "leave testbed.precision unset",
+        ),
+        (["testbed.beam={focal_mm=11}"], "set that too"),
+        (["testbed.model='beam'", "testbed.beam={tilt_per_step_nrad=[1, 0, 1, 1]}"], "expected 4 non-zero tilts"),
+        (["testbed.model='beam'", "testbed.beam={modes=[{hg=[0,0], lg=[0,1]}]}"], "either hg = [m, n] or lg"),
+        (["testbed.model='beam'", "testbed.beam={modes=[{hg=[9,0]}]}"], "expected orders 0 to 8"),
+        (["testbed.model='beam'", "testbed.beam={modes=[{hg=[0,0], weight=[0,0]}]}"], "carries no light"),
+        (["testbed.model='beam'", "testbed.beam={focal_mm=-3}"], "focal_mm"),
+        (["testbed.model='beam'", "testbed.randomize={amplitude=[0.9, 0.95]}"], "leave it unset"),
+    ],
+)
+def test_bad_beam_settings_are_refused_with_the_setting(settings: list[str], message: str) -> None:
+    with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]")):
+        load_config(None, settings)
