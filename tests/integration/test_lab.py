@@ -321,3 +321,19 @@ def test_ctrl_c_during_a_scan_takes_the_axis_back_and_says_where_the_axes_stand(
     assert f"the scan stopped by {name}, nothing written; counters now m1x {start}," in out
     assert round(emulated.table.axes[0].counter) == start
     assert not (tmp_path / "scan.csv").exists()
+
+
+def test_the_emulated_table_can_be_driven_by_a_beam_testbed() -> None:
+    cfg = load_config(Path("examples/testbed-beam-hg10.toml"))
+    lab = EmulatedLab(cfg, velocity_steps_per_s=200_000.0)
+    lab.start()
+    try:
+        expected = float(cfg.testbed.coupling().efficiency(np.asarray(cfg.reset.neutral_steps)))
+        assert lab.table.efficiency() == pytest.approx(expected)  # one lobe of the HG10 beam
+        bench = open_lab_bench(lab.lab_config())
+        try:
+            assert bench.read_power() == pytest.approx(expected, rel=0.02)  # through the real drivers
+        finally:
+            bench.close()
+    finally:
+        lab.close()

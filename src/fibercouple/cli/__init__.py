@@ -2,8 +2,8 @@
 
 One module per command group (:mod:`~fibercouple.cli.couple`: rollout, align, hold; :mod:`~fibercouple.cli.learning`:
 train, evaluate, compare, plot; :mod:`~fibercouple.cli.study`; :mod:`~fibercouple.cli.lab`: the table and calibrate;
-:mod:`~fibercouple.cli.config_cmd`), the options every command shares and options → settings in
-:mod:`~fibercouple.cli.common`. Commands are listed in the order of the workflow.
+:mod:`~fibercouple.cli.config_cmd`, :mod:`~fibercouple.cli.testbed_cmd`), the options every command shares and
+options → settings in :mod:`~fibercouple.cli.common`. Commands are listed in the order of the workflow.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from fibercouple.cli.couple import align, hold, rollout
 from fibercouple.cli.lab import calibrate, lab_app
 from fibercouple.cli.learning import compare, evaluate, plot, train
 from fibercouple.cli.study import study_app
+from fibercouple.cli.testbed_cmd import testbed_app
 
 app = typer.Typer(
     cls=Commands,
@@ -47,6 +48,7 @@ def _options(
 
 # The order of the workflow: configure, try, couple without training, train, test, compare, hold, study, the table.
 app.add_typer(config_app, name="config")
+app.add_typer(testbed_app, name="testbed")
 app.command()(rollout)
 app.command()(align)
 app.command()(train)

@@ -90,7 +90,20 @@ def stopped_by() -> str:
 
 #: The order in which ``--help`` lists the commands: how a lab meets them, from configuring to the table's tools.
 WORKFLOW = (
-    *("config", "rollout", "align", "train", "evaluate", "compare", "hold", "study", "plot", "lab", "calibrate"),
+    *(
+        "config",
+        "testbed",
+        "rollout",
+        "align",
+        "train",
+        "evaluate",
+        "compare",
+        "hold",
+        "study",
+        "plot",
+        "lab",
+        "calibrate",
+    ),
     *("list", "show", "run", "status", "report"),  # study (config has show alone)
     *("check", "find-light", "scan", "dead-zone", "emulate"),  # lab
 )

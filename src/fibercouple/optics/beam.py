@@ -36,6 +36,8 @@ import numpy as np
 from numpy.polynomial import hermite as herm
 from numpy.typing import ArrayLike, NDArray
 
+from fibercouple.optics.coupling import Coupling, GaussianCoupling
+
 
 @dataclass(frozen=True)
 class BeamGeometry:
@@ -328,8 +330,14 @@ class BeamCoupling:
         return EquivalentGaussian(centre, width, precision, peak)
 
 
+#: How far from ``centre_steps`` the optimum is looked for, in units of the tilt that moves the focus by one fiber
+#: mode radius (about one 1-D width σ): a beam in higher-order modes has maxima all along a ring, and the one nearest
+#: the centre is the one a table aligned by hand sits by.
+SEARCH_RADIUS = 4.0
+
+
 def _maximise(coupling: BeamCoupling) -> NDArray[np.float64]:
-    """The counters of the highest efficiency: a coarse grid of starts, then Nelder–Mead from the best few."""
+    """The counters of the highest efficiency near the centre: a grid of starts, then a bounded local search."""
     from scipy.optimize import minimize
 
     # The natural scale of each axis: the tilt that moves the focus by one fiber mode radius.
@@ -343,14 +351,13 @@ def _maximise(coupling: BeamCoupling) -> NDArray[np.float64]:
     def loss(z: NDArray[np.float64]) -> float:
         return -float(coupling.efficiency(coupling.centre_steps + z * scale))
 
-    found = [
-        minimize(
-            loss, (b - coupling.centre_steps) / scale, method="Nelder-Mead", options={"xatol": 1e-6, "fatol": 1e-12}
-        )
-        for b in best
-    ]
+    bounds = [(-SEARCH_RADIUS, SEARCH_RADIUS)] * 4
+    found = [minimize(loss, (b - coupling.centre_steps) / scale, method="L-BFGS-B", bounds=bounds) for b in best]
     winner = min(found, key=lambda r: r.fun)
-    return np.asarray(coupling.centre_steps + winner.x * scale, dtype=np.float64)
+    # Of maxima as high as the best (a ring of them), the nearest to the centre.
+    ties = [r for r in found if r.fun <= winner.fun * (1 - 1e-6)] or [winner]
+    nearest = min(ties, key=lambda r: float(np.sum(r.x**2)))
+    return np.asarray(coupling.centre_steps + nearest.x * scale, dtype=np.float64)
 
 
 def modes_from_settings(
@@ -370,3 +377,44 @@ def modes_from_settings(
         for mn, w in parts.items():
             modes[mn] = modes.get(mn, 0j) + weight * w
     return modes
+
+
+def separable_fit(coupling: Coupling) -> GaussianCoupling:
+    """What 1-D scans through the optimum would calibrate: the paper's separable model with the same widths and peak."""
+    centre = coupling.optimum_steps()
+    return GaussianCoupling(float(coupling.efficiency(centre)), centre, np.asarray(coupling.width_steps))
+
+
+def describe_coupling(coupling: Coupling, axis_names: Sequence[str]) -> str:
+    """The coupling in figures: the optimum, the 1-D widths, the correlation of every pair of axes, the peak."""
+    if isinstance(coupling, BeamCoupling):
+        eq = coupling.equivalent_gaussian()
+        correlation, centre, width, peak = eq.correlation, eq.centre_steps, eq.width_steps, eq.amplitude
+        kind = "beam (from the optics)"
+    elif isinstance(coupling, GaussianCoupling):
+        lam = np.eye(coupling.n_axes) if coupling.precision is None else coupling.precision
+        cov = np.linalg.inv(lam)
+        d = np.sqrt(np.diag(cov))
+        correlation, centre, width = cov / np.outer(d, d), coupling.centre_steps, coupling.width_steps
+        peak, kind = coupling.amplitude, "gaussian (the paper's fit)"
+    else:
+        raise TypeError(f"no description for {type(coupling).__name__}")
+    lines = [f"testbed model: {kind}", f"  peak efficiency {peak:.4f}"]
+    if isinstance(coupling, BeamCoupling):
+        overlap = peak / coupling.amplitude
+        lines[-1] += (
+            f" = amplitude {coupling.amplitude:g} × mode overlap {overlap:.4f} (mode-mismatch loss {1 - overlap:.2%})"
+        )
+        shift = centre - coupling.centre_steps
+        if np.any(np.abs(shift) >= 0.5):
+            lines.append("  the optimum lies off testbed.centre_steps (a beam with higher-order modes):")
+    lines.append(f"  {'axis':<6}{'optimum (steps)':>16} {'σ (steps)':>11}")
+    for name, c, w in zip(axis_names, centre, width, strict=True):
+        lines.append(f"  {name:<6}{c:>16.0f} {w:>11.0f}")
+    lines.append(
+        "  correlation of the equivalent Gaussian (what a 1-D scan cannot show; 0 in the paper's separable model):"
+    )
+    lines.append("        " + "".join(f"{n:>9}" for n in axis_names))
+    for name, row in zip(axis_names, correlation, strict=True):
+        lines.append(f"  {name:<6}" + "".join(f"{v:>9.4f}" for v in row))
+    return "\n".join(lines)

@@ -63,7 +63,8 @@ def save_figure(fig: Figure, path: str | Path, fit_outside: bool = False) -> Pat
 
     :param fit_outside: grow the saved image to hold what lies outside the axes (a legend beside them).
     """
-    fig.tight_layout()
+    if fig.get_layout_engine() is None:  # a figure made with a layout of its own (constrained) keeps it
+        fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, bbox_inches="tight" if fit_outside else None)
