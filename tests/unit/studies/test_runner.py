@@ -6,6 +6,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pandas as pd
@@ -130,8 +131,17 @@ def test_an_interrupted_study_resumes_and_skips_the_finished_runs(tmp_path: Path
     assert run_study(scaled, folder, jobs=1, echo=_quiet).skipped == [first.name, second.name]
 
 
+@pytest.fixture
+def local_ray() -> Iterator[None]:
+    """A local Ray for one test, shut down after it (its idle workers would hold memory through the suite)."""
+    import ray
+
+    yield
+    ray.shutdown()
+
+
 @pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="Ray is not installed (the dev extra has it)")
-def test_the_ray_executor_on_a_local_ray_resumes_retries_and_skips(tmp_path: Path) -> None:
+def test_the_ray_executor_on_a_local_ray_resumes_retries_and_skips(tmp_path: Path, local_ray: None) -> None:
     from fibercouple.agents.callbacks import StopRequest
     from fibercouple.agents.train import train
     from fibercouple.config import config_from_dict
