@@ -113,14 +113,16 @@ def test_two_mirrors_couple_as_the_ray_optics_say_and_the_defaults_keep_the_pape
 
 
 def test_the_env_runs_on_a_beam_testbed() -> None:
-    env = make_env(
-        load_config(None, ["testbed.model='beam'", "testbed.beam={modes=[{hg=[0,0]}, {hg=[1,0], weight=[0.22, 0]}]}"])
-    )
-    obs, info = env.reset(seed=0)
+    modes = "testbed.beam={modes=[{hg=[0,0]}, {hg=[1,0], weight=[0.22, 0]}]}"
+    env = make_env(load_config(None, ["testbed.model='beam'", modes]))
+    _, info = env.reset(seed=0)
+    env.action_space.seed(0)
     assert 0.0 <= info["power"] <= 0.92
-    for _ in range(5):
-        obs, _, _, _, info = env.step(env.action_space.sample())
+    for _ in range(40):
+        obs, _, terminated, truncated, info = env.step(env.action_space.sample())
         assert np.all(np.isfinite(obs)) and 0.0 <= info["power"] <= 0.92
+        if terminated or truncated:
+            _, info = env.reset()
 
 
 @pytest.mark.parametrize(
