@@ -306,7 +306,11 @@ class BeamCoupling:
         return _maximise(self)
 
     def optimum_steps(self, offset_steps: ArrayLike | None = None) -> NDArray[np.float64]:
-        """The global maximum (steps), found once by a search from several starts."""
+        """The highest efficiency near the axis (steps): within :data:`SEARCH_RADIUS`, found once from several starts.
+
+        A superposition of higher-order modes can peak again far out along the mirrors' beam-walking valley (the
+        beam off the lens' centre by millimetres); the maximum a table aligned by hand sits by is the near one.
+        """
         return self._optimum if offset_steps is None else self._optimum + np.asarray(offset_steps)
 
     def equivalent_gaussian(self, rel_step: float = 1e-3) -> EquivalentGaussian:
