@@ -25,6 +25,19 @@ CASES = {
     "noise 0": [],
     "noise 1 (dead zone)": ["testbed.noise_factor=1"],
     "noise 1 (backlash)": ["testbed.noise_factor=1", "testbed.actuator_model=backlash"],
+    "beam, TEM00": ["testbed.model='beam'"],
+    "beam, TEM00 + 5 % HG10": [
+        "testbed.model='beam'",
+        "testbed.beam={modes=[{hg=[0,0], weight=[0.9747, 0]}, {hg=[1,0], weight=[0.2236, 0]}]}",
+    ],
+    "beam, LG01": [
+        "testbed.model='beam'",
+        "testbed.beam={modes=[{lg=[0,1]}]}",
+        "env.p_goal=0.198",
+        "env.p_min=0.08",
+        "env.p_fail=0.02",
+        "reset.neutral_steps=[5402639.0, 5489511.0, 5526020.0, 5276659.0]",
+    ],
 }
 
 
