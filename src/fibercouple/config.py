@@ -716,10 +716,10 @@ def _check_testbed(cfg: Config) -> None:
             raise ValueError(
                 "testbed.model='beam' computes the coupling from the optics: leave testbed.precision unset"
             )
-        if tb.randomize is not None:
+        if tb.randomize is not None and tb.randomize.rho is not None:
             raise ValueError(
-                "testbed.randomize draws the widths and coupling of testbed.model='gaussian'; with the beam model "
-                "leave it unset"
+                "testbed.randomize.rho draws the coupling of testbed.model='gaussian'; the beam model's follows from "
+                "its optics (randomise the widths, the amplitude, the noise or the offset instead)"
             )
     elif tb.beam is not None:
         raise ValueError("testbed.beam describes the optics of testbed.model='beam': set that too, or leave it out")

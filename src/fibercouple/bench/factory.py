@@ -14,6 +14,7 @@ from fibercouple.bench.safety import SafetyGuard
 from fibercouple.bench.virtual import VirtualBench
 from fibercouple.config import Config
 from fibercouple.optics.actuators import StepLoss, load_dead_zone_csv, make_actuators
+from fibercouple.optics.beam import BeamCoupling
 from fibercouple.optics.coupling import GaussianCoupling
 
 
@@ -27,7 +28,7 @@ def make_virtual_bench(cfg: Config, rng: np.random.Generator | None = None) -> V
     randomizer = None
     if tb.randomize is not None:
         offset = np.zeros(cfg.n_axes) if tb.optimum_offset_steps is None else np.asarray(tb.optimum_offset_steps)
-        assert isinstance(coupling, GaussianCoupling)  # the config allows randomisation of the Gaussian model only
+        assert isinstance(coupling, GaussianCoupling | BeamCoupling)
         randomizer = TestbedRandomizer(tb.randomize, coupling, offset)
     return VirtualBench(
         coupling,

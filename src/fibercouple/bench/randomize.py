@@ -10,7 +10,7 @@ a testbed when an episode begins (:meth:`~fibercouple.bench.virtual.VirtualBench
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from fibercouple.config import RandomizeConfig
 from fibercouple.optics.actuators import BacklashActuators, DeadZoneActuators
+from fibercouple.optics.beam import BeamCoupling
 from fibercouple.optics.coupling import GaussianCoupling, two_mirror_precision
 
 if TYPE_CHECKING:  # the bench holds its randomiser: a type only, not an import cycle
@@ -51,13 +52,15 @@ class TestbedRandomizer:
     """Draws a testbed per episode from ``cfg``'s ranges around the configured one, and applies it to a bench.
 
     :param cfg: the ranges (``testbed.randomize``).
-    :param base: the configured coupling (its widths are scaled, its centre kept).
+    :param base: the configured coupling (its widths are scaled, its centre kept): the paper's Gaussian or a beam.
     :param base_offset_steps: the configured misalignment (the drawn offset is added to it).
     """
 
     __test__ = False
 
-    def __init__(self, cfg: RandomizeConfig, base: GaussianCoupling, base_offset_steps: NDArray[np.float64]) -> None:
+    def __init__(
+        self, cfg: RandomizeConfig, base: GaussianCoupling | BeamCoupling, base_offset_steps: NDArray[np.float64]
+    ) -> None:
         self.cfg = cfg
         self.base = base
         self.base_offset_steps = np.asarray(base_offset_steps, dtype=np.float64)
@@ -76,14 +79,26 @@ class TestbedRandomizer:
             offset = offset + rng.uniform(-c.offset_sigma, c.offset_sigma, size=n) * width
         return TestbedDraw(width, rho, amplitude, noise, offset)
 
+    def coupling(self, draw: TestbedDraw) -> GaussianCoupling | BeamCoupling:
+        """The coupling of a draw.
+
+        A beam testbed keeps its optics and scales each axis' tilt per step inversely to its drawn width (a wider
+        axis: a mount that tilts less per step); its coupling then follows from the optics.
+        """
+        base = self.base
+        if isinstance(base, BeamCoupling):
+            tilt = base.tilt_per_step_rad * np.asarray(base.width_steps) / draw.width_steps
+            return replace(base, amplitude=draw.amplitude, tilt_per_step_rad=tilt)
+        precision = base.precision if draw.rho is None else two_mirror_precision(draw.rho)
+        return GaussianCoupling(draw.amplitude, base.centre_steps, draw.width_steps, precision)
+
     def apply(self, bench: VirtualBench, draw: TestbedDraw, misalign: bool = True) -> None:
         """Make ``bench`` the drawn testbed (positions, counters and clock stay).
 
         :param misalign: also move the optimum to the draw's offset (not when continuing a saved state, whose
             offset has drifted since).
         """
-        precision = self.base.precision if draw.rho is None else two_mirror_precision(draw.rho)
-        bench.coupling = GaussianCoupling(draw.amplitude, self.base.centre_steps, draw.width_steps, precision)
+        bench.coupling = self.coupling(draw)
         if misalign:
             bench.misalign(draw.offset_steps)
         actuators = bench.actuators

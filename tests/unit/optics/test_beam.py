@@ -148,9 +148,32 @@ def test_the_env_runs_on_a_beam_testbed() -> None:
         (["testbed.model='beam'", "testbed.beam={modes=[{hg=[9,0]}]}"], "expected orders 0 to 8"),
         (["testbed.model='beam'", "testbed.beam={modes=[{hg=[0,0], weight=[0,0]}]}"], "carries no light"),
         (["testbed.model='beam'", "testbed.beam={focal_mm=-3}"], "focal_mm"),
-        (["testbed.model='beam'", "testbed.randomize={amplitude=[0.9, 0.95]}"], "leave it unset"),
     ],
 )
 def test_bad_beam_settings_are_refused_with_the_setting(settings: list[str], message: str) -> None:
     with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]")):
         load_config(None, settings)
+
+
+def test_a_randomised_beam_testbed_draws_its_widths_and_keeps_its_optics() -> None:
+    from fibercouple.bench import make_virtual_bench
+
+    cfg = load_config(
+        None, ["testbed.model='beam'", "testbed.randomize={width_scale=[0.5, 2.0], amplitude=[0.9, 0.95]}"]
+    )
+    bench = make_virtual_bench(cfg, np.random.default_rng(0))
+    randomizer = bench.randomizer
+    assert randomizer is not None
+    draw = randomizer.draw(np.random.default_rng(1))
+    coupling = randomizer.coupling(draw)
+    assert isinstance(coupling, BeamCoupling) and coupling.geometry == randomizer.base.geometry
+    assert coupling.equivalent_gaussian().width_steps == pytest.approx(draw.width_steps, rel=1e-3)
+    assert float(coupling.efficiency(coupling.centre_steps)) == pytest.approx(draw.amplitude * 0.9988, rel=1e-3)
+    env = make_env(cfg)
+    powers = []
+    for seed in range(3):
+        _, info = env.reset(seed=seed)
+        powers.append(info["testbed"]["amplitude"])
+    assert len(set(powers)) == 3  # a testbed drawn for every episode
+    with pytest.raises(ConfigError, match=r"the beam model's follows from its optics"):
+        load_config(None, ["testbed.model='beam'", "testbed.randomize={rho=[0.0, 0.5]}"])
