@@ -106,6 +106,12 @@ class RandomizeConfig(_Section):
     offset_sigma: float | None = Field(
         None, ge=0, description="The optimum moves by U(−s, s)·σ per axis from its configured place."
     )
+    focus_error_um: list[float] | None = Field(
+        None, description="[low, high]: the fiber face's distance from the focal plane (µm; testbed.model = 'beam')."
+    )
+    crosstalk: list[float] | None = Field(
+        None, description="[low, high]: the mounts' x–y crosstalk (testbed.model = 'beam')."
+    )
 
     @model_validator(mode="after")
     def _ranges(self) -> RandomizeConfig:
@@ -114,6 +120,8 @@ class RandomizeConfig(_Section):
             "rho": (lambda v: -1 < v < 1, "in (-1, 1)"),
             "amplitude": (lambda v: 0 < v <= 1, "in (0, 1]"),
             "noise_factor": (lambda v: v >= 0, "≥ 0"),
+            "focus_error_um": (lambda v: math.isfinite(v), "finite"),
+            "crosstalk": (lambda v: -1 < v < 1, "in (-1, 1)"),
         }
         for key, (ok, bounds) in allowed.items():
             value = getattr(self, key)
@@ -723,6 +731,11 @@ def _check_testbed(cfg: Config) -> None:
             )
     elif tb.beam is not None:
         raise ValueError("testbed.beam describes the optics of testbed.model='beam': set that too, or leave it out")
+    elif tb.randomize is not None and (tb.randomize.focus_error_um is not None or tb.randomize.crosstalk is not None):
+        raise ValueError(
+            "testbed.randomize.focus_error_um and .crosstalk draw the optics of testbed.model='beam'; the Gaussian "
+            "model has none"
+        )
     rnd = tb.randomize
     if rnd is not None:
         if rnd.rho is not None and cfg.n_axes != 4:

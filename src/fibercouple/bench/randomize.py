@@ -36,16 +36,24 @@ class TestbedDraw:
     amplitude: float
     noise_factor: float | None
     offset_steps: NDArray[np.float64]
+    #: a beam testbed's optics: the focus error (m) and the mounts' crosstalk (None: as configured).
+    focus_error_m: float | None = None
+    crosstalk: float | None = None
 
     def as_info(self) -> dict[str, object]:
         """The draw as plain data, for the reset's ``info["testbed"]``."""
-        return {
+        info: dict[str, object] = {
             "width_steps": self.width_steps.tolist(),
             "rho": self.rho,
             "amplitude": self.amplitude,
             "noise_factor": self.noise_factor,
             "offset_steps": self.offset_steps.tolist(),
         }
+        if self.focus_error_m is not None:
+            info["focus_error_um"] = self.focus_error_m * 1e6
+        if self.crosstalk is not None:
+            info["crosstalk"] = self.crosstalk
+        return info
 
 
 class TestbedRandomizer:
@@ -77,18 +85,29 @@ class TestbedRandomizer:
         offset = self.base_offset_steps.copy()
         if c.offset_sigma is not None:
             offset = offset + rng.uniform(-c.offset_sigma, c.offset_sigma, size=n) * width
-        return TestbedDraw(width, rho, amplitude, noise, offset)
+        # Drawn last, so that a study without them draws the rest exactly as before.
+        focus = (
+            None if c.focus_error_um is None else 1e-6 * float(rng.uniform(c.focus_error_um[0], c.focus_error_um[1]))
+        )
+        crosstalk = None if c.crosstalk is None else float(rng.uniform(c.crosstalk[0], c.crosstalk[1]))
+        return TestbedDraw(width, rho, amplitude, noise, offset, focus, crosstalk)
 
     def coupling(self, draw: TestbedDraw) -> GaussianCoupling | BeamCoupling:
         """The coupling of a draw.
 
-        A beam testbed keeps its optics and scales each axis' tilt per step inversely to its drawn width (a wider
-        axis: a mount that tilts less per step); its coupling then follows from the optics.
+        A beam testbed scales each axis' tilt per step inversely to its drawn width (a wider axis: a mount that
+        tilts less per step) and takes the drawn focus error and crosstalk; its coupling follows from the optics.
         """
         base = self.base
         if isinstance(base, BeamCoupling):
             tilt = base.tilt_per_step_rad * np.asarray(base.width_steps) / draw.width_steps
-            return replace(base, amplitude=draw.amplitude, tilt_per_step_rad=tilt)
+            geometry = base.geometry
+            if draw.focus_error_m is not None:
+                geometry = replace(geometry, focus_error_m=draw.focus_error_m)
+            crosstalk = base.crosstalk if draw.crosstalk is None else draw.crosstalk
+            return replace(
+                base, amplitude=draw.amplitude, tilt_per_step_rad=tilt, geometry=geometry, crosstalk=crosstalk
+            )
         precision = base.precision if draw.rho is None else two_mirror_precision(draw.rho)
         return GaussianCoupling(draw.amplitude, base.centre_steps, draw.width_steps, precision)
 

@@ -177,3 +177,24 @@ def test_a_randomised_beam_testbed_draws_its_widths_and_keeps_its_optics() -> No
     assert len(set(powers)) == 3  # a testbed drawn for every episode
     with pytest.raises(ConfigError, match=r"the beam model's follows from its optics"):
         load_config(None, ["testbed.model='beam'", "testbed.randomize={rho=[0.0, 0.5]}"])
+
+
+def test_a_randomised_beam_testbed_draws_its_focus_and_crosstalk_and_a_gaussian_one_refuses_them() -> None:
+    from fibercouple.bench import make_virtual_bench
+
+    cfg = load_config(
+        None, ["testbed.model='beam'", "testbed.randomize={focus_error_um=[-20.0, 20.0], crosstalk=[0.0, 0.1]}"]
+    )
+    randomizer = make_virtual_bench(cfg, np.random.default_rng(0)).randomizer
+    assert randomizer is not None
+    draw = randomizer.draw(np.random.default_rng(3))
+    assert draw.focus_error_m is not None and -20e-6 <= draw.focus_error_m <= 20e-6
+    assert draw.crosstalk is not None and 0.0 <= draw.crosstalk <= 0.1
+    coupling = randomizer.coupling(draw)
+    assert isinstance(coupling, BeamCoupling)
+    assert coupling.geometry.focus_error_m == draw.focus_error_m and coupling.crosstalk == draw.crosstalk
+    defocused = float(coupling.efficiency(coupling.optimum_steps()))
+    assert defocused < float(randomizer.base.efficiency(randomizer.base.optimum_steps()))  # a focus error costs light
+    assert draw.as_info()["focus_error_um"] == pytest.approx(draw.focus_error_m * 1e6)
+    with pytest.raises(ConfigError, match=r"draw the optics of testbed\.model='beam'"):
+        load_config(None, ["testbed.randomize={crosstalk=[0.0, 0.1]}"])
