@@ -337,3 +337,40 @@ def test_the_emulated_table_can_be_driven_by_a_beam_testbed() -> None:
             bench.close()
     finally:
         lab.close()
+
+
+def test_a_person_at_the_table_reads_moves_and_goes_back_to_neutral(tmp_path: Path, emulated: EmulatedLab) -> None:
+    from typer.testing import CliRunner
+
+    from fibercouple.bench.lab.bench import lock_table
+    from fibercouple.cli import app
+    from fibercouple.config import save_config
+
+    runner = CliRunner()
+    cfg = lab_config(emulated)
+    path = tmp_path / "lab.toml"
+    save_config(cfg, path)
+    start = [a.counter for a in emulated.table.axes]
+    status = runner.invoke(app, ["lab", "status", "--config", str(path)])
+    assert status.exit_code == 0 and f"m1x: counter {int(start[0])} (still; window" in status.output, status.output
+    read = runner.invoke(app, ["lab", "read", "--config", str(path)])
+    assert read.exit_code == 0 and "efficiency 0.9" in read.output, read.output
+    plan = runner.invoke(app, ["lab", "move", "--axis", "m2x", "--by", "25000", "--dry-run", "--config", str(path)])
+    assert plan.exit_code == 0 and "(+25000 steps)" in plan.output and "in 3 move(s)" in plan.output, plan.output
+    assert "dry run: nothing was moved" in plan.output and [a.counter for a in emulated.table.axes] == start
+    moved = runner.invoke(app, ["lab", "move", "--axis", "m2x", "--by", "25000", "--config", str(path)])
+    assert moved.exit_code == 0 and "done: counters now" in moved.output, moved.output
+    assert emulated.table.axes[2].counter == start[2] + 25000
+    outside = runner.invoke(app, ["lab", "move", "--axis", "m1x", "--to", "9000000", "--config", str(path)])
+    assert outside.exit_code == 1 and "would leave the safety window" in outside.output, outside.output
+    assert emulated.table.axes[0].counter == start[0]  # refused before the first move
+    neutral = runner.invoke(app, ["lab", "neutral", "--config", str(path)])
+    assert neutral.exit_code == 0 and "at neutral:" in neutral.output, neutral.output
+    assert [a.counter for a in emulated.table.axes] == start
+    held = lock_table(cfg.lab)  # another holder of the table
+    try:
+        busy = runner.invoke(app, ["lab", "status", "--config", str(path)])
+    finally:
+        for lock in held:
+            lock.release()
+    assert busy.exit_code == 0 and busy.output.startswith("in use:"), busy.output

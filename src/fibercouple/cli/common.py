@@ -105,7 +105,7 @@ WORKFLOW = (
         "calibrate",
     ),
     *("list", "show", "run", "status", "report"),  # study (config has show alone)
-    *("check", "find-light", "scan", "dead-zone", "emulate"),  # lab
+    *("check", "status", "read", "move", "neutral", "find-light", "scan", "dead-zone", "emulate"),  # lab
 )
 
 

@@ -276,3 +276,72 @@ def calibrate(
     for name, mu, sigma in zip(tb["axis_names"], tb["centre_steps"], tb["width_steps"], strict=True):  # type: ignore[call-overload]
         typer.echo(f"  {name}: centre {mu:.0f} steps, width {sigma:.0f} steps")
     typer.echo(f"written: {out}; pre-train on it with: fibercouple train --config {out}")
+
+
+@lab_app.command("read")
+def lab_read(config: ConfigOption = None, set_: SetOption = None) -> None:
+    """One reading of the fiber and the reference meters, and the efficiency they give. Nothing moves."""
+    with _on_the_table(config, set_, "the reading") as (_, bench, _guard):
+        fiber_w = bench.read_fiber_w()
+        reference_w = bench.reference.read_w()
+        efficiency = fiber_w / bench.input_power_w(reference_w)
+    typer.echo(f"fiber {fiber_w:.4g} W, reference {reference_w:.4g} W: efficiency {efficiency:.4f}")
+
+
+@lab_app.command("status")
+def lab_status(config: ConfigOption = None, set_: SetOption = None) -> None:
+    """The counters, whether each axis is moving, and who holds the table (when another process does)."""
+    from fibercouple.errors import InUseError
+
+    try:
+        with _on_the_table(config, set_, "the status") as (cfg, bench, guard):
+            counters = guard.poll_positions()
+            moving = [a.is_moving() for a in bench.actuators]
+            low, high = cfg.window_steps()
+    except InUseError as err:
+        typer.echo(f"in use: {err}")
+        return
+    for name, counter, move, lo, hi in zip(guard.axis_names, counters, moving, low, high, strict=True):
+        state = "moving" if move else "still"
+        typer.echo(f"{name}: counter {int(counter)} ({state}; window {lo:.0f} to {hi:.0f})")
+
+
+@lab_app.command("move")
+def lab_move(
+    axis: Annotated[str, typer.Option(help="The axis to move, e.g. m1x.")],
+    by: Annotated[int | None, typer.Option(help="Move by this many steps (relative).", metavar="N")] = None,
+    to: Annotated[int | None, typer.Option(help="Move to this counter position (absolute).", metavar="N")] = None,
+    config: ConfigOption = None,
+    set_: SetOption = None,
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="Print the plan; move nothing.")] = False,
+) -> None:
+    """Move one axis by hand, through the safety guard (in moves of at most safety.max_reset_step_steps)."""
+    from fibercouple.bench.lab.manual import plan_move, target_of
+
+    with _on_the_table(config, set_, "the move") as (_, bench, guard):
+        plan = plan_move(guard, bench, target_of(guard, axis, by, to))
+        typer.echo(plan.describe(guard.axis_names))
+        if dry_run:
+            typer.echo("dry run: nothing was moved")
+            return
+        guard.move_to(plan.target_steps)
+        typer.echo(f"done: {_counters(bench)}; P {guard.read_power():.4f}")
+
+
+@lab_app.command("neutral")
+def lab_neutral(
+    config: ConfigOption = None,
+    set_: SetOption = None,
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="Print the plan; move nothing.")] = False,
+) -> None:
+    """Go to reset.neutral_steps, through the safety guard, and read the power there."""
+    from fibercouple.bench.lab.manual import plan_move
+
+    with _on_the_table(config, set_, "the move to neutral") as (cfg, bench, guard):
+        plan = plan_move(guard, bench, np.rint(cfg.reset.neutral_steps).astype(np.int64))
+        typer.echo(plan.describe(guard.axis_names))
+        if dry_run:
+            typer.echo("dry run: nothing was moved")
+            return
+        guard.move_to(plan.target_steps)
+        typer.echo(f"at neutral: {_counters(bench)}; P {guard.read_power():.4f}")
