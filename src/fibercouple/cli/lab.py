@@ -319,13 +319,7 @@ def lab_move(
     from fibercouple.bench.lab.manual import plan_move, target_of
 
     with _on_the_table(config, set_, "the move") as (_, bench, guard):
-        plan = plan_move(guard, bench, target_of(guard, axis, by, to))
-        typer.echo(plan.describe(guard.axis_names))
-        if dry_run:
-            typer.echo("dry run: nothing was moved")
-            return
-        guard.move_to(plan.target_steps)
-        typer.echo(f"done: {_counters(bench)}; P {guard.read_power():.4f}")
+        _move_as_planned(bench, guard, plan_move(guard, bench, target_of(guard, axis, by, to)), dry_run, "done")
 
 
 @lab_app.command("neutral")
@@ -339,9 +333,14 @@ def lab_neutral(
 
     with _on_the_table(config, set_, "the move to neutral") as (cfg, bench, guard):
         plan = plan_move(guard, bench, np.rint(cfg.reset.neutral_steps).astype(np.int64))
-        typer.echo(plan.describe(guard.axis_names))
-        if dry_run:
-            typer.echo("dry run: nothing was moved")
-            return
-        guard.move_to(plan.target_steps)
-        typer.echo(f"at neutral: {_counters(bench)}; P {guard.read_power():.4f}")
+        _move_as_planned(bench, guard, plan, dry_run, "at neutral")
+
+
+def _move_as_planned(bench: Any, guard: Any, plan: Any, dry_run: bool, done: str) -> None:
+    """Print the plan; unless a dry run, move through the guard and say where the axes are and the power there."""
+    typer.echo(plan.describe(guard.axis_names))
+    if dry_run:
+        typer.echo("dry run: nothing was moved")
+        return
+    guard.move_to(plan.target_steps)
+    typer.echo(f"{done}: {_counters(bench)}; P {guard.read_power():.4f}")
