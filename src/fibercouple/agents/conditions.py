@@ -37,53 +37,39 @@ def agent_test_conditions(run_cfg: Config, config: str | Path | None = None, ove
     :raises ConfigError: a training-only setting or another observation than the agent's was asked for.
     """
     overrides = list(overrides)
-    given = _given_keys(config, overrides)
+    raw = None if config is None else _raw(config)
+    given = {".".join(parse_override(text)[0]) for text in overrides} | set(_flatten(raw or {}))
     if any(key == "testbed.randomize" or key.startswith("testbed.randomize.") for key in given):
         raise ConfigError(
             "the test conditions set testbed.randomize: domain randomisation is for training; a test runs on one "
             "table (set its testbed.* values instead)"
         )
     theirs = config_to_dict(run_cfg)
-    for key in AGENT_KEYS:
-        if key in given:
-            wanted = _get(config_to_dict(_load(config, overrides, run_cfg)), key)
-            trained = _get(theirs, key)
-            if wanted != trained:
+    base = _without_training(raw if raw is not None else theirs)
+    asked = [key for key in AGENT_KEYS if key in given]
+    if asked:  # the test's own values of what the agent observes, read once
+        wanted = config_to_dict(config_from_dict(base, overrides))
+        for key in asked:
+            if _get(wanted, key) != _get(theirs, key):
                 raise ConfigError(
-                    f"the test conditions set {key}={wanted!r}, but the agent was trained with {trained!r} and "
-                    "observes (or moves) by it; leave it out: the run's is used"
+                    f"the test conditions set {key}={_get(wanted, key)!r}, but the agent was trained with "
+                    f"{_get(theirs, key)!r} and observes (or moves) by it; leave it out: the run's is used"
                 )
-    base = _raw(config) if config is not None else _without_training(theirs)
-    base = {k: v for k, v in base.items() if k not in TRAINING_ONLY_SECTIONS}
-    base.setdefault("testbed", {}).pop("randomize", None)
     for key in AGENT_KEYS:
         _set(base, key, _get(theirs, key))
     return config_from_dict(base, overrides)
 
 
 def _without_training(data: dict[str, Any]) -> dict[str, Any]:
+    """``data`` without its training-only sections and its ``testbed.randomize``."""
     data = {k: v for k, v in data.items() if k not in TRAINING_ONLY_SECTIONS}
     data["testbed"] = {k: v for k, v in data.get("testbed", {}).items() if k != "randomize"}
     return data
 
 
-def _load(config: str | Path | None, overrides: list[str], run_cfg: Config) -> Config:
-    if config is not None:
-        return load_config(config, overrides)
-    return config_from_dict(_without_training(config_to_dict(run_cfg)), overrides)
-
-
 def _raw(config: str | Path) -> dict[str, Any]:
     load_config(config)  # a missing, unreadable or invalid file is said as for any --config
     return tomllib.loads(Path(config).read_text())
-
-
-def _given_keys(config: str | Path | None, overrides: list[str]) -> set[str]:
-    """The dotted keys the test file and the overrides give explicitly."""
-    keys = {".".join(parse_override(text)[0]) for text in overrides}
-    if config is not None:
-        keys |= set(_flatten(_raw(config)))
-    return keys
 
 
 def _flatten(data: Mapping[str, Any], prefix: str = "") -> Iterable[str]:

@@ -392,17 +392,14 @@ def separable_fit(coupling: Coupling) -> GaussianCoupling:
 def describe_coupling(coupling: Coupling, axis_names: Sequence[str]) -> str:
     """The coupling in figures: the optimum, the 1-D widths, the correlation of every pair of axes, the peak."""
     if isinstance(coupling, BeamCoupling):
-        eq = coupling.equivalent_gaussian()
-        correlation, centre, width, peak = eq.correlation, eq.centre_steps, eq.width_steps, eq.amplitude
-        kind = "beam (from the optics)"
+        eq, kind = coupling.equivalent_gaussian(), "beam (from the optics)"
     elif isinstance(coupling, GaussianCoupling):
         lam = np.eye(coupling.n_axes) if coupling.precision is None else coupling.precision
-        cov = np.linalg.inv(lam)
-        d = np.sqrt(np.diag(cov))
-        correlation, centre, width = cov / np.outer(d, d), coupling.centre_steps, coupling.width_steps
-        peak, kind = coupling.amplitude, "gaussian (the paper's fit)"
+        eq = EquivalentGaussian(coupling.centre_steps, coupling.width_steps, lam, coupling.amplitude)
+        kind = "gaussian (the paper's fit)"
     else:
         raise TypeError(f"no description for {type(coupling).__name__}")
+    correlation, centre, width, peak = eq.correlation, eq.centre_steps, eq.width_steps, eq.amplitude
     lines = [f"testbed model: {kind}", f"  peak efficiency {peak:.4f}"]
     if isinstance(coupling, BeamCoupling):
         overlap = peak / coupling.amplitude
