@@ -1,6 +1,6 @@
 """The layers of the design: a module never imports a layer above its own.
 
-From the top: cli → studies, holding → agents → aligners → episodes → env → bench → config → optics (agents
+From the top: cli → studies, holding, commission → agents → aligners → episodes → env → bench → config → optics (agents
 may use aligners, never the reverse). The optics are pure numpy; the config takes the paper's
 figures from them as defaults and is read by every layer above. ``errors`` imports nothing, ``locks`` only
 ``errors``, and both may be imported by all. The bench's core never imports the lab side (``bench.lab``) or the
@@ -33,6 +33,19 @@ ALLOWED = {
     "aligners": {"aligners", "episodes", "env", "config"},
     "agents": {"agents", "aligners", "episodes", "env", "bench", "optics", "store", "plots", "config"},
     "studies": {"studies", "agents", "aligners", "episodes", "env", "bench", "optics", "store", "plots", "config"},
+    "commission": {
+        "commission",
+        "agents",
+        "aligners",
+        "episodes",
+        "env",
+        "bench",
+        "bench.lab",
+        "optics",
+        "store",
+        "plots",
+        "config",
+    },
     "holding": {"holding", "agents", "aligners", "episodes", "env", "bench", "optics", "store", "plots", "config"},
 }
 SUBLAYERS = ("bench.lab", "bench.emulators")

@@ -12,6 +12,7 @@ from typing import Annotated
 
 import typer
 
+from fibercouple.cli.commission_cmd import commission
 from fibercouple.cli.common import CONTEXT, Commands
 from fibercouple.cli.config_cmd import config_app
 from fibercouple.cli.couple import align, hold, rollout
@@ -59,6 +60,7 @@ app.command("guard", hidden=True, help="The former name of hold.")(hold)
 app.add_typer(study_app, name="study")
 app.command()(plot)
 app.add_typer(lab_app, name="lab")
+app.command()(commission)
 app.command()(calibrate)
 app.command()(doctor)
 

@@ -102,6 +102,7 @@ WORKFLOW = (
         "study",
         "plot",
         "lab",
+        "commission",
         "calibrate",
         "doctor",
     ),

@@ -1,0 +1,85 @@
+"""The testbed stage: what the table measured, written as a virtual testbed and as the table's own configuration.
+
+``testbed.toml`` is a virtual testbed of this table (pre-train on it, compare on it); ``my-table.toml`` is the lab
+configuration every later command uses as it is: the same connections and window, neutral at the optimum, the
+calibrated testbed (which ``lab emulate`` runs, and the aligner takes its widths from).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import tomli_w
+
+from fibercouple.commission.context import StageContext
+from fibercouple.config import ACTUATOR_MODELS, config_from_dict, config_to_dict
+
+TESTBED_FILE = "testbed.toml"
+TABLE_FILE = "my-table.toml"
+#: The testbed's actuator model for each controller kind: the play of an encoder-less stepper, the unequal steps
+#: of piezo-inertia and Picomotor mounts.
+ACTUATOR_MODEL_OF_KIND = {"kst101": "backlash", "kim101": "inertia", "picomotor8742": "picomotor"}
+
+
+def testbed_sections(ctx: StageContext) -> dict[str, dict[str, Any]]:
+    """The ``[testbed]`` and ``[reset]`` sections of this table from the scans, the play and the couple stage."""
+    scans = ctx.folder.results("scans")
+    play = ctx.folder.results("play").get("axes", {})
+    coupled = ctx.folder.results("couple")
+    names = list(ctx.axis_names)
+    precision = np.asarray(coupled["precision"])
+    testbed: dict[str, Any] = {
+        "axis_names": names,
+        "amplitude": round(float(coupled["fitted_peak"]), 4),
+        "centre_steps": [float(x) for x in coupled["optimum_steps"]],
+        "width_steps": [float(w) for w in scans["width_steps"]],
+        "precision": np.round(precision, 4).tolist(),
+        "meter_noise_relative": round(float(coupled["noise_relative"]), 6),
+    }
+    kinds = {a.kind for a in ctx.cfg.lab.actuators}
+    model = ACTUATOR_MODEL_OF_KIND.get(kinds.pop(), "backlash") if len(kinds) == 1 else "backlash"
+    testbed["actuator_model"] = model
+    if model == "backlash" and play:
+        testbed["noise_factor"] = 1.0
+        testbed["dead_zone_files"] = [str((ctx.folder.path / play[a]["play_file"]).resolve()) for a in names]
+    return {"testbed": testbed, "reset": {"neutral_steps": [int(x) for x in coupled["optimum_steps"]]}}
+
+
+def write_testbed(ctx: StageContext) -> dict[str, Any]:
+    """Write ``testbed.toml`` and ``my-table.toml``; both are loaded back (a file that does not load is a bug)."""
+    sections = testbed_sections(ctx)
+    table = config_to_dict(ctx.cfg)
+    table["testbed"] = sections["testbed"]
+    table["reset"] = {**table.get("reset", {}), **sections["reset"]}
+    table.get("aligner", {}).pop("width_steps", None)  # the calibrated testbed's widths are the aligner's
+    config_from_dict(table)
+    virtual = {"bench": {"kind": "virtual"}, "env": {"p_goal": ctx.cfg.env.p_goal}, **sections}
+    config_from_dict(virtual)
+    testbed_path = ctx.path(TESTBED_FILE)
+    testbed_path.write_text(_HEADER_TESTBED + tomli_w.dumps(virtual))
+    table_path = ctx.path(TABLE_FILE)
+    table_path.write_text(_HEADER_TABLE + tomli_w.dumps(table))
+    ctx.echo(f"  written: {testbed_path} (the virtual testbed) and {table_path} (this table's configuration)")
+    tb = sections["testbed"]
+    return {
+        "testbed_file": TESTBED_FILE,
+        "table_file": TABLE_FILE,
+        "amplitude": tb["amplitude"],
+        "width_steps": tb["width_steps"],
+        "precision": tb["precision"],
+        "actuator_model": tb["actuator_model"],
+        "meter_noise_relative": tb["meter_noise_relative"],
+        "kinds": sorted(ACTUATOR_MODELS),
+    }
+
+
+_HEADER_TESTBED = (
+    "# The virtual testbed of this table, as fibercouple commission measured it: pre-train or compare on it with\n"
+    "#     fibercouple train --config testbed.toml\n\n"
+)
+_HEADER_TABLE = (
+    "# This table's configuration, written by fibercouple commission: use it with every command, e.g.\n"
+    "#     fibercouple align --config my-table.toml --state aligner.json\n"
+    "#     fibercouple hold --aligner quadratic --config my-table.toml\n\n"
+)
