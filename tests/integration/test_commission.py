@@ -1,0 +1,85 @@
+"""``fibercouple commission`` on the emulated table: the real drivers, a coupled table, a stop in a middle stage."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fibercouple.bench.emulators import EmulatedLab
+from fibercouple.commission import CommissionOptions, commission
+from fibercouple.config import load_config
+from tests.integration.conftest import lab_config
+
+pytestmark = pytest.mark.slow
+
+RHO = 0.6
+PRECISION = [[1.0, 0.0, -RHO, 0.0], [0.0, 1.0, 0.0, -RHO], [-RHO, 0.0, 1.0, 0.0], [0.0, -RHO, 0.0, 1.0]]
+#: Small counts: the test is about the stages and what they recover, not about the statistics of the play.
+OPTIONS = CommissionOptions(scan_points=21, play_repeats=3, play_far_steps=5000, tries=3, yes=True)
+
+
+class StopAt:
+    """An echo that raises KeyboardInterrupt (a Ctrl-C) the first time a line contains ``text``."""
+
+    def __init__(self, text: str) -> None:
+        self.text, self.lines, self.fired = text, [], False
+
+    def __call__(self, line: str) -> None:
+        self.lines.append(line)
+        if not self.fired and self.text in line:
+            self.fired = True
+            raise KeyboardInterrupt
+
+
+def test_commission_recovers_the_emulated_optics_and_continues_after_a_stop(tmp_path: Path) -> None:
+    truth = load_config(
+        None,
+        ["testbed.noise_factor=1", "testbed.actuator_model='backlash'", "testbed.meter_noise_relative=0.0005",
+         f"testbed.precision={PRECISION}", "env.p_goal=0.85"],
+    )  # fmt: skip
+    lab = EmulatedLab(truth, velocity_steps_per_s=200_000.0, seed=7)
+    lab.start()
+    out = tmp_path / "commission"
+    try:
+        cfg = lab_config(lab)
+        plays = [a.play_steps for a in lab.table.axes]
+        stop = StopAt("m2x: point 1/")  # in the scans, after m1x and m1y were scanned
+        with pytest.raises(KeyboardInterrupt):
+            commission(cfg, out, OPTIONS, echo=stop)
+        state = json.loads((out / "commission.json").read_text())
+        assert state["stages"]["first-light"]["status"] == "done"
+        assert state["stages"]["scans"]["status"] == "stopped"
+        assert sorted(state["stages"]["scans"]["results"]["axes"]) == ["m1x", "m1y"]
+        # The stopped scan took its axis back: the counters are where the scans started.
+        assert lab.table.axes[2].counter == pytest.approx(cfg.reset.neutral_steps[2], abs=1)
+
+        again = StopAt("never")
+        folder = commission(cfg, out, OPTIONS, echo=again)
+    finally:
+        lab.close()
+    assert again.lines[0].startswith("[1/7] scans")  # it continued at the stage it stopped on
+    assert not any("m1x: point" in line for line in again.lines)  # and at the axis
+    assert all(folder.done(s) for s in folder.stages)
+
+    tb = load_config(out / "testbed.toml").testbed
+    true_widths = np.asarray(truth.testbed.width_steps)
+    assert np.allclose(tb.width_steps, true_widths, rtol=0.05)
+    assert tb.precision is not None and np.allclose(tb.precision, PRECISION, atol=0.05)
+    assert tb.amplitude == pytest.approx(truth.testbed.amplitude, rel=0.05)
+    assert tb.meter_noise_relative == pytest.approx(np.sqrt(2) * 0.0005, rel=0.5)  # fiber and reference meters
+    play = folder.results("play")["axes"]
+    for name, true_play in zip(cfg.testbed.axis_names, plays, strict=True):
+        assert abs(play[name]["median_steps"] - true_play) <= max(50, 0.2 * true_play), (name, play[name], true_play)
+
+    table = load_config(out / "my-table.toml")
+    assert table.lab == cfg.lab  # the same connections, serials and timing
+    assert table.reset.neutral_steps == folder.results("couple")["optimum_steps"]
+    assert table.testbed.precision == tb.precision
+    deploy = folder.results("deploy")["contenders"]["quadratic"]
+    assert deploy["reached"] == 1.0
+    html = (out / "report.html").read_text()
+    assert html.count("data:image/png;base64,") == 4 and "Deployment test" in html
+    assert "my-table.toml" in (out / "report.md").read_text()
