@@ -51,8 +51,8 @@ def table_identity(cfg: Config) -> dict[str, Any]:
         "axes": {
             a.name: f"{a.kind} {a.serial}" + (f" channel {a.channel}" if a.channel else "") for a in lab.actuators
         },
-        "fiber_meter": lab.fiber_meter.serial,
-        "reference_meter": lab.reference_meter.serial,
+        "fiber_meter": lab.fiber_meter.serial if lab.fiber_meter else None,
+        "reference_meter": lab.reference_meter.serial if lab.reference_meter else None,
     }
 
 

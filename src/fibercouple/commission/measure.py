@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 
 from fibercouple.aligners import make_aligner
 from fibercouple.aligners.align import align_now, save_state
+from fibercouple.aligners.model import QuadraticAligner
 from fibercouple.bench.lab.bench import LabBench
 from fibercouple.bench.lab.calibration import (
     measure_dead_zone,
@@ -175,6 +176,7 @@ def couple(ctx: StageContext) -> dict[str, Any]:
     """The quadratic aligner to the goal (its state kept), then the curvature and the peak around the optimum."""
     cfg = ctx.cfg
     aligner = make_aligner(cfg, np.random.default_rng(cfg.seed), "quadratic")
+    assert isinstance(aligner, QuadraticAligner)
     trace: list[dict[str, Any]] = []
     env = _TraceRecorder(make_env(cfg, on_event=lambda kind, message: ctx.echo(f"  {message}")), trace)
     guard = fiber_env(env).guard
@@ -278,7 +280,7 @@ def _probe_peak(
     return fit, centre, probes
 
 
-class _TraceRecorder(gym.Wrapper):  # type: ignore[type-arg]
+class _TraceRecorder(gym.Wrapper):
     """Every reset and move of the aligner, for the report's trace."""
 
     def __init__(self, env: gym.Env, trace: list[dict[str, Any]]) -> None:

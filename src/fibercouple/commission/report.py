@@ -77,7 +77,7 @@ def blocks(ctx: StageContext, figures: dict[str, Path]) -> list[Block]:
     folder, names = ctx.folder, ctx.axis_names
     out = [Block("h1", f"Commissioning of the table ({', '.join(names)})")]
     out.append(Block("p", f"Folder {folder.path}; configuration {folder.config_file or 'as given'}."))
-    timing = [("stage", "status", "table time (s)", "wall time (s)", "moves", "what")]
+    timing: list[tuple[str, ...]] = [("stage", "status", "table time (s)", "wall time (s)", "moves", "what")]
     for name in STAGES:
         r = folder.stages[name]
         status = "this report" if name == "report" else r.status
@@ -94,7 +94,9 @@ def blocks(ctx: StageContext, figures: dict[str, Path]) -> list[Block]:
     scans = folder.results("scans").get("axes", {})
     couple = folder.results("couple")
     if scans:
-        rows = [("axis", "scan centre (steps)", "width σ (steps)", "σ from the curvature (steps)")]
+        rows: list[tuple[str, ...]] = [
+            ("axis", "scan centre (steps)", "width σ (steps)", "σ from the curvature (steps)")
+        ]
         from_curvature = couple.get("widths_from_curvature_steps", [float("nan")] * len(names))
         for i, axis in enumerate(names):
             if axis in scans:

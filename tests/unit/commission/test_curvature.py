@@ -1,0 +1,54 @@
+"""The curvature of the peak from the probes: exact on a Gaussian, refused where there is no peak."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from fibercouple.commission.curvature import CurvatureError, fit_curvature, probe_points
+from fibercouple.optics.coupling import GaussianCoupling
+
+
+def test_the_probes_cover_every_axis_and_pair_and_return_to_the_centre() -> None:
+    points = probe_points(4, 0.5)
+    assert len(points) == 1 + 8 + 24 + 2
+    assert np.count_nonzero(np.all(points == 0, axis=1)) == 3  # first, middle and last
+    assert np.allclose(np.linalg.norm(points, axis=1)[np.any(points != 0, axis=1)], 0.5)
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    rho=st.floats(-0.9, 0.9),
+    width_scale=st.lists(st.floats(0.7, 1.4), min_size=4, max_size=4),
+    offset=st.lists(st.floats(-0.3, 0.3), min_size=4, max_size=4),
+    amplitude=st.floats(0.5, 0.95),
+)
+def test_a_gaussian_peak_gives_back_its_widths_coupling_optimum_and_amplitude(
+    rho: float, width_scale: list[float], offset: list[float], amplitude: float
+) -> None:
+    true_widths = np.array([12000.0, 19000.0, 12800.0, 17900.0])
+    precision = np.eye(4)
+    precision[0, 2] = precision[2, 0] = precision[1, 3] = precision[3, 1] = rho
+    centre = np.array([5.47e6, 5.57e6, 5.46e6, 5.18e6])
+    coupling = GaussianCoupling(amplitude=amplitude, centre_steps=centre, width_steps=true_widths, precision=precision)
+    scanned = true_widths * np.asarray(width_scale)  # the probes' σ units need not be the true widths
+    start = centre + np.asarray(offset) * true_widths
+    points = probe_points(4)
+    targets = start + points * scanned
+    eta = np.array([coupling.efficiency(x) for x in targets])
+    fit = fit_curvature((targets - start) / scanned, eta)
+    assert fit.peak == pytest.approx(amplitude, rel=1e-9)
+    assert np.allclose(fit.precision, precision, atol=1e-9)
+    assert np.allclose(fit.widths_steps(scanned), true_widths, rtol=1e-9)
+    assert np.allclose(start + fit.optimum_sigma * scanned, centre, atol=1e-3)
+
+
+def test_a_dark_probe_or_a_valley_is_refused() -> None:
+    points = probe_points(2)
+    with pytest.raises(CurvatureError, match="no light"):
+        fit_curvature(points, np.r_[np.ones(len(points) - 1), 0.0])
+    valley = np.exp(0.5 * (points**2).sum(axis=1))  # a minimum, not a peak
+    with pytest.raises(CurvatureError, match="not positive definite"):
+        fit_curvature(points, valley)
