@@ -3,14 +3,18 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
+import fibercouple.commission.learn as learn
 from fibercouple.bench.emulators import EmulatedLab
 from fibercouple.commission import CommissionOptions, commission
-from fibercouple.config import load_config
+from fibercouple.config import Config, load_config
+from fibercouple.store.steplog import StepLog
 from tests.integration.conftest import lab_config
 
 pytestmark = pytest.mark.slow
@@ -34,7 +38,9 @@ class StopAt:
             raise KeyboardInterrupt
 
 
-def test_commission_recovers_the_emulated_optics_and_continues_after_a_stop(tmp_path: Path) -> None:
+def test_commission_recovers_the_emulated_optics_and_continues_after_a_stop(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     truth = load_config(
         None,
         ["testbed.noise_factor=1", "testbed.actuator_model='backlash'", "testbed.meter_noise_relative=0.0005",
@@ -58,12 +64,16 @@ def test_commission_recovers_the_emulated_optics_and_continues_after_a_stop(tmp_
 
         again = StopAt("never")
         folder = commission(cfg, out, OPTIONS, echo=again)
+        assert again.lines[0].startswith("[1/7] scans")  # it continued at the stage it stopped on
+        assert not any("m1x: point" in line for line in again.lines)  # and at the axis
+        assert all(folder.done(s) for s in folder.stages)
+        _the_table_is_what_the_emulator_is(truth, cfg, plays, folder, out)
+        _the_shipped_agent_fine_tunes_until_the_budget(cfg, out, monkeypatch)
     finally:
         lab.close()
-    assert again.lines[0].startswith("[1/7] scans")  # it continued at the stage it stopped on
-    assert not any("m1x: point" in line for line in again.lines)  # and at the axis
-    assert all(folder.done(s) for s in folder.stages)
 
+
+def _the_table_is_what_the_emulator_is(truth: Config, cfg: Config, plays: list[float], folder: Any, out: Path) -> None:
     tb = load_config(out / "testbed.toml").testbed
     true_widths = np.asarray(truth.testbed.width_steps)
     assert np.allclose(tb.width_steps, true_widths, rtol=0.05)
@@ -83,3 +93,19 @@ def test_commission_recovers_the_emulated_optics_and_continues_after_a_stop(tmp_
     html = (out / "report.html").read_text()
     assert html.count("data:image/png;base64,") == 4 and "Deployment test" in html
     assert "my-table.toml" in (out / "report.md").read_text()
+
+
+def _the_shipped_agent_fine_tunes_until_the_budget(cfg: Config, out: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # A test that cannot be passed: the stage fine-tunes chunk after chunk to its budget, testing after each.
+    monkeypatch.setattr(learn, "PASS_FIRST_EPISODE", 1.01)
+    options = replace(OPTIONS, tries=2, agent="pretrained", table_steps=40, chunk_steps=20)
+    lines: list[str] = []
+    folder = commission(cfg, out, options, echo=lines.append, start="agent")
+    agent = folder.results("agent")
+    assert [t["table_steps"] for t in agent["tests"]] == [0, 20, 40]
+    assert agent["passed"] is False and agent["agent"] == str(out / "agent" / "fine-tune")
+    steps = StepLog(out / "agent" / "fine-tune" / "steps.sqlite").query("SELECT MAX(step) FROM steps")[0][0]
+    assert steps == 40
+    contenders = folder.results("deploy")["contenders"]
+    assert set(contenders) == {"quadratic", agent["agent"]}
+    assert "## Agent" in (out / "report.md").read_text()

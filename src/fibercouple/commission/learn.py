@@ -11,6 +11,7 @@ run from its checkpoint, so a stopped stage continues where it stopped.
 from __future__ import annotations
 
 import io
+import time
 from pathlib import Path
 from typing import Any
 
@@ -119,6 +120,7 @@ def agent(ctx: StageContext) -> dict[str, Any]:
         steps = min(ctx.options.table_steps, steps + ctx.options.chunk_steps)
         quiet = Reporter(steps, stream=io.StringIO(), live=False)
         ctx.echo(f"  fine-tuning on the table to {steps} steps")
+        began = time.monotonic()
         if (run / "config.toml").is_file():
             train(RunDir.open(run).config([f"train.total_steps={steps}"]), run, resume=True, reporter=quiet)
         else:
@@ -126,6 +128,7 @@ def agent(ctx: StageContext) -> dict[str, Any]:
                      f"train.checkpoint_every_steps={ctx.options.chunk_steps}"]  # fmt: skip
             cfg = load_config(ctx.folder.path / TABLE_FILE, extra, base)
             train(cfg, run, init_from=start, reporter=quiet)
+        ctx.table_s += time.monotonic() - began  # the training holds the table from its start to its end
         ctx.moves += ctx.options.chunk_steps
         cfg = agent_test_conditions(RunDir.open(run).config(), ctx.folder.path / TABLE_FILE)
         tests.append({"table_steps": steps, **_test(ctx, cfg, load_agent(str(run)))})

@@ -53,6 +53,8 @@ def write_testbed(ctx: StageContext) -> dict[str, Any]:
     table["testbed"] = sections["testbed"]
     table["reset"] = {**table.get("reset", {}), **sections["reset"]}
     table.get("aligner", {}).pop("width_steps", None)  # the calibrated testbed's widths are the aligner's
+    for section in ("agent", "train"):  # how to learn is not the table's: a fine-tune takes its agent's own
+        table.pop(section, None)
     config_from_dict(table)
     virtual = {"bench": {"kind": "virtual"}, "env": {"p_goal": ctx.cfg.env.p_goal}, **sections}
     config_from_dict(virtual)
