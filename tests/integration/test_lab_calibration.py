@@ -26,11 +26,12 @@ def test_a_scan_of_the_emulated_table_recovers_its_gaussian(tmp_path: Path, emul
     try:
         guard = make_guard(cfg, bench)
         start = bench.positions_steps()
-        positions, powers = scan_axis(guard, bench, "m1y", points=21, echo=lambda _: None)
+        positions, powers, efficiencies = scan_axis(guard, bench, "m1y", points=21, echo=lambda _: None)
         assert np.array_equal(bench.positions_steps(), start)  # back where it started
     finally:
         bench.close()
-    path = write_scan_csv(tmp_path / "scan_m1y.csv", positions, powers)
+    path = write_scan_csv(tmp_path / "scan_m1y.csv", positions, powers, efficiencies)
+    assert efficiencies.max() == pytest.approx(Config().testbed.amplitude, rel=0.01)  # the scan passes the peak
     fit = fit_scan_file(path)
     sigma = Config().testbed.width_steps[1]
     assert abs(fit.centre_steps - Config().testbed.centre_steps[1]) < 0.01 * sigma
@@ -65,11 +66,29 @@ def test_calibrate_command_builds_a_testbed(tmp_path: Path, shared_data: Path) -
     scans = [str(shared_data / "scans" / f"moveRange_act{n}.csv") for n in names]
     zones = [str(shared_data / "dead_zone" / f"backlashStudy_act{n}.csv") for n in names]
     out = tmp_path / "testbed.toml"
-    result = CliRunner().invoke(app, ["calibrate", *scans, "--dead-zone", *zones, "-o", str(out)])
+    unmeasured = CliRunner().invoke(app, ["calibrate", *scans, "-o", str(out)])
+    assert unmeasured.exit_code == 1 and "has no Efficiency column" in unmeasured.output and not out.exists()
+    result = CliRunner().invoke(
+        app, ["calibrate", *scans, "--dead-zone", *zones, "--amplitude", "0.92", "-o", str(out)]
+    )
     assert result.exit_code == 0, result.output
     cfg = load_config(out, ["testbed.noise_factor=1"])
     assert cfg.testbed.centre_steps[0] == pytest.approx(5462884, abs=1)  # the authors' second fit
     assert cfg.testbed.dead_zone_files is not None and len(cfg.testbed.dead_zone_files) == 4
     assert cfg.reset.neutral_steps == [round(c) for c in cfg.testbed.centre_steps]
-    bad = CliRunner().invoke(app, ["calibrate", scans[0], "-o", str(out)])
+    bad = CliRunner().invoke(app, ["calibrate", scans[0], "--amplitude", "0.92", "-o", str(out)])
     assert bad.exit_code == 1 and "1 scans for 4 axes" in bad.output
+
+
+def test_calibrate_measures_the_amplitude_from_the_scans_efficiency(tmp_path: Path) -> None:
+    widths = Config().testbed.width_steps
+    scans = []
+    for i, width in enumerate(widths):
+        x = np.linspace(-4 * width, 4 * width, 31) + 5e6
+        efficiency = 0.87 * np.exp(-((x - 5e6) ** 2) / (2 * width**2)) + 0.001 * i  # the best reads 0.873
+        scans.append(str(write_scan_csv(tmp_path / f"scan{i}.csv", x, efficiency * 1e-3, efficiency)))
+    out = tmp_path / "testbed.toml"
+    result = CliRunner().invoke(app, ["calibrate", *scans, "-o", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "amplitude 0.8730: the highest efficiency the scans read" in result.output
+    assert load_config(out).testbed.amplitude == pytest.approx(0.873, abs=1e-6)

@@ -185,8 +185,8 @@ def lab_scan(
             typer.echo(plan_scan(guard, bench, axis, range_steps, points).describe())
             typer.echo("dry run: nothing was moved")
             return
-        positions, powers = scan_axis(guard, bench, axis, range_steps, points, echo=typer.echo)
-    path = write_scan_csv(out or Path(f"scan_{axis}.csv"), positions, powers)
+        readings = scan_axis(guard, bench, axis, range_steps, points, echo=typer.echo)
+    path = write_scan_csv(out or Path(f"scan_{axis}.csv"), *readings)
     typer.echo(f"written: {path}")
 
 
@@ -286,7 +286,14 @@ def calibrate(
     scans: Annotated[list[Path], typer.Argument(help="One scan CSV per axis, in axis order.")],
     dead_zone: Annotated[list[Path] | None, typer.Option("--dead-zone", help="One dead-zone CSV per axis.")] = None,
     axes: Annotated[str, typer.Option(help="Axis names, comma-separated.")] = "m1x,m1y,m2x,m2y",
-    amplitude: Annotated[float, typer.Option(help="Peak efficiency of the table.")] = 0.92,
+    amplitude: Annotated[
+        float | None,
+        typer.Option(
+            help="Peak efficiency of the table (default: the highest efficiency the scans read; lab scan and "
+            "commission write it).",
+            metavar="P",
+        ),
+    ] = None,
     out: Annotated[Path, typer.Option("--out", "-o", help="TOML file to write.", metavar="FILE")] = Path(
         "testbed.toml"
     ),
@@ -304,6 +311,8 @@ def calibrate(
     config_from_dict(sections)  # the result must be a valid configuration
     out.write_text(tomli_w.dumps(sections))
     tb = sections["testbed"]
+    if amplitude is None:
+        typer.echo(f"  amplitude {tb['amplitude']:.4f}: the highest efficiency the scans read")
     for name, mu, sigma in zip(tb["axis_names"], tb["centre_steps"], tb["width_steps"], strict=True):  # type: ignore[call-overload]
         typer.echo(f"  {name}: centre {mu:.0f} steps, width {sigma:.0f} steps")
     typer.echo(f"written: {out}; pre-train on it with: fibercouple train --config {out}")

@@ -99,17 +99,18 @@ def scans(ctx: StageContext) -> dict[str, Any]:
             seconds = sum(p.seconds for p in plans)
             ctx.ask(f"scan {', '.join(todo)} as planned (about {seconds:.0f} s)?")
         for axis in todo:
-            positions, powers = scan_axis(
+            readings = scan_axis(
                 guard, bench, axis, options.scan_range_steps, options.scan_points, echo=lambda s: ctx.echo(f"  {s}")
             )
             ctx.moves += options.scan_points + 1
-            path = write_scan_csv(ctx.path("scans", f"scan_{axis}.csv"), positions, powers)
-            fit = fit_scan(positions, powers)
+            path = write_scan_csv(ctx.path("scans", f"scan_{axis}.csv"), *readings)
+            fit = fit_scan(readings.positions_steps, readings.power_w)
             done[axis] = {
                 "file": str(path.relative_to(ctx.folder.path)),
                 "centre_steps": fit.centre_steps,
                 "width_steps": fit.width_steps,
-                "peak_w": float(np.max(powers)),
+                "peak_w": float(np.max(readings.power_w)),
+                "peak_efficiency": float(np.max(readings.efficiency)),
             }
             ctx.echo(f"  {axis}: centre {fit.centre_steps:.0f} steps, width {fit.width_steps:.0f} steps")
             ctx.folder.save()  # this axis is done, whatever happens to the next

@@ -22,10 +22,11 @@ from fibercouple.errors import DataFileError
 
 @dataclass(frozen=True)
 class Scan:
-    """A 1-D scan: positions (motor steps) and the fiber power measured there (W)."""
+    """A 1-D scan: positions (motor steps), the fiber power measured there (W) and, if recorded, the efficiency."""
 
     positions_steps: NDArray[np.float64]
     power_w: NDArray[np.float64]
+    efficiency: NDArray[np.float64] | None = None
 
 
 @dataclass(frozen=True)
@@ -52,14 +53,15 @@ def load_scan_csv(path: str | Path) -> Scan:
             raise DataFileError(
                 f"{path}: expected columns 'Position' (steps) and 'Power' (W); missing {sorted(missing)}"
             )
+        columns = ["Position", "Power"] + (["Efficiency"] if "Efficiency" in (reader.fieldnames or []) else [])
         try:
-            rows = [(float(r["Position"]), float(r["Power"])) for r in reader]
-        except ValueError as err:
-            raise DataFileError(f"{path}: Position and Power must be numbers ({err})") from None
+            rows = [[float(r[c]) for c in columns] for r in reader]
+        except (TypeError, ValueError) as err:
+            raise DataFileError(f"{path}: {', '.join(columns)} must be numbers ({err})") from None
     if len(rows) < 4:
         raise DataFileError(f"{path}: a scan needs at least 4 points to fit a Gaussian, found {len(rows)}")
     data = np.asarray(rows, dtype=np.float64)
-    return Scan(positions_steps=data[:, 0], power_w=data[:, 1])
+    return Scan(data[:, 0], data[:, 1], data[:, 2] if len(columns) == 3 else None)
 
 
 def _unit_gaussian(s: NDArray[np.float64], centre: float, width: float) -> NDArray[np.float64]:
@@ -101,16 +103,30 @@ def calibrate_testbed(
     scan_files: Sequence[str | Path],
     dead_zone_files: Sequence[str | Path] | None = None,
     axis_names: list[str] | None = None,
-    amplitude: float = 0.92,
+    amplitude: float | None = None,
 ) -> dict[str, dict[str, object]]:
     """A testbed calibration from one scan per axis (in axis order) and, optionally, one dead-zone file per axis.
 
     Returns the ``[testbed]`` and ``[reset]`` sections of a config: the fitted centres and widths, the amplitude,
     the dead-zone files, and neutral positions at the fitted optimum.
+
+    :param amplitude: the table's peak efficiency; None: the highest efficiency the scans read (their ``Efficiency``
+        column). That is the peak when a scan passes through the optimum, a little below it otherwise: a scan through
+        a point beside the optimum of coupled axes peaks lower (``fibercouple commission`` probes the peak itself).
+    :raises DataFileError: a scan cannot be read, or ``amplitude`` is None and a scan has no efficiency.
     """
     from fibercouple.optics.actuators import load_dead_zone_csv
 
-    fits = [fit_scan_file(p) for p in scan_files]
+    scans = [load_scan_csv(p) for p in scan_files]
+    fits = [fit_scan(s.positions_steps, s.power_w) for s in scans]
+    if amplitude is None:
+        without = [str(p) for p, s in zip(scan_files, scans, strict=True) if s.efficiency is None]
+        if without:
+            raise DataFileError(
+                f"{without[0]} has no Efficiency column, so the table's peak efficiency cannot be measured from it "
+                "(scans of the paper's code record watts only): give --amplitude, e.g. --amplitude 0.92"
+            )
+        amplitude = max(float(np.max(s.efficiency)) for s in scans if s.efficiency is not None)
     names = axis_names or [f"axis{i}" for i in range(len(fits))]
     if len(names) != len(fits):
         raise DataFileError(f"{len(fits)} scans for {len(names)} axes {names}: give one scan per axis, in order")

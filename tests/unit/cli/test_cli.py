@@ -168,7 +168,7 @@ def test_help_lists_the_workflow_in_order_without_type_noise() -> None:
     commands = [name for name in listed if name not in ("--version", "--help")]
     assert commands == [
         "config", "testbed", "rollout", "align", "train", "evaluate", "compare", "hold", "study", "plot", "lab",
-        "calibrate", "doctor",
+        "commission", "calibrate", "doctor",
     ]  # fmt: skip
     assert "guard" not in commands  # the former name of hold still runs, but is not listed
     for command in ("train", "hold", "evaluate", "compare", "lab scan"):

@@ -13,6 +13,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -26,11 +27,6 @@ def _axis_index(guard: SafetyGuard, axis: str) -> int:
     if axis not in names:
         raise ConfigError(f"--axis {axis!r} is not an axis of this table; expected one of {names}")
     return names.index(axis)
-
-
-def _fiber_power_w(bench: LabBench) -> float:
-    bench.laser.check()
-    return bench.read_fiber_w()
 
 
 @dataclass(frozen=True)
@@ -121,6 +117,14 @@ def _moves(guard: SafetyGuard, offsets: np.ndarray) -> int:
     return int(sum(max(1, math.ceil(int(h) / guard.max_reset_step_steps)) for h in hops if h))
 
 
+class ScanReadings(NamedTuple):
+    """What a scan read at each point: the counter (steps), the fiber power (W) and the efficiency."""
+
+    positions_steps: np.ndarray
+    power_w: np.ndarray
+    efficiency: np.ndarray
+
+
 def scan_axis(
     guard: SafetyGuard,
     bench: LabBench,
@@ -128,28 +132,31 @@ def scan_axis(
     range_steps: int = 150_000,
     points: int = 41,
     echo: Callable[[str], None] = print,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> ScanReadings:
     """Scan ``axis`` over ``range_steps`` centred on its position, in ``points`` points; return to the start.
 
-    :returns: positions (counter steps) and fiber power (W).
+    Each point reads the reference (the laser check) and the fiber once: the power in watts, as the paper's files
+    hold it, and the efficiency, which gives ``calibrate`` the table's peak.
     """
     offsets = _scan_offsets(range_steps, points)
     i = _axis_index(guard, axis)
     start = guard.positions_steps()
     _check_scan(guard, axis, range_steps, offsets)
-    positions, powers = [], []
+    positions, powers, efficiencies = [], [], []
     try:
         for k, offset in enumerate(offsets):
             target = start.copy()
             target[i] += offset
             guard.move_to(target)
             positions.append(int(guard.positions_steps()[i]))
-            powers.append(_fiber_power_w(bench))
+            reference_w = bench.laser.check()
+            powers.append(bench.read_fiber_w())
+            efficiencies.append(powers[-1] / bench.input_power_w(reference_w))
             if k % 10 == 0:
                 echo(f"  {axis}: point {k + 1}/{points} at {positions[-1]} steps: {powers[-1]:.3g} W")
     finally:
         guard.move_to(start)
-    return np.asarray(positions), np.asarray(powers)
+    return ScanReadings(np.asarray(positions), np.asarray(powers), np.asarray(efficiencies))
 
 
 def measure_dead_zone(
@@ -197,12 +204,19 @@ def measure_dead_zone(
     return np.asarray(zones)
 
 
-def write_scan_csv(path: Path, positions: np.ndarray, powers: np.ndarray) -> Path:
-    """Write a scan in the format of the paper's ``moveRange_act*.csv``."""
+def write_scan_csv(
+    path: Path, positions: np.ndarray, powers: np.ndarray, efficiencies: np.ndarray | None = None
+) -> Path:
+    """Write a scan in the format of the paper's ``moveRange_act*.csv``, with an ``Efficiency`` column if given."""
     with path.open("w", newline="") as fh:
         writer = csv.writer(fh)
-        writer.writerow(["", "Position", "Power"])
-        writer.writerows((k, int(x), f"{p:.6g}") for k, (x, p) in enumerate(zip(positions, powers, strict=True)))
+        if efficiencies is None:
+            writer.writerow(["", "Position", "Power"])
+            writer.writerows((k, int(x), f"{p:.6g}") for k, (x, p) in enumerate(zip(positions, powers, strict=True)))
+        else:
+            writer.writerow(["", "Position", "Power", "Efficiency"])
+            rows = zip(positions, powers, efficiencies, strict=True)
+            writer.writerows((k, int(x), f"{p:.6g}", f"{e:.6g}") for k, (x, p, e) in enumerate(rows))
     return path
 
 
