@@ -109,3 +109,25 @@ def _the_shipped_agent_fine_tunes_until_the_budget(cfg: Config, out: Path, monke
     contenders = folder.results("deploy")["contenders"]
     assert set(contenders) == {"quadratic", agent["agent"]}
     assert "## Agent" in (out / "report.md").read_text()
+
+
+def test_first_light_moves_neutral_only_to_a_better_point(tmp_path: Path) -> None:
+    centre = Config().testbed.centre_steps
+    dark = [centre[0] + 40_000, *centre[1:]]  # 3.3 widths off on m1x: P 0.004 there
+    truth = load_config(None, [f"reset.neutral_steps={dark}"])
+    lab = EmulatedLab(truth, velocity_steps_per_s=200_000.0)
+    lab.start()
+    try:
+        cfg = lab_config(lab)
+        lines: list[str] = []
+        folder = commission(cfg, tmp_path / "c", OPTIONS, echo=lines.append, until="first-light")
+        light = folder.results("first-light")
+        assert light["searched"] and light["moved_neutral"]
+        assert light["neutral_power"] < 0.01 < cfg.reset.neutral_below_power <= light["best_power"]
+        assert folder.found["reset.neutral_steps"] == light["neutral_steps"] != [round(x) for x in dark]
+        # Again, from the new neutral: light there, so nothing moves it.
+        again = commission(cfg, tmp_path / "c", OPTIONS, echo=lines.append, redo="first-light", until="first-light")
+        assert again.results("first-light")["moved_neutral"] is False
+        assert again.found["reset.neutral_steps"] == light["neutral_steps"]
+    finally:
+        lab.close()

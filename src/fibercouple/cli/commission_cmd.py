@@ -28,6 +28,7 @@ def commission(
         typer.Option(help="Run this stage again, then the ones that have not finished.", metavar="STAGE"),
     ] = None,
     goal: GoalOption = None,
+    wiggle: Annotated[int, typer.Option(min=1, help="Steps of the check's wiggle per axis.", metavar="N")] = 2000,
     scan_range: Annotated[int, typer.Option(min=1, help="Width of each scan (steps).", metavar="N")] = 150_000,
     scan_points: Annotated[int, typer.Option(min=5, help="Points of each scan.", metavar="N")] = 41,
     play_repeats: Annotated[int, typer.Option(min=1, help="Dead-zone measurements per axis.", metavar="N")] = 20,
@@ -67,7 +68,7 @@ def commission(
     folder = out or Path("commission") / time.strftime("%Y-%m-%d")
     try:
         options = CommissionOptions(
-            scan_range_steps=scan_range, scan_points=scan_points, play_repeats=play_repeats,
+            wiggle_steps=wiggle, scan_range_steps=scan_range, scan_points=scan_points, play_repeats=play_repeats,
             play_far_steps=play_far, tries=tries, agent=agent, table_steps=table_steps, chunk_steps=chunk_steps,
             pretrain_steps=pretrain_steps, yes=yes,
         )  # fmt: skip

@@ -50,9 +50,11 @@ RECENTRE_ABOVE_SIGMA = 0.2
 
 
 def check(ctx: StageContext) -> dict[str, Any]:
-    """``lab check``: identities, settings, the laser, the counters in the window, a wiggle of each axis."""
+    """``lab check``: identities, settings, the laser, the counters in the window, a wiggle of each axis (if lit)."""
     start = time.monotonic()
-    report = run_lab_check(ctx.cfg, ctx.options.wiggle_steps, echo=lambda line: ctx.echo(f"  {line}"))
+    report = run_lab_check(
+        ctx.cfg, ctx.options.wiggle_steps, lambda line: ctx.echo(f"  {line}"), ctx.cfg.reset.neutral_below_power
+    )
     ctx.table_s += time.monotonic() - start  # the check holds the table from its first connection to its end
     if not report.ok:
         raise CommissionError("the check failed: " + "; ".join(report.problems))

@@ -42,8 +42,15 @@ def _mean_power(bench: LabBench) -> float:
     return float(np.mean([bench.read_power() for _ in range(READINGS_PER_POINT)]))
 
 
-def run_lab_check(cfg: Config, wiggle_steps: int = 2000, echo: Callable[[str], None] = print) -> CheckReport:
-    """Check the table of ``cfg`` (see the module docstring); every line goes to ``echo``. Never homes an axis."""
+def run_lab_check(
+    cfg: Config, wiggle_steps: int = 2000, echo: Callable[[str], None] = print, dark_below: float | None = None
+) -> CheckReport:
+    """Check the table of ``cfg`` (see the module docstring); every line goes to ``echo``. Never homes an axis.
+
+    :param dark_below: an efficiency below which the fiber counts as dark: there no axis can show a response, so a
+        wiggle without one is a note, not a failure (``commission`` looks for light after the check). None: a
+        wiggle must always show one.
+    """
     report = CheckReport()
     if cfg.bench.kind != "lab":
         report.fail("bench.kind is 'virtual': lab check needs a lab configuration (bench.kind = 'lab')")
@@ -59,7 +66,7 @@ def run_lab_check(cfg: Config, wiggle_steps: int = 2000, echo: Callable[[str], N
     try:
         _check_devices(bench, cfg, report, echo)
         if report.ok:
-            _wiggle(bench, cfg, wiggle_steps, report, echo)
+            _wiggle(bench, cfg, wiggle_steps, report, echo, dark_below)
     except DeviceError as err:
         report.fail(str(err))
         echo(f"refused: {err}")
@@ -116,8 +123,16 @@ def _check_devices(bench: LabBench, cfg: Config, report: CheckReport, echo: Call
             report.fail(f"axis {name} is at {x} steps, outside its safety window [{low:g}, {high:g}]")
 
 
-def _wiggle(bench: LabBench, cfg: Config, steps: int, report: CheckReport, echo: Callable[[str], None]) -> None:
+def _wiggle(
+    bench: LabBench, cfg: Config, steps: int, report: CheckReport, echo: Callable[[str], None], dark_below: float | None
+) -> None:
     guard = make_guard(cfg, bench)
+    if dark_below is not None and _mean_power(bench) < dark_below:
+        echo(
+            f"the fiber is dark here (efficiency below {dark_below:g}): no axis can show a response, so the wiggle is "
+            "left for after first light"
+        )
+        return
     noise = float(np.std([bench.read_power() for _ in range(8)]))
     threshold = max(4 * noise / np.sqrt(READINGS_PER_POINT), 0.001)
     echo(f"wiggling each axis by ±{steps} steps (power noise {noise:.2g}, response threshold {threshold:.2g}) ...")
