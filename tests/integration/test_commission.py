@@ -68,7 +68,7 @@ def test_commission_recovers_the_emulated_optics_and_continues_after_a_stop(
         assert not any("m1x: point" in line for line in again.lines)  # and at the axis
         assert all(folder.done(s) for s in folder.stages)
         _the_table_is_what_the_emulator_is(truth, cfg, plays, folder, out)
-        _the_shipped_agent_fine_tunes_until_the_budget(cfg, out, monkeypatch)
+        _agents_fine_tune_until_the_budget(cfg, out, monkeypatch)
     finally:
         lab.close()
 
@@ -95,7 +95,7 @@ def _the_table_is_what_the_emulator_is(truth: Config, cfg: Config, plays: list[f
     assert "my-table.toml" in (out / "report.md").read_text()
 
 
-def _the_shipped_agent_fine_tunes_until_the_budget(cfg: Config, out: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def _agents_fine_tune_until_the_budget(cfg: Config, out: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     # A test that cannot be passed: the stage fine-tunes chunk after chunk to its budget, testing after each.
     monkeypatch.setattr(learn, "PASS_FIRST_EPISODE", 1.01)
     options = replace(OPTIONS, tries=2, agent="pretrained", table_steps=40, chunk_steps=20)
@@ -103,12 +103,20 @@ def _the_shipped_agent_fine_tunes_until_the_budget(cfg: Config, out: Path, monke
     folder = commission(cfg, out, options, echo=lines.append, start="agent")
     agent = folder.results("agent")
     assert [t["table_steps"] for t in agent["tests"]] == [0, 20, 40]
-    assert agent["passed"] is False and agent["agent"] == str(out / "agent" / "fine-tune")
-    steps = StepLog(out / "agent" / "fine-tune" / "steps.sqlite").query("SELECT MAX(step) FROM steps")[0][0]
-    assert steps == 40
+    assert agent["passed"] is False and agent["agent"] == str(out / "agent" / "pretrained" / "fine-tune")
+    steps = StepLog(out / "agent" / "pretrained" / "fine-tune" / "steps.sqlite").query("SELECT MAX(step) FROM steps")
+    assert steps[0][0] == 40
     contenders = folder.results("deploy")["contenders"]
     assert set(contenders) == {"quadratic", agent["agent"]}
     assert "## Agent" in (out / "report.md").read_text()
+    # Another agent, pre-trained on the table's own testbed first: its own folders and tests.
+    sac = replace(options, agent="sac", pretrain_steps=60, table_steps=20)
+    folder = commission(cfg, out, sac, echo=lines.append, start="agent")
+    agent = folder.results("agent")
+    assert agent["name"] == "sac" and [t["table_steps"] for t in agent["tests"]] == [0, 20]
+    pretrain = load_config(out / "agent" / "sac" / "pretrain" / "config.toml")
+    assert pretrain.bench.kind == "virtual" and pretrain.agent.residual == "quadratic"
+    assert pretrain.testbed.precision == load_config(out / "testbed.toml").testbed.precision
 
 
 def test_first_light_moves_neutral_only_to_a_better_point(tmp_path: Path) -> None:

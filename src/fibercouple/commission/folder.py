@@ -91,6 +91,8 @@ class CommissionFolder:
         if path.exists() and not path.is_dir():
             raise ConfigError(f"--out {path} is a file: give a folder for the commissioning")
         state_path = path / STATE_FILE
+        if not _existing_parent(path).is_dir():
+            raise ConfigError(f"--out {path}: {_existing_parent(path)} is a file, not a folder")
         if path.is_dir() and not state_path.exists() and any(path.iterdir()):
             raise ConfigError(
                 f"--out {path} is a folder with other files and no {STATE_FILE}: give a new folder or one that a "
@@ -130,8 +132,14 @@ class CommissionFolder:
         return self.stages[name].results
 
     def begin(self, name: str) -> StageRecord:
-        """Mark stage ``name`` running (its earlier figures kept until it finishes again)."""
+        """Mark stage ``name`` running.
+
+        A stage that stopped keeps what it had (it continues); a finished one is measured afresh (``--from``,
+        ``--redo``).
+        """
         record = self.stages[name]
+        if record.status == "done":
+            record.results = {}
         record.status = "running"
         record.started = _now()
         record.note = ""

@@ -103,8 +103,11 @@ def agent(ctx: StageContext) -> dict[str, Any]:
         ctx.echo("  no agent asked for (--agent none): the aligner is the coupler")
         return {"agent": None}
     results: dict[str, Any] = ctx.folder.stages["agent"].results
+    if results.get("name") != name:  # another agent than the stopped stage's: its own folders, its own tests
+        results.clear()
+        results["name"] = name
     start = "pretrained" if name == "pretrained" else _pretrain(ctx, name)
-    run = ctx.folder.path / "agent" / "fine-tune"
+    run = ctx.folder.path / "agent" / name / "fine-tune"
     tests: list[dict[str, Any]] = results.setdefault("tests", [])
     if not tests:
         policy = load_agent(start)
@@ -140,7 +143,7 @@ def agent(ctx: StageContext) -> dict[str, Any]:
 
 def _pretrain(ctx: StageContext, algo: str) -> str:
     """A residual agent of ``algo`` over quadratic, trained on this table's testbed randomised around it."""
-    run = ctx.folder.path / "agent" / "pretrain"
+    run = ctx.folder.path / "agent" / algo / "pretrain"
     steps = ctx.options.pretrain_steps
     quiet = Reporter(steps, stream=io.StringIO(), live=False)
     ctx.echo(f"  pre-training {algo} (residual over quadratic) on {TESTBED_FILE} for {steps} steps")

@@ -1,0 +1,109 @@
+"""``fibercouple commission`` on the emulated table: each stage's table and wall time, and the fit against the truth.
+
+Usage: python benchmarks/commission.py [--velocity 10000] [--scan-points 41] [--play-repeats 20] [--tries 10]
+                                       [--agent none|pretrained] [--table-steps 2000] [--seed 0]
+                                       [--out benchmarks/results/commission.json]
+
+The emulated table is ``examples/lab-emulated.toml``'s (the paper's testbed with its dead zones as backlash play,
+mirrors coupled at ρ 0.6, 0.05 % meter noise) behind the real drivers on loopback, its controllers at
+``--velocity`` steps/s. The script commissions it with the command's defaults (or the counts given), then prints and
+saves the table time and wall time of every stage, and each figure the testbed stage wrote beside the emulator's
+true optics: widths (relative error), the precision matrix (largest absolute error), the amplitude, the meter noise
+(the efficiency's relative noise is √2 times each meter's, fiber and reference) and the play of each axis.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main() -> None:
+    """Run the benchmark (see the module docstring)."""
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--velocity", type=float, default=10_000.0)
+    parser.add_argument("--scan-points", type=int, default=41)
+    parser.add_argument("--play-repeats", type=int, default=20)
+    parser.add_argument("--tries", type=int, default=10)
+    parser.add_argument("--agent", default="none")
+    parser.add_argument("--table-steps", type=int, default=2000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "commission.json")
+    args = parser.parse_args()
+
+    from fibercouple.bench.emulators import EmulatedLab
+    from fibercouple.commission import STAGES, CommissionOptions, commission
+    from fibercouple.config import config_from_dict, config_to_dict, load_config
+
+    example = load_config(ROOT / "examples" / "lab-emulated.toml")
+    lab = EmulatedLab(example, velocity_steps_per_s=args.velocity, seed=args.seed)
+    lab.start()
+    data = config_to_dict(example)
+    data["lab"] = lab.lab_config().model_dump(mode="json", exclude_none=True)  # its own free ports
+    cfg = config_from_dict(data)
+    options = CommissionOptions(
+        scan_points=args.scan_points, play_repeats=args.play_repeats, tries=args.tries, agent=args.agent,
+        table_steps=args.table_steps, yes=True,
+    )  # fmt: skip
+    plays = [a.play_steps for a in lab.table.axes]
+    t0 = time.monotonic()
+    with tempfile.TemporaryDirectory() as tmp:
+        try:
+            folder = commission(cfg, Path(tmp) / "commission", options, echo=lambda line: None)
+        finally:
+            lab.close()
+        tb = load_config(folder.path / "testbed.toml").testbed
+        stages = {n: {"table_s": r.table_s, "wall_s": r.wall_s, "moves": r.moves} for n, r in folder.stages.items()}
+        deploy = folder.results("deploy")["contenders"]
+        agent = folder.results("agent")
+    truth = example.testbed
+    true_precision = np.asarray(truth.precision if truth.precision is not None else np.eye(len(plays)))
+    play = [folder.results("play")["axes"][a]["median_steps"] for a in truth.axis_names]
+    result = {
+        "options": vars(args) | {"out": str(args.out)},
+        "stages": stages,
+        "wall_s": time.monotonic() - t0,
+        "width_error": (np.asarray(tb.width_steps) / np.asarray(truth.width_steps) - 1).tolist(),
+        "precision_error_max": float(np.abs(np.asarray(tb.precision) - true_precision).max()),
+        "amplitude": [tb.amplitude, truth.amplitude],
+        "meter_noise": [tb.meter_noise_relative, np.sqrt(2) * truth.meter_noise_relative],
+        "play_steps": {"measured": play, "true": plays},
+        "deploy": {
+            k: {
+                "reached": v["reached"],
+                "first_episode_success": v["first_episode_success"],
+                "median_steps": v["steps_to_goal"]["median"],
+            }
+            for k, v in deploy.items()
+        },
+        "agent": {"agent": agent.get("agent"), "table_steps": agent.get("table_steps"), "passed": agent.get("passed")},
+    }
+    print(f"{'stage':<12} {'table s':>8} {'wall s':>8} {'moves':>6}")
+    for name in STAGES:
+        s = stages[name]
+        print(f"{name:<12} {s['table_s']:>8.1f} {s['wall_s']:>8.1f} {s['moves']:>6}")
+    print(f"in all: {result['wall_s']:.0f} s")
+    print("widths, relative error: " + ", ".join(f"{e:+.2%}" for e in result["width_error"]))
+    print(f"precision matrix, largest absolute error: {result['precision_error_max']:.4f}")
+    print(f"amplitude {tb.amplitude:.4f} (true {truth.amplitude:.4f}); meter noise {tb.meter_noise_relative:.3%} "
+          f"(expected {result['meter_noise'][1]:.3%})")  # fmt: skip
+    print("play, median steps (true): " + ", ".join(f"{m:.0f} ({t:.0f})" for m, t in zip(play, plays, strict=True)))
+    for name, figures in result["deploy"].items():
+        print(f"deploy {name}: reached {figures['reached']:.0%}, first episode {figures['first_episode_success']:.0%}")
+    if agent.get("agent"):
+        print(f"agent {agent['agent']}: {agent['table_steps']} table steps, passed {agent['passed']}")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"written: {args.out}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
