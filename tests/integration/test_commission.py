@@ -13,8 +13,9 @@ import pytest
 import fibercouple.commission.learn as learn
 from fibercouple.bench.emulators import EmulatedLab
 from fibercouple.commission import CommissionOptions, commission
-from fibercouple.config import Config, load_config
+from fibercouple.config import Config, load_config, save_config
 from fibercouple.store.steplog import StepLog
+from tests.conftest import Command
 from tests.integration.conftest import lab_config
 
 pytestmark = pytest.mark.slow
@@ -137,5 +138,30 @@ def test_first_light_moves_neutral_only_to_a_better_point(tmp_path: Path) -> Non
         again = commission(cfg, tmp_path / "c", OPTIONS, echo=lines.append, redo="first-light", until="first-light")
         assert again.results("first-light")["moved_neutral"] is False
         assert again.found["reset.neutral_steps"] == light["neutral_steps"]
+    finally:
+        lab.close()
+
+
+def test_ctrl_c_stops_the_command_and_the_same_command_continues(tmp_path: Path) -> None:
+    lab = EmulatedLab(Config(), velocity_steps_per_s=200_000.0)
+    lab.start()
+    try:
+        cfg = lab_config(lab)
+        config = save_config(cfg, tmp_path / "my-lab.toml")
+        args = ["commission", "--config", str(config), "--out", str(tmp_path / "c"), "--yes", "--scan-points", "21",
+                "--scan-range", "60000", "--until", "scans"]  # fmt: skip
+        first = Command(*args)
+        first.read_until("m1y: point 1/")
+        out = first.interrupt()
+        assert first.proc.returncode == 130, out
+        assert "commission stopped by Ctrl-C: every axis was stopped" in out
+        state = json.loads((tmp_path / "c" / "commission.json").read_text())
+        assert state["stages"]["scans"]["status"] == "stopped"
+        assert list(state["stages"]["scans"]["results"]["axes"]) == ["m1x"]
+        assert lab.table.axes[1].counter == pytest.approx(cfg.reset.neutral_steps[1], abs=1)  # m1y taken back
+        second = Command(*args)
+        rest = second.proc.communicate(timeout=120)[0]
+        assert second.proc.returncode == 0, rest
+        assert rest.startswith("[1/1] scans") and "m1x: point" not in rest and "m2y: centre" in rest
     finally:
         lab.close()
