@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import threading
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -12,7 +13,8 @@ import pytest
 
 import fibercouple.commission.learn as learn
 from fibercouple.bench.emulators import EmulatedLab
-from fibercouple.commission import CommissionOptions, commission
+from fibercouple.bench.emulators.faults import Fault, apply
+from fibercouple.commission import CommissionError, CommissionOptions, commission
 from fibercouple.config import Config, load_config, save_config
 from fibercouple.store.steplog import StepLog
 from tests.conftest import Command
@@ -163,5 +165,50 @@ def test_ctrl_c_stops_the_command_and_the_same_command_continues(tmp_path: Path)
         rest = second.proc.communicate(timeout=120)[0]
         assert second.proc.returncode == 0, rest
         assert rest.startswith("[1/1] scans") and "m1x: point" not in rest and "m2y: centre" in rest
+    finally:
+        lab.close()
+
+
+class Hooks:
+    """An echo that does something to the emulated table the first time a line contains each text."""
+
+    def __init__(self, actions: dict[str, Any]) -> None:
+        self.actions, self.lines = dict(actions), []
+
+    def __call__(self, line: str) -> None:
+        self.lines.append(line)
+        for text in [t for t in self.actions if t in line]:
+            self.actions.pop(text)()
+
+
+def test_a_laser_pause_pauses_a_stage_and_a_fault_fails_it_until_the_same_command_continues(tmp_path: Path) -> None:
+    lab = EmulatedLab(Config(), velocity_steps_per_s=200_000.0)
+    lab.start()
+    options = replace(OPTIONS, scan_range_steps=60_000, scan_points=11, play_repeats=2, play_far_steps=3000)
+    try:
+        cfg = lab_config(lab)
+
+        def laser_off_for_a_second() -> None:
+            lab.laser(False)
+            threading.Timer(1.0, lambda: lab.laser(True)).start()
+
+        hooks = Hooks({
+            "m1x: point 1/": laser_off_for_a_second,
+            "m1y: repeat 1/": lambda: apply(lab, Fault("nan", "fiber")),
+        })  # fmt: skip
+        with pytest.raises(CommissionError, match=r"stage play failed: .* the same command continues at play"):
+            commission(cfg, tmp_path / "c", options, echo=hooks, until="play")
+        text = "\n".join(hooks.lines)
+        assert "pausing until" in text and "resuming" in text
+        state = json.loads((tmp_path / "c" / "commission.json").read_text())
+        assert state["stages"]["scans"]["status"] == "done"
+        assert state["stages"]["play"]["status"] == "failed" and list(state["stages"]["play"]["results"]["axes"]) == [
+            "m1x"
+        ]
+        apply(lab, Fault("nan", "fiber"), on=False)
+        again: list[str] = []
+        folder = commission(cfg, tmp_path / "c", options, echo=again.append, until="play")
+        assert folder.done("play") and again[0].startswith("[1/1] play")
+        assert not any("m1x: repeat" in line for line in again)
     finally:
         lab.close()
