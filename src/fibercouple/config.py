@@ -609,6 +609,13 @@ class ActuatorConfig(_Section):
         "socket://127.0.0.1:47101; none = the serial number. An 8742: HOST or HOST:PORT (Ethernet) or usb:N.",
     )
     model: str | None = Field(None, description="Expected model string of the controller; none = the kind's.")
+    address: int | None = Field(
+        None,
+        ge=1,
+        le=31,
+        description="A picomotor8742 on a daisy chain (RS-485): its address (1–31); the controllers of one chain share "
+        "the connection of the one that is cabled to the computer. None: the controller at the connection alone.",
+    )
 
     @model_validator(mode="after")
     def _channel_of_the_kind(self) -> ActuatorConfig:
@@ -639,6 +646,11 @@ class ActuatorConfig(_Section):
             raise ValueError(
                 f"lab.actuators: axis {self.name} has channel = {self.channel}, but a kst101 drives one axis and has "
                 'no channels; remove channel or set kind = "kim101" or "picomotor8742"'
+            )
+        if self.address is not None and self.kind != "picomotor8742":
+            raise ValueError(
+                f"lab.actuators: axis {self.name} has address = {self.address}, but only a picomotor8742 is reached "
+                f"through a daisy chain; remove address (a {self.kind} has its own connection)"
             )
         return self
 
@@ -796,6 +808,7 @@ class LabConfig(_Section):
                     f"{actuator.serial}; each axis needs its own motor (its own serial number, or channel)"
                 )
             seen[key] = actuator.name
+        _check_daisy_chains(self.actuators)
         names = [a.name for a in self.actuators]
         if len(set(names)) != len(names):
             twice = sorted({n for n in names if names.count(n) > 1})
@@ -807,6 +820,37 @@ class LabConfig(_Section):
                 "meters (one behind the fiber, one on the reference arm)"
             )
         return self
+
+
+def _check_daisy_chains(actuators: list[ActuatorConfig]) -> None:
+    """8742s that share a connection are a daisy chain: each needs its own address, and one controller one."""
+    chains: dict[str, dict[str, ActuatorConfig]] = {}
+    for actuator in actuators:
+        if actuator.kind == "picomotor8742" and actuator.connection is not None:
+            chains.setdefault(actuator.connection, {}).setdefault(actuator.serial, actuator)
+        first = chains.get(actuator.connection or "", {}).get(actuator.serial)
+        if first is not None and first.address != actuator.address:
+            raise ValueError(
+                f"lab.actuators: axes {first.name} and {actuator.name} are on the controller {actuator.serial} but "
+                f"give it the addresses {first.address} and {actuator.address}; one controller has one address"
+            )
+    for connection, controllers in chains.items():
+        if len(controllers) < 2:
+            continue
+        unaddressed = [a for a in controllers.values() if a.address is None]
+        if unaddressed:
+            raise ValueError(
+                f"lab.actuators: the 8742s {', '.join(controllers)} share the connection {connection!r}, a daisy "
+                f"chain, so each needs its address; axis {unaddressed[0].name} (controller {unaddressed[0].serial}) "
+                "has none: set address = 1 … 31 (the 8742's front panel or its SA? reply)"
+            )
+        addresses = [a.address for a in controllers.values() if a.address is not None]
+        if len(set(addresses)) != len(addresses):
+            twice = sorted({a for a in addresses if addresses.count(a) > 1})[0]
+            raise ValueError(
+                f"lab.actuators: two 8742s on the connection {connection!r} have the address {twice}; each controller "
+                "of a daisy chain needs its own"
+            )
 
 
 class AlignerConfig(_Section):

@@ -20,7 +20,7 @@ from fibercouple.bench.emulators.picomotor import Picomotor8742Emulator
 from fibercouple.bench.emulators.piezo import KIM101Emulator
 from fibercouple.bench.lab.bench import open_lab_bench
 from fibercouple.bench.lab.check import run_lab_check
-from fibercouple.config import Config, load_config
+from fibercouple.config import ActuatorConfig, Config, load_config
 from fibercouple.env import make_env
 from fibercouple.errors import DeviceError, EmergencyStopError
 from tests.integration.conftest import lab_config
@@ -270,3 +270,65 @@ def test_every_command_runs_on_a_table_of_channels(tmp_path: Path, kind: str, ch
         assert result.exit_code == 0, f"{name}: {result.output}"
     assert "lab check passed" in runner.invoke(app, ["lab", "check", "--config", str(path)]).output
     assert _moves(channels.controllers[0]) > 30
+
+
+def _daisy_chain(**second: object) -> Config:
+    """m1x, m1y on the 8742 13991 at the connection (address 1), m2x, m2y on 13992 behind it (address 2)."""
+    base = Config()
+    data = base.lab.model_dump()
+    data["actuators"] = [
+        {"name": name, "kind": "picomotor8742", "serial": serial, "channel": channel, "connection": "127.0.0.1",
+         "address": address, **(second if serial == "13992" else {})}
+        for name, serial, channel, address in (
+            ("m1x", "13991", 1, 1), ("m1y", "13991", 2, 1), ("m2x", "13992", 1, 2), ("m2y", "13992", 2, 2),
+        )
+    ]  # fmt: skip
+    return base.model_copy(update={"lab": type(base.lab).model_validate(data)})
+
+
+def test_two_daisy_chained_8742s_on_one_connection_each_take_their_turns_side_by_side() -> None:
+    with EmulatedLab(_daisy_chain(), velocity_steps_per_s=200_000.0) as lab:
+        assert len(lab.controllers) == 1 and [u.serial for u in lab.controllers[0].chained] == ["13992"]
+        table = lab_config(lab)
+        assert {a.connection for a in table.lab.actuators} == {lab.controllers[0].url}
+        assert [a.address for a in table.lab.actuators] == [1, 1, 2, 2]
+        lines: list[str] = []
+        assert run_lab_check(table, echo=lines.append).ok, lines
+        assert any("8742 13992" in line for line in lines), lines
+        bench = open_lab_bench(table.lab)
+        try:
+            guard = make_guard(table, bench)
+            start = guard.positions_steps()
+            done = threading.Event()
+            most: list[int] = []
+            watcher = threading.Thread(target=lambda: most.append(_most_moving_at_once(lab, done)))
+            watcher.start()
+            steps = np.array([8000, -6000, 9000, -4000])
+            result = guard.move(steps)
+            done.set()
+            watcher.join()
+            assert result.positions_steps.tolist() == (start + steps).tolist()
+            assert most == [2]  # one motor of each controller at a time, the two controllers side by side
+            assert "2>1PR9000" in lab.controllers[0].received and "1>1PR8000" in lab.controllers[0].received
+            assert bench.actuators[2].label == "actuator m2x (8742 13992 channel 1)"
+        finally:
+            bench.close()
+
+
+def test_a_daisy_chain_with_a_missing_or_shared_address_is_refused_with_a_sentence() -> None:
+    with pytest.raises(ValueError, match=r"share the connection '127\.0\.0\.1', a daisy chain, so each needs its"):
+        _daisy_chain(address=None)
+    with pytest.raises(ValueError, match="have the address 1; each controller of a daisy chain needs its own"):
+        _daisy_chain(address=1)
+    with pytest.raises(ValueError, match="only a picomotor8742 is reached through a daisy chain"):
+        ActuatorConfig.model_validate({"name": "m1x", "serial": "26004585", "address": 2})
+
+
+def test_a_chained_8742_of_another_serial_number_is_refused_before_anything_moves() -> None:
+    with EmulatedLab(_daisy_chain(), velocity_steps_per_s=200_000.0) as lab:
+        data = lab_config(lab).lab.model_dump()
+        for axis in data["actuators"][2:]:
+            axis["serial"] = "20002"
+        with pytest.raises(DeviceError, match="serial number is 13992, the config expects 20002"):
+            open_lab_bench(type(lab.cfg.lab).model_validate(data))
+        assert _moves(lab.controllers[0]) == 0

@@ -94,16 +94,26 @@ class EmulatedLab:
                 axis.gain_backward = float(ratio)
         self.actuators = self._actuators()
         shared: dict[str, KIM101Emulator | Picomotor8742Emulator] = {}  # the controllers of several axes
+        links: dict[str, Picomotor8742Emulator] = {}  # the 8742 at each connection of a daisy chain
         for i, given in enumerate(self.actuators):
             port = self._port_of(len(self.controllers), _port(given.connection) if self.ports else 0)
             if given.kind == "kst101":
                 self.controllers.append(KST101Emulator(given.serial, self.table, i, port=port))
             elif given.serial in shared:
                 shared[given.serial].axes.append(i)
+            elif given.address is not None and given.connection in links:  # behind the chain's first controller
+                host = links[given.connection]
+                unit = Picomotor8742Emulator(given.serial, self.table, [i], address=given.address, link=host)
+                host.chained.append(unit)
+                shared[given.serial] = unit
             else:
                 emulator = KIM101Emulator if given.kind == "kim101" else Picomotor8742Emulator
-                shared[given.serial] = emulator(given.serial, self.table, [i], port=port)
-                self.controllers.append(shared[given.serial])
+                made = emulator(given.serial, self.table, [i], port=port)
+                if isinstance(made, Picomotor8742Emulator) and given.address is not None:
+                    made.address = given.address
+                    links[str(given.connection)] = made
+                shared[given.serial] = made
+                self.controllers.append(made)
         n_controllers = len(self.controllers)
         self.fiber = self._meter(lab.fiber_meter, PAPER_FIBER_METER, self.table.fiber_power_w, n_controllers)
         self.reference = self._meter(
@@ -176,7 +186,12 @@ class EmulatedLab:
         base.update(
             actuators=[
                 ActuatorConfig(
-                    name=n, kind=a.kind, serial=a.serial, channel=a.channel, connection=self.controller(n).url
+                    name=n,
+                    kind=a.kind,
+                    serial=a.serial,
+                    channel=a.channel,
+                    connection=self.controller(n).url,
+                    address=a.address,
                 ).model_dump()
                 for n, a in zip(self.cfg.testbed.axis_names, self.actuators, strict=True)
             ],
@@ -216,4 +231,5 @@ class EmulatedLab:
     def controller(self, axis_name: str) -> Controller:
         """The emulated controller of ``axis_name`` (a KIM101 drives up to four axes)."""
         serial = self.actuators[list(self.cfg.testbed.axis_names).index(axis_name)].serial
-        return next(c for c in self.controllers if c.serial == serial)
+        chained = [u for c in self.controllers if isinstance(c, Picomotor8742Emulator) for u in c.chained]
+        return next(c for c in [*self.controllers, *chained] if c.serial == serial)

@@ -2,10 +2,12 @@
 
 pylablib's ``Newport.Picomotor8742`` reaches it on its Ethernet path (``"127.0.0.1:PORT"``). It answers what that
 driver sends — ``*IDN?``, ``xxTP?``, ``xxPRnn``, ``xxPAnn``, ``xxMD?``, ``xxST``, ``AB``, ``xxVA``/``xxAC`` (set and
-query), ``xxQM?``, ``xxDH``, ``TB?`` — with ``;``-separated commands on a line and an optional ``n>`` address of a
-daisy-chained controller (only this one, address 1, answers). A motor moves at ``VA`` steps/s; a command the 8742
-does not know, or a move while another motor moves, is an error in its queue (``TB?``) and gets no reply. Faults as
-the Kinesis emulators': dropped replies, or a frozen controller.
+query), ``xxQM?``, ``xxDH``, ``TB?``, ``SA?``, ``SC?``, ``SD?`` — with ``;``-separated commands on a line and an
+optional ``n>`` address: this controller's (``address``) or one daisy-chained behind it on RS-485 (``chained``, which
+answer through its connection, as on the table). A motor moves at ``VA`` steps/s; a command the 8742 does not know,
+or a move while another of its motors moves, is an error in its queue (``TB?``) and gets no reply. Faults as the
+Kinesis emulators': dropped replies, or a frozen controller (a chained one answers nothing then; the one at the
+connection, nothing for the whole chain).
 """
 
 from __future__ import annotations
@@ -41,6 +43,11 @@ class Picomotor8742Emulator:
     received: list[str] = field(default_factory=list)
     #: called as each client connects (the emulated table starts its fault clock at the first).
     on_connect: Callable[[], None] | None = None
+    #: its RS-485 address, and the controllers daisy-chained behind it (they have no connection of their own).
+    address: int = 1
+    chained: list[Picomotor8742Emulator] = field(default_factory=list)
+    #: the controller whose connection it answers through, when it is chained behind one.
+    link: Picomotor8742Emulator | None = None
 
     def __post_init__(self) -> None:
         if not 1 <= len(self.axes) <= 4:
@@ -60,8 +67,8 @@ class Picomotor8742Emulator:
 
     @property
     def url(self) -> str:
-        """The address pylablib reaches it at (``127.0.0.1:PORT``, its Ethernet path)."""
-        return f"{self.host}:{self.port}"
+        """The address pylablib reaches it at (``127.0.0.1:PORT``, its Ethernet path; a chained one, its link's)."""
+        return self.link.url if self.link is not None else f"{self.host}:{self.port}"
 
     def close(self) -> None:
         """Stop listening and cut every connection."""
@@ -104,22 +111,36 @@ class Picomotor8742Emulator:
             self._error(6, "COMMAND DOES NOT EXIST")
             return None
         address, motor_text, mnemonic, query, argument = match.groups()
-        if address not in (None, "1"):
-            return None  # another controller of the chain: none is there
+        unit = self._unit(int(address)) if address else self
+        if unit is None:
+            return None  # no controller of the chain has that address
+        if unit is not self and (unit.faults.frozen or unit.faults.drop_replies > 0):
+            unit.faults.drop_replies = max(0, unit.faults.drop_replies - 1)
+            return None
         prefix = f"{address}>" if address else ""
         mnemonic = mnemonic.upper()
         motor = int(motor_text) if motor_text else 0
         if mnemonic in ("ST", "AB"):
-            self.stop_times.append(time.monotonic())
+            unit.stop_times.append(time.monotonic())
         with self.table.lock:
             self.table.update()
-            reply = self._command(mnemonic, motor, bool(query), argument)
+            reply = unit._command(mnemonic, motor, bool(query), argument)
         return None if reply is None else prefix + reply
+
+    def _unit(self, address: int) -> Picomotor8742Emulator | None:
+        """The controller of the chain at ``address``: this one, or one behind it."""
+        return next((u for u in (self, *self.chained) if u.address == address), None)
 
     def _command(self, mnemonic: str, motor: int, query: bool, argument: str) -> str | None:
         table = self.table
         if mnemonic == "*IDN" and query:
             return f"New_Focus 8742 v2.2 08/01/13 {self.serial}"
+        if mnemonic == "SA" and query:
+            return str(self.address)
+        if mnemonic == "SC" and query:  # the chain's addresses as a bit mask (bit n: address n)
+            return str(sum(1 << u.address for u in (self, *self.chained)))
+        if mnemonic == "SD" and query:
+            return "1"  # no scan under way
         if mnemonic == "TB" and query:
             code, message = self.errors.pop(0) if self.errors else (0, "NO ERROR DETECTED")
             return f"{code}, {message}"

@@ -461,10 +461,16 @@ def open_lab_bench(cfg: LabConfig, on_event: Callable[[str, str], None] | None =
 
 
 def _controllers(cfg: LabConfig) -> list[list[ActuatorConfig]]:
-    """The axes of ``cfg`` grouped by controller (a KIM101's channels together), in the order they first appear."""
+    """The axes of ``cfg`` grouped by what is opened at once, in the order they first appear.
+
+    A controller's axes go together (a KIM101's channels), and so do the 8742s of one daisy chain: they share the
+    connection of the one cabled to the computer.
+    """
     groups: dict[str, list[ActuatorConfig]] = {}
     for actuator in cfg.actuators:
-        groups.setdefault(actuator.serial, []).append(actuator)
+        chained = actuator.kind == "picomotor8742" and actuator.connection is not None
+        key = f"8742 link {actuator.connection}" if chained else actuator.serial
+        groups.setdefault(key, []).append(actuator)
     return list(groups.values())
 
 

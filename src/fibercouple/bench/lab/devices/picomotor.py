@@ -6,11 +6,15 @@ always accepts. A Picomotor has no encoder and no limit switch: the counter coun
 window is its only bound; a step's size differs by direction (±20 % and more) and drifts with load and temperature.
 
 ``connection`` is ``HOST`` or ``HOST:PORT`` (Ethernet; port 23 by default) or ``usb:N`` (the N-th 8742 on USB).
+8742s daisy-chained on RS-485 share the connection of the one cabled to the computer: each is reached by its
+``address`` (pylablib's ``multiaddr`` mode, every command prefixed ``n>``); they share one link and its lock, and
+each takes its own turns (two controllers of a chain move side by side).
 """
 
 from __future__ import annotations
 
 import contextlib
+import threading
 from typing import Any
 
 from fibercouple.bench.lab.devices.errors import DeviceError, MissingExtraError
@@ -36,35 +40,67 @@ def _connection(connection: str) -> tuple[Any, str]:
     return connection, "network"
 
 
-class PicomotorController(TurnTakingController):
-    """One 8742, shared by the axes on its four channels.
+class PicomotorLink:
+    """One connection to an 8742 (and the controllers daisy-chained behind it), shared and closed by its last user.
 
     :param connection: ``HOST``, ``HOST:PORT`` or ``usb:N``.
-    :param expected_serial: the serial number the config expects (the last word of ``*IDN?``).
-    :param expected_model: the expected model (8742).
+    :param chained: whether controllers are reached by address (pylablib's ``multiaddr``; no scan, which could
+        renumber them).
     :param timeout_s: the timeout of one query.
     """
 
-    def __init__(
-        self, connection: str, expected_serial: str, expected_model: str = "8742", timeout_s: float = 1.0
-    ) -> None:
-        super().__init__(f"controller {expected_model} {expected_serial}")
-        self.serial = expected_serial
+    def __init__(self, connection: str, chained: bool, timeout_s: float, label: str) -> None:
         try:
             from pylablib.devices import Newport
         except ImportError:
             raise MissingExtraError("pylablib") from None
-        self._newport = Newport
+        self.newport = Newport
+        self.lock = threading.RLock()  # one connection: a query and its reply are never split by another's
+        self._users = 0
         try:
             conn, backend = _connection(connection)
-            self._device = Newport.Picomotor8742(conn, backend=backend, timeout=timeout_s)
+            self.device = Newport.Picomotor8742(conn, backend=backend, timeout=timeout_s, multiaddr=chained, scan=False)
         except Exception as err:  # pylablib raises backend-specific errors
-            raise DeviceError(self.label, f"cannot connect through {connection!r}: {err}") from None
+            raise DeviceError(label, f"cannot connect through {connection!r}: {err}") from None
+
+    def use(self) -> None:
+        """One more controller uses the link."""
+        self._users += 1
+
+    def release(self) -> None:
+        """A controller is done with the link; the last one closes it (never raises)."""
+        self._users -= 1
+        if self._users <= 0:
+            with contextlib.suppress(Exception):  # closing must never mask the error that led here
+                self.device.close()
+
+
+class PicomotorController(TurnTakingController):
+    """One 8742, shared by the axes on its four channels.
+
+    :param link: its connection (its own, or the chain's).
+    :param expected_serial: the serial number the config expects (the last word of ``*IDN?``).
+    :param expected_model: the expected model (8742).
+    :param address: its address on a daisy chain (None: the controller at the connection, alone).
+    """
+
+    def __init__(
+        self, link: PicomotorLink, expected_serial: str, expected_model: str = "8742", address: int | None = None
+    ) -> None:
+        super().__init__(f"controller {expected_model} {expected_serial}")
+        self.serial = expected_serial
+        self.address = address
+        self._link = link
+        self._lock = link.lock
+        self._newport = link.newport
+        self._device = link.device
+        self._addr = {} if address is None else {"addr": address}
+        link.use()
         self._confirm_identity(expected_serial, expected_model)
 
     def _call(self, label: str, what: str, fn: Any, *args: Any, **kwargs: Any) -> Any:
         try:
-            return fn(*args, **kwargs)
+            return fn(*args, **kwargs, **self._addr)
         except (self._newport.NewportError, OSError, ValueError) as err:  # a timeout is a NewportBackendError
             raise DeviceError(label, f"{what} failed: {err}") from None
 
@@ -99,12 +135,30 @@ class PicomotorController(TurnTakingController):
         self._call(label, "stop", self._device.stop, axis=channel)
 
     def _device_close(self) -> None:
-        with contextlib.suppress(Exception):  # closing must never mask the error that led here
-            self._device.close()
+        self._link.release()
 
 
 def open_axes(axes: list[Any], timeout_s: float, retries: int) -> list[ChannelAxis]:
-    """The axes of one 8742 (``axes``: its ``lab.actuators`` entries, each with its channel)."""
+    """The axes of one 8742, or of the 8742s of one daisy chain (``axes``: their ``lab.actuators`` entries).
+
+    Each controller's identity is confirmed at its address; a mismatch closes the link and is refused.
+    """
+    by_serial: dict[str, list[Any]] = {}
+    for axis in axes:
+        by_serial.setdefault(axis.serial, []).append(axis)
     first = axes[0]
-    controller = PicomotorController(first.connection, first.serial, first.expected_model, timeout_s)
-    return [controller.axis(a.name, int(a.channel)) for a in axes]
+    chained = any(a.address is not None for a in axes)
+    link = PicomotorLink(first.connection, chained, timeout_s, f"controller {first.expected_model} {first.serial}")
+    link.use()  # held while the controllers open, so that a refused one does not close it under the others
+    opened: list[ChannelAxis] = []
+    try:
+        for serial, own in by_serial.items():
+            controller = PicomotorController(link, serial, own[0].expected_model, own[0].address)
+            opened += [controller.axis(a.name, int(a.channel)) for a in own]
+    except Exception:
+        for axis in opened:
+            axis.close()
+        raise
+    finally:
+        link.release()
+    return opened
