@@ -84,7 +84,15 @@ def main() -> None:
             }
             for k, v in deploy.items()
         },
-        "agent": {"agent": agent.get("agent"), "table_steps": agent.get("table_steps"), "passed": agent.get("passed")},
+        "agent": {
+            "agent": agent.get("agent"),
+            "table_steps": agent.get("table_steps"),
+            "passed": agent.get("passed"),
+            "tests": [
+                {k: t[k] for k in ("table_steps", "reached", "first_episode_success", "steps_to_goal")}
+                for t in agent.get("tests", [])
+            ],
+        },
     }
     print(f"{'stage':<12} {'table s':>8} {'wall s':>8} {'moves':>6}")
     for name in STAGES:
@@ -98,6 +106,11 @@ def main() -> None:
     print("play, median steps (true): " + ", ".join(f"{m:.0f} ({t:.0f})" for m, t in zip(play, plays, strict=True)))
     for name, figures in result["deploy"].items():
         print(f"deploy {name}: reached {figures['reached']:.0%}, first episode {figures['first_episode_success']:.0%}")
+    for test in result["agent"]["tests"]:
+        print(
+            f"agent after {test['table_steps']} table steps: reached {test['reached']:.0%}, first episode "
+            f"{test['first_episode_success']:.0%}, median steps {test['steps_to_goal']['median']:.0f}"
+        )
     if agent.get("agent"):
         print(f"agent {agent['agent']}: {agent['table_steps']} table steps, passed {agent['passed']}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
