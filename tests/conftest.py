@@ -33,8 +33,9 @@ def make_cfg(*overrides: str) -> Config:
 
 @pytest.fixture(scope="session", autouse=True)
 def _table_locks_of_this_session(tmp_path_factory: pytest.TempPathFactory) -> None:
-    """The table's locks in a folder of this test session (subprocesses inherit it), not the machine's."""
+    """The table's locks and journal in folders of this test session (subprocesses inherit them), not the machine's."""
     os.environ["FIBERCOUPLE_LOCK_DIR"] = str(tmp_path_factory.mktemp("locks"))
+    os.environ["FIBERCOUPLE_JOURNAL"] = str(tmp_path_factory.mktemp("journal") / "table-journal.jsonl")
 
 
 def default_ctrl_c() -> None:

@@ -339,7 +339,11 @@ def test_the_emulated_table_can_be_driven_by_a_beam_testbed() -> None:
         lab.close()
 
 
-def test_a_person_at_the_table_reads_moves_and_goes_back_to_neutral(tmp_path: Path, emulated: EmulatedLab) -> None:
+def test_a_person_at_the_table_reads_moves_and_goes_back_to_neutral(
+    tmp_path: Path, emulated: EmulatedLab, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import json
+
     from typer.testing import CliRunner
 
     from fibercouple.bench.lab.bench import lock_table
@@ -350,6 +354,8 @@ def test_a_person_at_the_table_reads_moves_and_goes_back_to_neutral(tmp_path: Pa
     cfg = lab_config(emulated)
     path = tmp_path / "lab.toml"
     save_config(cfg, path)
+    journal = tmp_path / "journal.jsonl"
+    monkeypatch.setenv("FIBERCOUPLE_JOURNAL", str(journal))
     start = [a.counter for a in emulated.table.axes]
     status = runner.invoke(app, ["lab", "status", "--config", str(path)])
     assert status.exit_code == 0 and f"m1x: counter {int(start[0])} (still; window" in status.output, status.output
@@ -367,6 +373,13 @@ def test_a_person_at_the_table_reads_moves_and_goes_back_to_neutral(tmp_path: Pa
     neutral = runner.invoke(app, ["lab", "neutral", "--config", str(path)])
     assert neutral.exit_code == 0 and "at neutral:" in neutral.output, neutral.output
     assert [a.counter for a in emulated.table.axes] == start
+    # What moved is in the table's journal (the dry run and the refused move are not: nothing moved).
+    entries = [json.loads(line) for line in journal.read_text().splitlines()]
+    assert [e["command"] for e in entries] == ["lab move --axis m2x --by 25000", "lab neutral"]
+    assert entries[0]["after_steps"][2] - entries[0]["before_steps"][2] == 25000 and entries[0]["outcome"] == "done"
+    assert entries[1]["after_steps"] == [int(x) for x in start] and entries[1]["power"] > 0.9
+    shown = runner.invoke(app, ["lab", "journal"])
+    assert shown.exit_code == 0 and f"lab neutral: done, m2x {int(start[2]) + 25000}→{int(start[2])}" in shown.output
     held = lock_table(cfg.lab)  # another holder of the table
     try:
         busy = runner.invoke(app, ["lab", "status", "--config", str(path)])

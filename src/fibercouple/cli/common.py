@@ -107,7 +107,7 @@ WORKFLOW = (
         "doctor",
     ),
     *("list", "show", "run", "status", "report"),  # study (config has show alone)
-    *("check", "status", "read", "move", "neutral", "find-light", "scan", "dead-zone", "emulate"),  # lab
+    *("check", "status", "read", "move", "neutral", "find-light", "scan", "dead-zone", "journal", "emulate"),  # lab
 )
 
 

@@ -151,6 +151,31 @@ def _on_the_table(config: Path | None, set_: list[str] | None, what: str) -> Ite
         bench.close()
 
 
+@contextlib.contextmanager
+def _journaled(command: str, bench: Any) -> Iterator[dict[str, Any]]:
+    """Record a command that moves in the table's journal: the counters before and after, how it ended.
+
+    The body may put ``power`` (the reading after) and ``note`` into the dict it is given.
+    """
+    from fibercouple.bench.lab.journal import record
+
+    before = bench.positions_steps()
+    told: dict[str, Any] = {}
+    outcome = "failed"
+    try:
+        yield told
+        outcome = "done"
+    except KeyboardInterrupt:
+        outcome = "stopped"
+        raise
+    finally:
+        try:
+            after = bench.positions_steps()
+        except Exception:  # the table is gone: the journal says so rather than failing
+            after = None
+        record(command, bench.axis_names, before, after, told.get("power"), outcome, told.get("note", ""))
+
+
 def _lab_settings(config: Path | None, set_: list[str] | None) -> Config:
     """The configuration of a command on the table; refused with a sentence when it is not a lab configuration."""
     cfg = settings(config, set_)
@@ -185,7 +210,9 @@ def lab_scan(
             typer.echo(plan_scan(guard, bench, axis, range_steps, points).describe())
             typer.echo("dry run: nothing was moved")
             return
-        readings = scan_axis(guard, bench, axis, range_steps, points, echo=typer.echo)
+        with _journaled(f"lab scan --axis {axis}", bench) as told:
+            readings = scan_axis(guard, bench, axis, range_steps, points, echo=typer.echo)
+            told["note"] = f"{points} points over {range_steps} steps, back at the start"
     path = write_scan_csv(out or Path(f"scan_{axis}.csv"), *readings)
     typer.echo(f"written: {path}")
 
@@ -209,7 +236,9 @@ def lab_dead_zone(
             typer.echo(plan_dead_zone(guard, bench, axis, repeats, far_steps).describe())
             typer.echo("dry run: nothing was moved")
             return
-        zones = measure_dead_zone(guard, bench, axis, repeats, far_steps, min_change=min_change, echo=typer.echo)
+        with _journaled(f"lab dead-zone --axis {axis}", bench) as told:
+            zones = measure_dead_zone(guard, bench, axis, repeats, far_steps, min_change=min_change, echo=typer.echo)
+            told["note"] = f"{repeats} measurements, median {np.median(zones):.0f} steps, back at the start"
     path = write_dead_zone_csv(out or Path(f"dead_zone_{axis}.csv"), zones)
     typer.echo(f"dead zone of {axis}: median {np.median(zones):.0f} steps, max {zones.max()}; written: {path}")
 
@@ -253,7 +282,9 @@ def lab_find_light(
             _print_search_plan(procedure.search_grid(guard, centre), bench, guard, where)
             return
         typer.echo(f"find-light: P {guard.read_power():.4f} here; searching around {where}, that first")
-        report = procedure.find_light(guard, centre, echo=typer.echo)
+        with _journaled("lab find-light", bench) as told:
+            report = procedure.find_light(guard, centre, echo=typer.echo)
+            told["power"] = report.power
         counters = bench.positions_steps()
     centre_power = report.power if report.centre_power is None else report.centre_power
     if report.power <= centre_power:
@@ -375,7 +406,11 @@ def lab_move(
     from fibercouple.bench.lab.manual import plan_move, target_of
 
     with _on_the_table(config, set_, "the move") as (_, bench, guard):
-        _move_as_planned(bench, guard, plan_move(guard, bench, target_of(guard, axis, by, to)), dry_run, "done")
+        target = target_of(guard, axis, by, to)
+        how = f"--by {by}" if by is not None else f"--to {to}"
+        _move_as_planned(
+            bench, guard, plan_move(guard, bench, target), dry_run, "done", f"lab move --axis {axis} {how}"
+        )
 
 
 @lab_app.command("neutral")
@@ -389,17 +424,35 @@ def lab_neutral(
 
     with _on_the_table(config, set_, "the move to neutral") as (cfg, bench, guard):
         plan = plan_move(guard, bench, np.rint(cfg.reset.neutral_steps).astype(np.int64))
-        _move_as_planned(bench, guard, plan, dry_run, "at neutral")
+        _move_as_planned(bench, guard, plan, dry_run, "at neutral", "lab neutral")
 
 
-def _move_as_planned(bench: Any, guard: Any, plan: Any, dry_run: bool, done: str) -> None:
+def _move_as_planned(bench: Any, guard: Any, plan: Any, dry_run: bool, done: str, command: str) -> None:
     """Print the plan; unless a dry run, move through the guard and say where the axes are and the power there."""
     typer.echo(plan.describe(guard.axis_names))
     if dry_run:
         typer.echo("dry run: nothing was moved")
         return
-    guard.move_to(plan.target_steps)
-    typer.echo(f"{done}: {_counters(bench)}; P {guard.read_power():.4f}")
+    with _journaled(command, bench) as told:
+        guard.move_to(plan.target_steps)
+        told["power"] = guard.read_power()
+    typer.echo(f"{done}: {_counters(bench)}; P {told['power']:.4f}")
+
+
+@lab_app.command("journal")
+def lab_journal(
+    last: Annotated[int, typer.Option(min=1, help="Show the last N entries.", metavar="N")] = 20,
+) -> None:
+    """What was done to the table by hand: each lab move, neutral, find-light, scan and dead-zone, newest last."""
+    from fibercouple.bench.lab.journal import describe, journal_path, read
+
+    entries = read(last)
+    if not entries:
+        typer.echo(f"the table's journal {journal_path()} has no entries yet")
+        return
+    for entry in entries:
+        typer.echo(describe(entry))
+    typer.echo(f"({len(entries)} entries of {journal_path()})")
 
 
 def doctor() -> None:
