@@ -2,9 +2,10 @@
 
 From the top: cli → studies, holding, commission → agents → aligners → episodes → env → bench → config → optics (agents
 may use aligners, never the reverse). The optics are pure numpy; the config takes the paper's
-figures from them as defaults and is read by every layer above. ``errors`` imports nothing, ``locks`` only
-``errors``, and both may be imported by all. The bench's core never imports the lab side (``bench.lab``) or the
-emulators (``bench.emulators``); the emulators need only the config and the optics, like ophyd-async's ``sim/``.
+figures from them as defaults and is read by every layer above. ``errors`` imports nothing, ``locks`` and
+``alerts`` only ``errors``, and all three may be imported by all. The bench's core never imports the lab side
+(``bench.lab``) or the emulators (``bench.emulators``); the emulators need only the config and the optics, like
+ophyd-async's ``sim/``.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ PACKAGE = Path(__file__).resolve().parents[2] / "src" / "fibercouple"
 ALLOWED = {
     "errors": set(),
     "locks": set(),
+    "alerts": set(),
     "optics": {"optics"},
     "config": {"config", "optics"},
     "bench": {"bench", "optics", "config"},
@@ -49,7 +51,7 @@ ALLOWED = {
     "holding": {"holding", "agents", "aligners", "episodes", "env", "bench", "optics", "store", "plots", "config"},
 }
 SUBLAYERS = ("bench.lab", "bench.emulators")
-LEAVES = ("errors", "locks")
+LEAVES = ("errors", "locks", "alerts")
 
 
 def _layer_of(module: str) -> str | None:

@@ -146,6 +146,35 @@ SetOption = Annotated[
 SeedOption = Annotated[int | None, typer.Option(min=0, help="Seed (overrides the config's seed).")]
 GoalOption = Annotated[float | None, typer.Option(help="The power to reach (env.p_goal).", metavar="P")]
 MaxEpisodesOption = Annotated[int, typer.Option(min=1, help="Give up after this many episodes.", metavar="N")]
+AlertOption = Annotated[
+    str | None,
+    typer.Option(
+        "--alert",
+        help="Run this command on an alert (coupling lost, the laser off too long, a fault, the end), the event in "
+        "FIBERCOUPLE_ALERT_* variables and as JSON on its stdin; see docs/lab.md.",
+        metavar="CMD",
+    ),
+]
+AlertAfterOption = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--alert-after",
+        help="When to alert (repeatable): recouplings=N (default 3), lost=TIME (30m), laser=TIME (10m).",
+        metavar="KEY=VALUE",
+    ),
+]
+
+
+def alerter(command: str | None, after: list[str] | None, source: str) -> Any:
+    """The :class:`~fibercouple.alerts.Alerter` of ``--alert`` and ``--alert-after`` (refused with a sentence)."""
+    from fibercouple.alerts import Alerter, parse_alert_after
+
+    rules = parse_alert_after(after or [])
+    if after and command is None:
+        fail("--alert-after sets when to alert: give the command to run with --alert CMD")
+    return Alerter(command, rules, source, echo=typer.echo)
+
+
 StrictOption = Annotated[
     bool,
     typer.Option(

@@ -9,12 +9,15 @@ from typing import Annotated, Any
 import typer
 
 from fibercouple.cli.common import (
+    AlertAfterOption,
+    AlertOption,
     ConfigOption,
     GoalOption,
     MaxEpisodesOption,
     SeedOption,
     SetOption,
     StrictOption,
+    alerter,
     echo_event,
     fail,
     overrides,
@@ -181,6 +184,8 @@ def hold(
     ] = None,
     seed: SeedOption = None,
     strict: StrictOption = False,
+    alert: AlertOption = None,
+    alert_after: AlertAfterOption = None,
 ) -> None:
     """Hold the coupling: read the power every period and re-couple with an agent or an aligner when it drops.
 
@@ -218,6 +223,7 @@ def hold(
         max_episodes=max_episodes,
     )
     folder = out or Path("runs") / f"hold-{time.strftime('%Y%m%d-%H%M%S')}"
+    alerts = alerter(alert, alert_after, f"hold {folder}")
     events = EventRelay(echo=typer.echo)
     env = make_env(cfg, on_event=events)
     shape = policy.observation_shape
@@ -233,7 +239,7 @@ def hold(
         f"a reading every {hold_settings.period_s:g} s; writing {folder}"
     )
     try:
-        summary = hold_coupling(env, policy, hold_settings, folder, seed=cfg.seed, events=events)
+        summary = hold_coupling(env, policy, hold_settings, folder, seed=cfg.seed, events=events, alerter=alerts)
     finally:
         env.close()
     typer.echo("written: " + ", ".join(summary.files))

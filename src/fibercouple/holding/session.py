@@ -24,6 +24,7 @@ import gymnasium as gym
 import numpy as np
 
 from fibercouple.agents.progress import clock_text
+from fibercouple.alerts import Alerter, CouplingWatch
 from fibercouple.bench.protocol import Waitable
 from fibercouple.config import Config, save_config
 from fibercouple.env.fiber_env import fiber_env
@@ -185,6 +186,7 @@ def hold_coupling(
     interval_s: float = 30.0,
     sleep: Callable[[float], None] = time.sleep,
     events: EventRelay | None = None,
+    alerter: Alerter | None = None,
 ) -> HoldSummary:
     """Hold the coupling of ``env``'s bench with ``policy`` (a trained agent or an aligner) until the duration ends.
 
@@ -196,6 +198,8 @@ def hold_coupling(
     :param seed: the first reset's seed (on the testbed it restarts the simulation).
     :param sleep: how to wait on the table's wall clock (tests pass a fake).
     :param events: the relay the env's bench reports to; its events go to the log too.
+    :param alerter: raises ``coupling-lost``, ``coupling-regained``, ``laser-off``, ``fault`` and ``finished``
+        (:mod:`fibercouple.alerts`).
     """
     name = name or policy.name
     inner = fiber_env(env)
@@ -205,7 +209,7 @@ def hold_coupling(
     save_config(cfg, out_dir / "config.toml")
     log = HoldLog(out_dir / "hold.sqlite")
     line = _Line(stream if stream is not None else sys.stdout, interval_s)
-    session = _Session(env, policy, settings, log, line, name, sleep)
+    session = _Session(env, policy, settings, log, line, name, sleep, alerter)
     if events is not None:
         events.attach(session.event)
     error: BaseException | None = None
@@ -225,6 +229,12 @@ def hold_coupling(
     if events is not None:
         events.attach(None)
     summary = session.summary(str(error) if error is not None else None)
+    if alerter is not None:
+        alerter.close()
+        if error is not None:
+            alerter.send("fault", f"the hold stopped: {error}", hours=summary.hours)
+        elif session.stopped_by == "duration":
+            alerter.send("finished", _final_line(summary), hours=summary.hours)
     spans = [(r.start_time_s, r.end_time_s) for r in session.records]
     summary.files = [str(p) for p in _write_outputs(log, summary, settings, out_dir, name, spans)]
     log.close()
@@ -246,8 +256,11 @@ class _Session:
         line: _Line,
         name: str,
         sleep: Callable[[float], None],
+        alerter: Alerter | None = None,
     ) -> None:
         self.env = env
+        self.alerter = alerter
+        self.watch = None if alerter is None else CouplingWatch(alerter, settings.threshold)
         self.inner = fiber_env(env)
         self.policy = policy
         self.settings = settings
@@ -271,6 +284,8 @@ class _Session:
         """An event of the bench: logged; a laser pause opens a dark span, its end closes it."""
         now = self.now()
         self.log.event(now, kind, message)
+        if self.alerter is not None:
+            self.alerter.bench_event(kind, message)
         if kind == "laser_pause":
             self._dark.append([now, math.nan])
         elif kind == "laser_resume" and self._dark and math.isnan(self._dark[-1][1]):
@@ -282,6 +297,8 @@ class _Session:
 
     def reading(self, time_s: float, power: float, phase: str = "watch") -> None:
         self.log.reading(time_s, power, phase)
+        if self.watch is not None and phase == "watch":
+            self.watch.reading(time_s, power)
         if self._last is not None:
             start = self._last[0]
             dark = dark_overlap_s(np.array([start]), np.array([time_s]), self.dark_spans(time_s))[0]
@@ -365,6 +382,8 @@ class _Session:
         rec = Recoupling(start_time_s, self.now(), self.power, power, steps, episodes, reset_moves, reached)
         self.log.recoupling(rec)
         self.records.append(rec)
+        if self.watch is not None:
+            self.watch.recoupling(reached, power)
         self.power = power
         verdict = "re-coupled" if reached else f"not re-coupled after {episodes} episodes"
         self.line.message(

@@ -1,0 +1,208 @@
+"""Alerts: a command of the lab's choosing, run when a table that nobody watches needs a person.
+
+``--alert CMD`` (on ``hold``, ``train`` and ``commission``) names a program and its arguments (split as a shell
+would, run without a shell). It runs once per event, with the event in environment variables —
+``FIBERCOUPLE_ALERT_KIND``, ``FIBERCOUPLE_ALERT_MESSAGE``, ``FIBERCOUPLE_ALERT_SOURCE`` — and as one JSON object on
+its standard input (``kind``, ``message``, ``source``, ``time`` and the event's figures). The events:
+
+| kind | when |
+|---|---|
+| ``coupling-lost`` | (hold) below the threshold through ``recouplings`` re-couplings in a row, or for ``lost`` |
+| ``coupling-regained`` | (hold) the power is above the threshold again after a ``coupling-lost`` |
+| ``laser-off`` | the laser has been off (the reference meter dark) for ``laser`` |
+| ``fault`` | the command stopped on a device fault or another error: the message is its sentence |
+| ``finished`` | the command ended as planned |
+
+``--alert-after`` sets the thresholds: ``recouplings=N`` (default 3), ``lost=TIME`` (default 30m), ``laser=TIME``
+(default 10m); a TIME is ``90s``, ``30m`` or ``2h``. An alert command that fails or hangs (it is given 30 s) is said
+on the console and never stops the command. This module imports nothing of the package but its errors, so every
+layer can raise alerts.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shlex
+import subprocess
+import threading
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, replace
+from typing import Any
+
+from fibercouple.errors import ConfigError
+
+#: How long an alert command may run before it is given up on (s).
+ALERT_TIMEOUT_S = 30.0
+KINDS = ("coupling-lost", "coupling-regained", "laser-off", "fault", "finished")
+_TIME = re.compile(r"^(\d+(?:\.\d*)?)\s*(s|m|h)?$")
+
+
+@dataclass(frozen=True)
+class AlertRules:
+    """When an alert is raised (see the module docstring)."""
+
+    recouplings: int = 3
+    lost_s: float = 1800.0
+    laser_s: float = 600.0
+
+
+def _seconds(text: str, key: str) -> float:
+    match = _TIME.match(text.strip())
+    if match is None:
+        raise ConfigError(f"--alert-after {key}={text!r}: expected a time such as 90s, 30m or 2h")
+    value = float(match.group(1))
+    return value * {"s": 1.0, "m": 60.0, "h": 3600.0}[match.group(2) or "s"]
+
+
+def parse_alert_after(texts: Iterable[str]) -> AlertRules:
+    """The rules of ``--alert-after KEY=VALUE`` (repeatable): ``recouplings=N``, ``lost=TIME``, ``laser=TIME``."""
+    rules = AlertRules()
+    for text in texts:
+        key, sep, value = text.partition("=")
+        key = key.strip()
+        if not sep or key not in ("recouplings", "lost", "laser"):
+            raise ConfigError(
+                f"--alert-after {text!r}: expected recouplings=N, lost=TIME or laser=TIME (e.g. lost=30m)"
+            )
+        if key == "recouplings":
+            if not value.strip().isdigit() or int(value) < 1:
+                raise ConfigError(f"--alert-after recouplings={value!r}: expected a whole number of at least 1")
+            rules = replace(rules, recouplings=int(value))
+        else:
+            seconds = _seconds(value, key)
+            if seconds <= 0:
+                raise ConfigError(f"--alert-after {key}={value!r}: expected a time above zero")
+            rules = replace(rules, lost_s=seconds) if key == "lost" else replace(rules, laser_s=seconds)
+    return rules
+
+
+class Alerter:
+    """Raises alerts for one command (``command`` None: none is raised, the events are still followed).
+
+    :param source: what the alert is about, e.g. ``hold runs/hold-20261215`` (in every alert).
+    :param echo: where a line about each alert, and about an alert command that failed, goes.
+    """
+
+    def __init__(
+        self,
+        command: str | None,
+        rules: AlertRules | None = None,
+        source: str = "",
+        echo: Callable[[str], None] = print,
+    ) -> None:
+        self.argv = _argv(command) if command else None
+        self.rules = rules or AlertRules()
+        self.source = source
+        self.echo = echo
+        self.sent: list[dict[str, Any]] = []
+        self._laser_timer: threading.Timer | None = None
+        self._lock = threading.Lock()
+
+    def send(self, kind: str, message: str, **figures: Any) -> None:
+        """Raise an alert now (see the module docstring); never raises."""
+        event = {"kind": kind, "message": message, "source": self.source, "time": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+        event.update(figures)
+        with self._lock:
+            self.sent.append(event)
+        if self.argv is None:
+            return
+        env = {
+            **os.environ,
+            "FIBERCOUPLE_ALERT_KIND": kind,
+            "FIBERCOUPLE_ALERT_MESSAGE": message,
+            "FIBERCOUPLE_ALERT_SOURCE": self.source,
+        }
+        try:
+            done = subprocess.run(
+                self.argv, input=json.dumps(event, default=str), text=True, env=env, capture_output=True,
+                timeout=ALERT_TIMEOUT_S, check=False,
+            )  # fmt: skip
+        except (OSError, subprocess.TimeoutExpired) as err:
+            self.echo(
+                f"note: the alert command {shlex.join(self.argv)} could not run ({err}); the {kind} alert is lost"
+            )
+            return
+        if done.returncode != 0:
+            tail = (done.stderr or done.stdout).strip().splitlines()[-1:] or [""]
+            self.echo(f"note: the alert command ended with status {done.returncode} ({tail[0]}) for the {kind} alert")
+        else:
+            self.echo(f"alert sent: {kind}")
+
+    def bench_event(self, kind: str, message: str) -> None:
+        """A bench event: a laser pause starts the clock of ``laser-off``, its end stops it."""
+        if kind == "laser_pause":
+            self._cancel_laser()
+            timer = threading.Timer(self.rules.laser_s, self._laser_off, args=(message,))
+            timer.daemon = True
+            self._laser_timer = timer
+            timer.start()
+        elif kind == "laser_resume":
+            self._cancel_laser()
+
+    def close(self) -> None:
+        """No more alerts from the bench (a laser pause that outlasts the command raises none)."""
+        self._cancel_laser()
+
+    def _laser_off(self, message: str) -> None:
+        minutes = self.rules.laser_s / 60
+        self.send("laser-off", f"the laser has been off for {minutes:g} min: {message}", laser_off_s=self.rules.laser_s)
+
+    def _cancel_laser(self) -> None:
+        if self._laser_timer is not None:
+            self._laser_timer.cancel()
+            self._laser_timer = None
+
+
+class CouplingWatch:
+    """``coupling-lost`` and ``coupling-regained`` for a hold: fed each reading and each re-coupling's outcome."""
+
+    def __init__(self, alerter: Alerter, threshold: float) -> None:
+        self.alerter = alerter
+        self.threshold = threshold
+        self.failed_in_row = 0
+        self.below_since_s: float | None = None
+        self.lost = False
+
+    def reading(self, time_s: float, power: float) -> None:
+        """A reading of the power on the bench's clock (s)."""
+        if power >= self.threshold:
+            if self.lost:
+                self.alerter.send("coupling-regained", f"the power is back above {self.threshold:g}: P {power:.3f}",
+                                  power=power)  # fmt: skip
+            self.lost, self.failed_in_row, self.below_since_s = False, 0, None
+            return
+        if self.below_since_s is None:
+            self.below_since_s = time_s
+        below_s = time_s - self.below_since_s
+        if not self.lost and below_s >= self.alerter.rules.lost_s:
+            self._lose(f"the power has been below {self.threshold:g} for {below_s / 60:.0f} min: P {power:.3f}", power)
+
+    def recoupling(self, reached: bool, power: float) -> None:
+        """A re-coupling ended (``reached``: at the goal)."""
+        self.failed_in_row = 0 if reached else self.failed_in_row + 1
+        rules = self.alerter.rules
+        if not self.lost and self.failed_in_row >= rules.recouplings:
+            self._lose(
+                f"{self.failed_in_row} re-couplings in a row did not bring the power back above {self.threshold:g}: "
+                f"P {power:.3f}",
+                power,
+            )
+
+    def _lose(self, message: str, power: float) -> None:
+        self.lost = True
+        self.alerter.send("coupling-lost", message, power=power, failed_recouplings=self.failed_in_row)
+
+
+def _argv(command: str) -> list[str]:
+    try:
+        argv = shlex.split(command)
+    except ValueError as err:
+        raise ConfigError(f"--alert {command!r} cannot be read as a command ({err})") from None
+    if not argv:
+        raise ConfigError(
+            "--alert is empty: give the command to run, e.g. --alert 'mail -s fibercouple lab@example.org'"
+        )
+    return argv

@@ -1,0 +1,94 @@
+"""Alerts: the rules, the command that runs, and a hold that loses its coupling and gets it back."""
+
+from __future__ import annotations
+
+import io
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fibercouple.alerts import Alerter, AlertRules, CouplingWatch, parse_alert_after
+from fibercouple.episodes.policy import HoldPolicy
+from fibercouple.errors import ConfigError
+from fibercouple.holding import hold_coupling
+from tests.conftest import make_cfg
+from tests.unit.holding.test_guard import _knocked_env, _settings
+
+
+def test_the_rules_read_as_people_write_them() -> None:
+    assert parse_alert_after([]) == AlertRules(3, 1800.0, 600.0)
+    assert parse_alert_after(["recouplings=5", "lost=2h", "laser=90s"]) == AlertRules(5, 7200.0, 90.0)
+    for bad, message in (("lost=soon", "expected a time"), ("recouplings=0", "at least 1"), ("dark=5m", "expected")):
+        with pytest.raises(ConfigError, match=message):
+            parse_alert_after([bad])
+
+
+def test_the_alert_command_gets_the_event_in_its_environment_and_on_stdin(tmp_path: Path) -> None:
+    out = tmp_path / "alert.json"
+    script = (
+        "import json, os, sys; e = json.load(sys.stdin); "
+        f"e['env'] = os.environ['FIBERCOUPLE_ALERT_KIND']; open({str(out)!r}, 'w').write(json.dumps(e))"
+    )
+    lines: list[str] = []
+    alerter = Alerter(f"{sys.executable} -c {json.dumps(script)}", source="hold runs/h", echo=lines.append)
+    alerter.send("fault", "the fiber meter answers NaN", hours=1.5)
+    event = json.loads(out.read_text())
+    assert event["kind"] == event["env"] == "fault" and event["source"] == "hold runs/h" and event["hours"] == 1.5
+    assert lines == ["alert sent: fault"]
+    failing = Alerter(f"{sys.executable} -c 'import sys; sys.exit(3)'", echo=lines.append)
+    failing.send("finished", "done")  # said, never raised
+    assert "ended with status 3" in lines[-1]
+    missing = Alerter("/nonexistent/alert", echo=lines.append)
+    missing.send("finished", "done")
+    assert "could not run" in lines[-1]
+    with pytest.raises(ConfigError, match="--alert is empty"):
+        Alerter("  ")
+
+
+def test_a_laser_pause_longer_than_the_rule_alerts_once_and_a_short_one_not() -> None:
+    alerter = Alerter(None, AlertRules(laser_s=0.05), echo=lambda line: None)
+    alerter.bench_event("laser_pause", "the reference reads 1e-07 W")
+    alerter.bench_event("laser_resume", "back")
+    alerter.bench_event("laser_pause", "the reference reads 1e-07 W")
+    import time
+
+    time.sleep(0.3)
+    alerter.close()
+    assert [e["kind"] for e in alerter.sent] == ["laser-off"]
+
+
+def test_coupling_lost_after_failed_recouplings_or_time_and_regained() -> None:
+    alerter = Alerter(None, AlertRules(recouplings=2, lost_s=100.0), echo=lambda line: None)
+    watch = CouplingWatch(alerter, 0.8)
+    watch.reading(0.0, 0.5)
+    watch.recoupling(False, 0.5)
+    watch.reading(10.0, 0.5)
+    assert alerter.sent == []
+    watch.recoupling(False, 0.5)
+    assert [e["kind"] for e in alerter.sent] == ["coupling-lost"]
+    watch.recoupling(False, 0.5)
+    watch.reading(500.0, 0.5)  # lost already: said once
+    watch.reading(510.0, 0.9)
+    assert [e["kind"] for e in alerter.sent] == ["coupling-lost", "coupling-regained"]
+    watch.reading(520.0, 0.5)
+    watch.reading(619.0, 0.5)
+    assert len(alerter.sent) == 2
+    watch.reading(620.0, 0.5)  # 100 s below the threshold
+    assert [e["kind"] for e in alerter.sent][-1] == "coupling-lost" and "for 2 min" in alerter.sent[-1]["message"]
+
+
+def test_a_hold_that_cannot_re_couple_alerts_that_the_coupling_is_lost_then_finishes(tmp_path: Path) -> None:
+    cfg = make_cfg("seed=3")
+    env, bench = _knocked_env(cfg)  # knocked off at 600 s; the policy that holds cannot bring it back
+    alerter = Alerter(None, AlertRules(recouplings=3), echo=lambda line: None)
+    summary = hold_coupling(
+        env, HoldPolicy(), _settings(duration_s=1200.0, max_episodes=1), tmp_path / "g", name="hold", seed=3,
+        stream=io.StringIO(), alerter=alerter,
+    )  # fmt: skip
+    assert bench.knocked and summary.recouplings >= 3 and summary.recouplings_reached == 0
+    kinds = [e["kind"] for e in alerter.sent]
+    assert kinds == ["coupling-lost", "finished"]
+    assert alerter.sent[0]["failed_recouplings"] == 3 and np.isfinite(alerter.sent[0]["power"])
