@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 import fibercouple.commission.learn as learn
+from fibercouple.alerts import Alerter, AlertRules
 from fibercouple.bench.emulators import EmulatedLab
 from fibercouple.bench.emulators.faults import Fault, apply
 from fibercouple.commission import CommissionError, CommissionOptions, commission
@@ -196,8 +197,10 @@ def test_a_laser_pause_pauses_a_stage_and_a_fault_fails_it_until_the_same_comman
             "m1x: point 1/": laser_off_for_a_second,
             "m1y: repeat 1/": lambda: apply(lab, Fault("nan", "fiber")),
         })  # fmt: skip
+        alerts = Alerter(None, AlertRules(laser_s=0.3), echo=lambda line: None)
         with pytest.raises(CommissionError, match=r"stage play failed: .* the same command continues at play"):
-            commission(cfg, tmp_path / "c", options, echo=hooks, until="play")
+            commission(cfg, tmp_path / "c", options, echo=hooks, until="play", alerter=alerts)
+        assert [e["kind"] for e in alerts.sent] == ["laser-off", "fault"] and alerts.sent[1]["stage"] == "play"
         text = "\n".join(hooks.lines)
         assert "pausing until" in text and "resuming" in text
         state = json.loads((tmp_path / "c" / "commission.json").read_text())
@@ -207,8 +210,9 @@ def test_a_laser_pause_pauses_a_stage_and_a_fault_fails_it_until_the_same_comman
         ]
         apply(lab, Fault("nan", "fiber"), on=False)
         again: list[str] = []
-        folder = commission(cfg, tmp_path / "c", options, echo=again.append, until="play")
+        folder = commission(cfg, tmp_path / "c", options, echo=again.append, until="play", alerter=alerts)
         assert folder.done("play") and again[0].startswith("[1/1] play")
+        assert alerts.sent[-1]["kind"] == "finished"
         assert not any("m1x: repeat" in line for line in again)
     finally:
         lab.close()

@@ -8,7 +8,17 @@ from typing import Annotated
 
 import typer
 
-from fibercouple.cli.common import ConfigOption, GoalOption, SetOption, fail, settings, stopped_by
+from fibercouple.cli.common import (
+    AlertAfterOption,
+    AlertOption,
+    ConfigOption,
+    GoalOption,
+    SetOption,
+    alerter,
+    fail,
+    settings,
+    stopped_by,
+)
 
 
 def commission(
@@ -53,6 +63,8 @@ def commission(
     pretrain_steps: Annotated[
         int, typer.Option(min=1, help="Steps of pre-training on the calibrated testbed (--agent ALGO).", metavar="N")
     ] = 20_000,
+    alert: AlertOption = None,
+    alert_after: AlertAfterOption = None,
 ) -> None:
     """Commission a table: check, first light, scans, play, couple, testbed, agent, deploy test, report.
 
@@ -66,6 +78,7 @@ def commission(
 
     cfg = settings(config, set_, {"env.p_goal": goal})
     folder = out or Path("commission") / time.strftime("%Y-%m-%d")
+    alerts = alerter(alert, alert_after, f"commission {folder}")
     try:
         options = CommissionOptions(
             wiggle_steps=wiggle, scan_range_steps=scan_range, scan_points=scan_points, play_repeats=play_repeats,
@@ -77,7 +90,7 @@ def commission(
     try:
         done = run_commission(
             cfg, folder, options, echo=typer.echo, confirm=lambda q: typer.confirm(q, default=False), start=start,
-            until=until, redo=redo, config_file=str(config) if config else "",
+            until=until, redo=redo, config_file=str(config) if config else "", alerter=alerts,
         )  # fmt: skip
     except KeyboardInterrupt:
         fail(

@@ -9,11 +9,14 @@ from typing import Annotated
 import typer
 
 from fibercouple.cli.common import (
+    AlertAfterOption,
+    AlertOption,
     ConfigOption,
     GoalOption,
     SeedOption,
     SetOption,
     StrictOption,
+    alerter,
     echo_event,
     fail,
     overrides,
@@ -59,28 +62,40 @@ def train(
             metavar="SOURCE",
         ),
     ] = None,
+    alert: AlertOption = None,
+    alert_after: AlertAfterOption = None,
 ) -> None:
     """Train an agent; checkpoints let it continue after Ctrl-C or a crash (--resume)."""
     from fibercouple.agents.train import train as run_training
+    from fibercouple.errors import FiberCoupleError
     from fibercouple.store.run_dir import RunDir
 
     flags = {"agent.algo": algo, "env.p_goal": goal, "train.demos": demos}
-    if resume is not None:
-        if config is not None or set_ or any(v is not None for v in (algo, goal, seed, init_from, demos)):
-            fail(
-                "--resume continues a run with its own saved settings (its demonstrations too); only --steps may change"
-            )
-        cfg = RunDir.open(resume).config(overrides(None, {"train.total_steps": steps}))
-        result = run_training(cfg, resume, resume=True)
-    else:
-        base = None
-        if init_from is not None:  # the agent (algorithm, networks, residual) of the run it starts from
-            from fibercouple.agents.transfer import fine_tune_base
+    alerts = alerter(alert, alert_after, f"train {resume or out or 'runs/'}")
+    try:
+        if resume is not None:
+            if config is not None or set_ or any(v is not None for v in (algo, goal, seed, init_from, demos)):
+                fail(
+                    "--resume continues a run with its own saved settings (its demonstrations too); only --steps may "
+                    "change"
+                )
+            cfg = RunDir.open(resume).config(overrides(None, {"train.total_steps": steps}))
+            result = run_training(cfg, resume, resume=True)
+        else:
+            base = None
+            if init_from is not None:  # the agent (algorithm, networks, residual) of the run it starts from
+                from fibercouple.agents.transfer import fine_tune_base
 
-            base = fine_tune_base(init_from)
-        cfg = settings(config, set_, {**flags, "train.total_steps": steps, "seed": seed}, base)
-        result = run_training(cfg, out, init_from=init_from, init_replay=init_replay)
+                base = fine_tune_base(init_from)
+            cfg = settings(config, set_, {**flags, "train.total_steps": steps, "seed": seed}, base)
+            result = run_training(cfg, out, init_from=init_from, init_replay=init_replay)
+    except FiberCoupleError as err:
+        alerts.send("fault", f"the training stopped: {err}")
+        raise
     if not result.interrupted:
+        alerts.send(
+            "finished", f"the training of {result.run_dir} ended after {result.steps} steps", steps=result.steps
+        )
         typer.echo(
             f"done: {result.steps} steps in {result.run_dir}; evaluate with: fibercouple evaluate {result.run_dir}"
         )

@@ -5,12 +5,13 @@ from __future__ import annotations
 import contextlib
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from fibercouple.alerts import Alerter
 from fibercouple.bench.factory import make_guard
 from fibercouple.bench.lab.bench import LabBench, open_lab_bench
 from fibercouple.bench.safety import SafetyGuard
@@ -77,7 +78,13 @@ class StageContext:
     confirm: Callable[[str], bool]
     table_s: float = 0.0
     moves: int = 0
-    extra: dict[str, Any] = field(default_factory=dict)
+    alerter: Alerter | None = None
+
+    def bench_event(self, kind: str, message: str) -> None:
+        """A bench event (a laser pause, a retry): on the console, and to the alerts (a laser off too long)."""
+        self.echo(f"  {message}")
+        if self.alerter is not None:
+            self.alerter.bench_event(kind, message)
 
     @property
     def axis_names(self) -> tuple[str, ...]:
@@ -107,7 +114,7 @@ class StageContext:
     @contextlib.contextmanager
     def table(self) -> Iterator[tuple[LabBench, SafetyGuard]]:
         """The table's bench (its lock held) and the safety guard, for one stage; the time held is counted."""
-        bench = open_lab_bench(self.cfg.lab, on_event=lambda kind, message: self.echo(f"  {message}"))
+        bench = open_lab_bench(self.cfg.lab, on_event=self.bench_event)
         start = time.monotonic()
         try:
             yield bench, make_guard(self.cfg, bench)

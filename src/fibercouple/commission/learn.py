@@ -62,7 +62,7 @@ def table_config(ctx: StageContext) -> Config:
 
 def _test(ctx: StageContext, cfg: Config, policy: Policy) -> dict[str, Any]:
     """The deployment test of ``policy`` on the table of ``cfg``."""
-    env = make_env(cfg, on_event=lambda kind, message: ctx.echo(f"  {message}"))
+    env = make_env(cfg, on_event=ctx.bench_event)
     bench: Any = fiber_env(env).guard.bench
     try:
         result = evaluate_until_goal(env, policy, ctx.options.tries, EPISODES_PER_TRY)

@@ -181,7 +181,7 @@ def couple(ctx: StageContext) -> dict[str, Any]:
     aligner = make_aligner(cfg, np.random.default_rng(cfg.seed), "quadratic")
     assert isinstance(aligner, QuadraticAligner)
     trace: list[dict[str, Any]] = []
-    env = _TraceRecorder(make_env(cfg, on_event=lambda kind, message: ctx.echo(f"  {message}")), trace)
+    env = _TraceRecorder(make_env(cfg, on_event=ctx.bench_event), trace)
     guard = fiber_env(env).guard
     bench = guard.bench
     assert isinstance(bench, LabBench)

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from fibercouple.alerts import Alerter
 from fibercouple.commission.context import CommissionError, CommissionOptions, StageContext, with_found
 from fibercouple.commission.folder import STAGE_TITLES, STAGES, CommissionFolder, check_stage
 from fibercouple.commission.learn import agent, check_agent_name, deploy
@@ -81,6 +82,7 @@ def commission(
     until: str | None = None,
     redo: str | None = None,
     config_file: str = "",
+    alerter: Alerter | None = None,
 ) -> CommissionFolder:
     """Commission the table of ``cfg`` into the folder ``out`` (see :mod:`fibercouple.commission`).
 
@@ -88,6 +90,7 @@ def commission(
     table or one that cannot be written, a stage asked for out of order, an unknown agent.
 
     :param confirm: asked before each plan that moves the mirrors (``options.yes`` skips it).
+    :param alerter: told of a laser off too long, a stage that failed, and the end (:mod:`fibercouple.alerts`).
     :raises CommissionError: a stage failed; the folder says which, the next call continues there.
     :raises KeyboardInterrupt: a stop (Ctrl-C, SIGTERM); the stage is marked stopped and every axis was stopped.
     """
@@ -103,7 +106,7 @@ def commission(
         echo(plan.reason)
         return folder
     for number, name in enumerate(plan.stages, 1):
-        ctx = StageContext(with_found(cfg, folder.found), folder, options, echo, confirm)
+        ctx = StageContext(with_found(cfg, folder.found), folder, options, echo, confirm, alerter=alerter)
         echo(f"[{number}/{len(plan.stages)}] {name}: {STAGE_TITLES[name]}")
         folder.begin(name)
         t0 = time.monotonic()
@@ -114,11 +117,20 @@ def commission(
             raise
         except FiberCoupleError as err:
             folder.interrupt(name, "failed", str(err), time.monotonic() - t0)
-            raise CommissionError(
+            failed = CommissionError(
                 f"stage {name} failed: {err}. What the earlier stages measured is kept in {out}; the same command "
                 f"continues at {name}"
-            ) from err
+            )
+            if alerter is not None:
+                alerter.close()
+                alerter.send("fault", f"the commissioning stopped: {failed}", stage=name)
+            raise failed from err
+        finally:
+            if alerter is not None:
+                alerter.close()  # a laser pause that outlasts the stage is not this stage's to report
         wall = time.monotonic() - t0
         folder.finish(name, results, wall, ctx.table_s, ctx.moves)
         echo(f"  {name} done: {ctx.table_s:.1f} s on the table, {wall:.1f} s in all")
+    if alerter is not None:
+        alerter.send("finished", f"the commissioning in {out} ran {', '.join(plan.stages)}", stages=list(plan.stages))
     return folder

@@ -92,3 +92,39 @@ def test_a_hold_that_cannot_re_couple_alerts_that_the_coupling_is_lost_then_fini
     kinds = [e["kind"] for e in alerter.sent]
     assert kinds == ["coupling-lost", "finished"]
     assert alerter.sent[0]["failed_recouplings"] == 3 and np.isfinite(alerter.sent[0]["power"])
+
+
+def _recorder(path: Path) -> str:
+    """An alert command that appends each event's kind and source to ``path``."""
+    script = (
+        f"import json, sys; e = json.load(sys.stdin); open({str(path)!r}, 'a').write(e['kind'] + ' ' + e['source'] "
+        "+ '\\n')"
+    )
+    return f"{sys.executable} -c {json.dumps(script)}"
+
+
+def test_hold_and_train_run_the_alert_command_when_they_end(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from fibercouple.cli import app
+    from tests.unit.agents.conftest import TINY
+
+    runner = CliRunner()
+    log = tmp_path / "alerts.txt"
+    held = runner.invoke(
+        app, ["hold", "--aligner", "quadratic", "--duration", "10m", "--out", str(tmp_path / "h"), "--alert",
+              _recorder(log), "--alert-after", "lost=5m"],
+    )  # fmt: skip
+    assert held.exit_code == 0, held.output
+    assert "alert sent: finished" in held.output
+    sets = [arg for s in TINY for arg in ("--set", s)]
+    trained = runner.invoke(
+        app, ["train", "--algo", "sac", "--steps", "60", "--run-dir", str(tmp_path / "r"), *sets, "--alert",
+              _recorder(log)],
+    )  # fmt: skip
+    assert trained.exit_code == 0, trained.output
+    assert log.read_text().splitlines() == [f"finished hold {tmp_path / 'h'}", f"finished train {tmp_path / 'r'}"]
+    lonely = runner.invoke(app, ["hold", "--aligner", "quadratic", "--alert-after", "lost=5m"])
+    assert lonely.exit_code == 2 and "give the command to run with --alert CMD" in lonely.output
+    bad = runner.invoke(app, ["hold", "--aligner", "quadratic", "--alert", "x", "--alert-after", "lost=soon"])
+    assert bad.exit_code == 2 and "expected a time such as 90s" in bad.output
