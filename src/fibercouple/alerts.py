@@ -14,7 +14,7 @@ its standard input (``kind``, ``message``, ``source``, ``time`` and the event's 
 | ``finished`` | the command ended as planned |
 
 ``--alert-after`` sets the thresholds: ``recouplings=N`` (default 3), ``lost=TIME`` (default 30m), ``laser=TIME``
-(default 10m); a TIME is ``90s``, ``30m`` or ``2h``. An alert command that fails or hangs (it is given 30 s) is said
+(default 10m); a TIME is ``90s``, ``30m``, ``2h`` or ``1d``. An alert command that fails or hangs (it is given 30 s) is said
 on the console and never stops the command. This module imports nothing of the package but its errors, so every
 layer can raise alerts.
 """
@@ -37,7 +37,7 @@ from fibercouple.errors import ConfigError
 #: How long an alert command may run before it is given up on (s).
 ALERT_TIMEOUT_S = 30.0
 KINDS = ("coupling-lost", "coupling-regained", "laser-off", "fault", "finished")
-_TIME = re.compile(r"^(\d+(?:\.\d*)?)\s*(s|m|h)?$")
+_TIME = re.compile(r"^(\d+(?:\.\d*)?)\s*(s|m|h|d)?$")
 
 
 @dataclass(frozen=True)
@@ -54,7 +54,7 @@ def _seconds(text: str, key: str) -> float:
     if match is None:
         raise ConfigError(f"--alert-after {key}={text!r}: expected a time such as 90s, 30m or 2h")
     value = float(match.group(1))
-    return value * {"s": 1.0, "m": 60.0, "h": 3600.0}[match.group(2) or "s"]
+    return value * {"s": 1.0, "m": 60.0, "h": 3600.0, "d": 86400.0}[match.group(2) or "s"]
 
 
 def parse_alert_after(texts: Iterable[str]) -> AlertRules:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -128,3 +129,51 @@ def test_hold_and_train_run_the_alert_command_when_they_end(tmp_path: Path) -> N
     assert lonely.exit_code == 2 and "give the command to run with --alert CMD" in lonely.output
     bad = runner.invoke(app, ["hold", "--aligner", "quadratic", "--alert", "x", "--alert-after", "lost=soon"])
     assert bad.exit_code == 2 and "expected a time such as 90s" in bad.output
+
+
+EXAMPLES = Path(__file__).resolve().parents[3] / "examples" / "alerts"
+
+
+def test_the_webhook_example_posts_the_event_as_chat_text() -> None:
+    import http.server
+    import threading
+
+    posted: list[dict[str, str]] = []
+
+    class Hook(http.server.BaseHTTPRequestHandler):
+        def do_POST(self) -> None:
+            posted.append(json.loads(self.rfile.read(int(self.headers["Content-Length"]))))
+            self.send_response(200)
+            self.end_headers()
+
+        def log_message(self, *args: object) -> None:
+            pass
+
+    server = http.server.HTTPServer(("127.0.0.1", 0), Hook)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        url = f"http://127.0.0.1:{server.server_address[1]}/hooks/lab"
+        lines: list[str] = []
+        Alerter(f"{sys.executable} {EXAMPLES / 'webhook.py'} {url}", source="hold h", echo=lines.append).send(
+            "coupling-lost", "3 re-couplings in a row did not bring the power back above 0.85: P 0.412"
+        )
+    finally:
+        server.shutdown()
+    assert lines == ["alert sent: coupling-lost"]
+    assert posted[0]["text"].startswith("**fibercouple: coupling-lost** (hold h, ")
+    assert "P 0.412" in posted[0]["text"]
+
+
+def test_the_mail_example_mails_the_sentence_and_the_event(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    fake = tmp_path / "bin" / "mail"
+    fake.parent.mkdir()
+    fake.write_text(f"#!/bin/sh\nprintf '%s\\n' \"$@\" > {tmp_path / 'args'}\ncat > {tmp_path / 'body'}\n")
+    fake.chmod(0o755)
+    monkeypatch.setenv("PATH", f"{fake.parent}:{os.environ['PATH']}")
+    monkeypatch.setenv("FIBERCOUPLE_ALERT_TO", "lab@example.org")
+    lines: list[str] = []
+    Alerter(str(EXAMPLES / "mail.sh"), source="hold h", echo=lines.append).send("laser-off", "the laser is off")
+    assert lines == ["alert sent: laser-off"]
+    assert (tmp_path / "args").read_text().splitlines() == ["-s", "fibercouple: laser-off (hold h)", "lab@example.org"]
+    body = (tmp_path / "body").read_text()
+    assert body.startswith("the laser is off\n\n") and json.loads(body.split("\n\n", 1)[1])["kind"] == "laser-off"
