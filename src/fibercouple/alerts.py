@@ -14,8 +14,8 @@ its standard input (``kind``, ``message``, ``source``, ``time`` and the event's 
 | ``finished`` | the command ended as planned |
 
 ``--alert-after`` sets the thresholds: ``recouplings=N`` (default 3), ``lost=TIME`` (default 30m), ``laser=TIME``
-(default 10m); a TIME is ``90s``, ``30m``, ``2h`` or ``1d``. An alert command that fails or hangs (it is given 30 s) is said
-on the console and never stops the command. This module imports nothing of the package but its errors, so every
+(default 10m); a TIME is ``90s``, ``30m``, ``2h`` or ``1d``. An alert command that fails or hangs (it is given 30 s)
+is said on the console and never stops the command. This module imports nothing of the package but its errors, so every
 layer can raise alerts.
 """
 

@@ -25,6 +25,37 @@ from fibercouple.cli.common import (
     stopped_by,
 )
 
+LogFolderOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--out",
+        help="Log every step and episode to DIR/steps.sqlite (as training does) and the configuration beside it.",
+        metavar="DIR",
+    ),
+]
+
+
+def _logged_env(cfg: Any, out: Path | None, source: str) -> Any:
+    """The env of ``cfg``, its steps, episodes and bench events logged to ``out`` as training logs them (if given)."""
+    from fibercouple.env import make_env
+
+    sinks: list[Any] = []
+
+    def relay(kind: str, message: str) -> None:
+        echo_event(kind, message)
+        for sink in sinks:
+            sink(kind, message)
+
+    env = make_env(cfg, on_event=relay)
+    if out is None:
+        return env
+    from fibercouple.env.fiber_env import fiber_env
+    from fibercouple.store.logged_env import StepLogEnv
+
+    logged = StepLogEnv(env, out, cfg, source, fiber_env(env).max_return)
+    sinks.append(logged.event)
+    return logged
+
 
 def rollout(
     config: ConfigOption = None,
@@ -35,9 +66,9 @@ def rollout(
     episodes: Annotated[int, typer.Option(min=1, help="Number of episodes.", metavar="N")] = 10,
     goal: GoalOption = None,
     seed: SeedOption = None,
+    out: LogFolderOption = None,
 ) -> None:
     """Run episodes with a scripted policy and print one line per episode and a summary."""
-    from fibercouple.env import make_env
     from fibercouple.episodes import SCRIPTED, EpisodeRecord, run_episodes
 
     if policy not in SCRIPTED:
@@ -53,7 +84,7 @@ def rollout(
         )
 
     records: list[EpisodeRecord] = []
-    env = make_env(cfg, on_event=echo_event)
+    env = _logged_env(cfg, out, f"rollout:{policy}")
     try:  # from the first line on, a stop ends with the summary of the episodes that ended
         env.action_space.seed(cfg.seed)
         typer.echo(
@@ -108,13 +139,13 @@ def align(
     ] = None,
     max_episodes: MaxEpisodesOption = 10,
     seed: SeedOption = None,
+    out: LogFolderOption = None,
 ) -> None:
     """Couple now, without any training: a model-based aligner moves the mirrors until the goal is reached."""
     import numpy as np
 
     from fibercouple.aligners import make_aligner
     from fibercouple.aligners.align import align_now, check_state_path, load_state, save_state
-    from fibercouple.env import make_env
 
     cfg = settings(config, set_, {"aligner.method": aligner, "env.p_goal": goal, "seed": seed})
     if state is not None:
@@ -130,7 +161,7 @@ def align(
         f"state from {state} ({policy.episodes} episode{plural}, {policy.moves} moves)" if known else "a fresh state"
     )
     typer.echo(f"align: {policy.name} on {where}, goal {cfg.env.p_goal:.3f}, seed {cfg.seed}; {learned}")
-    env = make_env(cfg, on_event=echo_event)
+    env = _logged_env(cfg, out, f"align:{policy.name}")
     try:
         result = align_now(env, policy, cfg.env.p_goal, max_episodes, seed=cfg.seed, echo=typer.echo)
     except KeyboardInterrupt:
