@@ -8,6 +8,7 @@ import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -65,6 +66,19 @@ def _most_moving_at_once(lab: EmulatedLab, done: threading.Event) -> int:
     return most
 
 
+def _move_watched(lab: EmulatedLab, guard: Any, steps: np.ndarray) -> tuple[Any, list[int]]:
+    """``guard.move(steps)``, and the most axes of ``lab`` that moved at once during it."""
+    done = threading.Event()
+    most: list[int] = []
+    watcher = threading.Thread(target=lambda: most.append(_most_moving_at_once(lab, done)))
+    watcher.start()
+    try:
+        return guard.move(steps), most
+    finally:
+        done.set()
+        watcher.join()
+
+
 def test_one_controller_drives_four_axes_one_channel_at_a_time(kind: str, channels: EmulatedLab) -> None:
     kim101 = channels
     cfg = lab_config(kim101)
@@ -76,14 +90,8 @@ def test_one_controller_drives_four_axes_one_channel_at_a_time(kind: str, channe
     try:
         guard = make_guard(cfg, bench)
         start = guard.positions_steps()
-        done = threading.Event()
-        most: list[int] = []
-        watcher = threading.Thread(target=lambda: most.append(_most_moving_at_once(kim101, done)))
-        watcher.start()
         steps = np.array([3000, -4000, 5000, -2000])
-        result = guard.move(steps)
-        done.set()
-        watcher.join()
+        result, most = _move_watched(kim101, guard, steps)
         assert result.positions_steps.tolist() == (start + steps).tolist()
         assert [round(a.counter) for a in kim101.table.axes] == (start + steps).tolist()
         assert most == [1]  # one channel at a time: the axes took their turns
@@ -299,14 +307,8 @@ def test_two_daisy_chained_8742s_on_one_connection_each_take_their_turns_side_by
         try:
             guard = make_guard(table, bench)
             start = guard.positions_steps()
-            done = threading.Event()
-            most: list[int] = []
-            watcher = threading.Thread(target=lambda: most.append(_most_moving_at_once(lab, done)))
-            watcher.start()
             steps = np.array([8000, -6000, 9000, -4000])
-            result = guard.move(steps)
-            done.set()
-            watcher.join()
+            result, most = _move_watched(lab, guard, steps)
             assert result.positions_steps.tolist() == (start + steps).tolist()
             assert most == [2]  # one motor of each controller at a time, the two controllers side by side
             assert "2>1PR9000" in lab.controllers[0].received and "1>1PR8000" in lab.controllers[0].received
