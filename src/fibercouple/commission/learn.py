@@ -71,7 +71,8 @@ def _test(ctx: StageContext, cfg: Config, policy: Policy) -> dict[str, Any]:
         env.close()
     summary = result.summary()
     summary["passed"] = summary["first_episode_success"] >= PASS_FIRST_EPISODE
-    summary["moves"] = len(result.rows) - len(result.tries)
+    # A row per move, and one per reset (the first of each try and each one after); the resets' own moves aside.
+    summary["moves"] = len(result.rows) - sum(1 + t.resets for t in result.tries)
     ctx.moves += summary["moves"]
     ctx.echo(
         f"  {policy.name}: reached {summary['reached']:.0%}, first episode {summary['first_episode_success']:.0%}, "
