@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import io
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -155,4 +154,4 @@ def _pretrain(ctx: StageContext, algo: str) -> str:
         extra += [f"testbed.randomize.{k}={v!r}" for k, v in RANDOMIZE_AROUND_TABLE.items()]
         cfg = load_config(ctx.folder.path / TESTBED_FILE, [*extra, f"env.p_goal={ctx.cfg.env.p_goal!r}"])
         train(cfg, run, reporter=quiet)
-    return str(Path(run))
+    return str(run)

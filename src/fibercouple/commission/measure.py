@@ -197,7 +197,7 @@ def couple(ctx: StageContext) -> dict[str, Any]:
                 f"(best P {max(t['power'] for t in trace):.3f}): lower the goal (--goal) or check the scans' widths"
             )
         ctx.echo(f"  coupled: P {result.power:.3f} after {result.moves} moves; now the curvature around the optimum")
-        width = np.asarray(cfg.aligner.width_steps or cfg.testbed.width_steps, dtype=np.float64)
+        width = aligner.width_steps  # the scanned widths: the aligner's σ units and the probes'
         assert aligner.reference is not None
         guess = aligner.reference + aligner.optimum * width
         approach = _approach_steps(ctx)

@@ -13,7 +13,7 @@ import numpy as np
 import tomli_w
 
 from fibercouple.commission.context import StageContext
-from fibercouple.config import ACTUATOR_MODELS, config_from_dict, config_to_dict
+from fibercouple.config import config_from_dict, config_to_dict
 
 TESTBED_FILE = "testbed.toml"
 TABLE_FILE = "my-table.toml"
@@ -38,7 +38,8 @@ def testbed_sections(ctx: StageContext) -> dict[str, dict[str, Any]]:
         "meter_noise_relative": round(float(coupled["noise_relative"]), 6),
     }
     kinds = {a.kind for a in ctx.cfg.lab.actuators}
-    model = ACTUATOR_MODEL_OF_KIND.get(kinds.pop(), "backlash") if len(kinds) == 1 else "backlash"
+    # One kind of mount: its model; a mixed table (or a registered kind): the play of encoder-less steppers.
+    model = ACTUATOR_MODEL_OF_KIND.get(next(iter(kinds)), "backlash") if len(kinds) == 1 else "backlash"
     testbed["actuator_model"] = model
     if model == "backlash" and play:
         testbed["noise_factor"] = 1.0
@@ -72,7 +73,6 @@ def write_testbed(ctx: StageContext) -> dict[str, Any]:
         "precision": tb["precision"],
         "actuator_model": tb["actuator_model"],
         "meter_noise_relative": tb["meter_noise_relative"],
-        "kinds": sorted(ACTUATOR_MODELS),
     }
 
 
