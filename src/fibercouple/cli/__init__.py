@@ -2,7 +2,7 @@
 
 One module per command group (:mod:`~fibercouple.cli.couple`: rollout, align, hold; :mod:`~fibercouple.cli.learning`:
 train, evaluate, compare, plot; :mod:`~fibercouple.cli.study`; :mod:`~fibercouple.cli.lab`: the table and calibrate;
-:mod:`~fibercouple.cli.config_cmd`, :mod:`~fibercouple.cli.testbed_cmd`), the options every command shares and
+:mod:`~fibercouple.cli.config_cmd`, :mod:`~fibercouple.cli.testbed_cmd`, :mod:`~fibercouple.cli.serve_cmd`), the options every command shares and
 options → settings in :mod:`~fibercouple.cli.common`. Commands are listed in the order of the workflow.
 """
 
@@ -18,6 +18,7 @@ from fibercouple.cli.config_cmd import config_app
 from fibercouple.cli.couple import align, hold, rollout
 from fibercouple.cli.lab import calibrate, doctor, lab_app
 from fibercouple.cli.learning import compare, evaluate, plot, train
+from fibercouple.cli.serve_cmd import serve
 from fibercouple.cli.study import study_app
 from fibercouple.cli.testbed_cmd import testbed_app
 
@@ -63,6 +64,7 @@ app.add_typer(lab_app, name="lab")
 app.command()(commission)
 app.command()(calibrate)
 app.command()(doctor)
+app.command()(serve)
 
 
 def main() -> None:

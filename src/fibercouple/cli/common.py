@@ -105,6 +105,7 @@ WORKFLOW = (
         "commission",
         "calibrate",
         "doctor",
+        "serve",
     ),
     *("list", "show", "run", "status", "report"),  # study (config has show alone)
     *("check", "status", "read", "move", "neutral", "find-light", "scan", "dead-zone", "journal", "emulate"),  # lab

@@ -17,6 +17,7 @@ from fibercouple.commission.report import write_report
 from fibercouple.commission.testbed import write_testbed
 from fibercouple.config import Config
 from fibercouple.errors import ConfigError, FiberCoupleError
+from fibercouple.locks import ProcessLock
 
 STAGE_FUNCTIONS: dict[str, Callable[[StageContext], dict[str, Any]]] = {
     "check": check,
@@ -105,9 +106,26 @@ def commission(
     if not plan.stages:
         echo(plan.reason)
         return folder
-    for number, name in enumerate(plan.stages, 1):
+    # While the lock is held the commissioning runs (``fibercouple serve`` reads it); a second one is refused.
+    with ProcessLock(out / ".lock", f"the commissioning {out}"):
+        _run_stages(cfg, folder, plan.stages, options, echo, confirm, alerter)
+    return folder
+
+
+def _run_stages(
+    cfg: Config,
+    folder: CommissionFolder,
+    stages: tuple[str, ...],
+    options: CommissionOptions,
+    echo: Callable[[str], None],
+    confirm: Callable[[str], bool],
+    alerter: Alerter | None,
+) -> None:
+    """Run ``stages`` in order, each recorded in ``folder`` as it starts and ends (see :func:`commission`)."""
+    out = folder.path
+    for number, name in enumerate(stages, 1):
         ctx = StageContext(with_found(cfg, folder.found), folder, options, echo, confirm, alerter=alerter)
-        echo(f"[{number}/{len(plan.stages)}] {name}: {STAGE_TITLES[name]}")
+        echo(f"[{number}/{len(stages)}] {name}: {STAGE_TITLES[name]}")
         folder.begin(name)
         t0 = time.monotonic()
         try:
@@ -132,5 +150,4 @@ def commission(
         folder.finish(name, results, wall, ctx.table_s, ctx.moves)
         echo(f"  {name} done: {ctx.table_s:.1f} s on the table, {wall:.1f} s in all")
     if alerter is not None:
-        alerter.send("finished", f"the commissioning in {out} ran {', '.join(plan.stages)}", stages=list(plan.stages))
-    return folder
+        alerter.send("finished", f"the commissioning in {out} ran {', '.join(stages)}", stages=list(stages))

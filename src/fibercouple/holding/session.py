@@ -31,6 +31,7 @@ from fibercouple.env.fiber_env import fiber_env
 from fibercouple.episodes import Policy, run_episode
 from fibercouple.episodes.evaluation import distribution
 from fibercouple.errors import ConfigError, FiberCoupleError
+from fibercouple.locks import ProcessLock
 from fibercouple.plots.holding import plot_holding
 from fibercouple.store.holdlog import HoldLog, Recoupling, dark_overlap_s, fraction_above
 from fibercouple.store.jsonfile import write_json
@@ -206,8 +207,37 @@ def hold_coupling(
     cfg = inner.config
     settings.check(cfg)
     out_dir.mkdir(parents=True, exist_ok=True)
-    save_config(cfg, out_dir / "config.toml")
-    log = HoldLog(out_dir / "hold.sqlite")
+    # The folder's lock says the session runs (``fibercouple serve`` reads it) and keeps a second one off it.
+    folder_lock = ProcessLock(out_dir / ".lock", f"the hold session {out_dir}")
+    try:
+        save_config(cfg, out_dir / "config.toml")
+        log = HoldLog(out_dir / "hold.sqlite")
+        write_json(out_dir / "settings.json", {"coupler": name, **asdict(settings)})
+    except BaseException:
+        folder_lock.release()
+        raise
+    try:
+        return _hold(env, policy, settings, out_dir, log, name, seed, stream, interval_s, sleep, events, alerter)
+    finally:
+        folder_lock.release()
+
+
+def _hold(
+    env: gym.Env,
+    policy: Policy,
+    settings: HoldSettings,
+    out_dir: Path,
+    log: HoldLog,
+    name: str,
+    seed: int | None,
+    stream: TextIO | None,
+    interval_s: float,
+    sleep: Callable[[float], None],
+    events: EventRelay | None,
+    alerter: Alerter | None,
+) -> HoldSummary:
+    """The session itself, once its folder is locked and its log open (see :func:`hold_coupling`)."""
+    inner = fiber_env(env)
     line = _Line(stream if stream is not None else sys.stdout, interval_s)
     session = _Session(env, policy, settings, log, line, name, sleep, alerter)
     if events is not None:

@@ -13,6 +13,7 @@ from typing import Any
 import gymnasium as gym
 
 from fibercouple.config import Config, save_config
+from fibercouple.locks import ProcessLock
 from fibercouple.store.steplog import StepLog
 
 #: The files of a folder of a command that ran episodes.
@@ -30,8 +31,14 @@ class StepLogEnv(gym.Wrapper):
     def __init__(self, env: gym.Env, folder: Path, cfg: Config, source: str, max_return: Any) -> None:
         super().__init__(env)
         folder.mkdir(parents=True, exist_ok=True)
-        save_config(cfg, folder / CONFIG)
-        self.steplog = StepLog(folder / STEP_LOG)
+        # While the lock is held the folder's command runs (``fibercouple serve`` reads it); a second one is refused.
+        self._lock = ProcessLock(folder / ".lock", f"the folder {folder}")
+        try:
+            save_config(cfg, folder / CONFIG)
+            self.steplog = StepLog(folder / STEP_LOG)
+        except BaseException:
+            self._lock.release()
+            raise
         self.source = source
         self.max_return = max_return
         self.step_count = 0
@@ -94,3 +101,4 @@ class StepLogEnv(gym.Wrapper):
             super().close()
         finally:
             self.steplog.close()
+            self._lock.release()

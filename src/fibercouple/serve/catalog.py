@@ -1,0 +1,397 @@
+"""What the page shows: the folders under the served roots, each recognised by the files it holds.
+
+| kind | recognised by | running while |
+|---|---|---|
+| ``commission`` | ``commission.json`` | the commissioning holds its ``.lock`` |
+| ``study`` | ``study.toml`` | one of its runs holds its ``.lock`` |
+| ``hold`` | ``hold.sqlite`` | the session holds its ``.lock`` |
+| ``run`` | ``manifest.json`` and ``config.toml`` (``train``) | the run holds its ``.lock`` |
+| ``episodes`` | ``steps.sqlite`` and ``config.toml`` (``align --out``, ``rollout --out``) | the command holds its ``.lock`` |
+
+An entry's id is ``<root number>/<path under the root>``; :func:`resolve` turns an id back into a folder only if it
+lies under that root through real folders (no ``..``, no links) and is an entry, so a request cannot name any other
+path. A folder that is an entry is not searched further: the runs of a study and the agents of a commissioning are
+reached from their parent's page.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import stat
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from fibercouple.serve import files
+from fibercouple.serve.files import UnreadableFile, lock_held, open_log, read_json, read_toml, regular_file
+from fibercouple.store.holdlog import fraction_above
+
+KINDS = ("commission", "study", "hold", "run", "episodes")
+STATES = ("running", "finished", "stopped", "failed")
+#: How deep under a root folders are searched, and how many at most (a served disk is not walked whole).
+SEARCH_DEPTH = 3
+SEARCH_LIMIT = 5000
+#: Folders that hold a run's internals, never entries.
+_SKIP = {"checkpoints", "tb", "evaluations", "__pycache__", "node_modules"}
+
+
+def kind_of(folder: Path) -> str | None:
+    """The kind of entry ``folder`` is (see the module docstring), or None."""
+    has = lambda name: regular_file(folder, name) is not None  # noqa: E731
+    if has("commission.json"):
+        return "commission"
+    if has("study.toml"):
+        return "study"
+    if has("hold.sqlite"):
+        return "hold"
+    if has("config.toml") and has("manifest.json"):
+        return "run"
+    if has("config.toml") and has("steps.sqlite"):
+        return "episodes"
+    return None
+
+
+@dataclass
+class Entry:
+    """One folder the page shows."""
+
+    id: str
+    kind: str
+    folder: Path
+    name: str
+    state: str = "stopped"
+    updated: float = 0.0
+    summary: dict[str, Any] = field(default_factory=dict)
+    figures: dict[str, Any] = field(default_factory=dict)
+    problem: str | None = None
+
+    def public(self) -> dict[str, Any]:
+        """What the page gets (no absolute paths of this machine)."""
+        return {
+            "id": self.id,
+            "kind": self.kind,
+            "name": self.name,
+            "state": self.state,
+            "updated": self.updated,
+            "summary": self.summary,
+            "figures": self.figures,
+            "problem": self.problem,
+        }
+
+
+def signature(folder: Path) -> tuple[tuple[str, int, int], ...]:
+    """The names, modification times and sizes of a folder's files: what changes when it is written."""
+    out = []
+    try:
+        with os.scandir(folder) as it:
+            for item in it:
+                try:
+                    st = item.stat(follow_symlinks=False)
+                except OSError:
+                    continue
+                if stat.S_ISREG(st.st_mode):
+                    out.append((item.name, st.st_mtime_ns, st.st_size))
+    except OSError:
+        return ()
+    return tuple(sorted(out))
+
+
+class Catalog:
+    """The entries under ``roots``, their summaries cached until their files change."""
+
+    def __init__(self, roots: list[Path]) -> None:
+        self.roots = [Path(r) for r in roots]
+        self._cache: dict[Path, tuple[Any, Entry]] = {}
+
+    def entries(self) -> list[Entry]:
+        """Every entry under the roots, newest first."""
+        found = [self.entry(i, folder) for i, folder in self._walk()]
+        alive = {e.folder for e in found}
+        self._cache = {k: v for k, v in self._cache.items() if k in alive}
+        return sorted(found, key=lambda e: e.updated, reverse=True)
+
+    def _walk(self) -> Iterator[tuple[int, Path]]:
+        seen = 0
+        for i, root in enumerate(self.roots):
+            stack = [(root, 0)]
+            while stack and seen < SEARCH_LIMIT:
+                folder, depth = stack.pop()
+                seen += 1
+                if kind_of(folder) is not None:
+                    yield i, folder
+                    continue
+                if depth >= SEARCH_DEPTH:
+                    continue
+                try:
+                    with os.scandir(folder) as it:
+                        subs = [
+                            Path(d.path)
+                            for d in it
+                            if d.is_dir(follow_symlinks=False) and not d.name.startswith(".") and d.name not in _SKIP
+                        ]
+                except OSError:
+                    continue
+                stack.extend((sub, depth + 1) for sub in sorted(subs, reverse=True))
+
+    def entry(self, root: int, folder: Path) -> Entry:
+        """The entry of ``folder`` (under root number ``root``), summarised."""
+        sig = (signature(folder), lock_held(folder))
+        cached = self._cache.get(folder)
+        if cached is not None and cached[0] == sig:
+            return cached[1]
+        rel = folder.relative_to(self.roots[root]).as_posix()
+        kind = kind_of(folder) or "run"
+        shown = self.roots[root].name if rel == "." else rel
+        entry = Entry(f"{root}/{rel}", kind, folder, shown, updated=max((s[1] for s in sig[0]), default=0) / 1e9)
+        try:
+            SUMMARIES[kind](entry)
+        except (UnreadableFile, KeyError, TypeError, ValueError, AttributeError) as err:
+            entry.problem = f"cannot be read: {err}"
+        self._cache[folder] = (sig, entry)
+        return entry
+
+    def resolve(self, entry_id: str) -> Entry | None:
+        """The entry of an id from the page, or None if the id names no entry under its root."""
+        root_text, _, rel = entry_id.partition("/")
+        if not root_text.isdigit() or int(root_text) >= len(self.roots):
+            return None
+        root = self.roots[int(root_text)]
+        parts = [] if rel in ("", ".") else rel.split("/")
+        if len(parts) > 8 or any(p in ("", ".", "..") or "\\" in p for p in parts):
+            return None
+        folder = root
+        for part in parts:
+            folder = folder / part
+            try:
+                if not stat.S_ISDIR(os.lstat(folder).st_mode):
+                    return None
+            except OSError:
+                return None
+        if kind_of(folder) is None:
+            return None
+        return self.entry(int(root_text), folder)
+
+    def child(self, parent: Entry, sub: Path) -> str | None:
+        """The id of an entry inside ``parent``'s folder (a study's run, a commissioning's agent), or None."""
+        if kind_of(sub) is None:
+            return None
+        root = int(parent.id.split("/", 1)[0])
+        return f"{root}/{sub.relative_to(self.roots[root]).as_posix()}"
+
+
+# -- the summary of each kind -------------------------------------------------------------------------------------
+def _finite(value: Any) -> float | None:
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        return None
+    return number if math.isfinite(number) else None
+
+
+def _config_summary(cfg: dict[str, Any] | None) -> dict[str, Any]:
+    if not isinstance(cfg, dict):
+        return {}
+
+    def get(section: str, key: str) -> Any:
+        value = cfg.get(section, {})
+        value = value.get(key) if isinstance(value, dict) else None
+        return value if isinstance(value, str | int | float | bool) else None
+
+    testbed = cfg.get("testbed") if isinstance(cfg.get("testbed"), dict) else {}
+    return {
+        "algo": get("agent", "algo"),
+        "residual": get("agent", "residual"),
+        "steps": get("train", "total_steps"),
+        "seed": cfg.get("seed") if isinstance(cfg.get("seed"), int) else None,
+        "bench": get("bench", "kind"),
+        "model": testbed.get("model") if isinstance(testbed.get("model"), str) else None,
+        "goal": get("env", "p_goal"),
+    }
+
+
+def _last_event(db: Any) -> str | None:
+    row = db.execute("SELECT kind FROM events ORDER BY rowid DESC LIMIT 1").fetchone() if "events" in files.tables(
+        db
+    ) else None
+    return None if row is None else str(row[0])
+
+
+def _episode_figures(db: Any) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    if "episodes" not in files.tables(db):
+        return out
+    count, successes = db.execute("SELECT COUNT(*), SUM(outcome = 'goal') FROM episodes").fetchone()
+    recent = db.execute(
+        "SELECT AVG(outcome = 'goal'), AVG(steps) FROM (SELECT outcome, steps FROM episodes ORDER BY episode DESC "
+        "LIMIT 100)"
+    ).fetchone()
+    out["episodes"] = int(count or 0)
+    if count:
+        out["success_last_100"] = _finite(recent[0])
+        out["success"] = _finite((successes or 0) / count)
+    return out
+
+
+def _summarise_run(entry: Entry) -> None:
+    cfg = read_toml(entry.folder, "config.toml")
+    entry.summary = _config_summary(cfg)
+    figures: dict[str, Any] = {"steps": 0}
+    last_event = None
+    if regular_file(entry.folder, "steps.sqlite") is not None:
+        with open_log(entry.folder, "steps.sqlite") as db:
+            names = files.tables(db)
+            if "steps" in names:
+                figures["steps"] = int(db.execute("SELECT COALESCE(MAX(step), 0) FROM steps").fetchone()[0])
+            figures.update(_episode_figures(db))
+            if "evaluations" in names:
+                row = db.execute("SELECT step, p_goal FROM evaluations ORDER BY rowid DESC LIMIT 1").fetchone()
+                if row is not None:
+                    figures["evaluation"] = {"step": row[0], "p_goal": _finite(row[1])}
+            last_event = _last_event(db)
+    entry.figures = figures
+    study = read_json(entry.folder, "study_run.json")
+    total = entry.summary.get("steps")
+    if lock_held(entry.folder):
+        entry.state = "running"
+    elif last_event == "error" or (isinstance(study, dict) and study.get("status") == "failed"):
+        entry.state = "failed"
+    elif (isinstance(total, int) and figures["steps"] >= total) or (
+        isinstance(study, dict) and study.get("status") == "done"
+    ):
+        entry.state = "finished"
+    else:
+        entry.state = "stopped"
+
+
+def _summarise_episodes(entry: Entry) -> None:
+    entry.summary = _config_summary(read_toml(entry.folder, "config.toml"))
+    with open_log(entry.folder, "steps.sqlite") as db:
+        names = files.tables(db)
+        row = db.execute("SELECT source FROM steps LIMIT 1").fetchone() if "steps" in names else None
+        entry.summary["source"] = None if row is None else row[0]
+        entry.figures = _episode_figures(db)
+        last_event = _last_event(db)
+    source = entry.summary["source"] or ""
+    entry.summary["command"] = source.split(":", 1)[0] if ":" in source else None
+    entry.state = "running" if lock_held(entry.folder) else "failed" if last_event == "error" else "finished"
+
+
+def hold_settings(folder: Path) -> dict[str, Any]:
+    """The threshold, goal and coupler of a hold session: its ``settings.json`` (else its ``summary.json``)."""
+    for name in ("settings.json", "summary.json"):
+        data = read_json(folder, name)
+        if isinstance(data, dict):
+            return {
+                "coupler": data.get("coupler") if isinstance(data.get("coupler"), str) else None,
+                "threshold": _finite(data.get("threshold")),
+                "goal": _finite(data.get("recouple_goal")),
+                "period_s": _finite(data.get("period_s")),
+                "duration_s": _finite(data.get("duration_s")),
+            }
+    return {}
+
+
+def _summarise_hold(entry: Entry) -> None:
+    entry.summary = hold_settings(entry.folder)
+    summary = read_json(entry.folder, "summary.json")
+    with open_log(entry.folder, "hold.sqlite") as db:
+        names = files.tables(db)
+        readings = (
+            db.execute("SELECT time_s, power FROM readings ORDER BY rowid").fetchall() if "readings" in names else []
+        )
+        recouplings = db.execute("SELECT COUNT(*) FROM recouplings").fetchone()[0] if "recouplings" in names else 0
+    figures: dict[str, Any] = {"readings": len(readings), "recouplings": int(recouplings)}
+    if readings:
+        import numpy as np
+
+        rows = np.asarray(readings, dtype=np.float64)
+        figures["power"] = _finite(rows[-1, 1])
+        figures["hours"] = _finite((rows[-1, 0] - rows[0, 0]) / 3600)
+        threshold = entry.summary.get("threshold")
+        if isinstance(summary, dict) and _finite(summary.get("fraction_above")) is not None:
+            figures["fraction_above"] = _finite(summary["fraction_above"])
+        elif threshold is not None:
+            figures["fraction_above"] = _finite(fraction_above(rows, threshold))
+    entry.figures = figures
+    if lock_held(entry.folder):
+        entry.state = "running"
+    elif isinstance(summary, dict):
+        entry.state = {"duration": "finished", "error": "failed"}.get(str(summary.get("stopped_by")), "stopped")
+    else:
+        entry.state = "stopped"  # the process ended without its summary: killed, or the machine went down
+
+
+def _summarise_study(entry: Entry) -> None:
+    study = read_toml(entry.folder, "study.toml") or {}
+    spec = study.get("study") if isinstance(study.get("study"), dict) else {}
+    entry.summary = {
+        "study": spec.get("name") if isinstance(spec.get("name"), str) else None,
+        "scale": study.get("scale") if isinstance(study.get("scale"), str) else None,
+    }
+    counts = dict.fromkeys(("done", "running", "failed", "other"), 0)
+    for run in study_runs(entry.folder):
+        status = read_json(run, "study_run.json")
+        state = status.get("status") if isinstance(status, dict) else None
+        key = "running" if lock_held(run) else state if state in ("done", "failed") else "other"
+        counts[str(key)] += 1
+    entry.figures = {"runs": sum(counts.values()), **counts, "report": regular_file(entry.folder, "report.md") is not None}
+    if counts["running"]:
+        entry.state = "running"
+    elif counts["failed"]:
+        entry.state = "failed"
+    elif counts["done"] and counts["done"] == entry.figures["runs"]:
+        entry.state = "finished"
+    else:
+        entry.state = "stopped"
+
+
+def study_runs(folder: Path) -> list[Path]:
+    """The run folders of a study (``runs/<name>/``), by name."""
+    runs = folder / "runs"
+    try:
+        if not stat.S_ISDIR(os.lstat(runs).st_mode):
+            return []
+        with os.scandir(runs) as it:
+            return sorted(Path(d.path) for d in it if d.is_dir(follow_symlinks=False) and not d.name.startswith("."))
+    except OSError:
+        return []
+
+
+def _summarise_commission(entry: Entry) -> None:
+    data = read_json(entry.folder, "commission.json")
+    if not isinstance(data, dict) or not isinstance(data.get("stages"), dict):
+        raise ValueError("commission.json is not the state of a commissioning")
+    stages = {str(k): v for k, v in data["stages"].items() if isinstance(v, dict)}
+    table = data.get("table") if isinstance(data.get("table"), dict) else {}
+    axes = table.get("axes") if isinstance(table.get("axes"), dict) else {}
+    entry.summary = {
+        "axes": {str(k): str(v) for k, v in axes.items()} or None,
+        "config": data.get("config_file") if isinstance(data.get("config_file"), str) else None,
+    }
+    statuses = {name: str(stage.get("status")) for name, stage in stages.items()}
+    done = [name for name, status in statuses.items() if status == "done"]
+    entry.figures = {
+        "stages": len(statuses),
+        "done": len(done),
+        "last": next((n for n in reversed(list(statuses)) if statuses[n] != "pending"), None),
+        "report": regular_file(entry.folder, "report.html") is not None,
+    }
+    if lock_held(entry.folder):
+        entry.state = "running"
+    elif "failed" in statuses.values():
+        entry.state = "failed"
+    elif statuses.get("report") == "done":
+        entry.state = "finished"
+    else:
+        entry.state = "stopped"
+
+
+SUMMARIES = {
+    "run": _summarise_run,
+    "episodes": _summarise_episodes,
+    "hold": _summarise_hold,
+    "study": _summarise_study,
+    "commission": _summarise_commission,
+}

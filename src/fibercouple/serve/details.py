@@ -1,0 +1,288 @@
+"""The page of one entry: its series, tables and events, from its files, in a size the browser draws at once.
+
+Long series are reduced in SQLite before they reach Python: a week of hold readings (60 000 and more) becomes at
+most :data:`MAX_POINTS` buckets, each with its lowest and highest power, so a dip of one reading still shows; a
+training run's episodes become running rates over the last :data:`WINDOW_EPISODES` episodes at at most
+:data:`MAX_POINTS` steps.
+"""
+
+from __future__ import annotations
+
+import math
+import sqlite3
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fibercouple.serve import files
+from fibercouple.serve.catalog import Catalog, Entry, hold_settings, study_runs
+from fibercouple.serve.files import open_log, read_json, read_text, regular_file
+
+#: The most points a series of the page has.
+MAX_POINTS = 1500
+#: The episodes a running success rate is taken over (the paper's figures use 100).
+WINDOW_EPISODES = 100
+#: The most events and re-couplings a page lists (the newest).
+MAX_ROWS = 200
+
+
+def _clean(values: Any) -> list[float | None]:
+    """Numbers for JSON: NaN and infinities become None (JSON has neither)."""
+    return [float(v) if v is not None and math.isfinite(float(v)) else None for v in values]
+
+
+def _bucket(count: int) -> int:
+    return max(1, math.ceil(count / MAX_POINTS))
+
+
+def detail(catalog: Catalog, entry: Entry) -> dict[str, Any]:
+    """Everything the page of ``entry`` shows."""
+    page = entry.public()
+    try:
+        page.update(DETAILS[entry.kind](catalog, entry))
+    except (files.UnreadableFile, sqlite3.Error, KeyError, TypeError, ValueError) as err:
+        page["problem"] = f"cannot be read: {err}"
+    return page
+
+
+def _events(db: sqlite3.Connection, clock: str) -> list[dict[str, Any]]:
+    if "events" not in files.tables(db):
+        return []
+    rows = db.execute(
+        f"SELECT wall_time, {clock}, kind, message FROM events ORDER BY rowid DESC LIMIT {MAX_ROWS}"
+    ).fetchall()
+    return [
+        {"wall_time": str(w), "at": a if isinstance(a, int | float) else None, "kind": str(k), "message": str(m)}
+        for w, a, k, m in reversed(rows)
+    ]
+
+
+# -- a hold session ------------------------------------------------------------------------------------------------
+def hold_series(db: sqlite3.Connection) -> dict[str, Any]:
+    """The readings in at most :data:`MAX_POINTS` buckets: hours since the first, lowest and highest power."""
+    count, first = db.execute("SELECT COUNT(*), MIN(rowid) FROM readings").fetchone()
+    if not count:
+        return {"hours": [], "low": [], "high": [], "readings": 0, "start_s": None}
+    k = _bucket(int(count))
+    start_s = db.execute("SELECT time_s FROM readings ORDER BY rowid LIMIT 1").fetchone()[0]
+    rows = db.execute(
+        "SELECT MIN(time_s), MIN(power), MAX(power) FROM readings GROUP BY (rowid - ?) / ? ORDER BY MIN(rowid)",
+        (first, k),
+    ).fetchall()
+    data = np.asarray(rows, dtype=np.float64).reshape(-1, 3)
+    return {
+        "hours": _clean((data[:, 0] - start_s) / 3600),
+        "low": _clean(data[:, 1]),
+        "high": _clean(data[:, 2]),
+        "readings": int(count),
+        "per_point": k,
+        "start_s": float(start_s),
+    }
+
+
+def _hold(catalog: Catalog, entry: Entry) -> dict[str, Any]:
+    with open_log(entry.folder, "hold.sqlite") as db:
+        names = files.tables(db)
+        series = hold_series(db) if "readings" in names else {"hours": [], "low": [], "high": [], "readings": 0}
+        start = series.get("start_s") or 0.0
+        recouplings: list[dict[str, Any]] = []
+        if "recouplings" in names:
+            rows = db.execute(
+                "SELECT start_time_s, end_time_s, start_power, end_power, steps, reached FROM recouplings "
+                f"ORDER BY id DESC LIMIT {MAX_ROWS * 10}"
+            ).fetchall()
+            recouplings = [
+                {
+                    "start_h": (a - start) / 3600,
+                    "end_h": (b - start) / 3600,
+                    "start_power": p0,
+                    "end_power": p1,
+                    "steps": n,
+                    "reached": bool(r),
+                }
+                for a, b, p0, p1, n, r in reversed(rows)
+                if isinstance(a, int | float) and isinstance(b, int | float)
+            ]
+        events = _events(db, "time_s")
+    for event in events:
+        event["hours"] = None if event["at"] is None else (event["at"] - start) / 3600
+    return {
+        "settings": hold_settings(entry.folder),
+        "series": series,
+        "recouplings": recouplings,
+        "dark": _dark_spans(events),
+        "events": events,
+    }
+
+
+def _dark_spans(events: list[dict[str, Any]]) -> list[list[float | None]]:
+    """[start, end] hours of each laser pause (end None while it lasts)."""
+    spans: list[list[float | None]] = []
+    for event in events:
+        if event["kind"] == "laser_pause":
+            spans.append([event["hours"], None])
+        elif event["kind"] == "laser_resume" and spans and spans[-1][1] is None:
+            spans[-1][1] = event["hours"]
+    return spans
+
+
+# -- a training run, and the episodes of align / rollout -------------------------------------------------------------
+def episode_series(db: sqlite3.Connection) -> dict[str, Any]:
+    """Success and fail rates and the normalised return over the last :data:`WINDOW_EPISODES`, against steps."""
+    if "episodes" not in files.tables(db):
+        return {"steps": [], "success": [], "fail": [], "normalized_return": [], "episodes": 0}
+    rows = db.execute(
+        "SELECT end_step, outcome = 'goal', outcome = 'fail', normalized_return FROM episodes ORDER BY episode"
+    ).fetchall()
+    if not rows:
+        return {"steps": [], "success": [], "fail": [], "normalized_return": [], "episodes": 0}
+    data = np.asarray([[np.nan if v is None else float(v) for v in row] for row in rows], dtype=np.float64)
+    window = min(WINDOW_EPISODES, len(data))
+    kernel = np.ones(window)
+
+    def rolling(column: np.ndarray) -> np.ndarray:
+        valid = np.isfinite(column)
+        sums = np.convolve(np.where(valid, column, 0.0), kernel)[: len(column)]
+        counts = np.convolve(valid.astype(float), kernel)[: len(column)]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return sums / counts
+
+    keep = np.unique(np.linspace(0, len(data) - 1, min(len(data), MAX_POINTS)).round().astype(int))
+    return {
+        "steps": _clean(data[keep, 0]),
+        "success": _clean(rolling(data[:, 1])[keep]),
+        "fail": _clean(rolling(data[:, 2])[keep]),
+        "normalized_return": _clean(rolling(data[:, 3])[keep]),
+        "episodes": len(data),
+        "window": window,
+    }
+
+
+def learner_series(db: sqlite3.Connection) -> dict[str, Any]:
+    """Gradient updates per table step of the asynchronous learner, in at most :data:`MAX_POINTS` buckets."""
+    if "updates" not in files.columns(db, "steps"):
+        return {"steps": [], "updates": []}
+    count = db.execute("SELECT COUNT(*) FROM steps WHERE updates IS NOT NULL").fetchone()[0]
+    if not count:
+        return {"steps": [], "updates": []}
+    rows = db.execute(
+        "SELECT MAX(step), AVG(updates) FROM steps WHERE updates IS NOT NULL GROUP BY (step - 1) / ? ORDER BY 1",
+        (_bucket(int(count)),),
+    ).fetchall()
+    return {"steps": _clean(r[0] for r in rows), "updates": _clean(r[1] for r in rows)}
+
+
+def _run(catalog: Catalog, entry: Entry) -> dict[str, Any]:
+    page: dict[str, Any] = {"episodes": episode_series_empty(), "evaluations": [], "learner": {}, "events": []}
+    if regular_file(entry.folder, "steps.sqlite") is None:
+        return page
+    with open_log(entry.folder, "steps.sqlite") as db:
+        names = files.tables(db)
+        page["episodes"] = episode_series(db)
+        if "evaluations" in names:
+            rows = db.execute(
+                "SELECT step, goal, episodes, p_goal, p_fail, median_steps_to_goal FROM evaluations ORDER BY step"
+            ).fetchall()
+            page["evaluations"] = [
+                dict(zip(("step", "goal", "episodes", "p_goal", "p_fail", "median_steps"), _clean(r), strict=True))
+                for r in rows[-MAX_POINTS:]
+            ]
+        if "steps" in names:
+            page["learner"] = learner_series(db)
+        page["events"] = _events(db, "step")
+    return page
+
+
+def episode_series_empty() -> dict[str, Any]:
+    """The episode series of a run that has none yet."""
+    return {"steps": [], "success": [], "fail": [], "normalized_return": [], "episodes": 0}
+
+
+def _episodes(catalog: Catalog, entry: Entry) -> dict[str, Any]:
+    page = _run(catalog, entry)
+    with open_log(entry.folder, "steps.sqlite") as db:
+        rows = (
+            db.execute(
+                "SELECT episode, steps, start_power, end_power, outcome FROM episodes ORDER BY episode DESC "
+                f"LIMIT {MAX_ROWS}"
+            ).fetchall()
+            if "episodes" in files.tables(db)
+            else []
+        )
+    page["episode_rows"] = [
+        {"episode": e, "steps": n, "start_power": _clean([p0])[0], "end_power": _clean([p1])[0], "outcome": str(o)}
+        for e, n, p0, p1, o in reversed(rows)
+    ]
+    return page
+
+
+# -- a study, a commissioning -------------------------------------------------------------------------------------------
+def _documents(folder: Path, names: tuple[str, ...]) -> list[str]:
+    return [name for name in names if regular_file(folder, name) is not None]
+
+
+def _subfolders(folder: Path) -> list[Path]:
+    """The real folders in ``folder`` (links left out), by name."""
+    try:
+        if folder.is_symlink() or not folder.is_dir():
+            return []
+        return sorted(p for p in folder.iterdir() if p.is_dir() and not p.is_symlink())
+    except OSError:
+        return []
+
+
+def _study(catalog: Catalog, entry: Entry) -> dict[str, Any]:
+    runs = []
+    for run in study_runs(entry.folder):
+        status = read_json(run, "study_run.json")
+        child = catalog.child(entry, run)
+        runs.append(
+            {
+                "name": run.name,
+                "id": child,
+                "status": "running"
+                if files.lock_held(run)
+                else (status.get("status") if isinstance(status, dict) else "pending"),
+                "state": catalog.resolve(child).state if child else None,  # type: ignore[union-attr]
+            }
+        )
+    report = read_text(entry.folder, "report.md") if regular_file(entry.folder, "report.md") else None
+    return {"runs": runs, "report": report, "files": _documents(entry.folder, ("curves.png", "bars.png", "curves.csv"))}
+
+
+def _commission(catalog: Catalog, entry: Entry) -> dict[str, Any]:
+    data = read_json(entry.folder, "commission.json")
+    stages = []
+    for name, stage in (data.get("stages") or {}).items():
+        if isinstance(stage, dict):
+            stages.append(
+                {
+                    "name": str(name),
+                    "status": str(stage.get("status")),
+                    "wall_s": _clean([stage.get("wall_s")])[0] if isinstance(stage.get("wall_s"), int | float) else None,
+                    "table_s": _clean([stage.get("table_s")])[0]
+                    if isinstance(stage.get("table_s"), int | float)
+                    else None,
+                    "moves": stage.get("moves") if isinstance(stage.get("moves"), int) else None,
+                    "note": str(stage.get("note") or ""),
+                }
+            )
+    agents = []
+    for name in _subfolders(entry.folder / "agent"):  # agent/<name>/pretrain and agent/<name>/fine-tune
+        for run in _subfolders(name):
+            child = catalog.child(entry, run)
+            if child:
+                agents.append({"name": f"{name.name}/{run.name}", "id": child})
+    figures = _documents(
+        entry.folder,
+        tuple(f"figures/{n}" for n in ("scans.png", "play.png", "coupling.png", "align_trace.png")),
+    )
+    return {
+        "stages": stages,
+        "agents": agents,
+        "files": _documents(entry.folder, ("report.html", "report.md", "my-table.toml", "testbed.toml")) + figures,
+    }
+
+
+DETAILS = {"hold": _hold, "run": _run, "episodes": _episodes, "study": _study, "commission": _commission}
