@@ -331,7 +331,10 @@ def _summarise_study(entry: Entry) -> None:
         "scale": study.get("scale") if isinstance(study.get("scale"), str) else None,
     }
     counts = dict.fromkeys(("done", "running", "failed", "other"), 0)
-    for run in study_runs(entry.folder):
+    runs = study_runs(entry.folder)
+    planned = study.get("runs") if isinstance(study.get("runs"), list) else []
+    counts["other"] = len({str(name) for name in planned} - {run.name for run in runs})  # not started yet
+    for run in runs:
         status = read_json(run, "study_run.json")
         state = status.get("status") if isinstance(status, dict) else None
         key = "running" if lock_held(run) else state if state in ("done", "failed") else "other"

@@ -247,6 +247,10 @@ def _study(catalog: Catalog, entry: Entry) -> dict[str, Any]:
                 "state": catalog.resolve(child).state if child else None,  # type: ignore[union-attr]
             }
         )
+    study = files.read_toml(entry.folder, "study.toml") or {}
+    started = {run["name"] for run in runs}
+    planned = study.get("runs") if isinstance(study.get("runs"), list) else []
+    runs += [{"name": str(n), "id": None, "status": "pending", "state": None} for n in planned if str(n) not in started]
     report = read_text(entry.folder, "report.md") if regular_file(entry.folder, "report.md") else None
     return {"runs": runs, "report": report, "files": _documents(entry.folder, ("curves.png", "bars.png", "curves.csv"))}
 

@@ -62,6 +62,8 @@ def open_study(
     spec = parse_study(text, source)
     scaled = plan_runs(spec, scale, extra)
     record = {"study": tomllib.loads(text), "source": source, "scale": scale, "set": list(extra or [])}
+    # The names of the planned runs, for readers that do not plan (the page of ``fibercouple serve``).
+    record["runs"] = [run.name for run in scaled.runs]
     path = folder / STUDY_FILE
     if path.is_file():
         held = tomllib.loads(path.read_text())
