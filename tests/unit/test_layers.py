@@ -1,10 +1,10 @@
 """The layers of the design: a module never imports a layer above its own.
 
-From the top: cli → studies, holding, commission → agents → aligners → episodes → env → bench → config → optics (agents
-may use aligners, never the reverse). The optics are pure numpy; the config takes the paper's
-figures from them as defaults and is read by every layer above. ``errors`` imports nothing, ``locks`` and
-``alerts`` only ``errors``, and all three may be imported by all. The bench's core never imports the lab side
-(``bench.lab``) or the emulators (``bench.emulators``); the emulators need only the config and the optics, like
+From the top: cli → studies, holding, commission, serve → agents → aligners → episodes → env → bench → config →
+optics (agents may use aligners, never the reverse; serve reads the store only). The optics are pure numpy; the config
+takes the paper's figures from them as defaults and is read by every layer above. ``errors`` imports nothing,
+``locks`` and ``alerts`` only ``errors``, and all three may be imported by all. The bench's core never imports the lab
+side (``bench.lab``) or the emulators (``bench.emulators``); the emulators need only the config and the optics, like
 ophyd-async's ``sim/``.
 """
 
@@ -48,6 +48,8 @@ ALLOWED = {
         "plots",
         "config",
     },
+    # The live page reads the files the others write: it imports none of them but the store's readers.
+    "serve": {"serve", "store"},
     "holding": {"holding", "agents", "aligners", "episodes", "env", "bench", "optics", "store", "plots", "config"},
 }
 SUBLAYERS = ("bench.lab", "bench.emulators")

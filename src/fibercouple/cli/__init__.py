@@ -2,8 +2,9 @@
 
 One module per command group (:mod:`~fibercouple.cli.couple`: rollout, align, hold; :mod:`~fibercouple.cli.learning`:
 train, evaluate, compare, plot; :mod:`~fibercouple.cli.study`; :mod:`~fibercouple.cli.lab`: the table and calibrate;
-:mod:`~fibercouple.cli.config_cmd`, :mod:`~fibercouple.cli.testbed_cmd`, :mod:`~fibercouple.cli.serve_cmd`), the options every command shares and
-options → settings in :mod:`~fibercouple.cli.common`. Commands are listed in the order of the workflow.
+:mod:`~fibercouple.cli.config_cmd`, :mod:`~fibercouple.cli.testbed_cmd`, :mod:`~fibercouple.cli.serve_cmd`),
+the options every command shares and options → settings in :mod:`~fibercouple.cli.common`. Commands are listed
+in the order of the workflow.
 """
 
 from __future__ import annotations

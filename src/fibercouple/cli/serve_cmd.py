@@ -41,7 +41,8 @@ def serve(
     re-coupling; studies and commissionings their tables, figures and reports. The page only reads: nothing on it
     moves the table or changes a run. It listens on 127.0.0.1 unless --host says otherwise, with a token then.
     """
-    from fibercouple.serve.server import resolve_token, serve as run_server, served_roots
+    from fibercouple.serve.server import resolve_token, served_roots
+    from fibercouple.serve.server import serve as run_server
 
     roots = served_roots(list(folders or []))
     secret = resolve_token(host, token, token_file)

@@ -33,7 +33,7 @@ from starlette.routing import Route
 
 from fibercouple.serve.catalog import Catalog
 from fibercouple.serve.details import detail
-from fibercouple.serve.files import UnreadableFile, read_bytes
+from fibercouple.serve.files import UnreadableFileError, read_bytes
 
 COOKIE = "fibercouple_token"
 #: The page's own files (``static/``) and their types.
@@ -164,7 +164,7 @@ def make_app(roots: list[Path], token: str | None = None) -> Starlette:
             return PlainTextResponse("no such file under the served folders", status_code=404)
         try:
             data = read_bytes(found.folder, name, FILE_LIMIT_BYTES)
-        except UnreadableFile:
+        except UnreadableFileError:
             return PlainTextResponse("no such file under the served folders", status_code=404)
         headers = {"Content-Security-Policy": _FILE_POLICY, "Cache-Control": "no-cache"}
         return Response(data, media_type=FILE_TYPES[suffix], headers=headers)

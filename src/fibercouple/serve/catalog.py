@@ -1,12 +1,12 @@
 """What the page shows: the folders under the served roots, each recognised by the files it holds.
 
-| kind | recognised by | running while |
+| kind | recognised by | running while it holds |
 |---|---|---|
-| ``commission`` | ``commission.json`` | the commissioning holds its ``.lock`` |
-| ``study`` | ``study.toml`` | one of its runs holds its ``.lock`` |
-| ``hold`` | ``hold.sqlite`` | the session holds its ``.lock`` |
-| ``run`` | ``manifest.json`` and ``config.toml`` (``train``) | the run holds its ``.lock`` |
-| ``episodes`` | ``steps.sqlite`` and ``config.toml`` (``align --out``, ``rollout --out``) | the command holds its ``.lock`` |
+| ``commission`` | ``commission.json`` | its ``.lock`` |
+| ``study`` | ``study.toml`` | (one of its runs) the run's ``.lock`` |
+| ``hold`` | ``hold.sqlite`` | its ``.lock`` |
+| ``run`` | ``manifest.json`` and ``config.toml`` (``train``) | its ``.lock`` |
+| ``episodes`` | ``steps.sqlite`` and ``config.toml`` (``align --out``, ``rollout --out``) | its ``.lock`` |
 
 An entry's id is ``<root number>/<path under the root>``; :func:`resolve` turns an id back into a folder only if it
 lies under that root through real folders (no ``..``, no links) and is an entry, so a request cannot name any other
@@ -25,7 +25,15 @@ from pathlib import Path
 from typing import Any
 
 from fibercouple.serve import files
-from fibercouple.serve.files import UnreadableFile, lock_held, open_log, read_json, read_toml, regular_file
+from fibercouple.serve.files import (
+    UnreadableFileError,
+    field_of,
+    lock_held,
+    open_log,
+    read_json,
+    read_toml,
+    regular_file,
+)
 from fibercouple.store.holdlog import fraction_above
 
 KINDS = ("commission", "study", "hold", "run", "episodes")
@@ -147,7 +155,7 @@ class Catalog:
         entry = Entry(f"{root}/{rel}", kind, folder, shown, updated=max((s[1] for s in sig[0]), default=0) / 1e9)
         try:
             SUMMARIES[kind](entry)
-        except (UnreadableFile, KeyError, TypeError, ValueError, AttributeError) as err:
+        except (UnreadableFileError, KeyError, TypeError, ValueError, AttributeError) as err:
             entry.problem = f"cannot be read: {err}"
         self._cache[folder] = (sig, entry)
         return entry
@@ -199,22 +207,24 @@ def _config_summary(cfg: dict[str, Any] | None) -> dict[str, Any]:
         value = value.get(key) if isinstance(value, dict) else None
         return value if isinstance(value, str | int | float | bool) else None
 
-    testbed = cfg.get("testbed") if isinstance(cfg.get("testbed"), dict) else {}
+    testbed = field_of(cfg, "testbed", dict, {})
     return {
         "algo": get("agent", "algo"),
         "residual": get("agent", "residual"),
         "steps": get("train", "total_steps"),
         "seed": cfg.get("seed") if isinstance(cfg.get("seed"), int) else None,
         "bench": get("bench", "kind"),
-        "model": testbed.get("model") if isinstance(testbed.get("model"), str) else None,
+        "model": field_of(testbed, "model", str, None),
         "goal": get("env", "p_goal"),
     }
 
 
 def _last_event(db: Any) -> str | None:
-    row = db.execute("SELECT kind FROM events ORDER BY rowid DESC LIMIT 1").fetchone() if "events" in files.tables(
-        db
-    ) else None
+    row = (
+        db.execute("SELECT kind FROM events ORDER BY rowid DESC LIMIT 1").fetchone()
+        if "events" in files.tables(db)
+        else None
+    )
     return None if row is None else str(row[0])
 
 
@@ -325,21 +335,21 @@ def _summarise_hold(entry: Entry) -> None:
 
 def _summarise_study(entry: Entry) -> None:
     study = read_toml(entry.folder, "study.toml") or {}
-    spec = study.get("study") if isinstance(study.get("study"), dict) else {}
     entry.summary = {
-        "study": spec.get("name") if isinstance(spec.get("name"), str) else None,
-        "scale": study.get("scale") if isinstance(study.get("scale"), str) else None,
+        "study": field_of(field_of(study, "study", dict, {}), "name", str, None),
+        "scale": field_of(study, "scale", str, None),
     }
     counts = dict.fromkeys(("done", "running", "failed", "other"), 0)
     runs = study_runs(entry.folder)
-    planned = study.get("runs") if isinstance(study.get("runs"), list) else []
+    planned = field_of(study, "runs", list, [])
     counts["other"] = len({str(name) for name in planned} - {run.name for run in runs})  # not started yet
     for run in runs:
         status = read_json(run, "study_run.json")
         state = status.get("status") if isinstance(status, dict) else None
         key = "running" if lock_held(run) else state if state in ("done", "failed") else "other"
         counts[str(key)] += 1
-    entry.figures = {"runs": sum(counts.values()), **counts, "report": regular_file(entry.folder, "report.md") is not None}
+    report = regular_file(entry.folder, "report.md") is not None
+    entry.figures = {"runs": sum(counts.values()), **counts, "report": report}
     if counts["running"]:
         entry.state = "running"
     elif counts["failed"]:
@@ -367,11 +377,10 @@ def _summarise_commission(entry: Entry) -> None:
     if not isinstance(data, dict) or not isinstance(data.get("stages"), dict):
         raise ValueError("commission.json is not the state of a commissioning")
     stages = {str(k): v for k, v in data["stages"].items() if isinstance(v, dict)}
-    table = data.get("table") if isinstance(data.get("table"), dict) else {}
-    axes = table.get("axes") if isinstance(table.get("axes"), dict) else {}
+    axes = field_of(field_of(data, "table", dict, {}), "axes", dict, {})
     entry.summary = {
         "axes": {str(k): str(v) for k, v in axes.items()} or None,
-        "config": data.get("config_file") if isinstance(data.get("config_file"), str) else None,
+        "config": field_of(data, "config_file", str, None),
     }
     statuses = {name: str(stage.get("status")) for name, stage in stages.items()}
     done = [name for name, status in statuses.items() if status == "done"]

@@ -32,6 +32,11 @@ def _clean(values: Any) -> list[float | None]:
     return [float(v) if v is not None and math.isfinite(float(v)) else None for v in values]
 
 
+def _number(value: Any) -> float | None:
+    """A finite number of an untrusted file, else None."""
+    return _clean([value])[0] if isinstance(value, int | float) and not isinstance(value, bool) else None
+
+
 def _bucket(count: int) -> int:
     return max(1, math.ceil(count / MAX_POINTS))
 
@@ -41,7 +46,7 @@ def detail(catalog: Catalog, entry: Entry) -> dict[str, Any]:
     page = entry.public()
     try:
         page.update(DETAILS[entry.kind](catalog, entry))
-    except (files.UnreadableFile, sqlite3.Error, KeyError, TypeError, ValueError) as err:
+    except (files.UnreadableFileError, sqlite3.Error, KeyError, TypeError, ValueError) as err:
         page["problem"] = f"cannot be read: {err}"
     return page
 
@@ -84,8 +89,10 @@ def hold_series(db: sqlite3.Connection) -> dict[str, Any]:
 def _hold(catalog: Catalog, entry: Entry) -> dict[str, Any]:
     with open_log(entry.folder, "hold.sqlite") as db:
         names = files.tables(db)
-        series = hold_series(db) if "readings" in names else {"hours": [], "low": [], "high": [], "readings": 0}
-        start = series.get("start_s") or 0.0
+        series: dict[str, Any] = (
+            hold_series(db) if "readings" in names else {"hours": [], "low": [], "high": [], "readings": 0}
+        )
+        start = float(series.get("start_s") or 0.0)
         recouplings: list[dict[str, Any]] = []
         if "recouplings" in names:
             rows = db.execute(
@@ -217,7 +224,7 @@ def _episodes(catalog: Catalog, entry: Entry) -> dict[str, Any]:
     return page
 
 
-# -- a study, a commissioning -------------------------------------------------------------------------------------------
+# -- a study, a commissioning ------------------------------------------------------------------------------------
 def _documents(folder: Path, names: tuple[str, ...]) -> list[str]:
     return [name for name in names if regular_file(folder, name) is not None]
 
@@ -249,7 +256,7 @@ def _study(catalog: Catalog, entry: Entry) -> dict[str, Any]:
         )
     study = files.read_toml(entry.folder, "study.toml") or {}
     started = {run["name"] for run in runs}
-    planned = study.get("runs") if isinstance(study.get("runs"), list) else []
+    planned = files.field_of(study, "runs", list, [])
     runs += [{"name": str(n), "id": None, "status": "pending", "state": None} for n in planned if str(n) not in started]
     report = read_text(entry.folder, "report.md") if regular_file(entry.folder, "report.md") else None
     return {"runs": runs, "report": report, "files": _documents(entry.folder, ("curves.png", "bars.png", "curves.csv"))}
@@ -264,10 +271,8 @@ def _commission(catalog: Catalog, entry: Entry) -> dict[str, Any]:
                 {
                     "name": str(name),
                     "status": str(stage.get("status")),
-                    "wall_s": _clean([stage.get("wall_s")])[0] if isinstance(stage.get("wall_s"), int | float) else None,
-                    "table_s": _clean([stage.get("table_s")])[0]
-                    if isinstance(stage.get("table_s"), int | float)
-                    else None,
+                    "wall_s": _number(stage.get("wall_s")),
+                    "table_s": _number(stage.get("table_s")),
                     "moves": stage.get("moves") if isinstance(stage.get("moves"), int) else None,
                     "note": str(stage.get("note") or ""),
                 }

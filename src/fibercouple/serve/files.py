@@ -19,7 +19,7 @@ import tomllib
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 from urllib.parse import quote
 
 #: The most a text file (JSON, TOML, Markdown) may hold to be read (bytes).
@@ -28,7 +28,16 @@ TEXT_LIMIT_BYTES = 4_000_000
 QUERY_DEADLINE_S = 5.0
 
 
-class UnreadableFile(Exception):
+T = TypeVar("T")
+
+
+def field_of(data: Any, key: str, kind: type[T], default: T) -> T:
+    """``data[key]`` of an untrusted file if ``data`` is a table and the value is a ``kind``, else ``default``."""
+    value = data.get(key) if isinstance(data, dict) else None
+    return value if isinstance(value, kind) else default
+
+
+class UnreadableFileError(Exception):
     """A file of a served folder that is missing, not a regular file, too large or not what its name says."""
 
 
@@ -56,20 +65,20 @@ def regular_file(folder: Path, name: str) -> Path | None:
 def read_bytes(folder: Path, name: str, limit: int = TEXT_LIMIT_BYTES) -> bytes:
     """The bytes of a regular file in ``folder``, refused above ``limit``.
 
-    :raises UnreadableFile: it is not a regular file, it is too large, or it cannot be read.
+    :raises UnreadableFileError: it is not a regular file, it is too large, or it cannot be read.
     """
     path = regular_file(folder, name)
     if path is None:
-        raise UnreadableFile(f"{name}: not a regular file")
+        raise UnreadableFileError(f"{name}: not a regular file")
     flags = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0)
     try:
         fd = os.open(path, flags)
     except OSError as err:
-        raise UnreadableFile(f"{name}: {err.strerror}") from None
+        raise UnreadableFileError(f"{name}: {err.strerror}") from None
     with os.fdopen(fd, "rb") as fh:
         data = fh.read(limit + 1)
     if len(data) > limit:
-        raise UnreadableFile(f"{name}: larger than {limit} bytes")
+        raise UnreadableFileError(f"{name}: larger than {limit} bytes")
     return data
 
 
@@ -82,7 +91,7 @@ def read_json(folder: Path, name: str) -> Any:
     """A JSON file of ``folder``, or None when it is missing, unreadable or not JSON."""
     try:
         return json.loads(read_text(folder, name))
-    except (UnreadableFile, ValueError, RecursionError):
+    except (UnreadableFileError, ValueError, RecursionError):
         return None
 
 
@@ -90,7 +99,7 @@ def read_toml(folder: Path, name: str) -> dict[str, Any] | None:
     """A TOML file of ``folder``, or None when it is missing, unreadable or not TOML."""
     try:
         return tomllib.loads(read_text(folder, name))
-    except (UnreadableFile, tomllib.TOMLDecodeError, RecursionError):
+    except (UnreadableFileError, tomllib.TOMLDecodeError, RecursionError):
         return None
 
 
@@ -99,12 +108,13 @@ def lock_held(folder: Path, name: str = ".lock") -> bool:
 
     :class:`fibercouple.locks.ProcessLock` writes ``PID <n> (<command line>)`` into its file while it holds it and
     empties it on release; the OS releases a crashed holder's lock but leaves its line. So: an empty file is free, and
-    a line names a holder that runs only if that PID lives and started before the line was written. Taking the lock to probe it could
-    make a process that starts at that instant fail, and would write into the folder; reading does neither.
+    a line names a holder that runs only if that PID lives and started before the line was written. Taking the lock
+    to probe it could make a process that starts at that instant fail, and would write into the folder; reading does
+    neither.
     """
     try:
         line = read_text(folder, name, limit=65_536).strip()
-    except UnreadableFile:
+    except UnreadableFileError:
         return False
     if not line.startswith("PID "):
         return False
@@ -154,17 +164,17 @@ def open_log(folder: Path, name: str) -> Iterator[sqlite3.Connection]:
     blocking the writer. A log whose writer closed it has none; it is then opened ``immutable`` so that reading it
     creates no ``-wal``/``-shm`` files in the folder.
 
-    :raises UnreadableFile: the file is not a regular file or not an SQLite database.
+    :raises UnreadableFileError: the file is not a regular file or not an SQLite database.
     """
     path = regular_file(folder, name)
     if path is None:
-        raise UnreadableFile(f"{name}: not a regular file")
+        raise UnreadableFileError(f"{name}: not a regular file")
     live = regular_file(folder, f"{name}-wal") is not None
     uri = f"file:{quote(str(path.resolve()))}?mode=ro" + ("" if live else "&immutable=1")
     try:
         db = sqlite3.connect(uri, uri=True, timeout=2.0, check_same_thread=False)
     except sqlite3.Error as err:
-        raise UnreadableFile(f"{name}: {err}") from None
+        raise UnreadableFileError(f"{name}: {err}") from None
     try:
         deadline = time.monotonic() + QUERY_DEADLINE_S
         db.set_progress_handler(lambda: int(time.monotonic() > deadline), 10_000)
@@ -172,7 +182,7 @@ def open_log(folder: Path, name: str) -> Iterator[sqlite3.Connection]:
         db.execute("PRAGMA query_only = ON")
         yield db
     except sqlite3.Error as err:
-        raise UnreadableFile(f"{name}: {err}") from None
+        raise UnreadableFileError(f"{name}: {err}") from None
     finally:
         db.close()
 

@@ -85,9 +85,7 @@ def bind(host: str, port: int) -> socket.socket:
     return sock
 
 
-def serve(
-    roots: list[Path], host: str, port: int, token: str | None, echo: Callable[[str], None] = print
-) -> None:
+def serve(roots: list[Path], host: str, port: int, token: str | None, echo: Callable[[str], None] = print) -> None:
     """Serve the page over ``roots`` on ``host``:``port`` until Ctrl-C (or SIGTERM)."""
     import uvicorn
 

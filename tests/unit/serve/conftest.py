@@ -71,14 +71,51 @@ def write_run(folder: Path, steps: int, total_steps: int, outcomes: list[str], e
     (folder / "manifest.json").write_text(json.dumps({"seed": 0, "algorithm": "sac"}))
     log = StepLog(folder / "steps.sqlite")
     for step in range(1, steps + 1):
-        log.log_step(step, 1 + (step - 1) // 10, 1 + (step - 1) % 10, 0.9, 0.5, -0.1, 0.5, 0.6, 0.5, [1, 0, 0, 0],
-                     [step, 0, 0, 0], 0, float(step), None, learner={"updates": 2, "learn_s": 0.1, "wait_s": 0.0})
+        log.log_step(
+            step,
+            1 + (step - 1) // 10,
+            1 + (step - 1) % 10,
+            0.9,
+            0.5,
+            -0.1,
+            0.5,
+            0.6,
+            0.5,
+            [1, 0, 0, 0],
+            [step, 0, 0, 0],
+            0,
+            float(step),
+            None,
+            learner={"updates": 2, "learn_s": 0.1, "wait_s": 0.0},
+        )
     for i, outcome in enumerate(outcomes, 1):
-        log.log_episode(episode=i, start_step=10 * i - 9, end_step=10 * i, steps=10, start_power=0.3, end_power=0.9,
-                        outcome=outcome, goal=0.9, episode_return=1.0, normalized_return=0.5 if outcome == "goal"
-                        else -0.5, reset_moves=1, reset_s=0.1, reset_phases=(), time_s=1.0)
-    log.log_evaluation(step=steps, goal=0.9, episodes=10, p_goal=0.7, p_fail=0.1, mean_final_power=0.8,
-                       mean_return=1.0, median_steps_to_goal=5.0, wall_s=1.0)
+        log.log_episode(
+            episode=i,
+            start_step=10 * i - 9,
+            end_step=10 * i,
+            steps=10,
+            start_power=0.3,
+            end_power=0.9,
+            outcome=outcome,
+            goal=0.9,
+            episode_return=1.0,
+            normalized_return=0.5 if outcome == "goal" else -0.5,
+            reset_moves=1,
+            reset_s=0.1,
+            reset_phases=(),
+            time_s=1.0,
+        )
+    log.log_evaluation(
+        step=steps,
+        goal=0.9,
+        episodes=10,
+        p_goal=0.7,
+        p_fail=0.1,
+        mean_final_power=0.8,
+        mean_return=1.0,
+        median_steps_to_goal=5.0,
+        wall_s=1.0,
+    )
     if error:
         log.log_event(steps, "error", "actuator m1x: no answer")
     log.close()

@@ -48,8 +48,18 @@ def test_the_page_its_entries_and_one_entry(roots: list[Path]) -> None:
 
 @pytest.mark.parametrize(
     "entry_id",
-    ["0/..", "0/../served/sac-1", "0/escape", "0/escape/served/sac-1", "1/sac-1", "/etc", "0//etc", "x/sac-1",
-     "0/sac-1/checkpoints", "0/sac-1/../sac-1"],
+    [
+        "0/..",
+        "0/../served/sac-1",
+        "0/escape",
+        "0/escape/served/sac-1",
+        "1/sac-1",
+        "/etc",
+        "0//etc",
+        "x/sac-1",
+        "0/sac-1/checkpoints",
+        "0/sac-1/../sac-1",
+    ],
 )
 def test_ids_outside_the_served_folders_are_refused(roots: list[Path], entry_id: str) -> None:
     with serving(roots) as url:

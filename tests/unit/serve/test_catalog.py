@@ -48,10 +48,18 @@ def test_each_kind_is_found_with_its_state_and_figures(tmp_path: Path) -> None:
     finally:
         lock.release()
     assert {n: e.kind for n, e in entries.items()} == {
-        "done": "run", "halfway": "run", "broken": "run", "live": "run", "hold-1": "hold"
+        "done": "run",
+        "halfway": "run",
+        "broken": "run",
+        "live": "run",
+        "hold-1": "hold",
     }
     assert {n: e.state for n, e in entries.items()} == {
-        "done": "finished", "halfway": "stopped", "broken": "failed", "live": "running", "hold-1": "finished"
+        "done": "finished",
+        "halfway": "stopped",
+        "broken": "failed",
+        "live": "running",
+        "hold-1": "finished",
     }
     done = entries["done"]
     assert done.figures["steps"] == 40 and done.figures["episodes"] == 4
@@ -178,7 +186,9 @@ def test_studies_and_commissionings_and_the_episodes_of_align(tmp_path: Path) ->
     assert "run" not in entries  # a study's runs and a commissioning's agents are inside their pages
     page = detail(catalog, entries["commission"])
     assert [(s["name"], s["status"]) for s in page["stages"][:3]] == [
-        ("check", "done"), ("first-light", "failed"), ("scans", "pending")
+        ("check", "done"),
+        ("first-light", "failed"),
+        ("scans", "pending"),
     ]
     assert page["agents"] == [{"name": "sac/pretrain", "id": "0/commission/c1/agent/sac/pretrain"}]
     assert catalog.resolve(page["agents"][0]["id"]).kind == "run"

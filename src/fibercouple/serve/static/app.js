@@ -191,8 +191,9 @@ function renderHold(page) {
     spans: page.dark,
   };
   const title = s.per_point > 1 ? `power (lowest and highest of every ${s.per_point} readings)` : "power";
-  const parts = [...header(page),
-    plot("power", title, "hours", "efficiency", ["lowest", "highest"], [s.hours, s.low, s.high], extras),
+  const power = plot("power", title, "hours", "efficiency", ["lowest", "highest"], [s.hours, s.low, s.high], extras);
+  power.dataset.readings = String(s.readings);
+  const parts = [...header(page), power,
     el("p", { class: "muted", text: "dashed: the threshold (red) and the goal (green); ticks at the top: re-couplings (green: reached the goal); grey: the laser off" }),
     el("h2", { text: `re-couplings (${page.recouplings.length})` }),
     table(["start (h)", "end (h)", "P before", "P after", "steps", "reached"],
