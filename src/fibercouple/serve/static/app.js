@@ -6,6 +6,8 @@ const REFRESH_MS = 2000;
 const main = document.getElementById("main");
 const statusLine = document.getElementById("status");
 let view = null; // {route, etag, plots: {name: uPlot}, timer}
+// The page's own timings (ms since the page began): when each refresh started, had its data, and was drawn.
+window.fibercoupleTimings = [];
 
 // -- small helpers ----------------------------------------------------------------------------------------------
 function el(tag, attrs, ...children) {
@@ -71,7 +73,7 @@ function facts(pairs) {
 // -- plots (uPlot) ----------------------------------------------------------------------------------------------
 const COLORS = ["#1d3557", "#e63946", "#2a9d8f", "#f4a261", "#6a4c93"];
 
-function plot(name, title, xLabel, yLabel, labels, data, extras) {
+function plot(name, title, xLabel, yLabel, labels, data, extras, colors = COLORS) {
   // One uPlot per name: created on the first render, given new data after (its zoom and size are kept).
   const holder = view.holders[name] || el("div", { class: "plot", id: "plot-" + name });
   view.holders[name] = holder;
@@ -88,7 +90,7 @@ function plot(name, title, xLabel, yLabel, labels, data, extras) {
     height: 280,
     scales: { x: { time: false } },
     axes: [{ label: xLabel }, { label: yLabel }],
-    series: [{ label: xLabel }, ...labels.map((label, i) => ({ label: label, stroke: COLORS[i % COLORS.length], width: 1.5, spanGaps: true, points: { show: false } }))],
+    series: [{ label: xLabel }, ...labels.map((label, i) => ({ label: label, stroke: colors[i % colors.length], width: 1.5, spanGaps: true, points: { show: false } }))],
     hooks: { draw: [(u) => drawExtras(u, u.extras || {})] },
   };
   const chart = new uPlot(opts, data, holder);
@@ -191,7 +193,7 @@ function renderHold(page) {
     spans: page.dark,
   };
   const title = s.per_point > 1 ? `power (lowest and highest of every ${s.per_point} readings)` : "power";
-  const power = plot("power", title, "hours", "efficiency", ["lowest", "highest"], [s.hours, s.low, s.high], extras);
+  const power = plot("power", title, "hours", "efficiency", ["lowest", "highest"], [s.hours, s.low, s.high], extras, ["#1d3557", "#8ab6d6"]);
   power.dataset.readings = String(s.readings);
   const parts = [...header(page), power,
     el("p", { class: "muted", text: "dashed: the threshold (red) and the goal (green); ticks at the top: re-couplings (green: reached the goal); grey: the laser off" }),
@@ -256,6 +258,7 @@ function route() {
 
 async function refresh() {
   const current = view;
+  const started = performance.now();
   const url = current.route.kind === "entry" ? "/api/entry?id=" + encodeURIComponent(current.route.id) : "/api/entries";
   try {
     const response = await fetch(url, { credentials: "same-origin" });
@@ -265,10 +268,16 @@ async function refresh() {
     if (tag === null || tag !== current.etag) {
       const data = await response.json();
       if (current !== view) return;
+      const fetched = performance.now();
       current.etag = tag;
       if (current.route.kind === "index") renderIndex(data);
       else main.replaceChildren(...RENDER[data.kind](data).filter((n) => n !== null));
       document.title = current.route.kind === "index" ? "fibercouple" : `${data.name} · fibercouple`;
+      // uPlot draws in a microtask: by the next animation frame the canvas holds the new data.
+      requestAnimationFrame(() => {
+        window.fibercoupleTimings.push({ route: current.route.kind, started, fetched, drawn: performance.now() });
+        if (window.fibercoupleTimings.length > 200) window.fibercoupleTimings.shift();
+      });
     }
     statusLine.dataset.state = "live";
     statusLine.textContent = "updated " + new Date().toLocaleTimeString();
