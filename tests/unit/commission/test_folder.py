@@ -100,3 +100,17 @@ def test_the_command_refuses_in_one_sentence_before_anything_moves(tmp_path: Pat
     order = runner.invoke(app, ["commission", "--config", str(LAB), "--out", str(tmp_path / "o"), "--from", "couple"])
     assert order.exit_code == 2 and "the stage check before it has not finished" in order.output
     assert not (tmp_path / "o" / "scans").exists()
+
+
+def test_a_folder_that_another_commissioning_runs_in_is_refused_before_anything_moves(tmp_path: Path) -> None:
+    from fibercouple.errors import InUseError
+    from fibercouple.locks import ProcessLock
+
+    CommissionFolder.open(tmp_path / "c", _lab())
+    with (
+        ProcessLock(tmp_path / "c" / ".lock", "the commissioning"),
+        pytest.raises(InUseError, match=r"the commissioning .* is in use by PID"),
+    ):
+        commission(_lab(), tmp_path / "c", CommissionOptions(yes=True), echo=lambda line: None)
+    data = json.loads((tmp_path / "c" / "commission.json").read_text())
+    assert {stage["status"] for stage in data["stages"].values()} == {"pending"}  # no stage began

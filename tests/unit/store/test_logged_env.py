@@ -37,3 +37,19 @@ def test_align_and_rollout_log_every_step_and_episode_as_training_does(tmp_path:
         assert steps == log.query("SELECT SUM(steps) FROM episodes")[0][0] > 0
     finally:
         log.close()
+
+
+def test_a_folder_is_locked_while_its_command_runs(tmp_path: Path) -> None:
+    import pytest
+
+    from fibercouple.env import make_env
+    from fibercouple.errors import InUseError
+    from fibercouple.store.logged_env import StepLogEnv
+
+    cfg = load_config(None, [])
+    env = StepLogEnv(make_env(cfg), tmp_path / "a", cfg, "align:hill", lambda goal: 1.0)
+    assert (tmp_path / "a" / ".lock").read_text().startswith("PID ")
+    with pytest.raises(InUseError, match=r"the folder .* is in use"):
+        StepLogEnv(make_env(cfg), tmp_path / "a", cfg, "align:hill", lambda goal: 1.0)
+    env.close()
+    assert (tmp_path / "a" / ".lock").read_text() == ""  # released: the page shows the folder as finished
