@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import errno
+import os
 import signal
+import sys
 import threading
 from pathlib import Path
 from types import FrameType
@@ -39,6 +41,10 @@ class Commands(TyperGroup):
                 fail(f"stopped by {stopped_by()}", code=130)
         except FiberCoupleError as err:
             fail(str(err), code=2 if isinstance(err, ConfigError) else 1)
+        except BrokenPipeError:
+            # The reader of the output went away (`fibercouple -h | head`): nothing to say, and nowhere to say it.
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            raise typer.Exit(141) from None  # 128 + SIGPIPE, as a shell reports it
         except OSError as err:
             # The file system said no (a path that cannot be made, a full disk): a sentence, not a traceback.
             fail(_file_system_sentence(err), code=1)

@@ -13,7 +13,7 @@ def serve(
         list[Path] | None,
         typer.Argument(
             help="Folders to serve (default: runs, studies and commission, those that exist here).",
-            metavar="[DIR]...",
+            metavar="DIR",
             show_default=False,
         ),
     ] = None,

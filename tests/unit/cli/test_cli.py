@@ -168,10 +168,10 @@ def test_help_lists_the_workflow_in_order_without_type_noise() -> None:
     commands = [name for name in listed if name not in ("--version", "--help")]
     assert commands == [
         "config", "testbed", "rollout", "align", "train", "evaluate", "compare", "hold", "study", "plot", "lab",
-        "commission", "calibrate", "doctor",
+        "commission", "calibrate", "doctor", "serve",
     ]  # fmt: skip
     assert "guard" not in commands  # the former name of hold still runs, but is not listed
-    for command in ("train", "hold", "evaluate", "compare", "lab scan"):
+    for command in ("train", "hold", "evaluate", "compare", "lab scan", "serve"):
         shown = runner.invoke(app, [*command.split(), "--help"], terminal_width=200).output
         assert "<bool>" not in shown and "<list" not in shown and "<str>" not in shown and "<int" not in shown, shown
     assert "KEY=VALUE" in runner.invoke(app, ["train", "-h"], terminal_width=200).output
