@@ -328,6 +328,28 @@ def calibrate(
     out: Annotated[Path, typer.Option("--out", "-o", help="TOML file to write.", metavar="FILE")] = Path(
         "testbed.toml"
     ),
+    model: Annotated[
+        str,
+        typer.Option(
+            help="gaussian: the paper's fit; beam: the optics of --beam-config with each mount's tilt per step fitted "
+            "to the scans.",
+            metavar="gaussian|beam",
+        ),
+    ] = "gaussian",
+    beam_config: Annotated[
+        Path | None,
+        typer.Option(
+            help="A config whose [testbed.beam] describes your optics (default: the documented table).", metavar="FILE"
+        ),
+    ] = None,
+    coupling_from: Annotated[
+        Path | None,
+        typer.Option(
+            help="A config with the coupling measured on the table (testbed.precision; commission writes it in "
+            "my-table.toml), shown beside the one the optics imply.",
+            metavar="FILE",
+        ),
+    ] = None,
 ) -> None:
     """Fit a virtual testbed to your table's scans and dead zones; use it with --config to pre-train."""
     import tomli_w
@@ -335,18 +357,77 @@ def calibrate(
     from fibercouple.config import config_from_dict
     from fibercouple.optics.calibration import calibrate_testbed
 
+    if model not in ("gaussian", "beam"):
+        fail(f"--model {model!r}: expected gaussian or beam")
+    if model == "gaussian" and (beam_config is not None or coupling_from is not None):
+        fail("--beam-config and --coupling-from describe a beam testbed: give them with --model beam")
     # `--dead-zone A B C` hands only A to the option and B C to the positional list: sort them by their header.
     scan_files = [p for p in scans if not _is_dead_zone_csv(p)]
     dead_zone_files = list(dead_zone or []) + [p for p in scans if _is_dead_zone_csv(p)]
     sections = calibrate_testbed(scan_files, dead_zone_files or None, axes.split(","), amplitude)
-    config_from_dict(sections)  # the result must be a valid configuration
-    out.write_text(tomli_w.dumps(sections))
     tb = sections["testbed"]
     if amplitude is None:
         typer.echo(f"  amplitude {tb['amplitude']:.4f}: the highest efficiency the scans read")
     for name, mu, sigma in zip(tb["axis_names"], tb["centre_steps"], tb["width_steps"], strict=True):  # type: ignore[call-overload]
         typer.echo(f"  {name}: centre {mu:.0f} steps, width {sigma:.0f} steps")
+    if model == "beam":
+        _beam_testbed(sections, beam_config, coupling_from)
+    config_from_dict(sections)  # the result must be a valid configuration
+    out.write_text(tomli_w.dumps(sections))
     typer.echo(f"written: {out}; pre-train on it with: fibercouple train --config {out}")
+
+
+def _beam_testbed(sections: dict[str, Any], beam_config: Path | None, coupling_from: Path | None) -> None:
+    """Make ``sections`` a beam testbed: the optics of ``beam_config``, the tilts per step fitted to the scans."""
+    from fibercouple.config import BeamConfig, Config, load_config
+    from fibercouple.optics.beam import correlation_of
+    from fibercouple.optics.calibration import calibrate_beam
+
+    base = load_config(beam_config, []) if beam_config is not None else Config()
+    measured = load_config(coupling_from, []).testbed.precision if coupling_from is not None else None
+    if coupling_from is not None and measured is None:
+        fail(f"--coupling-from {coupling_from}: it has no testbed.precision (commission's my-table.toml has one)")
+    tb = sections["testbed"]
+    beam = base.testbed.beam or BeamConfig()
+    template = base.testbed.model_copy(
+        update={"model": "beam", "beam": beam, "amplitude": tb["amplitude"], "centre_steps": tb["centre_steps"]}
+    ).coupling()
+    keys, fit = calibrate_beam(sections, template)  # type: ignore[arg-type]
+    tilts = keys.pop("tilt_per_step_nrad")
+    tb.update(keys)
+    tb["beam"] = {**beam.model_dump(mode="json", exclude_none=True), "tilt_per_step_nrad": tilts}
+    names = tb["axis_names"]
+    per_axis = ", ".join(f"{n} {t:.4g} nrad" for n, t in zip(names, tilts, strict=True))  # type: ignore[call-overload]
+    typer.echo(f"  beam testbed: tilt per step {per_axis}")
+    eq = fit.equivalent
+    peak = float(tb["amplitude"])
+    overlap = eq.amplitude / peak  # the template's amplitude was the peak: what the optics lose comes on top
+    if peak / overlap > 1:
+        fail(
+            f"the scans peak at {peak:.4f}, above what these optics can couple ({overlap:.4f}, their mode overlap): "
+            "check the waist, the lens and the fiber in --beam-config"
+        )
+    tb["amplitude"] = round(peak / overlap, 6)
+    typer.echo(
+        f"  peak efficiency {peak:.4f} = amplitude {peak / overlap:.4f} × the optics' mode overlap {overlap:.4f}"
+    )
+    implied = eq.correlation
+    pairs = [(i, j) for i in range(4) for j in range(i + 1, 4)]
+    if measured is None:
+        shown = ", ".join(f"{names[i]}–{names[j]} {implied[i, j]:+.4f}" for i, j in pairs)
+        typer.echo(f"  correlation the optics imply: {shown}")
+        return
+    table = correlation_of(measured)
+    for i, j in pairs:
+        typer.echo(f"  {names[i]}–{names[j]}: the optics imply {implied[i, j]:+.4f}, measured {table[i, j]:+.4f}")
+    worst = max(abs(implied[i, j] - table[i, j]) for i, j in pairs)
+    if worst > 0.1:
+        typer.echo(
+            f"  note: the measured coupling differs from the optics' by up to {worst:.2f}: two mirrors before a lens "
+            "couple their axes as the geometry says, and no tilt per step changes that. Check the distances in "
+            "--beam-config; where the table has more in the beam's path, the gaussian testbed with the measured "
+            "precision (--model gaussian, or commission's my-table.toml) is the closer copy"
+        )
 
 
 @lab_app.command("read")

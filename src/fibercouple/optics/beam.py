@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import numpy as np
@@ -199,9 +199,14 @@ class EquivalentGaussian:
     @property
     def correlation(self) -> NDArray[np.float64]:
         """The correlation matrix of the equivalent Gaussian (the inverse of Λ, rescaled to a unit diagonal)."""
-        cov = np.linalg.inv(self.precision)
-        d = np.sqrt(np.diag(cov))
-        return cov / np.outer(d, d)
+        return correlation_of(self.precision)
+
+
+def correlation_of(precision: ArrayLike) -> NDArray[np.float64]:
+    """The correlation matrix of a Gaussian model of precision ``precision`` (σ units): how each pair is coupled."""
+    cov = np.linalg.inv(np.asarray(precision, dtype=np.float64))
+    d = np.sqrt(np.diag(cov))
+    return np.asarray(cov / np.outer(d, d))
 
 
 @dataclass(frozen=True)
@@ -419,3 +424,55 @@ def describe_coupling(coupling: Coupling, axis_names: Sequence[str]) -> str:
     for name, row in zip(axis_names, correlation, strict=True):
         lines.append(f"  {name:<6}" + "".join(f"{v:>9.4f}" for v in row))
     return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class BeamFit:
+    """A beam coupling whose tilts per step reproduce measured 1-D widths, and how well.
+
+    :param coupling: the coupling with the fitted tilts, its centres placed so that its optimum is the scans'.
+    :param equivalent: its equivalent Gaussian (widths, the correlation its optics imply, the peak).
+    :param iterations: how many corrections the fit took.
+    """
+
+    coupling: BeamCoupling
+    equivalent: EquivalentGaussian
+    iterations: int
+
+
+def fit_tilts_to_widths(
+    template: BeamCoupling,
+    width_steps: ArrayLike,
+    optimum_steps: ArrayLike,
+    rel_tol: float = 1e-5,
+    max_iterations: int = 40,
+) -> BeamFit:
+    """The tilts per step that make ``template``'s 1-D widths ``width_steps``, its optimum at ``optimum_steps``.
+
+    Everything else of the template (geometry, modes, crosstalk, amplitude) is kept. A width is the tilt that moves
+    the focus by a fixed fraction of the fiber's mode over the tilt per step, so it scales as 1/tilt per step exactly
+    for a mount without crosstalk; each correction multiplies the tilts by (model width / measured width) until they
+    agree within ``rel_tol``. What the optics then imply for the coupling of the axes follows from the geometry: it is
+    not fitted (1-D widths cannot tell it, and two mirrors before a lens leave it little freedom).
+
+    :raises ValueError: a width that is not a positive number, or a fit that does not settle.
+    """
+    target = np.asarray(width_steps, dtype=np.float64).reshape(-1)
+    where = np.asarray(optimum_steps, dtype=np.float64).reshape(-1)
+    if target.size != 4 or where.size != 4 or np.any(~np.isfinite(target)) or np.any(target <= 0):
+        raise ValueError(f"width_steps={target.tolist()}: expected 4 positive widths (m1x, m1y, m2x, m2y)")
+    tilt = template.tilt_per_step_rad.copy()
+    for iteration in range(1, max_iterations + 1):
+        coupling = replace(template, tilt_per_step_rad=tilt)
+        widths = coupling.equivalent_gaussian().width_steps
+        ratio = widths / target
+        if np.all(np.abs(ratio - 1.0) < rel_tol):
+            shift = where - coupling.optimum_steps()  # the optimum of a higher-order beam is not its centre
+            fitted = replace(coupling, centre_steps=coupling.centre_steps + shift)
+            return BeamFit(fitted, fitted.equivalent_gaussian(), iteration)
+        tilt = tilt * ratio
+    raise ValueError(
+        f"the tilts per step did not settle on the widths {target.round(1).tolist()} in {max_iterations} corrections "
+        f"(last widths {widths.round(1).tolist()}): the beam's modes or crosstalk make them depend on each other more "
+        "than a fit of each alone can follow"
+    )

@@ -18,6 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import curve_fit
 
 from fibercouple.errors import DataFileError
+from fibercouple.optics.beam import BeamCoupling, BeamFit, fit_tilts_to_widths
 
 
 @dataclass(frozen=True)
@@ -143,3 +144,29 @@ def calibrate_testbed(
             load_dead_zone_csv(path)  # refuse a broken file now rather than when the testbed starts
         testbed["dead_zone_files"] = [str(Path(p).resolve()) for p in dead_zone_files]
     return {"testbed": testbed, "reset": {"neutral_steps": [round(f.centre_steps) for f in fits]}}
+
+
+def calibrate_beam(sections: dict[str, dict[str, object]], template: BeamCoupling) -> tuple[dict[str, object], BeamFit]:
+    """The ``[testbed]`` of a beam testbed from :func:`calibrate_testbed`'s sections and a description of the optics.
+
+    The tilts per step of ``template`` are fitted to the scans' widths and its centres placed at the scans' optimum
+    (:func:`~fibercouple.optics.beam.fit_tilts_to_widths`); the geometry, the beam's modes and the crosstalk are the
+    template's. Returns the section's new keys (``model``, ``centre_steps``, ``tilt_per_step_nrad``) and the fit.
+    """
+    testbed = sections["testbed"]
+    widths = np.asarray(testbed["width_steps"], dtype=np.float64)
+    centres = np.asarray(testbed["centre_steps"], dtype=np.float64)
+    if widths.size != 4:
+        raise DataFileError(
+            f"a beam testbed steers one beam with two mirrors: 4 scans (m1x, m1y, m2x, m2y), got {widths.size}"
+        )
+    try:
+        fit = fit_tilts_to_widths(template, widths, centres)
+    except ValueError as err:
+        raise DataFileError(f"the beam's tilts per step cannot be fitted to these scans: {err}") from None
+    keys: dict[str, object] = {
+        "model": "beam",
+        "centre_steps": [round(float(c), 1) for c in fit.coupling.centre_steps],
+        "tilt_per_step_nrad": [round(float(t) * 1e9, 5) for t in fit.coupling.tilt_per_step_rad],
+    }
+    return keys, fit
