@@ -113,6 +113,19 @@ class RandomizeConfig(_Section):
     crosstalk: list[float] | None = Field(
         None, description="[low, high]: the mounts' x–y crosstalk (testbed.model = 'beam')."
     )
+    waist_scale: list[float] | None = Field(
+        None, description="[low, high]: the incoming beam's waist times U(low, high) (testbed.model = 'beam')."
+    )
+    mode_weight_scale: list[float] | None = Field(
+        None,
+        description="[low, high]: the weights of the beam's higher-order modes (all but HG00) times U(low, high): "
+        "more or less of a clipped laser's HG10 (testbed.model = 'beam').",
+    )
+    mode_phase_rad: list[float] | None = Field(
+        None,
+        description="[low, high]: a phase added to the beam's higher-order modes against its HG00 (rad; "
+        "testbed.model = 'beam').",
+    )
     backlash_share: float | None = Field(
         None, ge=0, le=1, description="The share of episodes whose actuators have backlash play, not dead zones."
     )
@@ -121,6 +134,11 @@ class RandomizeConfig(_Section):
     drift_random_walk: list[float] | None = Field(
         None, description="[low, high]: σ of the optimum's random walk (steps per √s), the same on every axis."
     )
+
+    def optics_drawn(self) -> list[str]:
+        """The keys set here that draw a beam testbed's optics."""
+        keys = ("focus_error_um", "crosstalk", "waist_scale", "mode_weight_scale", "mode_phase_rad")
+        return [key for key in keys if getattr(self, key) is not None]
 
     def drifts(self) -> bool:
         """Whether some drawn tables lose steps or have an optimum that wanders."""
@@ -135,6 +153,9 @@ class RandomizeConfig(_Section):
             "noise_factor": (lambda v: v >= 0, "≥ 0"),
             "focus_error_um": (lambda v: math.isfinite(v), "finite"),
             "crosstalk": (lambda v: -1 < v < 1, "in (-1, 1)"),
+            "waist_scale": (lambda v: v > 0 and math.isfinite(v), "> 0"),
+            "mode_weight_scale": (lambda v: v >= 0 and math.isfinite(v), "≥ 0"),
+            "mode_phase_rad": (lambda v: math.isfinite(v), "finite"),
             "step_loss": (lambda v: 0 <= v <= 0.5, "in [0, 0.5]"),
             "meter_noise": (lambda v: 0 <= v < 1, "in [0, 1)"),
             "drift_random_walk": (lambda v: v >= 0 and math.isfinite(v), "≥ 0"),
@@ -1002,10 +1023,10 @@ def _check_testbed(cfg: Config) -> None:
             )
     elif tb.beam is not None:
         raise ValueError("testbed.beam describes the optics of testbed.model='beam': set that too, or leave it out")
-    elif tb.randomize is not None and (tb.randomize.focus_error_um is not None or tb.randomize.crosstalk is not None):
+    elif tb.randomize is not None and (drawn := tb.randomize.optics_drawn()):
         raise ValueError(
-            "testbed.randomize.focus_error_um and .crosstalk draw the optics of testbed.model='beam'; the Gaussian "
-            "model has none"
+            f"testbed.randomize.{', .'.join(drawn)} draw{'s' if len(drawn) == 1 else ''} the optics of "
+            "testbed.model='beam'; the Gaussian model has none"
         )
     rnd = tb.randomize
     if rnd is not None:

@@ -45,6 +45,11 @@ class TestbedDraw:
     step_loss: float | None = None
     meter_noise: float | None = None
     drift_random_walk: float | None = None
+    #: a beam testbed's incoming beam: its waist (m), the factor on its higher modes' weights and the phase added to
+    #: them (rad) (None: as configured).
+    waist_m: float | None = None
+    mode_weight_scale: float | None = None
+    mode_phase_rad: float | None = None
 
     def as_info(self) -> dict[str, object]:
         """The draw as plain data, for the reset's ``info["testbed"]``."""
@@ -59,7 +64,10 @@ class TestbedDraw:
             info["focus_error_um"] = self.focus_error_m * 1e6
         if self.crosstalk is not None:
             info["crosstalk"] = self.crosstalk
-        for key in ("actuator_model", "step_loss", "meter_noise", "drift_random_walk"):
+        if self.waist_m is not None:
+            info["waist_um"] = self.waist_m * 1e6
+        for key in ("actuator_model", "step_loss", "meter_noise", "drift_random_walk", "mode_weight_scale",
+                    "mode_phase_rad"):  # fmt: skip
             if getattr(self, key) is not None:
                 info[key] = getattr(self, key)
         return info
@@ -106,7 +114,16 @@ class TestbedRandomizer:
             None if r is None else float(rng.uniform(r[0], r[1]))
             for r in (c.step_loss, c.meter_noise, c.drift_random_walk)
         )
-        return TestbedDraw(width, rho, amplitude, noise, offset, focus, crosstalk, model, loss, meter, walk)
+        # The beam's own draws come after every other, so that a family without them draws as it always did.
+        waist = None
+        if c.waist_scale is not None and isinstance(self.base, BeamCoupling):
+            waist = self.base.geometry.waist_m * float(rng.uniform(c.waist_scale[0], c.waist_scale[1]))
+        scale, phase = (
+            None if r is None else float(rng.uniform(r[0], r[1])) for r in (c.mode_weight_scale, c.mode_phase_rad)
+        )
+        return TestbedDraw(
+            width, rho, amplitude, noise, offset, focus, crosstalk, model, loss, meter, walk, waist, scale, phase
+        )
 
     def coupling(self, draw: TestbedDraw) -> GaussianCoupling | BeamCoupling:
         """The coupling of a draw.
@@ -120,9 +137,22 @@ class TestbedRandomizer:
             geometry = base.geometry
             if draw.focus_error_m is not None:
                 geometry = replace(geometry, focus_error_m=draw.focus_error_m)
+            if draw.waist_m is not None:
+                geometry = replace(geometry, waist_m=draw.waist_m)
             crosstalk = base.crosstalk if draw.crosstalk is None else draw.crosstalk
+            factor = (1.0 if draw.mode_weight_scale is None else draw.mode_weight_scale) * np.exp(
+                1j * (draw.mode_phase_rad or 0.0)
+            )
+            modes = {mn: w if mn == (0, 0) else w * factor for mn, w in base.modes.items()}
+            if not any(abs(w) > 0 for w in modes.values()):
+                modes = dict(base.modes)  # a beam of higher modes alone scaled to nothing: it keeps its light
             return replace(
-                base, amplitude=draw.amplitude, tilt_per_step_rad=tilt, geometry=geometry, crosstalk=crosstalk
+                base,
+                amplitude=draw.amplitude,
+                tilt_per_step_rad=tilt,
+                geometry=geometry,
+                crosstalk=crosstalk,
+                modes=modes,
             )
         precision = base.precision if draw.rho is None else two_mirror_precision(draw.rho)
         return GaussianCoupling(draw.amplitude, base.centre_steps, draw.width_steps, precision)

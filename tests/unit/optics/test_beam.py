@@ -4,6 +4,7 @@ higher-order modes, the coupling that two mirrors imply, and its settings."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -196,5 +197,43 @@ def test_a_randomised_beam_testbed_draws_its_focus_and_crosstalk_and_a_gaussian_
     defocused = float(coupling.efficiency(coupling.optimum_steps()))
     assert defocused < float(randomizer.base.efficiency(randomizer.base.optimum_steps()))  # a focus error costs light
     assert draw.as_info()["focus_error_um"] == pytest.approx(draw.focus_error_m * 1e6)
-    with pytest.raises(ConfigError, match=r"draw the optics of testbed\.model='beam'"):
+    with pytest.raises(ConfigError, match=r"draws? the optics of testbed\.model='beam'"):
         load_config(None, ["testbed.randomize={crosstalk=[0.0, 0.1]}"])
+
+
+def test_a_randomised_beam_draws_its_waist_and_the_share_and_phase_of_its_higher_modes() -> None:
+    from fibercouple.bench import make_virtual_bench
+
+    example = Path(__file__).resolve().parents[3] / "examples" / "testbed-beam-hg10-5pct.toml"
+    ranges = "testbed.randomize={waist_scale=[0.8, 1.25], mode_weight_scale=[0.0, 2.0], mode_phase_rad=[0.0, 3.0]}"
+    cfg = load_config(example, [ranges])
+    randomizer = make_virtual_bench(cfg, np.random.default_rng(0)).randomizer
+    assert randomizer is not None
+    base = randomizer.base
+    assert isinstance(base, BeamCoupling)
+    draws = [randomizer.draw(np.random.default_rng(seed)) for seed in range(20)]
+    for draw in draws[:3]:
+        coupling = randomizer.coupling(draw)
+        assert isinstance(coupling, BeamCoupling)
+        assert coupling.geometry.waist_m == pytest.approx(draw.waist_m)
+        assert 0.8 * base.geometry.waist_m <= coupling.geometry.waist_m <= 1.25 * base.geometry.waist_m
+        factor = draw.mode_weight_scale * np.exp(1j * draw.mode_phase_rad)
+        assert coupling.modes[(0, 0)] == base.modes[(0, 0)]  # the fundamental keeps its weight
+        assert coupling.modes[(1, 0)] == pytest.approx(base.modes[(1, 0)] * factor)
+        info = draw.as_info()
+        assert info["waist_um"] == pytest.approx(draw.waist_m * 1e6) and info["mode_phase_rad"] == draw.mode_phase_rad
+    # A waist that does not match the fiber's mode costs light: the drawn peaks spread below the matched one.
+    peaks = [float(randomizer.coupling(d).equivalent_gaussian().amplitude) for d in draws[:6]]
+    assert len({round(p, 4) for p in peaks}) == 6
+    # Without the beam keys the family draws as before, number for number.
+    plain = make_virtual_bench(load_config(example, ["testbed.randomize={width_scale=[0.9, 1.1]}"]), None).randomizer
+    with_beam = make_virtual_bench(
+        load_config(example, ["testbed.randomize={width_scale=[0.9, 1.1], waist_scale=[0.9, 1.1]}"]), None
+    ).randomizer
+    assert plain is not None and with_beam is not None
+    a, b = plain.draw(np.random.default_rng(5)), with_beam.draw(np.random.default_rng(5))
+    assert np.array_equal(a.width_steps, b.width_steps) and a.waist_m is None and b.waist_m is not None
+    with pytest.raises(ConfigError, match=r"randomize\.waist_scale, \.mode_phase_rad draw the optics"):
+        load_config(None, ["testbed.randomize={waist_scale=[0.9, 1.1], mode_phase_rad=[0.0, 1.0]}"])
+    with pytest.raises(ConfigError, match=r"mode_weight_scale"):
+        load_config(example, ["testbed.randomize={mode_weight_scale=[-1.0, 1.0]}"])
