@@ -1,6 +1,7 @@
 """The aligners (and, with --train-steps, a SAC agent trained on each) on the beam testbeds of examples/.
 
-Usage: python benchmarks/beam_landscapes.py [--tries 100] [--train-steps 20000] [--aligners quadratic,separable,...]
+Usage: python benchmarks/beam_landscapes.py [--tries 100] [--train-steps 20000] [--agent-seeds 0 1 2]
+                                            [--aligners quadratic,separable,...]
                                             [--out benchmarks/results/beam_landscapes.json]
 
 Each example is a testbed computed from the optics (``testbed.model = "beam"``): a TEM00 beam, the same with 5 % of
@@ -8,7 +9,8 @@ its power in HG10, an HG10 beam (two lobes) and an LG01 beam (a ring). Its goal 
 contender runs the until-goal protocol from the same ``--tries`` seeded starts (``fibercouple compare``); printed and
 saved: reached, first-episode success, median steps of the successful episode, median seconds of the whole try.
 Also printed: each landscape's peak, its efficiency at ``testbed.centre_steps`` (the axis) and the env's steps per
-second with a random policy (target ≥ 5000 per core).
+second with a random policy (target ≥ 5000 per core). With several ``--agent-seeds`` a SAC agent is trained per seed
+(``sac-seed<N>``); ``--aligners ""`` leaves the aligners out (their figures do not depend on the agents' seeds).
 """
 
 from __future__ import annotations
@@ -57,6 +59,7 @@ def main() -> None:
     parser.add_argument("--train-steps", type=int, default=0, help="train SAC for this many steps on each (0: none)")
     parser.add_argument("--aligners", default="quadratic,separable,nelder-mead,spsa,hill")
     parser.add_argument("--examples", nargs="*", default=list(EXAMPLES))
+    parser.add_argument("--agent-seeds", nargs="*", type=int, default=[0], help="one SAC agent per seed")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/beam_landscapes.json"))
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -72,18 +75,19 @@ def main() -> None:
                 f"{name}: peak {peak:.3f}, on the axis {on_axis:.3f}, goal {cfg.env.p_goal:g}; {speed:.0f} env steps/s"
             )
             contenders: list[Policy] = [load_aligner(a, cfg) for a in args.aligners.split(",") if a]
-            if args.train_steps:
-                run = Path(root) / name
+            for seed in args.agent_seeds if args.train_steps else []:
+                run = Path(root) / name / f"sac-seed{seed}"
                 started = time.monotonic()
                 train(
                     load_config(
                         Path("examples") / f"{name}.toml",
-                        ["agent.algo=sac", f"train.total_steps={args.train_steps}", "train.eval_every_steps=0"],
+                        ["agent.algo=sac", f"train.total_steps={args.train_steps}", "train.eval_every_steps=0",
+                         f"seed={seed}"],
                     ),
                     run,
                     reporter=Reporter(1, stream=io.StringIO(), live=False),
-                )
-                print(f"  SAC trained {args.train_steps} steps in {time.monotonic() - started:.0f} s", flush=True)
+                )  # fmt: skip
+                print(f"  SAC seed {seed} trained {args.train_steps} steps in {time.monotonic() - started:.0f} s")
                 contenders.append(load_agent(str(run)))
             out = Path(root) / f"{name}-compare"
             result = compare(cfg, contenders, out, tries=args.tries, seed=0)
