@@ -220,8 +220,9 @@ def hold(
 ) -> None:
     """Hold the coupling: read the power every period and re-couple with an agent or an aligner when it drops.
 
-    Everything goes to a folder: hold.sqlite (readings, re-couplings, events), power.png and summary.json. On the
-    virtual testbed time is simulated, so a day of drift takes seconds. Ctrl-C stops the motors at once.
+    Everything goes to a folder: hold.sqlite (readings, re-couplings, events), power.png, settings.json and
+    summary.json (`fibercouple serve` shows it live). On the virtual testbed time is simulated, so a day of drift takes
+    seconds. Ctrl-C stops the motors at once.
     """
     from fibercouple.agents.conditions import agent_test_conditions
     from fibercouple.agents.sources import RunRef, load_agent, load_aligner

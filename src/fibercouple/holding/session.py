@@ -191,9 +191,10 @@ def hold_coupling(
 ) -> HoldSummary:
     """Hold the coupling of ``env``'s bench with ``policy`` (a trained agent or an aligner) until the duration ends.
 
-    Writes ``out_dir``: ``config.toml``, ``hold.sqlite`` (readings, re-couplings, events), ``power.png`` and
-    ``summary.json``. Ctrl-C stops every axis at once and still writes them (``stopped_by = "ctrl-c"``); a bench
-    error stops the axes, writes them, and is raised.
+    Writes ``out_dir``: ``config.toml``, ``settings.json`` (the settings, at the start), ``hold.sqlite`` (readings,
+    re-couplings, events), ``power.png`` and ``summary.json``; its ``.lock`` is held while the session runs. Ctrl-C
+    stops every axis at once and still writes them (``stopped_by = "ctrl-c"``); a bench error stops the axes, writes
+    them, and is raised.
 
     :param name: what re-couples, for the files and the live line (default: the policy's name).
     :param seed: the first reset's seed (on the testbed it restarts the simulation).
