@@ -24,6 +24,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from fibercouple.serve import files
 from fibercouple.serve.files import (
     UnreadableFileError,
@@ -314,8 +316,6 @@ def _summarise_hold(entry: Entry) -> None:
         recouplings = db.execute("SELECT COUNT(*) FROM recouplings").fetchone()[0] if "recouplings" in names else 0
     figures: dict[str, Any] = {"readings": len(readings), "recouplings": int(recouplings)}
     if readings:
-        import numpy as np
-
         rows = np.asarray(readings, dtype=np.float64)
         figures["power"] = _finite(rows[-1, 1])
         figures["hours"] = _finite((rows[-1, 0] - rows[0, 0]) / 3600)
@@ -344,10 +344,8 @@ def _summarise_study(entry: Entry) -> None:
     planned = field_of(study, "runs", list, [])
     counts["other"] = len({str(name) for name in planned} - {run.name for run in runs})  # not started yet
     for run in runs:
-        status = read_json(run, "study_run.json")
-        state = status.get("status") if isinstance(status, dict) else None
-        key = "running" if lock_held(run) else state if state in ("done", "failed") else "other"
-        counts[str(key)] += 1
+        status = study_run_status(run)
+        counts[status if status in ("done", "running", "failed") else "other"] += 1
     report = regular_file(entry.folder, "report.md") is not None
     entry.figures = {"runs": sum(counts.values()), **counts, "report": report}
     if counts["running"]:
@@ -358,6 +356,13 @@ def _summarise_study(entry: Entry) -> None:
         entry.state = "finished"
     else:
         entry.state = "stopped"
+
+
+def study_run_status(run: Path) -> str:
+    """A study run's status: ``running`` while it holds its lock, else its ``study_run.json``'s, else ``pending``."""
+    if lock_held(run):
+        return "running"
+    return str(field_of(read_json(run, "study_run.json"), "status", str, "pending"))
 
 
 def study_runs(folder: Path) -> list[Path]:

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from fibercouple.serve import files
-from fibercouple.serve.catalog import Catalog, Entry, hold_settings, study_runs
+from fibercouple.serve.catalog import Catalog, Entry, hold_settings, study_run_status, study_runs
 from fibercouple.serve.files import open_log, read_json, read_text, regular_file
 
 #: The most points a series of the page has.
@@ -138,12 +138,12 @@ def _dark_spans(events: list[dict[str, Any]]) -> list[list[float | None]]:
 def episode_series(db: sqlite3.Connection) -> dict[str, Any]:
     """Success and fail rates and the normalised return over the last :data:`WINDOW_EPISODES`, against steps."""
     if "episodes" not in files.tables(db):
-        return {"steps": [], "success": [], "fail": [], "normalized_return": [], "episodes": 0}
+        return episode_series_empty()
     rows = db.execute(
         "SELECT end_step, outcome = 'goal', outcome = 'fail', normalized_return FROM episodes ORDER BY episode"
     ).fetchall()
     if not rows:
-        return {"steps": [], "success": [], "fail": [], "normalized_return": [], "episodes": 0}
+        return episode_series_empty()
     data = np.asarray([[np.nan if v is None else float(v) for v in row] for row in rows], dtype=np.float64)
     window = min(WINDOW_EPISODES, len(data))
     kernel = np.ones(window)
@@ -242,16 +242,14 @@ def _subfolders(folder: Path) -> list[Path]:
 def _study(catalog: Catalog, entry: Entry) -> dict[str, Any]:
     runs = []
     for run in study_runs(entry.folder):
-        status = read_json(run, "study_run.json")
         child = catalog.child(entry, run)
+        found = catalog.resolve(child) if child else None
         runs.append(
             {
                 "name": run.name,
                 "id": child,
-                "status": "running"
-                if files.lock_held(run)
-                else (status.get("status") if isinstance(status, dict) else "pending"),
-                "state": catalog.resolve(child).state if child else None,  # type: ignore[union-attr]
+                "status": study_run_status(run),
+                "state": None if found is None else found.state,
             }
         )
     study = files.read_toml(entry.folder, "study.toml") or {}
