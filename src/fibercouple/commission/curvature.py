@@ -80,7 +80,7 @@ def fit_curvature(points_sigma: NDArray[np.float64], efficiencies: NDArray[np.fl
     y = np.log(eta)
     theta, *_ = np.linalg.lstsq(design, y, rcond=None)
     c, g = float(theta[0]), theta[1 : 1 + n]
-    h = np.diag(theta[1 + n : 1 + 2 * n])
+    h = np.diag(theta[1 + n : 1 + 2 * n]).astype(np.float64)
     for k, (i, j) in enumerate(pairs):
         h[i, j] = h[j, i] = theta[1 + 2 * n + k]
     if np.any(np.linalg.eigvalsh(h) <= 0):
@@ -88,6 +88,6 @@ def fit_curvature(points_sigma: NDArray[np.float64], efficiencies: NDArray[np.fl
             "the probes around the optimum do not show a peak (the fitted curvature is not positive definite): "
             "the table may have moved during the probes; run the couple stage again"
         )
-    optimum = np.linalg.solve(h, g)
+    optimum = np.linalg.solve(h, g).astype(np.float64)
     residual = y - design @ theta
     return CurvatureFit(h, optimum, float(np.exp(c + 0.5 * g @ optimum)), float(np.sqrt(np.mean(residual**2))))
