@@ -275,6 +275,16 @@ class TestbedConfig(_Section):
     )
     actuator_model: Literal["dead_zone", "backlash", "inertia", "picomotor"] = "dead_zone"
     noise_factor: float = Field(0.0, ge=0, description="N: 0 ideal, 1 like the paper's lab.")
+    mount_seed: int = Field(
+        0,
+        ge=0,
+        description="backlash: the seed of the mounts' play, drawn once per axis from its dead-zone distribution, so "
+        "that every reset meets the same mounts, as on a real table.",
+    )
+    new_mount_each_reset: bool = Field(
+        False,
+        description="backlash: draw a new play at every seeded reset instead (a family of mounts, not one table).",
+    )
     step_backward_ratio: float | list[float] | None = Field(
         None, description="inertia, picomotor: a backward step's size over a forward one's; none = the model's."
     )
@@ -570,7 +580,7 @@ class TrainConfig(_Section):
         ge=0,
         lt=1,
         description="After each actor update its weights move back toward the run's starting weights by this "
-        "fraction of the way (off-policy); none = 0.",
+        "fraction of the way (off-policy); none = 0.01 for a fine-tune (--init-from), 0 otherwise.",
     )
     min_updates_per_step: int = Field(1, ge=0, description="async: the step waits for at least this many updates.")
     max_updates_per_step: int = Field(20, ge=1, description="async: at most this many updates per step.")
@@ -881,6 +891,12 @@ class AlignerConfig(_Section):
     width_steps: list[float] | None = Field(
         None, description="The calibrated width σ of each axis (steps); none = testbed.width_steps."
     )
+    play_steps: list[float] | None = Field(
+        None,
+        description="The mounts' play (backlash) per axis (steps), as lab dead-zone or commission measures it: "
+        "the aligner follows where the play is engaged, takes the counters minus it for the mirrors' positions and "
+        "adds the play a reversal takes up to its moves; none = the counters are the positions.",
+    )
     in_motion_weight: float = Field(
         0.2, ge=0, le=1, description="Weight of an in-motion sample against a settled reading in the model fits."
     )
@@ -982,6 +998,7 @@ def _check_one_value_per_axis(cfg: Config) -> None:
         "testbed.precision": tb.precision,
         "reset.neutral_steps": rs.neutral_steps,
         "aligner.width_steps": cfg.aligner.width_steps,
+        "aligner.play_steps": cfg.aligner.play_steps,
     }
     for key in ("window_min_steps", "window_max_steps"):
         value = getattr(sf, key)

@@ -27,7 +27,14 @@ def make_virtual_bench(cfg: Config, rng: np.random.Generator | None = None) -> V
     tb = cfg.testbed
     coupling = tb.coupling()
     dead_zones = None if tb.dead_zone_files is None else [load_dead_zone_csv(p) for p in tb.dead_zone_files]
-    actuators = make_actuators(tb.actuator_model, cfg.n_axes, tb.noise_factor, dead_zones, tb.step_size_figures())
+    actuators = make_actuators(
+        tb.actuator_model,
+        cfg.n_axes,
+        tb.noise_factor,
+        dead_zones,
+        tb.step_size_figures(),
+        None if tb.new_mount_each_reset else tb.mount_seed,
+    )
     step_loss = tb.step_loss_fractions(cfg.n_axes)
     randomizer = None
     if tb.randomize is not None:

@@ -219,20 +219,30 @@ class BacklashActuators(DeadZoneActuators):
     first raises o to +w/2, a move of −a first lowers it to −w/2; only the rest moves the mechanism. So the counter
     and the mechanism never differ by more than w/2 + w/2, however long the run, and a reversal costs up to w steps,
     as in the paper's dead-zone measurement (appendix B).
+
+    :param mount_seed: the play is a property of the mount: with a seed, each axis' play is drawn once, here, and
+        every restart finds the same mount (the same table from every start). Without one, every restart draws a new
+        mount from the restart's random source (a family of tables, one per seeded reset).
     """
 
     counter_follows_mechanism = False
 
-    def __init__(self, dead_zones: Sequence[DeadZoneDistribution], noise_factor: float) -> None:
+    def __init__(
+        self, dead_zones: Sequence[DeadZoneDistribution], noise_factor: float, mount_seed: int | None = None
+    ) -> None:
         super().__init__(dead_zones, noise_factor)
         n = len(self.dead_zones)
-        self.width_steps = np.zeros(n)
-        self.lag_steps = np.zeros(n)
+        self.mount_seed = mount_seed
+        # The play per unit of noise factor (steps): N·d with d drawn once per mount.
+        self._mount_draw = None if mount_seed is None else self._draw(np.random.default_rng(mount_seed))
+        self.width_steps = np.zeros(n) if self._mount_draw is None else self.noise_factor * self._mount_draw
+        self.lag_steps = self.width_steps / 2
 
     def restart(self, rng: np.random.Generator) -> None:
-        """New play positions drawn with ``rng``."""
-        self.width_steps = self.noise_factor * self._draw(rng)
-        self.lag_steps = self.width_steps / 2  # engaged in + after the positioning move
+        """The play engaged in + (after the positioning move); a new mount drawn with ``rng`` if none is fixed."""
+        draw = self._draw(rng) if self._mount_draw is None else self._mount_draw
+        self.width_steps = self.noise_factor * draw
+        self.lag_steps = self.width_steps / 2
 
     def lost_steps(self, command_steps: NDArray[np.int64], rng: np.random.Generator) -> NDArray[np.float64]:
         """Steps taken up by the play on a reversal of direction."""
@@ -357,10 +367,12 @@ def make_actuators(
     noise_factor: float,
     dead_zones: Sequence[DeadZoneDistribution] | None,
     step_sizes: StepSizeFigures | None = None,
+    mount_seed: int | None = None,
 ) -> ActuatorModel:
     """Build the actuator model named in the config (``dead_zone``, ``backlash``, ``inertia`` or ``picomotor``).
 
     :param step_sizes: for ``inertia`` and ``picomotor``: how the steps vary (default: :data:`STEP_SIZE_DEFAULTS`).
+    :param mount_seed: for ``backlash``: the seed of the mounts' play (see :class:`BacklashActuators`).
     """
     if model in STEP_SIZE_DEFAULTS:
         return StepSizeActuators(n_axes, step_sizes or STEP_SIZE_DEFAULTS[model])
@@ -378,5 +390,5 @@ def make_actuators(
     if model == "dead_zone":
         return DeadZoneActuators(dead_zones, noise_factor)
     if model == "backlash":
-        return BacklashActuators(dead_zones, noise_factor)
+        return BacklashActuators(dead_zones, noise_factor, mount_seed)
     raise ValueError(f"testbed.actuator_model={model!r}: expected 'dead_zone', 'backlash', 'inertia' or 'picomotor'")

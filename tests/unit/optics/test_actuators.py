@@ -112,8 +112,60 @@ def test_backlash_keeps_the_mechanism_within_one_play_of_the_counter(moves: list
         assert np.all(np.abs(counter - mechanism) <= model.width_steps + 1e-9)
 
 
+def test_a_mount_seed_keeps_the_play_of_the_mount_through_every_restart() -> None:
+    fixed = BacklashActuators(paper_dead_zones(), noise_factor=3.0, mount_seed=1)
+    first = fixed.width_steps.copy()
+    assert np.all(first > 0) and np.array_equal(fixed.lag_steps, first / 2)
+    for seed in range(5):  # seeded resets restart the bench with other random sources: the mount stays
+        fixed.lag_steps = -fixed.width_steps / 2
+        fixed.restart(np.random.default_rng(seed))
+        assert np.array_equal(fixed.width_steps, first)
+        assert np.array_equal(fixed.lag_steps, first / 2)  # engaged in + again
+    # The same seed is the same mount; another seed another one; the play is N times the drawn dead zone.
+    assert np.array_equal(BacklashActuators(paper_dead_zones(), 3.0, mount_seed=1).width_steps, first)
+    assert not np.array_equal(BacklashActuators(paper_dead_zones(), 3.0, mount_seed=2).width_steps, first)
+    assert np.allclose(BacklashActuators(paper_dead_zones(), 1.0, mount_seed=1).width_steps * 3.0, first)
+    # Without a seed every restart draws a new mount from its random source.
+    free = BacklashActuators(paper_dead_zones(), noise_factor=3.0)
+    free.restart(np.random.default_rng(0))
+    a = free.width_steps.copy()
+    free.restart(np.random.default_rng(1))
+    assert not np.array_equal(free.width_steps, a)
+    free.restart(np.random.default_rng(0))
+    assert np.array_equal(free.width_steps, a)
+
+
+def test_the_virtual_table_meets_the_same_mounts_at_every_seeded_reset() -> None:
+    from fibercouple.config import load_config
+    from fibercouple.env import make_env
+
+    def plays(*overrides: str) -> list[list[float]]:
+        env = make_env(load_config(None, ["testbed.noise_factor=3", "testbed.actuator_model='backlash'", *overrides]))
+        out = []
+        for seed in (0, 1, 2):
+            env.reset(seed=seed)
+            out.append(env.unwrapped.bench.actuators.width_steps.tolist())
+        return out
+
+    table = plays()
+    assert table[0] == table[1] == table[2]
+    assert plays("testbed.mount_seed=1")[0] != table[0]
+    family = plays("testbed.new_mount_each_reset=true")
+    assert family[0] != family[1]
+
+
 def test_unknown_model_and_missing_data_are_refused() -> None:
     with pytest.raises(ValueError, match="actuator_model"):
         make_actuators("magic", 4, 1.0, None)
     with pytest.raises(ValueError, match="dead-zone data"):
         make_actuators("dead_zone", 3, 1.0, None)
+
+
+def test_the_harsh_tables_mounts_have_the_play_its_file_states() -> None:
+    from fibercouple.config import load_config
+    from fibercouple.env import make_env
+
+    env = make_env(load_config(Path(__file__).parents[3] / "examples" / "testbed-harsh.toml"))
+    env.reset(seed=123)
+    plays = env.unwrapped.bench.actuators.width_steps
+    assert np.rint(plays).tolist() == [697, 60, 60, 10560]  # the numbers in its header and in docs/config.md
