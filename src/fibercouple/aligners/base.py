@@ -21,6 +21,7 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
+from fibercouple.aligners.play import PlayTracker
 from fibercouple.config import Config
 from fibercouple.episodes.policy import Policy
 from fibercouple.errors import ConfigError
@@ -39,6 +40,8 @@ class MoveSeen:
     :param in_motion: the efficiencies sampled during the move, the reading before it first.
     :param times_s: the time of each sample from the start of the move (s).
     :param settled: the settled reading after the move.
+    :param taken_up_steps: the play the move took up first, per axis (steps), when the aligner knows the play
+        (``aligner.play_steps``); then ``counters_*`` are the mirrors' positions, not the counters.
     """
 
     counters_before: NDArray[np.float64]
@@ -47,16 +50,22 @@ class MoveSeen:
     in_motion: NDArray[np.float64]
     times_s: NDArray[np.float64]
     settled: float
+    taken_up_steps: NDArray[np.float64] | None = None
 
     def sample_positions(self) -> NDArray[np.float64]:
         """Where each in-motion sample was taken, by the fraction of the move's time (counters, steps).
 
         The mechanism lags the counter by the dead zone at the start of a move; the fraction of the time is the
-        best guess an aligner can make without knowing it.
+        best guess an aligner can make without knowing it. With a known play, the mirror stands still while the
+        move takes it up, then follows.
         """
         span = float(self.times_s[-1]) if self.times_s.size and self.times_s[-1] > 0 else 1.0
         fractions = np.clip(self.times_s / span, 0.0, 1.0)
-        return self.counters_before + np.outer(fractions, self.counters_after - self.counters_before)
+        if self.taken_up_steps is None:
+            return self.counters_before + np.outer(fractions, self.counters_after - self.counters_before)
+        travel = np.abs(self.counters_after - self.counters_before)
+        along = np.clip(np.outer(fractions, np.abs(self.sent_steps)) - self.taken_up_steps, 0.0, travel)
+        return self.counters_before + np.sign(self.counters_after - self.counters_before) * along
 
 
 class Aligner(Policy):
@@ -82,7 +91,10 @@ class Aligner(Policy):
                 f"aligner.width_steps={list(width)}: expected {cfg.n_axes} positive widths (steps), one per axis"
             )
         self.goal = cfg.env.p_goal
-        self.counters = np.zeros(cfg.n_axes)
+        play = cfg.aligner.play_steps
+        # With the mounts' play known, the aligner works in the mirrors' positions and its moves take the play up.
+        self.play = None if play is None else PlayTracker(play, cfg.n_axes)
+        self.counters = np.zeros(cfg.n_axes)  # the mirrors' positions as the aligner knows them (steps)
         self.power = 0.0
         self.episodes = 0
         self.moves = 0
@@ -96,6 +108,8 @@ class Aligner(Policy):
     def begin_episode(self, info: dict[str, Any]) -> None:
         """A reset ended: ``info`` holds the settled power, the counters and the goal."""
         self.counters = np.asarray(info["positions_steps"], dtype=np.float64)
+        if self.play is not None:
+            self.counters = self.play.after_reset(self.counters)
         self.power = float(info["power"])
         self.goal = float(info.get("goal", self.goal))
         self.episodes += 1
@@ -104,14 +118,20 @@ class Aligner(Policy):
     def act(self, obs: NDArray[np.float32], env: gym.Env) -> NDArray[np.float32]:
         """The next move as an action in [-1, 1] (units of a_max); ``obs`` and ``env`` are not looked at."""
         steps = np.asarray(self.propose_steps(), dtype=np.float64)
+        if self.play is not None:
+            steps = self.play.command_for(steps)
         return np.clip(steps / self.a_max, -1.0, 1.0).astype(np.float32)
 
     def observe(self, info: dict[str, Any]) -> None:
         """A move ended: learn from what the table showed."""
         after = np.asarray(info["positions_steps"], dtype=np.float64)
+        taken = None
+        if self.play is not None:
+            after, taken = self.play.after_move(after)
         samples = np.asarray(info["in_motion_power"], dtype=np.float64)
         times = np.asarray(info.get("in_motion_times_s", np.linspace(0.0, 1.0, samples.size)), dtype=np.float64)
-        move = MoveSeen(self.counters, after, np.asarray(info["sent_steps"], float), samples, times, info["power"])
+        sent = np.asarray(info["sent_steps"], float)
+        move = MoveSeen(self.counters, after, sent, samples, times, info["power"], taken)
         self.counters = after
         self.power = float(info["power"])
         self.moves += 1
@@ -142,6 +162,7 @@ class Aligner(Policy):
             "power": self.power,
             "goal": self.goal,
             "episode_state": self.episode_state(),
+            **({} if self.play is None else {"play": self.play.state_dict()}),
             **self.learned_state(),
         }
 
@@ -156,6 +177,8 @@ class Aligner(Policy):
             self.counters = np.asarray(state["counters"], dtype=np.float64)
             self.power, self.goal = float(state["power"]), float(state["goal"])
             self.load_episode_state(state["episode_state"])
+        if self.play is not None and "play" in state:
+            self.play.load_state_dict(state["play"])
         self.load_learned_state(state)
 
     def learned_state(self) -> dict[str, Any]:
