@@ -92,6 +92,10 @@ def _the_table_is_what_the_emulator_is(truth: Config, cfg: Config, plays: list[f
     assert table.lab == cfg.lab  # the same connections, serials and timing
     assert table.reset.neutral_steps == folder.results("couple")["optimum_steps"]
     assert table.testbed.precision == tb.precision
+    # The aligner of every later command (and of the couple stage) follows the measured play.
+    measured = [round(play[name]["median_steps"], 1) for name in cfg.testbed.axis_names]
+    assert table.aligner.play_steps == measured
+    assert load_config(out / "testbed.toml").aligner.play_steps == measured
     deploy = folder.results("deploy")["contenders"]["quadratic"]
     assert deploy["reached"] == 1.0
     html = (out / "report.html").read_text()

@@ -28,6 +28,11 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 
 from fibercouple.config import Config
 
+#: ``train.actor_anchor`` of a fine-tune: measured on the shipped agent (benchmarks/lab_steps.py, 3 seeds on each of
+#: three tables), it kept every deployment test within 1 point of the start or above, where 0 let one seed fall from
+#: 93 % to 83 % on the coupled table.
+FINE_TUNE_ANCHOR = 0.01
+
 
 @dataclass(frozen=True)
 class ActorSettings:
@@ -48,7 +53,7 @@ class ActorSettings:
         return cls(
             warmup_updates=tr.actor_warmup_updates if tr.actor_warmup_updates is not None else (200 if careful else 0),
             lr_factor=tr.actor_lr_factor if tr.actor_lr_factor is not None else (0.1 if careful else 1.0),
-            anchor=tr.actor_anchor if tr.actor_anchor is not None else 0.0,
+            anchor=tr.actor_anchor if tr.actor_anchor is not None else (FINE_TUNE_ANCHOR if fine_tune else 0.0),
         )
 
     @property

@@ -75,7 +75,7 @@ def evaluate_run(
         raise ConfigError(f"protocol={protocol!r}: expected one of {', '.join(PROTOCOLS)}")
     run = RunDir.open(run_dir)
     cfg = agent_test_conditions(run.config(), config, overrides or [])
-    policy = load_agent(RunRef(run.path, step), deterministic=deterministic, strict=strict)
+    policy = load_agent(RunRef(run.path, step), deterministic=deterministic, strict=strict, table=cfg)
     step = policy.step if policy.step is not None else 0
     for note in policy.notes:
         if on_event is not None:

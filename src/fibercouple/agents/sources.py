@@ -90,10 +90,13 @@ def parse_source(text: str, setting: str) -> Source:
     return Source(text, run=ref)
 
 
-def load_agent(ref: RunRef | str, deterministic: bool = True, strict: bool = False) -> ModelPolicy | ResidualPolicy:
+def load_agent(
+    ref: RunRef | str, deterministic: bool = True, strict: bool = False, table: Config | None = None
+) -> ModelPolicy | ResidualPolicy:
     """The trained agent of a run reference: its checkpoint at the step (the newest intact one by default).
 
-    A residual agent comes with its aligner in the state the checkpoint saved.
+    A residual agent comes with its aligner in the state the checkpoint saved. The mounts' play is the table's, not
+    the agent's: with ``table`` (the test conditions) that sets ``aligner.play_steps``, the aligner follows that play.
 
     When the newest checkpoint is damaged, the newest intact one is used and the policy's ``notes`` say so, naming
     the damaged file and the step used; with ``strict`` that is refused instead.
@@ -122,6 +125,9 @@ def load_agent(ref: RunRef | str, deterministic: bool = True, strict: bool = Fal
     if cfg.agent.residual is None:
         policy = ModelPolicy(model, deterministic=deterministic, name=name, step=step)
     else:  # the agent and its aligner, as the checkpoint left it
+        if table is not None and table.aligner.play_steps is not None:
+            play = {"play_steps": list(table.aligner.play_steps)}
+            cfg = cfg.model_copy(update={"aligner": cfg.aligner.model_copy(update=play)})
         aligner = make_residual_aligner(cfg)
         load_state(aligner, run.checkpoints_dir / f"{PREFIX}{step:09d}" / ALIGNER_STATE_FILE, f"{ref}:")
         residual = ResidualMove(aligner, cfg.agent.residual_scale)
@@ -147,7 +153,7 @@ def load_policy(text: str, cfg: Config, seed: int | None = None, deterministic: 
     :raises ConfigError: ``text`` is neither; :class:`RunDirError` or :class:`CheckpointError` for a damaged run.
     """
     if RunRef.parse(text).path.is_dir():
-        return load_agent(text, deterministic)
+        return load_agent(text, deterministic, table=cfg)
     if text in ALIGNERS:
         return load_aligner(text, cfg, seed)
     raise ConfigError(f"{text!r} is neither an aligner ({', '.join(ALIGNERS)}) nor a run folder (RUN or RUN:STEP)")

@@ -240,7 +240,7 @@ def hold(
         cfg = settings(config, extra)
     policy: Policy
     if run is not None:
-        agent = load_agent(run, strict=strict)
+        agent = load_agent(run, strict=strict, table=cfg)
         for note in agent.notes:
             typer.echo(f"warning: {note}")
         policy = agent

@@ -241,6 +241,10 @@ def lab_dead_zone(
             told["note"] = f"{repeats} measurements, median {np.median(zones):.0f} steps, back at the start"
     path = write_dead_zone_csv(out or Path(f"dead_zone_{axis}.csv"), zones)
     typer.echo(f"dead zone of {axis}: median {np.median(zones):.0f} steps, max {zones.max()}; written: {path}")
+    typer.echo(
+        f"on a stepper this is its play: {axis}'s entry of aligner.play_steps, at most {np.median(zones):.0f} steps "
+        "(the count includes the steps the slope needs to show --min-change; commission takes those off)"
+    )
 
 
 @lab_app.command("find-light")

@@ -211,7 +211,7 @@ def compare(
     else:
         cfg = settings(config, extra)
     names = [n.strip() for n in (aligners or "").split(",") if n.strip()]
-    agents = [load_agent(text, strict=strict) for text in runs]
+    agents = [load_agent(text, strict=strict, table=cfg) for text in runs]
     for agent in agents:
         for note in agent.notes:
             typer.echo(f"warning: {note}")

@@ -58,6 +58,20 @@ class CommissionOptions:
             raise CommissionError(f"--noise-readings {self.noise_readings}: expected at least 5 readings")
 
 
+#: The testbed's actuator model for each controller kind: the play of an encoder-less stepper, the unequal steps
+#: of piezo-inertia and Picomotor mounts.
+ACTUATOR_MODEL_OF_KIND = {"kst101": "backlash", "kim101": "inertia", "picomotor8742": "picomotor"}
+
+
+def mount_model(cfg: Config) -> str:
+    """The actuator model of this table's mounts.
+
+    One kind of mount: its model; a mixed table (or a registered kind): the play of encoder-less steppers.
+    """
+    kinds = {a.kind for a in cfg.lab.actuators}
+    return ACTUATOR_MODEL_OF_KIND.get(next(iter(kinds)), "backlash") if len(kinds) == 1 else "backlash"
+
+
 def with_found(cfg: Config, found: dict[str, Any]) -> Config:
     """``cfg`` with the settings the stages found (dotted keys such as ``reset.neutral_steps``)."""
     data = config_to_dict(cfg)

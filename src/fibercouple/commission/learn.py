@@ -90,8 +90,8 @@ def deploy(ctx: StageContext) -> dict[str, Any]:
     save_state(aligner, state)  # what it learned during the test is kept for later commands
     agent = ctx.folder.results("agent").get("agent")
     if agent:
-        run_cfg = RunRef.parse(agent).open().config()
-        contenders[agent] = _test(ctx, agent_test_conditions(run_cfg, ctx.folder.path / TABLE_FILE), load_agent(agent))
+        conditions = agent_test_conditions(RunRef.parse(agent).open().config(), ctx.folder.path / TABLE_FILE)
+        contenders[agent] = _test(ctx, conditions, load_agent(agent, table=conditions))
     chosen = max(contenders, key=lambda k: (contenders[k]["first_episode_success"], k == "quadratic"))
     return {"tries": ctx.options.tries, "contenders": contenders, "chosen": chosen}
 
@@ -110,10 +110,9 @@ def agent(ctx: StageContext) -> dict[str, Any]:
     run = ctx.folder.path / "agent" / name / "fine-tune"
     tests: list[dict[str, Any]] = results.setdefault("tests", [])
     if not tests:
-        policy = load_agent(start)
         run_cfg = RunRef.parse(start).open().config()
         cfg = agent_test_conditions(run_cfg, ctx.folder.path / TABLE_FILE, [f"env.p_goal={ctx.cfg.env.p_goal!r}"])
-        tests.append({"table_steps": 0, **_test(ctx, cfg, policy)})
+        tests.append({"table_steps": 0, **_test(ctx, cfg, load_agent(start, table=cfg))})
         ctx.folder.save()
         if tests[-1]["passed"]:
             return {**results, "agent": start, "table_steps": 0, "passed": True}
@@ -134,7 +133,7 @@ def agent(ctx: StageContext) -> dict[str, Any]:
         ctx.table_s += time.monotonic() - began  # the training holds the table from its start to its end
         ctx.moves += ctx.options.chunk_steps
         cfg = agent_test_conditions(RunDir.open(run).config(), ctx.folder.path / TABLE_FILE)
-        tests.append({"table_steps": steps, **_test(ctx, cfg, load_agent(str(run)))})
+        tests.append({"table_steps": steps, **_test(ctx, cfg, load_agent(str(run), table=cfg))})
         ctx.folder.save()
         if tests[-1]["passed"]:
             break

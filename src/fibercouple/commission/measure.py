@@ -29,7 +29,7 @@ from fibercouple.bench.lab.calibration import (
 )
 from fibercouple.bench.lab.check import run_lab_check
 from fibercouple.bench.safety import SafetyGuard
-from fibercouple.commission.context import CommissionError, StageContext, mean_efficiency
+from fibercouple.commission.context import CommissionError, StageContext, mean_efficiency, mount_model
 from fibercouple.commission.curvature import CurvatureFit, fit_curvature, probe_points
 from fibercouple.env import ResetProcedure, make_env
 from fibercouple.env.fiber_env import fiber_env
@@ -165,6 +165,9 @@ def play(ctx: StageContext) -> dict[str, Any]:
             )
             ctx.folder.save()
         guard.move_to(best)
+    if mount_model(ctx.cfg) == "backlash":
+        # From here on the aligner follows the measured play (the couple stage, my-table.toml, later commands).
+        ctx.found("aligner.play_steps", [round(done[a]["median_steps"], 1) for a in ctx.axis_names])
     return {"axes": done}
 
 

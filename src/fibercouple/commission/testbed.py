@@ -12,14 +12,11 @@ from typing import Any
 import numpy as np
 import tomli_w
 
-from fibercouple.commission.context import StageContext
+from fibercouple.commission.context import StageContext, mount_model
 from fibercouple.config import config_from_dict, config_to_dict
 
 TESTBED_FILE = "testbed.toml"
 TABLE_FILE = "my-table.toml"
-#: The testbed's actuator model for each controller kind: the play of an encoder-less stepper, the unequal steps
-#: of piezo-inertia and Picomotor mounts.
-ACTUATOR_MODEL_OF_KIND = {"kst101": "backlash", "kim101": "inertia", "picomotor8742": "picomotor"}
 
 
 def testbed_sections(ctx: StageContext) -> dict[str, dict[str, Any]]:
@@ -37,14 +34,17 @@ def testbed_sections(ctx: StageContext) -> dict[str, dict[str, Any]]:
         "precision": np.round(precision, 4).tolist(),
         "meter_noise_relative": round(float(coupled["noise_relative"]), 6),
     }
-    kinds = {a.kind for a in ctx.cfg.lab.actuators}
-    # One kind of mount: its model; a mixed table (or a registered kind): the play of encoder-less steppers.
-    model = ACTUATOR_MODEL_OF_KIND.get(next(iter(kinds)), "backlash") if len(kinds) == 1 else "backlash"
+    model = mount_model(ctx.cfg)
     testbed["actuator_model"] = model
+    sections: dict[str, dict[str, Any]] = {"testbed": testbed}
     if model == "backlash" and play:
         testbed["noise_factor"] = 1.0
         testbed["dead_zone_files"] = [str((ctx.folder.path / play[a]["play_file"]).resolve()) for a in names]
-    return {"testbed": testbed, "reset": {"neutral_steps": [int(x) for x in coupled["optimum_steps"]]}}
+    # The play stage's medians (my-table.toml has them from the configuration): the virtual testbed's aligner too.
+    if ctx.cfg.aligner.play_steps is not None:
+        sections["aligner"] = {"play_steps": list(ctx.cfg.aligner.play_steps)}
+    sections["reset"] = {"neutral_steps": [int(x) for x in coupled["optimum_steps"]]}
+    return sections
 
 
 def write_testbed(ctx: StageContext) -> dict[str, Any]:
@@ -72,6 +72,7 @@ def write_testbed(ctx: StageContext) -> dict[str, Any]:
         "width_steps": tb["width_steps"],
         "precision": tb["precision"],
         "actuator_model": tb["actuator_model"],
+        "aligner_play_steps": sections.get("aligner", {}).get("play_steps"),
         "meter_noise_relative": tb["meter_noise_relative"],
     }
 

@@ -141,7 +141,10 @@ def test_residual_agents_and_fine_tunes_take_the_careful_defaults() -> None:
     plain = ActorSettings.of(make_cfg(*TINY))
     assert plain.plain
     assert ActorSettings.of(make_cfg(*RESIDUAL)) == ActorSettings(200, 0.1, 0.0)
-    assert ActorSettings.of(make_cfg(*TINY), fine_tune=True) == ActorSettings(200, 0.1, 0.0)
+    # A fine-tune is also pulled back toward where it started (docs/config.md: train.actor_anchor).
+    assert ActorSettings.of(make_cfg(*TINY), fine_tune=True) == ActorSettings(200, 0.1, 0.01)
+    assert ActorSettings.of(make_cfg(*RESIDUAL), fine_tune=True) == ActorSettings(200, 0.1, 0.01)
+    assert ActorSettings.of(make_cfg(*TINY, "train.actor_anchor=0"), fine_tune=True).anchor == 0.0
     own = make_cfg(*RESIDUAL, "train.actor_warmup_updates=5", "train.actor_lr_factor=1", "train.actor_anchor=0.01")
     assert ActorSettings.of(own) == ActorSettings(5, 1.0, 0.01)
 
@@ -210,6 +213,19 @@ def test_a_fine_tune_of_a_residual_agent_takes_its_aligner_along(tmp_path: Path)
     train(longer, tmp_path / "tune", init_from=str(tmp_path / "source"), reporter=quiet())
     tuned = json.loads((tmp_path / "tune" / "checkpoints" / "step_000000060" / ALIGNER_STATE_FILE).read_text())
     assert tuned["state"]["moves"] == source["state"]["moves"] + 60
+
+
+def test_a_residual_agent_follows_the_play_of_the_table_it_is_tested_on(tmp_path: Path) -> None:
+    cfg = make_cfg(*RESIDUAL, "agent.algo=sac", "train.total_steps=60", "testbed.actuator_model='backlash'")
+    train(cfg, tmp_path / "run", reporter=quiet())
+    plain = load_agent(str(tmp_path / "run"))
+    assert isinstance(plain, ResidualPolicy) and plain.residual.aligner.play is None  # trained without one
+    table = make_cfg(*RESIDUAL, "aligner.play_steps=[300, 10, 20, 4000]")
+    told = load_agent(str(tmp_path / "run"), table=table)
+    assert isinstance(told, ResidualPolicy) and told.residual.aligner.play is not None
+    assert told.residual.aligner.play.play_steps.tolist() == [300, 10, 20, 4000]
+    assert told.residual.aligner.moves == plain.residual.aligner.moves  # the same learned state besides
+    assert np.array_equal(told.residual.aligner.width_steps, plain.residual.aligner.width_steps)
 
 
 def test_the_in_training_evaluation_of_a_residual_agent_uses_a_copy_of_its_aligner(tmp_path: Path) -> None:
