@@ -15,6 +15,9 @@ from fibercouple.agents.callbacks import StopRequest
 from fibercouple.agents.progress import Reporter
 from fibercouple.agents.registry import check_settings
 from fibercouple.agents.train import train
+from fibercouple.bench import EmergencyStopError
+from fibercouple.bench.protocol import MoveResult
+from fibercouple.bench.virtual import VirtualBench
 from fibercouple.errors import ConfigError
 from fibercouple.store.run_dir import RunDir
 from fibercouple.store.steplog import StepLog
@@ -121,8 +124,25 @@ def test_the_asynchronous_learner_resumes_from_a_checkpoint_taken_mid_run(tmp_pa
     assert rows == [(50, rows[0][1])] and rows[0][1] >= 1
 
 
-def test_ctrl_c_during_a_learning_batch_stops_the_motors_at_once(tmp_path: Path) -> None:
-    """A 1.3 s move in real time; the stop comes while the learner runs updates, and the bench stops at once."""
+def test_ctrl_c_during_a_learning_batch_stops_the_motors_at_once(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A 1.3 s move in real time; the stop comes while the learner runs updates, and the move in flight is cut short.
+
+    What is asserted is the order of events, not a speed (a lab PC may be busy): the move under way when the stop
+    came ended with the bench's "stopped during a move", and the run ended long before the learner's batch could.
+    """
+    cut_short: list[str] = []
+    real_move = VirtualBench.move
+
+    def watched_move(self: VirtualBench, steps: np.ndarray) -> MoveResult:
+        try:
+            return real_move(self, steps)
+        except EmergencyStopError as error:
+            cut_short.append(str(error))
+            raise
+
+    monkeypatch.setattr(VirtualBench, "move", watched_move)
     cfg = make_cfg(
         *TINY,
         "agent.algo=sac",
@@ -154,8 +174,10 @@ def test_ctrl_c_during_a_learning_batch_stops_the_motors_at_once(tmp_path: Path)
     result = train(cfg, tmp_path / "run", stop=stop, reporter=StopSoon())
     ended = time.monotonic()
     assert result.interrupted
-    assert ended - stopped_at[0] < 1.0  # not the rest of the 1.3 s move, and no batch to wait for
-    assert ended - start < 60
+    assert any("stopped during a move" in message for message in cut_short), cut_short
+    # 100 000 updates a step would take minutes: ending within seconds means the learner's batch was not awaited.
+    assert ended - stopped_at[0] < 15.0
+    assert ended - start < 120
     rows = StepLog(tmp_path / "run" / "steps.sqlite").query("SELECT MAX(updates) FROM steps")
     assert rows[0][0] > 10  # updates did run during the moves
 
