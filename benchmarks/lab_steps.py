@@ -90,14 +90,18 @@ def _threads() -> None:
     torch.set_num_threads(1)
 
 
-def _deployment_test(run: Path, table: str, tries: int, init: Path | None = None) -> dict[str, float]:
+def _deployment_test(
+    run: Path, table: str, tries: int, init: Path | None = None, settings: tuple[str, ...] = ()
+) -> dict[str, float]:
     from fibercouple.agents.sources import load_agent
     from fibercouple.config import load_config
     from fibercouple.env import make_env
     from fibercouple.episodes.evaluation import evaluate_common_starts
 
-    agent = load_agent(str(init if init is not None else run))  # a residual agent comes with its aligner
-    env = make_env(load_config(table, ["env.p_goal=0.9"]))
+    conditions = load_config(table, ["env.p_goal=0.9", *settings])  # --set: what the table is told (a play)
+    # A residual agent comes with its aligner; the mounts' play it follows is the table's (when the table says it).
+    agent = load_agent(str(init if init is not None else run), table=conditions)
+    env = make_env(conditions)
     result = evaluate_common_starts(env, agent, tries, seed=DEPLOY_SEED, max_episodes_per_try=1)
     return _figures(result)
 
@@ -162,7 +166,7 @@ def contend(job: tuple[str, str, int, dict[str, Any]]) -> dict[str, Any]:
     t0 = time.monotonic()
     p1: int | None = None
     if pre is not None:
-        test = _deployment_test(run, table, opt["tries"], init=pre)
+        test = _deployment_test(run, table, opt["tries"], init=pre, settings=tuple(opt["set"]))
         history.append({"step": 0, **test})
         if test["first_episode_success"] >= 0.9 and name in ("pretrained", "shipped", "shipped-plain"):
             p1 = 0
@@ -176,7 +180,7 @@ def contend(job: tuple[str, str, int, dict[str, Any]]) -> dict[str, Any]:
         else:
             train(RunDir.open(run).config([f"train.total_steps={step}"]), run, resume=True, reporter=quiet)
         done = int(StepLog(run / "steps.sqlite").query("SELECT MAX(step) FROM steps")[0][0] or step)
-        test = _deployment_test(run, table, opt["tries"])
+        test = _deployment_test(run, table, opt["tries"], settings=tuple(opt["set"]))
         history.append({"step": done, **test})
         if test["first_episode_success"] >= 0.9 and p1 is None:
             p1 = done
@@ -197,7 +201,8 @@ def contend(job: tuple[str, str, int, dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def aligner_figures(table_key: str, tries: int) -> dict[str, dict[str, float]]:
+def aligner_figures(table_key: str, tries: int, settings: list[str]) -> dict[str, dict[str, float]]:
+    """The model-based aligners on the deployment test's starts; with ``settings`` (``--set``) also under those."""
     import numpy as np
 
     from fibercouple.aligners import make_aligner
@@ -205,13 +210,14 @@ def aligner_figures(table_key: str, tries: int) -> dict[str, dict[str, float]]:
     from fibercouple.env import make_env
     from fibercouple.episodes.evaluation import evaluate_common_starts
 
-    cfg = load_config(TABLES[table_key], ["env.p_goal=0.9"])
+    table = load_config(TABLES[table_key], ["env.p_goal=0.9"])
     out = {}
-    for method in ("quadratic", "separable"):
-        result = evaluate_common_starts(
-            make_env(cfg), make_aligner(cfg, np.random.default_rng(0), method), tries, seed=DEPLOY_SEED
-        )
-        out[method] = _figures(result)
+    for label, extra in (("", []), (" --set", settings)) if settings else (("", []),):
+        cfg = load_config(TABLES[table_key], ["env.p_goal=0.9", *extra])
+        for method in ("quadratic", "separable"):
+            aligner = make_aligner(cfg, np.random.default_rng(0), method)
+            result = evaluate_common_starts(make_env(table), aligner, tries, seed=DEPLOY_SEED)
+            out[method + label] = _figures(result)
     return out
 
 
@@ -249,7 +255,13 @@ def main() -> None:
     parser.add_argument("--root", type=Path, default=Path("benchmarks/results/lab-steps-runs"))
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/lab_steps.json"))
     parser.add_argument("--stop-at-pass", action="store_true", help="end a contender at its first pass (no curve)")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a setting for every run")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a setting for every run, its deployment tests and the aligners beside them (e.g. aligner.play_steps)",
+    )
     parser.add_argument("--shipped", type=Path, default=None, help="the shipped agent (default: the package's)")
     parser.add_argument("--tag", default="", help="appended to the run folders' names (with --set)")
     parser.add_argument("--smoke", action="store_true", help="seconds: tiny networks, 40 steps, 3 tries, one seed")
@@ -282,7 +294,7 @@ def main() -> None:
         }
         jobs = [(t, c, s, opt) for t in args.tables for c in args.contenders for s in seeds]
         results = pool.map(contend, jobs, chunksize=1)
-    aligners = {t: aligner_figures(t, args.tries) for t in args.tables}
+    aligners = {t: aligner_figures(t, args.tries, list(args.set)) for t in args.tables}
     _print_curves(results, args.tables, args.contenders)
     print(f"P1: table steps to first-episode success ≥ 90 % at P_goal 0.9 ({args.tries} tries), budget {args.budget}")
     print(f"{'table':<6} {'contender':<18} {'P1 median':>10} {'range':>16} {'1st ep.':>8} {'steps med':>9} {'p75':>5}")
