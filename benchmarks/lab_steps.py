@@ -210,13 +210,12 @@ def aligner_figures(table_key: str, tries: int, settings: list[str]) -> dict[str
     from fibercouple.env import make_env
     from fibercouple.episodes.evaluation import evaluate_common_starts
 
-    table = load_config(TABLES[table_key], ["env.p_goal=0.9"])
     out = {}
     for label, extra in (("", []), (" --set", settings)) if settings else (("", []),):
         cfg = load_config(TABLES[table_key], ["env.p_goal=0.9", *extra])
         for method in ("quadratic", "separable"):
             aligner = make_aligner(cfg, np.random.default_rng(0), method)
-            result = evaluate_common_starts(make_env(table), aligner, tries, seed=DEPLOY_SEED)
+            result = evaluate_common_starts(make_env(cfg), aligner, tries, seed=DEPLOY_SEED)
             out[method + label] = _figures(result)
     return out
 

@@ -7,7 +7,11 @@ With ``agent.residual = "quadratic"`` (any aligner's name) the move sent to the 
 and the agent observes the paper's observation followed by the aligner's proposal ``a_aligner`` (one number per
 axis, in [−1, 1]), so that it knows what it corrects. The aligner goes on learning the table from every move that was
 made, as it does on its own; its state is part of the agent (saved with every checkpoint, restored on ``--resume``,
-loaded with the agent by ``evaluate``, ``compare``, ``hold``).
+loaded with the agent by ``evaluate``, ``compare``, ``hold``). What the aligner knows is of the table it learned on:
+an agent trained on a family of tables (``[testbed.randomize]``, like the shipped one) learned a correction that fits
+any of them, but its aligner's state is of whichever table was drawn last (its reference point, its optimum, its
+readings), so on another table the aligner starts new, as an aligner would there (:func:`aligner_state_carries`).
+Wherever it runs, the aligner is told the table's widths and play (:func:`told_the_table`).
 
 At the start the agent *is* the aligner: the last layer of its actor is zero, so its deterministic action is exactly
 zero (:func:`start_as_the_aligner`); its exploration starts small (σ = ``agent.residual_noise`` before the squashing,
@@ -47,6 +51,26 @@ def make_residual_aligner(cfg: Config) -> Aligner:
     """The aligner of a residual agent of ``cfg`` (``agent.residual``), freshly seeded from the run's seed."""
     assert cfg.agent.residual is not None
     return make_aligner(cfg, np.random.default_rng(cfg.seed + RESIDUAL_SEED_OFFSET), cfg.agent.residual)
+
+
+def aligner_state_carries(run_cfg: Config) -> bool:
+    """Whether the residual aligner's saved state describes the table it is used on: not after a family of tables.
+
+    Measured with the shipped agent on the paper's testbed (a fresh load for each of 20 first episodes at 0.9): with
+    the state of its last training table it reached the goal in 13 of 20 first episodes, median 20 moves; with its
+    aligner new on the table in 20 of 20, median 8 (the `quadratic` aligner alone: 20 of 20, median 6).
+    """
+    return run_cfg.testbed.randomize is None
+
+
+def told_the_table(run_cfg: Config, table: Config) -> Config:
+    """``run_cfg`` with the ``table``'s widths and mounts' play for the aligner: what an aligner is told there.
+
+    The aligner's other settings stay the run's: the agent learned to correct an aligner that works by them.
+    """
+    width = table.aligner.width_steps if table.aligner.width_steps is not None else table.testbed.width_steps
+    facts = {"width_steps": list(width), "play_steps": table.aligner.play_steps}
+    return run_cfg.model_copy(update={"aligner": run_cfg.aligner.model_copy(update=facts)})
 
 
 def residual_observation_space(base: gym.spaces.Box, n_axes: int) -> gym.spaces.Box:

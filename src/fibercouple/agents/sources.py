@@ -17,7 +17,14 @@ import numpy as np
 
 from fibercouple.agents.checkpoint import PREFIX, load_model
 from fibercouple.agents.policies import ModelPolicy
-from fibercouple.agents.residual import ALIGNER_STATE_FILE, ResidualMove, ResidualPolicy, make_residual_aligner
+from fibercouple.agents.residual import (
+    ALIGNER_STATE_FILE,
+    ResidualMove,
+    ResidualPolicy,
+    aligner_state_carries,
+    make_residual_aligner,
+    told_the_table,
+)
 from fibercouple.agents.shipped import shipped_agent
 from fibercouple.aligners import ALIGNERS, Aligner, make_aligner
 from fibercouple.aligners.align import load_state
@@ -95,8 +102,9 @@ def load_agent(
 ) -> ModelPolicy | ResidualPolicy:
     """The trained agent of a run reference: its checkpoint at the step (the newest intact one by default).
 
-    A residual agent comes with its aligner in the state the checkpoint saved. The mounts' play is the table's, not
-    the agent's: with ``table`` (the test conditions) that sets ``aligner.play_steps``, the aligner follows that play.
+    A residual agent comes with its aligner in the state the checkpoint saved, unless the agent learned on a family
+    of tables (then its aligner starts new: :func:`~fibercouple.agents.residual.aligner_state_carries`). With
+    ``table`` (the test conditions) the aligner is told that table's widths and mounts' play, as an aligner there is.
 
     When the newest checkpoint is damaged, the newest intact one is used and the policy's ``notes`` say so, naming
     the damaged file and the step used; with ``strict`` that is refused instead.
@@ -124,12 +132,10 @@ def load_agent(
     policy: ModelPolicy | ResidualPolicy
     if cfg.agent.residual is None:
         policy = ModelPolicy(model, deterministic=deterministic, name=name, step=step)
-    else:  # the agent and its aligner, as the checkpoint left it
-        if table is not None and table.aligner.play_steps is not None:
-            play = {"play_steps": list(table.aligner.play_steps)}
-            cfg = cfg.model_copy(update={"aligner": cfg.aligner.model_copy(update=play)})
-        aligner = make_residual_aligner(cfg)
-        load_state(aligner, run.checkpoints_dir / f"{PREFIX}{step:09d}" / ALIGNER_STATE_FILE, f"{ref}:")
+    else:  # the agent and its aligner, as the checkpoint left it (new on a table, after a family of tables)
+        aligner = make_residual_aligner(cfg if table is None else told_the_table(cfg, table))
+        if aligner_state_carries(cfg):
+            load_state(aligner, run.checkpoints_dir / f"{PREFIX}{step:09d}" / ALIGNER_STATE_FILE, f"{ref}:")
         residual = ResidualMove(aligner, cfg.agent.residual_scale)
         policy = ResidualPolicy(
             model, residual, deterministic=deterministic, name=name, step=step, filtered=cfg.agent.residual_filter

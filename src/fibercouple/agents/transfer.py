@@ -18,7 +18,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.buffers import ReplayBuffer
 
 from fibercouple.agents.checkpoint import CheckpointInfo, find_checkpoint, load_algorithm, load_replay_buffer
-from fibercouple.agents.residual import ALIGNER_STATE_FILE, residual_difference, residual_env_of
+from fibercouple.agents.residual import ALIGNER_STATE_FILE, aligner_state_carries, residual_difference, residual_env_of
 from fibercouple.agents.runlog import RunLog
 from fibercouple.agents.sources import RunRef
 from fibercouple.aligners.align import load_state
@@ -105,7 +105,8 @@ def initialise_from(
     """Start ``model`` from the learned state (and optionally the replay buffer) of another run's checkpoint.
 
     :param source: that run's configuration and checkpoint, as :func:`check_init_source` found them.
-    :param train_env: the training env: a residual agent's aligner in it takes the source's aligner state.
+    :param train_env: the training env: a residual agent's aligner in it takes the source's aligner state, unless
+        the source learned on a family of tables.
     """
     source_cfg, info = source
     other = load_algorithm(source_cfg, info.path / "model.zip", None, safe=True)
@@ -135,7 +136,11 @@ def initialise_from(
         load_replay_buffer(buffer, info.path / "replay_buffer.npz")
     carried = ", ".join(["weights", "optimisers", *learned_tensors(other)])
     residual = None if train_env is None else residual_env_of(train_env)
-    if residual is not None:  # the aligner is part of a residual agent: it comes along, and goes on learning here
+    if residual is not None and aligner_state_carries(source_cfg):
+        # The aligner is part of a residual agent: it comes along, and goes on learning here.
         load_state(residual.residual.aligner, info.path / ALIGNER_STATE_FILE, f"--init-from {init_from}:")
         carried += ", the residual aligner's state"
-    log.event("init_from", f"{carried} from {info.path}" + (" with its replay buffer" if init_replay else ""), 0, False)
+    said = f"{carried} from {info.path}" + (" with its replay buffer" if init_replay else "")
+    if residual is not None and not aligner_state_carries(source_cfg):
+        said += "; the residual aligner starts new on this table (the source learned on a family of tables)"
+    log.event("init_from", said, 0, False)

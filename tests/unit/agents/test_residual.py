@@ -16,6 +16,7 @@ from fibercouple.agents.residual import (
     make_residual_aligner,
     residual_entropy_target,
     start_as_the_aligner,
+    told_the_table,
 )
 from fibercouple.agents.sources import load_agent
 from fibercouple.agents.train import make_train_env, train
@@ -226,6 +227,47 @@ def test_a_residual_agent_follows_the_play_of_the_table_it_is_tested_on(tmp_path
     assert told.residual.aligner.play.play_steps.tolist() == [300, 10, 20, 4000]
     assert told.residual.aligner.moves == plain.residual.aligner.moves  # the same learned state besides
     assert np.array_equal(told.residual.aligner.width_steps, plain.residual.aligner.width_steps)
+
+
+def test_a_residual_aligner_is_told_the_widths_of_the_table_it_is_tested_on(tmp_path: Path) -> None:
+    cfg = make_cfg(*RESIDUAL, "agent.algo=sac", "train.total_steps=60")
+    train(cfg, tmp_path / "run", reporter=quiet())
+    table = make_cfg(*RESIDUAL, "testbed.width_steps=[9000, 21000, 15000, 12000]")
+    told = load_agent(str(tmp_path / "run"), table=table)
+    assert isinstance(told, ResidualPolicy)
+    assert told.residual.aligner.width_steps.tolist() == [9000, 21000, 15000, 12000]
+    named = load_agent(str(tmp_path / "run"), table=make_cfg(*RESIDUAL, "aligner.width_steps=[8000, 8000, 9000, 9000]"))
+    assert isinstance(named, ResidualPolicy)  # the aligner's own widths, where the table names them, win
+    assert named.residual.aligner.width_steps.tolist() == [8000, 8000, 9000, 9000]
+
+
+FAMILY = ["testbed.randomize.width_scale=[0.8, 1.2]", "testbed.randomize.offset_sigma=0.3"]
+
+
+def test_after_a_family_of_tables_the_aligner_starts_new_on_the_table(tmp_path: Path) -> None:
+    """Its state is of the last table drawn; on the table under test it begins as a new aligner there would."""
+    train(make_cfg(*RESIDUAL, *FAMILY, "agent.algo=sac", "train.total_steps=80"), tmp_path / "family", reporter=quiet())
+    saved = json.loads((tmp_path / "family" / "checkpoints" / "step_000000080" / ALIGNER_STATE_FILE).read_text())
+    assert saved["state"]["moves"] == 80
+    table = make_cfg(*RESIDUAL, "aligner.play_steps=[300, 10, 20, 4000]")
+    agent = load_agent(str(tmp_path / "family"), table=table)
+    assert isinstance(agent, ResidualPolicy)
+    aligner = agent.residual.aligner
+    assert aligner.moves == 0 and aligner.episodes == 0
+    run_cfg = RunDir.open(tmp_path / "family").config()
+    new = make_residual_aligner(told_the_table(run_cfg, table))
+    assert json.dumps(aligner.state_dict(), default=str) == json.dumps(new.state_dict(), default=str)
+    assert aligner.play is not None and aligner.play.play_steps.tolist() == [300, 10, 20, 4000]
+
+    # A fine-tune from it: the weights come along, its aligner begins on this table, and the run's log says so.
+    tune = make_cfg(*RESIDUAL, "agent.algo=sac", "train.total_steps=30", "seed=5")
+    train(tune, tmp_path / "tune", init_from=str(tmp_path / "family"), reporter=quiet())
+    tuned = json.loads((tmp_path / "tune" / "checkpoints" / "step_000000030" / ALIGNER_STATE_FILE).read_text())
+    assert tuned["state"]["moves"] == 30
+    log = StepLog(tmp_path / "tune" / "steps.sqlite")
+    said = log.query("SELECT message FROM events WHERE kind = 'init_from'")
+    log.close()
+    assert len(said) == 1 and "the residual aligner starts new on this table" in said[0][0]
 
 
 def test_the_in_training_evaluation_of_a_residual_agent_uses_a_copy_of_its_aligner(tmp_path: Path) -> None:
