@@ -1,4 +1,4 @@
-"""The lab-steps benchmark runs (its smoke mode: tiny networks, 40 steps, 3 tries), and writes what it promises."""
+"""The benchmarks of learning on the table run in their smoke modes (seconds), and write what they promise."""
 
 from __future__ import annotations
 
@@ -36,3 +36,15 @@ def test_the_lab_steps_benchmark_runs_in_its_smoke_mode(tmp_path: Path) -> None:
     assert [h["step"] for h in result["history"]] == [20, 40]  # the whole curve, to the budget
     assert 0.0 <= result["deployed"]["first_episode_success"] <= 1.0
     assert set(data["aligners"]["c"]) == {"quadratic", "separable"}
+
+
+def test_the_first_episode_benchmark_loads_every_contender_afresh_in_its_smoke_mode(tmp_path: Path) -> None:
+    out = tmp_path / "first_episode.json"
+    command = [sys.executable, str(ROOT / "benchmarks" / "first_episode.py"), "--smoke", "--out", str(out)]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    done = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    figures = json.loads(out.read_text())["results"]["a"]
+    # The shipped agent as the commands load it, with its saved aligner forced on, with its curvature only; an aligner.
+    assert set(figures) == {"agent", "agent, saved aligner", "agent, saved H", "quadratic"}
+    assert all(f["starts"] == 2 and 0.0 <= f["first_episode_success"] <= 1.0 for f in figures.values())

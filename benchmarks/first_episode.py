@@ -1,0 +1,129 @@
+"""A lab's first episode: an agent loaded afresh, one episode from each of many starts, beside a new aligner.
+
+Usage: python benchmarks/first_episode.py [--agent pretrained] [--starts 40] [--tables a b c]
+                                          [--set-b KEY=VALUE ...] [--set-c KEY=VALUE ...] [--smoke]
+                                          [--out benchmarks/results/first_episode.json]
+
+The deployment test of lab_steps.py runs 100 starts one after another, and an agent's aligner learns the table
+along them: a contender that starts badly on a new table shows little there. Here every start gets a freshly loaded
+agent (and a new ``quadratic`` aligner), so each figure is what a lab sees on the first episode on its table: the
+share of starts that reach P_goal 0.9 within that one episode and the median moves of those that did. Contenders:
+
+* ``agent``: the agent as ``evaluate``/``compare``/``hold`` load it (``load_agent`` with the table).
+* ``agent, saved aligner``: the same with its aligner's state from the checkpoint forced on, which ``load_agent``
+  leaves out for a residual agent that learned on a family of tables (the state is of the last table drawn).
+* ``agent, saved H``: the agent's new aligner with only the curvature H of the saved state (the mirrors' coupling
+  as it learned it), nothing of where the last table's optimum was. (Its remembered episodes, from which H is
+  identified again, would act only from a second episode on.)
+* ``quadratic``: a new aligner, seeded by the start.
+
+Tables (a), (b), (c) are lab_steps.py's; ``--set-b``/``--set-c`` tell the table what it is told there (the mounts'
+play, ``aligner.play_steps``), for the aligner and the agent alike. ``--smoke`` runs 2 starts on (a).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+TABLES = {
+    "a": "examples/testbed-paper-noisy.toml",
+    "b": "examples/testbed-coupled-rho9.toml",
+    "c": "examples/testbed-harsh.toml",
+}
+#: Starts of this benchmark: reset(seed=FIRST_START + k), apart from lab_steps.py's deployment starts.
+FIRST_START = 1000
+
+
+def _first_episode(policy: Any, cfg: Any, start: int) -> tuple[bool, int]:
+    from fibercouple.env import make_env
+    from fibercouple.env.fiber_env import fiber_env
+    from fibercouple.episodes.evaluation import evaluate_common_starts
+
+    env = make_env(cfg)
+    try:
+        fiber_env(env).set_goal(cfg.env.p_goal)
+        record = evaluate_common_starts(env, policy, 1, start, 1).tries[0]
+    finally:
+        env.close()
+    return bool(record.reached), int(record.steps_in_final_episode)
+
+
+def contenders(agent: str, cfg: Any, start: int) -> dict[str, Any]:
+    """Every contender, loaded afresh for this start."""
+    import numpy as np
+
+    from fibercouple.agents.checkpoint import PREFIX
+    from fibercouple.agents.residual import ALIGNER_STATE_FILE, ResidualPolicy
+    from fibercouple.agents.sources import RunRef, load_agent
+    from fibercouple.aligners import make_aligner
+    from fibercouple.aligners.align import load_state
+
+    loaded = load_agent(agent, table=cfg)
+    forced = load_agent(agent, table=cfg)
+    out: dict[str, Any] = {"agent": loaded}
+    if isinstance(forced, ResidualPolicy) and forced.step is not None:
+        path = RunRef.parse(agent).path / "checkpoints" / f"{PREFIX}{forced.step:09d}" / ALIGNER_STATE_FILE
+        load_state(forced.residual.aligner, path, f"{agent}:")
+        out["agent, saved aligner"] = forced
+        kept = load_agent(agent, table=cfg)
+        assert isinstance(kept, ResidualPolicy)
+        h = dict(forced.residual.aligner.state_dict()).get("h")
+        if h is not None:  # the model's curvature only (the coupling it learned), nothing of a table's place
+            kept.residual.aligner.h = np.array(h, dtype=np.float64)  # type: ignore[attr-defined]
+            out["agent, saved H"] = kept
+    out["quadratic"] = make_aligner(cfg, np.random.default_rng(start), "quadratic")
+    return out
+
+
+def main() -> None:
+    os.environ["OMP_NUM_THREADS"] = "1"
+    import numpy as np
+    import torch
+
+    from fibercouple.config import load_config
+
+    torch.set_num_threads(1)
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--agent", default="pretrained", help="a run folder (RUN or RUN:STEP) or a shipped agent")
+    parser.add_argument("--starts", type=int, default=40)
+    parser.add_argument("--tables", nargs="*", default=list(TABLES), choices=list(TABLES))
+    for key in ("b", "c"):
+        parser.add_argument(f"--set-{key}", action="append", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/first_episode.json"))
+    parser.add_argument("--smoke", action="store_true", help="2 starts on (a): that it runs")
+    args = parser.parse_args()
+    if args.smoke:
+        args.starts, args.tables = 2, ["a"]
+    told = {"a": [], "b": args.set_b, "c": args.set_c}
+    t0 = time.monotonic()
+    results: dict[str, dict[str, Any]] = {}
+    print(f"first episode at P_goal 0.9 from {args.starts} starts, each contender loaded afresh for each")
+    for table in args.tables:
+        cfg = load_config(TABLES[table], ["env.p_goal=0.9", *told[table]])
+        outcomes: dict[str, list[tuple[bool, int]]] = {}
+        for k in range(args.starts):
+            start = FIRST_START + k
+            for name, policy in contenders(args.agent, cfg, start).items():
+                outcomes.setdefault(name, []).append(_first_episode(policy, cfg, start))
+        results[table] = {}
+        for name, runs in outcomes.items():
+            steps = [s for reached, s in runs if reached]
+            success = sum(reached for reached, _ in runs) / len(runs)
+            median = float(np.median(steps)) if steps else float("nan")
+            results[table][name] = {"first_episode_success": success, "steps_median": median, "starts": len(runs)}
+            print(f"  ({table}) {name:<22} {success:6.0%}  median {median:4.1f} moves")
+    wall = time.monotonic() - t0
+    print(f"wall time {wall / 60:.1f} min")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    record = {"args": {k: str(v) for k, v in vars(args).items()}, "results": results, "wall_s": wall}
+    args.out.write_text(json.dumps(record, indent=2) + "\n")
+    print(f"written: {args.out}")
+
+
+if __name__ == "__main__":
+    main()
