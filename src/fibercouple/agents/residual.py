@@ -56,9 +56,10 @@ def make_residual_aligner(cfg: Config) -> Aligner:
 def aligner_state_carries(run_cfg: Config) -> bool:
     """Whether the residual aligner's saved state describes the table it is used on: not after a family of tables.
 
-    Measured with the shipped agent on the paper's testbed (a fresh load for each of 20 first episodes at 0.9): with
-    the state of its last training table it reached the goal in 13 of 20 first episodes, median 20 moves; with its
-    aligner new on the table in 20 of 20, median 8 (the `quadratic` aligner alone: 20 of 20, median 6).
+    Measured with the shipped agent on the paper's testbed (benchmarks/first_episode.py: a fresh load for each of 40
+    first episodes at 0.9): with the state of its last training table it reached the goal in 55 % of them, median
+    17.5 moves; with its aligner new on the table in 100 %, median 7 (the `quadratic` aligner alone: 100 %, 6). Over
+    consecutive starts both do as well as the aligner (README, Measuring).
     """
     return run_cfg.testbed.randomize is None
 
