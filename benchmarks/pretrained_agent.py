@@ -125,6 +125,13 @@ def main() -> None:
     parser.add_argument("--run", type=Path, default=ROOT / "benchmarks" / "results" / "pretrained-run")
     parser.add_argument("--export", action="store_true", help="write the agent into the package")
     parser.add_argument("--export-to", type=Path, default=EXPORT)
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a setting of the training on top of the family (e.g. testbed.randomize.episodes_per_table=5)",
+    )
     parser.add_argument("--smoke", action="store_true", help="seconds: tiny networks, 60 steps, 3 tries")
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "pretrained_agent.json")
     args = parser.parse_args()
@@ -138,7 +145,7 @@ def main() -> None:
     from fibercouple.aligners import make_aligner
     from fibercouple.config import load_config
 
-    extra = SMOKE if args.smoke else []
+    extra = (SMOKE if args.smoke else []) + list(args.set)
     print(f"training the residual agent on the testbed family to {args.steps} steps in {args.run}", flush=True)
     train_s = train_in_chunks(args.run, args.steps, args.chunk, args.seed, extra)
     figures: dict[str, Any] = {}
@@ -159,7 +166,7 @@ def main() -> None:
         "command": "python benchmarks/pretrained_agent.py " + " ".join(sys.argv[1:]),
         "steps": _trained(args.run),
         "train_wall_s": train_s,
-        "family": FAMILY,
+        "family": [*FAMILY, *args.set],
         "deployment_test": {"goal": 0.9, "tries": args.tries, "seed": DEPLOY_SEED, "figures": figures},
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -134,6 +134,12 @@ class RandomizeConfig(_Section):
     drift_random_walk: list[float] | None = Field(
         None, description="[low, high]: σ of the optimum's random walk (steps per √s), the same on every axis."
     )
+    episodes_per_table: int = Field(
+        1,
+        ge=1,
+        description="Episodes on each drawn table before the next is drawn (1: a new table every episode). Above 1, "
+        "a residual agent's aligner starts new on each new table, as it does on a table it has not learned.",
+    )
 
     def optics_drawn(self) -> list[str]:
         """The keys set here that draw a beam testbed's optics."""

@@ -133,6 +133,11 @@ class ResidualMove:
         wanted = (np.asarray(action, np.float64) - self.proposal) / self.scale
         return np.clip(wanted, -1.0, 1.0).astype(np.float32)
 
+    def start_new_aligner(self) -> None:
+        """Replace the aligner by a new one of the same kind and settings, drawing on the same random source."""
+        old = self.aligner
+        self.aligner = make_aligner(old.cfg, old.rng, old.name)
+
     def state_dict(self) -> dict[str, Any]:
         """The aligner's state and the pending proposal, for a checkpoint."""
         return {
@@ -158,8 +163,15 @@ class ResidualEnv(gym.Wrapper):
         self.observation_space = residual_observation_space(base, residual.n_axes)
 
     def reset(self, **kwargs: Any) -> tuple[NDArray[np.float32], dict[str, Any]]:
-        """Reset the env; the aligner begins its episode and proposes the first move."""
+        """Reset the env; the aligner begins its episode and proposes the first move.
+
+        Where a family of tables holds each table for several episodes (``testbed.randomize.episodes_per_table``
+        above 1), the aligner starts new on each new table, as it does on a table it has not learned (``load_agent``
+        after a family): the agent learns to correct an aligner that is new as well as one that knows its table.
+        """
         obs, info = self.env.reset(**kwargs)
+        if self._new_table(info):
+            self.residual.start_new_aligner()
         self.residual.begin(obs, self.env, info)
         return self.residual.observation(obs), info
 
@@ -171,6 +183,14 @@ class ResidualEnv(gym.Wrapper):
         info["residual"] = {"proposal": None if proposal is None else proposal.tolist(), "move": move.tolist()}
         self.residual.observe(obs, self.env, info, bool(terminated or truncated))
         return self.residual.observation(obs), float(reward), terminated, truncated, info
+
+    def _new_table(self, info: dict[str, Any]) -> bool:
+        drawn = info.get("testbed")
+        if not isinstance(drawn, dict) or drawn.get("episode_on_table") != 0:
+            return False
+        aligner = self.residual.aligner
+        randomize = aligner.cfg.testbed.randomize
+        return randomize is not None and randomize.episodes_per_table > 1
 
     def agent_action(self, action: NDArray[np.float32]) -> NDArray[np.float32]:
         """A teacher's move (demonstrations, prior episodes) as the agent's action that comes closest to it."""

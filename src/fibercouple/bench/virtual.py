@@ -78,6 +78,7 @@ class VirtualBench:
         self.randomizer = randomizer
         self._variation_rng = np.random.default_rng(0)
         self.draw: TestbedDraw | None = None
+        self.episodes_on_draw = 0  # episodes begun on the current draw (testbed.randomize.episodes_per_table)
         self.coupling = coupling
         self._axis_names = tuple(axis_names)
         self._start = np.asarray(start_steps, dtype=np.int64).reshape(-1)
@@ -129,7 +130,11 @@ class VirtualBench:
             "actuators": self.actuators.state_dict(),
             "variation": None
             if self.randomizer is None
-            else {"rng": self._variation_rng.bit_generator.state, "draw": self.draw},
+            else {
+                "rng": self._variation_rng.bit_generator.state,
+                "draw": self.draw,
+                "episodes_on_draw": self.episodes_on_draw,
+            },
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -143,6 +148,7 @@ class VirtualBench:
         if variation is not None and self.randomizer is not None:
             self._variation_rng.bit_generator.state = variation["rng"]
             self.draw = variation["draw"]
+            self.episodes_on_draw = int(variation.get("episodes_on_draw", 1))
             if self.draw is not None:
                 self.randomizer.apply(self, self.draw, misalign=False)  # the saved offset has drifted since
                 self.rng.bit_generator.state = state["rng"]  # (a mount drawn anew drew its play from it)
@@ -156,16 +162,25 @@ class VirtualBench:
         return self.randomizer is not None
 
     def seed_variation(self, rng: np.random.Generator) -> None:
-        """The random source of the testbed draws."""
+        """The random source of the testbed draws; the next episode begins on a new draw."""
         self._variation_rng = rng
+        self.draw = None
 
     def new_episode(self) -> dict[str, Any] | None:
-        """An episode begins: with a randomiser, draw its testbed and become it; returns the draw (None without)."""
+        """An episode begins: with a randomiser, the testbed it runs on; returns the draw (None without).
+
+        A new testbed is drawn (and the bench becomes it) every ``episodes_per_table`` episodes; in between, the
+        episodes go on on the last one, where the drift and the mechanism left it. ``episode_on_table`` in the
+        returned draw counts from 0, the episode of the draw.
+        """
         if self.randomizer is None:
             return None
-        self.draw = self.randomizer.draw(self._variation_rng)
-        self.randomizer.apply(self, self.draw)
-        return self.draw.as_info()
+        if self.draw is None or self.episodes_on_draw >= self.randomizer.cfg.episodes_per_table:
+            self.draw = self.randomizer.draw(self._variation_rng)
+            self.randomizer.apply(self, self.draw)
+            self.episodes_on_draw = 0
+        self.episodes_on_draw += 1
+        return {**self.draw.as_info(), "episode_on_table": self.episodes_on_draw - 1}
 
     # -- the Bench protocol --------------------------------------------------------------------------------------
     @property

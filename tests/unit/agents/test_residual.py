@@ -15,6 +15,7 @@ from fibercouple.agents.residual import (
     ResidualPolicy,
     make_residual_aligner,
     residual_entropy_target,
+    residual_env_of,
     start_as_the_aligner,
     told_the_table,
 )
@@ -268,6 +269,23 @@ def test_after_a_family_of_tables_the_aligner_starts_new_on_the_table(tmp_path: 
     said = log.query("SELECT message FROM events WHERE kind = 'init_from'")
     log.close()
     assert len(said) == 1 and "the residual aligner starts new on this table" in said[0][0]
+
+
+@pytest.mark.parametrize(("episodes_per_table", "expected"), [(1, [1, 2, 3, 4, 5]), (2, [1, 2, 1, 2, 1])])
+def test_on_a_family_that_holds_its_tables_the_aligner_starts_new_on_each(
+    episodes_per_table: int, expected: list[int]
+) -> None:
+    family = f"testbed.randomize={{width_scale=[0.8, 1.2], episodes_per_table={episodes_per_table}}}"
+    _, single = make_train_env(make_cfg(*RESIDUAL, "agent.algo=sac", family))
+    residual = residual_env_of(single)
+    assert residual is not None
+    seen = []
+    for k in range(5):
+        single.reset(seed=0 if k == 0 else None)
+        seen.append(residual.residual.aligner.episodes)
+    # Each episode a new table: the aligner goes on learning across them (as the shipped agent was trained); tables
+    # held for two episodes: it starts new on each, as on a table it does not know.
+    assert seen == expected
 
 
 def test_the_in_training_evaluation_of_a_residual_agent_uses_a_copy_of_its_aligner(tmp_path: Path) -> None:

@@ -145,3 +145,39 @@ def test_backlash_share_needs_dead_zones() -> None:
         make_cfg("testbed.randomize={backlash_share=0.5}")
     with pytest.raises(ConfigError, match=r"testbed\.randomize\.step_loss=\[0\.0, 0\.7\]"):
         make_cfg("testbed.randomize={step_loss=[0.0, 0.7]}")
+
+
+HELD = ["testbed.noise_factor=2", "testbed.randomize={width_scale=[0.8, 1.25], rho=[-0.9, 0.9], episodes_per_table=3}"]
+
+
+def test_a_table_is_held_for_its_episodes_and_then_drawn_anew() -> None:
+    env = make_env(make_cfg(*HELD))
+    draws = []
+    for k in range(7):
+        _, info = env.reset(seed=4 if k == 0 else None)
+        draws.append(info["testbed"])
+    assert [d["episode_on_table"] for d in draws] == [0, 1, 2, 0, 1, 2, 0]
+    tables = [tuple(d["width_steps"]) for d in draws]
+    assert tables[0] == tables[1] == tables[2] != tables[3] == tables[4] == tables[5] != tables[6]
+    # The tables drawn are the first three draws of a family that draws every episode, from the same seed.
+    every = _draws(4, 3, "testbed.randomize={width_scale=[0.8, 1.25], rho=[-0.9, 0.9]}")
+    assert [tables[0], tables[3], tables[6]] == [tuple(d["width_steps"]) for d in every]
+    _, again = env.reset(seed=4)  # a seeded reset begins on a new draw: the same one as before
+    assert again["testbed"]["episode_on_table"] == 0 and tuple(again["testbed"]["width_steps"]) == tables[0]
+
+
+def test_a_checkpoint_keeps_how_many_episodes_the_table_has_had() -> None:
+    cfg = make_cfg(*HELD)
+    a = make_env(cfg)
+    a.reset(seed=2)
+    a.reset()
+    b = make_env(cfg)
+    b.reset(seed=99)
+    fiber_env(b).set_state(fiber_env(a).get_state())
+    for _ in range(2):  # the third episode on that table, then a new one: on both
+        assert a.reset()[1]["testbed"] == b.reset()[1]["testbed"]
+
+
+def test_episodes_per_table_is_refused_below_one() -> None:
+    with pytest.raises(ConfigError, match=r"episodes_per_table"):
+        make_cfg("testbed.randomize={width_scale=[0.8, 1.2], episodes_per_table=0}")
