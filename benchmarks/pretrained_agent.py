@@ -6,11 +6,13 @@ Usage: python benchmarks/pretrained_agent.py [--steps 60000] [--chunk 5000] [--t
 
 The agent is a residual SAC over the quadratic aligner (``agent.residual = "quadratic"``): at zero training it is
 the aligner, so it never starts below the best training-free method, and what it learns are the corrections the
-aligner's model cannot make. It trains on a family of tables drawn anew every episode ([testbed.randomize]): widths
-×0.6–1.6, the mirrors' coupling |ρ| ≤ 0.95, dead zones or backlash play (half of the episodes each) with N 0–3, step
-loss 0–5 %, meter noise 0–2 %, an optimum offset of up to 0.3 σ, a random-walk drift of up to 10 steps/√s and a peak
-of 0.91–0.95. Training runs in resumable chunks of ``--chunk`` steps (a killed run goes on from its last checkpoint
-when the script is started again; the wall time is summed over the calls). Then the deployment test of
+aligner's model cannot make. It trains on a family of tables ([testbed.randomize]): widths ×0.6–1.6, the mirrors'
+coupling |ρ| ≤ 0.95, dead zones or backlash play (half of the tables each) with N 0–3, step loss 0–5 %, meter noise
+0–2 %, an optimum offset of up to 0.3 σ, a random-walk drift of up to 10 steps/√s and a peak of 0.91–0.95. Each table
+is held for 5 episodes, and the aligner starts new on each (``episodes_per_table = 5``), so that the agent learns to
+correct an aligner that does not know its table yet, as on a lab's first episodes, as well as one that does.
+Training runs in resumable chunks of ``--chunk`` steps (a killed run goes on from its last checkpoint when the script
+is started again; the wall time is summed over the calls). Then the deployment test of
 lab_steps.py (until-goal at P_goal 0.9, ``--tries`` seeded starts, first-episode success) on the tables (a) the
 paper's noisy testbed, (b) coupled |ρ| 0.9 with backlash, (c) the harsh table, beside the quadratic aligner on the
 same starts. ``--export`` writes the last checkpoint, its config and the record (this command, wall time, figures)
@@ -46,7 +48,7 @@ FAMILY = [
     "testbed.meter_noise_relative=0.01",
     "testbed.randomize={width_scale=[0.6, 1.6], rho=[-0.95, 0.95], amplitude=[0.91, 0.95], noise_factor=[0.0, 3.0], "
     "backlash_share=0.5, step_loss=[0.0, 0.05], meter_noise=[0.0, 0.02], drift_random_walk=[0.0, 10.0], "
-    "offset_sigma=0.3}",
+    "offset_sigma=0.3, episodes_per_table=5}",
 ]
 SMOKE = ["agent.net_arch=[16]", "agent.hyperparameters={buffer_size=1000}"]
 DEPLOY_SEED = 7_000_003

@@ -28,10 +28,11 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 
 from fibercouple.config import Config
 
-#: ``train.actor_anchor`` of a fine-tune: measured on the shipped agent (benchmarks/lab_steps.py, 3 seeds on each of
-#: three tables, 1000 steps), it kept every deployment test within 1 point of the start or above and ended the harsh
-#: table at 100 % [96–100 %]; with 0, within 2 points, ending there at 98 % [98–99 %] (and with the aligner state of
-#: the agent's training carried along, one seed fell from 93 % to 83 % on the coupled table).
+#: ``train.actor_anchor`` of a fine-tune (benchmarks/lab_steps.py, 3 seeds on each of three tables, 1000 steps): on
+#: the shipped agent every deployment test stayed within 3 points of the start (within 2 with 0, ending the harsh
+#: table at 96 % against 98 %); on an agent trained on a new table every episode it ended the harsh table at 100 %
+#: against 98 %, and where that agent's aligner state came along, 0 let one seed fall from 93 % to 83 % on the
+#: coupled table. No setting wins everywhere; the anchor is the safer one.
 FINE_TUNE_ANCHOR = 0.01
 
 

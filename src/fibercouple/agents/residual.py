@@ -56,10 +56,10 @@ def make_residual_aligner(cfg: Config) -> Aligner:
 def aligner_state_carries(run_cfg: Config) -> bool:
     """Whether the residual aligner's saved state describes the table it is used on: not after a family of tables.
 
-    Measured with the shipped agent on the paper's testbed (benchmarks/first_episode.py: a fresh load for each of 40
-    first episodes at 0.9): with the state of its last training table it reached the goal in 55 % of them, median
-    17.5 moves; with its aligner new on the table in 100 %, median 7 (the `quadratic` aligner alone: 100 %, 6). Over
-    consecutive starts both do as well as the aligner (README, Measuring).
+    Measured with an agent trained on a new table every episode (benchmarks/first_episode.py: a fresh load for each
+    of 40 first episodes at 0.9 on the paper's testbed): the state of its last training table held an optimum 34
+    widths away after the training's drift, and with it the agent reached the goal in 55 % of them, median 17.5
+    moves; with its aligner new on the table in 100 %, median 7 (the `quadratic` aligner alone: 100 %, 6).
     """
     return run_cfg.testbed.randomize is None
 
