@@ -72,7 +72,7 @@ def contenders(agent: str, cfg: Any, start: int) -> dict[str, Any]:
         out["agent, saved aligner"] = forced
         kept = load_agent(agent, table=cfg)
         assert isinstance(kept, ResidualPolicy)
-        h = dict(forced.residual.aligner.state_dict()).get("h")
+        h = forced.residual.aligner.state_dict().get("h")
         if h is not None:  # the model's curvature only (the coupling it learned), nothing of a table's place
             kept.residual.aligner.h = np.array(h, dtype=np.float64)  # type: ignore[attr-defined]
             out["agent, saved H"] = kept

@@ -136,11 +136,12 @@ def initialise_from(
         load_replay_buffer(buffer, info.path / "replay_buffer.npz")
     carried = ", ".join(["weights", "optimisers", *learned_tensors(other)])
     residual = None if train_env is None else residual_env_of(train_env)
-    if residual is not None and aligner_state_carries(source_cfg):
-        # The aligner is part of a residual agent: it comes along, and goes on learning here.
+    carries = residual is not None and aligner_state_carries(source_cfg)
+    if carries:  # the aligner is part of a residual agent: it comes along, and goes on learning here
+        assert residual is not None
         load_state(residual.residual.aligner, info.path / ALIGNER_STATE_FILE, f"--init-from {init_from}:")
         carried += ", the residual aligner's state"
     said = f"{carried} from {info.path}" + (" with its replay buffer" if init_replay else "")
-    if residual is not None and not aligner_state_carries(source_cfg):
+    if residual is not None and not carries:
         said += "; the residual aligner starts new on this table (the source learned on a family of tables)"
     log.event("init_from", said, 0, False)
