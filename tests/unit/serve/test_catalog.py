@@ -176,8 +176,8 @@ def test_studies_and_commissionings_and_the_episodes_of_align(tmp_path: Path) ->
 
     env = StepLogEnv(make_env(make_cfg("env.max_episode_steps=3")), align, make_cfg(), "align:hill", lambda g: 1.0)
     env.reset(seed=0)
-    for _ in range(3):
-        env.step(env.action_space.sample())
+    for _ in range(3):  # moves that cannot end the episode early (an unseeded random one could lose the light)
+        env.step(np.zeros(4, dtype=np.float32))
     running = {e.kind: e.state for e in Catalog([tmp_path]).entries()}
     env.close()
     catalog = Catalog([tmp_path])
