@@ -903,6 +903,13 @@ class AlignerConfig(_Section):
         "the aligner follows where the play is engaged, takes the counters minus it for the mirrors' positions and "
         "adds the play a reversal takes up to its moves; none = the counters are the positions.",
     )
+    peak_power: float | None = Field(
+        None,
+        gt=0,
+        le=1,
+        description="The peak efficiency the model-based aligners expect (what commissioning measured); with it the "
+        "start's reading says how far the optimum is. none = testbed.amplitude.",
+    )
     in_motion_weight: float = Field(
         0.2, ge=0, le=1, description="Weight of an in-motion sample against a settled reading in the model fits."
     )

@@ -1,8 +1,9 @@
 """Couple once, now: an aligner drives the env until the goal is reached, and what it learned is kept in a file.
 
-This is ``fibercouple align``: what a lab runs each morning before any agent is trained. Each call starts from the
-bench as it is (one reset, then episodes until the goal); the aligner's state file carries what it learned about the
-table (its optimum, its curvature) to the next call. The file is JSON (arrays tagged with their dtype): reading it
+This is ``fibercouple align``: what a lab runs each morning before any agent is trained. Each call starts where the
+mirrors are (a table already at the goal gets no move at all), or, asked to, from the paper's reset; an episode that
+ends below the goal is followed by the paper's reset and another episode. The aligner's state file carries what it
+learned about the table (its optimum, its curvature) to the next call. The file is JSON (arrays tagged with their dtype): reading it
 cannot run code, so a state file from a colleague or another machine is safe to load.
 """
 
@@ -46,20 +47,26 @@ def align_now(
     max_episodes: int = 10,
     seed: int | None = None,
     echo: Callable[[str], None] = print,
+    from_reset: bool = False,
 ) -> AlignResult:
     """Run episodes of ``aligner`` on ``env`` until one reaches ``goal`` (at most ``max_episodes``).
 
-    One line per move (the command per axis and the power) and one per reset go to ``echo``.
+    The first episode starts where the bench is (nothing moves before the aligner's first move; at or above ``goal``
+    the call ends there, after 0 moves), or with the paper's reset if ``from_reset``. Every later episode follows the
+    paper's reset, the way back to light from wherever a failed episode ended. One line per move (the command per
+    axis and the power), one per reset and the aligner's notes (a dithering it broke) go to ``echo``.
     """
     inner = fiber_env(env)
     inner.set_goal(goal)
     names = inner.guard.axis_names
-    obs, info = env.reset(seed=seed)
+    obs, info = env.reset(seed=seed, options=None if from_reset else {"start_here": True})
     t0 = float(info["time_s"])
     moves = 0
     for episode in range(1, max_episodes + 1):
         counters = ", ".join(f"{n} {int(p)}" for n, p in zip(names, info["positions_steps"], strict=True))
         echo(f"{'start' if episode == 1 else 'reset'}: P {info['power']:.3f} at {counters}")
+        if info["power"] >= goal:  # already coupled: the best move is none
+            return AlignResult(True, float(info["power"]), moves, episode, float(info["time_s"]) - t0)
         aligner.begin_episode(info)
         done, outcome = False, None
         while not done:
@@ -68,6 +75,8 @@ def align_now(
             moves += 1
             sent = " ".join(f"{n} {int(s):+d}" for n, s in zip(names, info["sent_steps"], strict=True))
             echo(f"  move {moves:>3}: {sent} → P {info['power']:.3f}")
+            for note in aligner.take_notes():
+                echo(f"    {note}")
             done = terminated or truncated
             outcome = info["outcome"]
         if outcome == "goal":

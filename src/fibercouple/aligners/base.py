@@ -98,6 +98,7 @@ class Aligner(Policy):
         self.power = 0.0
         self.episodes = 0
         self.moves = 0
+        self._notes: list[str] = []  # what it changed of its own accord (a dithering it broke), for the log
 
     @property
     def n_axes(self) -> int:
@@ -194,6 +195,16 @@ class Aligner(Policy):
 
     def load_learned_state(self, state: dict[str, Any]) -> None:
         """Restore :meth:`learned_state`."""
+
+    # -- notes -------------------------------------------------------------------------------------------------
+    def note(self, text: str) -> None:
+        """Keep ``text`` for the episode's log (``align`` prints it after the move)."""
+        self._notes.append(f"move {self.moves}: {text}")
+
+    def take_notes(self) -> list[str]:
+        """The notes since the last call, oldest first; they are then forgotten."""
+        notes, self._notes = self._notes, []
+        return notes
 
     # -- helpers -----------------------------------------------------------------------------------------------
     def clip_to_a_max(self, steps: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -1,25 +1,37 @@
-"""Model-based aligners: log P is a quadratic in the mirror tilts, fitted from the moves themselves.
+"""Model-based aligners: log P is a quadratic in the mirror tilts, fitted from every reading an episode gives.
 
 For Gaussian modes the coupling efficiency is a Gaussian in the beam's offset and tilt at the fiber, both linear in
 small mirror tilts, so in coordinates z = (x − x_ref)/σ (σ the calibrated width of each axis)
 
-    log P = a − ½ (z − z*)ᵀ H (z − z*),
+    log P = a − ½ (z − z*)ᵀ H (z − z*)  =  c + gᵀ z − ½ zᵀ H z,     g = H z*,
 
 with H symmetric positive definite: the identity for separate axes, strongly coupled when two mirrors steer one
-beam. Given H, every reading is one linear equation in (c, g = H z*):
+beam. The second form is linear in (c, g, H), so every reading — the one after the reset, each settled reading and
+each in-motion sample along a move (weight ``aligner.in_motion_weight``, at positions along the move) — is one linear
+equation, and a Gaussian prior makes the fit well posed from the first reading on:
 
-    log P + ½ zᵀ H z = c + gᵀ z,
+* H near the calibrated diagonal (the scans' widths, :data:`H_DIAGONAL_SD`) with a weak prior on the coupling
+  (:data:`H_COUPLING_SD`); once earlier episodes identified H, near that, as sure as those episodes made it;
+* z* within ``aligner.drift_sigma`` of the previous episode's optimum, or on a new table broadly around the first
+  reading (:data:`NEW_TABLE_OPTIMUM_SIGMA`);
+* the peak a near ``aligner.peak_power``: the start's reading then says how far the optimum is.
 
-solved by weighted least squares over the episode's settled readings (weight 1) and in-motion samples (weight
-``aligner.in_motion_weight``, at positions interpolated along the move), with a Huber loss against meter noise and
-lost steps, and a prior on z* from the previous episode (the table's optimum moves little between episodes:
-``aligner.drift_sigma``). The aligner commands the estimated optimum, clipped to a_max; where the estimate is still
-uncertain along an axis it probes that axis with a full step instead.
+The fit is weighted least squares with a Huber loss against meter noise and lost steps, and its covariance is kept,
+so the aligner knows along which directions it knows the optimum. It commands the estimated optimum; while the
+optimum is uncertain along some direction (in the metric of H, where a distance d costs d²/2 of log P), it adds a
+probe along the direction whose next slice tells the most: the largest uncertainty times the length a move can go
+along it within a_max — so the first moves are diagonals that move every axis and separate coupled ones, not one
+axis at a time — as long as the peak the data miss (a − the model's peak) puts the optimum there.
 
-* :class:`SeparableAligner` keeps H = I, the calibrated diagonal.
-* :class:`QuadraticAligner` identifies H from all the moves of the last ``aligner.memory_episodes`` episodes: with one
-  (c, g) per episode and H shared, log P = c_e + g_eᵀ z − ½ zᵀ H z is linear in every unknown. It starts from the
-  calibrated diagonal (a prior that the data overrule) and projects H onto the positive-definite matrices.
+A move that undoes the one before without a gain, twice in a row (period 2), or three moves that sum to nothing
+(period 3), is a dither: the model is wrong where it stands. The aligner notes it, forgets the curvature it
+identified in this episode (back to the weak prior on the coupling) and probes along the valley of H, the direction
+it is least sure of.
+
+* :class:`SeparableAligner` keeps H fixed at the calibrated diagonal (fits c and g only).
+* :class:`QuadraticAligner` fits H within each episode as above and, at its end, identifies H again from the settled
+  readings of the last ``aligner.memory_episodes`` episodes (one (c, g) per episode, H shared), the next episode's
+  prior.
 """
 
 from __future__ import annotations
@@ -34,14 +46,40 @@ from fibercouple.config import Config
 
 #: The log-power noise a fit assumes at least (relative meter noise and model error).
 LOG_NOISE = 0.02
-#: An axis whose optimum is known worse than this (in σ) is probed rather than trusted.
-PROBE_ABOVE_SIGMA = 0.35
-#: How many readings' worth of weight the prior on H (the calibrated diagonal at first) carries.
-H_PRIOR_READINGS = 1.0
+#: A direction whose optimum is known worse than this (σ in the metric of H) is probed rather than trusted.
+PROBE_ABOVE_SIGMA = 0.3
+#: The smallest probe (σ in the metric of H): shorter slices show too little of the slope to be worth a move.
+MIN_PROBE_SIGMA = 0.3
+#: A probe's length as a share of the distance the missing peak implies along one unsure direction.
+PROBE_SHARE = 1.0
 #: Closer than this (in σ) to the estimated optimum counts as there.
 AT_OPTIMUM_SIGMA = 0.05
 #: Bounds of H's eigenvalues (σ⁻² units): a fit outside them is a poorly identified one.
 H_EIGEN_RANGE = (0.05, 20.0)
+#: The prior on H's diagonal around the calibrated widths' (sd, σ⁻² units): scans give widths to a few per cent.
+H_DIAGONAL_SD = 0.15
+#: The weak prior on the coupling, H's off-diagonal entries (sd, σ⁻² units), of a table whose coupling is unknown.
+H_COUPLING_SD = 0.5
+#: The prior on the coupling of two axes that tilt the beam in different planes (x with y): cross-talk only.
+H_CROSS_PLANE_SD = 0.1
+#: The least uncertainty kept on H once identified (sd): a table's coupling may change a little from day to day.
+H_LEARNED_SD_FLOOR = 0.05
+#: How many readings' worth of weight the prior on H carries in the identification across episodes.
+H_PRIOR_READINGS = 1.0
+#: The prior width (σ) of a new table's optimum around the first reading.
+NEW_TABLE_OPTIMUM_SIGMA = 3.0
+#: How well the peak efficiency is known (sd of its log): a model whose peak is above it by more is pulled back.
+PEAK_SD = 0.03
+#: Passes of that pull (each refits with the peak as a reading at the model's optimum).
+PEAK_PASSES = 3
+#: Two moves are opposite below this cosine; three sum to nothing below this share of their lengths.
+DITHER_COSINE = -0.7
+DITHER_SUM_SHARE = 0.25
+#: A stretch that raised the best reading by this share or more is progress, not a dither.
+DITHER_GAIN = 0.01
+
+#: The rows of a 4×4 Hadamard matrix: every axis at full stroke, pairwise orthogonal, each pair's sum and difference.
+_HADAMARD_4 = np.array([[1, 1, 1, 1], [1, -1, 1, -1], [1, 1, -1, -1], [1, -1, -1, 1]], dtype=np.float64)
 
 
 def _huber_weights(residuals: NDArray[np.float64], delta: float) -> NDArray[np.float64]:
@@ -78,6 +116,11 @@ def _vech_design(z: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.stack(columns, axis=1)
 
 
+def _vech(h: NDArray[np.float64]) -> NDArray[np.float64]:
+    n = h.shape[0]
+    return np.concatenate([np.diag(h), h[np.triu_indices(n, 1)]])
+
+
 def _from_vech(values: NDArray[np.float64], n: int) -> NDArray[np.float64]:
     h = np.diag(values[:n]).astype(np.float64)
     k = n
@@ -88,6 +131,22 @@ def _from_vech(values: NDArray[np.float64], n: int) -> NDArray[np.float64]:
     return h
 
 
+def _h_jacobian(optimum: NDArray[np.float64]) -> NDArray[np.float64]:
+    """∂(H z*)/∂vech(H) at ``optimum``: how an error of H moves g = H z* (columns in the order of :func:`_vech`)."""
+    n = optimum.size
+    columns = []
+    for i in range(n):
+        column = np.zeros(n)
+        column[i] = optimum[i]
+        columns.append(column)
+    for i in range(n):
+        for j in range(i + 1, n):
+            column = np.zeros(n)
+            column[i], column[j] = optimum[j], optimum[i]
+            columns.append(column)
+    return np.stack(columns, axis=1)
+
+
 def nearest_positive_definite(h: NDArray[np.float64]) -> NDArray[np.float64]:
     """``h`` symmetrised, with its eigenvalues clipped to :data:`H_EIGEN_RANGE`."""
     values, vectors = np.linalg.eigh(0.5 * (h + h.T))
@@ -95,22 +154,72 @@ def nearest_positive_definite(h: NDArray[np.float64]) -> NDArray[np.float64]:
     return (vectors * values) @ vectors.T
 
 
+def _matrix_root(h: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """H^½ and H^-½ of a positive-definite H."""
+    values, vectors = np.linalg.eigh(h)
+    root = np.sqrt(np.clip(values, H_EIGEN_RANGE[0], None))
+    return (vectors * root) @ vectors.T, (vectors / root) @ vectors.T
+
+
+def probe_directions(n_axes: int, width_steps: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Candidate probe directions in σ units, one per row: the axes, and every axis at once (Hadamard rows).
+
+    A row of ±1 in steps moves every axis by the same stroke, so within a_max it goes √n times as far as one axis
+    alone, and the sums and differences of pairs of axes are what separate two coupled mirrors.
+    """
+    axes = np.eye(n_axes) / width_steps
+    if n_axes == 4:
+        return np.vstack([axes, _HADAMARD_4 / width_steps])
+    signs = np.where((np.arange(n_axes)[None, :] * np.arange(1, n_axes + 1)[:, None]) % 2, -1.0, 1.0)
+    return np.vstack([axes, signs / width_steps])
+
+
 class SeparableAligner(Aligner):
-    """Per axis, log P is a parabola of the calibrated width; the optimum is fitted from the last moves."""
+    """Per axis, log P is a parabola of the calibrated width; the optimum is fitted from the episode's readings."""
 
     name = "separable"
+    #: Whether the curvature H is fitted (the full quadratic) or fixed at the calibrated diagonal.
+    fits_curvature = False
 
     def __init__(self, cfg: Config, rng: np.random.Generator) -> None:
         """See :class:`~fibercouple.aligners.base.Aligner`."""
         super().__init__(cfg, rng)
-        self.h = np.eye(self.n_axes)
+        n = self.n_axes
+        peak = cfg.aligner.peak_power if cfg.aligner.peak_power is not None else cfg.testbed.amplitude
+        self.log_peak = float(np.log(peak))
+        self.h = np.eye(n)  # the curvature the episode starts from (σ⁻²)
+        self.h_var = self._new_table_h_var()  # its prior variance, per entry of vech(H)
+        self.h_fit = self.h.copy()  # this episode's fitted curvature
         self.reference: NDArray[np.float64] | None = None  # counters that z is measured from (steps)
         self.optimum_prior: NDArray[np.float64] | None = None  # z* of the previous episode
         self.points: list[tuple[NDArray[np.float64], float, float]] = []  # this episode: (z, log P, weight)
-        self.optimum = np.zeros(self.n_axes)
-        self.optimum_sd = np.full(self.n_axes, np.inf)
-        self.optimum_cov = np.eye(self.n_axes)
+        self.optimum = np.zeros(n)
+        self.optimum_sd = np.full(n, np.inf)
+        self.optimum_cov = np.eye(n)
+        self.model_peak = -np.inf  # the fitted model's log P at its optimum
         self.probes = 0
+        self.recent: list[tuple[NDArray[np.float64], float]] = []  # this episode: (command in σ, best P so far)
+        self.valley_probe = False  # the next move probes along H's valley (after a dither)
+        self.dithers: list[tuple[int, int, float]] = []  # every dither broken: (first move, last move, P there)
+        self.directions = probe_directions(n, self.width_steps)
+
+    def _new_table_h_var(self) -> NDArray[np.float64]:
+        """The prior variance of vech(H) on a table whose coupling is unknown.
+
+        Two mirrors steering one beam couple the axes that tilt it in the same plane (m1x with m2x, m1y with m2y);
+        the axes of different planes couple only through cross-talk, small. Axes whose names do not say their
+        plane are all given the weak prior of a coupling.
+        """
+        names = list(self.cfg.testbed.axis_names)
+        n = self.n_axes
+        planes = [name[-1].lower() if len(name) > 1 and name[-1].lower() in "xy" else None for name in names]
+        known = None not in planes and len(set(planes)) > 1
+        coupling = [
+            H_COUPLING_SD**2 if not known or planes[i] == planes[j] else H_CROSS_PLANE_SD**2
+            for i in range(n)
+            for j in range(i + 1, n)
+        ]
+        return np.concatenate([np.full(n, H_DIAGONAL_SD**2), coupling])
 
     # -- coordinates -------------------------------------------------------------------------------------------
     def to_z(self, counters: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -126,7 +235,10 @@ class SeparableAligner(Aligner):
         if self.points:
             self.end_episode()
         self.points = []
+        self.recent = []
         self.probes = 0
+        self.valley_probe = False
+        self.h_fit = self.h.copy()
         self._add(self.to_z(self.counters), self.power, 1.0)
         self._fit()
 
@@ -135,9 +247,10 @@ class SeparableAligner(Aligner):
         self.optimum_prior = self.optimum.copy()
 
     def learn(self, move: MoveSeen) -> None:
-        """Add the move's readings to the episode's data and refit."""
+        """Add the move's readings to the episode's data, refit, and look for a dither."""
         self._add_move(move)
         self._fit()
+        self._watch_for_dither(move)
 
     def _add_move(self, move: MoveSeen) -> None:
         positions = move.sample_positions()
@@ -153,81 +266,198 @@ class SeparableAligner(Aligner):
 
     # -- the fit -----------------------------------------------------------------------------------------------
     def _fit(self) -> None:
-        """(c, g) of this episode by robust weighted least squares with the prior on z*; then z* = H⁻¹ g."""
+        """(c, g[, H]) of this episode by robust weighted least squares under the priors; then z* = H⁻¹ g."""
         n = self.n_axes
+        n_h = n * (n + 1) // 2 if self.fits_curvature else 0
         z = np.array([p[0] for p in self.points]).reshape(-1, n)
-        y = np.array([p[1] for p in self.points]) + 0.5 * np.einsum("ji,ik,jk->j", z, self.h, z)
+        y = np.array([p[1] for p in self.points])
         base_w = np.array([p[2] for p in self.points])
-        design = np.hstack([np.ones((len(y), 1)), z])
-        prior_mean = np.zeros(n + 1)
-        prior_precision = np.zeros((n + 1, n + 1))
+        h0 = self.h
+        columns = [np.ones((len(y), 1)), z]
+        if self.fits_curvature:
+            columns.append(_vech_design(z))
+        else:
+            y = y + 0.5 * np.einsum("ji,ik,jk->j", z, h0, z)
+        design = np.hstack(columns)
+        size = 1 + n + n_h
+        prior_mean = np.zeros(size)
+        prior_precision = np.zeros((size, size))
         prior_precision[0, 0] = 1e-8
         if self.optimum_prior is not None:
-            s = self.cfg.aligner.drift_sigma
-            prior_mean[1:] = self.h @ self.optimum_prior
-            prior_precision[1:, 1:] = np.linalg.inv(s**2 * self.h @ self.h.T)
-        else:
-            prior_precision[1:, 1:] = 1e-6 * np.eye(n)
-        theta, a = _robust_fit(design, y, base_w, prior_mean, prior_precision, self.cfg.aligner.robust_delta)
-        covariance = np.linalg.inv(a)
-        h_inv = np.linalg.inv(self.h)
-        self.optimum = h_inv @ theta[1:]
-        self.optimum_cov = h_inv @ covariance[1:, 1:] @ h_inv.T
+            centre, spread = self.optimum_prior, self.cfg.aligner.drift_sigma
+        else:  # a new table: the optimum anywhere near the first reading
+            centre, spread = self.points[0][0] if self.points else np.zeros(n), NEW_TABLE_OPTIMUM_SIGMA
+        prior_mean[1 : 1 + n] = h0 @ centre
+        prior_precision[1 : 1 + n, 1 : 1 + n] = np.linalg.inv(spread**2 * h0 @ h0.T)
+        if self.fits_curvature:
+            prior_mean[1 + n :] = _vech(h0)
+            prior_precision[1 + n :, 1 + n :] = np.diag(1.0 / self.h_var)
+        delta = self.cfg.aligner.robust_delta
+        theta, normal = _robust_fit(design, y, base_w, prior_mean, prior_precision, delta)
+        h, g, optimum, peak = self._read(theta, h0)
+        for _ in range(PEAK_PASSES):
+            if peak <= self.log_peak + PEAK_SD:
+                break
+            # A model whose peak is above the table's is extrapolating: the peak is a reading at its optimum (a
+            # row of the design at z*, whose linearisation is exact there as the model is stationary at z*).
+            row = np.concatenate([[1.0], optimum, _vech_design(optimum[None, :])[0]])[: design.shape[1]]
+            target = self.log_peak if self.fits_curvature else self.log_peak + 0.5 * optimum @ h0 @ optimum
+            weight = (LOG_NOISE / PEAK_SD) ** 2
+            theta, normal = _robust_fit(
+                np.vstack([design, row]), np.append(y, target), np.append(base_w, weight), prior_mean,
+                prior_precision, delta,
+            )  # fmt: skip
+            h, g, optimum, peak = self._read(theta, h0)
+        covariance = np.linalg.inv(normal)
+        h_inv = np.linalg.inv(h)
+        self.h_fit = h
+        self.optimum = optimum
+        # z* = H⁻¹ g: its covariance from that of g and, when fitted, of H (first order).
+        jacobian = h_inv @ np.hstack([np.eye(n), -_h_jacobian(self.optimum)]) if n_h else h_inv
+        block = covariance[1:, 1:] if n_h else covariance[1 : 1 + n, 1 : 1 + n]
+        self.optimum_cov = jacobian @ block @ jacobian.T
         self.optimum_sd = np.sqrt(np.clip(np.diag(self.optimum_cov), 0.0, None))
+        self.model_peak = peak
+
+    def _read(
+        self, theta: NDArray[np.float64], h0: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], float]:
+        """H, g, the optimum z* and the model's peak log P of the parameters ``theta`` = (c, g[, vech H])."""
+        n = self.n_axes
+        h = nearest_positive_definite(_from_vech(theta[1 + n :], n)) if self.fits_curvature else h0
+        g = theta[1 : 1 + n]
+        optimum = np.linalg.solve(h, g)
+        return h, g, optimum, float(theta[0] + 0.5 * g @ optimum)
 
     # -- the next move -----------------------------------------------------------------------------------------
     def propose_steps(self) -> NDArray[np.float64]:
-        """Towards the estimated optimum; a full step along an axis whose optimum is still uncertain."""
+        """Towards the estimated optimum, plus a probe along the direction it is least sure of while it is unsure."""
         z_now = self.to_z(self.counters)
-        step_z = self.optimum - z_now
-        uncertain = np.flatnonzero(self.optimum_sd > PROBE_ABOVE_SIGMA)
-        if not uncertain.size and np.linalg.norm(step_z) < AT_OPTIMUM_SIGMA and self.power < self.goal:
+        target = self.optimum.copy()
+        root, inverse_root = _matrix_root(self.h_fit)
+        whitened_cov = root @ self.optimum_cov @ root  # in the metric of H: a unit costs ½ of log P
+        values = np.linalg.eigvalsh(whitened_cov)
+        # How far off the data the optimum lies: the peak they miss, as a distance in the metric of H.
+        missing = float(np.sqrt(2.0 * max(self.log_peak - self.model_peak, 0.0)))
+        unsure = int(np.sum(values > PROBE_ABOVE_SIGMA**2)) if missing > PROBE_ABOVE_SIGMA else 0
+        if self.valley_probe:  # after a dither: along the valley of the curvature, as far as a_max allows
+            self.valley_probe = False
+            _, vectors = np.linalg.eigh(self.h_fit)
+            valley = vectors[:, 0] * self.width_steps
+            valley *= self.a_max / max(float(np.max(np.abs(valley))), 1e-12)
+            sign = 1.0 if self.rng.random() < 0.5 else -1.0
+            return self.clip_to_a_max((target - z_now) * self.width_steps + sign * valley)
+        if unsure:
+            direction, spread = self._best_probe(whitened_cov, root)
+            # The missing distance, spread over the directions still unsure.
+            size = float(np.clip(PROBE_SHARE * missing / np.sqrt(unsure), MIN_PROBE_SIGMA, max(spread, MIN_PROBE_SIGMA)))
+            sign = 1.0 if self.rng.random() < 0.5 else -1.0
+            target = target + sign * size * direction
+        elif np.linalg.norm(target - z_now) < AT_OPTIMUM_SIGMA and self.power < self.goal:
             # At the estimated optimum and still below the goal: the estimate is off where the data do not reach.
             # Step along the direction it is least sure of, so that the next readings pin it down.
-            values, vectors = np.linalg.eigh(self.optimum_cov)
+            vals, vectors = np.linalg.eigh(whitened_cov)
             self.probes += 1
             sign = 1.0 if self.probes % 2 else -1.0
-            step_z = step_z + sign * max(2.0 * float(np.sqrt(max(values[-1], 0.0))), 0.15) * vectors[:, -1]
-        steps = self.clip_to_a_max(step_z * self.width_steps)
-        if uncertain.size:
-            axis = int(uncertain[self.probes % uncertain.size])
-            self.probes += 1
-            # Alternate the probes' signs by episode and probe so that consecutive probes do not cancel.
-            sign = 1.0 if (self.probes + self.episodes) % 2 else -1.0
-            steps[axis] = sign * self.a_max
-        return steps
+            size = max(2.0 * float(np.sqrt(max(vals[-1], 0.0))), 0.15)
+            target = target + sign * size * (inverse_root @ vectors[:, -1])
+        return self.clip_to_a_max((target - z_now) * self.width_steps)
+
+    def _best_probe(
+        self, whitened_cov: NDArray[np.float64], root: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], float]:
+        """The probe direction (σ units, unit length in the metric of H) whose slice tells the most, and its sd.
+
+        Among the eigenvectors of the optimum's uncertainty and the axes and diagonals, the one whose uncertainty
+        times the squared length a move can go along it (within a_max, up to that uncertainty) is largest.
+        """
+        _, inverse_root = _matrix_root(self.h_fit)
+        _, vectors = np.linalg.eigh(whitened_cov)
+        unit = root @ self.directions.T
+        unit = unit / np.linalg.norm(unit, axis=0)
+        candidates = np.hstack([vectors, unit])  # whitened unit vectors
+        best, best_score, best_sd = candidates[:, -1], -1.0, 0.0
+        for w in candidates.T:
+            sd = float(np.sqrt(max(w @ whitened_cov @ w, 0.0)))
+            along = inverse_root @ w  # σ units
+            reach = self.a_max / max(float(np.max(np.abs(along * self.width_steps))), 1e-12)
+            score = sd**2 * min(reach, sd) ** 2
+            if score > best_score * (1.0 + 1e-9):
+                best, best_score, best_sd = w, score, sd
+        return inverse_root @ best, best_sd
+
+    # -- dithering -------------------------------------------------------------------------------------------
+    def _watch_for_dither(self, move: MoveSeen) -> None:
+        """A period-2 or period-3 cycle of moves without a gain: note it, widen the curvature's prior, probe."""
+        best_before = max((p for _, p in self.recent), default=0.0)
+        command = np.asarray(move.sent_steps, dtype=np.float64) / self.width_steps
+        self.recent.append((command, max(best_before, move.settled)))
+        if len(self.recent) < 3:
+            return
+        moves = [m for m, _ in self.recent[-3:]]
+        norms = [float(np.linalg.norm(m)) for m in moves]
+        if min(norms) == 0:
+            return
+        cos = [float(moves[i] @ moves[i + 1] / (norms[i] * norms[i + 1])) for i in range(2)]
+        period_2 = max(cos) < DITHER_COSINE
+        period_3 = float(np.linalg.norm(sum(moves))) < DITHER_SUM_SHARE * sum(norms)
+        gained = self.recent[-1][1] > (self.recent[-4][1] if len(self.recent) > 3 else 0.0) * (1.0 + DITHER_GAIN)
+        last = self.dithers[-1][1] if self.dithers else -10
+        if (period_2 or period_3) and not gained and self.moves - last >= 3:
+            first = self.moves - 2
+            self.dithers.append((first, self.moves, move.settled))
+            self.note(
+                f"moves {first}–{self.moves} undo each other at P {move.settled:.3f} (period {2 if period_2 else 3}): "
+                "the coupling is fitted afresh from this episode and the next move probes along the valley"
+            )
+            self.h_var = self._new_table_h_var()
+            self.valley_probe = True
+            self._fit()
 
     # -- state -------------------------------------------------------------------------------------------------
     def learned_state(self) -> dict[str, Any]:
-        """The reference point, the optimum and its prior, this episode's data, and H."""
+        """The reference point, the optimum and its prior, this episode's data, and H with its uncertainty."""
         return {
             "h": self.h.copy(),
+            "h_var": self.h_var.copy(),
+            "h_fit": self.h_fit.copy(),
             "reference": None if self.reference is None else self.reference.copy(),
             "optimum_prior": None if self.optimum_prior is None else self.optimum_prior.copy(),
             "optimum": self.optimum.copy(),
             "optimum_sd": self.optimum_sd.copy(),
             "optimum_cov": self.optimum_cov.copy(),
+            "model_peak": self.model_peak,
             "points": [(z.copy(), y, w) for z, y, w in self.points],
             "probes": self.probes,
+            "recent": [(m.copy(), p) for m, p in self.recent],
+            "valley_probe": self.valley_probe,
+            "dithers": [list(d) for d in self.dithers],
         }
 
     def load_learned_state(self, state: dict[str, Any]) -> None:
-        """Restore :meth:`learned_state`."""
+        """Restore :meth:`learned_state` (a state saved before the curvature's uncertainty was kept gets a new one)."""
         self.h = np.asarray(state["h"], dtype=np.float64)
+        self.h_var = np.asarray(state.get("h_var", self._new_table_h_var()), dtype=np.float64)
+        self.h_fit = np.asarray(state.get("h_fit", self.h), dtype=np.float64)
         self.reference = None if state["reference"] is None else np.asarray(state["reference"], dtype=np.float64)
         prior = state["optimum_prior"]
         self.optimum_prior = None if prior is None else np.asarray(prior, dtype=np.float64)
         self.optimum = np.asarray(state["optimum"], dtype=np.float64)
         self.optimum_sd = np.asarray(state["optimum_sd"], dtype=np.float64)
         self.optimum_cov = np.asarray(state["optimum_cov"], dtype=np.float64)
+        self.model_peak = float(state.get("model_peak", -np.inf))
         self.points = [(np.asarray(z, dtype=np.float64), float(y), float(w)) for z, y, w in state["points"]]
         self.probes = int(state["probes"])
+        self.recent = [(np.asarray(m, dtype=np.float64), float(p)) for m, p in state.get("recent", [])]
+        self.valley_probe = bool(state.get("valley_probe", False))
+        self.dithers = [(int(a), int(b), float(p)) for a, b, p in state.get("dithers", [])]
 
 
 class QuadraticAligner(SeparableAligner):
-    """The full quadratic: H (coupled axes) identified online from every move of the last episodes."""
+    """The full quadratic: H (coupled axes) fitted within each episode and identified across the last episodes."""
 
     name = "quadratic"
+    fits_curvature = True
 
     def __init__(self, cfg: Config, rng: np.random.Generator) -> None:
         """See :class:`~fibercouple.aligners.base.Aligner`."""
@@ -242,7 +472,7 @@ class QuadraticAligner(SeparableAligner):
         super().end_episode()
 
     def identify(self) -> None:
-        """H from the remembered episodes (and this one): one (c, g) per episode, H shared; Huber IRLS."""
+        """H from the remembered episodes: one (c, g) per episode, H shared; Huber IRLS; its uncertainty kept."""
         # Settled readings only: their positions are the counters, while an in-motion sample's position is a guess
         # that the dead zone biases, and a biased position biases the curvature.
         episodes = [[p for p in e if p[2] >= 1.0] for e in self.memory]
@@ -266,12 +496,13 @@ class QuadraticAligner(SeparableAligner):
         design, y, w0 = np.vstack(rows), np.concatenate(targets), np.concatenate(base_w)
         # Prior: H near its current value (the calibrated diagonal at first), weakly; the data overrule it.
         prior_mean = np.zeros(n_params)
-        current = self.h
-        prior_mean[:n_h] = np.concatenate([np.diag(current), current[np.triu_indices(n, 1)]])
+        prior_mean[:n_h] = _vech(self.h)
         prior_precision = np.full(n_params, 1e-8)
         prior_precision[:n_h] = H_PRIOR_READINGS / LOG_NOISE**2
-        theta, _ = _robust_fit(design, y, w0, prior_mean, np.diag(prior_precision), self.cfg.aligner.robust_delta)
+        theta, normal = _robust_fit(design, y, w0, prior_mean, np.diag(prior_precision), self.cfg.aligner.robust_delta)
         self.h = nearest_positive_definite(_from_vech(theta[:n_h], n))
+        variance = np.diag(np.linalg.inv(normal))[:n_h]
+        self.h_var = np.clip(variance, H_LEARNED_SD_FLOOR**2, self._new_table_h_var())
 
     def learned_state(self) -> dict[str, Any]:
         """The separable state plus the remembered episodes."""

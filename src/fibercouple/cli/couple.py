@@ -140,8 +140,21 @@ def align(
     max_episodes: MaxEpisodesOption = 10,
     seed: SeedOption = None,
     out: LogFolderOption = None,
+    from_reset: Annotated[
+        bool,
+        typer.Option(
+            "--from-reset",
+            help="Start with the paper's reset (away from the optimum, to a known start) instead of where the "
+            "mirrors are.",
+        ),
+    ] = False,
 ) -> None:
-    """Couple now, without any training: a model-based aligner moves the mirrors until the goal is reached."""
+    """Couple now, without any training: a model-based aligner moves the mirrors until the goal is reached.
+
+    It starts where the mirrors are: nothing moves before the aligner's first move, and a table already at the goal
+    is reported coupled after 0 moves. With --from-reset the paper's reset runs first. An episode that ends below the
+    goal is followed by the paper's reset and another, up to --max-episodes.
+    """
     import numpy as np
 
     from fibercouple.aligners import make_aligner
@@ -160,10 +173,13 @@ def align(
     learned = (
         f"state from {state} ({policy.episodes} episode{plural}, {policy.moves} moves)" if known else "a fresh state"
     )
-    typer.echo(f"align: {policy.name} on {where}, goal {cfg.env.p_goal:.3f}, seed {cfg.seed}; {learned}")
+    start = "after the paper's reset" if from_reset else "from where the mirrors are"
+    typer.echo(f"align: {policy.name} on {where}, goal {cfg.env.p_goal:.3f}, seed {cfg.seed}; {learned}; {start}")
     env = _logged_env(cfg, out, f"align:{policy.name}")
     try:
-        result = align_now(env, policy, cfg.env.p_goal, max_episodes, seed=cfg.seed, echo=typer.echo)
+        result = align_now(
+            env, policy, cfg.env.p_goal, max_episodes, seed=cfg.seed, echo=typer.echo, from_reset=from_reset
+        )
     except KeyboardInterrupt:
         fail(f"align stopped by {stopped_by()}" + (": every axis was stopped" if on_table else ""), code=130)
     finally:

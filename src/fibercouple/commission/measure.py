@@ -189,6 +189,9 @@ def couple(ctx: StageContext) -> dict[str, Any]:
     bench = guard.bench
     assert isinstance(bench, LabBench)
     try:
+        # From the best point the scans found (where the play stage left the mirrors; a resumed commissioning goes
+        # back there): the paper's reset would first move away from it.
+        guard.move_to(ctx.best_steps())
         result = align_now(
             env, aligner, cfg.env.p_goal, COUPLE_EPISODES, seed=cfg.seed, echo=lambda s: ctx.echo(f"  {s}")
         )
@@ -201,8 +204,11 @@ def couple(ctx: StageContext) -> dict[str, Any]:
             )
         ctx.echo(f"  coupled: P {result.power:.3f} after {result.moves} moves; now the curvature around the optimum")
         width = aligner.width_steps  # the scanned widths: the aligner's σ units and the probes'
-        assert aligner.reference is not None
-        guess = aligner.reference + aligner.optimum * width
+        # Where the aligner puts the optimum; already at the goal, it never moved: where the mirrors are.
+        if aligner.reference is None:
+            guess = guard.positions_steps().astype(np.float64)
+        else:
+            guess = aligner.reference + aligner.optimum * width
         approach = _approach_steps(ctx)
         fit, centre, probes = _probe_peak(ctx, guard, bench, guess, width, approach)
         optimum = np.rint(centre + fit.optimum_sigma * width).astype(np.int64)

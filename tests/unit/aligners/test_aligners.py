@@ -171,7 +171,7 @@ def test_a_state_file_is_json_that_round_trips_and_a_pickle_is_never_read(tmp_pa
     cfg = Config()
     first = make_aligner(cfg, np.random.default_rng(0), "quadratic")
     env = make_env(cfg)
-    align_now(env, first, 0.9, 3, seed=0, echo=lambda line: None)
+    align_now(env, first, 0.9, 3, seed=0, echo=lambda line: None, from_reset=True)
     path = save_state(first, tmp_path / "a.state")
     json.loads(path.read_text())  # plain JSON, readable by anything
     again = make_aligner(cfg, np.random.default_rng(5), "quadratic")

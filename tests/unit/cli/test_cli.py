@@ -124,11 +124,11 @@ def test_an_error_of_the_family_is_one_line_and_a_programming_error_keeps_its_tr
 
 def test_align_couples_and_its_state_carries_to_the_next_call(tmp_path: Path) -> None:
     state = tmp_path / "aligner.state"
-    first = runner.invoke(app, ["align", "--goal", "0.9", "--state", str(state)])
+    first = runner.invoke(app, ["align", "--goal", "0.9", "--state", str(state), "--from-reset"])
     assert first.exit_code == 0, first.output
     assert "a fresh state" in first.output and "coupled: P 0." in first.output and state.is_file()
     moves_first = int(re.search(r"after (\d+) moves", first.output).group(1))
-    second = runner.invoke(app, ["align", "--goal", "0.9", "--state", str(state)])
+    second = runner.invoke(app, ["align", "--goal", "0.9", "--state", str(state), "--from-reset"])
     assert second.exit_code == 0, second.output
     assert f"state from {state} (1 episode, {moves_first} moves)" in second.output
     assert int(re.search(r"after (\d+) moves", second.output).group(1)) < moves_first  # it learned the table
