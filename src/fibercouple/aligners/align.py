@@ -3,8 +3,8 @@
 This is ``fibercouple align``: what a lab runs each morning before any agent is trained. Each call starts where the
 mirrors are (a table already at the goal gets no move at all), or, asked to, from the paper's reset; an episode that
 ends below the goal is followed by the paper's reset and another episode. The aligner's state file carries what it
-learned about the table (its optimum, its curvature) to the next call. The file is JSON (arrays tagged with their dtype): reading it
-cannot run code, so a state file from a colleague or another machine is safe to load.
+learned about the table (its optimum, its curvature) to the next call. The file is JSON (arrays tagged with their
+dtype): reading it cannot run code, so a state file from a colleague or another machine is safe to load.
 """
 
 from __future__ import annotations

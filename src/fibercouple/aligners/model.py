@@ -294,7 +294,7 @@ class SeparableAligner(Aligner):
             prior_precision[1 + n :, 1 + n :] = np.diag(1.0 / self.h_var)
         delta = self.cfg.aligner.robust_delta
         theta, normal = _robust_fit(design, y, base_w, prior_mean, prior_precision, delta)
-        h, g, optimum, peak = self._read(theta, h0)
+        h, optimum, peak = self._read(theta, h0)
         for _ in range(PEAK_PASSES):
             if peak <= self.log_peak + PEAK_SD:
                 break
@@ -307,7 +307,7 @@ class SeparableAligner(Aligner):
                 np.vstack([design, row]), np.append(y, target), np.append(base_w, weight), prior_mean,
                 prior_precision, delta,
             )  # fmt: skip
-            h, g, optimum, peak = self._read(theta, h0)
+            h, optimum, peak = self._read(theta, h0)
         covariance = np.linalg.inv(normal)
         h_inv = np.linalg.inv(h)
         self.h_fit = h
@@ -321,13 +321,13 @@ class SeparableAligner(Aligner):
 
     def _read(
         self, theta: NDArray[np.float64], h0: NDArray[np.float64]
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], float]:
-        """H, g, the optimum z* and the model's peak log P of the parameters ``theta`` = (c, g[, vech H])."""
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+        """H, the optimum z* = H⁻¹ g and the model's peak log P of the parameters ``theta`` = (c, g[, vech H])."""
         n = self.n_axes
         h = nearest_positive_definite(_from_vech(theta[1 + n :], n)) if self.fits_curvature else h0
         g = theta[1 : 1 + n]
-        optimum = np.linalg.solve(h, g)
-        return h, g, optimum, float(theta[0] + 0.5 * g @ optimum)
+        optimum = np.asarray(np.linalg.solve(h, g), dtype=np.float64)
+        return h, optimum, float(theta[0] + 0.5 * g @ optimum)
 
     # -- the next move -----------------------------------------------------------------------------------------
     def propose_steps(self) -> NDArray[np.float64]:
@@ -350,7 +350,8 @@ class SeparableAligner(Aligner):
         if unsure:
             direction, spread = self._best_probe(whitened_cov, root)
             # The missing distance, spread over the directions still unsure.
-            size = float(np.clip(PROBE_SHARE * missing / np.sqrt(unsure), MIN_PROBE_SIGMA, max(spread, MIN_PROBE_SIGMA)))
+            size = PROBE_SHARE * missing / np.sqrt(unsure)
+            size = float(np.clip(size, MIN_PROBE_SIGMA, max(spread, MIN_PROBE_SIGMA)))
             sign = 1.0 if self.rng.random() < 0.5 else -1.0
             target = target + sign * size * direction
         elif np.linalg.norm(target - z_now) < AT_OPTIMUM_SIGMA and self.power < self.goal:

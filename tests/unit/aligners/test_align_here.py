@@ -1,4 +1,4 @@
-"""``align`` couples from where the mirrors are: nothing moves before the aligner's first move, none on a coupled table."""
+"""``align`` couples from where the mirrors are: nothing moves before the aligner's first move, none when coupled."""
 
 from __future__ import annotations
 

@@ -14,7 +14,8 @@ from fibercouple.store.steplog import StepLog
 
 def test_align_and_rollout_log_every_step_and_episode_as_training_does(tmp_path: Path) -> None:
     runner = CliRunner()
-    aligned = runner.invoke(app, ["align", "--aligner", "quadratic", "--goal", "0.85", "--from-reset", "--out", str(tmp_path / "a")])
+    args = ["align", "--aligner", "quadratic", "--goal", "0.85", "--from-reset", "--out", str(tmp_path / "a")]
+    aligned = runner.invoke(app, args)
     assert aligned.exit_code == 0, aligned.output
     log = StepLog(tmp_path / "a" / "steps.sqlite")
     try:
