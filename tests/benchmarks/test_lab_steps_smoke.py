@@ -45,6 +45,11 @@ def test_the_first_episode_benchmark_loads_every_contender_afresh_in_its_smoke_m
     done = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
     figures = json.loads(out.read_text())["results"]["a"]
-    # The shipped agent as the commands load it, with its saved aligner forced on, with its curvature only; an aligner.
-    assert set(figures) == {"agent", "agent, saved aligner", "agent, saved H", "quadratic"}
-    assert all(f["starts"] == 2 and 0.0 <= f["first_episode_success"] <= 1.0 for f in figures.values())
+    # The shipped agent as the commands load it, with its saved aligner forced on, with its curvature only; the
+    # aligners afresh at each start, and each through 3 starts in a row.
+    fresh = {"agent", "agent, saved aligner", "agent, saved H", "quadratic", "separable"}
+    in_a_row = {"quadratic, 3 in a row", "separable, 3 in a row"}
+    assert set(figures) == fresh | in_a_row
+    assert all(figures[name]["starts"] == 2 for name in fresh) and all(figures[n]["starts"] == 3 for n in in_a_row)
+    assert all(0.0 <= f["first_episode_success"] <= 1.0 and f["dithers"] >= 0 for f in figures.values())
+    assert all(f["steps_p90"] >= f["steps_median"] for f in figures.values() if f["first_episode_success"] > 0)

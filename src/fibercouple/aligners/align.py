@@ -52,7 +52,8 @@ def align_now(
     """Run episodes of ``aligner`` on ``env`` until one reaches ``goal`` (at most ``max_episodes``).
 
     The first episode starts where the bench is (nothing moves before the aligner's first move; at or above ``goal``
-    the call ends there, after 0 moves), or with the paper's reset if ``from_reset``. Every later episode follows the
+    the call ends there, after 0 moves), or with the paper's reset if ``from_reset`` or if the power there is below
+    ``reset.neutral_below_power`` (too little light for a model). Every later episode follows the
     paper's reset, the way back to light from wherever a failed episode ended. One line per move (the command per
     axis and the power), one per reset and the aligner's notes (a dithering it broke) go to ``echo``.
     """
@@ -60,6 +61,11 @@ def align_now(
     inner.set_goal(goal)
     names = inner.guard.axis_names
     obs, info = env.reset(seed=seed, options=None if from_reset else {"start_here": True})
+    dark = inner.config.reset.neutral_below_power
+    if not from_reset and info["power"] < dark:
+        # Next to no light where the mirrors are: no model can be fitted there, the paper's reset finds light first.
+        echo(f"start: P {info['power']:.3f} is below reset.neutral_below_power={dark:g}: the paper's reset first")
+        obs, info = env.reset()
     t0 = float(info["time_s"])
     moves = 0
     for episode in range(1, max_episodes + 1):

@@ -126,12 +126,16 @@ class Aligner(Policy):
     def observe(self, info: dict[str, Any]) -> None:
         """A move ended: learn from what the table showed."""
         after = np.asarray(info["positions_steps"], dtype=np.float64)
-        taken = None
+        sent = np.asarray(info["sent_steps"], float)
         if self.play is not None:
             after, taken = self.play.after_move(after)
+        else:
+            # A counter that moved less than the command shows steps lost at the move's start (a dead zone the
+            # controller saw): the mirror stood still while the motor took them up, then followed.
+            lost = np.clip(np.abs(sent) - np.abs(after - self.counters), 0.0, None)
+            taken = lost if np.any(lost > 0) else None
         samples = np.asarray(info["in_motion_power"], dtype=np.float64)
         times = np.asarray(info.get("in_motion_times_s", np.linspace(0.0, 1.0, samples.size)), dtype=np.float64)
-        sent = np.asarray(info["sent_steps"], float)
         move = MoveSeen(self.counters, after, sent, samples, times, info["power"], taken)
         self.counters = after
         self.power = float(info["power"])

@@ -17,11 +17,15 @@ equation, and a Gaussian prior makes the fit well posed from the first reading o
 * the peak a near ``aligner.peak_power``: the start's reading then says how far the optimum is.
 
 The fit is weighted least squares with a Huber loss against meter noise and lost steps, and its covariance is kept,
-so the aligner knows along which directions it knows the optimum. It commands the estimated optimum; while the
-optimum is uncertain along some direction (in the metric of H, where a distance d costs d²/2 of log P), it adds a
-probe along the direction whose next slice tells the most: the largest uncertainty times the length a move can go
-along it within a_max — so the first moves are diagonals that move every axis and separate coupled ones, not one
-axis at a time — as long as the peak the data miss (a − the model's peak) puts the optimum there.
+so the aligner knows along which directions it knows the optimum (in the metric of H, where a distance d costs
+d²/2 of log P). A model whose peak is above the table's is pulled back to it (the peak as a reading at the model's
+optimum). The aligner commands the estimated optimum when it is sure of it. On a new table, while it is not, each
+move is chosen for what it reaches and what it tells: among the estimated optimum and probes from there and from
+where the mirrors are — along the directions of its uncertainty and the diagonals that move every axis and
+separate coupled ones — the one whose slice leaves the least expected loss after the move that follows it (the
+posterior after a slice depends on where its readings are taken, not on what they read, so this is exact for the
+linear model, and a move that the next cannot follow within a_max pays for the distance left). On a known table
+it probes along the direction whose slice tells the most while the peak the data miss puts the optimum there.
 
 A move that undoes the one before without a gain, twice in a row (period 2), or three moves that sum to nothing
 (period 3), is a dither: the model is wrong where it stands. The aligner notes it, forgets the curvature it
@@ -50,8 +54,12 @@ LOG_NOISE = 0.02
 PROBE_ABOVE_SIGMA = 0.3
 #: The smallest probe (σ in the metric of H): shorter slices show too little of the slope to be worth a move.
 MIN_PROBE_SIGMA = 0.3
-#: A probe's length as a share of the distance the missing peak implies along one unsure direction.
-PROBE_SHARE = 1.0
+#: A new table's candidate probes, in σ of the metric of H, around the estimated optimum and around the mirrors.
+LOOK_AHEAD_SIZES = (0.3, 0.6, 1.0)
+#: Candidates whose values differ by less than this share are equal: the first of them is taken.
+LOOK_AHEAD_TIE = 0.01
+#: The weight of a candidate's own expected loss beside the loss after the move that follows it.
+LOOK_AHEAD_NOW = 0.25
 #: Closer than this (in σ) to the estimated optimum counts as there.
 AT_OPTIMUM_SIGMA = 0.05
 #: Bounds of H's eigenvalues (σ⁻² units): a fit outside them is a poorly identified one.
@@ -66,9 +74,8 @@ H_CROSS_PLANE_SD = 0.1
 H_LEARNED_SD_FLOOR = 0.05
 #: How many readings' worth of weight the prior on H carries in the identification across episodes.
 H_PRIOR_READINGS = 1.0
-#: The prior width (σ) of a new table's optimum around the first reading.
-NEW_TABLE_OPTIMUM_SIGMA = 3.0
-#: How well the peak efficiency is known (sd of its log): a model whose peak is above it by more is pulled back.
+#: How well the peak efficiency is known (sd of its log): a model whose peak is above it by more is pulled back, and,
+#: once the episode has made as many moves as there are axes, one whose peak is below it by more.
 PEAK_SD = 0.03
 #: Passes of that pull (each refits with the peak as a reading at the model's optimum).
 PEAK_PASSES = 3
@@ -197,8 +204,12 @@ class SeparableAligner(Aligner):
         self.optimum_sd = np.full(n, np.inf)
         self.optimum_cov = np.eye(n)
         self.model_peak = -np.inf  # the fitted model's log P at its optimum
+        size = 1 + n + (n * (n + 1) // 2 if self.fits_curvature else 0)
+        self.normal = np.eye(size)  # the fit's normal matrix (the inverse of its parameters' covariance)
+        self.jacobian = np.zeros((n, size))  # ∂z*/∂θ at the fit
         self.probes = 0
         self.recent: list[tuple[NDArray[np.float64], float]] = []  # this episode: (command in σ, best P so far)
+        self.start_power = 0.0  # this episode's first reading
         self.valley_probe = False  # the next move probes along H's valley (after a dither)
         self.dithers: list[tuple[int, int, float]] = []  # every dither broken: (first move, last move, P there)
         self.directions = probe_directions(n, self.width_steps)
@@ -236,6 +247,7 @@ class SeparableAligner(Aligner):
             self.end_episode()
         self.points = []
         self.recent = []
+        self.start_power = self.power
         self.probes = 0
         self.valley_probe = False
         self.h_fit = self.h.copy()
@@ -284,11 +296,19 @@ class SeparableAligner(Aligner):
         prior_precision = np.zeros((size, size))
         prior_precision[0, 0] = 1e-8
         if self.optimum_prior is not None:
-            centre, spread = self.optimum_prior, self.cfg.aligner.drift_sigma
-        else:  # a new table: the optimum anywhere near the first reading
-            centre, spread = self.points[0][0] if self.points else np.zeros(n), NEW_TABLE_OPTIMUM_SIGMA
+            centre = self.optimum_prior
+            g_cov = self.cfg.aligner.drift_sigma**2 * h0 @ h0.T  # z* within drift_sigma (σ) of the last optimum
+        else:
+            # A new table: the first reading puts the optimum at the distance r = √(2 (log a − log P₀)) in the metric
+            # of H, in a direction it does not tell. The Gaussian of that mean square distance, the same along every
+            # direction of that metric, z* ~ N(z₀, r²/n · H⁻¹), is g = H z* ~ N(H z₀, r²/n · H).
+            centre = self.points[0][0] if self.points else np.zeros(n)
+            first = self.points[0][1] if self.points else self.log_peak
+            distance = np.sqrt(2.0 * max(self.log_peak - first, 0.0))
+            spread = max(distance / np.sqrt(n), MIN_PROBE_SIGMA)
+            g_cov = spread**2 * h0
         prior_mean[1 : 1 + n] = h0 @ centre
-        prior_precision[1 : 1 + n, 1 : 1 + n] = np.linalg.inv(spread**2 * h0 @ h0.T)
+        prior_precision[1 : 1 + n, 1 : 1 + n] = np.linalg.inv(g_cov)
         if self.fits_curvature:
             prior_mean[1 + n :] = _vech(h0)
             prior_precision[1 + n :, 1 + n :] = np.diag(1.0 / self.h_var)
@@ -296,7 +316,8 @@ class SeparableAligner(Aligner):
         theta, normal = _robust_fit(design, y, base_w, prior_mean, prior_precision, delta)
         h, optimum, peak = self._read(theta, h0)
         for _ in range(PEAK_PASSES):
-            if peak <= self.log_peak + PEAK_SD:
+            known = len(self.recent) >= self.n_axes
+            if peak <= self.log_peak + PEAK_SD and not (known and peak < self.log_peak - PEAK_SD):
                 break
             # A model whose peak is above the table's is extrapolating: the peak is a reading at its optimum (a
             # row of the design at z*, whose linearisation is exact there as the model is stationary at z*).
@@ -312,12 +333,28 @@ class SeparableAligner(Aligner):
         h_inv = np.linalg.inv(h)
         self.h_fit = h
         self.optimum = optimum
+        self.normal = normal
         # z* = H⁻¹ g: its covariance from that of g and, when fitted, of H (first order).
-        jacobian = h_inv @ np.hstack([np.eye(n), -_h_jacobian(self.optimum)]) if n_h else h_inv
-        block = covariance[1:, 1:] if n_h else covariance[1 : 1 + n, 1 : 1 + n]
-        self.optimum_cov = jacobian @ block @ jacobian.T
+        self.jacobian = self._optimum_jacobian(h_inv)
+        self.model_peak = peak
+        self.optimum_cov = self.jacobian @ covariance @ self.jacobian.T
         self.optimum_sd = np.sqrt(np.clip(np.diag(self.optimum_cov), 0.0, None))
         self.model_peak = peak
+
+    def _optimum_jacobian(self, h_inv: NDArray[np.float64]) -> NDArray[np.float64]:
+        """∂z*/∂θ for θ = (c, g[, vech H]): z* = H⁻¹ g moves with g and, when fitted, with H (first order)."""
+        n = self.n_axes
+        columns = [np.zeros((n, 1)), h_inv]
+        if self.fits_curvature:
+            columns.append(-h_inv @ _h_jacobian(self.optimum))
+        return np.hstack(columns)
+
+    def _design_rows(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The fit's design rows at the points ``z`` (one per row)."""
+        columns = [np.ones((len(z), 1)), z]
+        if self.fits_curvature:
+            columns.append(_vech_design(z))
+        return np.hstack(columns)
 
     def _read(
         self, theta: NDArray[np.float64], h0: NDArray[np.float64]
@@ -331,15 +368,19 @@ class SeparableAligner(Aligner):
 
     # -- the next move -----------------------------------------------------------------------------------------
     def propose_steps(self) -> NDArray[np.float64]:
-        """Towards the estimated optimum, plus a probe along the direction it is least sure of while it is unsure."""
+        """Towards the estimated optimum, and while it is unsure where that is, a move chosen also for what it tells.
+
+        On a new table (no earlier episode) the move is the candidate that leaves the least loss after the next one
+        (:meth:`_look_ahead`); once a table is known, the estimated optimum plus a probe along the direction it is
+        least sure of, as long as the peak the data miss puts the optimum there.
+        """
         z_now = self.to_z(self.counters)
         target = self.optimum.copy()
         root, inverse_root = _matrix_root(self.h_fit)
         whitened_cov = root @ self.optimum_cov @ root  # in the metric of H: a unit costs ½ of log P
-        values = np.linalg.eigvalsh(whitened_cov)
+        wide = int(np.sum(np.linalg.eigvalsh(whitened_cov) > PROBE_ABOVE_SIGMA**2))
         # How far off the data the optimum lies: the peak they miss, as a distance in the metric of H.
         missing = float(np.sqrt(2.0 * max(self.log_peak - self.model_peak, 0.0)))
-        unsure = int(np.sum(values > PROBE_ABOVE_SIGMA**2)) if missing > PROBE_ABOVE_SIGMA else 0
         if self.valley_probe:  # after a dither: along the valley of the curvature, as far as a_max allows
             self.valley_probe = False
             _, vectors = np.linalg.eigh(self.h_fit)
@@ -347,11 +388,12 @@ class SeparableAligner(Aligner):
             valley *= self.a_max / max(float(np.max(np.abs(valley))), 1e-12)
             sign = 1.0 if self.rng.random() < 0.5 else -1.0
             return self.clip_to_a_max((target - z_now) * self.width_steps + sign * valley)
-        if unsure:
+        if wide and self.optimum_prior is None:
+            target = self._look_ahead(z_now, whitened_cov, inverse_root)
+        elif wide and missing > PROBE_ABOVE_SIGMA:
             direction, spread = self._best_probe(whitened_cov, root)
-            # The missing distance, spread over the directions still unsure.
-            size = PROBE_SHARE * missing / np.sqrt(unsure)
-            size = float(np.clip(size, MIN_PROBE_SIGMA, max(spread, MIN_PROBE_SIGMA)))
+            # The missing distance, shared among the directions still unsure.
+            size = float(np.clip(missing / np.sqrt(wide), MIN_PROBE_SIGMA, max(spread, MIN_PROBE_SIGMA)))
             sign = 1.0 if self.rng.random() < 0.5 else -1.0
             target = target + sign * size * direction
         elif np.linalg.norm(target - z_now) < AT_OPTIMUM_SIGMA and self.power < self.goal:
@@ -363,6 +405,48 @@ class SeparableAligner(Aligner):
             size = max(2.0 * float(np.sqrt(max(vals[-1], 0.0))), 0.15)
             target = target + sign * size * (inverse_root @ vectors[:, -1])
         return self.clip_to_a_max((target - z_now) * self.width_steps)
+
+    def _look_ahead(
+        self, z_now: NDArray[np.float64], whitened_cov: NDArray[np.float64], inverse_root: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """The target whose move leaves the least expected loss of log P after the move that follows it.
+
+        For each candidate the posterior after its slice is computed (it depends on where the readings are taken,
+        not on what they read): what remains uncertain of z*, plus the distance the next move could not cover
+        within a_max, is the loss after the next move; the candidate's own expected loss breaks near-ties.
+        """
+        h = self.h_fit
+        weight = self.cfg.aligner.in_motion_weight
+        fractions = np.linspace(0.0, 1.0, self.cfg.testbed.in_motion_samples)[1:]
+        weights = np.where(fractions < 1.0, weight, 1.0) / LOG_NOISE**2
+        _, vectors = np.linalg.eigh(whitened_cov)
+        diagonals = self.directions[self.n_axes :]  # every axis moves: no probe of one axis at a time
+        unit = np.hstack([diagonals.T, inverse_root @ vectors])  # diagonals first: they win ties
+        unit = unit / np.sqrt(np.einsum("ij,ik,kj->j", unit, h, unit))  # unit length in the metric of H
+        targets = [self.optimum]
+        for base in (self.optimum, z_now):
+            for size in LOOK_AHEAD_SIZES:
+                for sign in (1.0, -1.0):
+                    targets += list(base + sign * size * unit.T)
+        now_uncertain = float(np.trace(h @ self.optimum_cov))
+        values = []
+        for target in targets:
+            reached = z_now + self.clip_to_a_max((target - z_now) * self.width_steps) / self.width_steps
+            line = z_now + np.outer(fractions, reached - z_now)
+            rows = self._design_rows(line)
+            normal = self.normal + rows.T @ (rows * weights[:, None])
+            after = self.jacobian @ np.linalg.solve(normal, self.jacobian.T)
+            gap = self.optimum - reached
+            scale = self.a_max / max(float(np.max(np.abs(gap * self.width_steps))), 1e-12)
+            short = max(1.0 - scale, 0.0) * float(np.sqrt(gap @ h @ gap))
+            value = 0.5 * (float(np.trace(h @ after)) + short**2)
+            value += LOOK_AHEAD_NOW * 0.5 * (float(gap @ h @ gap) + now_uncertain)
+            values.append(value)
+        # The first of the best: a gain of less than LOOK_AHEAD_TIE keeps the earlier candidate, so that the diagonals,
+        # which also show the coupling of the axes they move together, come before a probe of one axis.
+        lowest = min(values)
+        best = next(i for i, v in enumerate(values) if v <= lowest + LOOK_AHEAD_TIE * max(abs(lowest), 1e-12))
+        return np.asarray(targets[best], dtype=np.float64)
 
     def _best_probe(
         self, whitened_cov: NDArray[np.float64], root: NDArray[np.float64]
@@ -402,7 +486,8 @@ class SeparableAligner(Aligner):
         cos = [float(moves[i] @ moves[i + 1] / (norms[i] * norms[i + 1])) for i in range(2)]
         period_2 = max(cos) < DITHER_COSINE
         period_3 = float(np.linalg.norm(sum(moves))) < DITHER_SUM_SHARE * sum(norms)
-        gained = self.recent[-1][1] > (self.recent[-4][1] if len(self.recent) > 3 else 0.0) * (1.0 + DITHER_GAIN)
+        before = self.recent[-4][1] if len(self.recent) > 3 else self.start_power
+        gained = self.recent[-1][1] > before * (1.0 + DITHER_GAIN)
         last = self.dithers[-1][1] if self.dithers else -10
         if (period_2 or period_3) and not gained and self.moves - last >= 3:
             first = self.moves - 2
@@ -428,9 +513,12 @@ class SeparableAligner(Aligner):
             "optimum_sd": self.optimum_sd.copy(),
             "optimum_cov": self.optimum_cov.copy(),
             "model_peak": self.model_peak,
+            "normal": self.normal.copy(),
+            "jacobian": self.jacobian.copy(),
             "points": [(z.copy(), y, w) for z, y, w in self.points],
             "probes": self.probes,
             "recent": [(m.copy(), p) for m, p in self.recent],
+            "start_power": self.start_power,
             "valley_probe": self.valley_probe,
             "dithers": [list(d) for d in self.dithers],
         }
@@ -447,10 +535,14 @@ class SeparableAligner(Aligner):
         self.optimum_sd = np.asarray(state["optimum_sd"], dtype=np.float64)
         self.optimum_cov = np.asarray(state["optimum_cov"], dtype=np.float64)
         self.model_peak = float(state.get("model_peak", -np.inf))
+        if "normal" in state:
+            self.normal = np.asarray(state["normal"], dtype=np.float64)
+            self.jacobian = np.asarray(state["jacobian"], dtype=np.float64)
         self.points = [(np.asarray(z, dtype=np.float64), float(y), float(w)) for z, y, w in state["points"]]
         self.probes = int(state["probes"])
         self.recent = [(np.asarray(m, dtype=np.float64), float(p)) for m, p in state.get("recent", [])]
         self.valley_probe = bool(state.get("valley_probe", False))
+        self.start_power = float(state.get("start_power", 0.0))
         self.dithers = [(int(a), int(b), float(p)) for a, b, p in state.get("dithers", [])]
 
 

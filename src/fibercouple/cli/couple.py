@@ -152,8 +152,9 @@ def align(
     """Couple now, without any training: a model-based aligner moves the mirrors until the goal is reached.
 
     It starts where the mirrors are: nothing moves before the aligner's first move, and a table already at the goal
-    is reported coupled after 0 moves. With --from-reset the paper's reset runs first. An episode that ends below the
-    goal is followed by the paper's reset and another, up to --max-episodes.
+    is reported coupled after 0 moves. With --from-reset (or where the power is below reset.neutral_below_power) the
+    paper's reset runs first. An episode that ends below the goal is followed by the paper's reset and another, up to
+    --max-episodes.
     """
     import numpy as np
 

@@ -222,6 +222,8 @@ def couple(ctx: StageContext) -> dict[str, Any]:
     _write_trace(ctx, trace)
     _write_probes(ctx, probes)
     ctx.found("reset.neutral_steps", optimum.tolist())
+    # The peak the model aligners expect: with it a later align knows from its first reading how far the optimum is.
+    ctx.found("aligner.peak_power", round(float(np.clip(fit.peak, 1e-3, 1.0)), 4))
     widths_from_curvature = fit.widths_steps(width)
     ctx.echo(
         f"  peak: fitted {fit.peak:.4f}, reached {reached:.4f} at {optimum.tolist()}; meter noise "
@@ -231,6 +233,7 @@ def couple(ctx: StageContext) -> dict[str, Any]:
         "align_moves": result.moves,
         "align_episodes": result.episodes,
         "align_power": result.power,
+        "dithers": [list(d) for d in aligner.dithers],
         "optimum_steps": optimum.tolist(),
         "curvature": fit.curvature.tolist(),
         "precision": fit.precision.tolist(),

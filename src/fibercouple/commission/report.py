@@ -121,8 +121,9 @@ def blocks(ctx: StageContext, figures: dict[str, Path]) -> list[Block]:
             Block("h2", "Coupling and peak"),
             Block(
                 "p",
-                f"The quadratic aligner reached P {_fmt(couple['align_power'])} in {couple['align_moves']} moves "
-                f"({couple['align_episodes']} episode(s)). {couple['probes']} probes around the optimum (each "
+                f"From the best point of the scans, the quadratic aligner reached P {_fmt(couple['align_power'])} "
+                f"in {couple['align_moves']} moves ({couple['align_episodes']} episode(s)). "
+                f"{_dithers_text(couple.get('dithers', []))}{couple['probes']} probes around the optimum (each "
                 f"approached from {couple['approach_steps']} steps below) give a fitted peak of "
                 f"{_fmt(couple['fitted_peak'], 4)}; P {_fmt(couple['reached'], 4)} was read at the optimum "
                 f"{couple['optimum_steps']}. Meter noise {couple['noise_relative']:.3%} of a reading; the fit's "
@@ -234,3 +235,14 @@ def write_report(ctx: StageContext) -> dict[str, Any]:
     page.write_text(_html(items))
     ctx.echo(f"  written: {md} and {page}")
     return {"files": ["report.md", "report.html", *(str(p.relative_to(ctx.folder.path)) for p in figures.values())]}
+
+
+def _dithers_text(dithers: list[list[float]]) -> str:
+    """The stretches where the aligner's moves undid each other, and what ended them, as a sentence."""
+    if not dithers:
+        return "No stretch of its moves undid itself (no dithering). "
+    stretches = "; ".join(f"moves {int(a)}–{int(b)} at P {p:.3f}" for a, b, p in dithers)
+    return (
+        f"Its moves undid each other without a gain in {len(dithers)} stretch(es) ({stretches}); each ended when "
+        "the aligner fitted the coupling afresh and probed along the valley. "
+    )

@@ -73,3 +73,13 @@ def test_align_command_says_where_it_starts_and_reports_zero_moves_on_a_coupled_
     reset = runner.invoke(app, ["align", "--goal", "0.9", "--from-reset"])
     assert reset.exit_code == 0, reset.output
     assert "after the paper's reset" in reset.output and "after 0 moves" not in reset.output
+
+
+def test_in_the_dark_the_papers_reset_finds_light_first() -> None:
+    cfg = make_cfg("testbed.optimum_offset_steps=[40000, -40000, 40000, 40000]", "env.p_goal=0.85")
+    env = make_env(cfg)
+    lines: list[str] = []
+    result = align_now(env, make_aligner(cfg, np.random.default_rng(0)), 0.85, 3, seed=0, echo=lines.append)
+    assert "is below reset.neutral_below_power=0.09: the paper's reset first" in lines[0]
+    found = float(re.match(r"start: P (\d\.\d+)", lines[1]).group(1))  # type: ignore[union-attr]
+    assert found >= 0.09 and result.moves >= 1

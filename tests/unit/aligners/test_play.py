@@ -149,8 +149,9 @@ def test_the_play_state_round_trips_through_a_checkpoint_and_a_state_file(tmp_pa
     restored.load_state_dict(pickle.loads(pickle.dumps(state)))
     again = make_aligner(cfg, np.random.default_rng(9), "quadratic")
     load_state(again, save_state(first, tmp_path / "aligner.json"))
+    expected = first.act(obs, env)  # once: a probe's sign draws from the aligner's random state
     for other in (restored, again):
         assert other.play is not None
         assert np.array_equal(other.play.lag_steps, first.play.lag_steps)
         assert np.array_equal(other.play.last_counters, first.play.last_counters)
-        assert np.array_equal(other.act(obs, env), first.act(obs, env))
+        assert np.array_equal(other.act(obs, env), expected)
