@@ -127,6 +127,7 @@ class Aligner(Policy):
         """A move ended: learn from what the table showed."""
         after = np.asarray(info["positions_steps"], dtype=np.float64)
         sent = np.asarray(info["sent_steps"], float)
+        taken: NDArray[np.float64] | None
         if self.play is not None:
             after, taken = self.play.after_move(after)
         else:

@@ -330,7 +330,7 @@ class SeparableAligner(Aligner):
             )  # fmt: skip
             h, optimum, peak = self._read(theta, h0)
         covariance = np.linalg.inv(normal)
-        h_inv = np.linalg.inv(h)
+        h_inv = np.asarray(np.linalg.inv(h), dtype=np.float64)
         self.h_fit = h
         self.optimum = optimum
         self.normal = normal
