@@ -57,7 +57,7 @@ MIN_PROBE_SIGMA = 0.3
 #: A new table's candidate probes, in σ of the metric of H, around the estimated optimum and around the mirrors.
 LOOK_AHEAD_SIZES = (0.3, 0.6, 1.0)
 #: Candidates whose values differ by less than this share are equal: the first of them is taken.
-LOOK_AHEAD_TIE = 0.01
+LOOK_AHEAD_TIE = 0.002
 #: The weight of a candidate's own expected loss beside the loss after the move that follows it.
 LOOK_AHEAD_NOW = 0.25
 #: Closer than this (in σ) to the estimated optimum counts as there.
@@ -431,7 +431,7 @@ class SeparableAligner(Aligner):
         now_uncertain = float(np.trace(h @ self.optimum_cov))
         values = []
         for target in targets:
-            reached = z_now + self.clip_to_a_max((target - z_now) * self.width_steps) / self.width_steps
+            reached = z_now + self._mirror_steps(self.clip_to_a_max((target - z_now) * self.width_steps))
             line = z_now + np.outer(fractions, reached - z_now)
             rows = self._design_rows(line)
             normal = self.normal + rows.T @ (rows * weights[:, None])
@@ -447,6 +447,17 @@ class SeparableAligner(Aligner):
         lowest = min(values)
         best = next(i for i, v in enumerate(values) if v <= lowest + LOOK_AHEAD_TIE * max(abs(lowest), 1e-12))
         return np.asarray(targets[best], dtype=np.float64)
+
+    def _mirror_steps(self, steps: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Where a proposed move takes the mirrors (σ units).
+
+        With the mounts' play a reversal first takes the play up within the command's a_max, so a move that reverses
+        an axis of large play goes less far.
+        """
+        if self.play is None:
+            return steps / self.width_steps
+        command = np.clip(self.play.command_for(steps), -self.a_max, self.a_max)
+        return self.play.mirror_steps(command) / self.width_steps
 
     def _best_probe(
         self, whitened_cov: NDArray[np.float64], root: NDArray[np.float64]

@@ -72,6 +72,12 @@ class PlayTracker:
         down = m - (self.lag_steps + self.half)  # backward: first lower it to −w/2
         return np.where(m > 0, up, np.where(m < 0, down, 0.0))
 
+    def mirror_steps(self, command_steps: NDArray[np.float64]) -> NDArray[np.float64]:
+        """How far the mirrors would move for the counter command ``command_steps`` (steps): less the play taken up."""
+        command = np.asarray(command_steps, dtype=np.float64)
+        lag = np.clip(self.lag_steps + command, -self.half, self.half)
+        return command - (lag - self.lag_steps)
+
     def state_dict(self) -> dict[str, Any]:
         """The lag and the last counters seen, for a checkpoint."""
         return {
