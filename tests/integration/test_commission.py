@@ -96,6 +96,13 @@ def _the_table_is_what_the_emulator_is(truth: Config, cfg: Config, plays: list[f
     measured = [round(play[name]["median_steps"], 1) for name in cfg.testbed.axis_names]
     assert table.aligner.play_steps == measured
     assert load_config(out / "testbed.toml").aligner.play_steps == measured
+    # The peak it fitted is what a later align expects; the couple stage started from the scans' best point and
+    # says whether its moves undid each other.
+    couple = folder.results("couple")
+    assert table.aligner.peak_power == pytest.approx(couple["fitted_peak"], abs=1e-4)
+    assert couple["align_moves"] <= 15 and isinstance(couple["dithers"], list)
+    report = (out / "report.md").read_text()
+    assert "From the best point of the scans" in report and ("no dithering" in report or "stretch(es)" in report)
     deploy = folder.results("deploy")["contenders"]["quadratic"]
     assert deploy["reached"] == 1.0
     html = (out / "report.html").read_text()
