@@ -64,6 +64,9 @@ def main() -> None:
         stages = {n: {"table_s": r.table_s, "wall_s": r.wall_s, "moves": r.moves} for n, r in folder.stages.items()}
         deploy = folder.results("deploy")["contenders"]
         agent = folder.results("agent")
+        couple = folder.results("couple")
+        trace = (folder.path / "couple" / "align_trace.csv").read_text().splitlines()[1:]
+        powers = [float(line.split(",")[2]) for line in trace if line.startswith("move")]
     truth = example.testbed
     true_precision = np.asarray(truth.precision if truth.precision is not None else np.eye(len(plays)))
     play = [folder.results("play")["axes"][a]["median_steps"] for a in truth.axis_names]
@@ -76,6 +79,12 @@ def main() -> None:
         "amplitude": [tb.amplitude, truth.amplitude],
         "meter_noise": [tb.meter_noise_relative, np.sqrt(2) * truth.meter_noise_relative],
         "play_steps": {"measured": play, "true": plays},
+        "couple": {
+            "align_moves": couple["align_moves"],
+            "align_power": couple["align_power"],
+            "dithers": couple["dithers"],
+            "longest_without_gain": _longest_without_gain(powers),
+        },
         "deploy": {
             k: {
                 "reached": v["reached"],
@@ -104,6 +113,11 @@ def main() -> None:
     print(f"amplitude {tb.amplitude:.4f} (true {truth.amplitude:.4f}); meter noise {tb.meter_noise_relative:.3%} "
           f"(expected {result['meter_noise'][1]:.3%})")  # fmt: skip
     print("play, median steps (true): " + ", ".join(f"{m:.0f} ({t:.0f})" for m, t in zip(play, plays, strict=True)))
+    c = result["couple"]
+    print(
+        f"couple: P {c['align_power']:.3f} in {c['align_moves']} moves from the scans' best point; "
+        f"{len(c['dithers'])} dithers broken; longest stretch without a gain {c['longest_without_gain']} moves"
+    )
     for name, figures in result["deploy"].items():
         print(f"deploy {name}: reached {figures['reached']:.0%}, first episode {figures['first_episode_success']:.0%}")
     for test in result["agent"]["tests"]:
@@ -116,6 +130,18 @@ def main() -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"written: {args.out}")
+
+
+def _longest_without_gain(powers: list[float]) -> int:
+    """The most moves in a row of the aligner's trace that did not raise the best reading so far."""
+    best, run, longest = -1.0, 0, 0
+    for p in powers:
+        if p > best:
+            best, run = p, 0
+        else:
+            run += 1
+            longest = max(longest, run)
+    return longest
 
 
 if __name__ == "__main__":

@@ -58,7 +58,8 @@ def _first_episode(policy: Any, cfg: Any, start: int) -> tuple[bool, int, int]:
         record = evaluate_common_starts(env, policy, 1, start, 1).tries[0]
     finally:
         env.close()
-    return bool(record.reached), int(record.steps_in_final_episode), len(getattr(policy, "dithers", ()))
+    aligner = getattr(getattr(policy, "residual", None), "aligner", policy)  # a residual agent's own aligner
+    return bool(record.reached), int(record.steps_in_final_episode), len(getattr(aligner, "dithers", ()))
 
 
 def _in_a_row(cfg: Any, method: str, starts: int) -> dict[str, float]:

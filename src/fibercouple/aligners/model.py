@@ -10,10 +10,12 @@ beam. The second form is linear in (c, g, H), so every reading — the one after
 each in-motion sample along a move (weight ``aligner.in_motion_weight``, at positions along the move) — is one linear
 equation, and a Gaussian prior makes the fit well posed from the first reading on:
 
-* H near the calibrated diagonal (the scans' widths, :data:`H_DIAGONAL_SD`) with a weak prior on the coupling
-  (:data:`H_COUPLING_SD`); once earlier episodes identified H, near that, as sure as those episodes made it;
-* z* within ``aligner.drift_sigma`` of the previous episode's optimum, or on a new table broadly around the first
-  reading (:data:`NEW_TABLE_OPTIMUM_SIGMA`);
+* H near the calibrated diagonal (the scans' widths, :data:`H_DIAGONAL_SD`) with a weak prior on the coupling of
+  the axes that tilt the beam in one plane (:data:`H_COUPLING_SD`; the x-plane's and the y-plane's alike, as the
+  same distances set both), and next to none across the planes (:data:`H_CROSS_PLANE_SD`); once earlier episodes
+  identified H, near that, as sure as those episodes made it;
+* z* within ``aligner.drift_sigma`` of the previous episode's optimum, or on a new table around the first reading,
+  as far as the peak says (below);
 * the peak a near ``aligner.peak_power``: the start's reading then says how far the optimum is.
 
 The fit is weighted least squares with a Huber loss against meter noise and lost steps, and its covariance is kept,
@@ -70,6 +72,8 @@ H_DIAGONAL_SD = 0.15
 H_COUPLING_SD = 0.5
 #: The prior on the coupling of two axes that tilt the beam in different planes (x with y): cross-talk only.
 H_CROSS_PLANE_SD = 0.1
+#: How far apart the x-plane and the y-plane coupling of two mirrors may be (sd of their difference, σ⁻² units).
+PLANE_TIE_SD: float | None = 0.1
 #: The least uncertainty kept on H once identified (sd): a table's coupling may change a little from day to day.
 H_LEARNED_SD_FLOOR = 0.05
 #: How many readings' worth of weight the prior on H carries in the identification across episodes.
@@ -196,6 +200,7 @@ class SeparableAligner(Aligner):
         self.log_peak = float(np.log(peak))
         self.h = np.eye(n)  # the curvature the episode starts from (σ⁻²)
         self.h_var = self._new_table_h_var()  # its prior variance, per entry of vech(H)
+        self.plane_tie = self._plane_tie()
         self.h_fit = self.h.copy()  # this episode's fitted curvature
         self.reference: NDArray[np.float64] | None = None  # counters that z is measured from (steps)
         self.optimum_prior: NDArray[np.float64] | None = None  # z* of the previous episode
@@ -213,6 +218,26 @@ class SeparableAligner(Aligner):
         self.valley_probe = False  # the next move probes along H's valley (after a dither)
         self.dithers: list[tuple[int, int, float]] = []  # every dither broken: (first move, last move, P there)
         self.directions = probe_directions(n, self.width_steps)
+
+    def _plane_tie(self) -> NDArray[np.float64]:
+        """A prior that two mirrors' couplings in the two planes are alike (a precision on vech(H), to add).
+
+        Two mirrors steering one beam couple their x tilts through the same distances as their y tilts, so in σ units
+        the x coupling and the y coupling are nearly one number; the tie (sd :data:`PLANE_TIE_SD` of their difference)
+        lets one plane's slices tell the other's coupling. Axes named other than m1x, m1y, m2x, m2y get none.
+        """
+        names = [name.lower() for name in self.cfg.testbed.axis_names]
+        n = self.n_axes
+        tie = np.zeros((n * (n + 1) // 2, n * (n + 1) // 2))
+        pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
+        if sorted(names) != ["m1x", "m1y", "m2x", "m2y"] or PLANE_TIE_SD is None:
+            return tie
+        x = n + pairs.index(tuple(sorted((names.index("m1x"), names.index("m2x")))))
+        y = n + pairs.index(tuple(sorted((names.index("m1y"), names.index("m2y")))))
+        weight = 1.0 / PLANE_TIE_SD**2
+        tie[x, x] = tie[y, y] = weight
+        tie[x, y] = tie[y, x] = -weight
+        return tie
 
     def _new_table_h_var(self) -> NDArray[np.float64]:
         """The prior variance of vech(H) on a table whose coupling is unknown.
@@ -311,7 +336,7 @@ class SeparableAligner(Aligner):
         prior_precision[1 : 1 + n, 1 : 1 + n] = np.linalg.inv(g_cov)
         if self.fits_curvature:
             prior_mean[1 + n :] = _vech(h0)
-            prior_precision[1 + n :, 1 + n :] = np.diag(1.0 / self.h_var)
+            prior_precision[1 + n :, 1 + n :] = np.diag(1.0 / self.h_var) + self.plane_tie
         delta = self.cfg.aligner.robust_delta
         theta, normal = _robust_fit(design, y, base_w, prior_mean, prior_precision, delta)
         h, optimum, peak = self._read(theta, h0)
@@ -601,9 +626,9 @@ class QuadraticAligner(SeparableAligner):
         # Prior: H near its current value (the calibrated diagonal at first), weakly; the data overrule it.
         prior_mean = np.zeros(n_params)
         prior_mean[:n_h] = _vech(self.h)
-        prior_precision = np.full(n_params, 1e-8)
-        prior_precision[:n_h] = H_PRIOR_READINGS / LOG_NOISE**2
-        theta, normal = _robust_fit(design, y, w0, prior_mean, np.diag(prior_precision), self.cfg.aligner.robust_delta)
+        prior_precision = np.diag(np.full(n_params, 1e-8))
+        prior_precision[:n_h, :n_h] = np.eye(n_h) * H_PRIOR_READINGS / LOG_NOISE**2 + self.plane_tie
+        theta, normal = _robust_fit(design, y, w0, prior_mean, prior_precision, self.cfg.aligner.robust_delta)
         self.h = nearest_positive_definite(_from_vech(theta[:n_h], n))
         variance = np.diag(np.linalg.inv(normal))[:n_h]
         self.h_var = np.clip(variance, H_LEARNED_SD_FLOOR**2, self._new_table_h_var())
