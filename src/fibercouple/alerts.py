@@ -14,8 +14,9 @@ its standard input (``kind``, ``message``, ``source``, ``time`` and the event's 
 | ``finished`` | the command ended as planned |
 
 ``--alert-after`` sets the thresholds: ``recouplings=N`` (default 3), ``lost=TIME`` (default 30m), ``laser=TIME``
-(default 10m); a TIME is ``90s``, ``30m``, ``2h`` or ``1d``. An alert command that fails or hangs (it is given 30 s)
-is said on the console and never stops the command. This module imports nothing of the package but its errors, so every
+(default 10m); a TIME is ``90s``, ``30m``, ``2h`` or ``1d``. The program must exist and be executable when the
+command starts (an empty ``--alert`` is refused). An alert command that fails or hangs (it is given 30 s) is tried
+once more, then said on the console and in the session's log (``hold``), and never stops the command. This module imports nothing of the package but its errors, so every
 layer can raise alerts.
 """
 
@@ -25,6 +26,7 @@ import json
 import os
 import re
 import shlex
+import shutil
 import subprocess
 import threading
 import time
@@ -93,7 +95,9 @@ class Alerter:
         source: str = "",
         echo: Callable[[str], None] = print,
     ) -> None:
-        self.argv = _argv(command) if command else None
+        self.argv = _argv(command) if command is not None else None
+        #: Told of every alert that could not be delivered (after its retry): the session's log keeps it.
+        self.on_failure: Callable[[str], None] | None = None
         self.rules = rules or AlertRules()
         self.source = source
         self.echo = echo
@@ -115,21 +119,32 @@ class Alerter:
             "FIBERCOUPLE_ALERT_MESSAGE": message,
             "FIBERCOUPLE_ALERT_SOURCE": self.source,
         }
+        problem = ""
+        for attempt in (1, 2):  # a failed alert is tried once more before it is given up
+            problem = self._run(self.argv, json.dumps(event, default=str), env)
+            if not problem:
+                self.echo(f"alert sent: {kind}")
+                return
+            if attempt == 1:
+                self.echo(f"note: the {kind} alert failed ({problem}); trying once more")
+        text = f"the {kind} alert could not be sent ({problem}): {message}"
+        self.echo(f"note: {text}")
+        if self.on_failure is not None:
+            self.on_failure(text)
+
+    @staticmethod
+    def _run(argv: list[str], payload: str, env: dict[str, str]) -> str:
+        """Run the alert command once; what went wrong, or "" when it ran and ended with status 0."""
         try:
             done = subprocess.run(
-                self.argv, input=json.dumps(event, default=str), text=True, env=env, capture_output=True,
-                timeout=ALERT_TIMEOUT_S, check=False,
-            )  # fmt: skip
-        except (OSError, subprocess.TimeoutExpired) as err:
-            self.echo(
-                f"note: the alert command {shlex.join(self.argv)} could not run ({err}); the {kind} alert is lost"
+                argv, input=payload, text=True, env=env, capture_output=True, timeout=ALERT_TIMEOUT_S, check=False
             )
-            return
+        except (OSError, subprocess.TimeoutExpired) as err:
+            return f"{shlex.join(argv)} could not run: {err}"
         if done.returncode != 0:
             tail = (done.stderr or done.stdout).strip().splitlines()[-1:] or [""]
-            self.echo(f"note: the alert command ended with status {done.returncode} ({tail[0]}) for the {kind} alert")
-        else:
-            self.echo(f"alert sent: {kind}")
+            return f"status {done.returncode}: {tail[0]}" if tail[0] else f"status {done.returncode}"
+        return ""
 
     def bench_event(self, kind: str, message: str) -> None:
         """A bench event: a laser pause starts the clock of ``laser-off``, its end stops it."""
@@ -205,4 +220,11 @@ def _argv(command: str) -> list[str]:
         raise ConfigError(
             "--alert is empty: give the command to run, e.g. --alert 'mail -s fibercouple lab@example.org'"
         )
+    program = argv[0]
+    found = shutil.which(program)
+    if found is None:
+        where = "is not a file" if os.sep in program else "is not on PATH"
+        if os.sep in program and os.path.isfile(program):
+            where = "is not executable (chmod +x)"
+        raise ConfigError(f"--alert {command!r}: the program {program!r} {where}; the first alert would be lost")
     return argv

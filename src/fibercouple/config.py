@@ -808,9 +808,15 @@ class LabConfig(_Section):
         30.0, gt=0, le=3600, allow_inf_nan=False, description="A move that takes longer is stopped (s)."
     )
     io_timeout_s: float = Field(1.0, gt=0, le=600, allow_inf_nan=False, description="Timeout of one device query (s).")
-    retries: int = Field(3, ge=0, description="Retries of a failed device query.")
+    retries: int = Field(
+        3, ge=0, le=10, description="Retries of a failed device query (at most 10: a silent controller must end the run)."
+    )
     retry_backoff_s: float = Field(
-        0.2, ge=0, le=60, allow_inf_nan=False, description="First wait before a retry; doubles each time (s)."
+        0.2,
+        ge=0,
+        le=5,
+        allow_inf_nan=False,
+        description="First wait before a retry; doubles each time, up to 5 s (s).",
     )
 
     @model_validator(mode="after")

@@ -292,6 +292,8 @@ class _Session:
         self.env = env
         self.alerter = alerter
         self.watch = None if alerter is None else CouplingWatch(alerter, settings.threshold)
+        if alerter is not None:  # an alert that could not be sent is an event of the session (the page shows it)
+            alerter.on_failure = lambda text: self.log.event(self.now(), "alert-failed", text)
         self.inner = fiber_env(env)
         self.policy = policy
         self.settings = settings

@@ -40,13 +40,46 @@ def test_the_alert_command_gets_the_event_in_its_environment_and_on_stdin(tmp_pa
     assert event["kind"] == event["env"] == "fault" and event["source"] == "hold runs/h" and event["hours"] == 1.5
     assert lines == ["alert sent: fault"]
     failing = Alerter(f"{sys.executable} -c 'import sys; sys.exit(3)'", echo=lines.append)
-    failing.send("finished", "done")  # said, never raised
-    assert "ended with status 3" in lines[-1]
-    missing = Alerter("/nonexistent/alert", echo=lines.append)
-    missing.send("finished", "done")
-    assert "could not run" in lines[-1]
+    kept: list[str] = []
+    failing.on_failure = kept.append
+    failing.send("finished", "done")  # said, tried once more, then kept for the log; never raised
+    assert lines[-2] == "note: the finished alert failed (status 3); trying once more"
+    assert lines[-1] == "note: the finished alert could not be sent (status 3): done"
+    assert kept == ["the finished alert could not be sent (status 3): done"]
+
+
+def test_an_alert_that_could_not_run_is_refused_at_the_start(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="--alert is empty"):
         Alerter("  ")
+    with pytest.raises(ConfigError, match="--alert is empty"):
+        Alerter("")  # not alerts off without a word
+    with pytest.raises(ConfigError, match="the program '/nonexistent/alert' is not a file; the first alert would"):
+        Alerter("/nonexistent/alert")
+    with pytest.raises(ConfigError, match="the program 'no-such-alert-program' is not on PATH"):
+        Alerter("no-such-alert-program --to lab")
+    script = tmp_path / "alert.sh"
+    script.write_text("#!/bin/sh\nexit 0\n")
+    with pytest.raises(ConfigError, match="is not executable \\(chmod \\+x\\)"):
+        Alerter(str(script))
+    script.chmod(0o755)
+    assert Alerter(str(script)).argv == [str(script)]
+
+
+def test_a_hold_logs_an_alert_that_could_not_be_sent(tmp_path: Path) -> None:
+    import sqlite3
+
+    from typer.testing import CliRunner
+
+    from fibercouple.cli import app
+
+    out = tmp_path / "h"
+    failing = f"{sys.executable} -c 'import sys; sys.exit(2)'"
+    result = CliRunner().invoke(app, ["hold", "--aligner", "quadratic", "--duration", "1m", "--out", str(out),
+                                      "--alert", failing])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    with sqlite3.connect(out / "hold.sqlite") as db:
+        events = db.execute("SELECT kind, message FROM events WHERE kind = 'alert-failed'").fetchall()
+    assert events and "the finished alert could not be sent (status 2)" in events[-1][1]
 
 
 def test_a_laser_pause_longer_than_the_rule_alerts_once_and_a_short_one_not() -> None:

@@ -31,6 +31,8 @@ from fibercouple.errors import BenchClosedError, EmergencyStopError
 from fibercouple.locks import ProcessLock, lock_dir
 
 T = TypeVar("T")
+#: The longest wait between two retries (s): the doubling stops there, so that retries end in bounded time.
+RETRY_WAIT_MAX_S = 5.0
 #: The built-in kinds of controller: ``module:function`` that opens one controller and returns its axes. Another
 #: package adds a kind through the ``fibercouple.actuators`` entry points (docs/lab.md, "Adding a kind of controller").
 ACTUATOR_OPENERS = {
@@ -387,7 +389,7 @@ class LabBench:
                     raise self._decided from None
                 self.on_event("retry", f"{label}: {what} failed ({_detail(err)}); retrying in {delay:g} s")
                 time.sleep(delay)
-                delay *= 2
+                delay = min(2 * delay, RETRY_WAIT_MAX_S)
             else:
                 # An answer proves the device is there (a stop is a write only and proves nothing): a later failed
                 # stop of it is news again.
@@ -483,7 +485,7 @@ def _open_controller(axes: list[ActuatorConfig], timeout_s: float, retries: int)
 
 
 def _open_with_retries(cfg: LabConfig, on_event: Callable[[str, str], None] | None, open_device: Callable[[], T]) -> T:
-    """``open_device()``, retried on a device error (``lab.retries``, doubling ``lab.retry_backoff_s``).
+    """``open_device()``, retried on a device error (``lab.retries``, doubling ``lab.retry_backoff_s`` up to 5 s).
 
     A wrong identity (another serial number or model) is not retried: the answer came, and it will not change.
     """
@@ -499,7 +501,7 @@ def _open_with_retries(cfg: LabConfig, on_event: Callable[[str, str], None] | No
             if on_event is not None:
                 on_event("retry", f"{err.device}: connecting failed ({_detail(err)}); retrying in {delay:g} s")
             time.sleep(delay)
-            delay *= 2
+            delay = min(2 * delay, RETRY_WAIT_MAX_S)
     raise AssertionError("unreachable")
 
 
