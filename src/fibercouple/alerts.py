@@ -16,8 +16,8 @@ its standard input (``kind``, ``message``, ``source``, ``time`` and the event's 
 ``--alert-after`` sets the thresholds: ``recouplings=N`` (default 3), ``lost=TIME`` (default 30m), ``laser=TIME``
 (default 10m); a TIME is ``90s``, ``30m``, ``2h`` or ``1d``. The program must exist and be executable when the
 command starts (an empty ``--alert`` is refused). An alert command that fails or hangs (it is given 30 s) is tried
-once more, then said on the console and in the session's log (``hold``), and never stops the command. This module imports nothing of the package but its errors, so every
-layer can raise alerts.
+once more, then said on the console and in the session's log (``hold``), and never stops the command. This module
+imports nothing of the package but its errors, so every layer can raise alerts.
 """
 
 from __future__ import annotations

@@ -809,7 +809,7 @@ class LabConfig(_Section):
     )
     io_timeout_s: float = Field(1.0, gt=0, le=600, allow_inf_nan=False, description="Timeout of one device query (s).")
     retries: int = Field(
-        3, ge=0, le=10, description="Retries of a failed device query (at most 10: a silent controller must end the run)."
+        3, ge=0, le=10, description="Retries of a failed device query (at most 10: a silent controller ends the run)."
     )
     retry_backoff_s: float = Field(
         0.2,
