@@ -18,9 +18,9 @@ def test_sigterm_stops_a_hold_writes_everything_and_exits_143(tmp_path: Path) ->
     hold.read_until("re-coupled: P")
     output = hold.interrupt(signum=signal.SIGTERM)
     assert hold.proc.returncode == 143, output
-    assert "hold ended" in output
+    assert "hold ended (stopped by SIGTERM)" in output
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["stopped_by"] == "ctrl-c"  # the same path as Ctrl-C: every axis stopped first, then the files
+    assert summary["stopped_by"] == "sigterm"  # the path of Ctrl-C, named as what it was: axes stopped, then files
     assert (out / "hold.sqlite").is_file() and (out / "power.png").is_file()
 
 

@@ -3,9 +3,9 @@
 From the top: cli → studies, holding, commission, serve → agents → aligners → episodes → env → bench → config →
 optics (agents may use aligners, never the reverse; serve reads the store only). The optics are pure numpy; the config
 takes the paper's figures from them as defaults and is read by every layer above. ``errors`` imports nothing,
-``locks`` and ``alerts`` only ``errors``, and all three may be imported by all. The bench's core never imports the lab
-side (``bench.lab``) or the emulators (``bench.emulators``); the emulators need only the config and the optics, like
-ophyd-async's ``sim/``.
+``locks`` and ``alerts`` only ``errors``, ``stops`` nothing, and all four may be imported by all. The bench's core
+never imports the lab side (``bench.lab``) or the emulators (``bench.emulators``); the emulators need only the config
+and the optics, like ophyd-async's ``sim/``.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ ALLOWED = {
     "errors": set(),
     "locks": set(),
     "alerts": set(),
+    "stops": set(),
     "optics": {"optics"},
     "config": {"config", "optics"},
     "bench": {"bench", "optics", "config"},
@@ -53,7 +54,7 @@ ALLOWED = {
     "holding": {"holding", "agents", "aligners", "episodes", "env", "bench", "optics", "store", "plots", "config"},
 }
 SUBLAYERS = ("bench.lab", "bench.emulators")
-LEAVES = ("errors", "locks", "alerts")
+LEAVES = ("errors", "locks", "alerts", "stops")
 
 
 def _layer_of(module: str) -> str | None:

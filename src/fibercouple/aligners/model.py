@@ -158,6 +158,10 @@ def _h_jacobian(optimum: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.stack(columns, axis=1)
 
 
+def _ordered(i: int, j: int) -> tuple[int, int]:
+    return (i, j) if i < j else (j, i)
+
+
 def nearest_positive_definite(h: NDArray[np.float64]) -> NDArray[np.float64]:
     """``h`` symmetrised, with its eigenvalues clipped to :data:`H_EIGEN_RANGE`."""
     values, vectors = np.linalg.eigh(0.5 * (h + h.T))
@@ -232,8 +236,8 @@ class SeparableAligner(Aligner):
         pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
         if sorted(names) != ["m1x", "m1y", "m2x", "m2y"] or PLANE_TIE_SD is None:
             return tie
-        x = n + pairs.index(tuple(sorted((names.index("m1x"), names.index("m2x")))))
-        y = n + pairs.index(tuple(sorted((names.index("m1y"), names.index("m2y")))))
+        x = n + pairs.index(_ordered(names.index("m1x"), names.index("m2x")))
+        y = n + pairs.index(_ordered(names.index("m1y"), names.index("m2y")))
         weight = 1.0 / PLANE_TIE_SD**2
         tie[x, x] = tie[y, y] = weight
         tie[x, y] = tie[y, x] = -weight

@@ -16,6 +16,7 @@ from typer.core import TyperArgument, TyperGroup, TyperOption
 
 from fibercouple.config import Config, load_config
 from fibercouple.errors import ConfigError, FiberCoupleError
+from fibercouple.stops import note_signal, stop_signal, stop_words
 
 
 class Commands(TyperGroup):
@@ -49,7 +50,7 @@ class Commands(TyperGroup):
             # The file system said no (a path that cannot be made, a full disk): a sentence, not a traceback.
             fail(_file_system_sentence(err), code=1)
         except typer.Exit as done:
-            if done.exit_code == 130 and _STOP.signal == "SIGTERM":
+            if done.exit_code == 130 and stop_signal() == "SIGTERM":
                 raise typer.Exit(143) from None  # 128 + SIGTERM, as a service manager expects
             raise
         finally:
@@ -67,23 +68,15 @@ def _file_system_sentence(err: OSError) -> str:
     return f"cannot use{where}: {err.strerror or err}; choose another path (--out) or check its permissions"
 
 
-class _Stop:
-    """Which signal stopped the command: Ctrl-C (SIGINT) unless SIGTERM arrived."""
-
-    signal = "SIGINT"
-
-
-_STOP = _Stop()
-
-
 def _interrupt(signum: int, frame: FrameType | None) -> None:
-    _STOP.signal = "SIGTERM"
+    note_signal("SIGTERM")
     raise KeyboardInterrupt
 
 
 def _stop_on_sigterm() -> Any:
     # systemd, Slurm and `timeout` stop a command with SIGTERM: every command that moves treats it as Ctrl-C (every
     # axis stopped, its log and summary written), then exits with 143.
+    note_signal("SIGINT")  # a new command: nothing has stopped it yet
     if threading.current_thread() is not threading.main_thread():
         return None
     return signal.signal(signal.SIGTERM, _interrupt)
@@ -91,7 +84,7 @@ def _stop_on_sigterm() -> Any:
 
 def stopped_by() -> str:
     """The name of what stopped the command, for its last sentence: ``Ctrl-C`` or ``SIGTERM``."""
-    return "SIGTERM" if _STOP.signal == "SIGTERM" else "Ctrl-C"
+    return stop_words()
 
 
 #: The order in which ``--help`` lists the commands: how a lab meets them, from configuring to the table's tools.

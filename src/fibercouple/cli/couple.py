@@ -292,5 +292,5 @@ def hold(
     finally:
         env.close()
     typer.echo("written: " + ", ".join(summary.files))
-    if summary.stopped_by == "ctrl-c":
+    if summary.stopped_by in ("ctrl-c", "sigterm"):
         raise typer.Exit(130)

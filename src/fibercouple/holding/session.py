@@ -33,6 +33,7 @@ from fibercouple.episodes.evaluation import distribution
 from fibercouple.errors import ConfigError, FiberCoupleError
 from fibercouple.locks import ProcessLock
 from fibercouple.plots.holding import plot_holding
+from fibercouple.stops import stop_signal, stop_words
 from fibercouple.store.holdlog import HoldLog, Recoupling, dark_overlap_s, fraction_above
 from fibercouple.store.jsonfile import write_json
 
@@ -80,7 +81,7 @@ class HoldSummary:
 
     :param fraction_above: the share of the session's time with the laser on that the power was at or above the
         threshold (the laser's pauses count neither way: there was no light to couple).
-    :param stopped_by: ``duration``, ``ctrl-c`` or ``error``.
+    :param stopped_by: ``duration``, ``ctrl-c``, ``sigterm`` or ``error``.
     :param laser_off_s: the seconds the laser was off (the bench's laser pauses), and ``laser_pauses`` how often.
     """
 
@@ -193,8 +194,8 @@ def hold_coupling(
 
     Writes ``out_dir``: ``config.toml``, ``settings.json`` (the settings, at the start), ``hold.sqlite`` (readings,
     re-couplings, events), ``power.png`` and ``summary.json``; its ``.lock`` is held while the session runs. Ctrl-C
-    stops every axis at once and still writes them (``stopped_by = "ctrl-c"``); a bench error stops the axes, writes
-    them, and is raised.
+    stops every axis at once and still writes them (``stopped_by = "ctrl-c"``, or ``"sigterm"``); a bench error stops
+    the axes, writes them, and is raised.
 
     :param name: what re-couples, for the files and the live line (default: the policy's name).
     :param seed: the first reset's seed (on the testbed it restarts the simulation).
@@ -248,8 +249,8 @@ def _hold(
         session.run(seed)
     except KeyboardInterrupt:
         inner.guard.stop()  # SAFETY: every axis, at once, before anything is written
-        session.stopped_by = "ctrl-c"
-        log.event(inner.guard.time_s(), "stop", "stopped by Ctrl-C; every axis was told to stop")
+        session.stopped_by = "sigterm" if stop_signal() == "SIGTERM" else "ctrl-c"
+        log.event(inner.guard.time_s(), "stop", f"stopped by {stop_words()}; every axis was told to stop")
     except FiberCoupleError as err:
         error = err
         session.stopped_by = "error"
@@ -293,7 +294,7 @@ class _Session:
         self.alerter = alerter
         self.watch = None if alerter is None else CouplingWatch(alerter, settings.threshold)
         if alerter is not None:  # an alert that could not be sent is an event of the session (the page shows it)
-            alerter.on_failure = lambda text: self.log.event(self.now(), "alert-failed", text)
+            alerter.on_failure = self._alert_failed
         self.inner = fiber_env(env)
         self.policy = policy
         self.settings = settings
@@ -312,6 +313,9 @@ class _Session:
         #: [start, end] of each laser pause (end NaN while it lasts), on the bench's clock.
         self._dark: list[list[float]] = []
         self._counters: np.ndarray | None = None
+
+    def _alert_failed(self, text: str) -> None:
+        self.log.event(self.now(), "alert-failed", text)
 
     def event(self, kind: str, message: str) -> None:
         """An event of the bench: logged; a laser pause opens a dark span, its end closes it."""
@@ -482,7 +486,12 @@ def _write_outputs(
 
 
 def _final_line(summary: HoldSummary) -> str:
-    why = {"duration": "the duration ended", "ctrl-c": "stopped by Ctrl-C", "error": "stopped by an error"}
+    why = {
+        "duration": "the duration ended",
+        "ctrl-c": "stopped by Ctrl-C",
+        "sigterm": "stopped by SIGTERM",
+        "error": "stopped by an error",
+    }
     if summary.readings == 0:
         return f"hold ended ({why[summary.stopped_by]}) before its first reading"
     seconds = summary.recoupling_seconds["median"]
