@@ -47,7 +47,7 @@ def train(
         str | None,
         typer.Option(
             help="Start from the model of another run (RUN or RUN:STEP) or of the shipped agent (pretrained); its "
-            "[agent] settings and what it observes come along unless --config, --set or --algo say otherwise.",
+            "\\[agent] settings and what it observes come along unless --config, --set or --algo say otherwise.",
             metavar="RUN",
         ),
     ] = None,

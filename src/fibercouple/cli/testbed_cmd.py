@@ -23,7 +23,7 @@ def testbed_show(
     """The testbed's equivalent Gaussian at its optimum (widths, correlations, peak) and its landscape as a figure.
 
     The figure has a panel per pair of axes, the others at the optimum, with the separable fit that 1-D scans would
-    calibrate drawn over it (testbed.model = "beam" computes the landscape from the optics in [testbed.beam]).
+    calibrate drawn over it (testbed.model = "beam" computes the landscape from the optics in \\[testbed.beam]).
     """
     from fibercouple.optics.beam import describe_coupling, separable_fit
     from fibercouple.plots.landscape import plot_landscape

@@ -287,3 +287,25 @@ def test_a_residual_agent_is_an_agent_for_every_command(tmp_path: Path) -> None:
         app, ["train", "--init-from", str(run), "--steps", "60", "--run-dir", str(tmp_path / "tuned"), *sets]
     )
     assert tuned.exit_code == 0, tuned.output
+
+
+def test_no_help_text_loses_a_bracketed_word_to_markup() -> None:
+    import click
+    import typer.main
+
+    def texts(command: click.Command, path: str) -> list[tuple[str, str]]:
+        found = [(path, command.help or "")] + [
+            (f"{path} {p.name}", getattr(p, "help", "") or "") for p in command.params
+        ]
+        if isinstance(command, click.Group):
+            for name, sub in command.commands.items():
+                found += texts(sub, f"{path} {name}")
+        return found
+
+    # Rich takes [word] for a style and drops it: a section or key in brackets must be written \[word].
+    markup = re.compile(r"(?<!\\)\[[A-Za-z/][^\]]*\]")
+    eaten = [(where, m.group(0)) for where, text in texts(typer.main.get_command(app), "fibercouple")
+             for m in markup.finditer(text)]  # fmt: skip
+    assert eaten == []
+    shown = runner.invoke(app, ["train", "-h"], terminal_width=200).output
+    assert "[agent]" in shown  # rendered, not taken for a style
