@@ -243,8 +243,10 @@ def test_commands_that_load_a_run_say_which_step_they_used_when_the_newest_is_da
         result = runner.invoke(app, command)
         assert result.exit_code == 0, result.output
         assert said in result.output and used in result.output, result.output
+        assert "warning: warning:" not in result.output  # one prefix per message
         strict = runner.invoke(app, [*command[:2], "--strict", *command[2:]])
         assert strict.exit_code == 1 and "--strict: refused" in strict.output, strict.output
+        assert "error: checkpoint " in strict.output and "warning:" not in strict.output, strict.output
     assert (tmp_path / "run" / "evaluations" / "episodes-step100.json").is_file()  # named after the step it used
     assert "run@100" in (tmp_path / "c" / "compare.json").read_text()
 

@@ -257,7 +257,7 @@ def find_checkpoint(
         except CheckpointError as err:
             damaged.append(str(err))
             if on_damaged is not None:
-                on_damaged(f"warning: {err}; it is skipped")
+                on_damaged(f"{err}; it is skipped")  # a sentence: whoever shows it gives it its prefix
             continue
         return info
     raise CheckpointError(f"every checkpoint in {checkpoints_dir} is damaged: " + "; ".join(damaged))

@@ -261,7 +261,9 @@ def _open_run(cfg: Config, run_dir: str | Path | None, resume: bool, model_kwarg
                     "starting it from step 0 with its saved configuration"
                 ],
             )
-        checkpoint = find_checkpoint(run.checkpoints_dir, on_damaged=notes.append)
+        checkpoint = find_checkpoint(
+            run.checkpoints_dir, on_damaged=lambda sentence: notes.append(f"warning: {sentence}")
+        )
         if logged == 0 and checkpoint.step > 0:  # (None: a damaged log, set aside and said so)
             notes.append(
                 f"warning: the step log {run.steplog_path} holds no steps though the checkpoint is at step "
