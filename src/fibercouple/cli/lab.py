@@ -343,7 +343,8 @@ def calibrate(
     beam_config: Annotated[
         Path | None,
         typer.Option(
-            help="A config whose \\[testbed.beam] describes your optics (default: the documented table).", metavar="FILE"
+            help="A config whose \\[testbed.beam] describes your optics (default: the documented table).",
+            metavar="FILE",
         ),
     ] = None,
     coupling_from: Annotated[

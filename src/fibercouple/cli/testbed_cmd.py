@@ -20,10 +20,10 @@ def testbed_show(
         "landscape.png"
     ),
 ) -> None:
-    """The testbed's equivalent Gaussian at its optimum (widths, correlations, peak) and its landscape as a figure.
+    r"""The testbed's equivalent Gaussian at its optimum (widths, correlations, peak) and its landscape as a figure.
 
     The figure has a panel per pair of axes, the others at the optimum, with the separable fit that 1-D scans would
-    calibrate drawn over it (testbed.model = "beam" computes the landscape from the optics in \\[testbed.beam]).
+    calibrate drawn over it (testbed.model = "beam" computes the landscape from the optics in \[testbed.beam]).
     """
     from fibercouple.optics.beam import describe_coupling, separable_fit
     from fibercouple.plots.landscape import plot_landscape
