@@ -1288,9 +1288,17 @@ def read_config_file(path: str | Path | None) -> dict[str, Any]:
         if not path.is_file():
             raise ConfigError(f"config file {path} does not exist")
         try:
-            data = tomllib.loads(path.read_text())
+            data = tomllib.loads(path.read_text(encoding="utf-8"))
         except tomllib.TOMLDecodeError as err:
             raise ConfigError(f"config file {path} is not valid TOML: {err}") from None
+        except UnicodeDecodeError as err:
+            line = path.read_bytes()[: err.start].count(b"\n") + 1
+            raise ConfigError(
+                f"config file {path} is not UTF-8 text: byte 0x{err.object[err.start]:02x} on line {line} (TOML files "
+                "are UTF-8; save it as UTF-8)"
+            ) from None
+        except OSError as err:
+            raise ConfigError(f"config file {path} cannot be read ({err.strerror or err})") from None
     return data
 
 

@@ -202,3 +202,14 @@ def test_every_example_config_loads() -> None:
         assert cfg.n_axes == 4, example.name
     kinds = {a.kind for e in examples for a in load_config(e).lab.actuators}
     assert {"kst101", "kim101", "picomotor8742"} <= kinds
+
+
+def test_a_config_file_that_is_not_utf8_or_not_toml_is_refused_with_a_sentence(tmp_path: Path) -> None:
+    latin = tmp_path / "latin1.toml"
+    latin.write_bytes("# Justage am Tisch\n[env]\np_goal = 0.9 # Kopplung für\xe9\n".encode("latin-1"))
+    with pytest.raises(ConfigError, match=r"latin1\.toml is not UTF-8 text: byte 0xfc on line 3 .*save it as UTF-8"):
+        load_config(latin, [])
+    broken = tmp_path / "broken.toml"
+    broken.write_text("[env\np_goal = 0.9\n")
+    with pytest.raises(ConfigError, match=r"broken\.toml is not valid TOML"):
+        load_config(broken, [])
