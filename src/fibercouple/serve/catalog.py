@@ -146,7 +146,19 @@ class Catalog:
                 stack.extend((sub, depth + 1) for sub in sorted(subs, reverse=True))
 
     def entry(self, root: int, folder: Path) -> Entry:
-        """The entry of ``folder`` (under root number ``root``), summarised."""
+        """The entry of ``folder`` (under root number ``root``), summarised.
+
+        A file that cannot be read, whatever it holds, makes an entry that says so, never an error of the page.
+        """
+        try:
+            return self._entry(root, folder)
+        except Exception as err:  # one crafted or broken file must not take the list down
+            rel = folder.relative_to(self.roots[root]).as_posix()
+            entry = Entry(f"{root}/{rel}", kind_of(folder) or "run", folder, rel)
+            entry.problem = f"cannot be read: {type(err).__name__}: {str(err)[:200]}"
+            return entry
+
+    def _entry(self, root: int, folder: Path) -> Entry:
         sig = (signature(folder), lock_held(folder))
         cached = self._cache.get(folder)
         if cached is not None and cached[0] == sig:
@@ -157,7 +169,7 @@ class Catalog:
         entry = Entry(f"{root}/{rel}", kind, folder, shown, updated=max((s[1] for s in sig[0]), default=0) / 1e9)
         try:
             SUMMARIES[kind](entry)
-        except (UnreadableFileError, KeyError, TypeError, ValueError, AttributeError) as err:
+        except (UnreadableFileError, KeyError, TypeError, ValueError, AttributeError, OverflowError) as err:
             entry.problem = f"cannot be read: {err}"
         self._cache[folder] = (sig, entry)
         return entry
@@ -169,7 +181,7 @@ class Catalog:
             return None
         root = self.roots[int(root_text)]
         parts = [] if rel in ("", ".") else rel.split("/")
-        if len(parts) > 8 or any(p in ("", ".", "..") or "\\" in p for p in parts):
+        if len(parts) > 8 or any(p in ("", ".", "..") or "\\" in p or "\x00" in p for p in parts):
             return None
         folder = root
         for part in parts:
@@ -177,7 +189,7 @@ class Catalog:
             try:
                 if not stat.S_ISDIR(os.lstat(folder).st_mode):
                     return None
-            except OSError:
+            except (OSError, ValueError):  # ValueError: a name the OS cannot hold
                 return None
         if kind_of(folder) is None:
             return None
@@ -195,7 +207,7 @@ class Catalog:
 def _finite(value: Any) -> float | None:
     try:
         number = float(value)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):  # OverflowError: an integer beyond any float (10**400)
         return None
     return number if math.isfinite(number) else None
 

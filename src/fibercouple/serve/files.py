@@ -103,6 +103,10 @@ def read_toml(folder: Path, name: str) -> dict[str, Any] | None:
         return None
 
 
+#: The largest process id any system gives (Linux's limit is 2**22; a pid_t is 32 bits).
+_PID_MAX = 2**31 - 1
+
+
 def lock_held(folder: Path, name: str = ".lock") -> bool:
     """Whether the process that wrote the lock file ``folder / name`` still runs, without touching the lock.
 
@@ -123,7 +127,7 @@ def lock_held(folder: Path, name: str = ".lock") -> bool:
         pid = int(pid_text)
     except ValueError:
         return False
-    if pid <= 0:
+    if not 0 < pid <= _PID_MAX:  # no process has it: a crafted or garbled line
         return False
     if sys.platform == "win32":  # pragma: no cover - os.kill would end the process there; ask the lock itself
         from fibercouple.locks import in_use

@@ -218,3 +218,33 @@ def test_unreadable_files_are_a_problem_of_their_entry_not_of_the_page(tmp_path:
     assert entries["crafted"].problem
     assert entries["view"].figures["readings"] == 0 and entries["view"].problem is None
     assert entries["good"].problem is None and entries["good"].state == "finished"
+
+
+def test_no_crafted_file_fails_the_list_each_shows_as_its_own_entry(tmp_path: Path) -> None:
+    from tests.unit.serve.conftest import get, serving
+
+    huge_pid = write_run(tmp_path / "huge-pid", 10, 10, ["goal"])
+    (huge_pid / ".lock").write_text("PID 99999999999999999999 (x)")
+    infinite = write_run(tmp_path / "infinite-step", 10, 10, ["goal"])
+    (infinite / "steps.sqlite").unlink()
+    with sqlite3.connect(infinite / "steps.sqlite") as db:  # a crafted log: an infinity where a step count belongs
+        db.execute("CREATE TABLE steps (step REAL)")
+        db.execute("INSERT INTO steps VALUES (9e999)")
+    hold = tmp_path / "hold-huge"
+    _hold(hold)
+    settings = json.loads((hold / "settings.json").read_text())
+    (hold / "settings.json").write_text(json.dumps(settings).replace(f'"threshold": {settings["threshold"]}',
+                                                                       '"threshold": ' + "1" + "0" * 400))  # fmt: skip
+    write_run(tmp_path / "good", 10, 10, ["goal"])
+    assert lock_held(huge_pid) is False
+    entries = {e.name: e for e in Catalog([tmp_path]).entries()}
+    assert set(entries) == {"huge-pid", "infinite-step", "hold-huge", "good"}
+    assert entries["good"].problem is None and entries["good"].state == "finished"
+    assert entries["huge-pid"].state != "running"
+    assert entries["hold-huge"].summary.get("threshold") is None  # not a number a page can show
+    with serving([tmp_path]) as url:
+        status, _, body = get(f"{url}/api/entries")
+        assert status == 200 and b"good" in body
+        for crafted in ("0/good%00x", "0/%00", "0/good/..%00"):
+            status, _, _ = get(f"{url}/api/entry?id={crafted}")
+            assert status in (400, 404)
