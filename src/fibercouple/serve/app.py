@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import ipaddress
 import json
 import threading
 from collections.abc import Awaitable, Callable
@@ -72,6 +73,16 @@ def _json(data: Any, request: Request) -> Response:
     return Response(body, media_type="application/json", headers=headers)
 
 
+def _loopback_name(name: str) -> bool:
+    """``localhost`` or a loopback address (127.0.0.2 as well as 127.0.0.1): never a name a web page could rebind."""
+    if name in LOOPBACK_NAMES:
+        return True
+    try:
+        return ipaddress.ip_address(name.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
 def _host_name(host_header: str) -> str:
     """The name in a ``Host`` header, without its port (``[::1]:8050`` → ``[::1]``)."""
     if host_header.startswith("["):
@@ -107,7 +118,7 @@ class _Guard(BaseHTTPMiddleware):
                 "`fibercouple serve --token` or --token-file)",
                 status_code=401,
             )
-        elif self.token is None and _host_name(request.headers.get("host", "")) not in LOOPBACK_NAMES:
+        elif self.token is None and not _loopback_name(_host_name(request.headers.get("host", ""))):
             response = PlainTextResponse(
                 "this page answers to 127.0.0.1 or localhost only; serve it with --token to reach it by another name",
                 status_code=421,

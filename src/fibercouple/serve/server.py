@@ -13,6 +13,8 @@ from fibercouple.errors import ConfigError
 DEFAULT_ROOTS = ("runs", "studies", "commission")
 #: A token shorter than this is refused: it would be guessed.
 MIN_TOKEN_CHARS = 16
+#: A token with fewer different characters than this is refused too (aaaaaaaaaaaaaaaa, 1212121212121212).
+MIN_TOKEN_DISTINCT = 8
 
 
 def is_loopback(host: str) -> bool:
@@ -51,14 +53,23 @@ def resolve_token(host: str, token: str | None, token_file: Path | None) -> str 
         raise ConfigError("serve: give --token or --token-file, not both")
     if token_file is not None:
         try:
-            token = token_file.read_text().strip()
-        except OSError as err:
-            raise ConfigError(f"--token-file {token_file} cannot be read: {err.strerror or err}") from None
-    if token is not None and len(token) < MIN_TOKEN_CHARS:
-        raise ConfigError(
-            f"the token has {len(token)} characters: expected at least {MIN_TOKEN_CHARS} (make one with "
-            "`python -c 'import secrets; print(secrets.token_urlsafe())'`)"
-        )
+            token = token_file.read_text()
+        except (OSError, UnicodeDecodeError) as err:
+            reason = err.strerror if isinstance(err, OSError) else "not text"
+            raise ConfigError(f"--token-file {token_file} cannot be read: {reason or err}") from None
+    if token is not None:
+        token = token.strip()  # from any source: a space or a newline around it is not part of it
+        make = "make one with `python -c 'import secrets; print(secrets.token_urlsafe())'`"
+        if len(token) < MIN_TOKEN_CHARS:
+            raise ConfigError(
+                f"the token has {len(token)} characters (spaces around it left out): expected at least "
+                f"{MIN_TOKEN_CHARS}; {make}"
+            )
+        if len(set(token)) < MIN_TOKEN_DISTINCT:
+            raise ConfigError(
+                f"the token has only {len(set(token))} different characters: expected at least "
+                f"{MIN_TOKEN_DISTINCT}, it would be guessed; {make}"
+            )
     if token is None and not is_loopback(host):
         raise ConfigError(
             f"--host {host} lets other machines reach the page: give --token-file FILE (or --token) so that only "

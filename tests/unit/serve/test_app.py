@@ -95,9 +95,36 @@ def test_nothing_but_reading_is_answered(roots: list[Path]) -> None:
 def test_without_a_token_only_a_loopback_host_is_answered(roots: list[Path]) -> None:
     with serving(roots) as url:
         assert get(url + "/api/entries", {"Host": "localhost:1234"})[0] == 200
+        # Any loopback address answers (serve --host 127.0.0.2 is reached as http://127.0.0.2:PORT/).
+        for host in ("127.0.0.2:8050", "[::1]:8050", "127.255.0.1"):
+            assert get(url + "/api/entries", {"Host": host})[0] == 200, host
         # A site whose name was rebound to 127.0.0.1 sends its own name: refused.
-        status, _, body = get(url + "/api/entries", {"Host": "attacker.example:8050"})
-        assert status == 421 and b"127.0.0.1" in body
+        for host in ("attacker.example:8050", "127.0.0.1.attacker.example", "128.0.0.1:8050"):
+            status, _, body = get(url + "/api/entries", {"Host": host})
+            assert status == 421 and b"127.0.0.1" in body, host
+
+
+@pytest.mark.parametrize(
+    ("token", "says"),
+    [
+        (" " * 16, "the token has 0 characters"),
+        ("  short-token  \n", "the token has 11 characters"),
+        ("a" * 16, "only 1 different characters"),
+        ("12" * 12, "only 2 different characters"),
+    ],
+)
+def test_a_weak_token_is_refused_from_any_source(tmp_path: Path, token: str, says: str) -> None:
+    from fibercouple.errors import ConfigError
+    from fibercouple.serve.server import resolve_token
+
+    with pytest.raises(ConfigError, match=says):
+        resolve_token("0.0.0.0", token, None)
+    file = tmp_path / "token"
+    file.write_text(token)
+    with pytest.raises(ConfigError, match=says):
+        resolve_token("0.0.0.0", None, file)
+    good = "  " + "k3Jx-9qZ_pL2mW8vR4tY" + "\n"
+    assert resolve_token("0.0.0.0", good, None) == good.strip()
 
 
 def test_with_a_token_every_request_carries_it(roots: list[Path]) -> None:
