@@ -25,8 +25,8 @@ def serve(
     token: Annotated[
         str | None,
         typer.Option(
-            help="A secret every request must carry (16 characters or more, 8 of them different); --token-file keeps it "
-            "out of `ps`.",
+            help="A secret every request must carry (16 characters or more, 8 of them different); --token-file "
+            "keeps it out of `ps`.",
             envvar="FIBERCOUPLE_SERVE_TOKEN",
             metavar="TOKEN",
         ),
