@@ -228,6 +228,54 @@ def test_resume_skips_a_damaged_checkpoint_and_names_the_file(damaged: str, tmp_
     assert "from step 100 to 250" in result.output
 
 
+@pytest.mark.parametrize("path", ["damaged", "missing manifest", "deleted"])
+def test_a_resume_from_an_older_checkpoint_keeps_every_logged_step(path: str, tmp_path: Path) -> None:
+    import sqlite3
+
+    cfg = load_config(None, [*TINY, "agent.algo=sac", "train.total_steps=300", "train.checkpoint_every_steps=100"])
+    train(cfg, tmp_path / "run", reporter=_quiet())
+    newest = tmp_path / "run" / "checkpoints" / "step_000000300"
+    if path == "damaged":
+        (newest / "model.zip").write_bytes((newest / "model.zip").read_bytes()[:100])
+    elif path == "missing manifest":
+        (newest / "meta.json").unlink()
+    else:
+        import shutil
+
+        shutil.rmtree(newest)
+    log = tmp_path / "run" / "steps.sqlite"
+    with sqlite3.connect(log) as db:
+        before = db.execute("SELECT step, power, action_steps FROM steps WHERE step > 200 ORDER BY step").fetchall()
+    result = runner.invoke(app, ["train", "--resume", str(tmp_path / "run"), "--steps", "350"])
+    assert result.exit_code == 0, result.output
+    if path != "deleted":  # a damaged checkpoint is named as such, whatever is wrong with it
+        assert f"warning: checkpoint {newest}" in result.output and "is damaged" in result.output, result.output
+    assert "from step 200 to 350" in result.output
+    assert "the step log held 100 steps after the checkpoint (201–300); they are kept in" in result.output
+    with sqlite3.connect(log) as db:
+        kept = db.execute("SELECT step, power, action_steps FROM set_aside_steps ORDER BY step").fetchall()
+        why = db.execute("SELECT DISTINCT why FROM set_aside_steps").fetchall()
+        steps = db.execute("SELECT MIN(step), MAX(step), COUNT(*) FROM steps").fetchone()
+    assert kept == before and len(kept) == 100  # every measured step, as it was
+    assert why == [("the run resumed from step_000000200, which does not cover them",)]
+    assert steps == (1, 350, 350)  # the log's own history is the new one
+    if path != "deleted":  # the damaged folder was not written over: it is kept beside the new checkpoint
+        aside = [p.name for p in newest.parent.iterdir() if p.name.startswith("damaged-step_000000300")]
+        assert len(aside) == 1 and (newest / "meta.json").is_file()
+
+
+def test_a_checkpoint_without_its_manifest_is_named_damaged_and_refused_with_strict(tmp_path: Path) -> None:
+    train(load_config(None, [*TINY, "agent.algo=sac", "train.total_steps=200"]), tmp_path / "run", reporter=_quiet())
+    newest = tmp_path / "run" / "checkpoints" / "step_000000200"
+    (newest / "meta.json").unlink()
+    run = str(tmp_path / "run")
+    result = runner.invoke(app, ["evaluate", run, "--protocol", "episodes", "--episodes", "2"])
+    assert result.exit_code == 0, result.output
+    assert f"warning: checkpoint {newest} is damaged: its meta.json is missing; it is skipped" in result.output
+    strict = runner.invoke(app, ["evaluate", run, "--strict", "--protocol", "episodes", "--episodes", "2"])
+    assert strict.exit_code == 1 and "--strict: refused" in strict.output, strict.output
+
+
 def test_commands_that_load_a_run_say_which_step_they_used_when_the_newest_is_damaged(tmp_path: Path) -> None:
     train(load_config(None, [*TINY, "agent.algo=sac", "train.total_steps=200"]), tmp_path / "run", reporter=_quiet())
     newest = tmp_path / "run" / "checkpoints" / "step_000000200" / "model.zip"

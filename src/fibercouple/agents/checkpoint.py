@@ -27,6 +27,7 @@ import os
 import pickle
 import random
 import shutil
+import time
 import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -259,8 +260,26 @@ def find_checkpoint(
             if on_damaged is not None:
                 on_damaged(f"{err}; it is skipped")  # a sentence: whoever shows it gives it its prefix
             continue
+        # A folder of a newer step without its manifest: written to the end once (a manifest is written last, and
+        # a folder only renamed into place after it), then damaged — never a checkpoint still being written.
+        for orphan in _without_manifest(checkpoints_dir, info.step):
+            if on_damaged is not None:
+                on_damaged(f"checkpoint {orphan} is damaged: its meta.json is missing; it is skipped")
         return info
     raise CheckpointError(f"every checkpoint in {checkpoints_dir} is damaged: " + "; ".join(damaged))
+
+
+def _without_manifest(checkpoints_dir: Path, after_step: int) -> list[Path]:
+    """Checkpoint folders of a step after ``after_step`` that lack their ``meta.json``, newest first."""
+    found = []
+    for child in checkpoints_dir.iterdir():
+        if child.name.startswith(PREFIX) and not (child / "meta.json").is_file():
+            try:
+                if int(child.name[len(PREFIX) :]) > after_step:
+                    found.append(child)
+            except ValueError:
+                continue
+    return sorted(found, reverse=True)
 
 
 def verify_checkpoint(info: CheckpointInfo) -> None:
@@ -315,13 +334,28 @@ def write_checkpoint(
         shutil.rmtree(tmp, ignore_errors=True)  # a full disk, say: the folder stays as it was
         raise
     if final.exists():
-        shutil.rmtree(final)
+        _replace_existing(final)
     os.replace(tmp, final)
     _fsync_dir(checkpoints_dir)
     for old in list_checkpoints(checkpoints_dir)[:-keep]:
         shutil.rmtree(old.path, ignore_errors=True)
     clean_incomplete(checkpoints_dir)
     return CheckpointInfo(step, final)
+
+
+def _replace_existing(final: Path) -> None:
+    """Make room for a new checkpoint of ``final``'s step.
+
+    An intact one (the state a resume started from, written again) is replaced; a damaged one is kept beside,
+    renamed, since its files may still be the only copy of its steps.
+    """
+    try:
+        verify_checkpoint(CheckpointInfo(int(final.name[len(PREFIX) :]), final))
+    except (CheckpointError, ValueError):
+        aside = final.with_name(f"damaged-{final.name}-{time.strftime('%Y%m%d-%H%M%S')}")
+        os.replace(final, aside)
+        return
+    shutil.rmtree(final)
 
 
 def _write_contents(tmp: Path, model: BaseAlgorithm, contents: dict[str, Any]) -> None:

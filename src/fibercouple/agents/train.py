@@ -381,8 +381,18 @@ def _build_model(
             load_replay_buffers(buffer, checkpoint.path)
         envs.load_states(state)
         assert log.steplog is not None
-        log.steplog.truncate_after(checkpoint.step)
+        moved, first, last = log.steplog.set_aside_after(
+            checkpoint.step, f"the run resumed from {checkpoint.path.name}, which does not cover them"
+        )
         log.event("resume", f"resumed from {checkpoint.path.name}", checkpoint.step, show=False)
+        if moved:
+            log.event(
+                "note",
+                f"note: the step log held {moved} steps after the checkpoint ({first}–{last}); they are kept in "
+                f"{opened.run.steplog_path}, table set_aside_steps (with their episodes and evaluations), and the run "
+                f"goes on from step {checkpoint.step}",
+                checkpoint.step,
+            )
     if isinstance(envs.train, LearnWhileMoving):
         envs.train.attach(model)
     log.step = lambda: int(model.num_timesteps)

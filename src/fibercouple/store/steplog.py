@@ -1,8 +1,9 @@
 """A crash-safe log of every step, episode and evaluation of a run, in SQLite.
 
 Rows are committed as they happen (SQLite in WAL mode), so a crash or a killed process loses nothing that was
-logged. When a run resumes from a checkpoint, :meth:`StepLog.truncate_after` drops the rows of the steps that the
-checkpoint does not cover, so the log always describes one consistent history.
+logged. When a run resumes from a checkpoint older than its last logged step, :meth:`StepLog.set_aside_after` moves
+the rows that the checkpoint does not cover into tables of their own, so the log describes one consistent history and
+no measured step is ever lost.
 """
 
 from __future__ import annotations
@@ -226,12 +227,31 @@ class StepLog:
             {"wall_time": now, "step": step, "kind": kind, "message": message},
         )
 
-    def truncate_after(self, step: int) -> None:
-        """Forget what happened after training step ``step`` (a resume from the checkpoint at ``step``)."""
+    def set_aside_after(self, step: int, why: str) -> tuple[int, int, int]:
+        """Move what happened after training step ``step`` into tables of its own; nothing is deleted.
+
+        A resume from the checkpoint at ``step`` calls it. The rows go to ``set_aside_steps``,
+        ``set_aside_episodes`` and ``set_aside_evaluations`` (the same columns, plus ``set_aside_at`` and ``why``),
+        so that the log's own tables describe one history and the measurements of the other are kept.
+
+        :returns: the number of steps moved and their first and last step (0, 0, 0: none).
+        """
+        first, last, count = self._db.execute(
+            "SELECT COALESCE(MIN(step), 0), COALESCE(MAX(step), 0), COUNT(*) FROM steps WHERE step > ?", (step,)
+        ).fetchone()
+        now = datetime.now(UTC).isoformat(timespec="seconds")
         with self._db:
-            self._db.execute("DELETE FROM steps WHERE step > ?", (step,))
-            self._db.execute("DELETE FROM episodes WHERE end_step > ?", (step,))
-            self._db.execute("DELETE FROM evaluations WHERE step > ?", (step,))
+            for table, column in (("steps", "step"), ("episodes", "end_step"), ("evaluations", "step")):
+                aside = f"set_aside_{table}"
+                self._db.execute(
+                    f"CREATE TABLE IF NOT EXISTS {aside} AS SELECT *, '' AS set_aside_at, '' AS why FROM {table} "
+                    "WHERE 0"
+                )
+                self._db.execute(
+                    f"INSERT INTO {aside} SELECT *, ?, ? FROM {table} WHERE {column} > ?", (now, why, step)
+                )
+                self._db.execute(f"DELETE FROM {table} WHERE {column} > ?", (step,))
+        return int(count), int(first), int(last)
 
     def query(self, sql: str, params: Sequence[Any] = ()) -> list[tuple[Any, ...]]:
         """The rows of a read query."""
