@@ -130,4 +130,7 @@ class CheckpointError(RunError):
 
 
 class RunAbortedError(RunError):
-    """Training stopped on a bench error (device, laser, reset, safety); the message says how to continue."""
+    """A run or a hold stopped on a bench or disk error (device, laser, reset, safety, a full disk).
+
+    The message says how to continue.
+    """

@@ -12,7 +12,9 @@ back to neutral (which follows the table) and searches for light there.
 from __future__ import annotations
 
 import contextlib
+import errno
 import math
+import sqlite3
 import sys
 import time
 from collections.abc import Callable
@@ -30,7 +32,7 @@ from fibercouple.config import Config, save_config
 from fibercouple.env.fiber_env import fiber_env
 from fibercouple.episodes import Policy, run_episode
 from fibercouple.episodes.evaluation import distribution
-from fibercouple.errors import ConfigError, FiberCoupleError
+from fibercouple.errors import ConfigError, FiberCoupleError, RunAbortedError
 from fibercouple.locks import ProcessLock
 from fibercouple.plots.holding import plot_holding
 from fibercouple.stops import stop_signal, stop_words
@@ -258,6 +260,18 @@ def _hold(
         with contextlib.suppress(FiberCoupleError):
             inner.guard.stop()
         log.event(session.now(), "error", str(err))
+    except (OSError, sqlite3.OperationalError) as err:
+        # The folder could not be written (a full disk, a quota, a file system gone read-only): the table stops,
+        # and the session ends as any other error does, with what still fits written.
+        with contextlib.suppress(FiberCoupleError):
+            inner.guard.stop()
+        session.stopped_by = "error"
+        error = RunAbortedError(
+            f"the hold's folder {out_dir} could not be written ({_disk_words(err)}); every axis was told to stop. "
+            "Free some space, then start the hold again"
+        )
+        with contextlib.suppress(OSError, sqlite3.Error):
+            log.event(session.now(), "error", str(error))
     if events is not None:
         events.attach(None)
     summary = session.summary(str(error) if error is not None else None)
@@ -268,12 +282,24 @@ def _hold(
         elif session.stopped_by == "duration":
             alerter.send("finished", _final_line(summary), hours=summary.hours)
     spans = [(r.start_time_s, r.end_time_s) for r in session.records]
-    summary.files = [str(p) for p in _write_outputs(log, summary, settings, out_dir, name, spans)]
-    log.close()
+    try:
+        summary.files = [str(p) for p in _write_outputs(log, summary, settings, out_dir, name, spans)]
+    except (OSError, sqlite3.Error) as err:
+        if error is None:
+            raise
+        line.message(f"the summary and the plot could not be written either ({_disk_words(err)})")
+    with contextlib.suppress(OSError, sqlite3.Error):
+        log.close()
     line.message(_final_line(summary))
     if error is not None:
         raise error
     return summary
+
+
+def _disk_words(err: OSError | sqlite3.Error) -> str:
+    if isinstance(err, OSError) and err.errno in (errno.ENOSPC, errno.EDQUOT):
+        return "the disk is full"
+    return str(err.strerror if isinstance(err, OSError) and err.strerror else err)
 
 
 class _Session:

@@ -194,3 +194,38 @@ def test_the_laser_s_pauses_count_neither_as_coupled_nor_as_lost_time() -> None:
     # Dark through the whole below span: only coupled time is left.
     assert fraction_above(readings, 0.85, 30.0, [(10.0, 20.0)]) == pytest.approx(1.0)
     assert fraction_above(readings, 0.85, 30.0, [(2.0, 4.0), (25.0, 30.0)]) == pytest.approx(13 / 23)
+
+
+def test_a_hold_on_a_full_disk_ends_in_a_sentence_with_a_fault_alert_and_its_axes_stopped(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from fibercouple.alerts import Alerter
+    from fibercouple.errors import RunAbortedError
+
+    cfg = make_cfg("seed=3", "testbed.drift_steps_per_s=[20, 0, 0, 0]")
+    original = HoldLog.reading
+    written = [0]
+
+    def full_after_30(self: HoldLog, time_s: float, power: float, phase: str = "watch") -> None:
+        written[0] += 1
+        if written[0] > 30:
+            raise sqlite3.OperationalError("database or disk is full")
+        original(self, time_s, power, phase)
+
+    monkeypatch.setattr(HoldLog, "reading", full_after_30)
+    env = make_env(cfg)
+    stops: list[int] = []
+    guard = fiber_env(env).guard
+    real_stop = guard.stop
+    monkeypatch.setattr(guard, "stop", lambda: (stops.append(1), real_stop())[1])
+    alerter = Alerter(None)
+    settings = HoldSettings(threshold=0.85, recouple_goal=0.9, period_s=10.0, duration_s=3600.0)
+    with pytest.raises(
+        RunAbortedError, match=r"could not be written \(database or disk is full\); every axis was told"
+    ):
+        hold_coupling(env, make_aligner(cfg, np.random.default_rng(0)), settings, tmp_path / "h", seed=3,
+                      stream=io.StringIO(), alerter=alerter)  # fmt: skip
+    assert stops  # the table stopped before anything else
+    assert [a["kind"] for a in alerter.sent] == ["fault"] and "disk is full" in alerter.sent[0]["message"]
+    summary = json.loads((tmp_path / "h" / "summary.json").read_text())  # what still fits is written
+    assert summary["stopped_by"] == "error" and "disk is full" in summary["error"]
