@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -104,6 +105,14 @@ def check_state_path(path: Path) -> None:
         raise ConfigError(f"--state {path}: its folder {parent} does not exist")
     if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
         raise ConfigError(f"--state {path} cannot be written (no permission): the learned state would be lost")
+    try:  # the permissions say yes; the file system must too (read-only, full, a quota): write a probe
+        with tempfile.NamedTemporaryFile(dir=parent, prefix=f".{path.name}.probe-"):
+            pass
+    except OSError as err:
+        raise ConfigError(
+            f"--state {path} cannot be written ({err.strerror or err}): the learned state would be lost; nothing "
+            "was moved"
+        ) from None
 
 
 def save_state(aligner: Aligner | dict[str, Any], path: Path) -> Path:

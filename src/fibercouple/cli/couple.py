@@ -186,7 +186,10 @@ def align(
     finally:
         env.close()
         if state is not None:
-            save_state(policy, state)
+            try:
+                save_state(policy, state)
+            except OSError as err:  # checked at the start; the disk can still fill since
+                fail(f"--state {state}: the aligner's state could not be written ({err.strerror or err})")
     clock = "s" if on_table else "s on the testbed's clock"
     kept = f"; state saved to {state}" if state is not None else ""
     if result.reached:

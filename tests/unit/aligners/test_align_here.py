@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import re
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 from typer.testing import CliRunner
 
 from fibercouple.aligners import make_aligner
@@ -83,3 +85,19 @@ def test_in_the_dark_the_papers_reset_finds_light_first() -> None:
     assert "is below reset.neutral_below_power=0.09: the paper's reset first" in lines[0]
     found = float(re.match(r"start: P (\d\.\d+)", lines[1]).group(1))  # type: ignore[union-attr]
     assert found >= 0.09 and result.moves >= 1
+
+
+def test_a_state_file_the_file_system_will_not_take_is_refused_before_anything_moves(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import errno
+    import tempfile
+
+    def read_only(*args: Any, **kwargs: Any) -> Any:
+        raise OSError(errno.EROFS, "Read-only file system")
+
+    monkeypatch.setattr(tempfile, "NamedTemporaryFile", read_only)
+    result = CliRunner().invoke(app, ["align", "--goal", "0.85", "--state", str(tmp_path / "aligner.json")])
+    assert result.exit_code == 2, result.output
+    assert "--state" in result.output and "cannot be written (Read-only file system)" in result.output
+    assert "nothing was moved" in result.output and "align:" not in result.output  # refused before the aligner ran
