@@ -146,11 +146,23 @@ def load_state(aligner: Aligner, path: Path, setting: str = "--state") -> None:
         )
     try:
         data: Any = json.loads(raw, object_hook=_tagged)
-    except (UnicodeDecodeError, ValueError) as err:
-        raise ConfigError(f"{setting} {path} cannot be read as an aligner state ({err})") from None
-    if not isinstance(data, dict) or data.get("format") != _MAGIC:
+    except (UnicodeDecodeError, ValueError, TypeError, RecursionError) as err:
+        raise ConfigError(
+            f"{setting} {path} cannot be read as an aligner state ({type(err).__name__}: {err})"
+        ) from None
+    if not isinstance(data, dict) or data.get("format") != _MAGIC or not isinstance(data.get("state"), dict):
         raise ConfigError(f"{setting} {path} is not an aligner state written by fibercouple align")
-    aligner.load_state_dict(data["state"])
+    try:
+        aligner.load_state_dict(data["state"])
+        aligner.check_state()
+    except ConfigError:
+        raise
+    except (KeyError, IndexError, TypeError, ValueError, AttributeError, OverflowError, RecursionError,
+            np.linalg.LinAlgError) as err:  # fmt: skip
+        raise ConfigError(
+            f"{setting} {path} holds an aligner state that cannot be used ({type(err).__name__}: {str(err)[:200]}): "
+            f"delete it (or give another file) and the next `fibercouple align --state` learns the table again"
+        ) from None
 
 
 def _plain(value: Any) -> Any:
@@ -166,8 +178,14 @@ def _plain(value: Any) -> Any:
     return value
 
 
+#: The dtypes a state file's arrays may have: numbers only (an object array would be no array of figures).
+_DTYPES = {"float64", "float32", "int64", "int32", "bool"}
+
+
 def _tagged(obj: dict[str, Any]) -> Any:
     if "__ndarray__" in obj:
+        if str(obj.get("dtype")) not in _DTYPES:
+            raise ValueError(f"an array of dtype {obj.get('dtype')!r} (expected one of {', '.join(sorted(_DTYPES))})")
         array = np.asarray(obj["__ndarray__"], dtype=np.dtype(obj["dtype"]))
         return array.reshape(obj["shape"])
     return obj

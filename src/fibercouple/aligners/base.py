@@ -187,6 +187,17 @@ class Aligner(Policy):
             self.play.load_state_dict(state["play"])
         self.load_learned_state(state)
 
+    def check_state(self) -> None:
+        """After :meth:`load_state_dict`: that what was loaded can be used (shapes, finite figures).
+
+        :raises ValueError: naming what does not fit.
+        """
+        n = self.n_axes
+        if np.shape(self.counters) != (n,) or not np.all(np.isfinite(self.counters)):
+            raise ValueError(f"counters {np.asarray(self.counters).tolist()!r}: expected {n} finite positions")
+        if not (np.isfinite(self.power) and np.isfinite(self.goal)):
+            raise ValueError(f"power {self.power!r} and goal {self.goal!r}: expected finite numbers")
+
     def learned_state(self) -> dict[str, Any]:
         """What this aligner learned about the table (none by default)."""
         return {}

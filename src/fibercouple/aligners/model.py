@@ -541,6 +541,34 @@ class SeparableAligner(Aligner):
             self._fit()
 
     # -- state -------------------------------------------------------------------------------------------------
+    def check_state(self) -> None:
+        """See :meth:`Aligner.check_state`: the model's arrays fit the axes, and a fit of its data goes through."""
+        super().check_state()
+        n = self.n_axes
+        size = 1 + n + (n * (n + 1) // 2 if self.fits_curvature else 0)
+        shapes = {
+            "h": (n, n),
+            "h_fit": (n, n),
+            "optimum": (n,),
+            "optimum_cov": (n, n),
+            "h_var": (n * (n + 1) // 2,),
+            "normal": (size, size),
+            "jacobian": (n, size),
+        }
+        for name, shape in shapes.items():
+            _check_array(name, getattr(self, name), shape)
+        for name in ("reference", "optimum_prior"):
+            if getattr(self, name) is not None:
+                _check_array(name, getattr(self, name), (n,))
+        if np.any(self.h_var <= 0) or np.any(np.linalg.eigvalsh(0.5 * (self.h + self.h.T)) <= 0):
+            raise ValueError("h: expected a positive-definite curvature with positive variances")
+        for z, y, w in self.points:
+            _check_array("a point", z, (n,))
+            if not (np.isfinite(y) and 0 <= w <= 1):
+                raise ValueError(f"a point's log-power {y!r} or weight {w!r}: expected finite, weight in [0, 1]")
+        if self.points and self.reference is not None:
+            self._fit()  # the loaded data must fit: a state that cannot would fail at the first move instead
+
     def learned_state(self) -> dict[str, Any]:
         """The reference point, the optimum and its prior, this episode's data, and H with its uncertainty."""
         return {
@@ -584,6 +612,12 @@ class SeparableAligner(Aligner):
         self.valley_probe = bool(state.get("valley_probe", False))
         self.start_power = float(state.get("start_power", 0.0))
         self.dithers = [(int(a), int(b), float(p)) for a, b, p in state.get("dithers", [])]
+
+
+def _check_array(name: str, value: Any, shape: tuple[int, ...]) -> None:
+    array = np.asarray(value, dtype=np.float64)
+    if array.shape != shape or not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} of shape {array.shape}: expected finite figures of shape {shape}")
 
 
 class QuadraticAligner(SeparableAligner):
@@ -640,6 +674,15 @@ class QuadraticAligner(SeparableAligner):
     def learned_state(self) -> dict[str, Any]:
         """The separable state plus the remembered episodes."""
         return {**super().learned_state(), "memory": [[(z.copy(), y, w) for z, y, w in e] for e in self.memory]}
+
+    def check_state(self) -> None:
+        """See :meth:`SeparableAligner.check_state`; the remembered episodes' points too."""
+        super().check_state()
+        for episode in self.memory:
+            for z, y, _ in episode:
+                _check_array("a remembered point", z, (self.n_axes,))
+                if not np.isfinite(y):
+                    raise ValueError(f"a remembered point's log-power {y!r}: expected a finite number")
 
     def load_learned_state(self, state: dict[str, Any]) -> None:
         """Restore :meth:`learned_state`."""

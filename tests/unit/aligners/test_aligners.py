@@ -189,3 +189,66 @@ def test_a_state_file_is_json_that_round_trips_and_a_pickle_is_never_read(tmp_pa
     with pytest.raises(ConfigError, match="a pickle, which can run code when read"):
         load_state(again, crafted)
     assert not (tmp_path / "ran").exists()
+
+
+def _crafted(good: dict[str, Any], kind: str) -> Any:
+    import copy
+
+    state = copy.deepcopy(good)
+    inner = state["state"]
+    if kind == "missing key":
+        del inner["h"]
+    elif kind == "wrong shape":
+        inner["h"] = {"__ndarray__": [[1.0, 0.0], [0.0, 1.0]], "dtype": "float64", "shape": [2, 2]}
+    elif kind == "not an array":
+        inner["optimum"] = "somewhere"
+    elif kind == "nan":
+        inner["optimum"] = {"__ndarray__": [float("nan")] * 4, "dtype": "float64", "shape": [4]}
+    elif kind == "singular curvature":
+        inner["h"] = {"__ndarray__": [[0.0] * 4] * 4, "dtype": "float64", "shape": [4, 4]}
+    elif kind == "object dtype":
+        inner["h"] = {"__ndarray__": [1, 2], "dtype": "object", "shape": [2]}
+    elif kind == "bad shape tag":
+        inner["h"] = {"__ndarray__": [1.0, 2.0], "dtype": "float64", "shape": [3, 3]}
+    elif kind == "points of another length":
+        inner["points"] = [[{"__ndarray__": [0.0, 0.0], "dtype": "float64", "shape": [2]}, 0.1, 1.0]]
+    elif kind == "points not triples":
+        inner["points"] = [[1, 2]]
+    elif kind == "rng of garbage":
+        inner["rng"] = {"bit_generator": "PCG64", "state": "x"}
+    elif kind == "state a list":
+        state["state"] = [1, 2, 3]
+    elif kind == "memory garbage":
+        inner["memory"] = [[["x", "y", "z"]]]
+    elif kind == "episodes text":
+        inner["episodes"] = "many"
+    elif kind == "huge number":
+        inner["power"] = 10**400
+    elif kind == "weight out of range":
+        inner["points"][0][2] = 7.0
+    elif kind == "deep":
+        return "[" * 100_000 + "]" * 100_000
+    return state
+
+
+@pytest.mark.parametrize(
+    "kind",
+    ["missing key", "wrong shape", "not an array", "nan", "singular curvature", "object dtype", "bad shape tag",
+     "points of another length", "points not triples", "rng of garbage", "state a list", "memory garbage",
+     "episodes text", "huge number", "weight out of range", "deep"],
+)  # fmt: skip
+def test_a_crafted_state_file_is_refused_with_a_sentence(kind: str, tmp_path: Path) -> None:
+    from fibercouple.aligners.align import align_now, load_state, save_state
+
+    cfg = Config()
+    first = make_aligner(cfg, np.random.default_rng(0), "quadratic")
+    align_now(make_env(cfg), first, 0.9, 2, seed=0, echo=lambda line: None, from_reset=True)
+    good = json.loads(save_state(first, tmp_path / "good.json").read_text())
+    crafted = _crafted(good, kind)
+    path = tmp_path / "crafted.json"
+    path.write_text(crafted if isinstance(crafted, str) else json.dumps(crafted))
+    with pytest.raises(
+        ConfigError,
+        match=r"^--state .*crafted\.json (holds an aligner state that cannot be used|cannot be read as an aligner state|is not an aligner state)",
+    ):
+        load_state(make_aligner(cfg, np.random.default_rng(1), "quadratic"), path)
