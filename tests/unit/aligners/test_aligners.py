@@ -247,8 +247,6 @@ def test_a_crafted_state_file_is_refused_with_a_sentence(kind: str, tmp_path: Pa
     crafted = _crafted(good, kind)
     path = tmp_path / "crafted.json"
     path.write_text(crafted if isinstance(crafted, str) else json.dumps(crafted))
-    with pytest.raises(
-        ConfigError,
-        match=r"^--state .*crafted\.json (holds an aligner state that cannot be used|cannot be read as an aligner state|is not an aligner state)",
-    ):
+    refused = r"(holds an aligner state that cannot be used|cannot be read as an aligner state|is not an aligner state)"
+    with pytest.raises(ConfigError, match=rf"^--state .*crafted\.json {refused}"):
         load_state(make_aligner(cfg, np.random.default_rng(1), "quadratic"), path)
