@@ -517,3 +517,23 @@ def test_an_emptied_or_damaged_step_log_is_said_kept_aside_and_the_run_goes_on(t
     assert "It is kept as" in resumed.output and f"done: 300 steps in {run}" in resumed.output
     kept = list(run.glob("steps.sqlite.damaged-*"))
     assert len(kept) == 1 and kept[0].read_bytes().startswith(b"this is not a database")
+
+
+def test_a_step_log_with_a_garbage_page_is_a_sentence_and_the_resume_keeps_it(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    train(load_config(None, [*TINY, "agent.algo=sac", "train.total_steps=200"]), run, reporter=_quiet())
+    for leftover in ("steps.sqlite-wal", "steps.sqlite-shm"):
+        (run / leftover).unlink(missing_ok=True)
+    log = bytearray((run / "steps.sqlite").read_bytes())
+    page = 4096
+    assert len(log) > 4 * page
+    log[3 * page : 4 * page] = b"A" * page  # one page of the steps turned to garbage; the header still reads
+    (run / "steps.sqlite").write_bytes(bytes(log))
+    said = runner.invoke(app, ["plot", str(run), "--out", str(tmp_path / "p.png")])
+    assert said.exit_code == 1 and "is damaged" in said.output and "Traceback" not in said.output, said.output
+    resumed = runner.invoke(app, ["train", "--resume", str(run), "--steps", "300"])
+    assert resumed.exit_code == 0, resumed.output
+    assert "is damaged" in resumed.output and "It is kept as" in resumed.output
+    kept = list(run.glob("steps.sqlite.damaged-*"))
+    # Kept as it was: every page past SQLite's 100-byte file header (whose change counter an open may bump).
+    assert len(kept) == 1 and kept[0].read_bytes()[100:] == bytes(log)[100:]

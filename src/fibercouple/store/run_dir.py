@@ -96,6 +96,7 @@ class RunDir:
             return 0
         log = StepLog(self.steplog_path)
         try:
+            log.check_intact()  # a garbage page is found here, before a resume writes into the log
             return int(log.query("SELECT COUNT(*) FROM steps")[0][0])
         finally:
             log.close()

@@ -254,8 +254,34 @@ class StepLog:
         return int(count), int(first), int(last)
 
     def query(self, sql: str, params: Sequence[Any] = ()) -> list[tuple[Any, ...]]:
-        """The rows of a read query."""
-        return list(self._db.execute(sql, params))
+        """The rows of a read query.
+
+        :raises DamagedLogError: a page of the log that SQLite cannot read (found only when a query reaches it).
+        """
+        try:
+            return list(self._db.execute(sql, params))
+        except sqlite3.DatabaseError as err:
+            if isinstance(err, sqlite3.OperationalError) and "malformed" not in str(err):
+                raise  # a query of the caller's, not the file's fault
+            raise self._damaged(err) from None
+
+    def check_intact(self) -> None:
+        """Read every page of the log (SQLite's quick check): a damaged one is found before anything is written.
+
+        :raises DamagedLogError: naming what SQLite found.
+        """
+        try:
+            found = [row[0] for row in self._db.execute("PRAGMA quick_check(3)")]
+        except sqlite3.DatabaseError as err:
+            raise self._damaged(err) from None
+        if found != ["ok"]:
+            raise self._damaged("; ".join(str(f) for f in found))
+
+    def _damaged(self, what: object) -> DamagedLogError:
+        return DamagedLogError(
+            f"the step log {self.path} is damaged ({what}); nothing was changed in it. `fibercouple train --resume` "
+            "keeps it aside and continues from the last checkpoint with a new log"
+        )
 
     def close(self) -> None:
         """Close the database (every row is already committed)."""
