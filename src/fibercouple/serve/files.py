@@ -48,14 +48,14 @@ def regular_file(folder: Path, name: str) -> Path | None:
         ``..``, an absolute name, a folder or a device gives None.
     """
     parts = name.split("/")
-    if len(parts) > 2 or "\\" in name or any(part in ("", ".", "..") for part in parts):
-        return None
+    if len(parts) > 2 or "\\" in name or "\x00" in name or any(part in ("", ".", "..") for part in parts):
+        return None  # (a NUL byte is no file name the OS can hold)
     path = folder
     for depth, part in enumerate(parts, 1):
         path = path / part
         try:
             mode = os.lstat(path).st_mode
-        except OSError:
+        except (OSError, ValueError):
             return None
         if not (stat.S_ISREG(mode) if depth == len(parts) else stat.S_ISDIR(mode)):
             return None

@@ -248,3 +248,6 @@ def test_no_crafted_file_fails_the_list_each_shows_as_its_own_entry(tmp_path: Pa
         for crafted in ("0/good%00x", "0/%00", "0/good/..%00"):
             status, _, _ = get(f"{url}/api/entry?id={crafted}")
             assert status in (400, 404)
+        for name in ("config.toml%00", "%00", "sub%00/x"):
+            status, _, _ = get(f"{url}/api/file?id=0/good&name={name}")
+            assert status in (400, 404), name
