@@ -253,7 +253,8 @@ class LabBench:
         finally:
             sampling.clear()
             for thread in samplers:
-                thread.join(timeout=5)
+                if thread.ident is not None:  # a stop can land while the threads start: only started ones end
+                    thread.join(timeout=5)
             self._in_move = False
         duration = time.monotonic() - start
         if self.cfg.settle_s:
