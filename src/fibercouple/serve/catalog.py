@@ -24,8 +24,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from fibercouple.serve import files
 from fibercouple.serve.files import (
     UnreadableFileError,
@@ -36,7 +34,6 @@ from fibercouple.serve.files import (
     read_toml,
     regular_file,
 )
-from fibercouple.store.holdlog import fraction_above
 
 KINDS = ("commission", "study", "hold", "run", "episodes")
 STATES = ("running", "finished", "stopped", "failed")
@@ -320,22 +317,19 @@ def hold_settings(folder: Path) -> dict[str, Any]:
 def _summarise_hold(entry: Entry) -> None:
     entry.summary = hold_settings(entry.folder)
     summary = read_json(entry.folder, "summary.json")
+    threshold = entry.summary.get("threshold")
     with open_log(entry.folder, "hold.sqlite") as db:
         names = files.tables(db)
-        readings = (
-            db.execute("SELECT time_s, power FROM readings ORDER BY rowid").fetchall() if "readings" in names else []
-        )
+        series = _hold_series(db, threshold) if "readings" in names else None
         recouplings = db.execute("SELECT COUNT(*) FROM recouplings").fetchone()[0] if "recouplings" in names else 0
-    figures: dict[str, Any] = {"readings": len(readings), "recouplings": int(recouplings)}
-    if readings:
-        rows = np.asarray(readings, dtype=np.float64)
-        figures["power"] = _finite(rows[-1, 1])
-        figures["hours"] = _finite((rows[-1, 0] - rows[0, 0]) / 3600)
-        threshold = entry.summary.get("threshold")
+    figures: dict[str, Any] = {"readings": series["count"] if series else 0, "recouplings": int(recouplings)}
+    if series and series["count"]:
+        figures["power"] = _finite(series["last_power"])
+        figures["hours"] = _finite((series["last_s"] - series["first_s"]) / 3600)
         if isinstance(summary, dict) and _finite(summary.get("fraction_above")) is not None:
             figures["fraction_above"] = _finite(summary["fraction_above"])
         elif threshold is not None:
-            figures["fraction_above"] = _finite(fraction_above(rows, threshold))
+            figures["fraction_above"] = _finite(series["fraction_above"])
     entry.figures = figures
     if lock_held(entry.folder):
         entry.state = "running"
@@ -343,6 +337,33 @@ def _summarise_hold(entry: Entry) -> None:
         entry.state = {"duration": "finished", "error": "failed"}.get(str(summary.get("stopped_by")), "stopped")
     else:
         entry.state = "stopped"  # the process ended without its summary: killed, or the machine went down
+
+
+def _hold_series(db: Any, threshold: float | None) -> dict[str, Any]:
+    """Count, first and last time, last power and share of time at or above ``threshold`` of a hold's readings.
+
+    Reduced in SQLite: a week or a month of readings is never loaded into memory. Each reading holds until the next,
+    as :func:`fibercouple.store.holdlog.fraction_above` counts it.
+    """
+    count, first_s, last_s = db.execute("SELECT COUNT(*), MIN(time_s), MAX(time_s) FROM readings").fetchone()
+    out: dict[str, Any] = {"count": int(count or 0), "first_s": first_s, "last_s": last_s}
+    if not out["count"]:
+        return out
+    out["last_power"] = db.execute("SELECT power FROM readings ORDER BY rowid DESC LIMIT 1").fetchone()[0]
+    out["fraction_above"] = None
+    th = _finite(threshold)
+    if th is not None:
+        above, total = db.execute(
+            "SELECT SUM(CASE WHEN power >= ? THEN span ELSE 0 END), SUM(span) FROM (SELECT power, "
+            "COALESCE(LEAD(time_s) OVER (ORDER BY rowid), time_s) - time_s AS span FROM readings)",
+            (th,),
+        ).fetchone()
+        if total is not None and total > 0:
+            out["fraction_above"] = above / total
+        else:
+            first = db.execute("SELECT power FROM readings ORDER BY rowid LIMIT 1").fetchone()[0]
+            out["fraction_above"] = float(first is not None and first >= th)
+    return out
 
 
 def _summarise_study(entry: Entry) -> None:

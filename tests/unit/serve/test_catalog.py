@@ -251,3 +251,24 @@ def test_no_crafted_file_fails_the_list_each_shows_as_its_own_entry(tmp_path: Pa
         for name in ("config.toml%00", "%00", "sub%00/x"):
             status, _, _ = get(f"{url}/api/file?id=0/good&name={name}")
             assert status in (400, 404), name
+
+
+def test_a_holds_figures_are_reduced_in_sqlite_as_the_hold_counts_them(tmp_path: Path) -> None:
+    from fibercouple.serve.catalog import _hold_series
+    from fibercouple.store.holdlog import fraction_above
+
+    rng = np.random.default_rng(5)
+    times = np.cumsum(rng.uniform(5.0, 15.0, 5000))
+    powers = rng.uniform(0.7, 0.95, 5000)
+    with sqlite3.connect(tmp_path / "hold.sqlite") as db:
+        db.execute("CREATE TABLE readings (time_s REAL, power REAL, phase TEXT)")
+        db.executemany("INSERT INTO readings VALUES (?, ?, 'watch')", zip(times.tolist(), powers.tolist(), strict=True))
+        series = _hold_series(db, 0.85)
+        single = sqlite3.connect(":memory:")
+        single.execute("CREATE TABLE readings (time_s REAL, power REAL)")
+        single.execute("INSERT INTO readings VALUES (3.0, 0.9)")
+        assert _hold_series(single, 0.85)["fraction_above"] == 1.0  # one reading: its own side of the threshold
+    expected = fraction_above(np.column_stack([times, powers]), 0.85)
+    assert series["count"] == 5000 and series["last_power"] == powers[-1]
+    assert series["first_s"] == times[0] and series["last_s"] == times[-1]
+    assert series["fraction_above"] == pytest.approx(expected, rel=1e-12)
