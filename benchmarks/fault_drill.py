@@ -1,7 +1,7 @@
 """Every fault of ``fibercouple lab emulate --fault`` during a short training on the emulated table.
 
 Usage: python benchmarks/fault_drill.py [--at-step 65] [--steps 200] [--kind kst101|kim101|picomotor8742]
-                                        [--out benchmarks/results/fault_drill.json]
+                                        [--cases-only] [--out benchmarks/results/fault_drill.json]
 
 For each fault the real drivers (pylablib, pyvisa-py) train SAC against the wire-level emulators in this process;
 the fault starts at a training step (``--at-step``). The table printed and saved:
@@ -24,10 +24,16 @@ Then the cases around the training, each with what it must do and whether it hel
 
 * a truncated newest ``model.zip`` under ``evaluate``, ``compare`` and ``hold``: each says which file is damaged and
   which step it used instead, and ``--strict`` refuses;
+* ``train --resume`` after the newest checkpoint lost its ``meta.json``, or its whole folder: it resumes from the older
+  one, keeps every logged step after it (``set_aside_steps``) and says so, and keeps the damaged folder beside;
+* a hold whose disk fills after 100 readings: every axis stopped, one sentence, a ``fault`` alert, the summary;
 * Ctrl-C right after a laser pause ended (``hold`` on the emulated table): the ``laser_resume`` event is in the log;
-* SIGTERM to ``hold`` on the emulated table: exit status 143, every axis told to stop, the summary written;
+* SIGTERM to ``hold`` on the emulated table: exit status 143, every axis told to stop, the summary written, which
+  says ``sigterm``;
 * Ctrl-C during demonstrations (``--demos quadratic:6`` on the emulated table): a checkpoint of the last whole
   demonstration, and ``--resume`` runs the rest before the agent's own steps.
+
+``--cases-only`` runs these cases without the drill of faults.
 """
 
 from __future__ import annotations
@@ -245,6 +251,90 @@ def damaged_newest_checkpoint(root: Path) -> list[CaseResult]:
     return results
 
 
+def resume_from_an_older_checkpoint(root: Path) -> list[CaseResult]:
+    """The newest checkpoint loses its meta.json, or is deleted: the resume keeps the logged steps it does not cover."""
+    import shutil
+    import sqlite3
+
+    results = []
+    for how in ("meta.json deleted", "folder deleted"):
+        cfg = load_config(
+            None,
+            ["agent.algo=sac", "agent.net_arch=[16]", "agent.device='cpu'", "train.total_steps=300",
+             "train.checkpoint_every_steps=100", "train.eval_every_steps=0"],
+        )  # fmt: skip
+        run = root / f"older-{how.split()[0]}"
+        train(cfg, run, reporter=Reporter(1, stream=io.StringIO(), live=False))
+        newest = run / "checkpoints" / "step_000000300"
+        if how == "meta.json deleted":
+            (newest / "meta.json").unlink()
+        else:
+            shutil.rmtree(newest)
+        with sqlite3.connect(run / "steps.sqlite") as db:
+            before = db.execute("SELECT step, power FROM steps WHERE step > 200 ORDER BY step").fetchall()
+        done = _command("train", "--resume", str(run), "--steps", "350")
+        with sqlite3.connect(run / "steps.sqlite") as db:
+            kept = db.execute("SELECT step, power FROM set_aside_steps ORDER BY step").fetchall()
+        said = "they are kept in" in done.stdout and (how == "folder deleted" or "is damaged" in done.stdout)
+        intact = how == "folder deleted" or any(
+            p.name.startswith("damaged-step_000000300") for p in newest.parent.iterdir()
+        )
+        held = done.returncode == 0 and kept == before and said and intact
+        results.append(
+            CaseResult(
+                f"train --resume, newest checkpoint's {how}",
+                "resume from step 200; the 100 logged steps after it kept and said; a damaged folder kept beside",
+                held,
+                f"exit {done.returncode}, {len(kept)} of {len(before)} steps kept",
+            )
+        )
+    return results
+
+
+def full_disk_hold(root: Path) -> CaseResult:
+    """A hold whose disk fills: the axes stop, one sentence, a fault alert, the summary where it fits."""
+    import sqlite3
+
+    import numpy as np
+
+    from fibercouple.alerts import Alerter
+    from fibercouple.aligners import make_aligner
+    from fibercouple.env import make_env
+    from fibercouple.errors import RunAbortedError
+    from fibercouple.holding import HoldSettings, hold_coupling
+    from fibercouple.store.holdlog import HoldLog
+
+    original, written = HoldLog.reading, [0]
+
+    def full_after_100(self: HoldLog, time_s: float, power: float, phase: str = "watch") -> None:
+        written[0] += 1
+        if written[0] > 100:
+            raise sqlite3.OperationalError("database or disk is full")
+        original(self, time_s, power, phase)
+
+    HoldLog.reading = full_after_100  # type: ignore[method-assign]
+    cfg = load_config("examples/testbed-drifting.toml", [])
+    alerter = Alerter(None)
+    settings = HoldSettings(threshold=0.85, recouple_goal=0.9, period_s=10.0, duration_s=86400.0)
+    said = ""
+    try:
+        hold_coupling(make_env(cfg), make_aligner(cfg, np.random.default_rng(0)), settings, root / "full-hold",
+                      seed=0, stream=io.StringIO(), alerter=alerter)  # fmt: skip
+    except RunAbortedError as err:
+        said = str(err)
+    finally:
+        HoldLog.reading = original  # type: ignore[method-assign]
+    alerts = [a["kind"] for a in alerter.sent]
+    summary = (root / "full-hold" / "summary.json").is_file()
+    held = "disk is full" in said and "every axis was told to stop" in said and alerts == ["fault"] and summary
+    return CaseResult(
+        "hold, the disk fills after 100 readings",
+        "every axis stopped, one sentence, a fault alert, the summary written",
+        held,
+        f"{'sentence' if said else 'no sentence'}, alerts {alerts}, summary {'written' if summary else 'missing'}",
+    )
+
+
 def _emulated_hold(root: Path, name: str) -> tuple[EmulatedLab, list[str], subprocess.Popen[str], Path]:
     lab = EmulatedLab(Config(), velocity_steps_per_s=200_000.0)
     lab.start()
@@ -311,7 +401,7 @@ def sigterm_to_hold(root: Path) -> CaseResult:
     finally:
         lab.close()
     summary = json.loads((out / "summary.json").read_text()) if (out / "summary.json").is_file() else {}
-    held = proc.returncode == 143 and all(t is not None for t in stops) and summary.get("stopped_by") == "ctrl-c"
+    held = proc.returncode == 143 and all(t is not None for t in stops) and summary.get("stopped_by") == "sigterm"
     held = held and "Traceback" not in output
     return CaseResult(
         "SIGTERM to hold on the table",
@@ -361,12 +451,13 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--kind", choices=["kst101", "kim101", "picomotor8742"], default="kst101")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/fault_drill.json"))
+    parser.add_argument("--cases-only", action="store_true", help="only the cases around the training")
     args = parser.parse_args()
     torch.set_num_threads(1)
     os.environ.setdefault("FIBERCOUPLE_LOCK_DIR", tempfile.mkdtemp(prefix="fibercouple-drill-locks-"))
     results = []
     with tempfile.TemporaryDirectory(prefix="fibercouple-drill-") as root:
-        for name, fault in DRILL:
+        for name, fault in () if args.cases_only else DRILL:
             t0 = time.monotonic()
             results.append(drill(name, fault, args.at_step, args.steps, Path(root), args.kind))
             print(f"  {name}: done in {time.monotonic() - t0:.0f} s", flush=True)
@@ -385,6 +476,8 @@ def main() -> None:
             if args.kind != "kst101"
             else (
                 damaged_newest_checkpoint,
+                resume_from_an_older_checkpoint,
+                lambda r: [full_disk_hold(r)],
                 lambda r: [ctrl_c_right_after_an_event(r)],
                 lambda r: [sigterm_to_hold(r)],
                 lambda r: [ctrl_c_during_demonstrations(r)],
