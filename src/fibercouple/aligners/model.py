@@ -203,7 +203,8 @@ class SeparableAligner(Aligner):
         peak = cfg.aligner.peak_power if cfg.aligner.peak_power is not None else cfg.testbed.amplitude
         self.log_peak = float(np.log(peak))
         self.h = np.eye(n)  # the curvature the episode starts from (σ⁻²)
-        self.h_var = self._new_table_h_var()  # its prior variance, per entry of vech(H)
+        self.unknown_h_var = self._new_table_h_var()  # vech(H)'s prior variance on a table of unknown coupling
+        self.h_var = self.unknown_h_var.copy()  # its prior variance now, per entry of vech(H)
         self.plane_tie = self._plane_tie()
         self.h_fit = self.h.copy()  # this episode's fitted curvature
         self.reference: NDArray[np.float64] | None = None  # counters that z is measured from (steps)
@@ -314,12 +315,9 @@ class SeparableAligner(Aligner):
         y = np.array([p[1] for p in self.points])
         base_w = np.array([p[2] for p in self.points])
         h0 = self.h
-        columns = [np.ones((len(y), 1)), z]
-        if self.fits_curvature:
-            columns.append(_vech_design(z))
-        else:
+        design = self._design_rows(z)
+        if not self.fits_curvature:
             y = y + 0.5 * np.einsum("ji,ik,jk->j", z, h0, z)
-        design = np.hstack(columns)
         size = 1 + n + n_h
         prior_mean = np.zeros(size)
         prior_precision = np.zeros((size, size))
@@ -350,7 +348,7 @@ class SeparableAligner(Aligner):
                 break
             # A model whose peak is above the table's is extrapolating: the peak is a reading at its optimum (a
             # row of the design at z*, whose linearisation is exact there as the model is stationary at z*).
-            row = np.concatenate([[1.0], optimum, _vech_design(optimum[None, :])[0]])[: design.shape[1]]
+            row = self._design_rows(optimum[None, :])[0]
             target = self.log_peak if self.fits_curvature else self.log_peak + 0.5 * optimum @ h0 @ optimum
             weight = (LOG_NOISE / PEAK_SD) ** 2
             theta, normal = _robust_fit(
@@ -420,7 +418,7 @@ class SeparableAligner(Aligner):
         if wide and self.optimum_prior is None:
             target = self._look_ahead(z_now, whitened_cov, inverse_root)
         elif wide and missing > PROBE_ABOVE_SIGMA:
-            direction, spread = self._best_probe(whitened_cov, root)
+            direction, spread = self._best_probe(whitened_cov, root, inverse_root)
             # The missing distance, shared among the directions still unsure.
             size = float(np.clip(missing / np.sqrt(wide), MIN_PROBE_SIGMA, max(spread, MIN_PROBE_SIGMA)))
             sign = 1.0 if self.rng.random() < 0.5 else -1.0
@@ -489,14 +487,13 @@ class SeparableAligner(Aligner):
         return self.play.mirror_steps(command) / self.width_steps
 
     def _best_probe(
-        self, whitened_cov: NDArray[np.float64], root: NDArray[np.float64]
+        self, whitened_cov: NDArray[np.float64], root: NDArray[np.float64], inverse_root: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], float]:
         """The probe direction (σ units, unit length in the metric of H) whose slice tells the most, and its sd.
 
         Among the eigenvectors of the optimum's uncertainty and the axes and diagonals, the one whose uncertainty
         times the squared length a move can go along it (within a_max, up to that uncertainty) is largest.
         """
-        _, inverse_root = _matrix_root(self.h_fit)
         _, vectors = np.linalg.eigh(whitened_cov)
         unit = root @ self.directions.T
         unit = unit / np.linalg.norm(unit, axis=0)
@@ -536,7 +533,7 @@ class SeparableAligner(Aligner):
                 f"moves {first}–{self.moves} undo each other at P {move.settled:.3f} (period {2 if period_2 else 3}): "
                 "the coupling is fitted afresh from this episode and the next move probes along the valley"
             )
-            self.h_var = self._new_table_h_var()
+            self.h_var = self.unknown_h_var.copy()
             self.valley_probe = True
             self._fit()
 
@@ -594,7 +591,7 @@ class SeparableAligner(Aligner):
     def load_learned_state(self, state: dict[str, Any]) -> None:
         """Restore :meth:`learned_state` (a state saved before the curvature's uncertainty was kept gets a new one)."""
         self.h = np.asarray(state["h"], dtype=np.float64)
-        self.h_var = np.asarray(state.get("h_var", self._new_table_h_var()), dtype=np.float64)
+        self.h_var = np.asarray(state.get("h_var", self.unknown_h_var), dtype=np.float64)
         self.h_fit = np.asarray(state.get("h_fit", self.h), dtype=np.float64)
         self.reference = None if state["reference"] is None else np.asarray(state["reference"], dtype=np.float64)
         prior = state["optimum_prior"]
@@ -669,7 +666,7 @@ class QuadraticAligner(SeparableAligner):
         theta, normal = _robust_fit(design, y, w0, prior_mean, prior_precision, self.cfg.aligner.robust_delta)
         self.h = nearest_positive_definite(_from_vech(theta[:n_h], n))
         variance = np.diag(np.linalg.inv(normal))[:n_h]
-        self.h_var = np.clip(variance, H_LEARNED_SD_FLOOR**2, self._new_table_h_var())
+        self.h_var = np.clip(variance, H_LEARNED_SD_FLOOR**2, self.unknown_h_var)
 
     def learned_state(self) -> dict[str, Any]:
         """The separable state plus the remembered episodes."""
