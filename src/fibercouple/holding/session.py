@@ -215,7 +215,7 @@ def hold_coupling(
     folder_lock = ProcessLock(out_dir / ".lock", f"the hold session {out_dir}")
     try:
         save_config(cfg, out_dir / "config.toml")
-        log = HoldLog(out_dir / "hold.sqlite")
+        log = HoldLog(out_dir / "hold.sqlite", threshold=settings.threshold)
         write_json(out_dir / "settings.json", {"coupler": name, **asdict(settings)})
     except BaseException:
         folder_lock.release()

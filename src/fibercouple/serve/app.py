@@ -19,7 +19,6 @@ import hashlib
 import hmac
 import ipaddress
 import json
-import threading
 from collections.abc import Awaitable, Callable
 from importlib import resources
 from pathlib import Path
@@ -32,7 +31,7 @@ from starlette.requests import Request
 from starlette.responses import PlainTextResponse, RedirectResponse, Response
 from starlette.routing import Route
 
-from fibercouple.serve.catalog import Catalog
+from fibercouple.serve.catalog import LIST_WAIT_S, Catalog
 from fibercouple.serve.details import detail
 from fibercouple.serve.files import UnreadableFileError, read_bytes
 
@@ -137,8 +136,8 @@ class _Guard(BaseHTTPMiddleware):
 
 def make_app(roots: list[Path], token: str | None = None) -> Starlette:
     """The application over ``roots`` (folders); ``token`` None means loopback only (see the module docstring)."""
-    catalog = Catalog(roots)
-    lock = threading.Lock()  # one walk at a time: the endpoints run in a thread pool, the catalog's cache is shared
+    # The endpoints run in Starlette's thread pool, side by side: one viewer of a slow entry never holds up another.
+    catalog = Catalog(roots, list_wait_s=LIST_WAIT_S)
 
     def static(name: str) -> Response:
         data = resources.files("fibercouple.serve").joinpath("static", name).read_bytes()
@@ -154,14 +153,12 @@ def make_app(roots: list[Path], token: str | None = None) -> Starlette:
         return static(name)
 
     def entries(request: Request) -> Response:
-        with lock:
-            found = [e.public() for e in catalog.entries()]
+        found = [e.public() for e in catalog.entries()]
         return _json({"entries": found, "roots": [r.name or str(r) for r in catalog.roots]}, request)
 
     def entry(request: Request) -> Response:
-        with lock:
-            found = catalog.resolve(request.query_params.get("id", ""))
-            page = None if found is None else detail(catalog, found)
+        found = catalog.resolve(request.query_params.get("id", ""))
+        page = None if found is None else detail(catalog, found)
         if page is None:
             return PlainTextResponse("no such entry under the served folders", status_code=404)
         return _json(page, request)
@@ -169,8 +166,7 @@ def make_app(roots: list[Path], token: str | None = None) -> Starlette:
     def file(request: Request) -> Response:
         name = request.query_params.get("name", "")
         suffix = Path(name).suffix.lower()
-        with lock:
-            found = catalog.resolve(request.query_params.get("id", ""))
+        found = catalog.resolve(request.query_params.get("id", ""))
         if found is None or suffix not in FILE_TYPES:
             return PlainTextResponse("no such file under the served folders", status_code=404)
         try:

@@ -16,10 +16,11 @@ reached from their parent's page.
 
 from __future__ import annotations
 
-import math
 import os
 import stat
+import threading
 from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,12 +35,16 @@ from fibercouple.serve.files import (
     read_toml,
     regular_file,
 )
+from fibercouple.serve.hold_series import finite, hold_figures
 
 KINDS = ("commission", "study", "hold", "run", "episodes")
 STATES = ("running", "finished", "stopped", "failed")
 #: How deep under a root folders are searched, and how many at most (a served disk is not walked whole).
 SEARCH_DEPTH = 3
 SEARCH_LIMIT = 5000
+#: The threads that read entries for the list, and how long the server's list waits for them (s).
+WORKERS = 4
+LIST_WAIT_S = 2.0
 #: Folders that hold a run's internals, never entries.
 _SKIP = {"checkpoints", "tb", "evaluations", "__pycache__", "node_modules"}
 
@@ -106,18 +111,57 @@ def signature(folder: Path) -> tuple[tuple[str, int, int], ...]:
 
 
 class Catalog:
-    """The entries under ``roots``, their summaries cached until their files change."""
+    """The entries under ``roots``, their summaries cached until their files change.
 
-    def __init__(self, roots: list[Path]) -> None:
+    Safe to share between the server's threads. The list summarises entries in a pool of :data:`WORKERS` threads.
+
+    :param list_wait_s: how long :meth:`entries` waits for them (None: until all are read); an entry still being read
+        then (a huge log of an older version, a slow disk) shows as it was last read, or as being read, and a later
+        list has it. The server waits :data:`LIST_WAIT_S`.
+    """
+
+    def __init__(self, roots: list[Path], list_wait_s: float | None = None) -> None:
         self.roots = [Path(r) for r in roots]
+        self.list_wait_s = list_wait_s
         self._cache: dict[Path, tuple[Any, Entry]] = {}
+        self._reading: dict[Path, tuple[Any, Future[Entry]]] = {}
+        self._lock = threading.Lock()  # the two dicts above
+        self._pool = ThreadPoolExecutor(WORKERS, thread_name_prefix="fibercouple-catalog")
 
     def entries(self) -> list[Entry]:
         """Every entry under the roots, newest first."""
-        found = [self.entry(i, folder) for i, folder in self._walk()]
-        alive = {e.folder for e in found}
-        self._cache = {k: v for k, v in self._cache.items() if k in alive}
-        return sorted(found, key=lambda e: e.updated, reverse=True)
+        found = list(self._walk())
+        out: list[Entry | None] = []
+        waiting: dict[int, Future[Entry]] = {}
+        for i, folder in found:
+            sig = (signature(folder), lock_held(folder))
+            entry, future, claimed = self._claim(folder, sig)
+            if claimed and future is not None:
+                self._pool.submit(self._fill, i, folder, sig, future)
+            if future is not None:
+                waiting[len(out)] = future
+            out.append(entry)
+        done, _ = wait(waiting.values(), timeout=self.list_wait_s)
+        for k, future in waiting.items():
+            out[k] = future.result() if future in done else self._still_reading(*found[k])
+        alive = {folder for _, folder in found}
+        with self._lock:
+            self._cache = {k: v for k, v in self._cache.items() if k in alive}
+        return sorted((e for e in out if e is not None), key=lambda e: e.updated, reverse=True)
+
+    def _still_reading(self, root: int, folder: Path) -> Entry:
+        with self._lock:
+            cached = self._cache.get(folder)
+        if cached is not None:
+            return cached[1]  # as last read; the next list has it anew
+        entry = self._bare(root, folder)
+        entry.problem = "still being read (its files are large): the list shows it once read"
+        return entry
+
+    def _bare(self, root: int, folder: Path) -> Entry:
+        rel = folder.relative_to(self.roots[root]).as_posix()
+        shown = self.roots[root].name if rel == "." else rel
+        return Entry(f"{root}/{rel}", kind_of(folder) or "run", folder, shown)
 
     def _walk(self) -> Iterator[tuple[int, Path]]:
         seen = 0
@@ -145,30 +189,54 @@ class Catalog:
     def entry(self, root: int, folder: Path) -> Entry:
         """The entry of ``folder`` (under root number ``root``), summarised.
 
-        A file that cannot be read, whatever it holds, makes an entry that says so, never an error of the page.
+        A file that cannot be read, whatever it holds, makes an entry that says so, never an error of the page. Two
+        threads asking for the same entry read it once.
         """
-        try:
-            return self._entry(root, folder)
-        except Exception as err:  # one crafted or broken file must not take the list down
-            rel = folder.relative_to(self.roots[root]).as_posix()
-            entry = Entry(f"{root}/{rel}", kind_of(folder) or "run", folder, rel)
-            entry.problem = f"cannot be read: {type(err).__name__}: {str(err)[:200]}"
-            return entry
-
-    def _entry(self, root: int, folder: Path) -> Entry:
         sig = (signature(folder), lock_held(folder))
-        cached = self._cache.get(folder)
-        if cached is not None and cached[0] == sig:
-            return cached[1]
-        rel = folder.relative_to(self.roots[root]).as_posix()
-        kind = kind_of(folder) or "run"
-        shown = self.roots[root].name if rel == "." else rel
-        entry = Entry(f"{root}/{rel}", kind, folder, shown, updated=max((s[1] for s in sig[0]), default=0) / 1e9)
+        entry, future, claimed = self._claim(folder, sig)
+        if entry is not None:
+            return entry
+        assert future is not None
+        if claimed:
+            self._fill(root, folder, sig, future)
+        return future.result()
+
+    def _claim(self, folder: Path, sig: Any) -> tuple[Entry | None, Future[Entry] | None, bool]:
+        """The cached entry of ``folder``; else the read in flight; else a new read for the caller to fill."""
+        with self._lock:
+            cached = self._cache.get(folder)
+            if cached is not None and cached[0] == sig:
+                return cached[1], None, False
+            reading = self._reading.get(folder)
+            if reading is not None and reading[0] == sig:
+                return None, reading[1], False
+            future: Future[Entry] = Future()
+            self._reading[folder] = (sig, future)
+            return None, future, True
+
+    def _fill(self, root: int, folder: Path, sig: Any, future: Future[Entry]) -> None:
         try:
-            SUMMARIES[kind](entry)
+            entry = self._read(root, folder, sig)
+        except BaseException as err:  # whoever waits on it is told, never left waiting
+            future.set_exception(err)
+            raise
+        finally:
+            with self._lock:
+                if self._reading.get(folder, (None, None))[1] is future:
+                    del self._reading[folder]
+        with self._lock:
+            self._cache[folder] = (sig, entry)
+        future.set_result(entry)
+
+    def _read(self, root: int, folder: Path, sig: Any) -> Entry:
+        entry = self._bare(root, folder)
+        entry.updated = max((s[1] for s in sig[0]), default=0) / 1e9
+        try:
+            SUMMARIES[entry.kind](entry)
         except (UnreadableFileError, KeyError, TypeError, ValueError, AttributeError, OverflowError) as err:
             entry.problem = f"cannot be read: {err}"
-        self._cache[folder] = (sig, entry)
+        except Exception as err:  # one crafted or broken file must not take the list down
+            entry.problem = f"cannot be read: {type(err).__name__}: {str(err)[:200]}"
         return entry
 
     def resolve(self, entry_id: str) -> Entry | None:
@@ -201,14 +269,6 @@ class Catalog:
 
 
 # -- the summary of each kind -------------------------------------------------------------------------------------
-def _finite(value: Any) -> float | None:
-    try:
-        number = float(value)
-    except (TypeError, ValueError, OverflowError):  # OverflowError: an integer beyond any float (10**400)
-        return None
-    return number if math.isfinite(number) else None
-
-
 def _config_summary(cfg: dict[str, Any] | None) -> dict[str, Any]:
     if not isinstance(cfg, dict):
         return {}
@@ -250,8 +310,8 @@ def _episode_figures(db: Any) -> dict[str, Any]:
     ).fetchone()
     out["episodes"] = int(count or 0)
     if count:
-        out["success_last_100"] = _finite(recent[0])
-        out["success"] = _finite((successes or 0) / count)
+        out["success_last_100"] = finite(recent[0])
+        out["success"] = finite((successes or 0) / count)
     return out
 
 
@@ -269,7 +329,7 @@ def _summarise_run(entry: Entry) -> None:
             if "evaluations" in names:
                 row = db.execute("SELECT step, p_goal FROM evaluations ORDER BY rowid DESC LIMIT 1").fetchone()
                 if row is not None:
-                    figures["evaluation"] = {"step": row[0], "p_goal": _finite(row[1])}
+                    figures["evaluation"] = {"step": row[0], "p_goal": finite(row[1])}
             last_event = _last_event(db)
     entry.figures = figures
     study = read_json(entry.folder, "study_run.json")
@@ -306,10 +366,10 @@ def hold_settings(folder: Path) -> dict[str, Any]:
         if isinstance(data, dict):
             return {
                 "coupler": data.get("coupler") if isinstance(data.get("coupler"), str) else None,
-                "threshold": _finite(data.get("threshold")),
-                "goal": _finite(data.get("recouple_goal")),
-                "period_s": _finite(data.get("period_s")),
-                "duration_s": _finite(data.get("duration_s")),
+                "threshold": finite(data.get("threshold")),
+                "goal": finite(data.get("recouple_goal")),
+                "period_s": finite(data.get("period_s")),
+                "duration_s": finite(data.get("duration_s")),
             }
     return {}
 
@@ -320,16 +380,16 @@ def _summarise_hold(entry: Entry) -> None:
     threshold = entry.summary.get("threshold")
     with open_log(entry.folder, "hold.sqlite") as db:
         names = files.tables(db)
-        series = _hold_series(db, threshold) if "readings" in names else None
+        series = hold_figures(db, threshold) if "readings" in names else None
         recouplings = db.execute("SELECT COUNT(*) FROM recouplings").fetchone()[0] if "recouplings" in names else 0
     figures: dict[str, Any] = {"readings": series["count"] if series else 0, "recouplings": int(recouplings)}
     if series and series["count"]:
-        figures["power"] = _finite(series["last_power"])
-        figures["hours"] = _finite((series["last_s"] - series["first_s"]) / 3600)
-        if isinstance(summary, dict) and _finite(summary.get("fraction_above")) is not None:
-            figures["fraction_above"] = _finite(summary["fraction_above"])
+        figures["power"] = finite(series["last_power"])
+        figures["hours"] = finite((series["last_s"] - series["first_s"]) / 3600)
+        if isinstance(summary, dict) and finite(summary.get("fraction_above")) is not None:
+            figures["fraction_above"] = finite(summary["fraction_above"])
         elif threshold is not None:
-            figures["fraction_above"] = _finite(series["fraction_above"])
+            figures["fraction_above"] = finite(series["fraction_above"])
     entry.figures = figures
     if lock_held(entry.folder):
         entry.state = "running"
@@ -337,33 +397,6 @@ def _summarise_hold(entry: Entry) -> None:
         entry.state = {"duration": "finished", "error": "failed"}.get(str(summary.get("stopped_by")), "stopped")
     else:
         entry.state = "stopped"  # the process ended without its summary: killed, or the machine went down
-
-
-def _hold_series(db: Any, threshold: float | None) -> dict[str, Any]:
-    """Count, first and last time, last power and share of time at or above ``threshold`` of a hold's readings.
-
-    Reduced in SQLite: a week or a month of readings is never loaded into memory. Each reading holds until the next,
-    as :func:`fibercouple.store.holdlog.fraction_above` counts it.
-    """
-    count, first_s, last_s = db.execute("SELECT COUNT(*), MIN(time_s), MAX(time_s) FROM readings").fetchone()
-    out: dict[str, Any] = {"count": int(count or 0), "first_s": first_s, "last_s": last_s}
-    if not out["count"]:
-        return out
-    out["last_power"] = db.execute("SELECT power FROM readings ORDER BY rowid DESC LIMIT 1").fetchone()[0]
-    out["fraction_above"] = None
-    th = _finite(threshold)
-    if th is not None:
-        above, total = db.execute(
-            "SELECT SUM(CASE WHEN power >= ? THEN span ELSE 0 END), SUM(span) FROM (SELECT power, "
-            "COALESCE(LEAD(time_s) OVER (ORDER BY rowid), time_s) - time_s AS span FROM readings)",
-            (th,),
-        ).fetchone()
-        if total is not None and total > 0:
-            out["fraction_above"] = above / total
-        else:
-            first = db.execute("SELECT power FROM readings ORDER BY rowid LIMIT 1").fetchone()[0]
-            out["fraction_above"] = float(first is not None and first >= th)
-    return out
 
 
 def _summarise_study(entry: Entry) -> None:

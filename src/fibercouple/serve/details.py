@@ -18,6 +18,7 @@ import numpy as np
 from fibercouple.serve import files
 from fibercouple.serve.catalog import Catalog, Entry, hold_settings, study_run_status, study_runs
 from fibercouple.serve.files import open_log, read_json, read_text, regular_file
+from fibercouple.serve.hold_series import hold_buckets
 
 #: The most points a series of the page has.
 MAX_POINTS = 1500
@@ -64,33 +65,11 @@ def _events(db: sqlite3.Connection, clock: str) -> list[dict[str, Any]]:
 
 
 # -- a hold session ------------------------------------------------------------------------------------------------
-def hold_series(db: sqlite3.Connection) -> dict[str, Any]:
-    """The readings in at most :data:`MAX_POINTS` buckets: hours since the first, lowest and highest power."""
-    count, first = db.execute("SELECT COUNT(*), MIN(rowid) FROM readings").fetchone()
-    if not count:
-        return {"hours": [], "low": [], "high": [], "readings": 0, "start_s": None}
-    k = _bucket(int(count))
-    start_s = db.execute("SELECT time_s FROM readings ORDER BY rowid LIMIT 1").fetchone()[0]
-    rows = db.execute(
-        "SELECT MIN(time_s), MIN(power), MAX(power) FROM readings GROUP BY (rowid - ?) / ? ORDER BY MIN(rowid)",
-        (first, k),
-    ).fetchall()
-    data = np.asarray(rows, dtype=np.float64).reshape(-1, 3)
-    return {
-        "hours": _clean((data[:, 0] - start_s) / 3600),
-        "low": _clean(data[:, 1]),
-        "high": _clean(data[:, 2]),
-        "readings": int(count),
-        "per_point": k,
-        "start_s": float(start_s),
-    }
-
-
 def _hold(catalog: Catalog, entry: Entry) -> dict[str, Any]:
     with open_log(entry.folder, "hold.sqlite") as db:
         names = files.tables(db)
         series: dict[str, Any] = (
-            hold_series(db) if "readings" in names else {"hours": [], "low": [], "high": [], "readings": 0}
+            hold_buckets(db, MAX_POINTS) if "readings" in names else {"hours": [], "low": [], "high": [], "readings": 0}
         )
         start = float(series.get("start_s") or 0.0)
         recouplings: list[dict[str, Any]] = []

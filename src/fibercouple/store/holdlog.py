@@ -2,6 +2,10 @@
 
 Readings are many (one per period, for days), so they are committed in batches of a few seconds of wall time; a
 re-coupling and an event are committed as they end. A crash loses at most the last batch of readings.
+
+The writer also keeps a summary of every :data:`BLOCK_READINGS` readings (``reading_blocks``: their times, lowest,
+highest and last power, and how long they held at or above the session's threshold), in the same transactions as
+the readings, so ``fibercouple serve`` draws a month of readings from a few ten thousand rows instead of millions.
 """
 
 from __future__ import annotations
@@ -33,7 +37,38 @@ CREATE TABLE IF NOT EXISTS recouplings (
     reached INTEGER              -- 1: the re-coupling goal was reached
 );
 CREATE TABLE IF NOT EXISTS events (wall_time TEXT, time_s REAL, kind TEXT, message TEXT);
+CREATE TABLE IF NOT EXISTS reading_blocks (
+    block INTEGER PRIMARY KEY,   -- readings with rowid in [block * BLOCK_READINGS + 1, (block + 1) * BLOCK_READINGS]
+    n INTEGER NOT NULL,          -- readings in it so far
+    first_time_s REAL, last_time_s REAL,
+    low REAL, high REAL, last_power REAL,
+    span_s REAL NOT NULL,        -- how long its readings held: each until the next reading (the last one too)
+    above_s REAL                 -- the part of span_s at or above the threshold (NULL: no threshold)
+);
+CREATE TABLE IF NOT EXISTS log_meta (key TEXT PRIMARY KEY, value);
 """
+#: Readings a row of ``reading_blocks`` summarises.
+BLOCK_READINGS = 100
+
+
+@dataclass
+class _Block:
+    """The summary of one block of readings while it is written (a row of ``reading_blocks``)."""
+
+    index: int
+    n: int = 0
+    first_time_s: float = 0.0
+    last_time_s: float = 0.0
+    low: float = float("inf")
+    high: float = float("-inf")
+    last_power: float = 0.0
+    span_s: float = 0.0
+    above_s: float = 0.0
+
+    def row(self, counts_above: bool) -> tuple[object, ...]:
+        above = self.above_s if counts_above else None
+        return (self.index, self.n, self.first_time_s, self.last_time_s, self.low, self.high, self.last_power,
+                self.span_s, above)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -60,9 +95,10 @@ class HoldLog:
 
     :param path: the file; created if missing. A file of an earlier session is refused: each session has its own.
     :param commit_every_s: wall-clock seconds between commits of readings.
+    :param threshold: the session's threshold (coupling efficiency): the blocks count the time at or above it.
     """
 
-    def __init__(self, path: Path, commit_every_s: float = 5.0) -> None:
+    def __init__(self, path: Path, commit_every_s: float = 5.0, threshold: float | None = None) -> None:
         if path.exists():
             raise RunDirError(f"{path} exists: each hold session writes a folder of its own (choose another --out)")
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -72,16 +108,59 @@ class HoldLog:
         self._lock = threading.RLock()
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.executescript(_SCHEMA)
+        self.threshold = None if threshold is None else float(threshold)
+        meta = {"block_readings": BLOCK_READINGS, "threshold": self.threshold}
+        self._db.executemany("INSERT INTO log_meta VALUES (?, ?)", meta.items())
         self._db.commit()
         self.commit_every_s = commit_every_s
         self._last_commit = time.monotonic()
+        self._count = 0
+        self._last: tuple[float, float] | None = None  # the previous reading (time_s, power)
+        self._blocks: dict[int, _Block] = {}  # the blocks changed since the last commit
 
     def reading(self, time_s: float, power: float, phase: str = "watch") -> None:
         """Log one reading (committed within ``commit_every_s``)."""
+        time_s, power = float(time_s), float(power)
         with self._lock:
-            self._db.execute("INSERT INTO readings VALUES (?, ?, ?)", (float(time_s), float(power), phase))
+            self._db.execute("INSERT INTO readings VALUES (?, ?, ?)", (time_s, power, phase))
+            self._summarise(time_s, power)
             if time.monotonic() - self._last_commit >= self.commit_every_s:
                 self.commit()
+
+    def _summarise(self, time_s: float, power: float) -> None:
+        """Add a reading to its block; the previous reading held until now, in its own block."""
+        index = self._count // BLOCK_READINGS
+        self._count += 1
+        if self._last is not None:
+            previous = self._block((self._count - 2) // BLOCK_READINGS)
+            held = time_s - self._last[0]
+            previous.span_s += held
+            if self.threshold is not None and self._last[1] >= self.threshold:
+                previous.above_s += held
+        block = self._block(index)
+        if block.n == 0:
+            block.first_time_s = time_s
+        block.n += 1
+        block.last_time_s, block.last_power = time_s, power
+        block.low, block.high = min(block.low, power), max(block.high, power)
+        self._last = (time_s, power)
+
+    def _block(self, index: int) -> _Block:
+        block = self._blocks.get(index)
+        if block is None:
+            block = self._blocks[index] = self._stored_block(index)
+        return block
+
+    def _stored_block(self, index: int) -> _Block:
+        row = self._db.execute(
+            "SELECT n, first_time_s, last_time_s, low, high, last_power, span_s, above_s FROM reading_blocks "
+            "WHERE block = ?",
+            (index,),
+        ).fetchone()
+        if row is None:
+            return _Block(index)
+        n, first, last, low, high, last_power, span, above = row
+        return _Block(index, n, first, last, low, high, last_power, span, above or 0.0)
 
     def recoupling(self, rec: Recoupling) -> None:
         """Log a finished re-coupling (committed now, with the readings before it)."""
@@ -114,15 +193,20 @@ class HoldLog:
             self.commit()
 
     def commit(self) -> None:
-        """Write what is pending to the file."""
+        """Write what is pending to the file: the readings and their blocks in one transaction."""
         with self._lock:
+            if self._blocks:
+                rows = [block.row(self.threshold is not None) for block in self._blocks.values()]
+                self._db.executemany("INSERT OR REPLACE INTO reading_blocks VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)", rows)
+                current = self._blocks.get((self._count - 1) // BLOCK_READINGS)
+                self._blocks = {} if current is None else {current.index: current}  # the only one that grows
             self._db.commit()
             self._last_commit = time.monotonic()
 
     def close(self) -> None:
         """Commit and close the file."""
         with self._lock:
-            self._db.commit()
+            self.commit()
             self._db.close()
 
     # -- reading back ------------------------------------------------------------------------------------------

@@ -254,7 +254,7 @@ def test_no_crafted_file_fails_the_list_each_shows_as_its_own_entry(tmp_path: Pa
 
 
 def test_a_holds_figures_are_reduced_in_sqlite_as_the_hold_counts_them(tmp_path: Path) -> None:
-    from fibercouple.serve.catalog import _hold_series
+    from fibercouple.serve.hold_series import hold_figures
     from fibercouple.store.holdlog import fraction_above
 
     rng = np.random.default_rng(5)
@@ -263,11 +263,11 @@ def test_a_holds_figures_are_reduced_in_sqlite_as_the_hold_counts_them(tmp_path:
     with sqlite3.connect(tmp_path / "hold.sqlite") as db:
         db.execute("CREATE TABLE readings (time_s REAL, power REAL, phase TEXT)")
         db.executemany("INSERT INTO readings VALUES (?, ?, 'watch')", zip(times.tolist(), powers.tolist(), strict=True))
-        series = _hold_series(db, 0.85)
+        series = hold_figures(db, 0.85)
         single = sqlite3.connect(":memory:")
         single.execute("CREATE TABLE readings (time_s REAL, power REAL)")
         single.execute("INSERT INTO readings VALUES (3.0, 0.9)")
-        assert _hold_series(single, 0.85)["fraction_above"] == 1.0  # one reading: its own side of the threshold
+        assert hold_figures(single, 0.85)["fraction_above"] == 1.0  # one reading: its own side of the threshold
     expected = fraction_above(np.column_stack([times, powers]), 0.85)
     assert series["count"] == 5000 and series["last_power"] == powers[-1]
     assert series["first_s"] == times[0] and series["last_s"] == times[-1]
