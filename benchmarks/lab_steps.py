@@ -2,8 +2,12 @@
 
 Usage: python benchmarks/lab_steps.py [--budget 20000] [--seeds 3] [--eval-every 500] [--tries 100] [--utd 8]
                                       [--pretrain-steps 20000] [--reuse-pretrained] [--contenders ...]
-                                      [--tables a b c d e] [--jobs 2] [--stop-at-pass] [--smoke]
+                                      [--tables a b c d e f g] [--defer RULE ...] [--jobs 2]
+                                      [--stop-at-pass] [--smoke]
                                       [--out benchmarks/results/lab_steps.json]
+
+Tables (f) and (g) (``TABLE_SETTINGS``) add mount cross-talk and direction-dependent steps, play untold.
+``--defer agree q-filter off`` tests a residual agent under each deferring rule (``agent.residual_defer``).
 
 The "table" is (a) the paper's testbed with its dead zones (N = 1) and 1 % meter noise, (b) the coupled testbed
 of the aligners benchmark (|ρ| 0.9, backlash play), or (c) the harsh table (examples/testbed-harsh.toml: |ρ| 0.9,
@@ -50,6 +54,23 @@ TABLES = {
     "c": "examples/testbed-harsh.toml",
     "d": "examples/testbed-picomotor.toml",
     "e": "examples/testbed-inertia.toml",
+    "f": "examples/testbed-coupled-rho9.toml",
+    "g": "examples/testbed-inertia.toml",
+}
+#: What tables (f) and (g) add to their file: kinds of table the shipped agent's family covers and the examples do
+#: not show. (f): each mount's x and y cross-talk 0.1 over the coupled |ρ| 0.9 table (the precision Mᵀ Λ M with
+#: M = 1 + 0.1 on each mount's off-diagonal, normalised to unit diagonal), play untold; (g): piezo-inertia steps whose
+#: backward size differs by axis (0.7, 1.3, 0.8, 1.2 of a forward one) on a coupled |ρ| 0.6 table.
+TABLE_SETTINGS: dict[str, list[str]] = {
+    "f": [
+        "testbed.precision=[[1.0, 0.19802, -0.9, -0.178218], [0.19802, 1.0, -0.178218, -0.9], "
+        "[-0.9, -0.178218, 1.0, 0.19802], [-0.178218, -0.9, 0.19802, 1.0]]"
+    ],
+    "g": [
+        "testbed.step_backward_ratio=[0.7, 1.3, 0.8, 1.2]",
+        "testbed.precision=[[1.0, 0.0, -0.6, 0.0], [0.0, 1.0, 0.0, -0.6], [-0.6, 0.0, 1.0, 0.0], "
+        "[0.0, -0.6, 0.0, 1.0]]",
+    ],
 }
 COMMON = [
     "agent.algo='sac'",
@@ -91,19 +112,31 @@ def _threads() -> None:
 
 
 def _deployment_test(
-    run: Path, table: str, tries: int, init: Path | None = None, settings: tuple[str, ...] = ()
-) -> dict[str, float]:
+    run: Path,
+    table: str,
+    tries: int,
+    init: Path | None = None,
+    settings: tuple[str, ...] = (),
+    rules: tuple[str, ...] = (),
+) -> dict[str, Any]:
     from fibercouple.agents.sources import load_agent
     from fibercouple.config import load_config
     from fibercouple.env import make_env
     from fibercouple.episodes.evaluation import evaluate_common_starts
 
-    conditions = load_config(table, ["env.p_goal=0.9", *settings])  # --set: what the table is told (a play)
-    # A residual agent comes with its aligner; the mounts' play it follows is the table's (when the table says it).
-    agent = load_agent(str(init if init is not None else run), table=conditions)
-    env = make_env(conditions)
-    result = evaluate_common_starts(env, agent, tries, seed=DEPLOY_SEED, max_episodes_per_try=1)
-    return _figures(result)
+    out: dict[str, Any] = {}
+    for rule in rules or (None,):  # the deferring rules of a residual agent (--defer); the first is the figure
+        defer = [] if rule is None else [f"agent.residual_defer='{rule}'"]
+        conditions = load_config(table, ["env.p_goal=0.9", *settings, *defer])  # --set: what the table is told
+        # A residual agent comes with its aligner; the mounts' play it follows is the table's (when the table says).
+        agent = load_agent(str(init if init is not None else run), table=conditions)
+        env = make_env(conditions)
+        result = evaluate_common_starts(env, agent, tries, seed=DEPLOY_SEED, max_episodes_per_try=1)
+        figures = _figures(result)
+        out = out or dict(figures)
+        if rule is not None:
+            out.setdefault("by_rule", {})[rule] = figures
+    return out
 
 
 def _figures(result: Any) -> dict[str, float]:
@@ -115,6 +148,7 @@ def _figures(result: Any) -> dict[str, float]:
         "first_episode_success": float(summary["first_episode_success"]),
         "steps_median": float(np.median(steps)) if steps else float("nan"),
         "steps_p75": float(np.percentile(steps, 75)) if steps else float("nan"),
+        "deferred": summary.get("deferred"),
     }
 
 
@@ -145,6 +179,8 @@ def contend(job: tuple[str, str, int, dict[str, Any]]) -> dict[str, Any]:
 
     table_key, name, seed, opt = job
     table = TABLES[table_key]
+    told = [*TABLE_SETTINGS.get(table_key, []), *opt["set"]]
+    rules = tuple(opt["defer"])
     root = Path(opt["root"])
     run = root / f"{table_key}-{name}{opt['tag']}-seed{seed}"
     shutil.rmtree(run, ignore_errors=True)
@@ -157,7 +193,7 @@ def contend(job: tuple[str, str, int, dict[str, Any]]) -> dict[str, Any]:
         pre = Path(opt["shipped"]) if opt["shipped"] else RunRef.parse("pretrained").path
         base = fine_tune_base(str(pre))
     extra = [*COMMON, *CONTENDERS[name], f"seed={seed}", f"train.checkpoint_every_steps={opt['eval_every']}"]
-    extra += (SMOKE if opt["smoke"] else []) + opt["set"]
+    extra += (SMOKE if opt["smoke"] else []) + told
     if name in HIGH_UTD:
         extra.append(f"train.updates_per_step={opt['utd']}")
     if name == "pretrained+prior":
@@ -166,7 +202,7 @@ def contend(job: tuple[str, str, int, dict[str, Any]]) -> dict[str, Any]:
     t0 = time.monotonic()
     p1: int | None = None
     if pre is not None:
-        test = _deployment_test(run, table, opt["tries"], init=pre, settings=tuple(opt["set"]))
+        test = _deployment_test(run, table, opt["tries"], init=pre, settings=tuple(told), rules=rules)
         history.append({"step": 0, **test})
         if test["first_episode_success"] >= 0.9 and name in ("pretrained", "shipped", "shipped-plain"):
             p1 = 0
@@ -180,7 +216,7 @@ def contend(job: tuple[str, str, int, dict[str, Any]]) -> dict[str, Any]:
         else:
             train(RunDir.open(run).config([f"train.total_steps={step}"]), run, resume=True, reporter=quiet)
         done = int(StepLog(run / "steps.sqlite").query("SELECT MAX(step) FROM steps")[0][0] or step)
-        test = _deployment_test(run, table, opt["tries"], settings=tuple(opt["set"]))
+        test = _deployment_test(run, table, opt["tries"], settings=tuple(told), rules=rules)
         history.append({"step": done, **test})
         if test["first_episode_success"] >= 0.9 and p1 is None:
             p1 = done
@@ -211,8 +247,9 @@ def aligner_figures(table_key: str, tries: int, settings: list[str]) -> dict[str
     from fibercouple.episodes.evaluation import evaluate_common_starts
 
     out = {}
+    own = TABLE_SETTINGS.get(table_key, [])
     for label, extra in (("", []), (" --set", settings)) if settings else (("", []),):
-        cfg = load_config(TABLES[table_key], ["env.p_goal=0.9", *extra])
+        cfg = load_config(TABLES[table_key], ["env.p_goal=0.9", *own, *extra])
         for method in ("quadratic", "separable"):
             aligner = make_aligner(cfg, np.random.default_rng(0), method)
             result = evaluate_common_starts(make_env(cfg), aligner, tries, seed=DEPLOY_SEED)
@@ -262,6 +299,13 @@ def main() -> None:
         help="a setting for every run, its deployment tests and the aligners beside them (e.g. aligner.play_steps)",
     )
     parser.add_argument("--shipped", type=Path, default=None, help="the shipped agent (default: the package's)")
+    parser.add_argument(
+        "--defer",
+        nargs="*",
+        default=[],
+        choices=["agree", "q-filter", "off"],
+        help="residual agents: test under each deferring rule (agent.residual_defer); the first one is the figure",
+    )
     parser.add_argument("--tag", default="", help="appended to the run folders' names (with --set)")
     parser.add_argument("--smoke", action="store_true", help="seconds: tiny networks, 40 steps, 3 tries, one seed")
     args = parser.parse_args()
@@ -290,6 +334,7 @@ def main() -> None:
             "tag": args.tag,
             "shipped": str(args.shipped) if args.shipped else "",
             "curve": not args.stop_at_pass,
+            "defer": list(args.defer),
         }
         jobs = [(t, c, s, opt) for t in args.tables for c in args.contenders for s in seeds]
         results = pool.map(contend, jobs, chunksize=1)
@@ -309,6 +354,16 @@ def main() -> None:
             p75 = np.median([d["steps_p75"] for d in deployed]) if deployed else np.nan
             spread = f"{text(min(p1))} – {text(max(p1))}"
             print(f"{t:<6} {c:<18} {text(median):>10} {spread:>16} {first:>8.0%} {steps:>9.1f} {p75:>5.1f}")
+            for rule in args.defer:  # every rule at the last test, median over the seeds [range]
+                figs = [d["by_rule"][rule] for d in deployed if rule in d.get("by_rule", {})]
+                if figs:
+                    success = [f["first_episode_success"] for f in figs]
+                    share = np.median([f["deferred"] or 0 for f in figs])
+                    print(
+                        f"{t:<6} {'  ' + rule:<18} {'':>10} {f'[{min(success):.0%}–{max(success):.0%}]':>16} "
+                        f"{np.median(success):>8.0%} {np.median([f['steps_median'] for f in figs]):>9.1f} "
+                        f"{np.median([f['steps_p75'] for f in figs]):>5.1f}  deferred {share:.0%}"
+                    )
         for method, fig in aligners[t].items():
             print(
                 f"{t:<6} {'aligner ' + method:<18} {'0':>10} {'':>16} {fig['first_episode_success']:>8.0%} "

@@ -513,9 +513,17 @@ class AgentConfig(_Section):
         0.5, gt=0, le=2, description="Residual agents: the agent's action in units of a_max, added to the aligner's."
     )
     residual_filter: bool = Field(
-        False,
-        description="Residual agents, when tested and deployed: correct the aligner only where the agent's critics "
-        "value the correction above none (a Q-filter).",
+        False, description="Residual agents: true is residual_defer = 'q-filter' (the setting residual_defer replaces)."
+    )
+    residual_defer: Literal["off", "q-filter", "agree"] = Field(
+        "agree",
+        description="Residual agents, when tested and deployed (evaluate, compare, hold, commission, the evaluations "
+        "of train): agree = the aligner moves alone unless every critic values the correction above none by more "
+        "than residual_defer_margin; q-filter = unless the critics' minimum values it above none; off = always "
+        "corrected. The rule of the command's config, else of the run's.",
+    )
+    residual_defer_margin: float = Field(
+        0.0, ge=0, allow_inf_nan=False, description="Residual agents, agree: the margin (in the return's units)."
     )
     residual_noise: float = Field(
         0.1,
@@ -536,6 +544,8 @@ class AgentConfig(_Section):
             )
         if not _DEVICE.fullmatch(self.device):
             raise ValueError(f"agent.device={self.device!r}: expected auto, cpu, cuda, cuda:N or mps")
+        if self.residual_filter and "residual_defer" not in self.model_fields_set:
+            object.__setattr__(self, "residual_defer", "q-filter")  # what residual_filter = true meant
         if self.residual == "nelder-mead":
             raise ValueError(
                 "agent.residual='nelder-mead': its simplex runs in a thread of its own, whose place within an episode "
@@ -552,6 +562,17 @@ class TrainConfig(_Section):
     total_steps: int = Field(100_000, gt=0, description="Env steps to train for.")
     checkpoint_every_steps: int = Field(1000, gt=0, description="Write a checkpoint every this many steps.")
     keep_checkpoints: int = Field(3, ge=1, description="Keep the last K checkpoints.")
+    watch_every_episodes: int = Field(
+        4,
+        ge=0,
+        le=1000,
+        description="Residual agents: of every this many training episodes one tests the agent (deterministic, "
+        "deferring) and one its aligner alone; when the agent is below the aligner with confidence, the exploring "
+        "episodes make the aligner's moves until it is not (0: off; else at least 3).",
+    )
+    watch_window: int = Field(
+        20, ge=5, le=1000, description="Residual agents: the tests of each that the watch compares (the last ones)."
+    )
     eval_every_steps: int = Field(10_000, ge=0, description="Evaluate every this many steps (0: never).")
     eval_episodes: int = Field(100, gt=0, description="Episodes per evaluation.")
     eval_goal: Literal["final", "current"] = Field("final", description="Evaluate at env.p_goal or the goal in effect.")
@@ -601,6 +622,15 @@ class TrainConfig(_Section):
     )
     prior_fraction: float = Field(0.5, ge=0, lt=1, description="The share of every batch drawn from the prior data.")
     prior_size: int = Field(100_000, ge=1, description="Capacity of the prior buffer (transitions).")
+
+    @model_validator(mode="after")
+    def _watch(self) -> TrainConfig:
+        if self.watch_every_episodes in (1, 2):
+            raise ValueError(
+                f"train.watch_every_episodes={self.watch_every_episodes}: expected 0 (off) or 3 and more (a test of "
+                "the agent, one of its aligner, and an episode that explores)"
+            )
+        return self
 
 
 #: The controllers an axis can be driven by: a KST101 stepper cube, one channel of a KIM101 piezo-inertia cube, one

@@ -18,9 +18,12 @@ def test_the_lab_steps_benchmark_runs_in_its_smoke_mode(tmp_path: Path) -> None:
         str(ROOT / "benchmarks" / "lab_steps.py"),
         "--smoke",
         "--tables",
-        "c",
+        "g",
         "--contenders",
         "residual",
+        "--defer",
+        "agree",
+        "off",
         "--root",
         str(tmp_path / "runs"),
         "--out",
@@ -32,10 +35,14 @@ def test_the_lab_steps_benchmark_runs_in_its_smoke_mode(tmp_path: Path) -> None:
     assert "first-episode success at P_goal 0.9 by table steps" in done.stdout
     data = json.loads(out.read_text())
     (result,) = data["results"]
-    assert result["table"] == "c" and result["contender"] == "residual"
+    assert result["table"] == "g" and result["contender"] == "residual"
     assert [h["step"] for h in result["history"]] == [20, 40]  # the whole curve, to the budget
-    assert 0.0 <= result["deployed"]["first_episode_success"] <= 1.0
-    assert set(data["aligners"]["c"]) == {"quadratic", "separable"}
+    deployed = result["deployed"]
+    assert 0.0 <= deployed["first_episode_success"] <= 1.0
+    assert set(deployed["by_rule"]) == {"agree", "off"} and deployed["by_rule"]["off"]["deferred"] == 0
+    assert deployed["first_episode_success"] == deployed["by_rule"]["agree"]["first_episode_success"]
+    assert set(data["aligners"]["g"]) == {"quadratic", "separable"}
+    assert "  agree" in done.stdout and "deferred" in done.stdout
 
 
 def test_the_first_episode_benchmark_loads_every_contender_afresh_in_its_smoke_mode(tmp_path: Path) -> None:

@@ -43,6 +43,7 @@ class Reporter:
         self._last_line = self._t0
         self._status = ""
         self.learner_status = ""  # the asynchronous learner's figures, when it runs
+        self.watch_status = ""  # a residual agent's tests beside its aligner's (fibercouple.agents.watch)
         self._progress: Progress | None = None
         self._task = None
         if self.live:
@@ -68,7 +69,9 @@ class Reporter:
         """Record the progress at ``step``; a line is printed every ``interval_s`` when there is no live bar."""
         parts = [f"goal {goal:.3f}"]
         if success_rate is not None and fail_rate is not None:
-            parts.append(f"success {success_rate:.0%}, fail {fail_rate:.0%} (last 100 episodes)")
+            parts.append(f"success {success_rate:.0%}, fail {fail_rate:.0%} (last 100 episodes)")  # exploring too
+        if self.watch_status:
+            parts.append(self.watch_status)
         if self.learner_status:
             parts.append(self.learner_status)
         self._status = ", ".join(parts)

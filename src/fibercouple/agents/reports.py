@@ -144,7 +144,8 @@ def evaluate_policy(
             files.append(
                 _write_csv(
                     out_dir / f"{stem}.csv",
-                    ["episode", "start_power", "end_power", "steps", "outcome", "return", "duration_s", "reset_s"],
+                    ["episode", "start_power", "end_power", "steps", "outcome", "return", "duration_s", "reset_s"]
+                    + ["deferred"],
                     [
                         (
                             i,
@@ -155,6 +156,7 @@ def evaluate_policy(
                             r.episode_return,
                             r.end_time_s - r.start_time_s,
                             r.reset_s,
+                            r.figures.get("deferred", ""),
                         )
                         for i, r in enumerate(result.records)
                     ],
@@ -222,7 +224,17 @@ def _episodes_table(s: dict[str, Any], goal: float) -> str:
             f"  p_goal {s['p_goal']:.2f}   p_fail {s['p_fail']:.2f}   mean final power {s['mean_final_power']:.3f}",
             "  steps to goal: "
             f"median {_fmt(st['median'], '.0f')}, p75 {_fmt(st['p75'], '.0f')}, max {_fmt(st['max'], '.0f')}",
+            *_deferred_line(s),
         ]
+    )
+
+
+def _deferred_line(s: dict[str, Any]) -> list[str]:
+    share = s.get("deferred")
+    return (
+        []
+        if share is None
+        else [f"  the aligner moved alone in {share:.0%} of the agent's moves (agent.residual_defer)"]
     )
 
 
@@ -238,5 +250,6 @@ def _until_goal_table(s: dict[str, Any], goal: float) -> str:
             row("seconds", s["seconds_to_goal"], ".1f"),
             row("steps", s["steps_to_goal"], ".0f"),
             row("resets", s["resets"], ".0f"),
+            *_deferred_line(s),
         ]
     )

@@ -219,17 +219,26 @@ class ResidualPolicy(Policy):
         deterministic: bool = True,
         name: str = "agent",
         step: int | None = None,
-        filtered: bool = False,
+        defer: str = "off",
+        defer_margin: float = 0.0,
     ) -> None:
-        """See the class docstring; ``residual`` carries the aligner in the state it had at the checkpoint."""
+        """See the class docstring; ``residual`` carries the aligner in the state it had at the checkpoint.
+
+        :param defer: when the aligner moves alone (``agent.residual_defer``, see :func:`defers`).
+        :param defer_margin: how much more the critics must value the correction (``agent.residual_defer_margin``).
+        """
         self.model = model
         self.residual = residual
         self.deterministic = deterministic
         self.name = name
         self.step = step
         self.notes: list[str] = []
-        #: correct the aligner only where the critics value the correction above none (``agent.residual_filter``).
-        self.filtered = filtered and has_critic(model)
+        #: the deferring rule: "off" without critics to ask (PPO, A2C).
+        self.defer = defer if has_critic(model) else "off"
+        self.defer_margin = defer_margin
+        #: moves of this episode, and those of them where the aligner moved alone.
+        self.moves = 0
+        self.deferred = 0
 
     @property
     def observation_shape(self) -> tuple[int, ...] | None:
@@ -241,22 +250,27 @@ class ResidualPolicy(Policy):
         """A reset ended: the aligner begins its episode (it proposes when asked to act)."""
         self.residual.aligner.begin_episode(info)
         self.residual.proposal = None
+        self.moves = self.deferred = 0
 
     def act(self, obs: NDArray[np.float32], env: gym.Env) -> NDArray[np.float32]:
         """The aligner's proposal, corrected by the model (deterministic unless asked otherwise).
 
-        With :attr:`filtered`, the correction is made only where the agent's own critics value it above the
-        aligner's move alone (a Q-filter): where they do not know better, the aligner moves.
+        Unless :attr:`defer` is "off", the correction is made only where the agent's own critics value it above
+        the aligner's move alone (:func:`defers`): where they do not know better, the aligner moves.
         """
         self.residual.proposal = self.residual.aligner.act(obs, env)
         seen = self.residual.observation(obs)
         correction, _ = self.model.predict(seen, deterministic=self.deterministic)
         correction = np.asarray(correction, np.float32)
-        if self.filtered:
-            zero = np.zeros_like(correction)
-            if critic_value(self.model, seen, correction) <= critic_value(self.model, seen, zero):
-                correction = zero
+        self.moves += 1
+        if self.defer != "off" and defers(self.model, seen, correction, self.defer, self.defer_margin):
+            correction = np.zeros_like(correction)
+            self.deferred += 1
         return self.residual.move(correction)
+
+    def episode_figures(self) -> dict[str, Any]:
+        """The episode's moves and those where the aligner moved alone (the deferring rule's count)."""
+        return {"moves": self.moves, "deferred": self.deferred}
 
     def observe(self, info: dict[str, Any]) -> None:
         """A move ended: the aligner learns from it."""
@@ -268,8 +282,41 @@ def has_critic(model: BaseAlgorithm) -> bool:
     return getattr(model.policy, "critic", None) is not None
 
 
+#: When a residual agent at test leaves the move to its aligner (``agent.residual_defer``).
+DEFER_RULES = ("off", "q-filter", "agree")
+
+
+def defers(
+    model: BaseAlgorithm, obs: NDArray[np.float32], correction: NDArray[np.float32], rule: str, margin: float = 0.0
+) -> bool:
+    """Whether the aligner's move alone should be made instead of the corrected one.
+
+    - ``q-filter``: the critics' pessimistic value (their minimum) of the correction is not above that of none;
+    - ``agree``: not every critic values the correction above none by more than ``margin`` (the return's units):
+      a lower bound on the correction's advantage, which critics that disagree never pass.
+
+    Critics that were never updated (a model of no gradient step) vouch for nothing: the aligner moves.
+    """
+    if rule == "off" or not np.any(correction):
+        return False
+    if rule not in DEFER_RULES:
+        raise ValueError(f"agent.residual_defer={rule!r}: expected one of {', '.join(DEFER_RULES)}")
+    if int(getattr(model, "_n_updates", 0)) == 0:
+        return True
+    with_it = critic_values(model, obs, correction)
+    without = critic_values(model, obs, np.zeros_like(correction))
+    if rule == "q-filter":
+        return bool(with_it.min() <= without.min())
+    return bool((with_it - without).min() <= margin)  # agree
+
+
 def critic_value(model: BaseAlgorithm, obs: NDArray[np.float32], action: NDArray[np.float32]) -> float:
     """The critics' value of ``action`` in ``obs``: the minimum over the critics (TQC: of their mean quantile)."""
+    return float(critic_values(model, obs, action).min())
+
+
+def critic_values(model: BaseAlgorithm, obs: NDArray[np.float32], action: NDArray[np.float32]) -> NDArray[np.float64]:
+    """Each critic's value of ``action`` in ``obs`` (TQC: each critic's mean quantile)."""
     policy = model.policy
     policy.set_training_mode(False)
     obs_t, _ = policy.obs_to_tensor(obs)
@@ -278,8 +325,8 @@ def critic_value(model: BaseAlgorithm, obs: NDArray[np.float32], action: NDArray
     with torch.no_grad():
         q = critic(obs_t, action_t)
     if isinstance(q, tuple | list):
-        return float(torch.min(torch.stack([v.reshape(-1)[0] for v in q])))
-    return float(q.reshape(q.shape[0], q.shape[1], -1).mean(dim=2).min())  # TQC: (batch, critics, quantiles)
+        return torch.stack([v.reshape(-1)[0] for v in q]).double().numpy()
+    return q.reshape(q.shape[0], q.shape[1], -1).mean(dim=2)[0].double().numpy()  # TQC: (batch, critics, quantiles)
 
 
 def start_as_the_aligner(model: BaseAlgorithm, noise: float) -> None:
@@ -345,5 +392,8 @@ def policy_in_training(model: BaseAlgorithm, train_env: gym.Env) -> Policy:
     found = residual_env_of(train_env)
     if found is None:
         return ModelPolicy(model, deterministic=True)
-    filtered = found.residual.aligner.cfg.agent.residual_filter
-    return ResidualPolicy(model, copy_of(found.residual), deterministic=True, filtered=filtered)
+    agent = found.residual.aligner.cfg.agent
+    return ResidualPolicy(
+        model, copy_of(found.residual), deterministic=True, defer=agent.residual_defer,
+        defer_margin=agent.residual_defer_margin,
+    )  # fmt: skip

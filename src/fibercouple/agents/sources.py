@@ -137,9 +137,11 @@ def load_agent(
         if aligner_state_carries(cfg):
             load_state(aligner, run.checkpoints_dir / f"{PREFIX}{step:09d}" / ALIGNER_STATE_FILE, f"{ref}:")
         residual = ResidualMove(aligner, cfg.agent.residual_scale)
+        test = (table or cfg).agent  # the deferring rule is the test's: the command's config, else the run's
         policy = ResidualPolicy(
-            model, residual, deterministic=deterministic, name=name, step=step, filtered=cfg.agent.residual_filter
-        )
+            model, residual, deterministic=deterministic, name=name, step=step, defer=test.residual_defer,
+            defer_margin=test.residual_defer_margin,
+        )  # fmt: skip
     policy.notes.extend(notes)
     return policy
 

@@ -25,6 +25,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import CallbackList
 from stable_baselines3.common.logger import HParam, configure
 from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from fibercouple.agents.actor_updates import ActorSettings, ActorUpdates
@@ -72,6 +73,7 @@ from fibercouple.agents.residual import (
 from fibercouple.agents.runlog import RunLog
 from fibercouple.agents.sources import RunRef
 from fibercouple.agents.start import BufferMarks, StartFrom, StartProgress, start_model
+from fibercouple.agents.watch import WatchCallback
 from fibercouple.config import Config
 from fibercouple.env.fiber_env import FiberCouplingEnv, fiber_env, make_env
 from fibercouple.env.goals import make_goal_schedule
@@ -456,8 +458,19 @@ class _Callbacks:
             self.state_dict,
             lambda step, name: log.event("checkpoint", name, step, show=False),
         )
+        self.watch = None
+        if cfg.agent.residual is not None and tr.watch_every_episodes and isinstance(model, OffPolicyAlgorithm):
+            self.watch = WatchCallback(
+                model,
+                tr.watch_every_episodes,
+                tr.watch_window,
+                (cfg.agent.residual_defer, cfg.agent.residual_defer_margin),
+                log.event,
+                lambda status: setattr(log.reporter, "watch_status", status),
+            )
         jobs = [
             self.episodes,
+            *([] if self.watch is None else [self.watch]),
             self.goals,
             LearnerStatsCallback(log.reporter),
             ProgressCallback(log.reporter, self.episodes, self.goals),
@@ -495,6 +508,7 @@ class _Callbacks:
             "actor_from_update": self.actor_from_update,
             "actor_anchor": self.actor_anchor,
             "fine_tune": self.fine_tune,
+            "watch": None if self.watch is None else self.watch.state_dict(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -508,6 +522,8 @@ class _Callbacks:
         self.fine_tune = bool(state.get("fine_tune", False))
         if self.evaluation is not None and state["evaluation"] is not None:
             self.evaluation.load_state_dict(state["evaluation"])
+        if self.watch is not None and state.get("watch") is not None:
+            self.watch.load_state_dict(state["watch"])
 
 
 # -- 5. learn, and what happens when it stops ---------------------------------------------------------------------

@@ -55,6 +55,7 @@ class EpisodesResult:
     mean_return: float
     steps_to_goal: dict[str, float]
     records: list[EpisodeRecord]
+    deferred: float | None = None  # a residual agent: the share of its moves left to its aligner
 
     def summary(self) -> dict[str, Any]:
         """Everything but the episode records (for JSON)."""
@@ -78,6 +79,9 @@ def evaluate_episodes(env: gym.Env, policy: Policy, episodes: int) -> EpisodesRe
         mean_return=float(np.mean([r.episode_return for r in records])),
         steps_to_goal=distribution([r.steps for r in records if r.outcome == "goal"]),
         records=records,
+        deferred=deferred_share(
+            [TryRecord(0, False, math.nan, 0, r.steps, r.figures.get("deferred"), r.steps) for r in records]
+        ),
     )
 
 
@@ -90,6 +94,8 @@ class TryRecord:
     seconds_to_goal: float  # from the end of the try's first reset; NaN if not reached
     resets: int  # resets after the first one
     steps_in_final_episode: int
+    deferred: int | None = None  # a residual agent: its moves, in all the try's episodes, left to its aligner
+    moves: int = 0  # the moves of all the try's episodes
 
 
 @dataclass
@@ -111,7 +117,15 @@ class UntilGoalResult:
             "seconds_to_goal": distribution([t.seconds_to_goal for t in reached]),
             "steps_to_goal": distribution([t.steps_in_final_episode for t in reached]),
             "resets": distribution([t.resets for t in reached]),
+            "deferred": deferred_share(self.tries),
         }
+
+
+def deferred_share(tries: list[TryRecord]) -> float | None:
+    """The share of moves a residual agent left to its aligner, over ``tries`` (None: not a residual agent)."""
+    counted = [t for t in tries if t.deferred is not None]
+    moves = sum(t.moves for t in counted)
+    return sum(t.deferred or 0 for t in counted) / moves if counted and moves else None
 
 
 def _run_try(
@@ -126,13 +140,18 @@ def _run_try(
     """Try ``k`` from a fresh reset (``obs``, ``info``): episodes until the goal, at most ``max_episodes``."""
     t0, resets = float(info["time_s"]), 0
     rows.append((k, 0, 0.0, float(info["power"])))
+    deferred: int | None = None
+    moves = 0
     while True:
         episode = run_episode(env, policy, obs, info)
         rows.extend((k, resets, t - t0, p) for t, p in episode.trace[1:])
+        moves += episode.steps
+        if "deferred" in episode.figures:
+            deferred = (deferred or 0) + int(episode.figures["deferred"])
         if episode.outcome == "goal":
-            return TryRecord(k, True, episode.end_time_s - t0, resets, episode.steps)
+            return TryRecord(k, True, episode.end_time_s - t0, resets, episode.steps, deferred, moves)
         if resets + 1 >= max_episodes:
-            return TryRecord(k, False, math.nan, resets, episode.steps)
+            return TryRecord(k, False, math.nan, resets, episode.steps, deferred, moves)
         resets += 1
         obs, info = env.reset()
         rows.append((k, resets, float(info["time_s"]) - t0, float(info["power"])))

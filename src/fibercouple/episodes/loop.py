@@ -25,6 +25,9 @@ class EpisodeRecord:
     end_time_s: float
     reset_s: float
     trace: list[tuple[float, float]] = field(default_factory=list)  # (time_s, power), P_0 first
+    #: the policy's own counts (:meth:`~fibercouple.episodes.policy.Policy.episode_figures`): a residual agent's
+    #: ``deferred`` moves, where its aligner moved alone.
+    figures: dict[str, Any] = field(default_factory=dict)
 
 
 def run_episode(env: gym.Env, policy: Policy, obs: np.ndarray, info: dict[str, Any]) -> EpisodeRecord:
@@ -53,6 +56,7 @@ def run_episode(env: gym.Env, policy: Policy, obs: np.ndarray, info: dict[str, A
             record.outcome = info["outcome"]
     record.end_power = float(info["power"])
     record.end_time_s = float(info["time_s"])
+    record.figures = policy.episode_figures()
     return record
 
 

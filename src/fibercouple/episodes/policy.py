@@ -42,6 +42,10 @@ class Policy(ABC):
     def observe(self, info: dict[str, Any]) -> None:  # noqa: B027 - a hook: nothing to do by default
         """A move ended: ``info`` holds what the table showed."""
 
+    def episode_figures(self) -> dict[str, Any]:
+        """What the policy counts of the episode that ends (a residual agent: its moves and those it deferred)."""
+        return {}
+
 
 class HoldPolicy(Policy):
     """Never moves."""

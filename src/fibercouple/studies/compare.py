@@ -106,18 +106,20 @@ def _write_tries(path: Path, result: UntilGoalResult) -> Path:
     with path.open("w", newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(
-            ["try", "reached", "seconds_to_goal", "resets", "steps_in_final_episode", "start_power"]
+            ["try", "reached", "seconds_to_goal", "resets", "steps_in_final_episode", "moves", "deferred"]
+            + ["start_power"]
             + [f"start_counter_{i}" for i in range(n_axes)]
         )
         for record, (power, counters) in zip(result.tries, result.starts, strict=True):
+            deferred = "" if record.deferred is None else record.deferred
             writer.writerow(
                 [record.try_index, record.reached, record.seconds_to_goal, record.resets]
-                + [record.steps_in_final_episode, power, *counters]
+                + [record.steps_in_final_episode, record.moves, deferred, power, *counters]
             )
     return path
 
 
-def _fmt(value: float, spec: str) -> str:
+def _fmt(value: float | None, spec: str) -> str:
     return "–" if value is None or (isinstance(value, float) and math.isnan(value)) else format(value, spec)
 
 
@@ -126,13 +128,16 @@ def _table(summaries: list[dict[str, Any]], meta: dict[str, Any]) -> str:
     lines = [
         f"compare ({meta['protocol']}): {meta['tries']} identical starts at goal {meta['goal']:g}, seed {meta['seed']}",
         f"  {'contender':<{width}} {'reached':>8} {'1st ep.':>8} {'steps median':>13} {'p75':>5} {'p90':>5} "
-        f"{'seconds median':>15} {'p75':>6} {'resets':>7}",
+        f"{'seconds median':>15} {'p75':>6} {'resets':>7} {'deferred':>9}",
     ]
     for s in summaries:
         st, sec, res = s["steps_to_goal"], s["seconds_to_goal"], s["resets"]
         lines.append(
             f"  {s['name']:<{width}} {s['reached']:>8.0%} {s['first_episode_success']:>8.0%} "
             f"{_fmt(st['median'], '.0f'):>13} {_fmt(st['p75'], '.0f'):>5} {_fmt(st['p90'], '.0f'):>5} "
-            f"{_fmt(sec['median'], '.1f'):>15} {_fmt(sec['p75'], '.1f'):>6} {_fmt(res['median'], '.0f'):>7}"
+            f"{_fmt(sec['median'], '.1f'):>15} {_fmt(sec['p75'], '.1f'):>6} {_fmt(res['median'], '.0f'):>7} "
+            f"{_fmt(s.get('deferred'), '.0%'):>9}"
         )
+    if any(s.get("deferred") is not None for s in summaries):
+        lines.append("  deferred: the share of a residual agent's moves its aligner made alone (agent.residual_defer)")
     return "\n".join(lines)

@@ -320,11 +320,12 @@ def test_the_q_filter_keeps_the_aligners_move_where_the_critics_prefer_it(
     model, _ = _fresh_model(cfg)
     with torch.no_grad():  # an actor that always corrects by tanh(0.7) ≈ 0.6
         model.actor.mu.bias.fill_(0.7)
+    model._n_updates = 1  # critics that have learned (of a model of no update the aligner moves alone)
     favourite = np.full(4, np.tanh(0.7), np.float32) if prefers_correction else np.zeros(4, np.float32)
-    monkeypatch.setattr(residual_module, "critic_value", lambda m, o, a: -float(np.abs(a - favourite).sum()))
+    monkeypatch.setattr(residual_module, "critic_values", lambda m, o, a: -np.abs(a - favourite).sum() + np.zeros(2))
     env = make_env(cfg)
     obs, info = env.reset(seed=0)
-    agent = ResidualPolicy(model, _move(cfg), filtered=True)
+    agent = ResidualPolicy(model, _move(cfg), defer="q-filter")
     agent.begin_episode(info)
     sent = agent.act(obs, env)
     proposal = agent.residual.proposal
