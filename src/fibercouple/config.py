@@ -111,7 +111,9 @@ class RandomizeConfig(_Section):
         None, description="[low, high]: the fiber face's distance from the focal plane (µm; testbed.model = 'beam')."
     )
     crosstalk: list[float] | None = Field(
-        None, description="[low, high]: the mounts' x–y crosstalk (testbed.model = 'beam')."
+        None,
+        description="[low, high]: the mounts' x–y crosstalk: the share of a mount's y tilt that also tilts its x, "
+        "and the other way (model = 'beam': in the optics; 'gaussian': in σ units, a precision Mᵀ Λ M).",
     )
     waist_scale: list[float] | None = Field(
         None, description="[low, high]: the incoming beam's waist times U(low, high) (testbed.model = 'beam')."
@@ -129,6 +131,23 @@ class RandomizeConfig(_Section):
     backlash_share: float | None = Field(
         None, ge=0, le=1, description="The share of episodes whose actuators have backlash play, not dead zones."
     )
+    step_size_share: float | None = Field(
+        None,
+        ge=0,
+        le=1,
+        description="The share of tables whose actuators are piezo-inertia ones (steps of a size that differs by "
+        "direction and varies per move, no play) instead of dead zones or backlash.",
+    )
+    step_backward_ratio: list[float] | None = Field(
+        None, description="[low, high]: those tables' backward step over a forward one, drawn per axis."
+    )
+    told_play_share: float | None = Field(
+        None,
+        ge=0,
+        le=1,
+        description="Residual agents: the share of new backlash tables whose play the aligner is told "
+        "(aligner.play_steps), as a lab that measured it; on the others it is not.",
+    )
     step_loss: list[float] | None = Field(None, description="[low, high]: the mean fraction of steps lost at random.")
     meter_noise: list[float] | None = Field(None, description="[low, high]: the meter's relative noise σ.")
     drift_random_walk: list[float] | None = Field(
@@ -143,7 +162,7 @@ class RandomizeConfig(_Section):
 
     def optics_drawn(self) -> list[str]:
         """The keys set here that draw a beam testbed's optics."""
-        keys = ("focus_error_um", "crosstalk", "waist_scale", "mode_weight_scale", "mode_phase_rad")
+        keys = ("focus_error_um", "waist_scale", "mode_weight_scale", "mode_phase_rad")
         return [key for key in keys if getattr(self, key) is not None]
 
     def drifts(self) -> bool:
@@ -165,6 +184,7 @@ class RandomizeConfig(_Section):
             "step_loss": (lambda v: 0 <= v <= 0.5, "in [0, 0.5]"),
             "meter_noise": (lambda v: 0 <= v < 1, "in [0, 1)"),
             "drift_random_walk": (lambda v: v >= 0 and math.isfinite(v), "≥ 0"),
+            "step_backward_ratio": (lambda v: 0 < v <= 3, "in (0, 3]"),
         }
         for key, (ok, bounds) in allowed.items():
             value = getattr(self, key)

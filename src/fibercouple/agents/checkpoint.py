@@ -42,7 +42,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import VecEnv
 
-from fibercouple.agents.registry import build_kwargs, get_algorithm, policy_for
+from fibercouple.agents.registry import get_algorithm, model_kwargs, policy_for
 from fibercouple.agents.residual import ALIGNER_STATE_FILE, ResidualEnv, residual_observation_space
 from fibercouple.aligners.align import save_state
 from fibercouple.config import Config
@@ -478,15 +478,11 @@ def safe_replacements(cfg: Config, path: Path) -> dict[str, Any]:
         raise CheckpointError(f"the model {path} cannot be read ({err}); the file is damaged") from None
     pickled = [k for k, v in data.items() if isinstance(v, dict) and ":serialized:" in v]
     spec = get_algorithm(cfg.agent.algo)
-    kwargs = build_kwargs(cfg.agent, cfg.n_axes)
+    kwargs = model_kwargs(cfg)
     policy = policy_for(cfg.agent)
     observation_space, action_space = spaces_of(cfg)
     if cfg.agent.residual is not None:
         observation_space = residual_observation_space(observation_space, cfg.n_axes)
-    if cfg.train.prior:
-        from fibercouple.agents.prior import prior_buffer_kwargs
-
-        kwargs.update(prior_buffer_kwargs(cfg.train.prior_fraction, cfg.train.prior_size))
     learning_rate = kwargs.get("learning_rate", data.get("learning_rate", 3e-4))
     policy_class = spec.cls.policy_aliases[policy] if isinstance(policy, str) else policy
     # The policy's keyword arguments as the algorithm completes them (A2C adds its RMSprop optimiser), from a model

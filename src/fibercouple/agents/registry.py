@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 
+from fibercouple.agents.prior_buffer import prior_buffer_kwargs
 from fibercouple.config import AgentConfig, Config
 from fibercouple.errors import ConfigError
 
@@ -403,3 +404,14 @@ def _plain(value: Any) -> Any:
     if isinstance(value, type):
         return f"{value.__module__}.{value.__name__}"
     return repr(value)
+
+
+def model_kwargs(cfg: Config) -> dict[str, Any]:
+    """The keyword arguments a model of ``cfg`` is built with (training, checkpoint loading and studies).
+
+    Its hyperparameters and, with ``train.prior``, the replay buffer that keeps the prior data apart.
+    """
+    kwargs = build_kwargs(cfg.agent, cfg.n_axes)
+    if cfg.train.prior:
+        kwargs.update(prior_buffer_kwargs(cfg.train.prior_fraction, cfg.train.prior_size))
+    return kwargs

@@ -95,6 +95,7 @@ class ResidualMove:
 
     def __init__(self, aligner: Aligner, scale: float) -> None:
         """See the class docstring."""
+        self.first_cfg = aligner.cfg  # what a new aligner on a new table is built with
         self.aligner = aligner
         self.scale = float(scale)
         self.proposal: NDArray[np.float32] | None = None
@@ -133,10 +134,17 @@ class ResidualMove:
         wanted = (np.asarray(action, np.float64) - self.proposal) / self.scale
         return np.clip(wanted, -1.0, 1.0).astype(np.float32)
 
-    def start_new_aligner(self) -> None:
-        """Replace the aligner by a new one of the same kind and settings, drawing on the same random source."""
+    def start_new_aligner(self, told_play: list[float] | bool | None = False) -> None:
+        """Replace the aligner by a new one of the same kind and settings, drawing on the same random source.
+
+        :param told_play: the new table's play to tell it (``aligner.play_steps``), None to tell it none, False to
+            keep what the first aligner was told.
+        """
         old = self.aligner
-        self.aligner = make_aligner(old.cfg, old.rng, old.name)
+        cfg = self.first_cfg
+        if told_play is not False:
+            cfg = cfg.model_copy(update={"aligner": cfg.aligner.model_copy(update={"play_steps": told_play})})
+        self.aligner = make_aligner(cfg, old.rng, old.name)
 
     def state_dict(self) -> dict[str, Any]:
         """The aligner's state and the pending proposal, for a checkpoint."""
@@ -171,7 +179,9 @@ class ResidualEnv(gym.Wrapper):
         """
         obs, info = self.env.reset(**kwargs)
         if self._new_table(info):
-            self.residual.start_new_aligner()
+            drawn = info["testbed"]
+            told = drawn.get("told_play")  # a family whose aligner is told some tables' play and not others'
+            self.residual.start_new_aligner(False if told is None else drawn.get("play_steps") if told else None)
         self.residual.begin(obs, self.env, info)
         return self.residual.observation(obs), info
 

@@ -53,13 +53,12 @@ from fibercouple.agents.checkpoint import (
     set_random_states,
 )
 from fibercouple.agents.learner import LearnWhileMoving, learner_kwargs
-from fibercouple.agents.prior import prior_buffer_kwargs
 from fibercouple.agents.progress import Reporter
 from fibercouple.agents.registry import (
     AlgorithmSpec,
-    build_kwargs,
     check_settings,
     get_algorithm,
+    model_kwargs,
     policy_for,
     resolved_hyperparameters,
 )
@@ -204,11 +203,8 @@ class _ModelRecipe:
         """Refuse what the algorithm cannot do (the registry's rules), then the model's keyword arguments."""
         check_settings(cfg)
         _check_device(cfg.agent.device)
-        # The learner sets the model's own updates per step; train.prior its replay buffer's class.
-        kwargs = learner_kwargs(cfg, build_kwargs(cfg.agent, cfg.n_axes))
-        if cfg.train.prior:
-            kwargs.update(prior_buffer_kwargs(cfg.train.prior_fraction, cfg.train.prior_size))
-        return cls(get_algorithm(cfg.agent.algo), kwargs)
+        # The learner sets the model's own updates per step (train.prior, the replay buffer's class: model_kwargs).
+        return cls(get_algorithm(cfg.agent.algo), learner_kwargs(cfg, model_kwargs(cfg)))
 
 
 @dataclass(frozen=True)

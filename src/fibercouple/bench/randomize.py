@@ -11,18 +11,46 @@ a testbed when an episode begins (:meth:`~fibercouple.bench.virtual.VirtualBench
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from fibercouple.config import RandomizeConfig
-from fibercouple.optics.actuators import BacklashActuators, DeadZoneActuators, StepLoss
+from fibercouple.optics.actuators import (
+    STEP_SIZE_DEFAULTS,
+    ActuatorModel,
+    BacklashActuators,
+    DeadZoneActuators,
+    StepLoss,
+    StepSizeActuators,
+)
 from fibercouple.optics.beam import BeamCoupling
-from fibercouple.optics.coupling import GaussianCoupling, two_mirror_precision
+from fibercouple.optics.coupling import Coupling, GaussianCoupling, two_mirror_precision
 
-if TYPE_CHECKING:  # the bench holds its randomiser: a type only, not an import cycle
-    from fibercouple.bench.virtual import VirtualBench
+
+class DrawnBench(Protocol):
+    """What a draw changes of a simulated bench.
+
+    :class:`~fibercouple.bench.virtual.VirtualBench` holds its randomiser; the randomiser knows the bench by these
+    alone, so that neither module imports the other.
+    """
+
+    coupling: Coupling
+    actuators: ActuatorModel
+    rng: np.random.Generator
+    step_loss: StepLoss | None
+    meter_noise_relative: float
+    drift_random_walk_steps: NDArray[np.float64] | None
+
+    @property
+    def n_axes(self) -> int:
+        """The number of axes."""
+        ...
+
+    def misalign(self, offset_steps: ArrayLike) -> None:
+        """Move the optimum to ``offset_steps`` from its configured place."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -50,6 +78,10 @@ class TestbedDraw:
     waist_m: float | None = None
     mode_weight_scale: float | None = None
     mode_phase_rad: float | None = None
+    #: piezo-inertia tables (``actuator_model`` "inertia"): each axis' backward step over a forward one.
+    step_backward_ratio: tuple[float, ...] | None = None
+    #: a residual agent's aligner is told the mounts' play on this table (None: as configured).
+    told_play: bool | None = None
 
     def as_info(self) -> dict[str, object]:
         """The draw as plain data, for the reset's ``info["testbed"]``."""
@@ -67,7 +99,7 @@ class TestbedDraw:
         if self.waist_m is not None:
             info["waist_um"] = self.waist_m * 1e6
         for key in ("actuator_model", "step_loss", "meter_noise", "drift_random_walk", "mode_weight_scale",
-                    "mode_phase_rad"):  # fmt: skip
+                    "mode_phase_rad", "step_backward_ratio", "told_play"):  # fmt: skip
             if getattr(self, key) is not None:
                 info[key] = getattr(self, key)
         return info
@@ -89,6 +121,7 @@ class TestbedRandomizer:
         self.cfg = cfg
         self.base = base
         self.base_offset_steps = np.asarray(base_offset_steps, dtype=np.float64)
+        self._mounts: DeadZoneActuators | None = None  # the bench's own, while a draw swaps in step-size actuators
 
     def draw(self, rng: np.random.Generator) -> TestbedDraw:
         """One testbed, every quantity uniform in its range (per axis for the widths and the offset)."""
@@ -121,9 +154,16 @@ class TestbedRandomizer:
         scale, phase = (
             None if r is None else float(rng.uniform(r[0], r[1])) for r in (c.mode_weight_scale, c.mode_phase_rad)
         )
+        ratio = None  # the draws added last: a family without them draws as it did
+        if c.step_size_share is not None and rng.random() < c.step_size_share:
+            model = "inertia"
+            low, high = c.step_backward_ratio or (0.9, 0.9)  # the inertia model's default
+            ratio = tuple(float(v) for v in rng.uniform(low, high, size=n))
+        told = None if c.told_play_share is None else bool(rng.random() < c.told_play_share)
         return TestbedDraw(
-            width, rho, amplitude, noise, offset, focus, crosstalk, model, loss, meter, walk, waist, scale, phase
-        )
+            width, rho, amplitude, noise, offset, focus, crosstalk, model, loss, meter, walk, waist, scale, phase,
+            ratio, told,
+        )  # fmt: skip
 
     def coupling(self, draw: TestbedDraw) -> GaussianCoupling | BeamCoupling:
         """The coupling of a draw.
@@ -155,9 +195,13 @@ class TestbedRandomizer:
                 modes=modes,
             )
         precision = base.precision if draw.rho is None else two_mirror_precision(draw.rho)
-        return GaussianCoupling(draw.amplitude, base.centre_steps, draw.width_steps, precision)
+        width = draw.width_steps
+        if draw.crosstalk is not None and draw.crosstalk != 0:
+            own = np.eye(base.n_axes) if precision is None else precision  # None: uncoupled axes
+            precision, width = with_crosstalk(own, width, draw.crosstalk)
+        return GaussianCoupling(draw.amplitude, base.centre_steps, width, precision)
 
-    def apply(self, bench: VirtualBench, draw: TestbedDraw, misalign: bool = True) -> None:
+    def apply(self, bench: DrawnBench, draw: TestbedDraw, misalign: bool = True) -> None:
         """Make ``bench`` the drawn testbed (positions, counters and clock stay).
 
         :param misalign: also move the optimum to the draw's offset (not when continuing a saved state, whose
@@ -176,10 +220,17 @@ class TestbedRandomizer:
                 )
             actuators.noise_factor = draw.noise_factor
 
-    @staticmethod
-    def _apply_imprecision(bench: VirtualBench, draw: TestbedDraw) -> None:
+    def _apply_imprecision(self, bench: DrawnBench, draw: TestbedDraw) -> None:
         """The draw's actuator model, step loss, meter noise and random walk (those it draws)."""
         n = bench.n_axes
+        if isinstance(bench.actuators, DeadZoneActuators):
+            self._mounts = bench.actuators  # the dead zones a table of step-size actuators sets aside
+        if draw.actuator_model == "inertia":
+            default = STEP_SIZE_DEFAULTS["inertia"]
+            ratio = draw.step_backward_ratio or default.backward_ratio
+            bench.actuators = StepSizeActuators(n, replace(default, backward_ratio=ratio))
+        elif isinstance(bench.actuators, StepSizeActuators) and self._mounts is not None:
+            bench.actuators = self._mounts
         actuators = bench.actuators
         wanted = {"dead_zone": DeadZoneActuators, "backlash": BacklashActuators}.get(draw.actuator_model or "")
         if wanted is not None and isinstance(actuators, DeadZoneActuators) and type(actuators) is not wanted:
@@ -192,3 +243,22 @@ class TestbedRandomizer:
             bench.meter_noise_relative = draw.meter_noise
         if draw.drift_random_walk is not None:
             bench.drift_random_walk_steps = np.full(n, draw.drift_random_walk) if draw.drift_random_walk > 0 else None
+
+
+def with_crosstalk(
+    precision: NDArray[np.float64], width_steps: NDArray[np.float64], crosstalk: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """A Gaussian table's precision and widths when each mount's x and y axes (0–1, 2–3, …) cross-talk.
+
+    A move of u (σ units) on one axis of a mount also moves its other axis by ``crosstalk``·u: the beam sees M u,
+    M the identity with ``crosstalk`` on each mount's off-diagonal, so the precision in the counters' σ units is
+    Mᵀ Λ M. Its diagonal is taken into the widths (a width over √(Mᵀ Λ M)ᵢᵢ), which leaves a precision of unit
+    diagonal, as the Gaussian model takes it.
+    """
+    n = len(width_steps)
+    mix = np.eye(n)
+    for a in range(0, n - 1, 2):
+        mix[a, a + 1] = mix[a + 1, a] = crosstalk
+    full = mix.T @ np.asarray(precision, dtype=np.float64) @ mix
+    scale = np.sqrt(np.diag(full))
+    return full / np.outer(scale, scale), np.asarray(width_steps, dtype=np.float64) / scale

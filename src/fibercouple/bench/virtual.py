@@ -180,7 +180,11 @@ class VirtualBench:
             self.randomizer.apply(self, self.draw)
             self.episodes_on_draw = 0
         self.episodes_on_draw += 1
-        return {**self.draw.as_info(), "episode_on_table": self.episodes_on_draw - 1}
+        info = {**self.draw.as_info(), "episode_on_table": self.episodes_on_draw - 1}
+        play = getattr(self.actuators, "play_steps", None)
+        if callable(play):
+            info["play_steps"] = play()  # the mounts' play, what a lab that measured it would tell its aligner
+        return info
 
     # -- the Bench protocol --------------------------------------------------------------------------------------
     @property

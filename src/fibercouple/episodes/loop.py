@@ -56,7 +56,8 @@ def run_episode(env: gym.Env, policy: Policy, obs: np.ndarray, info: dict[str, A
             record.outcome = info["outcome"]
     record.end_power = float(info["power"])
     record.end_time_s = float(info["time_s"])
-    record.figures = policy.episode_figures()
+    counted = getattr(policy, "episode_figures", None)  # (a wrapper that only acts may not count)
+    record.figures = counted() if callable(counted) else {}
     return record
 
 

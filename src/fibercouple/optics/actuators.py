@@ -253,6 +253,10 @@ class BacklashActuators(DeadZoneActuators):
         self.lag_steps = new_lag
         return lost
 
+    def play_steps(self) -> list[float]:
+        """Each axis' play w (steps): what ``fibercouple lab dead-zone`` measures and ``aligner.play_steps`` takes."""
+        return [float(w) for w in self.width_steps]
+
     def state_dict(self) -> dict[str, Any]:
         """The play widths and positions, for a checkpoint."""
         return {"width_steps": self.width_steps.tolist(), "lag_steps": self.lag_steps.tolist()}

@@ -37,7 +37,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from fibercouple.agents.learner import learner_kwargs
-from fibercouple.agents.registry import build_kwargs, check_settings, get_algorithm
+from fibercouple.agents.registry import check_settings, get_algorithm, model_kwargs
 from fibercouple.config import Config, config_from_dict, parse_override
 from fibercouple.errors import ConfigError
 from fibercouple.studies.estimate import seconds_per_step
@@ -254,7 +254,7 @@ def _check_trainable(name: str, cfg: Config) -> None:
         return
     try:
         check_settings(cfg)
-        learner_kwargs(cfg, build_kwargs(cfg.agent, cfg.n_axes))
+        learner_kwargs(cfg, model_kwargs(cfg))
     except ConfigError as err:
         raise ConfigError(f"run {name}: {err}") from None
     _TRAINABLE.add(key)

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 import fibercouple.agents.shipped as shipped
+from fibercouple.agents.export import export_agent
 from fibercouple.agents.reports import evaluate_run
 from fibercouple.agents.residual import ResidualPolicy
 from fibercouple.agents.sources import RunRef, load_agent, load_policy
@@ -27,7 +28,7 @@ def packaged(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     package = tmp_path / "package"
     package.mkdir()
     monkeypatch.setattr(shipped, "root", lambda: package)
-    shipped.export_agent(run, 100, package / "pretrained", {"command": "test", "figures": {}})
+    export_agent(run, 100, package / "pretrained", {"command": "test", "figures": {}})
     work = tmp_path / "work"
     work.mkdir()
     monkeypatch.chdir(work)

@@ -15,7 +15,6 @@ under ``runs/`` instead.
 from __future__ import annotations
 
 import json
-import shutil
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -23,8 +22,8 @@ from typing import Any
 #: The agents the package ships, by the name a command takes.
 NAMES = ("pretrained",)
 #: The files of a shipped checkpoint (the rest of a training checkpoint stays behind).
-_KEPT = ("model.zip", "residual_aligner.json")
-_RUN_FILES = ("config.toml", "manifest.json", "hyperparameters.json")
+KEPT_FILES = ("model.zip", "residual_aligner.json")
+RUN_FILES = ("config.toml", "manifest.json", "hyperparameters.json")
 
 
 def root() -> Path:
@@ -52,33 +51,3 @@ def record(path: Path) -> dict[str, Any]:
     """A shipped agent's training record (``record.json``), empty if it has none."""
     file = Path(path) / "record.json"
     return json.loads(file.read_text()) if file.is_file() else {}
-
-
-def export_agent(run: Path, step: int, dest: Path, training_record: dict[str, Any]) -> Path:
-    """Write the checkpoint ``step`` of ``run`` as a shipped agent into ``dest`` (replaced if it exists).
-
-    :param training_record: what ``record.json`` says: the command, the wall time, the figures reached.
-    """
-    from fibercouple.agents.checkpoint import PREFIX, fingerprint
-
-    source = Path(run) / "checkpoints" / f"{PREFIX}{step:09d}"
-    if not (source / "model.zip").is_file():
-        raise FileNotFoundError(f"{source} holds no model.zip: train the agent to step {step} first")
-    tmp = dest.with_name(f".{dest.name}.tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    target = tmp / "checkpoints" / source.name
-    target.mkdir(parents=True)
-    for name in _RUN_FILES:
-        if (Path(run) / name).is_file():
-            shutil.copy2(Path(run) / name, tmp / name)
-    for name in _KEPT:
-        if (source / name).is_file():
-            shutil.copy2(source / name, target / name)
-    meta = json.loads((source / "meta.json").read_text())
-    meta["replay_buffer"] = False
-    meta["files"] = {f.name: fingerprint(f) for f in sorted(target.iterdir())}
-    (target / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
-    (tmp / "record.json").write_text(json.dumps(training_record, indent=2) + "\n")
-    shutil.rmtree(dest, ignore_errors=True)
-    tmp.rename(dest)
-    return dest
