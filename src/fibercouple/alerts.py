@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import shlex
 import shutil
 import subprocess
@@ -34,12 +33,12 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
 from typing import Any
 
+from fibercouple.durations import parse_duration
 from fibercouple.errors import ConfigError
 
 #: How long an alert command may run before it is given up on (s).
 ALERT_TIMEOUT_S = 30.0
 KINDS = ("coupling-lost", "coupling-regained", "laser-off", "fault", "finished")
-_TIME = re.compile(r"^(\d+(?:\.\d*)?)\s*(s|m|h|d)?$")
 
 
 @dataclass(frozen=True)
@@ -49,14 +48,6 @@ class AlertRules:
     recouplings: int = 3
     lost_s: float = 1800.0
     laser_s: float = 600.0
-
-
-def _seconds(text: str, key: str) -> float:
-    match = _TIME.match(text.strip())
-    if match is None:
-        raise ConfigError(f"--alert-after {key}={text!r}: expected a time such as 90s, 30m or 2h")
-    value = float(match.group(1))
-    return value * {"s": 1.0, "m": 60.0, "h": 3600.0, "d": 86400.0}[match.group(2) or "s"]
 
 
 def parse_alert_after(texts: Iterable[str]) -> AlertRules:
@@ -74,9 +65,7 @@ def parse_alert_after(texts: Iterable[str]) -> AlertRules:
                 raise ConfigError(f"--alert-after recouplings={value!r}: expected a whole number of at least 1")
             rules = replace(rules, recouplings=int(value))
         else:
-            seconds = _seconds(value, key)
-            if seconds <= 0:
-                raise ConfigError(f"--alert-after {key}={value!r}: expected a time above zero")
+            seconds = parse_duration(value, f"--alert-after {key}={value!r}")
             rules = replace(rules, lost_s=seconds) if key == "lost" else replace(rules, laser_s=seconds)
     return rules
 

@@ -3,7 +3,8 @@
 From the top: cli → studies, holding, commission, serve → agents → aligners → episodes → env → bench → config →
 optics (agents may use aligners, never the reverse; serve reads the store only). The optics are pure numpy; the config
 takes the paper's figures from them as defaults and is read by every layer above. ``errors`` imports nothing,
-``locks`` and ``alerts`` only ``errors``, ``stops`` nothing, and all four may be imported by all. The bench's core
+``locks``, ``alerts`` and ``durations`` only ``errors`` (``alerts`` also ``durations``), ``stops`` nothing, and all
+five may be imported by all. The bench's core
 never imports the lab side (``bench.lab``) or the emulators (``bench.emulators``); the emulators need only the config
 and the optics, like ophyd-async's ``sim/``.
 """
@@ -24,6 +25,7 @@ ALLOWED = {
     "locks": set(),
     "alerts": set(),
     "stops": set(),
+    "durations": set(),
     "optics": {"optics"},
     "config": {"config", "optics"},
     "bench": {"bench", "optics", "config"},
@@ -54,7 +56,7 @@ ALLOWED = {
     "holding": {"holding", "agents", "aligners", "episodes", "env", "bench", "optics", "store", "plots", "config"},
 }
 SUBLAYERS = ("bench.lab", "bench.emulators")
-LEAVES = ("errors", "locks", "alerts", "stops")
+LEAVES = ("errors", "locks", "alerts", "stops", "durations")
 
 
 def _layer_of(module: str) -> str | None:

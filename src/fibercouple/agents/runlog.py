@@ -19,11 +19,15 @@ class RunLog:
 
     :param steplog: the run's SQLite log (``None`` logs nothing: a command that only shows).
     :param reporter: the progress display.
+    :param relay: also told every bench event, once logged (an alerter's ``bench_event``: ``laser-off``).
     """
 
-    def __init__(self, steplog: StepLog | None, reporter: Reporter) -> None:
+    def __init__(
+        self, steplog: StepLog | None, reporter: Reporter, relay: Callable[[str, str], None] | None = None
+    ) -> None:
         self.steplog = steplog
         self.reporter = reporter
+        self.relay = relay
         #: The current training step (the model's, once it exists).
         self.step: Callable[[], int] = lambda: 0
 
@@ -41,6 +45,8 @@ class RunLog:
     def bench_event(self, kind: str, message: str) -> None:
         """Where the benches report pauses, retries and stops (an :data:`~fibercouple.bench.factory.EventSink`)."""
         self.event(kind, message)
+        if self.relay is not None:
+            self.relay(kind, message)
 
     def close(self) -> None:
         """End the display and close the step log."""

@@ -103,6 +103,7 @@ def train(
     init_replay: bool = False,
     reporter: Reporter | None = None,
     stop: StopRequest | None = None,
+    on_event: Callable[[str, str], None] | None = None,
 ) -> TrainResult:
     """Train ``cfg.agent.algo`` for ``cfg.train.total_steps`` steps (in total, over all resumes).
 
@@ -114,6 +115,7 @@ def train(
         its replay buffer).
     :param reporter: the progress display (default: a bar on a terminal, lines otherwise).
     :param stop: a stop request shared with the caller (the signal handlers set it).
+    :param on_event: also told every event of the benches (laser pauses, retries, stops): an alerter's.
     """
     # Everything that can be refused is refused here, before a run folder exists or anything moves.
     recipe = _ModelRecipe.of(cfg)
@@ -125,21 +127,16 @@ def train(
     if rounded is not None:
         opened.notes.append(rounded)
     try:
-        return _train_in(opened, cfg, recipe, start, reporter, stop or StopRequest())
+        reporter = reporter or Reporter(cfg.train.total_steps, opened.start_step, cfg.train.progress_interval_s)
+        log = RunLog(StepLog(opened.run.steplog_path), reporter, relay=on_event)
+        return _train_in(opened, cfg, recipe, start, log, stop or StopRequest())
     finally:
         opened.run.release()
 
 
 def _train_in(
-    opened: _OpenedRun,
-    cfg: Config,
-    recipe: _ModelRecipe,
-    start: StartFrom,
-    reporter: Reporter | None,
-    stop: StopRequest,
+    opened: _OpenedRun, cfg: Config, recipe: _ModelRecipe, start: StartFrom, log: RunLog, stop: StopRequest
 ) -> TrainResult:
-    reporter = reporter or Reporter(cfg.train.total_steps, opened.start_step, cfg.train.progress_interval_s)
-    log = RunLog(StepLog(opened.run.steplog_path), reporter)
     try:
         for note in opened.notes:
             log.event("note", note, opened.start_step)

@@ -80,7 +80,7 @@ def train(
                     "change"
                 )
             cfg = RunDir.open(resume).config(overrides(None, {"train.total_steps": steps}))
-            result = run_training(cfg, resume, resume=True)
+            result = run_training(cfg, resume, resume=True, on_event=alerts.bench_event)
         else:
             base = None
             if init_from is not None:  # the agent (algorithm, networks, residual) of the run it starts from
@@ -88,10 +88,12 @@ def train(
 
                 base = fine_tune_base(init_from)
             cfg = settings(config, set_, {**flags, "train.total_steps": steps, "seed": seed}, base)
-            result = run_training(cfg, out, init_from=init_from, init_replay=init_replay)
+            result = run_training(cfg, out, init_from=init_from, init_replay=init_replay, on_event=alerts.bench_event)
     except FiberCoupleError as err:
         alerts.send("fault", f"the training stopped: {err}")
         raise
+    finally:
+        alerts.close()  # a laser pause that outlasts the training raises nothing more
     if not result.interrupted:
         alerts.send(
             "finished", f"the training of {result.run_dir} ended after {result.steps} steps", steps=result.steps

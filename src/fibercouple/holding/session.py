@@ -25,6 +25,7 @@ from typing import Any, TextIO
 import gymnasium as gym
 import numpy as np
 
+from fibercouple import durations
 from fibercouple.agents.progress import clock_text
 from fibercouple.alerts import Alerter, CouplingWatch
 from fibercouple.bench.protocol import Waitable
@@ -139,20 +140,9 @@ class _Line:
         self.stream.flush()
 
 
-_UNITS_S = {"s": 1.0, "m": 60.0, "min": 60.0, "h": 3600.0, "d": 86400.0}
-
-
 def parse_duration(text: str, option: str = "--duration") -> float:
-    """``"24h"``, ``"90m"``, ``"30s"``, ``"2d"`` or a plain number of seconds → seconds."""
-    raw = text.strip().lower()
-    unit = next((u for u in sorted(_UNITS_S, key=len, reverse=True) if raw.endswith(u)), "")
-    try:
-        value = float(raw[: len(raw) - len(unit)] if unit else raw) * _UNITS_S.get(unit, 1.0)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and value > 0):
-        raise ConfigError(f"{option} {text!r}: expected a duration such as 24h, 90m, 30s, 2d or a number of seconds")
-    return value
+    """``"24h"``, ``"90m"``, ``"30s"``, ``"2d"`` or a number of seconds → seconds (:mod:`fibercouple.durations`)."""
+    return durations.parse_duration(text, f"{option} {text!r}")
 
 
 class EventRelay:

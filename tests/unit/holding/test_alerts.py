@@ -94,6 +94,34 @@ def test_a_laser_pause_longer_than_the_rule_alerts_once_and_a_short_one_not() ->
     assert [e["kind"] for e in alerter.sent] == ["laser-off"]
 
 
+def test_a_training_tells_its_alerter_of_the_benches_events(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import time
+
+    import fibercouple.agents.train as training
+    from fibercouple.agents.train import train
+    from fibercouple.store.steplog import StepLog
+    from tests.unit.agents.conftest import TINY, quiet
+
+    made = training.make_train_env
+
+    def paused(cfg, on_event=None):  # type: ignore[no-untyped-def]  # a table whose laser goes off as it starts
+        envs = made(cfg, on_event)
+        assert on_event is not None
+        on_event("laser_pause", "the reference reads 1e-07 W")
+        return envs
+
+    monkeypatch.setattr(training, "make_train_env", paused)
+    alerter = Alerter(None, AlertRules(laser_s=0.05), echo=lambda line: None)
+    train(make_cfg(*TINY, "train.total_steps=40"), tmp_path / "r", reporter=quiet(), on_event=alerter.bench_event)
+    deadline = time.monotonic() + 30
+    while not alerter.sent and time.monotonic() < deadline:
+        time.sleep(0.02)
+    alerter.close()
+    assert [e["kind"] for e in alerter.sent] == ["laser-off"]
+    kinds = [k for (k,) in StepLog(tmp_path / "r" / "steps.sqlite").query("SELECT kind FROM events")]
+    assert "laser_pause" in kinds  # logged first, then relayed
+
+
 def test_coupling_lost_after_failed_recouplings_or_time_and_regained() -> None:
     alerter = Alerter(None, AlertRules(recouplings=2, lost_s=100.0), echo=lambda line: None)
     watch = CouplingWatch(alerter, 0.8)
@@ -161,7 +189,7 @@ def test_hold_and_train_run_the_alert_command_when_they_end(tmp_path: Path) -> N
     lonely = runner.invoke(app, ["hold", "--aligner", "quadratic", "--alert-after", "lost=5m"])
     assert lonely.exit_code == 2 and "give the command to run with --alert CMD" in lonely.output
     bad = runner.invoke(app, ["hold", "--aligner", "quadratic", "--alert", "x", "--alert-after", "lost=soon"])
-    assert bad.exit_code == 2 and "expected a time such as 90s" in bad.output
+    assert bad.exit_code == 2 and "lost='soon': expected a time above zero" in bad.output
 
 
 EXAMPLES = Path(__file__).resolve().parents[3] / "examples" / "alerts"
