@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fibercouple import config as config_module
 from fibercouple.bench import SafetyLimitError, make_guard
 from fibercouple.bench.emulators import EmulatedLab
 from fibercouple.bench.lab import bench as bench_module
 from fibercouple.bench.lab.bench import open_lab_bench
 from fibercouple.config import Config, load_config
+from fibercouple.config import lab as config_lab
 from fibercouple.errors import ConfigError
 from tests.integration import plugin_actuators
 from tests.integration.conftest import lab_config
@@ -22,7 +22,7 @@ PLUGIN = {"fake": "tests.integration.plugin_actuators:open_axes"}
 def test_a_registered_kind_is_opened_by_its_entry_point_and_moves_through_the_guard(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    monkeypatch.setattr(config_module, "plugin_actuator_kinds", lambda: PLUGIN)
+    monkeypatch.setattr(config_lab, "plugin_actuator_kinds", lambda: PLUGIN)
     monkeypatch.setattr(bench_module, "plugin_actuator_kinds", lambda: PLUGIN)
     with EmulatedLab(Config(), velocity_steps_per_s=200_000.0) as lab:
         plugin_actuators.TABLE["table"] = lab.table
@@ -52,7 +52,7 @@ def test_an_unknown_kind_names_the_ones_there_are_and_a_registered_one_needs_its
 ) -> None:
     with pytest.raises(ConfigError, match="kind = 'fake', which no installed package provides; expected one of kst101"):
         load_config(None, ["lab.actuators=[{name='m1x', kind='fake', serial='F1'}]"])
-    monkeypatch.setattr(config_module, "plugin_actuator_kinds", lambda: PLUGIN)
+    monkeypatch.setattr(config_lab, "plugin_actuator_kinds", lambda: PLUGIN)
     with pytest.raises(ConfigError, match="is a fake \\(a registered kind\\) and needs its model"):
         load_config(None, ["lab.actuators=[{name='m1x', kind='fake', serial='F1'}]"])
     cfg = load_config(None, ["lab.actuators=[{name='m1x', kind='fake', serial='F1', model='FAKE1'}]"])

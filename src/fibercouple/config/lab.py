@@ -1,0 +1,305 @@
+"""The real optical table: each axis' controller, the power meter, timeouts and retries, and the laser's watch."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Literal
+
+from pydantic import Field, model_validator
+
+from fibercouple.optics import paper_data
+
+if TYPE_CHECKING:
+    pass
+from fibercouple.config.base import _Section
+
+#: The controllers an axis can be driven by: a KST101 stepper cube, one channel of a KIM101 piezo-inertia cube, one
+#: motor of a New Focus Picomotor 8742.
+ActuatorKind = Literal["kst101", "kim101", "picomotor8742"]
+#: The model string each kind's controller reports, when ``model`` is not set.
+ACTUATOR_MODELS: dict[str, str] = {"kst101": "KST101", "kim101": "KIM101", "picomotor8742": "8742"}
+#: The kinds with four channels, one moving at a time (the axes name the controller's serial and their channel).
+CHANNEL_KINDS = ("kim101", "picomotor8742")
+#: The entry-point group where another package registers a kind of controller: ``name = "module:function"``, the
+#: function called as ``open(axes, timeout_s, retries)`` with the axes of one controller (docs/lab.md).
+ACTUATOR_ENTRY_POINT_GROUP = "fibercouple.actuators"
+
+
+def plugin_actuator_kinds() -> dict[str, str]:
+    """The kinds of controller that installed packages register (name → ``module:function``), beside the built-in."""
+    from importlib.metadata import entry_points
+
+    return {
+        ep.name: ep.value for ep in entry_points(group=ACTUATOR_ENTRY_POINT_GROUP) if ep.name not in ACTUATOR_MODELS
+    }
+
+
+class ActuatorConfig(_Section):
+    """One motorised axis: a KST101 stepper cube, a channel of a KIM101 piezo cube or a motor of a Picomotor 8742."""
+
+    name: str = Field(description="Axis name; the list's names must equal testbed.axis_names, in order.")
+    kind: str = Field(
+        "kst101",
+        description="The controller: kst101 (a stepper cube, one axis), kim101 (a piezo-inertia cube) or "
+        "picomotor8742 (a Picomotor controller): four channels each, one moving at a time.",
+    )
+    serial: str = Field(
+        description="The controller's serial number (a KST101's or KIM101's 8 digits, the last word of an 8742's "
+        "*IDN?)."
+    )
+    channel: int | None = Field(
+        None, ge=1, le=4, description="The channel (1–4) of a kim101 or picomotor8742 axis; none for a KST101."
+    )
+    connection: str | None = Field(
+        None,
+        description="How to reach it: the serial number (Windows), /dev/ttyUSBn or a pyserial URL such as "
+        "socket://127.0.0.1:47101; none = the serial number. An 8742: HOST or HOST:PORT (Ethernet) or usb:N.",
+    )
+    model: str | None = Field(None, description="Expected model string of the controller; none = the kind's.")
+    address: int | None = Field(
+        None,
+        ge=1,
+        le=31,
+        description="A picomotor8742 on a daisy chain (RS-485): its address (1–31); the controllers of one chain share "
+        "the connection of the one that is cabled to the computer. None: the controller at the connection alone.",
+    )
+
+    @model_validator(mode="after")
+    def _channel_of_the_kind(self) -> ActuatorConfig:
+        if self.kind not in ACTUATOR_MODELS:
+            plugins = plugin_actuator_kinds()
+            if self.kind not in plugins:
+                known = ", ".join([*ACTUATOR_MODELS, *plugins])
+                raise ValueError(
+                    f"lab.actuators: axis {self.name} has kind = {self.kind!r}, which no installed package provides; "
+                    f"expected one of {known}"
+                )
+            if self.model is None:
+                raise ValueError(
+                    f"lab.actuators: axis {self.name} is a {self.kind} (a registered kind) and needs its model, so "
+                    "that another controller at that address is refused"
+                )
+            return self
+        if self.kind in CHANNEL_KINDS and self.channel is None:
+            raise ValueError(
+                f"lab.actuators: axis {self.name} is a {self.kind} and needs its channel (1–4): set channel = 1 … 4"
+            )
+        if self.kind == "picomotor8742" and self.connection is None:
+            raise ValueError(
+                f"lab.actuators: axis {self.name} is a picomotor8742 and needs its connection: HOST or HOST:PORT "
+                "(Ethernet) or usb:N"
+            )
+        if self.kind == "kst101" and self.channel is not None:
+            raise ValueError(
+                f"lab.actuators: axis {self.name} has channel = {self.channel}, but a kst101 drives one axis and has "
+                'no channels; remove channel or set kind = "kim101" or "picomotor8742"'
+            )
+        if self.address is not None and self.kind != "picomotor8742":
+            raise ValueError(
+                f"lab.actuators: axis {self.name} has address = {self.address}, but only a picomotor8742 is reached "
+                f"through a daisy chain; remove address (a {self.kind} has its own connection)"
+            )
+        return self
+
+    @property
+    def expected_model(self) -> str:
+        """The model string the controller must report: ``model``, or the kind's."""
+        return self.model or ACTUATOR_MODELS.get(self.kind, "")
+
+
+#: The meters: a Thorlabs PM100/PM160, or any SCPI instrument whose query returns a number (a DMM on a photodiode).
+MeterKind = Literal["thorlabs-pm", "scpi"]
+#: The settings of an scpi meter only.
+_SCPI_ONLY = ("query", "setup", "scale", "offset", "valid_min", "valid_max")
+
+
+class MeterConfig(_Section):
+    """A meter on VISA (pyvisa-py): a Thorlabs PM100/PM160, or any SCPI instrument (a voltmeter on a photodiode)."""
+
+    kind: MeterKind = Field(
+        "thorlabs-pm", description="thorlabs-pm (MEAS:POW?, the wavelength set) or scpi (the query given here)."
+    )
+    resource: str = Field(description="VISA resource, e.g. USB0::0x1313::0x807B::1922851::0::INSTR.")
+    serial: str = Field(description="Expected serial number (the third field of *IDN?).")
+    model: str | None = Field(
+        None, description="Expected model (the second field of *IDN?); none = PM160 (thorlabs-pm); needed for scpi."
+    )
+    query: str = Field("MEAS:VOLT:DC?", description="scpi: the query of one reading.")
+    setup: list[str] = Field(
+        default_factory=list, description="scpi: commands sent once after *CLS at start-up (a range, an NPLC)."
+    )
+    scale: float = Field(
+        1.0, allow_inf_nan=False, description="scpi: a reading is scale × the instrument's number + offset."
+    )
+    offset: float = Field(0.0, allow_inf_nan=False, description="scpi: see scale (the photodiode's dark signal).")
+    valid_min: float | None = Field(
+        None, allow_inf_nan=False, description="scpi: a number below this is over range (not a reading)."
+    )
+    valid_max: float | None = Field(
+        None, allow_inf_nan=False, description="scpi: a number above this is over range (a saturated photodiode)."
+    )
+
+    @model_validator(mode="after")
+    def _settings_of_the_kind(self) -> MeterConfig:
+        if self.kind == "scpi" and self.model is None:
+            raise ValueError(
+                f"lab: the scpi meter {self.serial} needs its model (the second field of its *IDN? reply), so that "
+                "another instrument at that address is refused"
+            )
+        if self.kind == "scpi" and self.scale == 0:
+            raise ValueError(f"lab: the scpi meter {self.serial} has scale = 0, which makes every reading the offset")
+        if self.kind == "thorlabs-pm":
+            # What differs from the defaults (a saved config writes every key: being present is not being set).
+            fields = MeterConfig.model_fields
+            set_here = [k for k in _SCPI_ONLY if getattr(self, k) != fields[k].get_default(call_default_factory=True)]
+            if set_here:
+                raise ValueError(
+                    f"lab: the meter {self.serial} is a thorlabs-pm, which reads MEAS:POW? in watts; {set_here[0]} is "
+                    'a setting of kind = "scpi"'
+                )
+        if self.valid_min is not None and self.valid_max is not None and self.valid_min >= self.valid_max:
+            raise ValueError(
+                f"lab: the meter {self.serial} has valid_min = {self.valid_min:g} ≥ valid_max = {self.valid_max:g}"
+            )
+        return self
+
+    @property
+    def expected_model(self) -> str:
+        """The model string the meter must report: ``model``, or PM160 for a thorlabs-pm."""
+        return self.model or "PM160"
+
+
+class LabConfig(_Section):
+    """The real optical table: devices, calibration and the laser check."""
+
+    actuators: list[ActuatorConfig] = Field(default_factory=list)
+    fiber_meter: MeterConfig | None = None
+    reference_meter: MeterConfig | None = None
+    wavelength_nm: float = Field(1064.0, gt=0, description="Set on both meters at start-up.")
+    calibration_slope: float = Field(
+        paper_data.REFERENCE_CALIBRATION_SLOPE,
+        gt=0,
+        description="a in P_input = a·P_ref + b (the paper's, March 2024).",
+    )
+    calibration_offset_w: float = Field(
+        paper_data.REFERENCE_CALIBRATION_OFFSET_W, description="b in P_input = a·P_ref + b (W)."
+    )
+    laser_min_reference_w: float = Field(3e-4, ge=0, description="Pause below this reference power (W).")
+    laser_resume_reference_w: float = Field(3.5e-4, ge=0, description="Resume at or above this (W).")
+    # Every time below is finite and bounded: an infinite timeout turns a safety stop off, and sleeps beyond these
+    # bounds overflow the timers they feed.
+    laser_settle_s: float = Field(
+        2.0, ge=0, le=3600, allow_inf_nan=False, description="Wait after the laser is back before going on (s)."
+    )
+    laser_poll_s: float = Field(
+        1.0, gt=0, le=600, allow_inf_nan=False, description="Sleep between reference checks while paused (s)."
+    )
+    laser_timeout_s: float = Field(
+        600.0, gt=0, le=86_400, allow_inf_nan=False, description="Give up after the laser has been off this long (s)."
+    )
+    sample_period_s: float = Field(
+        0.002,
+        ge=0,
+        le=10,
+        allow_inf_nan=False,
+        description="Pause between in-motion readings (s); 0 reads as fast as the meter answers.",
+    )
+    poll_period_s: float = Field(
+        0.002, gt=0, le=10, allow_inf_nan=False, description="Pause between 'still moving?' queries (s)."
+    )
+    settle_s: float = Field(
+        0.005,
+        ge=0,
+        le=60,
+        allow_inf_nan=False,
+        description="Wait after all axes stopped before the settled reading (s).",
+    )
+    move_timeout_s: float = Field(
+        30.0, gt=0, le=3600, allow_inf_nan=False, description="A move that takes longer is stopped (s)."
+    )
+    io_timeout_s: float = Field(1.0, gt=0, le=600, allow_inf_nan=False, description="Timeout of one device query (s).")
+    retries: int = Field(
+        3, ge=0, le=10, description="Retries of a failed device query (at most 10: a silent controller ends the run)."
+    )
+    retry_backoff_s: float = Field(
+        0.2,
+        ge=0,
+        le=5,
+        allow_inf_nan=False,
+        description="First wait before a retry; doubles each time, up to 5 s (s).",
+    )
+
+    @model_validator(mode="after")
+    def _laser_pair(self) -> LabConfig:
+        # Separate suspend and resume thresholds, validated as a pair (as Bluesky's suspenders do).
+        if self.laser_resume_reference_w < self.laser_min_reference_w:
+            raise ValueError(
+                f"lab.laser_resume_reference_w={self.laser_resume_reference_w} is below "
+                f"lab.laser_min_reference_w={self.laser_min_reference_w}: the laser must be back above the pause "
+                "threshold before training resumes"
+            )
+        return self
+
+    @model_validator(mode="after")
+    def _one_instrument_each(self) -> LabConfig:
+        # One motor driven as two axes would move two mirrors' worth with one motor (and lock itself out). A KIM101
+        # drives four motors: its axes share the serial number, each on its own channel, all of the one kind.
+        seen: dict[tuple[str, int | None], str] = {}
+        kinds: dict[str, ActuatorConfig] = {}
+        for actuator in self.actuators:
+            first = kinds.setdefault(actuator.serial, actuator)
+            if first.kind != actuator.kind:
+                raise ValueError(
+                    f"lab.actuators: axes {first.name} ({first.kind}) and {actuator.name} ({actuator.kind}) name the "
+                    f"same controller {actuator.serial}; one controller is of one kind"
+                )
+            key = (actuator.serial, actuator.channel)
+            if key in seen:
+                where = f"channel {actuator.channel} of " if actuator.channel is not None else ""
+                raise ValueError(
+                    f"lab.actuators: axes {seen[key]} and {actuator.name} both name {where}the controller "
+                    f"{actuator.serial}; each axis needs its own motor (its own serial number, or channel)"
+                )
+            seen[key] = actuator.name
+        _check_daisy_chains(self.actuators)
+        names = [a.name for a in self.actuators]
+        if len(set(names)) != len(names):
+            twice = sorted({n for n in names if names.count(n) > 1})
+            raise ValueError(f"lab.actuators: the axis name {twice[0]!r} is given twice; each axis needs its own name")
+        meters = [m for m in (self.fiber_meter, self.reference_meter) if m is not None]
+        if len(meters) == 2 and meters[0].serial == meters[1].serial:
+            raise ValueError(
+                f"lab.fiber_meter and lab.reference_meter both name the meter {meters[0].serial}; they must be two "
+                "meters (one behind the fiber, one on the reference arm)"
+            )
+        return self
+
+
+def _check_daisy_chains(actuators: list[ActuatorConfig]) -> None:
+    """8742s that share a connection are a daisy chain: each needs its own address, and one controller one."""
+    chains: dict[str, dict[str, ActuatorConfig]] = {}
+    for actuator in actuators:
+        if actuator.kind == "picomotor8742" and actuator.connection is not None:
+            chains.setdefault(actuator.connection, {}).setdefault(actuator.serial, actuator)
+        first = chains.get(actuator.connection or "", {}).get(actuator.serial)
+        if first is not None and first.address != actuator.address:
+            raise ValueError(
+                f"lab.actuators: axes {first.name} and {actuator.name} are on the controller {actuator.serial} but "
+                f"give it the addresses {first.address} and {actuator.address}; one controller has one address"
+            )
+    for connection, controllers in chains.items():
+        if len(controllers) < 2:
+            continue
+        unaddressed = [a for a in controllers.values() if a.address is None]
+        if unaddressed:
+            raise ValueError(
+                f"lab.actuators: the 8742s {', '.join(controllers)} share the connection {connection!r}, a daisy "
+                f"chain, so each needs its address; axis {unaddressed[0].name} (controller {unaddressed[0].serial}) "
+                "has none: set address = 1 … 31 (the 8742's front panel or its SA? reply)"
+            )
+        addresses = [a.address for a in controllers.values() if a.address is not None]
+        if len(set(addresses)) != len(addresses):
+            twice = sorted({a for a in addresses if addresses.count(a) > 1})[0]
+            raise ValueError(
+                f"lab.actuators: two 8742s on the connection {connection!r} have the address {twice}; each controller "
+                "of a daisy chain needs its own"
+            )
