@@ -26,6 +26,7 @@ from typing import Any
 import torch
 from stable_baselines3.common.base_class import BaseAlgorithm
 
+from fibercouple.agents.kind import agent_kind
 from fibercouple.config import Config
 
 #: ``train.actor_anchor`` of a fine-tune (benchmarks/lab_steps.py, 3 seeds on each of three tables, 1000 steps): on
@@ -51,7 +52,7 @@ class ActorSettings:
         :param fine_tune: the run starts from another run's weights (``--init-from``).
         """
         tr = cfg.train
-        careful = cfg.agent.residual is not None or fine_tune
+        careful = agent_kind(cfg).careful or fine_tune
         return cls(
             warmup_updates=tr.actor_warmup_updates if tr.actor_warmup_updates is not None else (200 if careful else 0),
             lr_factor=tr.actor_lr_factor if tr.actor_lr_factor is not None else (0.1 if careful else 1.0),

@@ -42,8 +42,9 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import VecEnv
 
+from fibercouple.agents.kind import agent_kind
 from fibercouple.agents.registry import get_algorithm, model_kwargs, policy_for
-from fibercouple.agents.residual import ALIGNER_STATE_FILE, ResidualEnv, residual_observation_space
+from fibercouple.agents.residual import ALIGNER_STATE_FILE, ResidualEnv
 from fibercouple.aligners.align import save_state
 from fibercouple.config import Config
 from fibercouple.env.fiber_env import FiberCouplingEnv, spaces_of
@@ -481,8 +482,7 @@ def safe_replacements(cfg: Config, path: Path) -> dict[str, Any]:
     kwargs = model_kwargs(cfg)
     policy = policy_for(cfg.agent)
     observation_space, action_space = spaces_of(cfg)
-    if cfg.agent.residual is not None:
-        observation_space = residual_observation_space(observation_space, cfg.n_axes)
+    observation_space = agent_kind(cfg).observation_space(observation_space)
     learning_rate = kwargs.get("learning_rate", data.get("learning_rate", 3e-4))
     policy_class = spec.cls.policy_aliases[policy] if isinstance(policy, str) else policy
     # The policy's keyword arguments as the algorithm completes them (A2C adds its RMSprop optimiser), from a model

@@ -16,18 +16,13 @@ from pathlib import Path
 import numpy as np
 
 from fibercouple.agents.checkpoint import PREFIX, load_model
+from fibercouple.agents.kind import agent_kind
 from fibercouple.agents.policies import ModelPolicy
 from fibercouple.agents.residual import (
-    ALIGNER_STATE_FILE,
-    ResidualMove,
     ResidualPolicy,
-    aligner_state_carries,
-    make_residual_aligner,
-    told_the_table,
 )
 from fibercouple.agents.shipped import shipped_agent
 from fibercouple.aligners import ALIGNERS, Aligner, make_aligner
-from fibercouple.aligners.align import load_state
 from fibercouple.config import Config
 from fibercouple.episodes import Policy
 from fibercouple.errors import CheckpointError, ConfigError, RunDirError
@@ -129,19 +124,8 @@ def load_agent(
         notes.append(f"{'; '.join(skipped)}. {run.path}: using the checkpoint of step {step}, the newest intact one")
     name = f"{run.path.name}@{step}"
     cfg = run.config()
-    policy: ModelPolicy | ResidualPolicy
-    if cfg.agent.residual is None:
-        policy = ModelPolicy(model, deterministic=deterministic, name=name, step=step)
-    else:  # the agent and its aligner, as the checkpoint left it (new on a table, after a family of tables)
-        aligner = make_residual_aligner(cfg if table is None else told_the_table(cfg, table))
-        if aligner_state_carries(cfg):
-            load_state(aligner, run.checkpoints_dir / f"{PREFIX}{step:09d}" / ALIGNER_STATE_FILE, f"{ref}:")
-        residual = ResidualMove(aligner, cfg.agent.residual_scale)
-        test = (table or cfg).agent  # the deferring rule is the test's: the command's config, else the run's
-        policy = ResidualPolicy(
-            model, residual, deterministic=deterministic, name=name, step=step, defer=test.residual_defer,
-            defer_margin=test.residual_defer_margin,
-        )  # fmt: skip
+    checkpoint = run.checkpoints_dir / f"{PREFIX}{step:09d}"
+    policy = agent_kind(cfg).policy(model, checkpoint, table, deterministic=deterministic, name=name, step=step)
     policy.notes.extend(notes)
     return policy
 

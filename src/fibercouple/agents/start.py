@@ -31,6 +31,7 @@ from fibercouple.agents.demonstrations import (
     collect_demonstrations,
     load_recorded_demonstrations,
 )
+from fibercouple.agents.kind import agent_kind
 from fibercouple.agents.prior import add_prior_run, prior_buffer_of
 from fibercouple.agents.residual import residual_difference
 from fibercouple.agents.runlog import RunLog
@@ -66,12 +67,9 @@ class StartFrom:
             )
         demos = None if cfg.train.demos is None else parse_source(cfg.train.demos, "train.demos")
         if demos is not None:
-            if demos.run is not None and cfg.agent.residual is not None:
-                raise ConfigError(
-                    f"train.demos {demos.text!r}: a residual agent (agent.residual={cfg.agent.residual!r}) observes "
-                    "its aligner's proposals, which a step log does not hold; give aligner episodes (e.g. "
-                    "quadratic:10) or that run as train.prior if it was trained with the same residual"
-                )
+            refused = None if demos.run is None else agent_kind(cfg).demonstrations_refused(demos.text)
+            if refused is not None:
+                raise ConfigError(refused)
             _check_run_source(cfg, demos, "train.demos", "its observations cannot be rebuilt for this run")
         return cls(ref, init_replay, demos, source, tuple(warnings))
 

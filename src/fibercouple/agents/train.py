@@ -52,6 +52,7 @@ from fibercouple.agents.checkpoint import (
     set_env_state,
     set_random_states,
 )
+from fibercouple.agents.kind import agent_kind, is_residual
 from fibercouple.agents.learner import LearnWhileMoving, learner_kwargs
 from fibercouple.agents.progress import Reporter
 from fibercouple.agents.registry import (
@@ -63,11 +64,7 @@ from fibercouple.agents.registry import (
     resolved_hyperparameters,
 )
 from fibercouple.agents.residual import (
-    ResidualEnv,
-    ResidualMove,
-    make_residual_aligner,
     policy_in_training,
-    start_as_the_aligner,
 )
 from fibercouple.agents.runlog import RunLog
 from fibercouple.agents.sources import RunRef
@@ -294,10 +291,7 @@ def make_train_env(cfg: Config, on_event: Callable[[str, str], None] | None = No
     A residual agent (``agent.residual``) learns on :class:`~fibercouple.agents.residual.ResidualEnv`: the aligner's
     proposal in the observation, the agent's action a correction to it.
     """
-    env = make_env(cfg, on_event=on_event)
-    if cfg.agent.residual is not None:
-        env = ResidualEnv(env, ResidualMove(make_residual_aligner(cfg), cfg.agent.residual_scale))
-    single = Monitor(env)
+    single = Monitor(agent_kind(cfg).wrap(make_env(cfg, on_event=on_event)))
     return DummyVecEnv([lambda: single]), single
 
 
@@ -365,8 +359,7 @@ def _build_model(
         model = recipe.spec.cls(
             policy_for(cfg.agent), envs.train, seed=cfg.seed, device=cfg.agent.device, verbose=0, **recipe.kwargs
         )
-        if cfg.agent.residual is not None:
-            start_as_the_aligner(model, cfg.agent.residual_noise)
+        agent_kind(cfg).start(model)
         envs.unwrapped.set_goal(make_goal_schedule(cfg).goal_at(0))  # before learn() resets for the first episode
     else:
         model = load_algorithm(cfg, checkpoint.path / "model.zip", envs.train)
@@ -452,7 +445,7 @@ class _Callbacks:
             lambda step, name: log.event("checkpoint", name, step, show=False),
         )
         self.watch = None
-        if cfg.agent.residual is not None and tr.watch_every_episodes and isinstance(model, OffPolicyAlgorithm):
+        if is_residual(cfg) and tr.watch_every_episodes and isinstance(model, OffPolicyAlgorithm):
             self.watch = WatchCallback(
                 model,
                 tr.watch_every_episodes,
