@@ -52,6 +52,10 @@ class DrawnBench(Protocol):
         """Move the optimum to ``offset_steps`` from its configured place."""
         ...
 
+    def rehome(self) -> None:
+        """Put the mechanism where the counters say it is."""
+        ...
+
 
 @dataclass(frozen=True)
 class TestbedDraw:
@@ -210,7 +214,7 @@ class TestbedRandomizer:
         bench.coupling = self.coupling(draw)
         if misalign:
             bench.misalign(draw.offset_steps)
-        self._apply_imprecision(bench, draw)
+        self._apply_imprecision(bench, draw, fresh=misalign)
         actuators = bench.actuators
         if draw.noise_factor is not None and isinstance(actuators, DeadZoneActuators):
             if isinstance(actuators, BacklashActuators) and actuators.noise_factor > 0:
@@ -220,17 +224,26 @@ class TestbedRandomizer:
                 )
             actuators.noise_factor = draw.noise_factor
 
-    def _apply_imprecision(self, bench: DrawnBench, draw: TestbedDraw) -> None:
-        """The draw's actuator model, step loss, meter noise and random walk (those it draws)."""
+    def _apply_imprecision(self, bench: DrawnBench, draw: TestbedDraw, fresh: bool = True) -> None:
+        """The draw's actuator model, step loss, meter noise and random walk (those it draws).
+
+        :param fresh: a new table (not a saved one continued): when its actuators are of another kind than the last
+            table's, the mechanism starts where the counters say (step-size actuators part them without bound).
+        """
         n = bench.n_axes
         if isinstance(bench.actuators, DeadZoneActuators):
             self._mounts = bench.actuators  # the dead zones a table of step-size actuators sets aside
         if draw.actuator_model == "inertia":
             default = STEP_SIZE_DEFAULTS["inertia"]
             ratio = draw.step_backward_ratio or default.backward_ratio
+            other_kind = not isinstance(bench.actuators, StepSizeActuators)
             bench.actuators = StepSizeActuators(n, replace(default, backward_ratio=ratio))
+            if fresh and other_kind:
+                bench.rehome()
         elif isinstance(bench.actuators, StepSizeActuators) and self._mounts is not None:
             bench.actuators = self._mounts
+            if fresh:
+                bench.rehome()
         actuators = bench.actuators
         wanted = {"dead_zone": DeadZoneActuators, "backlash": BacklashActuators}.get(draw.actuator_model or "")
         if wanted is not None and isinstance(actuators, DeadZoneActuators) and type(actuators) is not wanted:

@@ -216,6 +216,10 @@ class VirtualBench:
             raise ValueError(f"offset_steps needs {self.n_axes} entries, got shape {offset.shape}")
         self._offset = offset.copy()
 
+    def rehome(self) -> None:
+        """The mechanism where the counters say it is: a table drawn anew, with other actuators, starts agreeing."""
+        self._true = self._counter.astype(np.float64)
+
     def optimum_steps(self) -> NDArray[np.float64]:
         """Where the peak currently is (true positions, steps)."""
         return self.coupling.optimum_steps(self._offset)

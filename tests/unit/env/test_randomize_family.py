@@ -77,3 +77,24 @@ def test_the_residual_aligner_is_told_the_play_of_some_tables() -> None:
             assert aligner.cfg.aligner.play_steps == expected
             told.append(expected is not None)
     assert 2 < sum(told) < len(told) - 2
+
+
+def test_a_table_of_other_actuators_starts_with_the_mechanism_where_the_counters_are() -> None:
+    from dataclasses import replace
+
+    env = make_env(make_cfg(*FAMILY))
+    env.reset(seed=3)
+    bench = fiber_env(env).bench
+    randomizer = bench.randomizer  # type: ignore[attr-defined]
+    draw = randomizer.draw(np.random.default_rng(0))
+    inertia = replace(draw, actuator_model="inertia", step_backward_ratio=(0.8, 1.2, 0.9, 1.1))
+    backlash = replace(draw, actuator_model="backlash", step_backward_ratio=None)
+    randomizer.apply(bench, backlash)  # whatever the first table was
+    for kind in (inertia, backlash):
+        bench._true = bench.positions_steps() + 50_000.0  # type: ignore[attr-defined]  # parted by the last table
+        randomizer.apply(bench, kind)
+        assert np.array_equal(bench.true_positions_steps(), bench.positions_steps())  # type: ignore[attr-defined]
+    parted = bench.positions_steps() + 50_000.0  # type: ignore[attr-defined]
+    bench._true = parted.copy()  # type: ignore[attr-defined]
+    randomizer.apply(bench, inertia, misalign=False)  # a saved table continued: its mechanism is the saved one
+    assert np.array_equal(bench.true_positions_steps(), parted)  # type: ignore[attr-defined]
