@@ -28,7 +28,10 @@ app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
     context_settings=CONTEXT,
-    help="Train and test agents that couple laser light into a fiber, on the virtual testbed or the table.",
+    help="Train and test agents that couple laser light into a fiber, on the virtual testbed or the table.\n\n"
+    "Where to start: on the virtual testbed, `fibercouple align --config examples/testbed-coupled-rho9.toml` "
+    "couples without training, and `fibercouple train` trains an agent; on the table, `fibercouple doctor`, then "
+    "`fibercouple lab check`, `fibercouple commission` and `fibercouple hold` (README.md, docs/lab.md).",
 )
 
 
