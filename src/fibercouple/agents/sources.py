@@ -26,6 +26,7 @@ from fibercouple.aligners import ALIGNERS, Aligner, make_aligner
 from fibercouple.config import Config
 from fibercouple.episodes import Policy
 from fibercouple.errors import CheckpointError, ConfigError, RunDirError
+from fibercouple.store import layout
 from fibercouple.store.run_dir import RunDir
 
 
@@ -84,7 +85,7 @@ def parse_source(text: str, setting: str) -> Source:
             raise ConfigError(f"{setting} {text!r}: expected at least one episode")
         return Source(text, aligner=head, episodes=int(tail))
     ref = RunRef.parse(text)
-    if not (ref.path / "config.toml").is_file():
+    if not (ref.path / layout.CONFIG).is_file():
         raise ConfigError(
             f"{setting} {text!r}: expected NAME:EPISODES (an aligner, e.g. quadratic:20) or a run folder "
             "(RUN or RUN:STEP) holding config.toml"

@@ -17,6 +17,7 @@ from typing import Any
 
 from fibercouple.config import Config
 from fibercouple.errors import ConfigError
+from fibercouple.store import layout
 from fibercouple.store.jsonfile import plain_json
 
 #: The stages in their order; each needs every one before it (``agent`` may be skipped, see ``--agent none``).
@@ -33,7 +34,7 @@ STAGE_TITLES = {
     "deploy": "the deployment test on the table",
     "report": "report.md and report.html",
 }
-STATE_FILE = "commission.json"
+STATE_FILE = layout.COMMISSION
 _FORMAT = "fibercouple-commission/1"
 
 

@@ -31,6 +31,7 @@ from fibercouple.env import make_env
 from fibercouple.env.fiber_env import fiber_env
 from fibercouple.episodes import Policy
 from fibercouple.episodes.evaluation import evaluate_until_goal
+from fibercouple.store import layout
 from fibercouple.store.run_dir import RunDir
 
 #: The deployment test passes at this first-episode success.
@@ -123,7 +124,7 @@ def agent(ctx: StageContext) -> dict[str, Any]:
         quiet = Reporter(steps, stream=io.StringIO(), live=False)
         ctx.echo(f"  fine-tuning on the table to {steps} steps")
         began = time.monotonic()
-        if (run / "config.toml").is_file():
+        if (run / layout.CONFIG).is_file():
             train(RunDir.open(run).config([f"train.total_steps={steps}"]), run, resume=True, reporter=quiet)
         else:
             extra = [f"train.total_steps={steps}", f"env.p_goal={ctx.cfg.env.p_goal!r}",
@@ -146,7 +147,7 @@ def _pretrain(ctx: StageContext, algo: str) -> str:
     steps = ctx.options.pretrain_steps
     quiet = Reporter(steps, stream=io.StringIO(), live=False)
     ctx.echo(f"  pre-training {algo} (residual over quadratic) on {TESTBED_FILE} for {steps} steps")
-    if (run / "config.toml").is_file():
+    if (run / layout.CONFIG).is_file():
         train(RunDir.open(run).config([f"train.total_steps={steps}"]), run, resume=True, reporter=quiet)
     else:
         extra = [f"agent.algo={algo!r}", "agent.residual='quadratic'", f"train.total_steps={steps}"]

@@ -18,6 +18,7 @@ from fibercouple.commission.testbed import write_testbed
 from fibercouple.config import Config
 from fibercouple.errors import ConfigError, FiberCoupleError
 from fibercouple.locks import ProcessLock
+from fibercouple.store import layout
 
 STAGE_FUNCTIONS: dict[str, Callable[[StageContext], dict[str, Any]]] = {
     "check": check,
@@ -107,7 +108,7 @@ def commission(
         echo(plan.reason)
         return folder
     # While the lock is held the commissioning runs (``fibercouple serve`` reads it); a second one is refused.
-    with ProcessLock(out / ".lock", f"the commissioning {out}"):
+    with ProcessLock(out / layout.LOCK, f"the commissioning {out}"):
         _run_stages(cfg, folder, plan.stages, options, echo, confirm, alerter)
     return folder
 

@@ -37,6 +37,7 @@ from fibercouple.errors import ConfigError, FiberCoupleError, RunAbortedError
 from fibercouple.locks import ProcessLock
 from fibercouple.plots.holding import plot_holding
 from fibercouple.stops import stop_signal, stop_words
+from fibercouple.store import layout
 from fibercouple.store.holdlog import HoldLog, Recoupling, dark_overlap_s, fraction_above
 from fibercouple.store.jsonfile import write_json
 
@@ -202,11 +203,11 @@ def hold_coupling(
     settings.check(cfg)
     out_dir.mkdir(parents=True, exist_ok=True)
     # The folder's lock says the session runs (``fibercouple serve`` reads it) and keeps a second one off it.
-    folder_lock = ProcessLock(out_dir / ".lock", f"the hold session {out_dir}")
+    folder_lock = ProcessLock(out_dir / layout.LOCK, f"the hold session {out_dir}")
     try:
-        save_config(cfg, out_dir / "config.toml")
-        log = HoldLog(out_dir / "hold.sqlite", threshold=settings.threshold)
-        write_json(out_dir / "settings.json", {"coupler": name, **asdict(settings)})
+        save_config(cfg, out_dir / layout.CONFIG)
+        log = HoldLog(out_dir / layout.HOLD_LOG, threshold=settings.threshold)
+        write_json(out_dir / layout.HOLD_SETTINGS, {"coupler": name, **asdict(settings)})
     except BaseException:
         folder_lock.release()
         raise
@@ -488,13 +489,13 @@ def _write_outputs(
     spans: list[tuple[float, float]],
 ) -> list[Path]:
     readings = log.readings()
-    files = [out_dir / "hold.sqlite"]
+    files = [out_dir / layout.HOLD_LOG]
     if len(readings):
         title = f"hold {name}: {summary.fraction_above:.2%} of the time at or above {settings.threshold:g}"
         files.append(
             plot_holding(readings, spans, settings.threshold, settings.recouple_goal, out_dir / "power.png", title)
         )
-    path = out_dir / "summary.json"
+    path = out_dir / layout.HOLD_SUMMARY
     data: dict[str, Any] = asdict(summary)
     data["files"] = [str(f) for f in [*files, path]]
     write_json(path, data)

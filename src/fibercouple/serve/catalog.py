@@ -36,6 +36,7 @@ from fibercouple.serve.files import (
     regular_file,
 )
 from fibercouple.serve.hold_series import finite, hold_figures
+from fibercouple.store import layout
 
 KINDS = ("commission", "study", "hold", "run", "episodes")
 STATES = ("running", "finished", "stopped", "failed")
@@ -52,15 +53,15 @@ _SKIP = {"checkpoints", "tb", "evaluations", "__pycache__", "node_modules"}
 def kind_of(folder: Path) -> str | None:
     """The kind of entry ``folder`` is (see the module docstring), or None."""
     has = lambda name: regular_file(folder, name) is not None  # noqa: E731
-    if has("commission.json"):
+    if has(layout.COMMISSION):
         return "commission"
-    if has("study.toml"):
+    if has(layout.STUDY):
         return "study"
-    if has("hold.sqlite"):
+    if has(layout.HOLD_LOG):
         return "hold"
-    if has("config.toml") and has("manifest.json"):
+    if has(layout.CONFIG) and has(layout.MANIFEST):
         return "run"
-    if has("config.toml") and has("steps.sqlite"):
+    if has(layout.CONFIG) and has(layout.STEPLOG):
         return "episodes"
     return None
 
@@ -316,12 +317,12 @@ def _episode_figures(db: Any) -> dict[str, Any]:
 
 
 def _summarise_run(entry: Entry) -> None:
-    cfg = read_toml(entry.folder, "config.toml")
+    cfg = read_toml(entry.folder, layout.CONFIG)
     entry.summary = _config_summary(cfg)
     figures: dict[str, Any] = {"steps": 0}
     last_event = None
-    if regular_file(entry.folder, "steps.sqlite") is not None:
-        with open_log(entry.folder, "steps.sqlite") as db:
+    if regular_file(entry.folder, layout.STEPLOG) is not None:
+        with open_log(entry.folder, layout.STEPLOG) as db:
             names = files.tables(db)
             if "steps" in names:
                 figures["steps"] = int(db.execute("SELECT COALESCE(MAX(step), 0) FROM steps").fetchone()[0])
@@ -332,7 +333,7 @@ def _summarise_run(entry: Entry) -> None:
                     figures["evaluation"] = {"step": row[0], "p_goal": finite(row[1])}
             last_event = _last_event(db)
     entry.figures = figures
-    study = read_json(entry.folder, "study_run.json")
+    study = read_json(entry.folder, layout.STUDY_RUN)
     total = entry.summary.get("steps")
     if lock_held(entry.folder):
         entry.state = "running"
@@ -347,8 +348,8 @@ def _summarise_run(entry: Entry) -> None:
 
 
 def _summarise_episodes(entry: Entry) -> None:
-    entry.summary = _config_summary(read_toml(entry.folder, "config.toml"))
-    with open_log(entry.folder, "steps.sqlite") as db:
+    entry.summary = _config_summary(read_toml(entry.folder, layout.CONFIG))
+    with open_log(entry.folder, layout.STEPLOG) as db:
         names = files.tables(db)
         row = db.execute("SELECT source FROM steps LIMIT 1").fetchone() if "steps" in names else None
         entry.summary["source"] = None if row is None else row[0]
@@ -361,7 +362,7 @@ def _summarise_episodes(entry: Entry) -> None:
 
 def hold_settings(folder: Path) -> dict[str, Any]:
     """The threshold, goal and coupler of a hold session: its ``settings.json`` (else its ``summary.json``)."""
-    for name in ("settings.json", "summary.json"):
+    for name in (layout.HOLD_SETTINGS, layout.HOLD_SUMMARY):
         data = read_json(folder, name)
         if isinstance(data, dict):
             return {
@@ -376,9 +377,9 @@ def hold_settings(folder: Path) -> dict[str, Any]:
 
 def _summarise_hold(entry: Entry) -> None:
     entry.summary = hold_settings(entry.folder)
-    summary = read_json(entry.folder, "summary.json")
+    summary = read_json(entry.folder, layout.HOLD_SUMMARY)
     threshold = entry.summary.get("threshold")
-    with open_log(entry.folder, "hold.sqlite") as db:
+    with open_log(entry.folder, layout.HOLD_LOG) as db:
         names = files.tables(db)
         series = hold_figures(db, threshold) if "readings" in names else None
         recouplings = db.execute("SELECT COUNT(*) FROM recouplings").fetchone()[0] if "recouplings" in names else 0
@@ -400,7 +401,7 @@ def _summarise_hold(entry: Entry) -> None:
 
 
 def _summarise_study(entry: Entry) -> None:
-    study = read_toml(entry.folder, "study.toml") or {}
+    study = read_toml(entry.folder, layout.STUDY) or {}
     entry.summary = {
         "study": field_of(field_of(study, "study", dict, {}), "name", str, None),
         "scale": field_of(study, "scale", str, None),
@@ -428,7 +429,7 @@ def study_run_status(run: Path) -> str:
     """A study run's status: ``running`` while it holds its lock, else its ``study_run.json``'s, else ``pending``."""
     if lock_held(run):
         return "running"
-    return str(field_of(read_json(run, "study_run.json"), "status", str, "pending"))
+    return str(field_of(read_json(run, layout.STUDY_RUN), "status", str, "pending"))
 
 
 def study_runs(folder: Path) -> list[Path]:
@@ -444,7 +445,7 @@ def study_runs(folder: Path) -> list[Path]:
 
 
 def _summarise_commission(entry: Entry) -> None:
-    data = read_json(entry.folder, "commission.json")
+    data = read_json(entry.folder, layout.COMMISSION)
     if not isinstance(data, dict) or not isinstance(data.get("stages"), dict):
         raise ValueError("commission.json is not the state of a commissioning")
     stages = {str(k): v for k, v in data["stages"].items() if isinstance(v, dict)}

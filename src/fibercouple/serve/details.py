@@ -19,6 +19,7 @@ from fibercouple.serve import files
 from fibercouple.serve.catalog import Catalog, Entry, hold_settings, study_run_status, study_runs
 from fibercouple.serve.files import open_log, read_json, read_text, regular_file
 from fibercouple.serve.hold_series import hold_buckets
+from fibercouple.store import layout
 
 #: The most points a series of the page has.
 MAX_POINTS = 1500
@@ -66,7 +67,7 @@ def _events(db: sqlite3.Connection, clock: str) -> list[dict[str, Any]]:
 
 # -- a hold session ------------------------------------------------------------------------------------------------
 def _hold(catalog: Catalog, entry: Entry) -> dict[str, Any]:
-    with open_log(entry.folder, "hold.sqlite") as db:
+    with open_log(entry.folder, layout.HOLD_LOG) as db:
         names = files.tables(db)
         series: dict[str, Any] = (
             hold_buckets(db, MAX_POINTS) if "readings" in names else {"hours": [], "low": [], "high": [], "readings": 0}
@@ -161,9 +162,9 @@ def learner_series(db: sqlite3.Connection) -> dict[str, Any]:
 
 def _run(catalog: Catalog, entry: Entry) -> dict[str, Any]:
     page: dict[str, Any] = {"episodes": episode_series_empty(), "evaluations": [], "learner": {}, "events": []}
-    if regular_file(entry.folder, "steps.sqlite") is None:
+    if regular_file(entry.folder, layout.STEPLOG) is None:
         return page
-    with open_log(entry.folder, "steps.sqlite") as db:
+    with open_log(entry.folder, layout.STEPLOG) as db:
         names = files.tables(db)
         page["episodes"] = episode_series(db)
         if "evaluations" in names:
@@ -187,7 +188,7 @@ def episode_series_empty() -> dict[str, Any]:
 
 def _episodes(catalog: Catalog, entry: Entry) -> dict[str, Any]:
     page = _run(catalog, entry)
-    with open_log(entry.folder, "steps.sqlite") as db:
+    with open_log(entry.folder, layout.STEPLOG) as db:
         rows = (
             db.execute(
                 "SELECT episode, steps, start_power, end_power, outcome FROM episodes ORDER BY episode DESC "
@@ -231,7 +232,7 @@ def _study(catalog: Catalog, entry: Entry) -> dict[str, Any]:
                 "state": None if found is None else found.state,
             }
         )
-    study = files.read_toml(entry.folder, "study.toml") or {}
+    study = files.read_toml(entry.folder, layout.STUDY) or {}
     started = {run["name"] for run in runs}
     planned = files.field_of(study, "runs", list, [])
     runs += [{"name": str(n), "id": None, "status": "pending", "state": None} for n in planned if str(n) not in started]
@@ -240,7 +241,7 @@ def _study(catalog: Catalog, entry: Entry) -> dict[str, Any]:
 
 
 def _commission(catalog: Catalog, entry: Entry) -> dict[str, Any]:
-    data = read_json(entry.folder, "commission.json")
+    data = read_json(entry.folder, layout.COMMISSION)
     stages = []
     for name, stage in (data.get("stages") or {}).items():
         if isinstance(stage, dict):

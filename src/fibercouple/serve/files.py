@@ -22,6 +22,8 @@ from pathlib import Path
 from typing import Any, TypeVar
 from urllib.parse import quote
 
+from fibercouple.store import layout
+
 #: The most a text file (JSON, TOML, Markdown) may hold to be read (bytes).
 TEXT_LIMIT_BYTES = 4_000_000
 #: How long one query of a log may run before it is abandoned (s): a crafted or huge file cannot hang the page.
@@ -107,7 +109,7 @@ def read_toml(folder: Path, name: str) -> dict[str, Any] | None:
 _PID_MAX = 2**31 - 1
 
 
-def lock_held(folder: Path, name: str = ".lock") -> bool:
+def lock_held(folder: Path, name: str = layout.LOCK) -> bool:
     """Whether the process that wrote the lock file ``folder / name`` still runs, without touching the lock.
 
     :class:`fibercouple.locks.ProcessLock` writes ``PID <n> (<command line>)`` into its file while it holds it and

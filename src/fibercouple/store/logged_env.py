@@ -14,11 +14,12 @@ import gymnasium as gym
 
 from fibercouple.config import Config, save_config
 from fibercouple.locks import ProcessLock
+from fibercouple.store import layout
 from fibercouple.store.steplog import StepLog
 
 #: The files of a folder of a command that ran episodes.
-STEP_LOG = "steps.sqlite"
-CONFIG = "config.toml"
+STEP_LOG = layout.STEPLOG
+CONFIG = layout.CONFIG
 
 
 class StepLogEnv(gym.Wrapper):
@@ -32,7 +33,7 @@ class StepLogEnv(gym.Wrapper):
         super().__init__(env)
         folder.mkdir(parents=True, exist_ok=True)
         # While the lock is held the folder's command runs (``fibercouple serve`` reads it); a second one is refused.
-        self._lock = ProcessLock(folder / ".lock", f"the folder {folder}")
+        self._lock = ProcessLock(folder / layout.LOCK, f"the folder {folder}")
         try:
             save_config(cfg, folder / CONFIG)
             self.steplog = StepLog(folder / STEP_LOG)

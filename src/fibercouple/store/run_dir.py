@@ -27,6 +27,7 @@ from typing import Any
 from fibercouple.config import Config, load_config, save_config
 from fibercouple.errors import RunDirError
 from fibercouple.locks import ProcessLock, in_use
+from fibercouple.store import layout
 from fibercouple.store.steplog import DamagedLogError, StepLog
 
 _PACKAGES = ("fibercouple", "numpy", "gymnasium", "stable-baselines3", "sb3-contrib", "torch", "pydantic")
@@ -81,7 +82,7 @@ class RunDir:
 
     @property
     def _lock_path(self) -> Path:
-        return self.path / ".lock"
+        return self.path / layout.LOCK
 
     def has_checkpoint(self) -> bool:
         """Whether the run wrote at least one complete checkpoint."""
@@ -113,7 +114,7 @@ class RunDir:
 
     def clear_history(self) -> None:
         """Forget the logs of a run that never wrote a checkpoint, so it starts again from step 0."""
-        for name in ("steps.sqlite", "steps.sqlite-wal", "steps.sqlite-shm"):
+        for name in (layout.STEPLOG, "steps.sqlite-wal", "steps.sqlite-shm"):
             (self.path / name).unlink(missing_ok=True)
         for folder in (self.tensorboard_dir, self.checkpoints_dir):
             shutil.rmtree(folder, ignore_errors=True)
@@ -122,22 +123,22 @@ class RunDir:
     @property
     def config_path(self) -> Path:
         """The resolved configuration."""
-        return self.path / "config.toml"
+        return self.path / layout.CONFIG
 
     @property
     def manifest_path(self) -> Path:
         """Versions, seed, git revision, command line."""
-        return self.path / "manifest.json"
+        return self.path / layout.MANIFEST
 
     @property
     def hyperparameters_path(self) -> Path:
         """Every constructor argument of the model."""
-        return self.path / "hyperparameters.json"
+        return self.path / layout.HYPERPARAMETERS
 
     @property
     def steplog_path(self) -> Path:
         """The SQLite log of steps, episodes, evaluations and events."""
-        return self.path / "steps.sqlite"
+        return self.path / layout.STEPLOG
 
     @property
     def tensorboard_dir(self) -> Path:

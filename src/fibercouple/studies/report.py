@@ -19,6 +19,7 @@ import pandas as pd
 
 from fibercouple.errors import ConfigError
 from fibercouple.plots.study_curves import plot_bars, plot_learning_curves
+from fibercouple.store import layout
 from fibercouple.store.run_dir import RunDir
 from fibercouple.store.steplog import StepLog
 from fibercouple.studies import metrics
@@ -87,7 +88,7 @@ def describe_study(name_or_path: str, scale: str = "full", extra: list[str] | No
 def _run_result(run_dir: Path, name: str, group: str, seed: int, status: str) -> RunResult:
     curve = pd.DataFrame(columns=["step", "value", "smoothed", "ewmstd"])
     result = RunResult(name, group, seed, status, curve)
-    run = RunDir.open(run_dir) if (run_dir / "config.toml").is_file() else None
+    run = RunDir.open(run_dir) if (run_dir / layout.CONFIG).is_file() else None
     if run is None or not run.steplog_path.is_file():
         return result
     cfg = run.config()
@@ -279,13 +280,13 @@ def plot_paths(paths: list[Path], out: Path) -> Path:
     stats: dict[str, pd.DataFrame] = {}
     for path in paths:
         path = Path(path)
-        if (path / "study.toml").is_file():
+        if (path / layout.STUDY).is_file():
             scaled = load_study_folder(path)
             grid = metrics.round_steps_for(scaled.steps)
             for g, runs in _groups(gather(path, scaled)).items():
                 name = f"{scaled.spec.name}: {g}" if len(paths) > 1 else g
                 stats[name] = metrics.aggregate([r.curve for r in runs], grid)
-        elif (path / "config.toml").is_file():
+        elif (path / layout.CONFIG).is_file():
             steps = RunDir.open(path).config().train.total_steps
             grid = metrics.round_steps_for(steps)
             stats[path.name] = metrics.aggregate([_run_result(path, path.name, path.name, 0, "").curve], grid)

@@ -29,11 +29,12 @@ from typing import Any
 import tomli_w
 
 from fibercouple.errors import ConfigError
+from fibercouple.store import layout
 from fibercouple.store.run_dir import RunDir
 from fibercouple.studies.spec import RunPlan, ScaledStudy, parse_study, plan_runs, study_text
 from fibercouple.studies.worker import STATUS_FILE, detach_from_terminal, execute_run, read_status
 
-STUDY_FILE = "study.toml"
+STUDY_FILE = layout.STUDY
 EXECUTORS = ("local", "ray")
 #: A failed run is tried this many times in all.
 ATTEMPTS = 2

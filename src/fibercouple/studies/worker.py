@@ -18,9 +18,10 @@ from pathlib import Path
 from typing import Any
 
 from fibercouple.errors import ConfigError
+from fibercouple.store import layout
 from fibercouple.store.jsonfile import write_json
 
-STATUS_FILE = "study_run.json"
+STATUS_FILE = layout.STUDY_RUN
 LOG_FILE = "train.log"
 PRETRAIN_DIR = "pretrain"
 

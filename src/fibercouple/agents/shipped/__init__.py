@@ -19,11 +19,13 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from fibercouple.store import layout
+
 #: The agents the package ships, by the name a command takes.
 NAMES = ("pretrained",)
 #: The files of a shipped checkpoint (the rest of a training checkpoint stays behind).
 KEPT_FILES = ("model.zip", "residual_aligner.json")
-RUN_FILES = ("config.toml", "manifest.json", "hyperparameters.json")
+RUN_FILES = (layout.CONFIG, layout.MANIFEST, layout.HYPERPARAMETERS)
 
 
 def root() -> Path:
@@ -36,7 +38,7 @@ def shipped_agent(name: str) -> Path | None:
     if name not in NAMES:
         return None
     folder = root() / name
-    return folder if (folder / "config.toml").is_file() else None
+    return folder if (folder / layout.CONFIG).is_file() else None
 
 
 def is_shipped(path: Path) -> bool:
