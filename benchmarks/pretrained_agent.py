@@ -8,7 +8,7 @@ The agent is a residual SAC over the quadratic aligner (``agent.residual = "quad
 the aligner, so it never starts below the best training-free method, and what it learns are the corrections the
 aligner's model cannot make. It trains on a family of tables ([testbed.randomize]): widths ×0.6–1.6, the mirrors'
 coupling |ρ| ≤ 0.95, each mount's x–y cross-talk up to ±0.15, dead zones or backlash play (half of the tables each)
-with N 0–3, and on a quarter of the tables piezo-inertia steps instead, whose backward size is 0.7–1.3 of a forward
+with N 0–3, and on a quarter of the tables piezo-inertia steps instead, whose backward size is 0.8–1.2 of a forward
 one per axis; the play of half the backlash tables told to the aligner, the other half's not; step loss 0–5 %, meter
 noise 0–2 %, an optimum offset of up to 0.3 σ, a random-walk drift of up to 10 steps/√s and a peak of 0.91–0.95.
 Each table is held for 5 episodes, and the aligner starts new on each (``episodes_per_table = 5``), so that the
@@ -53,7 +53,7 @@ FAMILY = [
     "testbed.randomize={width_scale=[0.6, 1.6], rho=[-0.95, 0.95], amplitude=[0.91, 0.95], noise_factor=[0.0, 3.0], "
     "backlash_share=0.5, step_loss=[0.0, 0.05], meter_noise=[0.0, 0.02], drift_random_walk=[0.0, 10.0], "
     "offset_sigma=0.3, episodes_per_table=5, crosstalk=[-0.15, 0.15], step_size_share=0.25, "
-    "step_backward_ratio=[0.7, 1.3], told_play_share=0.5}",
+    "step_backward_ratio=[0.8, 1.2], told_play_share=0.5}",
 ]
 SMOKE = ["agent.net_arch=[16]", "agent.hyperparameters={buffer_size=1000}"]
 DEPLOY_SEED = 7_000_003

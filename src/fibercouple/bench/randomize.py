@@ -227,8 +227,8 @@ class TestbedRandomizer:
     def _apply_imprecision(self, bench: DrawnBench, draw: TestbedDraw, fresh: bool = True) -> None:
         """The draw's actuator model, step loss, meter noise and random walk (those it draws).
 
-        :param fresh: a new table (not a saved one continued): when its actuators are of another kind than the last
-            table's, the mechanism starts where the counters say (step-size actuators part them without bound).
+        :param fresh: a new table (not a saved one continued): one of step-size actuators, or the first after one,
+            starts with the mechanism where the counters say (step-size actuators part them without bound).
         """
         n = bench.n_axes
         if isinstance(bench.actuators, DeadZoneActuators):
@@ -236,9 +236,8 @@ class TestbedRandomizer:
         if draw.actuator_model == "inertia":
             default = STEP_SIZE_DEFAULTS["inertia"]
             ratio = draw.step_backward_ratio or default.backward_ratio
-            other_kind = not isinstance(bench.actuators, StepSizeActuators)
             bench.actuators = StepSizeActuators(n, replace(default, backward_ratio=ratio))
-            if fresh and other_kind:
+            if fresh:  # a new table: its counters and mechanism agree, until its steps part them
                 bench.rehome()
         elif isinstance(bench.actuators, StepSizeActuators) and self._mounts is not None:
             bench.actuators = self._mounts
