@@ -48,6 +48,14 @@ class AlgorithmSpec:
     :param regularised_policy: imports the policy its critic options build (:mod:`fibercouple.agents.critics`).
     :param log_interval: ``learn()``'s ``log_interval`` (episodes between SB3's log points off-policy, rollouts
         on-policy): SB3's defaults, which the paper's curves were logged with.
+    :param actor_head: how its actor ends, which a residual agent zeroes to start as its aligner: ``gaussian``
+        (``actor.mu`` and ``actor.log_std`` layers: SAC, TQC, CrossQ), ``deterministic`` (``actor.mu``, a sequence,
+        and its target: TD3, DDPG) or ``policy`` (``action_net`` and ``log_std``: PPO, A2C).
+    :param critic: its Q-function, which the deferring rule asks: ``twin`` (a value per critic), ``quantiles``
+        (TQC: each critic's quantiles) or None (on-policy: none).
+    :param steps_per_s: training steps per second on one core (``benchmarks/train_speed.py``), for the cost of a
+        study; None: not measured.
+    :param in_commission: ``commission``'s agent stage offers to pre-train it.
     """
 
     name: str
@@ -58,6 +66,10 @@ class AlgorithmSpec:
     critic_options: frozenset[str] = frozenset()
     regularised_policy: Callable[[], type] | None = None
     log_interval: int = 4
+    actor_head: str = "gaussian"
+    critic: str | None = "twin"
+    steps_per_s: float | None = None
+    in_commission: bool = False
 
     @property
     def n_steps(self) -> int | None:
@@ -112,6 +124,9 @@ ALGORITHMS: dict[str, AlgorithmSpec] = {
         policy_kwargs={"n_critics": 2, "n_quantiles": 25},
         critic_options=frozenset({"layer_norm", "dropout"}),
         regularised_policy=_critics("RegularisedTQCPolicy"),
+        critic="quantiles",
+        steps_per_s=35.3,
+        in_commission=True,
     ),
     "sac": AlgorithmSpec(
         "sac",
@@ -120,12 +135,16 @@ ALGORITHMS: dict[str, AlgorithmSpec] = {
         off_policy=True,
         critic_options=frozenset({"layer_norm", "dropout", "ensemble"}),
         regularised_policy=_critics("RegularisedSACPolicy"),
+        steps_per_s=70.8,
+        in_commission=True,
     ),
     "crossq": AlgorithmSpec(
         "crossq",
         _contrib("CrossQ"),
         {**_OFF_POLICY_COMMON, "learning_rate": 3e-4},
         off_policy=True,
+        steps_per_s=7.8,
+        in_commission=True,
     ),
     "td3": AlgorithmSpec(
         "td3",
@@ -140,12 +159,17 @@ ALGORITHMS: dict[str, AlgorithmSpec] = {
             "target_noise_clip": 0.5,
         },
         off_policy=True,
+        actor_head="deterministic",
+        steps_per_s=72.5,
+        in_commission=True,
     ),
     "ddpg": AlgorithmSpec(
         "ddpg",
         _sb3("DDPG"),
         {**_OFF_POLICY_COMMON, "learning_rate": 1e-3, "tau": 0.005, "action_noise_sigma": 0.1},
         off_policy=True,
+        actor_head="deterministic",
+        steps_per_s=80.9,
     ),
     "ppo": AlgorithmSpec(
         "ppo",
@@ -165,6 +189,9 @@ ALGORITHMS: dict[str, AlgorithmSpec] = {
         },
         off_policy=False,
         log_interval=1,
+        actor_head="policy",
+        critic=None,
+        steps_per_s=1046.5,
     ),
     "a2c": AlgorithmSpec(
         "a2c",
@@ -182,6 +209,9 @@ ALGORITHMS: dict[str, AlgorithmSpec] = {
         },
         off_policy=False,
         log_interval=100,
+        actor_head="policy",
+        critic=None,
+        steps_per_s=869.7,
     ),
 }
 
@@ -189,6 +219,25 @@ ALGORITHMS: dict[str, AlgorithmSpec] = {
 _SPECIAL_KEYS = {"action_noise_sigma"}
 #: Constructor arguments that the trainer sets; not hyperparameters.
 _RESERVED_KEYS = {"policy", "env", "seed", "device", "tensorboard_log", "verbose", "_init_setup_model"}
+
+
+def spec_of(model: BaseAlgorithm) -> AlgorithmSpec:
+    """The registry's entry of ``model``'s algorithm (its class, or the class it derives from)."""
+    found = ALGORITHMS.get(type(model).__name__.lower())
+    if found is not None:
+        return found
+    for spec in ALGORITHMS.values():
+        if isinstance(model, spec.cls):
+            return spec
+    raise ConfigError(f"a model of {type(model).__name__}: not an algorithm of the registry ({', '.join(ALGORITHMS)})")
+
+
+def residual_entropy_target(n_axes: int, noise: float) -> float:
+    """The entropy of a Gaussian of spread ``noise`` per axis (nats): SAC's target for a residual agent.
+
+    SAC's default, −1 per axis, is a spread of 0.09; this keeps the agent's exploration where it started.
+    """
+    return float(n_axes * 0.5 * np.log(2.0 * np.pi * np.e * noise**2))
 
 
 def get_algorithm(name: str) -> AlgorithmSpec:
@@ -347,14 +396,12 @@ def _residual_defaults(agent: AgentConfig, spec: AlgorithmSpec, n_actions: int) 
     """What a residual agent changes in the paper's values (its own settings win over these).
 
     Its exploration starts where ``agent.residual_noise`` puts it and stays there: SAC's entropy target is that of
-    a Gaussian of that spread (:func:`~fibercouple.agents.residual.residual_entropy_target`), TD3's and DDPG's
+    a Gaussian of that spread (:func:`residual_entropy_target`), TD3's and DDPG's
     action noise is that spread. No uniform random warm-up actions (``learning_starts = 0``): the critics learn
     alone on the first transitions instead (``train.actor_warmup_updates``).
     """
     if agent.residual is None:
         return {}
-    from fibercouple.agents.residual import residual_entropy_target
-
     out: dict[str, Any] = {}
     if "target_entropy" in inspect.signature(spec.cls.__init__).parameters:
         out["target_entropy"] = residual_entropy_target(n_actions, agent.residual_noise)

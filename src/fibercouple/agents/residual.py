@@ -15,9 +15,10 @@ Wherever it runs, the aligner is told the table's widths and play (:func:`told_t
 
 At the start the agent *is* the aligner: the last layer of its actor is zero, so its deterministic action is exactly
 zero (:func:`start_as_the_aligner`); its exploration starts small (σ = ``agent.residual_noise`` before the squashing,
-the entropy target of SAC, TQC and CrossQ chosen for that σ: :func:`residual_entropy_target`) and its critics learn
-alone on the first transitions before the actor moves, and then the actor learns slowly and is held near where it
-started (``train.actor_*``, :mod:`fibercouple.agents.actor_updates`).
+the entropy target of SAC, TQC and CrossQ chosen for that σ:
+:func:`~fibercouple.agents.registry.residual_entropy_target`) and its critics learn alone on the first transitions
+before the actor moves, and then the actor learns slowly and is held near where it started (``train.actor_*``,
+:mod:`fibercouple.agents.actor_updates`).
 
 Two faces of one mechanism (:class:`ResidualMove`): :class:`ResidualEnv` wraps the training env, so that
 Stable-Baselines3 learns on the augmented observations and the corrections; :class:`ResidualPolicy` is the trained
@@ -37,6 +38,7 @@ import torch
 from numpy.typing import NDArray
 from stable_baselines3.common.base_class import BaseAlgorithm
 
+from fibercouple.agents.registry import spec_of
 from fibercouple.aligners import Aligner, make_aligner
 from fibercouple.config import Config
 from fibercouple.episodes.policy import Policy
@@ -288,8 +290,8 @@ class ResidualPolicy(Policy):
 
 
 def has_critic(model: BaseAlgorithm) -> bool:
-    """Whether ``model`` has a Q-function of its own (SAC, TQC, CrossQ, TD3, DDPG), which a Q-filter asks."""
-    return getattr(model.policy, "critic", None) is not None
+    """Whether ``model`` has a Q-function of its own (the registry's ``critic``), which the deferring rule asks."""
+    return spec_of(model).critic is not None
 
 
 #: When a residual agent at test leaves the move to its aligner (``agent.residual_defer``).
@@ -334,53 +336,40 @@ def critic_values(model: BaseAlgorithm, obs: NDArray[np.float32], action: NDArra
     critic: Any = policy.critic  # SB3 types it loosely: a module on every off-policy algorithm
     with torch.no_grad():
         q = critic(obs_t, action_t)
-    if isinstance(q, tuple | list):
-        return torch.stack([v.reshape(-1)[0] for v in q]).double().numpy()
-    return q.reshape(q.shape[0], q.shape[1], -1).mean(dim=2)[0].double().numpy()  # TQC: (batch, critics, quantiles)
+    if spec_of(model).critic == "quantiles":  # (batch, critics, quantiles)
+        return q.reshape(q.shape[0], q.shape[1], -1).mean(dim=2)[0].double().numpy()
+    return torch.stack([v.reshape(-1)[0] for v in q]).double().numpy()
 
 
 def start_as_the_aligner(model: BaseAlgorithm, noise: float) -> None:
     """Zero the actor's last layer (its deterministic action is 0: the move is the aligner's) and set its spread.
 
-    SAC, TQC and CrossQ: the mean and log-σ layers are zeroed, the log-σ bias set to ``log(noise)``; TD3 and DDPG:
-    the last linear layer of the actor and of its target; PPO and A2C: the action layer, and log σ.
+    The registry's ``actor_head`` says which: ``gaussian`` (SAC, TQC, CrossQ): the mean and log-σ layers are zeroed,
+    the log-σ bias set to ``log(noise)``; ``deterministic`` (TD3, DDPG): the last linear layer of the actor and of
+    its target; ``policy`` (PPO, A2C): the action layer, and log σ.
     """
-    policy = model.policy
+    policy: Any = model.policy  # SB3 types it loosely: its layers are the algorithm's (the registry's actor_head)
+    head = spec_of(model).actor_head
     with torch.no_grad():
-        actor = getattr(policy, "actor", None)
-        if actor is not None and isinstance(getattr(actor, "mu", None), torch.nn.Linear):
-            _zero(actor.mu)
-            if isinstance(getattr(actor, "log_std", None), torch.nn.Linear):
-                _zero(actor.log_std)
-                actor.log_std.bias.fill_(float(np.log(noise)))
-            return
-        if actor is not None and isinstance(getattr(actor, "mu", None), torch.nn.Sequential):  # TD3, DDPG
-            for net in (actor, getattr(policy, "actor_target", None)):
-                if net is not None:
-                    _zero([m for m in net.mu if isinstance(m, torch.nn.Linear)][-1])
-            return
-        action_net = getattr(policy, "action_net", None)  # PPO, A2C
-        if isinstance(action_net, torch.nn.Linear):
-            _zero(action_net)
-            log_std = getattr(policy, "log_std", None)
-            if isinstance(log_std, torch.Tensor):
-                log_std.fill_(float(np.log(noise)))
-            return
-    raise TypeError(f"cannot start a {type(model).__name__} as its aligner: its actor has no known last layer")
+        if head == "gaussian":
+            _zero(policy.actor.mu)
+            if isinstance(getattr(policy.actor, "log_std", None), torch.nn.Linear):
+                _zero(policy.actor.log_std)
+                policy.actor.log_std.bias.fill_(float(np.log(noise)))
+        elif head == "deterministic":
+            for net in (policy.actor, policy.actor_target):
+                _zero([m for m in net.mu if isinstance(m, torch.nn.Linear)][-1])
+        elif head == "policy":
+            _zero(policy.action_net)
+            policy.log_std.fill_(float(np.log(noise)))
+        else:
+            raise TypeError(f"cannot start a {type(model).__name__} as its aligner: actor_head {head!r} is not known")
 
 
 def _zero(layer: torch.nn.Linear) -> None:
     layer.weight.zero_()
     if layer.bias is not None:
         layer.bias.zero_()
-
-
-def residual_entropy_target(n_axes: int, noise: float) -> float:
-    """The entropy of a Gaussian of spread ``noise`` per axis (nats): SAC's target for a residual agent.
-
-    SAC's default, −1 per axis, is a spread of 0.09; this keeps the agent's exploration where it started.
-    """
-    return float(n_axes * 0.5 * np.log(2.0 * np.pi * np.e * noise**2))
 
 
 def copy_of(residual: ResidualMove) -> ResidualMove:

@@ -18,6 +18,7 @@ import numpy as np
 
 from fibercouple.agents.conditions import agent_test_conditions
 from fibercouple.agents.progress import Reporter
+from fibercouple.agents.registry import ALGORITHMS
 from fibercouple.agents.sources import RunRef, load_agent
 from fibercouple.agents.train import train
 from fibercouple.agents.transfer import fine_tune_base
@@ -39,7 +40,7 @@ PASS_FIRST_EPISODE = 0.9
 #: Episodes of one try of the deployment test before it counts as not reached.
 EPISODES_PER_TRY = 10
 #: The algorithms the agent stage can pre-train (residual over quadratic), besides the shipped agent.
-PRETRAIN_ALGOS = ("sac", "tqc", "crossq", "td3")
+PRETRAIN_ALGOS = tuple(name for name, spec in ALGORITHMS.items() if spec.in_commission)
 #: The family a pre-training randomises over, around this table's calibration.
 RANDOMIZE_AROUND_TABLE = {
     "width_scale": [0.8, 1.25],

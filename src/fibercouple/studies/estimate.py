@@ -11,15 +11,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-#: Training steps per second on one core (benchmarks/train_speed.py, medians of 3 runs each).
+from fibercouple.agents.registry import ALGORITHMS
+
+#: Training steps per second on one core, by algorithm: the registry's (benchmarks/train_speed.py, medians of 3).
 STEPS_PER_S: dict[str, float] = {
-    "sac": 70.8,
-    "td3": 72.5,
-    "ddpg": 80.9,
-    "tqc": 35.3,
-    "crossq": 7.8,
-    "ppo": 1046.5,
-    "a2c": 869.7,
+    name: spec.steps_per_s for name, spec in ALGORITHMS.items() if spec.steps_per_s is not None
 }
 #: An algorithm not measured is taken as slow as SAC.
 _DEFAULT_STEPS_PER_S = STEPS_PER_S["sac"]
@@ -28,8 +24,10 @@ CONFIRM_ABOVE_CORE_HOURS = 1.0
 
 
 def seconds_per_step(algo: str) -> float:
-    """The measured seconds of one training step of ``algo`` on one core."""
-    return 1.0 / STEPS_PER_S.get(algo, _DEFAULT_STEPS_PER_S)
+    """The measured seconds of one training step of ``algo`` on one core (the registry's ``steps_per_s``)."""
+    spec = ALGORITHMS.get(algo)
+    rate = spec.steps_per_s if spec is not None and spec.steps_per_s is not None else _DEFAULT_STEPS_PER_S
+    return 1.0 / rate
 
 
 @dataclass(frozen=True)

@@ -9,12 +9,11 @@ import torch
 
 from fibercouple.agents.actor_updates import ActorSettings, ActorUpdates
 from fibercouple.agents.callbacks import StopRequest
-from fibercouple.agents.registry import build_kwargs, get_algorithm, policy_for
+from fibercouple.agents.registry import build_kwargs, get_algorithm, policy_for, residual_entropy_target
 from fibercouple.agents.residual import (
     ALIGNER_STATE_FILE,
     ResidualPolicy,
     make_residual_aligner,
-    residual_entropy_target,
     residual_env_of,
     start_as_the_aligner,
     told_the_table,
