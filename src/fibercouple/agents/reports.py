@@ -24,6 +24,7 @@ from fibercouple.episodes.evaluation import (
     evaluate_until_goal,
 )
 from fibercouple.errors import ConfigError
+from fibercouple.events import EventFanOut
 from fibercouple.store.jsonfile import write_json
 from fibercouple.store.run_dir import RunDir
 from fibercouple.store.steplog import StepLog
@@ -85,11 +86,11 @@ def evaluate_run(
     steplog = None if shipped else StepLog(run.steplog_path)
     out_dir = Path("runs") / f"evaluations-{run.path.name}" if shipped else run.evaluations_dir
 
-    def record(kind: str, message: str) -> None:
+    def log(kind: str, message: str) -> None:
         if steplog is not None:
             steplog.log_event(step, kind, f"evaluate: {message}")
-        if on_event is not None:
-            on_event(kind, message)
+
+    record = EventFanOut(log, on_event)
 
     try:
         return evaluate_policy(

@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from fibercouple.agents.progress import Reporter
+from fibercouple.events import EventFanOut
 from fibercouple.store.steplog import StepLog
 
 
@@ -44,9 +45,7 @@ class RunLog:
 
     def bench_event(self, kind: str, message: str) -> None:
         """Where the benches report pauses, retries and stops (an :data:`~fibercouple.bench.factory.EventSink`)."""
-        self.event(kind, message)
-        if self.relay is not None:
-            self.relay(kind, message)
+        EventFanOut(self.event, self.relay)(kind, message)
 
     def close(self) -> None:
         """End the display and close the step log."""

@@ -38,14 +38,9 @@ LogFolderOption = Annotated[
 def _logged_env(cfg: Any, out: Path | None, source: str) -> Any:
     """The env of ``cfg``, its steps, episodes and bench events logged to ``out`` as training logs them (if given)."""
     from fibercouple.env import make_env
+    from fibercouple.events import EventFanOut
 
-    sinks: list[Any] = []
-
-    def relay(kind: str, message: str) -> None:
-        echo_event(kind, message)
-        for sink in sinks:
-            sink(kind, message)
-
+    relay = EventFanOut(echo_event)
     env = make_env(cfg, on_event=relay)
     if out is None:
         return env
@@ -53,7 +48,7 @@ def _logged_env(cfg: Any, out: Path | None, source: str) -> Any:
     from fibercouple.store.logged_env import StepLogEnv
 
     logged = StepLogEnv(env, out, cfg, source, fiber_env(env).max_return)
-    sinks.append(logged.event)
+    relay.add(logged.event, first=True)  # logged before it is shown
     return logged
 
 
@@ -248,7 +243,8 @@ def hold(
     from fibercouple.agents.sources import RunRef, load_agent, load_aligner
     from fibercouple.env import make_env
     from fibercouple.episodes import Policy
-    from fibercouple.holding.session import EventRelay, HoldSettings, hold_coupling, parse_duration
+    from fibercouple.events import EventFanOut
+    from fibercouple.holding.session import HoldSettings, hold_coupling, parse_duration
 
     if (run is None) == (aligner is None):
         fail("hold needs one policy: a run (RUN or RUN:STEP) or --aligner NAME")
@@ -276,7 +272,7 @@ def hold(
     )
     folder = out or Path("runs") / f"hold-{time.strftime('%Y%m%d-%H%M%S')}"
     alerts = alerter(alert, alert_after, f"hold {folder}")
-    events = EventRelay(echo=typer.echo)
+    events = EventFanOut(lambda kind, message: typer.echo(message))
     env = make_env(cfg, on_event=events)
     shape = policy.observation_shape
     if shape is not None and env.observation_space.shape != shape:

@@ -18,6 +18,7 @@ from fibercouple.bench.safety import SafetyGuard
 from fibercouple.commission.folder import CommissionFolder
 from fibercouple.config import Config, config_from_dict, config_to_dict
 from fibercouple.errors import FiberCoupleError
+from fibercouple.events import EventFanOut
 
 
 class CommissionError(FiberCoupleError):
@@ -96,9 +97,8 @@ class StageContext:
 
     def bench_event(self, kind: str, message: str) -> None:
         """A bench event (a laser pause, a retry): on the console, and to the alerts (a laser off too long)."""
-        self.echo(f"  {message}")
-        if self.alerter is not None:
-            self.alerter.bench_event(kind, message)
+        alert = None if self.alerter is None else self.alerter.bench_event
+        EventFanOut(lambda _, text: self.echo(f"  {text}"), alert)(kind, message)
 
     @property
     def axis_names(self) -> tuple[str, ...]:

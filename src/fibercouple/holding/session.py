@@ -34,6 +34,7 @@ from fibercouple.env.fiber_env import fiber_env
 from fibercouple.episodes import Policy, run_episode
 from fibercouple.episodes.evaluation import distribution
 from fibercouple.errors import ConfigError, FiberCoupleError, RunAbortedError
+from fibercouple.events import EventFanOut
 from fibercouple.locks import ProcessLock
 from fibercouple.plots.holding import plot_holding
 from fibercouple.stops import stop_signal, stop_words
@@ -146,29 +147,6 @@ def parse_duration(text: str, option: str = "--duration") -> float:
     return durations.parse_duration(text, f"{option} {text!r}")
 
 
-class EventRelay:
-    """The bench's event sink for a session: echoes each event now, and logs it once the session's log is open.
-
-    The env (and with it the table) is opened before the session's folder; this relays its laser pauses, retries
-    and stops to both.
-    """
-
-    def __init__(self, echo: Callable[[str], None] | None = None) -> None:
-        self.echo = echo
-        self._sink: Callable[[str, str], None] | None = None
-
-    def attach(self, sink: Callable[[str, str], None] | None) -> None:
-        """Log every further event with ``sink(kind, message)`` (None: stop logging)."""
-        self._sink = sink
-
-    def __call__(self, kind: str, message: str) -> None:
-        """Receive one event of the bench: logged first, then shown, so a shown event is never missing."""
-        if self._sink is not None:
-            self._sink(kind, message)
-        if self.echo is not None:
-            self.echo(message)
-
-
 def hold_coupling(
     env: gym.Env,
     policy: Policy,
@@ -180,7 +158,7 @@ def hold_coupling(
     stream: TextIO | None = None,
     interval_s: float = 30.0,
     sleep: Callable[[float], None] = time.sleep,
-    events: EventRelay | None = None,
+    events: EventFanOut | None = None,
     alerter: Alerter | None = None,
 ) -> HoldSummary:
     """Hold the coupling of ``env``'s bench with ``policy`` (a trained agent or an aligner) until the duration ends.
@@ -228,7 +206,7 @@ def _hold(
     stream: TextIO | None,
     interval_s: float,
     sleep: Callable[[float], None],
-    events: EventRelay | None,
+    events: EventFanOut | None,
     alerter: Alerter | None,
 ) -> HoldSummary:
     """The session itself, once its folder is locked and its log open (see :func:`hold_coupling`)."""
@@ -236,7 +214,7 @@ def _hold(
     line = _Line(stream if stream is not None else sys.stdout, interval_s)
     session = _Session(env, policy, settings, log, line, name, sleep, alerter)
     if events is not None:
-        events.attach(session.event)
+        events.add(session.event, first=True)  # logged before it is shown
     error: BaseException | None = None
     try:
         session.run(seed)
@@ -264,7 +242,7 @@ def _hold(
         with contextlib.suppress(OSError, sqlite3.Error):
             log.event(session.now(), "error", str(error))
     if events is not None:
-        events.attach(None)
+        events.remove(session.event)
     summary = session.summary(str(error) if error is not None else None)
     if alerter is not None:
         alerter.close()
