@@ -3,9 +3,10 @@
 From the top: cli → studies, holding, commission, serve → agents → aligners → episodes → env → bench → config →
 optics (agents may use aligners, never the reverse; serve reads the store only). The optics are pure numpy; the config
 takes the paper's figures from them as defaults and is read by every layer above. ``errors`` imports nothing,
-``locks``, ``alerts`` and ``durations`` only ``errors`` (``alerts`` also ``durations``), ``stops`` and ``events``
-nothing, and all six may be imported by all. The bench's core never imports the lab side (``bench.lab``) or the
-emulators (``bench.emulators``); the emulators need only the config and the optics, like ophyd-async's ``sim/``.
+``locks``, ``alerts`` and ``durations`` only ``errors`` (``alerts`` also ``durations``), ``stops``, ``events`` and
+``console`` nothing, and all seven may be imported by all. The bench's core never imports the lab side
+(``bench.lab``) or the emulators (``bench.emulators``); the emulators need only the config and the optics, like
+ophyd-async's ``sim/``.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ ALLOWED = {
     "stops": set(),
     "durations": set(),
     "events": set(),
+    "console": set(),
     "optics": {"optics"},
     "config": {"config", "optics"},
     "bench": {"bench", "optics", "config"},
@@ -56,7 +58,7 @@ ALLOWED = {
     "holding": {"holding", "agents", "aligners", "episodes", "env", "bench", "optics", "store", "plots", "config"},
 }
 SUBLAYERS = ("bench.lab", "bench.emulators")
-LEAVES = ("errors", "locks", "alerts", "stops", "durations", "events")
+LEAVES = ("errors", "locks", "alerts", "stops", "durations", "events", "console")
 
 
 def _layer_of(module: str) -> str | None:

@@ -9,6 +9,8 @@ from typing import TextIO
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+from fibercouple.console import ConsoleLine
+
 
 def clock_text(seconds: float) -> str:
     """Seconds as h:mm:ss."""
@@ -40,7 +42,7 @@ class Reporter:
         self.start_step = start_step
         self.interval_s = interval_s
         self._t0 = time.monotonic()
-        self._last_line = self._t0
+        self._line = ConsoleLine(self.stream, interval_s, live=False, wait_first=True)  # without the live bar
         self._status = ""
         self.learner_status = ""  # the asynchronous learner's figures, when it runs
         self.watch_status = ""  # a residual agent's tests beside its aligner's (fibercouple.agents.watch)
@@ -78,10 +80,8 @@ class Reporter:
         if self._progress is not None and self._task is not None:
             self._progress.update(self._task, completed=step, status=self._status)
             return
-        now = time.monotonic()
-        if now - self._last_line >= self.interval_s:
-            self._last_line = now
-            self.line(self.progress_line(step))
+        if self._line.due():
+            self._line.status(self.progress_line(step))
 
     def progress_line(self, step: int) -> str:
         """One line: step, share done, elapsed and remaining time, speed, and the status."""

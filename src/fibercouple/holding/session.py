@@ -30,6 +30,7 @@ from fibercouple.agents.progress import clock_text
 from fibercouple.alerts import Alerter, CouplingWatch
 from fibercouple.bench.protocol import Waitable
 from fibercouple.config import Config, save_config
+from fibercouple.console import ConsoleLine
 from fibercouple.env.fiber_env import fiber_env
 from fibercouple.episodes import Policy, run_episode
 from fibercouple.episodes.evaluation import distribution
@@ -114,34 +115,6 @@ class HoldSummary:
         return (self.end_time_s - self.start_time_s) / 3600.0
 
 
-class _Line:
-    """The live status: rewritten in place on a terminal, a line every ``interval_s`` of wall time otherwise."""
-
-    def __init__(self, stream: TextIO, interval_s: float) -> None:
-        self.stream = stream
-        self.live = stream.isatty()
-        self.interval_s = interval_s
-        self._last = -math.inf
-        self._shown = False
-
-    def status(self, text: str) -> None:
-        now = time.monotonic()
-        if self.live:
-            self.stream.write("\r\x1b[2K" + text)
-            self.stream.flush()
-            self._shown = True
-        elif now - self._last >= self.interval_s:
-            self._last = now
-            self.stream.write(text + "\n")
-            self.stream.flush()
-
-    def message(self, text: str) -> None:
-        if self.live and self._shown:
-            self.stream.write("\r\x1b[2K")
-        self.stream.write(text + "\n")
-        self.stream.flush()
-
-
 def parse_duration(text: str, option: str = "--duration") -> float:
     """``"24h"``, ``"90m"``, ``"30s"``, ``"2d"`` or a number of seconds → seconds (:mod:`fibercouple.durations`)."""
     return durations.parse_duration(text, f"{option} {text!r}")
@@ -211,7 +184,7 @@ def _hold(
 ) -> HoldSummary:
     """The session itself, once its folder is locked and its log open (see :func:`hold_coupling`)."""
     inner = fiber_env(env)
-    line = _Line(stream if stream is not None else sys.stdout, interval_s)
+    line = ConsoleLine(stream if stream is not None else sys.stdout, interval_s)
     session = _Session(env, policy, settings, log, line, name, sleep, alerter)
     if events is not None:
         events.add(session.event, first=True)  # logged before it is shown
@@ -280,7 +253,7 @@ class _Session:
         policy: Policy,
         settings: HoldSettings,
         log: HoldLog,
-        line: _Line,
+        line: ConsoleLine,
         name: str,
         sleep: Callable[[float], None],
         alerter: Alerter | None = None,
