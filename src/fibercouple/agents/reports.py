@@ -123,13 +123,10 @@ def evaluate_policy(
 ) -> Report:
     """Run ``protocol`` with ``policy`` on a fresh env of ``cfg``; write the results into ``out_dir``."""
     env = make_env(cfg, on_event=on_event)
-    shape = policy.observation_shape
-    if shape is not None and env.observation_space.shape != shape:
+    misfit = policy.fits(env)
+    if misfit is not None:
         env.close()
-        raise ConfigError(
-            f"the model observes shape {shape} but this configuration gives "
-            f"{env.observation_space.shape}: only settings that keep the observation may be changed"
-        )
+        raise ConfigError(f"{misfit}: only settings that keep the observation may be changed")
     seed = cfg.seed + EVALUATE_COMMAND_SEED_OFFSET if seed is None else seed
     env.reset(seed=seed)
     env.action_space.seed(seed)

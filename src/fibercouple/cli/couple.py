@@ -274,13 +274,10 @@ def hold(
     alerts = alerter(alert, alert_after, f"hold {folder}")
     events = EventFanOut(lambda kind, message: typer.echo(message))
     env = make_env(cfg, on_event=events)
-    shape = policy.observation_shape
-    if shape is not None and env.observation_space.shape != shape:
+    misfit = policy.fits(env)
+    if misfit is not None:
         env.close()
-        fail(
-            f"the agent of {run} observes {shape}, this configuration gives {env.observation_space.shape}: hold "
-            "with the run's own [env] section"
-        )
+        fail(f"{misfit}: hold with the run's own [env] section")
     where = "the table" if cfg.bench.kind == "lab" else "the testbed (simulated time)"
     typer.echo(
         f"hold: {policy.name} on {where}; threshold {hold_settings.threshold:g}, goal {hold_settings.recouple_goal:g}, "

@@ -32,6 +32,15 @@ class Policy(ABC):
         """The observation shape it needs (None: it takes any, as it does not read the observation)."""
         return None
 
+    def fits(self, env: gym.Env) -> str | None:
+        """Why the policy cannot act in ``env`` (its observation has another shape), or None where it can."""
+        shape = self.observation_shape
+        if shape is None or env.observation_space.shape == shape:
+            return None
+        return (
+            f"{self.name or 'the agent'} observes shape {shape}, this configuration gives {env.observation_space.shape}"
+        )
+
     def begin_episode(self, info: dict[str, Any]) -> None:  # noqa: B027 - a hook: nothing to do by default
         """A reset ended: ``info`` holds the settled power, the counters and the goal."""
 

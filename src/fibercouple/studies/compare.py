@@ -73,11 +73,9 @@ def compare(
     for contender in contenders:
         env = make_env(cfg, on_event=on_event)
         try:
-            if contender.observation_shape is not None and env.observation_space.shape != contender.observation_shape:
-                raise ConfigError(
-                    f"{contender.name} observes shape {contender.observation_shape}, this configuration gives "
-                    f"{env.observation_space.shape}: compare contenders on a configuration they all fit"
-                )
+            misfit = contender.fits(env)
+            if misfit is not None:
+                raise ConfigError(f"{misfit}: compare contenders on a configuration they all fit")
             fiber_env(env).set_goal(cfg.env.p_goal)
             progress(f"{contender.name}: {tries} tries ...")
             result = evaluate_common_starts(env, contender, tries, seed, per_try)
