@@ -10,9 +10,8 @@ from typing import Any
 
 import numpy as np
 
-from fibercouple.agents.conditions import agent_test_conditions
 from fibercouple.agents.shipped import is_shipped
-from fibercouple.agents.sources import RunRef, load_agent
+from fibercouple.agents.sources import RunRef, load_agent_under_test
 from fibercouple.bench.factory import EventSink
 from fibercouple.config import Config
 from fibercouple.env.fiber_env import fiber_env, make_env
@@ -75,8 +74,9 @@ def evaluate_run(
     if protocol not in PROTOCOLS:
         raise ConfigError(f"protocol={protocol!r}: expected one of {', '.join(PROTOCOLS)}")
     run = RunDir.open(run_dir)
-    cfg = agent_test_conditions(run.config(), config, overrides or [])
-    policy = load_agent(RunRef(run.path, step), deterministic=deterministic, strict=strict, table=cfg)
+    policy, cfg = load_agent_under_test(
+        RunRef(run.path, step), config, overrides or [], strict=strict, deterministic=deterministic
+    )
     step = policy.step if policy.step is not None else 0
     for note in policy.notes:
         if on_event is not None:

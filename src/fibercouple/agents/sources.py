@@ -10,12 +10,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from fibercouple.agents.checkpoint import PREFIX, load_model
+from fibercouple.agents.conditions import agent_test_conditions
 from fibercouple.agents.kind import agent_kind
 from fibercouple.agents.policies import ModelPolicy
 from fibercouple.agents.residual import (
@@ -129,6 +131,29 @@ def load_agent(
     policy = agent_kind(cfg).policy(model, checkpoint, table, deterministic=deterministic, name=name, step=step)
     policy.notes.extend(notes)
     return policy
+
+
+def load_agent_under_test(
+    ref: str | RunRef,
+    config: str | Path | None = None,
+    overrides: Iterable[str] = (),
+    *,
+    strict: bool = False,
+    deterministic: bool = True,
+) -> tuple[ModelPolicy | ResidualPolicy, Config]:
+    """A run's agent and the conditions it is tested in (:func:`~fibercouple.agents.conditions.agent_test_conditions`).
+
+    The conditions are the run's configuration, or ``config`` (a TOML file), with ``overrides`` on top; the agent is
+    loaded told that table (its widths, play and deferring rule). Every command that tests or deploys an agent
+    (``evaluate``, ``compare``, ``hold``, ``commission``) loads it so.
+    """
+    ref = RunRef.parse(ref) if isinstance(ref, str) else ref
+    try:
+        run = ref.open()
+    except RunDirError as err:
+        raise RunDirError(f"{ref}: {err}") from None
+    conditions = agent_test_conditions(run.config(), config, overrides)
+    return load_agent(ref, deterministic, strict=strict, table=conditions), conditions
 
 
 def load_aligner(name: str, cfg: Config, seed: int | None = None) -> Aligner:

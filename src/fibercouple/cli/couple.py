@@ -239,8 +239,7 @@ def hold(
     summary.json (`fibercouple serve` shows it live). On the virtual testbed time is simulated, so a day of drift takes
     seconds. Ctrl-C stops the motors at once.
     """
-    from fibercouple.agents.conditions import agent_test_conditions
-    from fibercouple.agents.sources import RunRef, load_agent, load_aligner
+    from fibercouple.agents.sources import load_agent_under_test, load_aligner
     from fibercouple.env import make_env
     from fibercouple.episodes import Policy
     from fibercouple.events import EventFanOut
@@ -250,17 +249,14 @@ def hold(
         fail("hold needs one policy: a run (RUN or RUN:STEP) or --aligner NAME")
     # --goal is env.p_goal, as everywhere: a goal the testbed cannot reach is refused as align refuses it.
     extra = overrides(set_, {"env.p_goal": goal, "seed": seed})
-    if run is not None:  # where the agent holds is the test's, how it was trained is the run's
-        cfg = agent_test_conditions(RunRef.parse(run).open().config(), config, extra)
-    else:
-        cfg = settings(config, extra)
     policy: Policy
-    if run is not None:
-        agent = load_agent(run, strict=strict, table=cfg)
+    if run is not None:  # where the agent holds is the test's, how it was trained is the run's
+        agent, cfg = load_agent_under_test(run, config, extra, strict=strict)
         for note in agent.notes:
             typer.echo(f"warning: {note}")
         policy = agent
     else:
+        cfg = settings(config, extra)
         policy = load_aligner(str(aligner), cfg)
     recouple_goal = cfg.env.p_goal
     hold_settings = HoldSettings(

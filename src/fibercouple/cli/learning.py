@@ -201,19 +201,19 @@ def compare(
 
     The test conditions are --config (with --set), or the first run's configuration when --config is not given.
     """
-    from fibercouple.agents.conditions import agent_test_conditions
-    from fibercouple.agents.sources import RunRef, load_agent, load_aligner
+    from fibercouple.agents.sources import load_agent, load_agent_under_test, load_aligner
     from fibercouple.episodes import Policy
     from fibercouple.studies import compare as run_comparison
 
     runs = list(runs or [])
     extra = overrides(set_, {"env.p_goal": goal})
+    agents = []
     if runs:  # the first run's observation settings; the rest of the test conditions are --config's (or its own)
-        cfg = agent_test_conditions(RunRef.parse(runs[0]).open().config(), config, extra)
+        first, cfg = load_agent_under_test(runs[0], config, extra, strict=strict)
+        agents = [first, *(load_agent(text, strict=strict, table=cfg) for text in runs[1:])]
     else:
         cfg = settings(config, extra)
     names = [n.strip() for n in (aligners or "").split(",") if n.strip()]
-    agents = [load_agent(text, strict=strict, table=cfg) for text in runs]
     for agent in agents:
         for note in agent.notes:
             typer.echo(f"warning: {note}")

@@ -16,10 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from fibercouple.agents.conditions import agent_test_conditions
 from fibercouple.agents.progress import Reporter
 from fibercouple.agents.registry import ALGORITHMS
-from fibercouple.agents.sources import RunRef, load_agent
+from fibercouple.agents.sources import load_agent_under_test
 from fibercouple.agents.train import train
 from fibercouple.agents.transfer import fine_tune_base
 from fibercouple.aligners import make_aligner
@@ -92,8 +91,8 @@ def deploy(ctx: StageContext) -> dict[str, Any]:
     save_state(aligner, state)  # what it learned during the test is kept for later commands
     agent = ctx.folder.results("agent").get("agent")
     if agent:
-        conditions = agent_test_conditions(RunRef.parse(agent).open().config(), ctx.folder.path / TABLE_FILE)
-        contenders[agent] = _test(ctx, conditions, load_agent(agent, table=conditions))
+        loaded, conditions = load_agent_under_test(agent, ctx.folder.path / TABLE_FILE)
+        contenders[agent] = _test(ctx, conditions, loaded)
     chosen = max(contenders, key=lambda k: (contenders[k]["first_episode_success"], k == "quadratic"))
     return {"tries": ctx.options.tries, "contenders": contenders, "chosen": chosen}
 
@@ -112,9 +111,8 @@ def agent(ctx: StageContext) -> dict[str, Any]:
     run = ctx.folder.path / "agent" / name / "fine-tune"
     tests: list[dict[str, Any]] = results.setdefault("tests", [])
     if not tests:
-        run_cfg = RunRef.parse(start).open().config()
-        cfg = agent_test_conditions(run_cfg, ctx.folder.path / TABLE_FILE, [f"env.p_goal={ctx.cfg.env.p_goal!r}"])
-        tests.append({"table_steps": 0, **_test(ctx, cfg, load_agent(start, table=cfg))})
+        loaded, cfg = load_agent_under_test(start, ctx.folder.path / TABLE_FILE, [f"env.p_goal={ctx.cfg.env.p_goal!r}"])
+        tests.append({"table_steps": 0, **_test(ctx, cfg, loaded)})
         ctx.folder.save()
         if tests[-1]["passed"]:
             return {**results, "agent": start, "table_steps": 0, "passed": True}
@@ -134,8 +132,8 @@ def agent(ctx: StageContext) -> dict[str, Any]:
             train(cfg, run, init_from=start, reporter=quiet)
         ctx.table_s += time.monotonic() - began  # the training holds the table from its start to its end
         ctx.moves += ctx.options.chunk_steps
-        cfg = agent_test_conditions(RunDir.open(run).config(), ctx.folder.path / TABLE_FILE)
-        tests.append({"table_steps": steps, **_test(ctx, cfg, load_agent(str(run), table=cfg))})
+        loaded, cfg = load_agent_under_test(str(run), ctx.folder.path / TABLE_FILE)
+        tests.append({"table_steps": steps, **_test(ctx, cfg, loaded)})
         ctx.folder.save()
         if tests[-1]["passed"]:
             break
