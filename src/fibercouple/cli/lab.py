@@ -151,31 +151,6 @@ def _on_the_table(config: Path | None, set_: list[str] | None, what: str) -> Ite
         bench.close()
 
 
-@contextlib.contextmanager
-def _journaled(command: str, bench: Any) -> Iterator[dict[str, Any]]:
-    """Record a command that moves in the table's journal: the counters before and after, how it ended.
-
-    The body may put ``power`` (the reading after) and ``note`` into the dict it is given.
-    """
-    from fibercouple.bench.lab.journal import record
-
-    before = bench.positions_steps()
-    told: dict[str, Any] = {}
-    outcome = "failed"
-    try:
-        yield told
-        outcome = "done"
-    except KeyboardInterrupt:
-        outcome = "stopped"
-        raise
-    finally:
-        try:
-            after = bench.positions_steps()
-        except Exception:  # the table is gone: the journal says so rather than failing
-            after = None
-        record(command, bench.axis_names, before, after, told.get("power"), outcome, told.get("note", ""))
-
-
 def _lab_settings(config: Path | None, set_: list[str] | None) -> Config:
     """The configuration of a command on the table; refused with a sentence when it is not a lab configuration."""
     cfg = settings(config, set_)
@@ -204,13 +179,14 @@ def lab_scan(
 ) -> None:
     """A 1-D scan of one axis through the peak (the others stay); writes Position, Power as the paper's data."""
     from fibercouple.bench.lab.calibration import plan_scan, scan_axis, write_scan_csv
+    from fibercouple.bench.lab.journal import journaled
 
     with _on_the_table(config, set_, "the scan") as (_, bench, guard):
         if dry_run:
             typer.echo(plan_scan(guard, bench, axis, range_steps, points).describe())
             typer.echo("dry run: nothing was moved")
             return
-        with _journaled(f"lab scan --axis {axis}", bench) as told:
+        with journaled(f"lab scan --axis {axis}", bench) as told:
             readings = scan_axis(guard, bench, axis, range_steps, points, echo=typer.echo)
             told["note"] = f"{points} points over {range_steps} steps, back at the start"
     path = write_scan_csv(out or Path(f"scan_{axis}.csv"), *readings)
@@ -230,13 +206,14 @@ def lab_dead_zone(
 ) -> None:
     """The paper's dead-zone procedure (appendix B). Start on the slope of the peak, not on top of it."""
     from fibercouple.bench.lab.calibration import measure_dead_zone, plan_dead_zone, write_dead_zone_csv
+    from fibercouple.bench.lab.journal import journaled
 
     with _on_the_table(config, set_, "the dead-zone measurement") as (_, bench, guard):
         if dry_run:
             typer.echo(plan_dead_zone(guard, bench, axis, repeats, far_steps).describe())
             typer.echo("dry run: nothing was moved")
             return
-        with _journaled(f"lab dead-zone --axis {axis}", bench) as told:
+        with journaled(f"lab dead-zone --axis {axis}", bench) as told:
             zones = measure_dead_zone(guard, bench, axis, repeats, far_steps, min_change=min_change, echo=typer.echo)
             told["note"] = f"{repeats} measurements, median {np.median(zones):.0f} steps, back at the start"
     path = write_dead_zone_csv(out or Path(f"dead_zone_{axis}.csv"), zones)
@@ -268,6 +245,7 @@ def lab_find_light(
     Stops at the first reading above the threshold and climbs, one axis after the other, to
     reset.neutral_below_power; every move passes through the safety guard and stays in its window.
     """
+    from fibercouple.bench.lab.journal import journaled
     from fibercouple.env.resets import ResetProcedure
 
     extra = overrides(
@@ -286,7 +264,7 @@ def lab_find_light(
             _print_search_plan(procedure.search_grid(guard, centre), bench, guard, where)
             return
         typer.echo(f"find-light: P {guard.read_power():.4f} here; searching around {where}, that first")
-        with _journaled("lab find-light", bench) as told:
+        with journaled("lab find-light", bench) as told:
             report = procedure.find_light(guard, centre, echo=typer.echo)
             told["power"] = report.power
         counters = bench.positions_steps()
@@ -307,14 +285,6 @@ def lab_find_light(
         f"{found}, better than neutral's P {centre_power:.4f}. To make them neutral: "
         f"--set 'reset.neutral_steps={counters.tolist()}'"
     )
-
-
-def _is_dead_zone_csv(path: Path) -> bool:
-    try:
-        with path.open() as fh:
-            return "Difference start-end" in fh.readline()
-    except OSError:
-        return False
 
 
 def calibrate(
@@ -359,6 +329,7 @@ def calibrate(
     """Fit a virtual testbed to your table's scans and dead zones; use it with --config to pre-train."""
     import tomli_w
 
+    from fibercouple.bench.testbed_fit import is_dead_zone_csv
     from fibercouple.config import config_from_dict
     from fibercouple.optics.calibration import calibrate_testbed
 
@@ -367,8 +338,8 @@ def calibrate(
     if model == "gaussian" and (beam_config is not None or coupling_from is not None):
         fail("--beam-config and --coupling-from describe a beam testbed: give them with --model beam")
     # `--dead-zone A B C` hands only A to the option and B C to the positional list: sort them by their header.
-    scan_files = [p for p in scans if not _is_dead_zone_csv(p)]
-    dead_zone_files = list(dead_zone or []) + [p for p in scans if _is_dead_zone_csv(p)]
+    scan_files = [p for p in scans if not is_dead_zone_csv(p)]
+    dead_zone_files = list(dead_zone or []) + [p for p in scans if is_dead_zone_csv(p)]
     sections = calibrate_testbed(scan_files, dead_zone_files or None, axes.split(","), amplitude)
     tb = sections["testbed"]
     if amplitude is None:
@@ -383,55 +354,36 @@ def calibrate(
 
 
 def _beam_testbed(sections: dict[str, Any], beam_config: Path | None, coupling_from: Path | None) -> None:
-    """Make ``sections`` a beam testbed: the optics of ``beam_config``, the tilts per step fitted to the scans."""
-    from fibercouple.config import BeamConfig, Config, load_config
-    from fibercouple.optics.beam import correlation_of
-    from fibercouple.optics.calibration import calibrate_beam
+    """Make ``sections`` a beam testbed (:func:`~fibercouple.bench.testbed_fit.beam_testbed`) and say what it found."""
+    from fibercouple.bench.testbed_fit import COUPLING_NOTE_ABOVE, beam_testbed
+    from fibercouple.config import Config, load_config
 
     base = load_config(beam_config, []) if beam_config is not None else Config()
     measured = load_config(coupling_from, []).testbed.precision if coupling_from is not None else None
     if coupling_from is not None and measured is None:
         fail(f"--coupling-from {coupling_from}: it has no testbed.precision (commission's my-table.toml has one)")
-    tb = sections["testbed"]
-    beam = base.testbed.beam or BeamConfig()
-    template = base.testbed.model_copy(
-        update={"model": "beam", "beam": beam, "amplitude": tb["amplitude"], "centre_steps": tb["centre_steps"]}
-    ).coupling()
-    keys, fit = calibrate_beam(sections, template)  # type: ignore[arg-type]
-    tilts = keys.pop("tilt_per_step_nrad")
-    tb.update(keys)
-    tb["beam"] = {**beam.model_dump(mode="json", exclude_none=True), "tilt_per_step_nrad": tilts}
-    names = tb["axis_names"]
-    per_axis = ", ".join(f"{n} {t:.4g} nrad" for n, t in zip(names, tilts, strict=True))  # type: ignore[call-overload]
+    fit = beam_testbed(sections, base, measured)
+    names = sections["testbed"]["axis_names"]
+    per_axis = ", ".join(f"{n} {t:.4g} nrad" for n, t in zip(names, fit.tilt_per_step_nrad, strict=True))
     typer.echo(f"  beam testbed: tilt per step {per_axis}")
-    eq = fit.equivalent
-    peak = float(tb["amplitude"])
-    overlap = eq.amplitude / peak  # the template's amplitude was the peak: what the optics lose comes on top
-    if peak / overlap > 1:
-        fail(
-            f"the scans peak at {peak:.4f}, above what these optics can couple ({overlap:.4f}, their mode overlap): "
-            "check the waist, the lens and the fiber in --beam-config"
-        )
-    tb["amplitude"] = round(peak / overlap, 6)
     typer.echo(
-        f"  peak efficiency {peak:.4f} = amplitude {peak / overlap:.4f} × the optics' mode overlap {overlap:.4f}"
+        f"  peak efficiency {fit.peak:.4f} = amplitude {fit.amplitude:.4f} × the optics' mode overlap {fit.overlap:.4f}"
     )
-    implied = eq.correlation
     pairs = [(i, j) for i in range(4) for j in range(i + 1, 4)]
-    if measured is None:
-        shown = ", ".join(f"{names[i]}–{names[j]} {implied[i, j]:+.4f}" for i, j in pairs)
+    if fit.measured is None:
+        shown = ", ".join(f"{names[i]}–{names[j]} {fit.implied[i, j]:+.4f}" for i, j in pairs)
         typer.echo(f"  correlation the optics imply: {shown}")
         return
-    table = correlation_of(measured)
     for i, j in pairs:
-        typer.echo(f"  {names[i]}–{names[j]}: the optics imply {implied[i, j]:+.4f}, measured {table[i, j]:+.4f}")
-    worst = max(abs(implied[i, j] - table[i, j]) for i, j in pairs)
-    if worst > 0.1:
         typer.echo(
-            f"  note: the measured coupling differs from the optics' by up to {worst:.2f}: two mirrors before a lens "
-            "couple their axes as the geometry says, and no tilt per step changes that. Check the distances in "
-            "--beam-config; where the table has more in the beam's path, the gaussian testbed with the measured "
-            "precision (--model gaussian, or commission's my-table.toml) is the closer copy"
+            f"  {names[i]}–{names[j]}: the optics imply {fit.implied[i, j]:+.4f}, measured {fit.measured[i, j]:+.4f}"
+        )
+    if fit.worst_difference > COUPLING_NOTE_ABOVE:
+        typer.echo(
+            f"  note: the measured coupling differs from the optics' by up to {fit.worst_difference:.2f}: two mirrors "
+            "before a lens couple their axes as the geometry says, and no tilt per step changes that. Check the "
+            "distances in --beam-config; where the table has more in the beam's path, the gaussian testbed with the "
+            "measured precision (--model gaussian, or commission's my-table.toml) is the closer copy"
         )
 
 
@@ -439,24 +391,22 @@ def _beam_testbed(sections: dict[str, Any], beam_config: Path | None, coupling_f
 def lab_read(config: ConfigOption = None, set_: SetOption = None) -> None:
     """One reading of the fiber and the reference meters, and the efficiency they give. Nothing moves."""
     with _on_the_table(config, set_, "the reading") as (_, bench, _guard):
-        fiber_w = bench.read_fiber_w()
-        reference_w = bench.reference.read_w()
-        efficiency = fiber_w / bench.input_power_w(reference_w)
+        fiber_w, reference_w, efficiency = bench.read_efficiency()
     typer.echo(f"fiber {fiber_w:.4g} W, reference {reference_w:.4g} W: efficiency {efficiency:.4f}")
 
 
 def _print_search_plan(grid: Any, bench: Any, guard: Any, where: str) -> None:
-    """The first-light search at its longest: its points, the counters they reach, the time at stored velocities."""
-    points = np.array([bench.positions_steps(), grid.centre_steps, *grid.points()], dtype=np.int64)
-    hops = np.abs(np.diff(points, axis=0))
-    velocities = np.array([max(a.settings().max_velocity_steps_per_s, 1.0) for a in bench.actuators])
-    moves = int(sum(max(1, -(-int(h.max()) // guard.max_reset_step_steps)) for h in hops if h.any()))
-    seconds = float((hops / velocities).max(axis=1).sum()) + 0.05 * moves
+    """The first-light search at its longest (:func:`~fibercouple.env.first_light.plan_search`), as a dry run."""
+    from fibercouple.env.first_light import plan_search
+
+    velocities = np.array([a.settings().max_velocity_steps_per_s for a in bench.actuators])
+    plan = plan_search(grid, bench.positions_steps(), velocities, guard.max_reset_step_steps)
     typer.echo(f"find-light plan: {where} first, then up to {grid.describe()}")
-    for name, low, high in zip(bench.axis_names, points.min(axis=0), points.max(axis=0), strict=True):
+    for name, low, high in zip(bench.axis_names, plan.low_steps, plan.high_steps, strict=True):
         typer.echo(f"  {name}: between {int(low)} and {int(high)} steps")
     typer.echo(
-        f"  at most {moves} move(s), about {seconds:.0f} s before the climb; every point inside the safety window"
+        f"  at most {plan.moves} move(s), about {plan.seconds:.0f} s before the climb; every point inside the safety "
+        "window"
     )
     typer.echo("dry run: nothing was moved")
 
@@ -515,11 +465,13 @@ def lab_neutral(
 
 def _move_as_planned(bench: Any, guard: Any, plan: Any, dry_run: bool, done: str, command: str) -> None:
     """Print the plan; unless a dry run, move through the guard and say where the axes are and the power there."""
+    from fibercouple.bench.lab.journal import journaled
+
     typer.echo(plan.describe(guard.axis_names))
     if dry_run:
         typer.echo("dry run: nothing was moved")
         return
-    with _journaled(command, bench) as told:
+    with journaled(command, bench) as told:
         guard.move_to(plan.target_steps)
         told["power"] = guard.read_power()
     typer.echo(f"{done}: {_counters(bench)}; P {told['power']:.4f}")

@@ -95,3 +95,25 @@ def _nearest_neighbour_order(points: NDArray[np.int64], start: NDArray[np.int64]
         left[nearest] = False
         here = points[nearest]
     return points[order]
+
+
+@dataclass(frozen=True)
+class SearchPlan:
+    """The first-light search at its longest, before anything moves."""
+
+    low_steps: NDArray[np.int64]  # the lowest counter each axis reaches
+    high_steps: NDArray[np.int64]  # and the highest
+    moves: int  # the moves, each cut to the guard's largest reset step
+    seconds: float  # at the controllers' stored velocities, with 0.05 s a move
+
+
+def plan_search(
+    grid: SearchGrid, start_steps: NDArray[np.int64], velocities_steps_per_s: NDArray[np.float64], max_step: int
+) -> SearchPlan:
+    """The plan of ``grid``'s search from ``start_steps``: its ranges, its moves and its time."""
+    points = np.array([start_steps, grid.centre_steps, *grid.points()], dtype=np.int64)
+    hops = np.abs(np.diff(points, axis=0))
+    velocities = np.maximum(np.asarray(velocities_steps_per_s, dtype=np.float64), 1.0)
+    moves = int(sum(max(1, -(-int(h.max()) // max_step)) for h in hops if h.any()))
+    seconds = float((hops / velocities).max(axis=1).sum()) + 0.05 * moves
+    return SearchPlan(points.min(axis=0), points.max(axis=0), moves, seconds)

@@ -297,6 +297,12 @@ class LabBench:
             fiber_w = self.read_fiber_w()
         return fiber_w, self.input_power_w(reference)
 
+    def read_efficiency(self) -> tuple[float, float, float]:
+        """One reading of each meter: the fiber's (W), the reference's (W) and the efficiency they give."""
+        fiber_w = self.read_fiber_w()
+        reference_w = self.reference.read_w()
+        return fiber_w, reference_w, fiber_w / self.input_power_w(reference_w)
+
     def read_fiber_w(self) -> float:
         """One fiber reading (W), retried like a failed query when the meter answers NaN or over-range."""
 

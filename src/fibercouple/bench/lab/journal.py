@@ -11,12 +11,13 @@ The file is ``$FIBERCOUPLE_JOURNAL``, or ``table-journal.jsonl`` in the user's s
 
 from __future__ import annotations
 
+import contextlib
 import getpass
 import json
 import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -103,3 +104,26 @@ def _user() -> str:
         return getpass.getuser()
     except Exception:  # no user name in the environment (a service): the process is named instead
         return "unknown"
+
+
+@contextlib.contextmanager
+def journaled(command: str, bench: Any) -> Iterator[dict[str, Any]]:
+    """Record a command that moves in the table's journal: the counters before and after, how it ended.
+
+    The body may put ``power`` (the reading after) and ``note`` into the dict it is given.
+    """
+    before = bench.positions_steps()
+    told: dict[str, Any] = {}
+    outcome = "failed"
+    try:
+        yield told
+        outcome = "done"
+    except KeyboardInterrupt:
+        outcome = "stopped"
+        raise
+    finally:
+        try:
+            after = bench.positions_steps()
+        except Exception:  # the table is gone: the journal says so rather than failing
+            after = None
+        record(command, bench.axis_names, before, after, told.get("power"), outcome, told.get("note", ""))
