@@ -9,7 +9,7 @@ from __future__ import annotations
 from typing import Any
 
 from fibercouple.bench.emulators.table import EmulatedTable
-from fibercouple.bench.lab.devices.kinesis import ControllerInfo, ControllerSettings
+from fibercouple.bench.lab.devices.base import ControllerInfo, ControllerSettings
 
 #: The table the axes drive (set by the test).
 TABLE: dict[str, EmulatedTable] = {}

@@ -206,3 +206,13 @@ def test_the_import_graph_has_no_cycle_lazy_imports_included() -> None:
     assert len(graph) > 100 and "fibercouple.agents.checkpoint" in graph["fibercouple.agents.sources"]
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]  # the check finds one
     assert _cycles(graph) == []
+
+
+def test_no_driver_imports_another_vendors() -> None:
+    vendors = {"kinesis": "thorlabs", "piezo": "thorlabs", "powermeter": "meters", "picomotor": "newport"}
+    graph = _module_graph()
+    devices = "fibercouple.bench.lab.devices"
+    for name, vendor in vendors.items():
+        others = {f"{devices}.{n}" for n, v in vendors.items() if v != vendor}
+        assert not graph[f"{devices}.{name}"] & others, name
+        assert f"{devices}.base" in graph[f"{devices}.{name}"], name

@@ -21,8 +21,8 @@ from typing import Any, Protocol, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
+from fibercouple.bench.lab.devices.base import ControllerInfo, ControllerSettings
 from fibercouple.bench.lab.devices.errors import DeviceError, IdentityError
-from fibercouple.bench.lab.devices.kinesis import ControllerInfo, ControllerSettings
 from fibercouple.bench.lab.devices.powermeter import MeterInfo, is_power
 from fibercouple.bench.lab.laser import LaserSuspender
 from fibercouple.bench.protocol import MoveResult

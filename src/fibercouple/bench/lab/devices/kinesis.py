@@ -10,28 +10,16 @@ import contextlib
 import re
 import socket
 import warnings
-from dataclasses import dataclass
 from typing import Any
 
-from fibercouple.bench.lab.devices.errors import DeviceError, DeviceTimeoutError, MissingExtraError, check_identity
-
-
-@dataclass(frozen=True)
-class ControllerInfo:
-    """A controller's identity, as it reports it."""
-
-    serial: str
-    model: str
-    firmware: str
-
-
-@dataclass(frozen=True)
-class ControllerSettings:
-    """The motion settings stored in a controller, as ``lab check`` reads them back (never changed here)."""
-
-    max_velocity_steps_per_s: float
-    acceleration_steps_per_s2: float
-    backlash_steps: float
+from fibercouple.bench.lab.devices.base import (
+    ControllerInfo,
+    ControllerSettings,
+    DeviceError,
+    DeviceTimeoutError,
+    MissingExtraError,
+    check_identity,
+)
 
 
 def _connection(connection: str) -> Any:

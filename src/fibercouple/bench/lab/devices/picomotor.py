@@ -17,8 +17,7 @@ import contextlib
 import threading
 from typing import Any
 
-from fibercouple.bench.lab.devices.errors import DeviceError, MissingExtraError
-from fibercouple.bench.lab.devices.kinesis import ControllerInfo, ControllerSettings
+from fibercouple.bench.lab.devices.base import ControllerInfo, ControllerSettings, DeviceError, MissingExtraError
 from fibercouple.bench.lab.devices.turns import ChannelAxis, TurnTakingController
 
 

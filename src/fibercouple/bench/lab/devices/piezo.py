@@ -12,8 +12,8 @@ from __future__ import annotations
 import contextlib
 from typing import Any
 
-from fibercouple.bench.lab.devices.errors import DeviceError
-from fibercouple.bench.lab.devices.kinesis import ControllerInfo, ControllerSettings, call_driver, open_thorlabs
+from fibercouple.bench.lab.devices.base import ControllerInfo, ControllerSettings, DeviceError
+from fibercouple.bench.lab.devices.kinesis import call_driver, open_thorlabs  # the same vendor's APT link
 from fibercouple.bench.lab.devices.turns import ChannelAxis, TurnTakingController
 
 

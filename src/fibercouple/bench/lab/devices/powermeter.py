@@ -14,7 +14,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from fibercouple.bench.lab.devices.errors import DeviceError, DeviceTimeoutError, MissingExtraError, check_identity
+from fibercouple.bench.lab.devices.base import DeviceError, DeviceTimeoutError, MissingExtraError, check_identity
 
 #: A reading at or above this is the meter's over-range marker (SCPI's 9.9e37), not a power.
 OVER_RANGE_W = 1e30

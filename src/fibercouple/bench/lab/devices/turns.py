@@ -10,8 +10,7 @@ from __future__ import annotations
 
 import threading
 
-from fibercouple.bench.lab.devices.errors import check_identity
-from fibercouple.bench.lab.devices.kinesis import ControllerInfo, ControllerSettings
+from fibercouple.bench.lab.devices.base import ControllerInfo, ControllerSettings, check_identity
 
 #: The channels of a four-channel controller.
 CHANNELS = (1, 2, 3, 4)
