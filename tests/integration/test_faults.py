@@ -20,7 +20,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from fibercouple.agents.checkpoint import list_checkpoints, load_model
+from fibercouple.agents.checkpoint import list_checkpoints
+from fibercouple.agents.model_loading import load_model
 from fibercouple.agents.progress import Reporter
 from fibercouple.agents.train import train
 from fibercouple.bench.emulators import EmulatedLab

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fibercouple.agents.checkpoint import load_model
+from fibercouple.agents.model_loading import load_model
 from fibercouple.agents.progress import Reporter
 from fibercouple.agents.train import RunAbortedError, train
 from fibercouple.bench import SafetyLimitError, make_guard

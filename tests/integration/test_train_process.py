@@ -13,7 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from fibercouple.agents.checkpoint import list_checkpoints, load_model, read_checkpoint
+from fibercouple.agents.checkpoint import list_checkpoints, read_checkpoint
+from fibercouple.agents.model_loading import load_model
 from fibercouple.store.run_dir import RunDir
 from tests.conftest import default_ctrl_c
 from tests.unit.agents.conftest import TINY

@@ -16,9 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-from fibercouple.agents.checkpoint import PREFIX, load_model
+from fibercouple.agents.checkpoint import PREFIX
 from fibercouple.agents.conditions import agent_test_conditions
 from fibercouple.agents.kind import agent_kind
+from fibercouple.agents.model_loading import load_model
 from fibercouple.agents.policies import ModelPolicy
 from fibercouple.agents.residual import (
     ResidualPolicy,

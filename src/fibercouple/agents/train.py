@@ -19,25 +19,12 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-import gymnasium as gym
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.callbacks import CallbackList
 from stable_baselines3.common.logger import HParam, configure
-from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
-from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
-from fibercouple.agents.actor_updates import ActorSettings, ActorUpdates
 from fibercouple.agents.callbacks import (
-    CheckpointCallback,
-    EpisodeLogCallback,
-    EvaluationCallback,
-    GoalScheduleCallback,
-    LearnerStatsCallback,
-    ProgressCallback,
     StopRequest,
-    StopRequestCallback,
     TrainingInterrupted,
 )
 from fibercouple.agents.checkpoint import (
@@ -46,14 +33,13 @@ from fibercouple.agents.checkpoint import (
     clean_incomplete,
     find_checkpoint,
     list_checkpoints,
-    load_algorithm,
     load_replay_buffers,
     read_checkpoint,
-    set_env_state,
     set_random_states,
 )
-from fibercouple.agents.kind import agent_kind, is_residual
+from fibercouple.agents.kind import agent_kind
 from fibercouple.agents.learner import LearnWhileMoving, learner_kwargs
+from fibercouple.agents.model_loading import load_algorithm
 from fibercouple.agents.progress import Reporter
 from fibercouple.agents.registry import (
     AlgorithmSpec,
@@ -63,17 +49,14 @@ from fibercouple.agents.registry import (
     policy_for,
     resolved_hyperparameters,
 )
-from fibercouple.agents.residual import (
-    policy_in_training,
-)
+from fibercouple.agents.run_callbacks import RunCallbacks
 from fibercouple.agents.runlog import RunLog
 from fibercouple.agents.sources import RunRef
-from fibercouple.agents.start import BufferMarks, StartFrom, StartProgress, start_model
-from fibercouple.agents.watch import WatchCallback
+from fibercouple.agents.start import BufferMarks, StartFrom, start_model
+from fibercouple.agents.training_envs import TrainingEnvs
 from fibercouple.config import Config
-from fibercouple.env.fiber_env import FiberCouplingEnv, fiber_env, make_env
+from fibercouple.env.fiber_env import FiberCouplingEnv
 from fibercouple.env.goals import make_goal_schedule
-from fibercouple.episodes.evaluation import IN_TRAINING_EVAL_SEED_OFFSET
 from fibercouple.errors import BenchError, ConfigError, EmergencyStopError, RunAbortedError, RunDirError
 from fibercouple.store.run_dir import RunDir
 from fibercouple.store.steplog import DamagedLogError, StepLog
@@ -137,11 +120,11 @@ def _train_in(
     try:
         for note in opened.notes:
             log.event("note", note, opened.start_step)
-        envs = _TrainingEnvs.build(cfg, log)
+        envs = TrainingEnvs.build(cfg, log)
         try:
             stop.stoppers.extend(envs.guard_stops())
             model, state = _build_model(cfg, recipe, envs, opened, log)
-            callbacks = _Callbacks(cfg, recipe.spec, model, envs, opened.run, log, stop)
+            callbacks = RunCallbacks(cfg, recipe.spec, model, envs, opened.run, log, stop)
             if state is not None:
                 callbacks.load_state_dict(state["callbacks"])
                 set_random_states(model, state["random"])  # after load(), which reseeds everything
@@ -284,69 +267,9 @@ def _logged_steps(run: RunDir, notes: list[str]) -> int | None:
         return None
 
 
-# -- 2. the envs --------------------------------------------------------------------------------------------------
-def make_train_env(cfg: Config, on_event: Callable[[str, str], None] | None = None) -> tuple[VecEnv, gym.Env]:
-    """The training env: bench → guard → env → TimeLimit (→ residual) → Monitor, in a one-env DummyVecEnv.
-
-    A residual agent (``agent.residual``) learns on :class:`~fibercouple.agents.residual.ResidualEnv`: the aligner's
-    proposal in the observation, the agent's action a correction to it.
-    """
-    single = Monitor(agent_kind(cfg).wrap(make_env(cfg, on_event=on_event)))
-    return DummyVecEnv([lambda: single]), single
-
-
-def make_eval_env(cfg: Config, on_event: Callable[[str, str], None] | None = None) -> gym.Env:
-    """A separate env for the evaluations during training, seeded apart from the training env, at the final goal."""
-    env = make_env(cfg, on_event=on_event)
-    env.reset(seed=cfg.seed + IN_TRAINING_EVAL_SEED_OFFSET)
-    fiber_env(env).set_goal(cfg.env.p_goal)
-    return env
-
-
-@dataclass
-class _TrainingEnvs:
-    """The training env (as the model sees it, and on its own) and, on the virtual testbed, the evaluation env."""
-
-    train: VecEnv
-    train_single: gym.Env
-    eval: gym.Env | None
-
-    @classmethod
-    def build(cls, cfg: Config, log: RunLog) -> _TrainingEnvs:
-        # On a real table an evaluation env would drive the same mirrors as the training env and break its
-        # episodes: there, checkpoints are evaluated afterwards with `fibercouple evaluate`.
-        evaluate = cfg.train.eval_every_steps > 0 and cfg.bench.kind == "virtual"
-        train_env, single = make_train_env(cfg, log.bench_event)
-        if cfg.train.learner == "async":
-            train_env = LearnWhileMoving(train_env, cfg.train.min_updates_per_step, cfg.train.max_updates_per_step)
-        try:
-            return cls(train_env, single, make_eval_env(cfg, log.bench_event) if evaluate else None)
-        except BaseException:
-            train_env.close()
-            raise
-
-    @property
-    def unwrapped(self) -> FiberCouplingEnv:
-        return fiber_env(self.train_single)
-
-    def guard_stops(self) -> list[Callable[[], None]]:
-        envs = [self.unwrapped] + ([] if self.eval is None else [fiber_env(self.eval)])
-        return [env.guard.stop for env in envs]
-
-    def load_states(self, state: dict[str, Any]) -> None:
-        set_env_state(self.train_single, state["train_env"])
-        if self.eval is not None and state["eval_env"] is not None:
-            set_env_state(self.eval, state["eval_env"])
-
-    def close(self) -> None:
-        self.train.close()
-        if self.eval is not None:
-            self.eval.close()
-
-
 # -- 3. the model -------------------------------------------------------------------------------------------------
 def _build_model(
-    cfg: Config, recipe: _ModelRecipe, envs: _TrainingEnvs, opened: _OpenedRun, log: RunLog
+    cfg: Config, recipe: _ModelRecipe, envs: TrainingEnvs, opened: _OpenedRun, log: RunLog
 ) -> tuple[BaseAlgorithm, dict[str, Any] | None]:
     """A fresh model, or the checkpoint's with its buffer and env states (then also the checkpoint's state).
 
@@ -394,124 +317,6 @@ def _record_hyperparameters(model: BaseAlgorithm, run: RunDir) -> None:
     model.logger.record("hparams", HParam(scalars, {"fibercouple/normalized_return": 0.0}))
 
 
-# -- 4. the callbacks ---------------------------------------------------------------------------------------------
-class _Callbacks:
-    """The callbacks of a run, by job, built with everything they need; :attr:`all` is what ``learn`` gets."""
-
-    def __init__(
-        self,
-        cfg: Config,
-        spec: AlgorithmSpec,
-        model: BaseAlgorithm,
-        envs: _TrainingEnvs,
-        run: RunDir,
-        log: RunLog,
-        stop: StopRequest,
-    ) -> None:
-        tr = cfg.train
-        self.run = run
-        self.start = StartProgress()
-        #: the model's update count at which the actor starts learning, and its weights at the run's start (set when
-        #: the start is complete: :meth:`guide_actor`).
-        self.actor_from_update: int | None = None
-        self.actor_anchor: dict[str, Any] | None = None
-        self.actor_updates: ActorUpdates | None = None
-        #: the run started from another run's weights (``--init-from``): a fine-tune.
-        self.fine_tune = False
-        self.episodes = EpisodeLogCallback(
-            log.steplog, envs.unwrapped.max_return, tuple(envs.unwrapped.guard.axis_names), tr.log_steps
-        )
-        self.goals = GoalScheduleCallback(make_goal_schedule(cfg), log, tr.replay_on_goal_change == "clear")
-        self.evaluation = (
-            None
-            if envs.eval is None
-            else EvaluationCallback(
-                envs.eval,
-                self.goals,
-                log,
-                tr.eval_every_steps,
-                tr.eval_episodes,
-                tr.eval_goal,
-                lambda model: policy_in_training(model, envs.train_single),
-            )
-        )
-        self.checkpointer = RunCheckpointer(
-            run.checkpoints_dir,
-            model,
-            envs.train,
-            envs.eval,
-            tr.keep_checkpoints,
-            self.state_dict,
-            lambda step, name: log.event("checkpoint", name, step, show=False),
-        )
-        self.watch = None
-        if is_residual(cfg) and tr.watch_every_episodes and isinstance(model, OffPolicyAlgorithm):
-            self.watch = WatchCallback(
-                model,
-                tr.watch_every_episodes,
-                tr.watch_window,
-                (cfg.agent.residual_defer, cfg.agent.residual_defer_margin),
-                log.event,
-                lambda status: setattr(log.reporter, "watch_status", status),
-            )
-        jobs = [
-            self.episodes,
-            *([] if self.watch is None else [self.watch]),
-            self.goals,
-            LearnerStatsCallback(log.reporter),
-            ProgressCallback(log.reporter, self.episodes, self.goals),
-            CheckpointCallback(self.checkpointer, tr.checkpoint_every_steps, snapshot=spec.off_policy),
-            StopRequestCallback(stop, self.checkpointer, spec.off_policy),
-        ]
-        self.log_interval = spec.log_interval
-        self.all = CallbackList(jobs + ([] if self.evaluation is None else [self.evaluation]))
-
-    def started(self) -> None:
-        """The start is complete: the agent's episodes are numbered after its, and a clear keeps the demonstrations."""
-        self.episodes.episode = self.start.episodes
-        self.goals.keep_first = self.start.keep_first
-
-    def guide_actor(self, cfg: Config, model: BaseAlgorithm) -> None:
-        """The actor's updates from here as ``train.actor_*`` say (:mod:`~fibercouple.agents.actor_updates`).
-
-        The update count it waits for and its starting weights are taken when the start is complete, and kept in
-        every checkpoint from then on, so that a resumed run goes on with the same ones.
-        """
-        settings = ActorSettings.of(cfg, self.fine_tune)
-        if settings.plain:
-            return
-        if self.actor_from_update is None:
-            self.actor_from_update = int(getattr(model, "_n_updates", 0)) + settings.warmup_updates
-        self.actor_updates = ActorUpdates(model, settings, self.actor_from_update, self.actor_anchor)
-        self.actor_anchor = self.actor_updates.anchor_weights
-
-    def state_dict(self) -> dict[str, Any]:
-        return {
-            "episodes": self.episodes.state_dict(),
-            "goals": self.goals.state_dict(),
-            "evaluation": None if self.evaluation is None else self.evaluation.state_dict(),
-            "start": self.start.state_dict(),
-            "actor_from_update": self.actor_from_update,
-            "actor_anchor": self.actor_anchor,
-            "fine_tune": self.fine_tune,
-            "watch": None if self.watch is None else self.watch.state_dict(),
-        }
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        if "control" in state:  # checkpoints of version 0.1.0 kept the goal and evaluation state together
-            state = {"episodes": state["episodes"], "goals": state["control"], "evaluation": state["control"]}
-        self.episodes.load_state_dict(state["episodes"])
-        self.goals.load_state_dict(state["goals"])
-        self.start = StartProgress.from_state(state.get("start"))
-        self.actor_from_update = state.get("actor_from_update")
-        self.actor_anchor = state.get("actor_anchor")
-        self.fine_tune = bool(state.get("fine_tune", False))
-        if self.evaluation is not None and state["evaluation"] is not None:
-            self.evaluation.load_state_dict(state["evaluation"])
-        if self.watch is not None and state.get("watch") is not None:
-            self.watch.load_state_dict(state["watch"])
-
-
 # -- 5. learn, and what happens when it stops ---------------------------------------------------------------------
 class _StartSafePoints:
     """The safe points of the start (:func:`~fibercouple.agents.start.start_model`): the end of each episode.
@@ -549,8 +354,8 @@ class _StartSafePoints:
 def _learn(
     cfg: Config,
     model: BaseAlgorithm,
-    envs: _TrainingEnvs,
-    callbacks: _Callbacks,
+    envs: TrainingEnvs,
+    callbacks: RunCallbacks,
     log: RunLog,
     stop: StopRequest,
     start: StartFrom,

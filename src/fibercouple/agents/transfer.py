@@ -17,7 +17,8 @@ import torch
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.buffers import ReplayBuffer
 
-from fibercouple.agents.checkpoint import CheckpointInfo, find_checkpoint, load_algorithm, load_replay_buffer
+from fibercouple.agents.checkpoint import CheckpointInfo, find_checkpoint, load_replay_buffer
+from fibercouple.agents.model_loading import load_algorithm
 from fibercouple.agents.residual import ALIGNER_STATE_FILE, aligner_state_carries, residual_difference, residual_env_of
 from fibercouple.agents.runlog import RunLog
 from fibercouple.agents.sources import RunRef

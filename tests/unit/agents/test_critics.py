@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 from torch import nn
 
-from fibercouple.agents.checkpoint import load_model
+from fibercouple.agents.model_loading import load_model
 from fibercouple.agents.registry import check_settings
 from fibercouple.agents.train import train
 from fibercouple.errors import ConfigError

@@ -9,7 +9,7 @@ import pytest
 from gymnasium import spaces
 
 from fibercouple.agents.callbacks import StopRequest
-from fibercouple.agents.checkpoint import load_model
+from fibercouple.agents.model_loading import load_model
 from fibercouple.agents.prior import PriorMixReplayBuffer
 from fibercouple.agents.registry import check_settings
 from fibercouple.agents.sources import RunRef, parse_source

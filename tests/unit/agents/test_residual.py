@@ -19,7 +19,8 @@ from fibercouple.agents.residual import (
     told_the_table,
 )
 from fibercouple.agents.sources import load_agent
-from fibercouple.agents.train import make_train_env, train
+from fibercouple.agents.train import train
+from fibercouple.agents.training_envs import make_train_env
 from fibercouple.aligners import make_aligner
 from fibercouple.env import make_env
 from fibercouple.episodes.loop import run_episodes

@@ -11,7 +11,8 @@ import cloudpickle
 import numpy as np
 import pytest
 
-from fibercouple.agents.checkpoint import list_checkpoints, load_algorithm, load_model
+from fibercouple.agents.checkpoint import list_checkpoints
+from fibercouple.agents.model_loading import load_algorithm, load_model
 from fibercouple.agents.train import train
 from fibercouple.errors import CheckpointError
 from fibercouple.store.run_dir import RunDir

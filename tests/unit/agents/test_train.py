@@ -9,7 +9,8 @@ import pytest
 
 import fibercouple.agents.checkpoint as checkpoint_module
 from fibercouple.agents.callbacks import StopRequest
-from fibercouple.agents.checkpoint import CheckpointError, list_checkpoints, load_model
+from fibercouple.agents.checkpoint import CheckpointError, list_checkpoints
+from fibercouple.agents.model_loading import load_model
 from fibercouple.agents.progress import Reporter
 from fibercouple.agents.train import train
 from fibercouple.errors import ConfigError, RunAbortedError

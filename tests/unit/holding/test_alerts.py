@@ -97,7 +97,7 @@ def test_a_laser_pause_longer_than_the_rule_alerts_once_and_a_short_one_not() ->
 def test_a_training_tells_its_alerter_of_the_benches_events(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     import time
 
-    import fibercouple.agents.train as training
+    import fibercouple.agents.training_envs as training
     from fibercouple.agents.train import train
     from fibercouple.store.steplog import StepLog
     from tests.unit.agents.conftest import TINY, quiet
