@@ -10,7 +10,8 @@ import numpy as np
 
 from fibercouple.aligners.base import Aligner, MoveSeen
 from fibercouple.aligners.blackbox import HillClimbAligner, NelderMeadAligner, RandomAligner, SPSAAligner
-from fibercouple.aligners.model import QuadraticAligner, SeparableAligner
+from fibercouple.aligners.model import SeparableAligner
+from fibercouple.aligners.quadratic import QuadraticAligner
 from fibercouple.config import Config
 from fibercouple.errors import ConfigError
 

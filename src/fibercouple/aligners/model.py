@@ -35,9 +35,9 @@ identified in this episode (back to the weak prior on the coupling) and probes a
 it is least sure of.
 
 * :class:`SeparableAligner` keeps H fixed at the calibrated diagonal (fits c and g only).
-* :class:`QuadraticAligner` fits H within each episode as above and, at its end, identifies H again from the settled
-  readings of the last ``aligner.memory_episodes`` episodes (one (c, g) per episode, H shared), the next episode's
-  prior.
+* :class:`~fibercouple.aligners.quadratic.QuadraticAligner` fits H within each episode as above and, at its end,
+  identifies H again from the settled readings of the last ``aligner.memory_episodes`` episodes (one (c, g) per
+  episode, H shared), the next episode's prior.
 """
 
 from __future__ import annotations
@@ -48,10 +48,21 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fibercouple.aligners.base import DARK, Aligner, MoveSeen
+from fibercouple.aligners.quadratic_fit import (
+    LOG_NOISE,
+    check_array,
+    from_vech,
+    h_jacobian,
+    matrix_root,
+    nearest_positive_definite,
+    ordered,
+    probe_directions,
+    robust_fit,
+    vech,
+    vech_design,
+)
 from fibercouple.config import Config
 
-#: The log-power noise a fit assumes at least (relative meter noise and model error).
-LOG_NOISE = 0.02
 #: A direction whose optimum is known worse than this (σ in the metric of H) is probed rather than trusted.
 PROBE_ABOVE_SIGMA = 0.3
 #: The smallest probe (σ in the metric of H): shorter slices show too little of the slope to be worth a move.
@@ -64,8 +75,6 @@ LOOK_AHEAD_TIE = 0.002
 LOOK_AHEAD_NOW = 0.25
 #: Closer than this (in σ) to the estimated optimum counts as there.
 AT_OPTIMUM_SIGMA = 0.05
-#: Bounds of H's eigenvalues (σ⁻² units): a fit outside them is a poorly identified one.
-H_EIGEN_RANGE = (0.05, 20.0)
 #: The prior on H's diagonal around the calibrated widths' (sd, σ⁻² units): scans give widths to a few per cent.
 H_DIAGONAL_SD = 0.15
 #: The weak prior on the coupling, H's off-diagonal entries (sd, σ⁻² units), of a table whose coupling is unknown.
@@ -88,105 +97,6 @@ DITHER_COSINE = -0.7
 DITHER_SUM_SHARE = 0.25
 #: A stretch that raised the best reading by this share or more is progress, not a dither.
 DITHER_GAIN = 0.01
-
-#: The rows of a 4×4 Hadamard matrix: every axis at full stroke, pairwise orthogonal, each pair's sum and difference.
-_HADAMARD_4 = np.array([[1, 1, 1, 1], [1, -1, 1, -1], [1, 1, -1, -1], [1, -1, -1, 1]], dtype=np.float64)
-
-
-def _huber_weights(residuals: NDArray[np.float64], delta: float) -> NDArray[np.float64]:
-    scale = np.abs(residuals) / delta
-    return np.where(scale <= 1.0, 1.0, 1.0 / np.maximum(scale, 1e-12))
-
-
-def _robust_fit(
-    design: NDArray[np.float64],
-    y: NDArray[np.float64],
-    weights: NDArray[np.float64],
-    prior_mean: NDArray[np.float64],
-    prior_precision: NDArray[np.float64],
-    delta: float,
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Weighted least squares with a Gaussian prior and a Huber loss (iteratively reweighted, four passes).
-
-    :returns: the parameters and the normal matrix of the last pass (its inverse is their covariance).
-    """
-    current = weights.copy()
-    for _ in range(4):
-        normal = design.T @ (design * (current / LOG_NOISE**2)[:, None]) + prior_precision
-        rhs = design.T @ (current * y / LOG_NOISE**2) + prior_precision @ prior_mean
-        theta = np.asarray(np.linalg.solve(normal, rhs), dtype=np.float64)
-        current = weights * _huber_weights(y - design @ theta, delta)
-    return theta, normal
-
-
-def _vech_design(z: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Columns of −½ zᵀ H z in the free entries of H (diagonal, then the upper triangle, each once)."""
-    n = z.shape[1]
-    columns = [-0.5 * z[:, i] ** 2 for i in range(n)]
-    columns += [-z[:, i] * z[:, j] for i in range(n) for j in range(i + 1, n)]
-    return np.stack(columns, axis=1)
-
-
-def _vech(h: NDArray[np.float64]) -> NDArray[np.float64]:
-    n = h.shape[0]
-    return np.concatenate([np.diag(h), h[np.triu_indices(n, 1)]])
-
-
-def _from_vech(values: NDArray[np.float64], n: int) -> NDArray[np.float64]:
-    h = np.diag(values[:n]).astype(np.float64)
-    k = n
-    for i in range(n):
-        for j in range(i + 1, n):
-            h[i, j] = h[j, i] = values[k]
-            k += 1
-    return h
-
-
-def _h_jacobian(optimum: NDArray[np.float64]) -> NDArray[np.float64]:
-    """∂(H z*)/∂vech(H) at ``optimum``: how an error of H moves g = H z* (columns in the order of :func:`_vech`)."""
-    n = optimum.size
-    columns = []
-    for i in range(n):
-        column = np.zeros(n)
-        column[i] = optimum[i]
-        columns.append(column)
-    for i in range(n):
-        for j in range(i + 1, n):
-            column = np.zeros(n)
-            column[i], column[j] = optimum[j], optimum[i]
-            columns.append(column)
-    return np.stack(columns, axis=1)
-
-
-def _ordered(i: int, j: int) -> tuple[int, int]:
-    return (i, j) if i < j else (j, i)
-
-
-def nearest_positive_definite(h: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``h`` symmetrised, with its eigenvalues clipped to :data:`H_EIGEN_RANGE`."""
-    values, vectors = np.linalg.eigh(0.5 * (h + h.T))
-    values = np.clip(values, *H_EIGEN_RANGE)
-    return (vectors * values) @ vectors.T
-
-
-def _matrix_root(h: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """H^½ and H^-½ of a positive-definite H."""
-    values, vectors = np.linalg.eigh(h)
-    root = np.sqrt(np.clip(values, H_EIGEN_RANGE[0], None))
-    return (vectors * root) @ vectors.T, (vectors / root) @ vectors.T
-
-
-def probe_directions(n_axes: int, width_steps: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Candidate probe directions in σ units, one per row: the axes, and every axis at once (Hadamard rows).
-
-    A row of ±1 in steps moves every axis by the same stroke, so within a_max it goes √n times as far as one axis
-    alone, and the sums and differences of pairs of axes are what separate two coupled mirrors.
-    """
-    axes = np.eye(n_axes) / width_steps
-    if n_axes == 4:
-        return np.vstack([axes, _HADAMARD_4 / width_steps])
-    signs = np.where((np.arange(n_axes)[None, :] * np.arange(1, n_axes + 1)[:, None]) % 2, -1.0, 1.0)
-    return np.vstack([axes, signs / width_steps])
 
 
 class SeparableAligner(Aligner):
@@ -237,8 +147,8 @@ class SeparableAligner(Aligner):
         pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
         if sorted(names) != ["m1x", "m1y", "m2x", "m2y"] or PLANE_TIE_SD is None:
             return tie
-        x = n + pairs.index(_ordered(names.index("m1x"), names.index("m2x")))
-        y = n + pairs.index(_ordered(names.index("m1y"), names.index("m2y")))
+        x = n + pairs.index(ordered(names.index("m1x"), names.index("m2x")))
+        y = n + pairs.index(ordered(names.index("m1y"), names.index("m2y")))
         weight = 1.0 / PLANE_TIE_SD**2
         tie[x, x] = tie[y, y] = weight
         tie[x, y] = tie[y, x] = -weight
@@ -337,10 +247,10 @@ class SeparableAligner(Aligner):
         prior_mean[1 : 1 + n] = h0 @ centre
         prior_precision[1 : 1 + n, 1 : 1 + n] = np.linalg.inv(g_cov)
         if self.fits_curvature:
-            prior_mean[1 + n :] = _vech(h0)
+            prior_mean[1 + n :] = vech(h0)
             prior_precision[1 + n :, 1 + n :] = np.diag(1.0 / self.h_var) + self.plane_tie
         delta = self.cfg.aligner.robust_delta
-        theta, normal = _robust_fit(design, y, base_w, prior_mean, prior_precision, delta)
+        theta, normal = robust_fit(design, y, base_w, prior_mean, prior_precision, delta)
         h, optimum, peak = self._read(theta, h0)
         for _ in range(PEAK_PASSES):
             known = len(self.recent) >= self.n_axes
@@ -351,7 +261,7 @@ class SeparableAligner(Aligner):
             row = self._design_rows(optimum[None, :])[0]
             target = self.log_peak if self.fits_curvature else self.log_peak + 0.5 * optimum @ h0 @ optimum
             weight = (LOG_NOISE / PEAK_SD) ** 2
-            theta, normal = _robust_fit(
+            theta, normal = robust_fit(
                 np.vstack([design, row]), np.append(y, target), np.append(base_w, weight), prior_mean,
                 prior_precision, delta,
             )  # fmt: skip
@@ -373,14 +283,14 @@ class SeparableAligner(Aligner):
         n = self.n_axes
         columns = [np.zeros((n, 1)), h_inv]
         if self.fits_curvature:
-            columns.append(-h_inv @ _h_jacobian(self.optimum))
+            columns.append(-h_inv @ h_jacobian(self.optimum))
         return np.hstack(columns)
 
     def _design_rows(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
         """The fit's design rows at the points ``z`` (one per row)."""
         columns = [np.ones((len(z), 1)), z]
         if self.fits_curvature:
-            columns.append(_vech_design(z))
+            columns.append(vech_design(z))
         return np.hstack(columns)
 
     def _read(
@@ -388,7 +298,7 @@ class SeparableAligner(Aligner):
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
         """H, the optimum z* = H⁻¹ g and the model's peak log P of the parameters ``theta`` = (c, g[, vech H])."""
         n = self.n_axes
-        h = nearest_positive_definite(_from_vech(theta[1 + n :], n)) if self.fits_curvature else h0
+        h = nearest_positive_definite(from_vech(theta[1 + n :], n)) if self.fits_curvature else h0
         g = theta[1 : 1 + n]
         optimum = np.asarray(np.linalg.solve(h, g), dtype=np.float64)
         return h, optimum, float(theta[0] + 0.5 * g @ optimum)
@@ -403,7 +313,7 @@ class SeparableAligner(Aligner):
         """
         z_now = self.to_z(self.counters)
         target = self.optimum.copy()
-        root, inverse_root = _matrix_root(self.h_fit)
+        root, inverse_root = matrix_root(self.h_fit)
         whitened_cov = root @ self.optimum_cov @ root  # in the metric of H: a unit costs ½ of log P
         wide = int(np.sum(np.linalg.eigvalsh(whitened_cov) > PROBE_ABOVE_SIGMA**2))
         # How far off the data the optimum lies: the peak they miss, as a distance in the metric of H.
@@ -553,14 +463,14 @@ class SeparableAligner(Aligner):
             "jacobian": (n, size),
         }
         for name, shape in shapes.items():
-            _check_array(name, getattr(self, name), shape)
+            check_array(name, getattr(self, name), shape)
         for name in ("reference", "optimum_prior"):
             if getattr(self, name) is not None:
-                _check_array(name, getattr(self, name), (n,))
+                check_array(name, getattr(self, name), (n,))
         if np.any(self.h_var <= 0) or np.any(np.linalg.eigvalsh(0.5 * (self.h + self.h.T)) <= 0):
             raise ValueError("h: expected a positive-definite curvature with positive variances")
         for z, y, w in self.points:
-            _check_array("a point", z, (n,))
+            check_array("a point", z, (n,))
             if not (np.isfinite(y) and 0 <= w <= 1):
                 raise ValueError(f"a point's log-power {y!r} or weight {w!r}: expected finite, weight in [0, 1]")
         if self.points and self.reference is not None:
@@ -609,81 +519,3 @@ class SeparableAligner(Aligner):
         self.valley_probe = bool(state.get("valley_probe", False))
         self.start_power = float(state.get("start_power", 0.0))
         self.dithers = [(int(a), int(b), float(p)) for a, b, p in state.get("dithers", [])]
-
-
-def _check_array(name: str, value: Any, shape: tuple[int, ...]) -> None:
-    array = np.asarray(value, dtype=np.float64)
-    if array.shape != shape or not np.all(np.isfinite(array)):
-        raise ValueError(f"{name} of shape {array.shape}: expected finite figures of shape {shape}")
-
-
-class QuadraticAligner(SeparableAligner):
-    """The full quadratic: H (coupled axes) fitted within each episode and identified across the last episodes."""
-
-    name = "quadratic"
-    fits_curvature = True
-
-    def __init__(self, cfg: Config, rng: np.random.Generator) -> None:
-        """See :class:`~fibercouple.aligners.base.Aligner`."""
-        super().__init__(cfg, rng)
-        self.memory: list[list[tuple[NDArray[np.float64], float, float]]] = []  # earlier episodes' points
-
-    def end_episode(self) -> None:
-        """Remember the episode's moves, identify H from all remembered ones, keep the optimum as the prior."""
-        self.memory.append(self.points)
-        self.memory = self.memory[-self.cfg.aligner.memory_episodes :]
-        self.identify()
-        super().end_episode()
-
-    def identify(self) -> None:
-        """H from the remembered episodes: one (c, g) per episode, H shared; Huber IRLS; its uncertainty kept."""
-        # Settled readings only: their positions are the counters, while an in-motion sample's position is a guess
-        # that the dead zone biases, and a biased position biases the curvature.
-        episodes = [[p for p in e if p[2] >= 1.0] for e in self.memory]
-        episodes = [e for e in episodes if len(e) >= 3]
-        if not episodes:
-            return
-        n = self.n_axes
-        n_h = n * (n + 1) // 2
-        rows, targets, base_w = [], [], []
-        n_params = n_h + (n + 1) * len(episodes)
-        for e, points in enumerate(episodes):
-            z = np.array([p[0] for p in points]).reshape(-1, n)
-            block = np.zeros((len(points), n_params))
-            block[:, :n_h] = _vech_design(z)
-            start = n_h + (n + 1) * e
-            block[:, start] = 1.0
-            block[:, start + 1 : start + 1 + n] = z
-            rows.append(block)
-            targets.append(np.array([p[1] for p in points]))
-            base_w.append(np.array([p[2] for p in points]))
-        design, y, w0 = np.vstack(rows), np.concatenate(targets), np.concatenate(base_w)
-        # Prior: H near its current value (the calibrated diagonal at first), weakly; the data overrule it.
-        prior_mean = np.zeros(n_params)
-        prior_mean[:n_h] = _vech(self.h)
-        prior_precision = np.diag(np.full(n_params, 1e-8))
-        prior_precision[:n_h, :n_h] = np.eye(n_h) * H_PRIOR_READINGS / LOG_NOISE**2 + self.plane_tie
-        theta, normal = _robust_fit(design, y, w0, prior_mean, prior_precision, self.cfg.aligner.robust_delta)
-        self.h = nearest_positive_definite(_from_vech(theta[:n_h], n))
-        variance = np.diag(np.linalg.inv(normal))[:n_h]
-        self.h_var = np.clip(variance, H_LEARNED_SD_FLOOR**2, self.unknown_h_var)
-
-    def learned_state(self) -> dict[str, Any]:
-        """The separable state plus the remembered episodes."""
-        return {**super().learned_state(), "memory": [[(z.copy(), y, w) for z, y, w in e] for e in self.memory]}
-
-    def check_state(self) -> None:
-        """See :meth:`SeparableAligner.check_state`; the remembered episodes' points too."""
-        super().check_state()
-        for episode in self.memory:
-            for z, y, _ in episode:
-                _check_array("a remembered point", z, (self.n_axes,))
-                if not np.isfinite(y):
-                    raise ValueError(f"a remembered point's log-power {y!r}: expected a finite number")
-
-    def load_learned_state(self, state: dict[str, Any]) -> None:
-        """Restore :meth:`learned_state`."""
-        super().load_learned_state(state)
-        self.memory = [
-            [(np.asarray(z, dtype=np.float64), float(y), float(w)) for z, y, w in e] for e in state["memory"]
-        ]

@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from fibercouple.aligners import make_aligner
 from fibercouple.aligners.align import align_now, save_state
-from fibercouple.aligners.model import QuadraticAligner
+from fibercouple.aligners.quadratic import QuadraticAligner
 from fibercouple.bench.lab.bench import LabBench
 from fibercouple.bench.lab.calibration import (
     measure_dead_zone,
