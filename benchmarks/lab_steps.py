@@ -60,14 +60,14 @@ TABLES = {
 #: What tables (f) and (g) add to their file: kinds of table the shipped agent's family covers and the examples do
 #: not show. (f): each mount's x and y cross-talk 0.1 over the coupled |ρ| 0.9 table (the precision Mᵀ Λ M with
 #: M = 1 + 0.1 on each mount's off-diagonal, normalised to unit diagonal), play untold; (g): piezo-inertia steps whose
-#: backward size differs by axis (0.7, 1.3, 0.8, 1.2 of a forward one) on a coupled |ρ| 0.6 table.
+#: backward size differs by axis (0.8, 1.2, 0.85, 1.15 of a forward one) on a coupled |ρ| 0.6 table.
 TABLE_SETTINGS: dict[str, list[str]] = {
     "f": [
         "testbed.precision=[[1.0, 0.19802, -0.9, -0.178218], [0.19802, 1.0, -0.178218, -0.9], "
         "[-0.9, -0.178218, 1.0, 0.19802], [-0.178218, -0.9, 0.19802, 1.0]]"
     ],
     "g": [
-        "testbed.step_backward_ratio=[0.7, 1.3, 0.8, 1.2]",
+        "testbed.step_backward_ratio=[0.8, 1.2, 0.85, 1.15]",
         "testbed.precision=[[1.0, 0.0, -0.6, 0.0], [0.0, 1.0, 0.0, -0.6], [-0.6, 0.0, 1.0, 0.0], "
         "[0.0, -0.6, 0.0, 1.0]]",
     ],
@@ -174,6 +174,7 @@ def contend(job: tuple[str, str, int, dict[str, Any]]) -> dict[str, Any]:
     from fibercouple.agents.progress import Reporter
     from fibercouple.agents.train import train
     from fibercouple.config import load_config
+    from fibercouple.errors import RunAbortedError
     from fibercouple.store.run_dir import RunDir
     from fibercouple.store.steplog import StepLog
 
@@ -207,14 +208,19 @@ def contend(job: tuple[str, str, int, dict[str, Any]]) -> dict[str, Any]:
         if test["first_episode_success"] >= 0.9 and name in ("pretrained", "shipped", "shipped-plain"):
             p1 = 0
     step = 0
+    aborted = None
     while (p1 is None or opt["curve"]) and step < opt["budget"]:
         step = min(opt["budget"], step + opt["eval_every"])
         cfg = load_config(table, [*extra, f"train.total_steps={step}"], base)
         quiet = Reporter(step, stream=io.StringIO(), live=False)
-        if not (run / "config.toml").is_file():
-            train(cfg, run, init_from=None if pre is None else str(pre), reporter=quiet)
-        else:
-            train(RunDir.open(run).config([f"train.total_steps={step}"]), run, resume=True, reporter=quiet)
+        try:
+            if not (run / "config.toml").is_file():
+                train(cfg, run, init_from=None if pre is None else str(pre), reporter=quiet)
+            else:
+                train(RunDir.open(run).config([f"train.total_steps={step}"]), run, resume=True, reporter=quiet)
+        except RunAbortedError as err:  # the table lost (a reset found no light): the curve ends there, said so
+            aborted = f"at step {step}: {err}"
+            break
         done = int(StepLog(run / "steps.sqlite").query("SELECT MAX(step) FROM steps")[0][0] or step)
         test = _deployment_test(run, table, opt["tries"], settings=tuple(told), rules=rules)
         history.append({"step": done, **test})
@@ -233,6 +239,7 @@ def contend(job: tuple[str, str, int, dict[str, Any]]) -> dict[str, Any]:
         "reset_moves": reset_moves,
         "history": history,
         "deployed": history[-1] if history else None,
+        "aborted": aborted,
         "wall_s": time.monotonic() - t0,
     }
 
@@ -271,6 +278,9 @@ def _print_curves(results: list[dict[str, Any]], tables: list[str], contenders: 
                 values = [h["first_episode_success"] for r in rows for h in r["history"] if h["step"] == step]
                 cells.append(f"{step}: {np.median(values):.0%} [{min(values):.0%}–{max(values):.0%}]")
             print(f"  {t} {c}: " + ", ".join(cells))
+            for r in rows:
+                if r.get("aborted"):
+                    print(f"    seed {r['seed']} aborted {r['aborted'][:160]}")
 
 
 def main() -> None:

@@ -94,8 +94,9 @@ class RandomizeConfig(_Section):
         return [key for key in keys if getattr(self, key) is not None]
 
     def drifts(self) -> bool:
-        """Whether some drawn tables lose steps or have an optimum that wanders."""
-        return any(r is not None and r[1] > 0 for r in (self.step_loss, self.drift_random_walk))
+        """Whether some drawn tables lose steps, have an optimum that wanders or steps of uneven size."""
+        uneven = self.step_size_share is not None and self.step_size_share > 0
+        return uneven or any(r is not None and r[1] > 0 for r in (self.step_loss, self.drift_random_walk))
 
     @model_validator(mode="after")
     def _ranges(self) -> RandomizeConfig:
