@@ -7,6 +7,10 @@ from pathlib import Path
 
 import pytest
 
+# One torch thread per test process, set before torch loads: the suite runs in two processes (pytest-xdist) on two
+# cores, and oversubscribed torch threads spin instead of working.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
 from fibercouple.config import Config, load_config
 
 #: ``../shared/data`` beside the project's root, or the folder named by FIBERCOUPLE_SHARED_DATA.

@@ -15,14 +15,15 @@ import math
 import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from stable_baselines3.common.base_class import BaseAlgorithm
 
-from fibercouple.agents.prior_buffer import prior_buffer_kwargs
 from fibercouple.config import AgentConfig, Config
 from fibercouple.errors import ConfigError
+
+if TYPE_CHECKING:  # Stable-Baselines3 loads with the first algorithm used: the names are read without it (help)
+    from stable_baselines3.common.base_class import BaseAlgorithm
 
 _OFF_POLICY_COMMON: dict[str, Any] = {
     "buffer_size": 1_000_000,
@@ -460,5 +461,13 @@ def model_kwargs(cfg: Config) -> dict[str, Any]:
     """
     kwargs = build_kwargs(cfg.agent, cfg.n_axes)
     if cfg.train.prior:
+        from fibercouple.agents.prior_buffer import prior_buffer_kwargs
+
         kwargs.update(prior_buffer_kwargs(cfg.train.prior_fraction, cfg.train.prior_size))
     return kwargs
+
+
+def algorithm_names(commission_only: bool = False) -> str:
+    """The registry's names as a help string lists them ("sac, tqc, … or a2c")."""
+    names = [name for name, spec in ALGORITHMS.items() if spec.in_commission or not commission_only]
+    return ", ".join(names[:-1]) + " or " + names[-1]

@@ -8,6 +8,7 @@ from typing import Annotated
 
 import typer
 
+from fibercouple.agents.registry import algorithm_names
 from fibercouple.cli.common import (
     AlertAfterOption,
     AlertOption,
@@ -49,8 +50,8 @@ def commission(
     agent: Annotated[
         str,
         typer.Option(
-            help="none, pretrained (the shipped agent) or sac, tqc, crossq, td3 (pre-trained on the calibrated "
-            "testbed), fine-tuned on the table until the deployment test passes.",
+            help=f"none, pretrained (the shipped agent) or {algorithm_names(commission_only=True)} (pre-trained on "
+            "the calibrated testbed), fine-tuned on the table until the deployment test passes.",
             metavar="NAME",
         ),
     ] = "none",

@@ -8,6 +8,7 @@ from typing import Annotated
 
 import typer
 
+from fibercouple.agents.registry import algorithm_names
 from fibercouple.cli.common import (
     AlertAfterOption,
     AlertOption,
@@ -34,7 +35,7 @@ def train(
         Path | None,
         typer.Option("--out", "--run-dir", help="Run folder (default: runs/<algo>-<time>).", metavar="DIR"),
     ] = None,
-    algo: Annotated[str | None, typer.Option(help="sac, tqc, crossq, td3, ddpg, ppo or a2c.", metavar="NAME")] = None,
+    algo: Annotated[str | None, typer.Option(help=f"{algorithm_names()}.", metavar="NAME")] = None,
     steps: Annotated[
         int | None, typer.Option(min=1, help="Total training steps (train.total_steps).", metavar="N")
     ] = None,
