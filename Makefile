@@ -10,7 +10,7 @@ DEMO_ALGO ?= sac
 DEMO_STEPS ?= 20000
 DEMO_RUN := runs/demo-$(shell date +%Y%m%d-%H%M%S)
 
-.PHONY: setup demo test bench clean
+.PHONY: setup demo test test-fast bench clean
 
 setup: $(STAMP)
 
@@ -30,11 +30,16 @@ demo: setup
 	$(BIN)/fibercouple train --algo $(DEMO_ALGO) --steps $(DEMO_STEPS) --out $(DEMO_RUN) --set train.eval_every_steps=10000
 	$(BIN)/fibercouple evaluate $(DEMO_RUN) --protocol until-goal --tries 100
 
+# The suite runs in two processes (pytest-xdist), one per core of the lab PC it is sized for, one torch thread each.
 test: setup
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/ruff format --check src tests benchmarks
 	$(BIN)/mypy
-	$(BIN)/python -m pytest -q
+	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -n 2
+
+# The edit loop: the unit tests that take seconds (those marked slow, and the integration tests, are left to `make test`).
+test-fast: setup
+	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -n 2 -m "not slow" tests/unit
 
 bench: setup
 	$(BIN)/python benchmarks/env_speed.py

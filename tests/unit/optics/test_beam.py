@@ -180,7 +180,7 @@ def test_a_randomised_beam_testbed_draws_its_widths_and_keeps_its_optics() -> No
         load_config(None, ["testbed.model='beam'", "testbed.randomize={rho=[0.0, 0.5]}"])
 
 
-def test_a_randomised_beam_testbed_draws_its_focus_and_crosstalk_and_a_gaussian_one_refuses_them() -> None:
+def test_a_randomised_beam_testbed_draws_its_focus_and_crosstalk_and_a_gaussian_one_refuses_the_focus() -> None:
     from fibercouple.bench import make_virtual_bench
 
     cfg = load_config(
@@ -198,7 +198,8 @@ def test_a_randomised_beam_testbed_draws_its_focus_and_crosstalk_and_a_gaussian_
     assert defocused < float(randomizer.base.efficiency(randomizer.base.optimum_steps()))  # a focus error costs light
     assert draw.as_info()["focus_error_um"] == pytest.approx(draw.focus_error_m * 1e6)
     with pytest.raises(ConfigError, match=r"draws? the optics of testbed\.model='beam'"):
-        load_config(None, ["testbed.randomize={crosstalk=[0.0, 0.1]}"])
+        load_config(None, ["testbed.randomize={focus_error_um=[-20.0, 20.0]}"])
+    assert load_config(None, ["testbed.randomize={crosstalk=[0.0, 0.1]}"])  # a Gaussian table's cross-talk is Mᵀ Λ M
 
 
 def test_a_randomised_beam_draws_its_waist_and_the_share_and_phase_of_its_higher_modes() -> None:
