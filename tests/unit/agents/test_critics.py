@@ -16,6 +16,9 @@ from fibercouple.store.run_dir import RunDir
 from tests.conftest import make_cfg
 from tests.unit.agents.conftest import TINY, quiet
 
+# Trains agents: `make test` runs these, `make test-fast` leaves them out.
+pytestmark = pytest.mark.slow
+
 
 @pytest.mark.parametrize("algo", ["sac", "tqc"])
 def test_the_critics_carry_dropout_and_layer_norm_through_a_checkpoint(algo: str, tmp_path: Path) -> None:

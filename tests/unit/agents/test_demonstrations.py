@@ -23,6 +23,9 @@ from tests.conftest import make_cfg
 from tests.unit.agents.conftest import TINY, quiet
 from tests.unit.agents.test_train import StopAt
 
+# Trains agents: `make test` runs these, `make test-fast` leaves them out.
+pytestmark = pytest.mark.slow
+
 SETTINGS = [*TINY, "agent.algo=sac", "env.p_goal=0.88"]
 DEMOS = "train.demos='separable:3'"
 

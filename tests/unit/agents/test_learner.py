@@ -24,6 +24,9 @@ from fibercouple.store.steplog import StepLog
 from tests.conftest import make_cfg
 from tests.unit.agents.conftest import TINY, quiet
 
+# Trains agents: `make test` runs these, `make test-fast` leaves them out.
+pytestmark = pytest.mark.slow
+
 #: A move of the testbed takes 2 % of its simulated duration in wall time: 26 ms for a full 6000-step move.
 REAL_TIME = ["testbed.real_time_factor=0.02"]
 

@@ -20,6 +20,9 @@ from fibercouple.store.steplog import StepLog
 from tests.conftest import make_cfg
 from tests.unit.agents.conftest import TINY, quiet
 
+# Trains agents: `make test` runs these, `make test-fast` leaves them out.
+pytestmark = pytest.mark.slow
+
 OBS = spaces.Box(-1.0, 2.0, (3,), dtype=np.float32)
 ACT = spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
 

@@ -31,6 +31,9 @@ from tests.conftest import make_cfg
 from tests.unit.agents.conftest import TINY, quiet
 from tests.unit.agents.test_train import StopAt
 
+# Trains agents: `make test` runs these, `make test-fast` leaves them out.
+pytestmark = pytest.mark.slow
+
 RESIDUAL = [*TINY, "agent.residual='quadratic'", "env.p_goal=0.9", "testbed.noise_factor=1"]
 
 

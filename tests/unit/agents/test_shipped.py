@@ -17,6 +17,9 @@ from fibercouple.errors import CheckpointError
 from tests.conftest import make_cfg
 from tests.unit.agents.conftest import TINY, quiet
 
+# Trains agents: `make test` runs these, `make test-fast` leaves them out.
+pytestmark = pytest.mark.slow
+
 RESIDUAL = [*TINY, "agent.algo=sac", "agent.residual='quadratic'", "env.p_goal=0.9"]
 
 

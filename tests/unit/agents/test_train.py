@@ -19,6 +19,9 @@ from fibercouple.store.steplog import StepLog
 from tests.conftest import make_cfg
 from tests.unit.agents.conftest import TINY, quiet
 
+# Trains agents: `make test` runs these, `make test-fast` leaves them out.
+pytestmark = pytest.mark.slow
+
 ALGO_SETTINGS = {
     "sac": [],
     "tqc": [],

@@ -8,6 +8,9 @@ from typer.testing import CliRunner
 
 from fibercouple.cli import app
 
+# Trains agents: `make test` runs these, `make test-fast` leaves them out.
+pytestmark = pytest.mark.slow
+
 runner = CliRunner()
 
 

@@ -14,6 +14,9 @@ from fibercouple.cli import app
 from tests.conftest import make_cfg
 from tests.unit.agents.conftest import TINY, quiet
 
+# Trains agents: `make test` runs these, `make test-fast` leaves them out.
+pytestmark = pytest.mark.slow
+
 runner = CliRunner()
 
 
