@@ -93,7 +93,7 @@ def evaluate_run(
     record = EventFanOut(log, on_event)
 
     try:
-        return evaluate_policy(
+        report = evaluate_policy(
             cfg,
             policy,
             protocol,
@@ -104,6 +104,10 @@ def evaluate_run(
             seed=seed,
             on_event=record,
         )
+        share = report.summary.get("deferred")
+        if share is not None:  # the deferring rule's count, in the run's log beside the evaluation's files
+            log("deferred", f"{protocol}: the aligner moved alone in {share:.1%} of the agent's moves")
+        return report
     finally:
         if steplog is not None:
             steplog.close()

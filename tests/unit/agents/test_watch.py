@@ -103,3 +103,21 @@ def test_compare_shows_how_often_the_agent_deferred(tmp_path) -> None:  # type: 
     with (tmp_path / "agent.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert [int(r["deferred"]) for r in rows] == [int(r["moves"]) for r in rows] and rows[0]["moves"] != "0"
+
+
+def test_the_deferring_count_reaches_the_runs_step_log_and_the_episodes_csv(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import csv
+
+    from fibercouple.agents.reports import evaluate_run
+    from fibercouple.agents.train import train
+    from fibercouple.store.steplog import StepLog
+    from tests.unit.agents.conftest import quiet
+
+    train(make_cfg(*RESIDUAL, "agent.algo=sac", "train.total_steps=60"), tmp_path / "run", reporter=quiet())
+    report = evaluate_run(tmp_path / "run", "episodes", episodes=3)
+    assert report.summary["deferred"] is not None and 0.0 <= report.summary["deferred"] <= 1.0
+    events = StepLog(tmp_path / "run" / "steps.sqlite").query("SELECT message FROM events WHERE kind = 'deferred'")
+    assert len(events) == 1 and "the aligner moved alone in" in events[0][0]
+    with next(p for p in report.files if p.suffix == ".csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 3 and all(int(r["deferred"]) <= int(r["steps"]) for r in rows)
