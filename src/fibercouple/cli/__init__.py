@@ -13,11 +13,12 @@ from typing import Annotated
 
 import typer
 
+from fibercouple.cli.calibrate_cmd import calibrate
 from fibercouple.cli.commission_cmd import commission
 from fibercouple.cli.common import CONTEXT, Commands
 from fibercouple.cli.config_cmd import config_app
 from fibercouple.cli.couple import align, hold, rollout
-from fibercouple.cli.lab import calibrate, doctor, lab_app
+from fibercouple.cli.lab import doctor, lab_app
 from fibercouple.cli.learning import compare, evaluate, plot, train
 from fibercouple.cli.serve_cmd import serve
 from fibercouple.cli.study import study_app
