@@ -18,7 +18,7 @@ import numpy as np
 from fibercouple.serve import files
 from fibercouple.serve.catalog import Catalog, Entry, hold_settings, study_run_status, study_runs
 from fibercouple.serve.files import open_log, read_json, read_text, regular_file
-from fibercouple.serve.hold_series import hold_buckets
+from fibercouple.serve.hold_series import clean, hold_buckets
 from fibercouple.store import layout
 
 #: The most points a series of the page has.
@@ -29,14 +29,9 @@ WINDOW_EPISODES = 100
 MAX_ROWS = 200
 
 
-def _clean(values: Any) -> list[float | None]:
-    """Numbers for JSON: NaN and infinities become None (JSON has neither)."""
-    return [float(v) if v is not None and math.isfinite(float(v)) else None for v in values]
-
-
 def _number(value: Any) -> float | None:
     """A finite number of an untrusted file, else None."""
-    return _clean([value])[0] if isinstance(value, int | float) and not isinstance(value, bool) else None
+    return clean([value])[0] if isinstance(value, int | float) and not isinstance(value, bool) else None
 
 
 def _bucket(count: int) -> int:
@@ -137,10 +132,10 @@ def episode_series(db: sqlite3.Connection) -> dict[str, Any]:
 
     keep = np.unique(np.linspace(0, len(data) - 1, min(len(data), MAX_POINTS)).round().astype(int))
     return {
-        "steps": _clean(data[keep, 0]),
-        "success": _clean(rolling(data[:, 1])[keep]),
-        "fail": _clean(rolling(data[:, 2])[keep]),
-        "normalized_return": _clean(rolling(data[:, 3])[keep]),
+        "steps": clean(data[keep, 0]),
+        "success": clean(rolling(data[:, 1])[keep]),
+        "fail": clean(rolling(data[:, 2])[keep]),
+        "normalized_return": clean(rolling(data[:, 3])[keep]),
         "episodes": len(data),
         "window": window,
     }
@@ -157,7 +152,7 @@ def learner_series(db: sqlite3.Connection) -> dict[str, Any]:
         "SELECT MAX(step), AVG(updates) FROM steps WHERE updates IS NOT NULL GROUP BY (step - 1) / ? ORDER BY 1",
         (_bucket(int(count)),),
     ).fetchall()
-    return {"steps": _clean(r[0] for r in rows), "updates": _clean(r[1] for r in rows)}
+    return {"steps": clean(r[0] for r in rows), "updates": clean(r[1] for r in rows)}
 
 
 def _run(catalog: Catalog, entry: Entry) -> dict[str, Any]:
@@ -172,7 +167,7 @@ def _run(catalog: Catalog, entry: Entry) -> dict[str, Any]:
                 "SELECT step, goal, episodes, p_goal, p_fail, median_steps_to_goal FROM evaluations ORDER BY step"
             ).fetchall()
             page["evaluations"] = [
-                dict(zip(("step", "goal", "episodes", "p_goal", "p_fail", "median_steps"), _clean(r), strict=True))
+                dict(zip(("step", "goal", "episodes", "p_goal", "p_fail", "median_steps"), clean(r), strict=True))
                 for r in rows[-MAX_POINTS:]
             ]
         if "steps" in names:
@@ -198,7 +193,7 @@ def _episodes(catalog: Catalog, entry: Entry) -> dict[str, Any]:
             else []
         )
     page["episode_rows"] = [
-        {"episode": e, "steps": n, "start_power": _clean([p0])[0], "end_power": _clean([p1])[0], "outcome": str(o)}
+        {"episode": e, "steps": n, "start_power": clean([p0])[0], "end_power": clean([p1])[0], "outcome": str(o)}
         for e, n, p0, p1, o in reversed(rows)
     ]
     return page

@@ -115,15 +115,15 @@ def hold_buckets(db: sqlite3.Connection, max_points: int) -> dict[str, Any]:
         ).fetchall()
     data = np.asarray(rows, dtype=np.float64).reshape(-1, 3)
     return {
-        "hours": _clean((data[:, 0] - start_s) / 3600),
-        "low": _clean(data[:, 1]),
-        "high": _clean(data[:, 2]),
+        "hours": clean((data[:, 0] - start_s) / 3600),
+        "low": clean(data[:, 1]),
+        "high": clean(data[:, 2]),
         "readings": int(count),
         "per_point": per_point,
         "start_s": float(start_s),
     }
 
 
-def _clean(values: Any) -> list[float | None]:
+def clean(values: Any) -> list[float | None]:
     """Numbers for JSON: NaN and infinities become None (JSON has neither)."""
     return [float(v) if v is not None and math.isfinite(float(v)) else None for v in values]

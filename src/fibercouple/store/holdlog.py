@@ -146,21 +146,8 @@ class HoldLog:
         self._last = (time_s, power)
 
     def _block(self, index: int) -> _Block:
-        block = self._blocks.get(index)
-        if block is None:
-            block = self._blocks[index] = self._stored_block(index)
-        return block
-
-    def _stored_block(self, index: int) -> _Block:
-        row = self._db.execute(
-            "SELECT n, first_time_s, last_time_s, low, high, last_power, span_s, above_s FROM reading_blocks "
-            "WHERE block = ?",
-            (index,),
-        ).fetchone()
-        if row is None:
-            return _Block(index)
-        n, first, last, low, high, last_power, span, above = row
-        return _Block(index, n, first, last, low, high, last_power, span, above or 0.0)
+        # A commit keeps the block that grows; the one before it is never needed again, so none is read back.
+        return self._blocks.setdefault(index, _Block(index))
 
     def recoupling(self, rec: Recoupling) -> None:
         """Log a finished re-coupling (committed now, with the readings before it)."""
