@@ -7,23 +7,20 @@ import pytest
 
 from fibercouple.bench import SafetyLimitError, make_guard
 from fibercouple.bench.emulators import EmulatedLab
-from fibercouple.bench.lab import bench as bench_module
+from fibercouple.bench.lab import kinds
 from fibercouple.bench.lab.bench import open_lab_bench
-from fibercouple.config import Config, load_config
-from fibercouple.config import lab as config_lab
-from fibercouple.errors import ConfigError
+from fibercouple.config import Config
 from tests.integration import plugin_actuators
 from tests.integration.conftest import lab_config
 
 pytestmark = pytest.mark.slow
-PLUGIN = {"fake": "tests.integration.plugin_actuators:open_axes"}
+PLUGIN = {"fake": kinds.ControllerKind("fake", "", "tests.integration.plugin_actuators:open_axes", channels=4)}
 
 
 def test_a_registered_kind_is_opened_by_its_entry_point_and_moves_through_the_guard(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    monkeypatch.setattr(config_lab, "plugin_actuator_kinds", lambda: PLUGIN)
-    monkeypatch.setattr(bench_module, "plugin_actuator_kinds", lambda: PLUGIN)
+    monkeypatch.setattr(kinds, "registered_kinds", lambda: PLUGIN)
     with EmulatedLab(Config(), velocity_steps_per_s=200_000.0) as lab:
         plugin_actuators.TABLE["table"] = lab.table
         data = lab_config(lab).lab.model_dump()
@@ -45,15 +42,3 @@ def test_a_registered_kind_is_opened_by_its_entry_point_and_moves_through_the_gu
         finally:
             bench.close()
         assert all(a.stops >= 1 for a in bench.actuators)  # closing the table stops every axis
-
-
-def test_an_unknown_kind_names_the_ones_there_are_and_a_registered_one_needs_its_model(
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
-    with pytest.raises(ConfigError, match="kind = 'fake', which no installed package provides; expected one of kst101"):
-        load_config(None, ["lab.actuators=[{name='m1x', kind='fake', serial='F1'}]"])
-    monkeypatch.setattr(config_lab, "plugin_actuator_kinds", lambda: PLUGIN)
-    with pytest.raises(ConfigError, match="is a fake \\(a registered kind\\) and needs its model"):
-        load_config(None, ["lab.actuators=[{name='m1x', kind='fake', serial='F1'}]"])
-    cfg = load_config(None, ["lab.actuators=[{name='m1x', kind='fake', serial='F1', model='FAKE1'}]"])
-    assert cfg.lab.actuators[0].expected_model == "FAKE1"

@@ -21,7 +21,7 @@ from fibercouple.bench.emulators.picomotor import Picomotor8742Emulator
 from fibercouple.bench.emulators.piezo import KIM101Emulator
 from fibercouple.bench.lab.bench import open_lab_bench
 from fibercouple.bench.lab.check import run_lab_check
-from fibercouple.config import ActuatorConfig, Config, load_config
+from fibercouple.config import Config, load_config
 from fibercouple.env import make_env
 from fibercouple.errors import DeviceError, EmergencyStopError
 from tests.integration.conftest import lab_config
@@ -315,15 +315,6 @@ def test_two_daisy_chained_8742s_on_one_connection_each_take_their_turns_side_by
             assert bench.actuators[2].label == "actuator m2x (8742 13992 channel 1)"
         finally:
             bench.close()
-
-
-def test_a_daisy_chain_with_a_missing_or_shared_address_is_refused_with_a_sentence() -> None:
-    with pytest.raises(ValueError, match=r"share the connection '127\.0\.0\.1', a daisy chain, so each needs its"):
-        _daisy_chain(address=None)
-    with pytest.raises(ValueError, match="have the address 1; each controller of a daisy chain needs its own"):
-        _daisy_chain(address=1)
-    with pytest.raises(ValueError, match="only a picomotor8742 is reached through a daisy chain"):
-        ActuatorConfig.model_validate({"name": "m1x", "serial": "26004585", "address": 2})
 
 
 def test_a_chained_8742_of_another_serial_number_is_refused_before_anything_moves() -> None:

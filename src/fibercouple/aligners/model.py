@@ -50,7 +50,9 @@ from numpy.typing import NDArray
 from fibercouple.aligners.base import DARK, Aligner, MoveSeen
 from fibercouple.aligners.quadratic_fit import (
     LOG_NOISE,
+    best_probe,
     check_array,
+    dither_period,
     from_vech,
     h_jacobian,
     matrix_root,
@@ -92,9 +94,6 @@ H_PRIOR_READINGS = 1.0
 PEAK_SD = 0.03
 #: Passes of that pull (each refits with the peak as a reading at the model's optimum).
 PEAK_PASSES = 3
-#: Two moves are opposite below this cosine; three sum to nothing below this share of their lengths.
-DITHER_COSINE = -0.7
-DITHER_SUM_SHARE = 0.25
 #: A stretch that raised the best reading by this share or more is progress, not a dither.
 DITHER_GAIN = 0.01
 
@@ -328,7 +327,9 @@ class SeparableAligner(Aligner):
         if wide and self.optimum_prior is None:
             target = self._look_ahead(z_now, whitened_cov, inverse_root)
         elif wide and missing > PROBE_ABOVE_SIGMA:
-            direction, spread = self._best_probe(whitened_cov, root, inverse_root)
+            direction, spread = best_probe(
+                whitened_cov, root, inverse_root, self.directions, self.a_max, self.width_steps
+            )
             # The missing distance, shared among the directions still unsure.
             size = float(np.clip(missing / np.sqrt(wide), MIN_PROBE_SIGMA, max(spread, MIN_PROBE_SIGMA)))
             sign = 1.0 if self.rng.random() < 0.5 else -1.0
@@ -396,28 +397,6 @@ class SeparableAligner(Aligner):
         command = np.clip(self.play.command_for(steps), -self.a_max, self.a_max)
         return self.play.mirror_steps(command) / self.width_steps
 
-    def _best_probe(
-        self, whitened_cov: NDArray[np.float64], root: NDArray[np.float64], inverse_root: NDArray[np.float64]
-    ) -> tuple[NDArray[np.float64], float]:
-        """The probe direction (σ units, unit length in the metric of H) whose slice tells the most, and its sd.
-
-        Among the eigenvectors of the optimum's uncertainty and the axes and diagonals, the one whose uncertainty
-        times the squared length a move can go along it (within a_max, up to that uncertainty) is largest.
-        """
-        _, vectors = np.linalg.eigh(whitened_cov)
-        unit = root @ self.directions.T
-        unit = unit / np.linalg.norm(unit, axis=0)
-        candidates = np.hstack([vectors, unit])  # whitened unit vectors
-        best, best_score, best_sd = candidates[:, -1], -1.0, 0.0
-        for w in candidates.T:
-            sd = float(np.sqrt(max(w @ whitened_cov @ w, 0.0)))
-            along = inverse_root @ w  # σ units
-            reach = self.a_max / max(float(np.max(np.abs(along * self.width_steps))), 1e-12)
-            score = sd**2 * min(reach, sd) ** 2
-            if score > best_score * (1.0 + 1e-9):
-                best, best_score, best_sd = w, score, sd
-        return inverse_root @ best, best_sd
-
     # -- dithering -------------------------------------------------------------------------------------------
     def _watch_for_dither(self, move: MoveSeen) -> None:
         """A period-2 or period-3 cycle of moves without a gain: note it, widen the curvature's prior, probe."""
@@ -426,21 +405,15 @@ class SeparableAligner(Aligner):
         self.recent.append((command, max(best_before, move.settled)))
         if len(self.recent) < 3:
             return
-        moves = [m for m, _ in self.recent[-3:]]
-        norms = [float(np.linalg.norm(m)) for m in moves]
-        if min(norms) == 0:
-            return
-        cos = [float(moves[i] @ moves[i + 1] / (norms[i] * norms[i + 1])) for i in range(2)]
-        period_2 = max(cos) < DITHER_COSINE
-        period_3 = float(np.linalg.norm(sum(moves))) < DITHER_SUM_SHARE * sum(norms)
+        period = dither_period([m for m, _ in self.recent[-3:]])
         before = self.recent[-4][1] if len(self.recent) > 3 else self.start_power
         gained = self.recent[-1][1] > before * (1.0 + DITHER_GAIN)
         last = self.dithers[-1][1] if self.dithers else -10
-        if (period_2 or period_3) and not gained and self.moves - last >= 3:
+        if period and not gained and self.moves - last >= 3:
             first = self.moves - 2
             self.dithers.append((first, self.moves, move.settled))
             self.note(
-                f"moves {first}–{self.moves} undo each other at P {move.settled:.3f} (period {2 if period_2 else 3}): "
+                f"moves {first}–{self.moves} undo each other at P {move.settled:.3f} (period {period}): "
                 "the coupling is fitted afresh from this episode and the next move probes along the valley"
             )
             self.h_var = self.unknown_h_var.copy()

@@ -125,3 +125,49 @@ def check_array(name: str, value: Any, shape: tuple[int, ...]) -> None:
     array = np.asarray(value, dtype=np.float64)
     if array.shape != shape or not np.all(np.isfinite(array)):
         raise ValueError(f"{name} of shape {array.shape}: expected finite figures of shape {shape}")
+
+
+def best_probe(
+    whitened_cov: NDArray[np.float64],
+    root: NDArray[np.float64],
+    inverse_root: NDArray[np.float64],
+    directions: NDArray[np.float64],
+    a_max: float,
+    width_steps: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], float]:
+    """The probe direction (σ units, unit length in the metric of H) whose slice tells the most, and its sd.
+
+    Among the eigenvectors of the optimum's uncertainty ``whitened_cov`` (in the metric of H, whose square root and
+    its inverse are ``root`` and ``inverse_root``) and the axes and diagonals (``directions``, σ units, one a row),
+    the one whose uncertainty times the squared length a move can go along it (within ``a_max`` steps, up to that
+    uncertainty) is largest.
+    """
+    _, vectors = np.linalg.eigh(whitened_cov)
+    unit = root @ directions.T
+    unit = unit / np.linalg.norm(unit, axis=0)
+    candidates = np.hstack([vectors, unit])  # whitened unit vectors
+    best, best_score, best_sd = candidates[:, -1], -1.0, 0.0
+    for w in candidates.T:
+        sd = float(np.sqrt(max(w @ whitened_cov @ w, 0.0)))
+        along = inverse_root @ w  # σ units
+        reach = a_max / max(float(np.max(np.abs(along * width_steps))), 1e-12)
+        score = sd**2 * min(reach, sd) ** 2
+        if score > best_score * (1.0 + 1e-9):
+            best, best_score, best_sd = w, score, sd
+    return inverse_root @ best, best_sd
+
+
+#: Two moves are opposite below this cosine; three sum to nothing below this share of their lengths.
+DITHER_COSINE = -0.7
+DITHER_SUM_SHARE = 0.25
+
+
+def dither_period(moves: list[NDArray[np.float64]]) -> int:
+    """2 when one of the last three ``moves`` undoes the one before, 3 when the three sum to nothing, else 0."""
+    norms = [float(np.linalg.norm(m)) for m in moves]
+    if len(moves) < 3 or min(norms) == 0:
+        return 0
+    cos = [float(moves[i] @ moves[i + 1] / (norms[i] * norms[i + 1])) for i in range(2)]
+    if max(cos) < DITHER_COSINE:
+        return 2
+    return 3 if float(np.linalg.norm(sum(moves))) < DITHER_SUM_SHARE * sum(norms) else 0

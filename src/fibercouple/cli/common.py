@@ -203,7 +203,12 @@ def settings(
     :param flags: setting → the flag's value (None: not given), e.g. ``{"env.p_goal": goal, "seed": seed}``.
     :param base: sections' values under ``--config``'s (a fine-tune's agent, from the run it starts from).
     """
-    return load_config(config, overrides(set_, flags), base)
+    cfg = load_config(config, overrides(set_, flags), base)
+    if cfg.lab.actuators:  # each axis' settings against its kind of controller, before a command goes on
+        from fibercouple.bench.lab.kinds import check_actuators
+
+        check_actuators(cfg.lab)
+    return cfg
 
 
 def echo_event(kind: str, message: str) -> None:

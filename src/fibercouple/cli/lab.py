@@ -9,7 +9,7 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Annotated, Any, cast
+from typing import Annotated, Any, cast, get_args
 
 import numpy as np
 import typer
@@ -24,7 +24,7 @@ from fibercouple.cli.common import (
     stopped_by,
     sub_app,
 )
-from fibercouple.config import ACTUATOR_MODELS, ActuatorKind, Config
+from fibercouple.config import Config
 
 lab_app = sub_app("The real optical table: check it, or emulate it on this computer.")
 
@@ -75,9 +75,10 @@ def lab_emulate(
 
     from fibercouple.bench.emulators import EmulatedLab
     from fibercouple.bench.emulators.faults import FaultSchedule, parse_fault
+    from fibercouple.bench.emulators.lab import EmulatedKind
 
-    if kind not in ACTUATOR_MODELS:
-        fail(f"--kind {kind!r} is not a controller the emulator has: {', '.join(ACTUATOR_MODELS)}", code=2)
+    if kind not in get_args(EmulatedKind):
+        fail(f"--kind {kind!r} is not a controller the emulator has: {', '.join(get_args(EmulatedKind))}", code=2)
     cfg = settings(config, set_)
     faults = [parse_fault(text, tuple(cfg.testbed.axis_names)) for text in fault or []]
     lab = EmulatedLab(
@@ -86,7 +87,7 @@ def lab_emulate(
         ports=cfg.bench.kind == "lab",
         seed=seed,
         port_base=port_base,
-        actuator_kind=cast(ActuatorKind, kind),
+        actuator_kind=cast(EmulatedKind, kind),
     )
     try:
         lab_cfg = lab.start()

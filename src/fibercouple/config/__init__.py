@@ -33,15 +33,10 @@ from fibercouple.config.io import (
     save_config,
 )
 from fibercouple.config.lab import (
-    ACTUATOR_ENTRY_POINT_GROUP,
-    ACTUATOR_MODELS,
-    CHANNEL_KINDS,
     ActuatorConfig,
-    ActuatorKind,
     LabConfig,
     MeterConfig,
     MeterKind,
-    plugin_actuator_kinds,
 )
 from fibercouple.config.learning import (
     AgentConfig,
@@ -60,12 +55,8 @@ from fibercouple.config.testbed import (
 from fibercouple.errors import ConfigError
 
 __all__ = [
-    "ACTUATOR_ENTRY_POINT_GROUP",
-    "ACTUATOR_MODELS",
-    "CHANNEL_KINDS",
     "COUNTER_LIMIT_STEPS",
     "ActuatorConfig",
-    "ActuatorKind",
     "AgentConfig",
     "AlignerConfig",
     "AlignerName",
@@ -91,7 +82,6 @@ __all__ = [
     "dump_config",
     "load_config",
     "parse_override",
-    "plugin_actuator_kinds",
     "read_config_file",
     "save_config",
 ]

@@ -2,35 +2,12 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Literal
+from typing import Literal
 
 from pydantic import Field, model_validator
 
-from fibercouple.optics import paper_data
-
-if TYPE_CHECKING:
-    pass
 from fibercouple.config.base import _Section
-
-#: The controllers an axis can be driven by: a KST101 stepper cube, one channel of a KIM101 piezo-inertia cube, one
-#: motor of a New Focus Picomotor 8742.
-ActuatorKind = Literal["kst101", "kim101", "picomotor8742"]
-#: The model string each kind's controller reports, when ``model`` is not set.
-ACTUATOR_MODELS: dict[str, str] = {"kst101": "KST101", "kim101": "KIM101", "picomotor8742": "8742"}
-#: The kinds with four channels, one moving at a time (the axes name the controller's serial and their channel).
-CHANNEL_KINDS = ("kim101", "picomotor8742")
-#: The entry-point group where another package registers a kind of controller: ``name = "module:function"``, the
-#: function called as ``open(axes, timeout_s, retries)`` with the axes of one controller (docs/lab.md).
-ACTUATOR_ENTRY_POINT_GROUP = "fibercouple.actuators"
-
-
-def plugin_actuator_kinds() -> dict[str, str]:
-    """The kinds of controller that installed packages register (name → ``module:function``), beside the built-in."""
-    from importlib.metadata import entry_points
-
-    return {
-        ep.name: ep.value for ep in entry_points(group=ACTUATOR_ENTRY_POINT_GROUP) if ep.name not in ACTUATOR_MODELS
-    }
+from fibercouple.optics import paper_data
 
 
 class ActuatorConfig(_Section):
@@ -40,7 +17,8 @@ class ActuatorConfig(_Section):
     kind: str = Field(
         "kst101",
         description="The controller: kst101 (a stepper cube, one axis), kim101 (a piezo-inertia cube) or "
-        "picomotor8742 (a Picomotor controller): four channels each, one moving at a time.",
+        "picomotor8742 (a Picomotor controller): four channels each, one moving at a time; or a kind another package "
+        "registers. Checked against its kind (fibercouple.bench.lab.kinds) before anything is opened.",
     )
     serial: str = Field(
         description="The controller's serial number (a KST101's or KIM101's 8 digits, the last word of an 8742's "
@@ -62,48 +40,6 @@ class ActuatorConfig(_Section):
         description="A picomotor8742 on a daisy chain (RS-485): its address (1–31); the controllers of one chain share "
         "the connection of the one that is cabled to the computer. None: the controller at the connection alone.",
     )
-
-    @model_validator(mode="after")
-    def _channel_of_the_kind(self) -> ActuatorConfig:
-        if self.kind not in ACTUATOR_MODELS:
-            plugins = plugin_actuator_kinds()
-            if self.kind not in plugins:
-                known = ", ".join([*ACTUATOR_MODELS, *plugins])
-                raise ValueError(
-                    f"lab.actuators: axis {self.name} has kind = {self.kind!r}, which no installed package provides; "
-                    f"expected one of {known}"
-                )
-            if self.model is None:
-                raise ValueError(
-                    f"lab.actuators: axis {self.name} is a {self.kind} (a registered kind) and needs its model, so "
-                    "that another controller at that address is refused"
-                )
-            return self
-        if self.kind in CHANNEL_KINDS and self.channel is None:
-            raise ValueError(
-                f"lab.actuators: axis {self.name} is a {self.kind} and needs its channel (1–4): set channel = 1 … 4"
-            )
-        if self.kind == "picomotor8742" and self.connection is None:
-            raise ValueError(
-                f"lab.actuators: axis {self.name} is a picomotor8742 and needs its connection: HOST or HOST:PORT "
-                "(Ethernet) or usb:N"
-            )
-        if self.kind == "kst101" and self.channel is not None:
-            raise ValueError(
-                f"lab.actuators: axis {self.name} has channel = {self.channel}, but a kst101 drives one axis and has "
-                'no channels; remove channel or set kind = "kim101" or "picomotor8742"'
-            )
-        if self.address is not None and self.kind != "picomotor8742":
-            raise ValueError(
-                f"lab.actuators: axis {self.name} has address = {self.address}, but only a picomotor8742 is reached "
-                f"through a daisy chain; remove address (a {self.kind} has its own connection)"
-            )
-        return self
-
-    @property
-    def expected_model(self) -> str:
-        """The model string the controller must report: ``model``, or the kind's."""
-        return self.model or ACTUATOR_MODELS.get(self.kind, "")
 
 
 #: The meters: a Thorlabs PM100/PM160, or any SCPI instrument whose query returns a number (a DMM on a photodiode).
@@ -260,7 +196,6 @@ class LabConfig(_Section):
                     f"{actuator.serial}; each axis needs its own motor (its own serial number, or channel)"
                 )
             seen[key] = actuator.name
-        _check_daisy_chains(self.actuators)
         names = [a.name for a in self.actuators]
         if len(set(names)) != len(names):
             twice = sorted({n for n in names if names.count(n) > 1})
@@ -272,34 +207,3 @@ class LabConfig(_Section):
                 "meters (one behind the fiber, one on the reference arm)"
             )
         return self
-
-
-def _check_daisy_chains(actuators: list[ActuatorConfig]) -> None:
-    """8742s that share a connection are a daisy chain: each needs its own address, and one controller one."""
-    chains: dict[str, dict[str, ActuatorConfig]] = {}
-    for actuator in actuators:
-        if actuator.kind == "picomotor8742" and actuator.connection is not None:
-            chains.setdefault(actuator.connection, {}).setdefault(actuator.serial, actuator)
-        first = chains.get(actuator.connection or "", {}).get(actuator.serial)
-        if first is not None and first.address != actuator.address:
-            raise ValueError(
-                f"lab.actuators: axes {first.name} and {actuator.name} are on the controller {actuator.serial} but "
-                f"give it the addresses {first.address} and {actuator.address}; one controller has one address"
-            )
-    for connection, controllers in chains.items():
-        if len(controllers) < 2:
-            continue
-        unaddressed = [a for a in controllers.values() if a.address is None]
-        if unaddressed:
-            raise ValueError(
-                f"lab.actuators: the 8742s {', '.join(controllers)} share the connection {connection!r}, a daisy "
-                f"chain, so each needs its address; axis {unaddressed[0].name} (controller {unaddressed[0].serial}) "
-                "has none: set address = 1 … 31 (the 8742's front panel or its SA? reply)"
-            )
-        addresses = [a.address for a in controllers.values() if a.address is not None]
-        if len(set(addresses)) != len(addresses):
-            twice = sorted({a for a in addresses if addresses.count(a) > 1})[0]
-            raise ValueError(
-                f"lab.actuators: two 8742s on the connection {connection!r} have the address {twice}; each controller "
-                "of a daisy chain needs its own"
-            )

@@ -149,3 +149,15 @@ def test_the_dithers_and_the_curvatures_uncertainty_round_trip_through_the_state
     assert again.dithers == aligner.dithers
     np.testing.assert_array_equal(again.h_var, aligner.h_var)
     np.testing.assert_array_equal(again.propose_steps(), aligner.propose_steps())
+
+
+def test_a_dither_is_a_move_undone_or_three_that_sum_to_nothing() -> None:
+    from fibercouple.aligners.quadratic_fit import dither_period
+
+    e = np.eye(4)
+    assert dither_period([e[0], -e[0], e[1]]) == 2  # the second undoes the first
+    b, c = -0.5 * e[0] + 0.866 * e[1], -0.5 * e[0] - 0.866 * e[1]
+    assert dither_period([e[0], b, c]) == 3  # round a triangle, back where it started
+    assert dither_period([e[0], e[1], e[2]]) == 0  # three ways out
+    assert dither_period([e[0], 0 * e[0], -e[0]]) == 0  # a move of nothing is no dither
+    assert dither_period([e[0], -e[0]]) == 0  # two moves are not yet a cycle of three

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from fibercouple.bench.lab.devices.picomotor import _connection, parse_identity
+from fibercouple.bench.lab.kinds import check_actuators, expected_model
 from fibercouple.config import load_config
 from fibercouple.errors import ConfigError
 
@@ -25,11 +26,15 @@ def test_a_connection_is_ethernet_or_the_nth_usb_controller() -> None:
 
 
 def test_a_picomotor_axis_needs_its_channel_and_its_connection() -> None:
+    def check(axis: str) -> None:
+        check_actuators(load_config(None, [f"lab.actuators=[{{name='m1x', kind='picomotor8742', {axis}}}]"]).lab)
+
     with pytest.raises(ConfigError, match="axis m1x is a picomotor8742 and needs its channel"):
-        load_config(None, ["lab.actuators=[{name='m1x', kind='picomotor8742', serial='13991', connection='h'}]"])
+        check("serial='13991', connection='h'")
     with pytest.raises(ConfigError, match="axis m1x is a picomotor8742 and needs its connection"):
-        load_config(None, ["lab.actuators=[{name='m1x', kind='picomotor8742', serial='13991', channel=1}]"])
+        check("serial='13991', channel=1")
+    check("serial='13991', channel=1, connection='h'")
     cfg = load_config(
         None, ["lab.actuators=[{name='m1x', kind='picomotor8742', serial='13991', channel=1, connection='h'}]"]
     )
-    assert cfg.lab.actuators[0].expected_model == "8742"
+    assert expected_model(cfg.lab.actuators[0]) == "8742"

@@ -172,21 +172,13 @@ def test_kim101_axes_share_a_controller_on_their_own_channels() -> None:
     four = ", ".join(f"{{name='{n}', kind='kim101', serial='97101234', channel={c}}}" for c, n in
                      enumerate(("m1x", "m1y", "m2x", "m2y"), start=1))  # fmt: skip
     cfg = load_config(None, [f"lab.actuators=[{four}]"])
-    assert [(a.expected_model, a.channel) for a in cfg.lab.actuators] == [("KIM101", c) for c in (1, 2, 3, 4)]
-    assert load_config(None, ["lab.actuators=[{name='m1x', serial='26004585'}]"]).lab.actuators[0].expected_model == (
-        "KST101"
-    )
-    refused = {
-        "{name='m1x', kind='kim101', serial='97101234'}": "axis m1x is a kim101 and needs its channel",
-        "{name='m1x', serial='26004585', channel=2}": "axis m1x has channel = 2, but a kst101",
+    assert [(a.kind, a.channel) for a in cfg.lab.actuators] == [("kim101", c) for c in (1, 2, 3, 4)]
+    refused = {  # the checks of one kind's settings are fibercouple.bench.lab.kinds's (test_controller_kinds.py)
         "{name='m1x', kind='kim101', serial='97101234', channel=5}": r"lab\.actuators\.0\.channel",
         "{name='m1x', kind='kim101', serial='97101234', channel=1}, {name='m1y', kind='kim101', serial='97101234', "
         "channel=1}": "axes m1x and m1y both name channel 1 of the controller 97101234",
         "{name='m1x', kind='kim101', serial='97101234', channel=1}, {name='m1y', serial='97101234'}": (
             r"axes m1x \(kim101\) and m1y \(kst101\) name the same controller 97101234"
-        ),
-        "{name='m1x', kind='kim100', serial='97101234', channel=1}": (
-            "axis m1x has kind = 'kim100', which no installed package provides; expected one of kst101, kim101"
         ),
     }
     for axes, message in refused.items():

@@ -11,6 +11,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -19,7 +20,7 @@ from fibercouple.bench.emulators.picomotor import Picomotor8742Emulator
 from fibercouple.bench.emulators.piezo import KIM101Emulator
 from fibercouple.bench.emulators.scpi import DMMEmulator, PM160Emulator
 from fibercouple.bench.emulators.table import EmulatedTable
-from fibercouple.config import ActuatorConfig, ActuatorKind, Config, LabConfig, MeterConfig
+from fibercouple.config import ActuatorConfig, Config, LabConfig, MeterConfig
 from fibercouple.optics.actuators import load_dead_zone_csv, paper_dead_zones
 
 #: The paper lab's serial numbers (SPEC §2.1), used when the config names none.
@@ -31,6 +32,9 @@ KIM101_SERIALS = ("97000001", "97000002", "97000003", "97000004")
 PICOMOTOR_SERIALS = ("13991", "13992", "13993", "13994")
 
 Controller = KST101Emulator | KIM101Emulator | Picomotor8742Emulator
+
+#: The controllers the emulator speaks the wire protocol of.
+EmulatedKind = Literal["kst101", "kim101", "picomotor8742"]
 
 
 def _port(text: str | None) -> int:
@@ -58,7 +62,7 @@ class EmulatedLab:
     ports: bool = False
     seed: int = 0
     port_base: int | None = None
-    actuator_kind: ActuatorKind = "kst101"
+    actuator_kind: EmulatedKind = "kst101"
     controllers: list[Controller] = field(default_factory=list)
     fiber: PM160Emulator | None = None
     reference: PM160Emulator | None = None

@@ -11,92 +11,28 @@ stays silent, or a move that does not finish in time, stops every axis and raise
 from __future__ import annotations
 
 import contextlib
-import importlib
 import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor, wait
-from typing import Any, Protocol, TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
-from fibercouple.bench.lab.devices.base import ControllerInfo, ControllerSettings
+from fibercouple.bench.lab.devices.base import Actuator, PowerMeter
 from fibercouple.bench.lab.devices.errors import DeviceError, IdentityError
-from fibercouple.bench.lab.devices.powermeter import MeterInfo, is_power
+from fibercouple.bench.lab.devices.powermeter import is_power
+from fibercouple.bench.lab.kinds import check_actuators, controller_groups, open_controller
 from fibercouple.bench.lab.laser import LaserSuspender
 from fibercouple.bench.protocol import MoveResult
-from fibercouple.config import ActuatorConfig, LabConfig, plugin_actuator_kinds
+from fibercouple.config import LabConfig
 from fibercouple.errors import BenchClosedError, EmergencyStopError
 from fibercouple.locks import ProcessLock, lock_dir
 
 T = TypeVar("T")
 #: The longest wait between two retries (s): the doubling stops there, so that retries end in bounded time.
 RETRY_WAIT_MAX_S = 5.0
-#: The built-in kinds of controller: ``module:function`` that opens one controller and returns its axes. Another
-#: package adds a kind through the ``fibercouple.actuators`` entry points (docs/lab.md, "Adding a kind of controller").
-ACTUATOR_OPENERS = {
-    "kst101": "fibercouple.bench.lab.devices.kinesis:open_axes",
-    "kim101": "fibercouple.bench.lab.devices.piezo:open_axes",
-    "picomotor8742": "fibercouple.bench.lab.devices.picomotor:open_axes",
-}
-
-
-class Actuator(Protocol):
-    """One motor axis as the table drives it (:class:`~fibercouple.bench.lab.devices.kinesis.KinesisActuator`).
-
-    Every method raises :class:`DeviceError` naming the controller when it fails.
-    """
-
-    name: str
-    label: str
-
-    def info(self) -> ControllerInfo:
-        """Serial number, model and firmware, as the controller reports them."""
-        ...
-
-    def settings(self) -> ControllerSettings:
-        """The stored velocity (steps/s), acceleration (steps/s²) and backlash correction (steps)."""
-        ...
-
-    def position(self) -> int:
-        """The controller's counter (steps)."""
-        ...
-
-    def move_by(self, steps: int) -> None:
-        """Start a relative move and return at once."""
-        ...
-
-    def is_moving(self) -> bool:
-        """Whether the axis is still moving."""
-        ...
-
-    def stop(self) -> None:
-        """Stop at once, without waiting for the reply."""
-        ...
-
-    def close(self) -> None:
-        """Release the connection; never raises."""
-        ...
-
-
-class PowerMeter(Protocol):
-    """A power meter (:class:`~fibercouple.bench.lab.devices.powermeter.VisaPowerMeter`)."""
-
-    label: str
-    wavelength_nm: float
-
-    def info(self) -> MeterInfo:
-        """Vendor, model, serial number and firmware, as the meter reports them."""
-        ...
-
-    def read_w(self) -> float:
-        """One reading (W); NaN and the over-range marker come back as they are."""
-        ...
-
-    def close(self) -> None:
-        """Release the connection; never raises."""
-        ...
 
 
 class LabBench:
@@ -416,10 +352,11 @@ def open_lab_bench(cfg: LabConfig, on_event: Callable[[str, str], None] | None =
     """Connect every device of ``cfg``; on any failure close what was opened and raise."""
     from fibercouple.bench.lab.devices.powermeter import VisaPowerMeter
 
+    check_actuators(cfg)
     locks = lock_table(cfg)
     assert cfg.fiber_meter is not None and cfg.reference_meter is not None
     meters = (("fiber", cfg.fiber_meter), ("reference", cfg.reference_meter))
-    controllers = _controllers(cfg)
+    controllers = controller_groups(cfg)
     # Each controller has its own connection, and a Kinesis cube takes a few hundred ms to open: open them side by
     # side. A reply lost while connecting is retried like any other (a connection that cannot be made at all, too).
     with ThreadPoolExecutor(max_workers=len(controllers) + 2, thread_name_prefix="open") as pool:
@@ -428,7 +365,7 @@ def open_lab_bench(cfg: LabConfig, on_event: Callable[[str, str], None] | None =
                 _open_with_retries,
                 cfg,
                 on_event,
-                lambda axes=axes: _open_controller(axes, cfg.io_timeout_s, cfg.retries),
+                lambda axes=axes: open_controller(axes, cfg.io_timeout_s, cfg.retries),
             )
             for axes in controllers
         ] + [
@@ -469,28 +406,6 @@ def open_lab_bench(cfg: LabConfig, on_event: Callable[[str, str], None] | None =
     return LabBench([by_name[a.name] for a in cfg.actuators], fiber, reference, cfg, on_event, locks)
 
 
-def _controllers(cfg: LabConfig) -> list[list[ActuatorConfig]]:
-    """The axes of ``cfg`` grouped by what is opened at once, in the order they first appear.
-
-    A controller's axes go together (a KIM101's channels), and so do the 8742s of one daisy chain: they share the
-    connection of the one cabled to the computer.
-    """
-    groups: dict[str, list[ActuatorConfig]] = {}
-    for actuator in cfg.actuators:
-        chained = actuator.kind == "picomotor8742" and actuator.connection is not None
-        key = f"8742 link {actuator.connection}" if chained else actuator.serial
-        groups.setdefault(key, []).append(actuator)
-    return list(groups.values())
-
-
-def _open_controller(axes: list[ActuatorConfig], timeout_s: float, retries: int) -> list[Actuator]:
-    """Open one controller and return its axes, by its kind's opener (built in, or a registered entry point)."""
-    opener = ACTUATOR_OPENERS.get(axes[0].kind) or plugin_actuator_kinds()[axes[0].kind]
-    module_name, _, function = opener.partition(":")
-    open_axes = getattr(importlib.import_module(module_name), function)
-    return list(open_axes(axes, timeout_s, retries))
-
-
 def _open_with_retries(cfg: LabConfig, on_event: Callable[[str, str], None] | None, open_device: Callable[[], T]) -> T:
     """``open_device()``, retried on a device error (``lab.retries``, doubling ``lab.retry_backoff_s`` up to 5 s).
 
@@ -525,7 +440,7 @@ def lock_table(cfg: LabConfig) -> list[ProcessLock]:
             f"{axes[0].kind.removesuffix('101')}-{axes[0].serial}",
             f"the controller {axes[0].serial} of axis {', '.join(a.name for a in axes)}",
         )
-        for axes in _controllers(cfg)
+        for axes in controller_groups(cfg)
     ]
     instruments += [
         (f"meter-{m.serial}", f"the {name} meter {m.serial}")

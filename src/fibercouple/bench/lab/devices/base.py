@@ -1,12 +1,14 @@
 """What every driver of the table shares.
 
-A controller's identity and stored settings, the identity check, and the instruments' errors: every driver imports
+What the table asks of an axis and of a meter (:class:`Actuator`, :class:`PowerMeter`), a controller's and a meter's
+identity and a controller's stored settings, the identity check, and the instruments' errors: every driver imports
 these from here; no driver imports another vendor's.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 from fibercouple.bench.lab.devices.errors import (
     DeviceError,
@@ -17,12 +19,15 @@ from fibercouple.bench.lab.devices.errors import (
 )
 
 __all__ = [
+    "Actuator",
     "ControllerInfo",
     "ControllerSettings",
     "DeviceError",
     "DeviceTimeoutError",
     "IdentityError",
+    "MeterInfo",
     "MissingExtraError",
+    "PowerMeter",
     "check_identity",
 ]
 
@@ -43,3 +48,70 @@ class ControllerSettings:
     max_velocity_steps_per_s: float
     acceleration_steps_per_s2: float
     backlash_steps: float
+
+
+@dataclass(frozen=True)
+class MeterInfo:
+    """A meter's identity, from ``*IDN?``."""
+
+    vendor: str
+    model: str
+    serial: str
+    firmware: str
+
+
+class Actuator(Protocol):
+    """One motor axis as the table drives it (:class:`~fibercouple.bench.lab.devices.kinesis.KinesisActuator`).
+
+    Every method raises :class:`DeviceError` naming the controller when it fails.
+    """
+
+    name: str
+    label: str
+
+    def info(self) -> ControllerInfo:
+        """Serial number, model and firmware, as the controller reports them."""
+        ...
+
+    def settings(self) -> ControllerSettings:
+        """The stored velocity (steps/s), acceleration (steps/s²) and backlash correction (steps)."""
+        ...
+
+    def position(self) -> int:
+        """The controller's counter (steps)."""
+        ...
+
+    def move_by(self, steps: int) -> None:
+        """Start a relative move and return at once."""
+        ...
+
+    def is_moving(self) -> bool:
+        """Whether the axis is still moving."""
+        ...
+
+    def stop(self) -> None:
+        """Stop at once, without waiting for the reply."""
+        ...
+
+    def close(self) -> None:
+        """Release the connection; never raises."""
+        ...
+
+
+class PowerMeter(Protocol):
+    """A power meter (:class:`~fibercouple.bench.lab.devices.powermeter.VisaPowerMeter`)."""
+
+    label: str
+    wavelength_nm: float
+
+    def info(self) -> MeterInfo:
+        """Vendor, model, serial number and firmware, as the meter reports them."""
+        ...
+
+    def read_w(self) -> float:
+        """One reading (W); NaN and the over-range marker come back as they are."""
+        ...
+
+    def close(self) -> None:
+        """Release the connection; never raises."""
+        ...

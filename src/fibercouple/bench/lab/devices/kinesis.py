@@ -20,6 +20,7 @@ from fibercouple.bench.lab.devices.base import (
     MissingExtraError,
     check_identity,
 )
+from fibercouple.bench.lab.kinds import expected_model
 
 
 def _connection(connection: str) -> Any:
@@ -144,4 +145,4 @@ class KinesisActuator:
 def open_axes(axes: list[Any], timeout_s: float, retries: int) -> list[KinesisActuator]:
     """The one axis of a KST101 (``axes``: its ``lab.actuators`` entry)."""
     (axis,) = axes
-    return [KinesisActuator(axis.name, axis.connection or axis.serial, axis.serial, axis.expected_model, timeout_s)]
+    return [KinesisActuator(axis.name, axis.connection or axis.serial, axis.serial, expected_model(axis), timeout_s)]

@@ -19,6 +19,7 @@ from typing import Any
 
 from fibercouple.bench.lab.devices.base import ControllerInfo, ControllerSettings, DeviceError, MissingExtraError
 from fibercouple.bench.lab.devices.turns import ChannelAxis, TurnTakingController
+from fibercouple.bench.lab.kinds import expected_model
 
 
 def parse_identity(reply: str) -> ControllerInfo:
@@ -147,12 +148,12 @@ def open_axes(axes: list[Any], timeout_s: float, retries: int) -> list[ChannelAx
         by_serial.setdefault(axis.serial, []).append(axis)
     first = axes[0]
     chained = any(a.address is not None for a in axes)
-    link = PicomotorLink(first.connection, chained, timeout_s, f"controller {first.expected_model} {first.serial}")
+    link = PicomotorLink(first.connection, chained, timeout_s, f"controller {expected_model(first)} {first.serial}")
     link.use()  # held while the controllers open, so that a refused one does not close it under the others
     opened: list[ChannelAxis] = []
     try:
         for serial, own in by_serial.items():
-            controller = PicomotorController(link, serial, own[0].expected_model, own[0].address)
+            controller = PicomotorController(link, serial, expected_model(own[0]), own[0].address)
             opened += [controller.axis(a.name, int(a.channel)) for a in own]
     except Exception:
         for axis in opened:

@@ -15,6 +15,7 @@ from typing import Any
 from fibercouple.bench.lab.devices.base import ControllerInfo, ControllerSettings, DeviceError
 from fibercouple.bench.lab.devices.kinesis import call_driver, open_thorlabs  # the same vendor's APT link
 from fibercouple.bench.lab.devices.turns import ChannelAxis, TurnTakingController
+from fibercouple.bench.lab.kinds import expected_model
 
 
 class KimController(TurnTakingController):
@@ -106,5 +107,7 @@ class KimController(TurnTakingController):
 def open_axes(axes: list[Any], timeout_s: float, retries: int) -> list[ChannelAxis]:
     """The axes of one KIM101 (``axes``: its ``lab.actuators`` entries, each with its channel)."""
     first = axes[0]
-    controller = KimController(first.connection or first.serial, first.serial, first.expected_model, timeout_s, retries)
+    controller = KimController(
+        first.connection or first.serial, first.serial, expected_model(first), timeout_s, retries
+    )
     return [controller.axis(a.name, int(a.channel)) for a in axes]

@@ -11,10 +11,15 @@ from __future__ import annotations
 
 import contextlib
 import math
-from dataclasses import dataclass
 from typing import Any
 
-from fibercouple.bench.lab.devices.base import DeviceError, DeviceTimeoutError, MissingExtraError, check_identity
+from fibercouple.bench.lab.devices.base import (
+    DeviceError,
+    DeviceTimeoutError,
+    MeterInfo,
+    MissingExtraError,
+    check_identity,
+)
 
 #: A reading at or above this is the meter's over-range marker (SCPI's 9.9e37), not a power.
 OVER_RANGE_W = 1e30
@@ -23,16 +28,6 @@ OVER_RANGE_W = 1e30
 def is_power(watts: float) -> bool:
     """Whether a reading is a power: a finite number below the over-range marker."""
     return math.isfinite(watts) and abs(watts) < OVER_RANGE_W
-
-
-@dataclass(frozen=True)
-class MeterInfo:
-    """A meter's identity, from ``*IDN?``."""
-
-    vendor: str
-    model: str
-    serial: str
-    firmware: str
 
 
 class VisaPowerMeter:
