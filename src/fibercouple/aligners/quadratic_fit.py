@@ -163,7 +163,7 @@ DITHER_SUM_SHARE = 0.25
 
 
 def dither_period(moves: list[NDArray[np.float64]]) -> int:
-    """2 when one of the last three ``moves`` undoes the one before, 3 when the three sum to nothing, else 0."""
+    """2 when each of the last three ``moves`` undoes the one before, 3 when the three sum to nothing, else 0."""
     norms = [float(np.linalg.norm(m)) for m in moves]
     if len(moves) < 3 or min(norms) == 0:
         return 0

@@ -155,7 +155,8 @@ def test_a_dither_is_a_move_undone_or_three_that_sum_to_nothing() -> None:
     from fibercouple.aligners.quadratic_fit import dither_period
 
     e = np.eye(4)
-    assert dither_period([e[0], -e[0], e[1]]) == 2  # the second undoes the first
+    assert dither_period([e[0], -e[0], e[0]]) == 2  # each undoes the one before, twice in a row
+    assert dither_period([e[0], -e[0], e[1]]) == 0  # once is not a dither
     b, c = -0.5 * e[0] + 0.866 * e[1], -0.5 * e[0] - 0.866 * e[1]
     assert dither_period([e[0], b, c]) == 3  # round a triangle, back where it started
     assert dither_period([e[0], e[1], e[2]]) == 0  # three ways out
