@@ -9,15 +9,18 @@ its standard input (``kind``, ``message``, ``source``, ``time`` and the event's 
 |---|---|
 | ``coupling-lost`` | (hold) below the threshold through ``recouplings`` re-couplings in a row, or for ``lost`` |
 | ``coupling-regained`` | (hold) the power is above the threshold again after a ``coupling-lost`` |
+| ``travel-low`` | (hold) an axis' travel runs out within ``travel`` at the drift's rate, or less than the hold's |
+| | ``--travel-low-share`` of it is left |
 | ``laser-off`` | the laser has been off (the reference meter dark) for ``laser`` |
 | ``fault`` | the command stopped on a device fault or another error: the message is its sentence |
 | ``finished`` | the command ended as planned |
 
 ``--alert-after`` sets the thresholds: ``recouplings=N`` (default 3), ``lost=TIME`` (default 30m), ``laser=TIME``
-(default 10m); a TIME is ``90s``, ``30m``, ``2h`` or ``1d``. The program must exist and be executable when the
-command starts (an empty ``--alert`` is refused). An alert command that fails or hangs (it is given 30 s) is tried
-once more, then said on the console and in the session's log (``hold``), and never stops the command. This module
-imports nothing of the package but its errors, so every layer can raise alerts.
+(default 10m), ``travel=TIME`` (default 24h); a TIME is ``90s``, ``30m``, ``2h`` or ``1d``. The program must exist
+and be executable when the command starts (an empty ``--alert`` is refused). An alert command that fails or hangs
+(it is given 30 s) is tried once more, then said on the console and in the session's log (``hold``, which logs every
+alert), and never stops the command. This module imports nothing of the package but its errors, so every layer can
+raise alerts.
 """
 
 from __future__ import annotations
@@ -38,7 +41,9 @@ from fibercouple.errors import ConfigError
 
 #: How long an alert command may run before it is given up on (s).
 ALERT_TIMEOUT_S = 30.0
-KINDS = ("coupling-lost", "coupling-regained", "laser-off", "fault", "finished")
+KINDS = ("coupling-lost", "coupling-regained", "travel-low", "laser-off", "fault", "finished")
+#: The settings of ``--alert-after`` that take a TIME.
+_TIMES = ("lost", "laser", "travel")
 
 
 @dataclass(frozen=True)
@@ -48,17 +53,18 @@ class AlertRules:
     recouplings: int = 3
     lost_s: float = 1800.0
     laser_s: float = 600.0
+    travel_s: float = 86_400.0
 
 
 def parse_alert_after(texts: Iterable[str]) -> AlertRules:
-    """The rules of ``--alert-after KEY=VALUE`` (repeatable): ``recouplings=N``, ``lost=TIME``, ``laser=TIME``."""
+    """The rules of ``--alert-after KEY=VALUE`` (repeatable): recouplings=N, or lost, laser or travel=TIME."""
     rules = AlertRules()
     for text in texts:
         key, sep, value = text.partition("=")
         key = key.strip()
-        if not sep or key not in ("recouplings", "lost", "laser"):
+        if not sep or key not in ("recouplings", *_TIMES):
             raise ConfigError(
-                f"--alert-after {text!r}: expected recouplings=N, lost=TIME or laser=TIME (e.g. lost=30m)"
+                f"--alert-after {text!r}: expected recouplings=N, lost=TIME, laser=TIME or travel=TIME (e.g. lost=30m)"
             )
         if key == "recouplings":
             if not value.strip().isdigit() or int(value) < 1:
@@ -66,7 +72,12 @@ def parse_alert_after(texts: Iterable[str]) -> AlertRules:
             rules = replace(rules, recouplings=int(value))
         else:
             seconds = parse_duration(value, f"--alert-after {key}={value!r}")
-            rules = replace(rules, lost_s=seconds) if key == "lost" else replace(rules, laser_s=seconds)
+            rules = replace(
+                rules,
+                lost_s=seconds if key == "lost" else rules.lost_s,
+                laser_s=seconds if key == "laser" else rules.laser_s,
+                travel_s=seconds if key == "travel" else rules.travel_s,
+            )
     return rules
 
 
@@ -87,6 +98,8 @@ class Alerter:
         self.argv = _argv(command) if command is not None else None
         #: Told of every alert that could not be delivered (after its retry): the session's log keeps it.
         self.on_failure: Callable[[str], None] | None = None
+        #: Told of every alert as it is raised (kind, message): the session's log keeps it.
+        self.on_send: Callable[[str, str], None] | None = None
         self.rules = rules or AlertRules()
         self.source = source
         self.echo = echo
@@ -102,6 +115,8 @@ class Alerter:
             self.sent.append(event)
         if self.argv is None:
             return
+        if self.on_send is not None:
+            self.on_send(kind, message)
         env = {
             **os.environ,
             "FIBERCOUPLE_ALERT_KIND": kind,

@@ -129,6 +129,10 @@ class CheckpointError(RunError):
     """A checkpoint is missing, incomplete or does not fit the run."""
 
 
+class TravelExhaustedError(BenchError):
+    """An axis reached the edge of its safety window while the optimum drifts on past it (``hold``)."""
+
+
 class RunAbortedError(RunError):
     """A run or a hold stopped on a bench or disk error (device, laser, reset, safety, a full disk).
 

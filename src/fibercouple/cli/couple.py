@@ -225,6 +225,13 @@ def hold(
     max_episodes: Annotated[
         int, typer.Option(min=1, help="Episodes per re-coupling before it waits.", metavar="N")
     ] = 10,
+    travel_warning: Annotated[
+        str,
+        typer.Option(help="Warn when an axis' travel runs out within this at the drift's rate.", metavar="TIME"),
+    ] = "24h",
+    travel_low_share: Annotated[
+        float, typer.Option(help="Warn when an axis has less than this share of its window left.", metavar="SHARE")
+    ] = 0.1,
     out: Annotated[
         Path | None, typer.Option(help="Folder for the log and the plot (default: runs/hold-<time>).", metavar="DIR")
     ] = None,
@@ -235,8 +242,10 @@ def hold(
 ) -> None:
     """Hold the coupling: read the power every period and re-couple with an agent or an aligner when it drops.
 
-    Everything goes to a folder: hold.sqlite (readings, re-couplings, events), power.png, settings.json and
-    summary.json (`fibercouple serve` shows it live). On the virtual testbed time is simulated, so a day of drift takes
+    Everything goes to a folder: hold.sqlite (readings, counters, re-couplings, events), status.json (what it does
+    now), power.png, settings.json and summary.json (`fibercouple serve` shows it live). The status line shows the
+    travel left on the tightest axis; a warning comes when it runs short, and the hold ends with a sentence when an
+    axis reaches its safety window. On the virtual testbed time is simulated, so a day of drift takes
     seconds. Ctrl-C stops the motors at once.
     """
     from fibercouple.agents.sources import load_agent_under_test, load_aligner
@@ -265,6 +274,8 @@ def hold(
         period_s=parse_duration(period, "--period"),
         duration_s=None if duration is None else parse_duration(duration),
         max_episodes=max_episodes,
+        travel_warning_s=parse_duration(travel_warning, "--travel-warning"),
+        travel_low_share=travel_low_share,
     )
     folder = out or Path("runs") / f"hold-{time.strftime('%Y%m%d-%H%M%S')}"
     alerts = alerter(alert, alert_after, f"hold {folder}")

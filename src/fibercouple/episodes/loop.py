@@ -30,8 +30,17 @@ class EpisodeRecord:
     figures: dict[str, Any] = field(default_factory=dict)
 
 
-def run_episode(env: gym.Env, policy: Policy, obs: np.ndarray, info: dict[str, Any]) -> EpisodeRecord:
-    """Run one episode from a fresh reset (``obs``, ``info``) to its end, calling the policy's hooks."""
+def run_episode(
+    env: gym.Env,
+    policy: Policy,
+    obs: np.ndarray,
+    info: dict[str, Any],
+    on_step: Callable[[int, dict[str, Any]], None] | None = None,
+) -> EpisodeRecord:
+    """Run one episode from a fresh reset (``obs``, ``info``) to its end, calling the policy's hooks.
+
+    :param on_step: called after each step with its number (from 1) and the step's ``info``.
+    """
     record = EpisodeRecord(
         start_power=float(info["power"]),
         end_power=float(info["power"]),
@@ -52,6 +61,8 @@ def run_episode(env: gym.Env, policy: Policy, obs: np.ndarray, info: dict[str, A
         record.episode_return += float(reward)
         record.trace.append((float(info["time_s"]), float(info["power"])))
         done = terminated or truncated
+        if on_step is not None:
+            on_step(record.steps, info)
         if terminated:
             record.outcome = info["outcome"]
     record.end_power = float(info["power"])

@@ -18,7 +18,7 @@ import sqlite3
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -29,13 +29,16 @@ from fibercouple import durations
 from fibercouple.agents.progress import clock_text
 from fibercouple.alerts import Alerter, CouplingWatch
 from fibercouple.bench.protocol import Waitable
-from fibercouple.config import Config, save_config
+from fibercouple.config import save_config
 from fibercouple.console import ConsoleLine
 from fibercouple.env.fiber_env import fiber_env
 from fibercouple.episodes import Policy, run_episode
 from fibercouple.episodes.evaluation import distribution
-from fibercouple.errors import ConfigError, FiberCoupleError, RunAbortedError
+from fibercouple.errors import FiberCoupleError, RunAbortedError, TravelExhaustedError
 from fibercouple.events import EventFanOut
+from fibercouple.holding.records import HoldSettings, HoldSummary, final_line
+from fibercouple.holding.status import HoldNow, write_status
+from fibercouple.holding.travel import TravelWatch, travel_words
 from fibercouple.locks import ProcessLock
 from fibercouple.plots.holding import plot_holding
 from fibercouple.stops import stop_signal, stop_words
@@ -43,76 +46,8 @@ from fibercouple.store import layout
 from fibercouple.store.holdlog import HoldLog, Recoupling, dark_overlap_s, fraction_above
 from fibercouple.store.jsonfile import write_json
 
-
-@dataclass(frozen=True)
-class HoldSettings:
-    """What a ``hold`` session watches for and how it re-couples.
-
-    :param threshold: re-couple when a reading falls below this efficiency.
-    :param recouple_goal: a re-coupling ends when the power exceeds this (the env's goal while re-coupling).
-    :param period_s: seconds between two readings while watching (the bench's clock).
-    :param duration_s: how long to hold (the bench's clock); None holds until Ctrl-C.
-    :param max_episodes: episodes per re-coupling before it gives up (and tries again at the next reading).
-    """
-
-    threshold: float
-    recouple_goal: float
-    period_s: float = 10.0
-    duration_s: float | None = None
-    max_episodes: int = 10
-
-    def check(self, cfg: Config) -> None:
-        """Refuse settings that cannot work, naming the option."""
-        lowest = cfg.env.p_min + cfg.reset.target_margin
-        if not 0 < self.threshold <= self.recouple_goal:
-            raise ConfigError(
-                f"--threshold {self.threshold}: expected a power above 0 and at most --goal {self.recouple_goal}"
-            )
-        if not lowest < self.recouple_goal <= 1:
-            raise ConfigError(
-                f"--goal {self.recouple_goal}: expected a power in ({lowest:g}, 1] (above env.p_min + "
-                "reset.target_margin)"
-            )
-        if not (math.isfinite(self.period_s) and self.period_s > 0):
-            raise ConfigError(f"--period {self.period_s}: expected a number of seconds > 0")
-        if self.duration_s is not None and not (math.isfinite(self.duration_s) and self.duration_s > 0):
-            raise ConfigError(f"--duration {self.duration_s}: expected a number of seconds > 0")
-        if self.max_episodes < 1:
-            raise ConfigError(f"max_episodes={self.max_episodes}: expected at least 1")
-
-
-@dataclass
-class HoldSummary:
-    """How a session went; written to ``summary.json``.
-
-    :param fraction_above: the share of the session's time with the laser on that the power was at or above the
-        threshold (the laser's pauses count neither way: there was no light to couple).
-    :param stopped_by: ``duration``, ``ctrl-c``, ``sigterm`` or ``error``.
-    :param laser_off_s: the seconds the laser was off (the bench's laser pauses), and ``laser_pauses`` how often.
-    """
-
-    coupler: str
-    threshold: float
-    recouple_goal: float
-    period_s: float
-    start_time_s: float
-    end_time_s: float
-    readings: int
-    fraction_above: float
-    recouplings: int
-    recouplings_reached: int
-    recoupling_seconds: dict[str, float]
-    recoupling_steps: dict[str, float]
-    stopped_by: str
-    laser_off_s: float = 0.0
-    laser_pauses: int = 0
-    error: str | None = None
-    files: list[str] = field(default_factory=list)
-
-    @property
-    def hours(self) -> float:
-        """The session's length on the bench's clock (h)."""
-        return (self.end_time_s - self.start_time_s) / 3600.0
+#: Wall-clock seconds between two writes of ``status.json`` (a state change writes at once).
+STATUS_EVERY_S = 1.0
 
 
 def parse_duration(text: str, option: str = "--duration") -> float:
@@ -157,7 +92,7 @@ def hold_coupling(
     folder_lock = ProcessLock(out_dir / layout.LOCK, f"the hold session {out_dir}")
     try:
         save_config(cfg, out_dir / layout.CONFIG)
-        log = HoldLog(out_dir / layout.HOLD_LOG, threshold=settings.threshold)
+        log = HoldLog(out_dir / layout.HOLD_LOG, threshold=settings.threshold, axis_names=inner.guard.axis_names)
         write_json(out_dir / layout.HOLD_SETTINGS, {"coupler": name, **asdict(settings)})
     except BaseException:
         folder_lock.release()
@@ -185,7 +120,7 @@ def _hold(
     """The session itself, once its folder is locked and its log open (see :func:`hold_coupling`)."""
     inner = fiber_env(env)
     line = ConsoleLine(stream if stream is not None else sys.stdout, interval_s)
-    session = _Session(env, policy, settings, log, line, name, sleep, alerter)
+    session = _Session(env, policy, settings, log, line, name, sleep, alerter, out_dir / layout.HOLD_STATUS)
     if events is not None:
         events.add(session.event, first=True)  # logged before it is shown
     error: BaseException | None = None
@@ -195,6 +130,10 @@ def _hold(
         inner.guard.stop()  # SAFETY: every axis, at once, before anything is written
         session.stopped_by = "sigterm" if stop_signal() == "SIGTERM" else "ctrl-c"
         log.event(inner.guard.time_s(), "stop", f"stopped by {stop_words()}; every axis was told to stop")
+    except TravelExhaustedError as err:  # the table is fine; its travel is not: a sentence, not a fault
+        error = err
+        session.stopped_by = "travel"
+        log.event(session.now(), "travel-end", str(err))
     except FiberCoupleError as err:
         error = err
         session.stopped_by = "error"
@@ -222,7 +161,9 @@ def _hold(
         if error is not None:
             alerter.send("fault", f"the hold stopped: {error}", hours=summary.hours)
         elif session.stopped_by == "duration":
-            alerter.send("finished", _final_line(summary), hours=summary.hours)
+            alerter.send("finished", final_line(summary), hours=summary.hours)
+    with contextlib.suppress(OSError, FiberCoupleError):
+        session.write_status(ended=summary.stopped_by, force=True)
     spans = [(r.start_time_s, r.end_time_s) for r in session.records]
     try:
         summary.files = [str(p) for p in _write_outputs(log, summary, settings, out_dir, name, spans)]
@@ -232,7 +173,7 @@ def _hold(
         line.message(f"the summary and the plot could not be written either ({_disk_words(err)})")
     with contextlib.suppress(OSError, sqlite3.Error):
         log.close()
-    line.message(_final_line(summary))
+    line.message(final_line(summary))
     if error is not None:
         raise error
     return summary
@@ -257,12 +198,14 @@ class _Session:
         name: str,
         sleep: Callable[[float], None],
         alerter: Alerter | None = None,
+        status_path: Path | None = None,
     ) -> None:
         self.env = env
         self.alerter = alerter
         self.watch = None if alerter is None else CouplingWatch(alerter, settings.threshold)
-        if alerter is not None:  # an alert that could not be sent is an event of the session (the page shows it)
+        if alerter is not None:  # every alert, and one that could not be sent, is an event of the session
             alerter.on_failure = self._alert_failed
+            alerter.on_send = self._alert_sent
         self.inner = fiber_env(env)
         self.policy = policy
         self.settings = settings
@@ -281,9 +224,27 @@ class _Session:
         #: [start, end] of each laser pause (end NaN while it lasts), on the bench's clock.
         self._dark: list[list[float]] = []
         self._counters: np.ndarray | None = None
+        #: Fed where the re-couplings that reached the goal ended: the points of the drift fit.
+        self.travel = TravelWatch(
+            self.inner.guard,
+            settings.travel_warning_s,
+            settings.travel_low_share,
+            settings.travel_fit_s,
+            edge_steps=self.inner.config.env.max_action_steps,
+            alert_s=None if alerter is None else alerter.rules.travel_s,
+        )
+        # What the page shows of a running session (status.json): its state, rewritten at most once a second.
+        self.status_path = status_path
+        self.state, self.episode, self.step = "starting", 0, 0
+        self.last_alert: dict[str, Any] | None = None
+        self._status_at = -math.inf
 
     def _alert_failed(self, text: str) -> None:
         self.log.event(self.now(), "alert-failed", text)
+
+    def _alert_sent(self, kind: str, message: str) -> None:
+        self.last_alert = {"kind": kind, "message": message, "time_s": self.now() - self.start_time_s}
+        self.log.event(self.now(), "alert", f"{kind}: {message}")
 
     def event(self, kind: str, message: str) -> None:
         """An event of the bench: logged; a laser pause opens a dark span, its end closes it."""
@@ -326,6 +287,7 @@ class _Session:
                 "mirrors, or a controller was reset"
             )
             self.log.event(self.now(), "moved", message)
+            self.log.counters(self.now(), "moved", counters)
             self.line.message(f"warning: {message}")
         self._counters = counters
 
@@ -351,12 +313,21 @@ class _Session:
         end = math.inf if s.duration_s is None else self.start_time_s + s.duration_s
         self.log.event(now, "start", f"holding with {self.name}: threshold {s.threshold}, goal {s.recouple_goal}")
         self.poll()
+        assert self._counters is not None
+        self.log.counters(now, "start", self._counters)
+        if self.power >= s.threshold:  # a coupled start is a point of the optimum's walk
+            self.travel.found_optimum(now, self._counters)
+        self.state = "watching"
+        self.travel.update(now)
         while True:
             self.reading(now, self.power)
+            assert self._counters is not None
+            self.log.counters(now, "reading", self._counters, if_changed=True)
             if self.power < s.threshold:
                 self._recouple(self.power, now)
                 self._counters = self.inner.guard.positions_steps()  # where the re-coupling left them
             self.line.status(self._status())
+            self.write_status()
             now = self.now()
             if now >= end:
                 break
@@ -370,14 +341,19 @@ class _Session:
         inner, s = self.inner, self.settings
         steps = episodes = reset_moves = 0
         reached = False
+        clipped_before = inner.guard.clipped_axes_total
+        self.state = "re-coupling"
+        self.log.counters(self.now(), "recouple-start", inner.guard.positions_steps())
         while episodes < s.max_episodes and not reached:
+            self.episode, self.step = episodes + 1, 0
+            self.write_status(force=True)
             if power < inner.config.reset.neutral_below_power:
                 report = inner.resetter.back_to_neutral(inner.guard)
                 reset_moves += report.moves
                 self.log.event(self.now(), "neutral", f"power {power:.4f}: back to neutral ({report.moves} moves)")
                 self.reading(self.now(), report.power, "recouple")
             obs, info = self.env.reset(options={"start_here": True})
-            record = run_episode(self.env, self.policy, obs, info)
+            record = run_episode(self.env, self.policy, obs, info, on_step=self._on_step)
             episodes += 1
             steps += record.steps
             for t, p in record.trace[1:]:
@@ -385,6 +361,16 @@ class _Session:
             power = record.end_power
             reached = record.outcome == "goal"
         rec = Recoupling(start_time_s, self.now(), self.power, power, steps, episodes, reset_moves, reached)
+        positions = inner.guard.positions_steps()
+        self.log.counters(rec.end_time_s, "recouple-end", positions)
+        clipped = inner.guard.clipped_axes_total - clipped_before
+        if clipped:
+            self.log.event(
+                rec.end_time_s,
+                "clipped",
+                f"the safety guard clipped {clipped} axis move{'s' if clipped > 1 else ''} of this re-coupling "
+                "(to the safety window or to safety.max_agent_step_steps)",
+            )
         self.log.recoupling(rec)
         self.records.append(rec)
         if self.watch is not None:
@@ -395,15 +381,44 @@ class _Session:
             f"[{clock_text(rec.start_time_s - self.start_time_s)}] {verdict}: P {rec.start_power:.3f} → "
             f"{rec.end_power:.3f} in {rec.steps} steps, {rec.seconds:.1f} s"
         )
+        self.state, self.episode, self.step = "watching", 0, 0
+        if reached:
+            self.travel.found_optimum(rec.end_time_s, positions)
+        for notice in self.travel.after_recoupling(reached, self.now()):  # raises when the travel is used up
+            if notice.alert and self.alerter is not None:
+                travel = self.travel.travel
+                assert travel is not None
+                hours = float(travel.seconds_left[travel.tightest] / 3600)
+                self.alerter.send("travel-low", notice.text, axis=travel.axis_names[travel.tightest], hours=hours)
+            else:
+                self.log.event(self.now(), "travel", notice.text)
+                self.line.message(f"warning: {notice.text}")
+
+    def _on_step(self, step: int, info: dict[str, Any]) -> None:
+        self.step = step
+        self._counters = np.asarray(info["positions_steps"])
+        self.log.counters(float(info["time_s"]), "step", info["positions_steps"])
+        self.write_status()
+
+    def write_status(self, *, ended: str | None = None, force: bool = False) -> None:
+        """``status.json``: what the session is doing now, for the page (at most once a second unless forced)."""
+        if self.status_path is None or (not force and time.monotonic() - self._status_at < STATUS_EVERY_S):
+            return
+        self._status_at = time.monotonic()
+        elapsed_s = self.now() - self.start_time_s if math.isfinite(self.start_time_s) else None
+        now = HoldNow(self.state, self.power, self.episode, self.step, len(self.records), elapsed_s, self.last_alert)
+        guard, counters = self.inner.guard, self._counters
+        write_status(self.status_path, now, self.settings, guard, counters, self.travel.travel, ended)
 
     def _status(self) -> str:
         s = self.settings
         above = self._above_s / self._total_s if self._total_s > 0 else float(self.power >= s.threshold)
         seconds = [r.seconds for r in self.records]
         median = f", median {np.median(seconds):.1f} s" if seconds else ""
+        travel = f" · {travel_words(self.travel.travel)}" if self.travel.travel is not None else ""
         return (
             f"hold {self.name}: {clock_text(self.now() - self.start_time_s)} P {self.power:.3f} "
-            f"(threshold {s.threshold:g}) · above {above:.2%} · re-couplings {len(self.records)}{median}"
+            f"(threshold {s.threshold:g}) · above {above:.2%} · re-couplings {len(self.records)}{median}{travel}"
         )
 
     def summary(self, error: str | None) -> HoldSummary:
@@ -428,6 +443,7 @@ class _Session:
             laser_off_s=float(sum(b - a for a, b in dark)),
             laser_pauses=len(dark),
             error=error,
+            travel=None if self.travel.travel is None else self.travel.travel.as_dict(),
         )
 
 
@@ -451,28 +467,3 @@ def _write_outputs(
     data["files"] = [str(f) for f in [*files, path]]
     write_json(path, data)
     return [*files, path]
-
-
-def _final_line(summary: HoldSummary) -> str:
-    why = {
-        "duration": "the duration ended",
-        "ctrl-c": "stopped by Ctrl-C",
-        "sigterm": "stopped by SIGTERM",
-        "error": "stopped by an error",
-    }
-    if summary.readings == 0:
-        return f"hold ended ({why[summary.stopped_by]}) before its first reading"
-    seconds = summary.recoupling_seconds["median"]
-    median = f" (median {seconds:.1f} s)" if summary.recouplings else ""
-    laser = ""
-    if summary.laser_pauses:
-        laser = (
-            f"; the laser was off {summary.laser_off_s:.1f} s in {summary.laser_pauses} "
-            f"pause{'s' if summary.laser_pauses > 1 else ''} (not counted)"
-        )
-    on = " with the laser on" if summary.laser_pauses else ""
-    return (
-        f"hold ended ({why[summary.stopped_by]}) after {summary.hours:.2f} h: {summary.fraction_above:.2%} of the "
-        f"time{on} at or above {summary.threshold:g}, {summary.recouplings} re-couplings{median}, "
-        f"{summary.recouplings_reached} reached the goal{laser}"
-    )

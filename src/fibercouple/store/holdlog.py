@@ -3,6 +3,10 @@
 Readings are many (one per period, for days), so they are committed in batches of a few seconds of wall time; a
 re-coupling and an event are committed as they end. A crash loses at most the last batch of readings.
 
+Every axis's counter is logged as it changes: at the start, at every step and at the start and end of every
+re-coupling, and at a reading when the counters moved since the last row (``counters``): the counters at any
+reading are the last row at or before its time.
+
 The writer also keeps a summary of every :data:`BLOCK_READINGS` readings (``reading_blocks``: their times, lowest,
 highest and last power, and how long they held at or above the session's threshold), in the same transactions as
 the readings, so ``fibercouple serve`` draws a month of readings from a few ten thousand rows instead of millions.
@@ -10,6 +14,7 @@ the readings, so ``fibercouple serve`` draws a month of readings from a few ten 
 
 from __future__ import annotations
 
+import json
 import sqlite3
 import threading
 import time
@@ -19,7 +24,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from fibercouple.errors import RunDirError
 
@@ -46,6 +51,11 @@ CREATE TABLE IF NOT EXISTS reading_blocks (
     above_s REAL                 -- the part of span_s at or above the threshold (NULL: no threshold)
 );
 CREATE TABLE IF NOT EXISTS log_meta (key TEXT PRIMARY KEY, value);
+CREATE TABLE IF NOT EXISTS counters (
+    time_s REAL NOT NULL,        -- the bench's clock (s)
+    what TEXT NOT NULL,          -- "start", "reading", "recouple-start", "step", "recouple-end", "moved"
+    steps TEXT NOT NULL          -- JSON list: every axis's counter (steps), in the order of log_meta's axis_names
+);
 """
 #: Readings a row of ``reading_blocks`` summarises.
 BLOCK_READINGS = 100
@@ -98,7 +108,13 @@ class HoldLog:
     :param threshold: the session's threshold (coupling efficiency): the blocks count the time at or above it.
     """
 
-    def __init__(self, path: Path, commit_every_s: float = 5.0, threshold: float | None = None) -> None:
+    def __init__(
+        self,
+        path: Path,
+        commit_every_s: float = 5.0,
+        threshold: float | None = None,
+        axis_names: Sequence[str] = (),
+    ) -> None:
         if path.exists():
             raise RunDirError(f"{path} exists: each hold session writes a folder of its own (choose another --out)")
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -109,7 +125,11 @@ class HoldLog:
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.executescript(_SCHEMA)
         self.threshold = None if threshold is None else float(threshold)
-        meta = {"block_readings": BLOCK_READINGS, "threshold": self.threshold}
+        meta = {
+            "block_readings": BLOCK_READINGS,
+            "threshold": self.threshold,
+            "axis_names": json.dumps(list(axis_names)),
+        }
         self._db.executemany("INSERT INTO log_meta VALUES (?, ?)", meta.items())
         self._db.commit()
         self.commit_every_s = commit_every_s
@@ -117,6 +137,7 @@ class HoldLog:
         self._count = 0
         self._last: tuple[float, float] | None = None  # the previous reading (time_s, power)
         self._blocks: dict[int, _Block] = {}  # the blocks changed since the last commit
+        self._last_counters: list[int] | None = None
 
     def reading(self, time_s: float, power: float, phase: str = "watch") -> None:
         """Log one reading (committed within ``commit_every_s``)."""
@@ -144,6 +165,15 @@ class HoldLog:
         block.last_time_s, block.last_power = time_s, power
         block.low, block.high = min(block.low, power), max(block.high, power)
         self._last = (time_s, power)
+
+    def counters(self, time_s: float, what: str, steps: ArrayLike, *, if_changed: bool = False) -> None:
+        """Log every axis's counter (committed with the next batch; ``if_changed``: only if they moved)."""
+        values = [int(v) for v in np.asarray(steps).ravel()]
+        with self._lock:
+            if if_changed and values == self._last_counters:
+                return
+            self._db.execute("INSERT INTO counters VALUES (?, ?, ?)", (float(time_s), what, json.dumps(values)))
+            self._last_counters = values
 
     def _block(self, index: int) -> _Block:
         # A commit keeps the block that grows; the one before it is never needed again, so none is read back.
@@ -201,6 +231,22 @@ class HoldLog:
         """(time_s, power) of every reading, in order."""
         rows = self._db.execute("SELECT time_s, power FROM readings ORDER BY rowid").fetchall()
         return np.asarray(rows, dtype=np.float64).reshape(-1, 2)
+
+    def counter_rows(self) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+        """The times (s) and the counters (rows × axes, steps) of every ``counters`` row, in order."""
+        return counter_rows(self._db)
+
+
+def counter_rows(db: sqlite3.Connection) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """The times (s) and counters (rows × axes) of a hold log's ``counters`` (empty for a log from before them)."""
+    try:
+        rows = db.execute("SELECT time_s, steps FROM counters ORDER BY rowid").fetchall()
+    except sqlite3.OperationalError:  # a log written before the counters were
+        rows = []
+    times = np.asarray([r[0] for r in rows], dtype=np.float64)
+    steps = [json.loads(r[1]) for r in rows]
+    width = len(steps[0]) if steps else 0
+    return times, np.asarray(steps, dtype=np.int64).reshape(len(steps), width)
 
 
 def fraction_above(

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -29,6 +30,12 @@ def plain_json(value: Any) -> Any:
 
 
 def write_json(path: Path, data: Any) -> Path:
-    """Write ``data`` to ``path`` as strict JSON (indented, a newline at the end)."""
-    path.write_text(json.dumps(plain_json(data), indent=2, allow_nan=False) + "\n")
+    """Write ``data`` to ``path`` as strict JSON (indented, a newline at the end).
+
+    The file is replaced whole (written beside it, then renamed), so a reader never sees half of it.
+    """
+    text = json.dumps(plain_json(data), indent=2, allow_nan=False) + "\n"
+    partial = path.with_name(f".{path.name}.partial")
+    partial.write_text(text)
+    os.replace(partial, path)
     return path

@@ -4,7 +4,8 @@
 |---|---|---|
 | a run | ``train`` | :data:`CONFIG`, :data:`MANIFEST`, :data:`HYPERPARAMETERS`, :data:`STEPLOG`, ``checkpoints/`` |
 | episodes | ``align --out``, ``rollout --out`` | :data:`CONFIG`, :data:`STEPLOG` |
-| a hold session | ``hold`` | :data:`CONFIG`, :data:`HOLD_LOG`, :data:`HOLD_SETTINGS`, :data:`HOLD_SUMMARY` |
+| a hold session | ``hold`` | :data:`CONFIG`, :data:`HOLD_LOG`, :data:`HOLD_SETTINGS`, :data:`HOLD_STATUS`, |
+| | | :data:`HOLD_SUMMARY` |
 | a study | ``study run`` | :data:`STUDY`, ``runs/<name>/`` each with :data:`STUDY_RUN` |
 | a commissioning | ``commission`` | :data:`COMMISSION` |
 
@@ -20,6 +21,8 @@ STEPLOG = "steps.sqlite"
 HOLD_LOG = "hold.sqlite"
 HOLD_SETTINGS = "settings.json"
 HOLD_SUMMARY = "summary.json"
+#: What a running hold is doing now (state, counters, travel, last alert), rewritten as it goes.
+HOLD_STATUS = "status.json"
 STUDY = "study.toml"
 STUDY_RUN = "study_run.json"
 COMMISSION = "commission.json"
