@@ -40,3 +40,12 @@ def test_sigterm_stops_training_with_a_checkpoint(tmp_path: Path) -> None:
     output = train.interrupt(signum=signal.SIGTERM)
     assert train.proc.returncode == 143, output
     assert "stopped (SIGTERM)" in output and f"fibercouple train --resume {run}" in output
+
+
+def test_sigterm_ends_serve_as_the_normal_stop_it_is(tmp_path: Path) -> None:
+    (tmp_path / "runs").mkdir()
+    serve = Command("serve", str(tmp_path / "runs"), "--port", "0")
+    serve.read_until("read-only on http://")
+    output = serve.interrupt(signum=signal.SIGTERM)
+    assert serve.proc.returncode == 0, output
+    assert "serve stopped by SIGTERM" in output and "error" not in output

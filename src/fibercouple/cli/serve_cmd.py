@@ -47,4 +47,9 @@ def serve(
 
     roots = served_roots(list(folders or []))
     secret = resolve_token(host, token, token_file)
-    run_server(roots, host, port, secret, echo=typer.echo)
+    try:
+        run_server(roots, host, port, secret, echo=typer.echo)
+    except KeyboardInterrupt:  # the way a page server is ended, by hand or by a service manager: no error
+        from fibercouple.stops import stop_words
+
+        typer.echo(f"serve stopped by {stop_words()}")
