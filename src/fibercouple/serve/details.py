@@ -8,6 +8,7 @@ training run's episodes become running rates over the last :data:`WINDOW_EPISODE
 
 from __future__ import annotations
 
+import json
 import math
 import sqlite3
 from pathlib import Path
@@ -16,9 +17,12 @@ from typing import Any
 import numpy as np
 
 from fibercouple.serve import files
-from fibercouple.serve.catalog import Catalog, Entry, hold_settings, study_run_status, study_runs
+from fibercouple.serve.catalog import Catalog
+from fibercouple.serve.entry import Entry
 from fibercouple.serve.files import open_log, read_json, read_text, regular_file
 from fibercouple.serve.hold_series import clean, hold_buckets
+from fibercouple.serve.results import RUN_EVALUATIONS, compare_page, evaluations_in, evaluations_page
+from fibercouple.serve.summaries import hold_settings, study_run_status, study_runs
 from fibercouple.store import layout
 
 #: The most points a series of the page has.
@@ -87,15 +91,106 @@ def _hold(catalog: Catalog, entry: Entry) -> dict[str, Any]:
                 if isinstance(a, int | float) and isinstance(b, int | float)
             ]
         events = _events(db, "time_s")
+        counters = _counter_series(db, start)
+        alert = _last_alert(db, start) if "events" in names else None
     for event in events:
         event["hours"] = None if event["at"] is None else (event["at"] - start) / 3600
+    status = read_json(entry.folder, layout.HOLD_STATUS)
+    summary = read_json(entry.folder, layout.HOLD_SUMMARY)
+    travel = files.field_of(status, "travel", dict, None) or files.field_of(summary, "travel", dict, None)
+    counters["window"] = _window(entry.folder, status, list(counters["axes"]))
     return {
         "settings": hold_settings(entry.folder),
         "series": series,
         "recouplings": recouplings,
         "dark": _dark_spans(events),
         "events": events,
+        "now": _hold_now(status) if entry.state == "running" else None,
+        "counters": counters,
+        "travel": _travel(travel),
+        "last_alert": alert,
     }
+
+
+def _counter_series(db: sqlite3.Connection, start_s: float) -> dict[str, Any]:
+    """Every axis' counter against time (hours from ``start_s``), at most :data:`MAX_POINTS` rows, and the window."""
+    empty: dict[str, Any] = {"hours": [], "axes": {}, "window": {}}
+    if "counters" not in files.tables(db):
+        return empty
+    count = int(db.execute("SELECT COUNT(*) FROM counters").fetchone()[0])
+    every = _bucket(count)
+    rows = db.execute(
+        "SELECT time_s, steps FROM counters WHERE (rowid - 1) % ? = 0 OR rowid = (SELECT MAX(rowid) FROM counters) "
+        "ORDER BY rowid",
+        (every,),
+    ).fetchall()
+    meta = dict(db.execute("SELECT key, value FROM log_meta").fetchall()) if "log_meta" in files.tables(db) else {}
+    try:
+        names = [str(n) for n in json.loads(str(meta.get("axis_names") or "[]"))]
+    except ValueError:
+        names = []
+    hours, values = [], []
+    for time_s, steps in rows:
+        try:
+            parsed = json.loads(str(steps))
+        except ValueError:
+            continue
+        if isinstance(time_s, int | float) and isinstance(parsed, list):
+            hours.append((time_s - start_s) / 3600)
+            values.append(clean(parsed))
+    width = max((len(v) for v in values), default=0)
+    names = names if len(names) == width else [f"axis {i + 1}" for i in range(width)]
+    axes = {name: [v[i] if i < len(v) else None for v in values] for i, name in enumerate(names)}
+    return {"hours": hours, "axes": axes, "window": {}}
+
+
+def _last_alert(db: sqlite3.Connection, start_s: float) -> dict[str, Any] | None:
+    row = db.execute("SELECT time_s, message FROM events WHERE kind = 'alert' ORDER BY rowid DESC LIMIT 1").fetchone()
+    if row is None:
+        return None
+    kind, _, message = str(row[1]).partition(": ")
+    hours = (row[0] - start_s) / 3600 if isinstance(row[0], int | float) else None
+    return {"kind": kind, "message": message, "hours": hours}
+
+
+#: What a running hold can be doing (its status.json).
+_HOLD_STATES = ("starting", "watching", "re-coupling")
+
+
+def _hold_now(status: Any) -> dict[str, Any] | None:
+    """What a running hold does now, from its ``status.json`` (untrusted: only known states and numbers)."""
+    if not isinstance(status, dict) or status.get("state") not in _HOLD_STATES:
+        return None
+    whole = {k: status.get(k) if isinstance(status.get(k), int) else None for k in ("episode", "max_episodes", "step")}
+    return {
+        "state": status["state"],
+        **whole,
+        "power": _number(status.get("power")),
+        "hours": _number(status.get("hours")),
+        "updated": files.field_of(status, "updated", str, None),
+    }
+
+
+def _window(folder: Path, status: Any, names: list[str]) -> dict[str, list[float | None]]:
+    """Each axis' safety window [low, high] (steps): the status's, else the session's config.toml's."""
+    given = files.field_of(status, "window", dict, {}) if isinstance(status, dict) else {}
+    if given:
+        return {str(n): clean(v)[:2] for n, v in given.items() if isinstance(v, list) and len(v) == 2}
+    safety = files.field_of(files.read_toml(folder, layout.CONFIG), "safety", dict, {})
+    low, high = safety.get("window_min_steps"), safety.get("window_max_steps")
+    per_axis = lambda v, i: v[i] if isinstance(v, list) and i < len(v) else v  # noqa: E731
+    return {n: clean([per_axis(low, i), per_axis(high, i)]) for i, n in enumerate(names)}
+
+
+def _travel(travel: dict[str, Any] | None) -> list[dict[str, Any]]:
+    """Each axis' travel row (counter, rooms, share left, drift and time left) from a status or a summary."""
+    rows = []
+    for axis in files.field_of(travel, "axes", list, []) if travel else []:
+        if isinstance(axis, dict):
+            keys = ("counter_steps", "room_down_steps", "room_up_steps", "share_left", "hours_left",
+                    "drift_steps_per_h", "drift_sd_steps_per_h")  # fmt: skip
+            rows.append({"axis": str(axis.get("axis")), **{k: _number(axis.get(k)) for k in keys}})
+    return rows
 
 
 def _dark_spans(events: list[dict[str, Any]]) -> list[list[float | None]]:
@@ -157,6 +252,8 @@ def learner_series(db: sqlite3.Connection) -> dict[str, Any]:
 
 def _run(catalog: Catalog, entry: Entry) -> dict[str, Any]:
     page: dict[str, Any] = {"episodes": episode_series_empty(), "evaluations": [], "learner": {}, "events": []}
+    # What `fibercouple evaluate` wrote (until-goal, episodes, shift), beside the evaluations during training.
+    page["evaluation_files"] = evaluations_in(entry.folder / RUN_EVALUATIONS, prefix=f"{RUN_EVALUATIONS}/")
     if regular_file(entry.folder, layout.STEPLOG) is None:
         return page
     with open_log(entry.folder, layout.STEPLOG) as db:
@@ -267,4 +364,12 @@ def _commission(catalog: Catalog, entry: Entry) -> dict[str, Any]:
     }
 
 
-DETAILS = {"hold": _hold, "run": _run, "episodes": _episodes, "study": _study, "commission": _commission}
+DETAILS = {
+    "hold": _hold,
+    "run": _run,
+    "episodes": _episodes,
+    "study": _study,
+    "commission": _commission,
+    "compare": lambda catalog, entry: compare_page(entry),
+    "evaluations": lambda catalog, entry: evaluations_page(entry),
+}

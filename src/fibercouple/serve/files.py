@@ -109,8 +109,8 @@ def read_toml(folder: Path, name: str) -> dict[str, Any] | None:
 _PID_MAX = 2**31 - 1
 
 
-def lock_held(folder: Path, name: str = layout.LOCK) -> bool:
-    """Whether the process that wrote the lock file ``folder / name`` still runs, without touching the lock.
+def lock_pid(folder: Path, name: str = layout.LOCK) -> int | None:
+    """The PID of the process that holds the lock file ``folder / name`` while it runs (else None), untouched.
 
     :class:`fibercouple.locks.ProcessLock` writes ``PID <n> (<command line>)`` into its file while it holds it and
     empties it on release; the OS releases a crashed holder's lock but leaves its line. So: an empty file is free, and
@@ -121,33 +121,38 @@ def lock_held(folder: Path, name: str = layout.LOCK) -> bool:
     try:
         line = read_text(folder, name, limit=65_536).strip()
     except UnreadableFileError:
-        return False
+        return None
     if not line.startswith("PID "):
-        return False
+        return None
     pid_text = line[4:].split(" ", 1)[0]
     try:
         pid = int(pid_text)
     except ValueError:
-        return False
+        return None
     if not 0 < pid <= _PID_MAX:  # no process has it: a crafted or garbled line
-        return False
+        return None
     if sys.platform == "win32":  # pragma: no cover - os.kill would end the process there; ask the lock itself
         from fibercouple.locks import in_use
 
-        return in_use(folder / name)
+        return pid if in_use(folder / name) else None
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
-        return False
+        return None
     except PermissionError:
         pass  # it lives, as another user
     started = _process_start_s(pid)
     if started is None:
-        return True
+        return pid
     try:  # a PID reused by a later program started after the holder wrote its line
-        return started <= os.lstat(folder / name).st_mtime + 1.0
+        return pid if started <= os.lstat(folder / name).st_mtime + 1.0 else None
     except OSError:
-        return False
+        return None
+
+
+def lock_held(folder: Path, name: str = layout.LOCK) -> bool:
+    """Whether the process that wrote the lock file ``folder / name`` still runs (:func:`lock_pid`)."""
+    return lock_pid(folder, name) is not None
 
 
 def _process_start_s(pid: int) -> float | None:

@@ -69,7 +69,8 @@ def test_each_kind_is_found_with_its_state_and_figures(tmp_path: Path) -> None:
     hold = entries["hold-1"]
     written = json.loads((tmp_path / "runs" / "hold-1" / "settings.json").read_text())
     assert written == {"coupler": "quadratic", "threshold": 0.85, "recouple_goal": 0.9, "period_s": 10.0,
-                       "duration_s": 600.0, "max_episodes": 10}  # fmt: skip
+                       "duration_s": 600.0, "max_episodes": 10, "travel_warning_s": 86400.0,
+                       "travel_low_share": 0.1, "travel_fit_s": 86400.0}  # fmt: skip
     assert hold.summary["threshold"] == pytest.approx(0.85) and hold.summary["goal"] == pytest.approx(0.9)
     assert hold.figures["readings"] > 50 and 0 <= hold.figures["fraction_above"] <= 1
     assert "/" not in json.dumps(hold.public()["summary"])  # no path of this machine reaches the page

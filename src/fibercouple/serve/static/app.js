@@ -148,6 +148,10 @@ function summaryText(entry) {
       return [`${fmt(s.study)} at scale ${fmt(s.scale)}`, `${fmt(f.done)} of ${fmt(f.runs)} runs done, ${fmt(f.running)} running, ${fmt(f.failed)} failed`];
     case "commission":
       return [s.axes ? Object.keys(s.axes).join(", ") : "", `${fmt(f.done)} of ${fmt(f.stages)} stages done` + (f.last ? `, last: ${f.last}` : "")];
+    case "compare":
+      return [`${fmt(s.protocol)} at goal ${fmt(s.goal)}, ${fmt(s.tries)} tries`, `${(f.contenders || []).join(", ")}; most reached: ${fmt(f.best)}`];
+    case "evaluations":
+      return [`${fmt(s.protocol)} at step ${fmt(s.step)}, goal ${fmt(s.goal)}`, `${fmt(f.results)} results` + (f.reached !== null && f.reached !== undefined ? `, reached ${pct(f.reached)}` : "") + (f.p_goal !== null && f.p_goal !== undefined ? `, p_goal ${pct(f.p_goal)}` : "")];
     default:
       return ["", ""];
   }
@@ -163,19 +167,62 @@ function renderIndex(data) {
       el("td", {}, stateBadge(e.state)),
       el("td", { text: ago(e.updated) }),
       el("td", { text: what }),
-      el("td", {}, e.problem ? el("span", { class: "problem", text: e.problem }) : figures));
+      el("td", {}, e.problem ? el("span", { class: "problem", text: e.problem }) : figures,
+        e.reason ? el("div", { class: "reason", text: "why: " + e.reason }) : null));
     return row;
   });
   const head = el("tr", {}, ...["", "kind", "state", "updated", "what", "figures"].map((h) => el("th", { text: h })));
-  main.replaceChildren(el("h1", { text: `${data.entries.length} runs, sessions, studies and commissionings` }),
+  main.replaceChildren(el("h1", { text: `${data.entries.length} runs, sessions, studies, commissionings and results` }),
     el("table", { id: "index" }, el("thead", {}, head), el("tbody", {}, ...rows)));
   if (!data.entries.length) main.append(el("p", { class: "muted", text: "Nothing here yet: the page shows folders as soon as a command starts writing them." }));
 }
 
 function header(page) {
+  // The state's why, at the top: a failed entry's reason, and how to stop a running one (the page only reads).
   const [what, figures] = summaryText(page);
-  return [el("h1", {}, page.name + " ", stateBadge(page.state)), el("p", {}, `${page.kind}: ${what}. ${figures}.`),
+  return [el("h1", {}, page.name + " ", stateBadge(page.state)),
+    page.reason ? el("p", { class: "reason", id: "reason", text: "why it " + page.state + ": " + page.reason }) : null,
+    page.pid ? el("p", { class: "stop", id: "stop", text: `running as PID ${page.pid}; to stop it safely (every axis stopped, its files written): ${page.stop_command}` }) : null,
+    el("p", {}, `${page.kind}: ${what}. ${figures}.`),
     page.problem ? el("p", { class: "problem", text: page.problem }) : null];
+}
+
+function hoursText(hours) {
+  if (hours === null || hours === undefined) return "–";
+  return hours < 72 ? hours.toFixed(1) + " h" : (hours / 24).toFixed(1) + " d";
+}
+
+function holdNow(page) {
+  const now = page.now;
+  if (!now) return null;
+  const doing = now.state === "re-coupling" ? `re-coupling: episode ${fmt(now.episode)} of ${fmt(now.max_episodes)}, step ${fmt(now.step)}` : now.state;
+  const alert = page.last_alert ? `${page.last_alert.kind} at ${fmt(page.last_alert.hours, 4)} h: ${page.last_alert.message}` : "none";
+  return el("div", { id: "now", "data-state": now.state }, facts([["now", doing], ["power", now.power], ["at (h)", now.hours], ["last alert", alert], ["written", now.updated]]));
+}
+
+function travelSection(page) {
+  const c = page.counters;
+  const parts = [el("h2", { text: "travel" })];
+  if (page.travel.length) {
+    parts.push(el("div", { id: "travel" }, table(["axis", "counter", "room down", "room up", "left", "drift (steps/h)", "runs out in"],
+      page.travel.map((t) => [t.axis, t.counter_steps, t.room_down_steps, t.room_up_steps, pct(t.share_left),
+        t.drift_steps_per_h === null ? "–" : `${t.drift_steps_per_h.toFixed(0)} ± ${fmt(t.drift_sd_steps_per_h, 2)}`, hoursText(t.hours_left)]))));
+  } else parts.push(el("p", { class: "muted", text: "no travel figures yet" }));
+  if (!page.last_alert) parts.push(el("p", { class: "muted", id: "last-alert", text: "no alert raised" }));
+  else parts.push(el("p", { id: "last-alert", text: `last alert: ${page.last_alert.kind} at ${fmt(page.last_alert.hours, 4)} h: ${page.last_alert.message}` }));
+  const names = Object.keys(c.axes);
+  if (c.hours.length && names.length) {
+    // Each counter as a share of its window: 0 the low edge, 1 the high one.
+    const share = names.map((n) => {
+      const [lo, hi] = c.window[n] || [null, null];
+      return c.axes[n].map((v) => (v === null || lo === null || hi === null ? null : (v - lo) / (hi - lo)));
+    });
+    const counters = plot("counters", "each axis' counter in its safety window (0: the low edge, 1: the high one)", "hours", "share of the window", names, [c.hours, ...share],
+      { hlines: [{ value: 0, color: "#e63946" }, { value: 1, color: "#e63946" }] });
+    counters.dataset.rows = String(c.hours.length);
+    parts.push(counters);
+  }
+  return parts;
 }
 
 function eventsTable(events, clock) {
@@ -195,8 +242,9 @@ function renderHold(page) {
   const title = s.per_point > 1 ? `power (lowest and highest of every ${s.per_point} readings)` : "power";
   const power = plot("power", title, "hours", "efficiency", ["lowest", "highest"], [s.hours, s.low, s.high], extras, ["#1d3557", "#8ab6d6"]);
   power.dataset.readings = String(s.readings);
-  const parts = [...header(page), power,
+  const parts = [...header(page), holdNow(page), power,
     el("p", { class: "muted", text: "dashed: the threshold (red) and the goal (green); ticks at the top: re-couplings (green: reached the goal); grey: the laser off" }),
+    ...travelSection(page),
     el("h2", { text: `re-couplings (${page.recouplings.length})` }),
     table(["start (h)", "end (h)", "P before", "P after", "steps", "reached"],
       page.recouplings.slice(-20).reverse().map((r) => [fmt(r.start_h, 4), fmt(r.end_h, 4), r.start_power, r.end_power, r.steps, r.reached ? "yes" : "no"])),
@@ -213,6 +261,7 @@ function renderRun(page) {
     const ev = page.evaluations;
     parts.push(plot("evaluations", "evaluations", "step", "rate", ["p_goal", "p_fail"], [ev.map((e) => e.step), ev.map((e) => e.p_goal), ev.map((e) => e.p_fail)], {}));
   }
+  if (page.evaluation_files && page.evaluation_files.length) parts.push(...evaluationResults(page, page.evaluation_files));
   if (page.learner && page.learner.steps && page.learner.steps.length) {
     parts.push(plot("learner", "the learner's gradient updates per table step", "step", "updates", ["updates"], [page.learner.steps, page.learner.updates], {}));
   }
@@ -248,7 +297,26 @@ function renderCommission(page) {
   return parts;
 }
 
-const RENDER = { hold: renderHold, run: renderRun, episodes: renderRun, study: renderStudy, commission: renderCommission };
+function evaluationResults(page, results) {
+  // What `fibercouple evaluate` wrote: each result's headline figures, and its figure.
+  return [el("h2", { text: "results of evaluate" }),
+    el("div", { id: "evaluation-files" }, table(["protocol", "step", "goal", "tries / episodes", "reached", "1st episode", "p_goal", "p_fail", "median steps", "median s", "file"],
+      results.slice().reverse().map((r) => [r.protocol, r.step, r.goal, r.tries ?? r.episodes, pct(r.reached), pct(r.first_episode_success), pct(r.p_goal), pct(r.p_fail), r.median_steps, r.median_seconds,
+        el("a", { href: fileUrl(page.id, r.file), target: "_blank", rel: "noopener", text: r.file })]))),
+    ...results.filter((r) => r.figure).slice(-3).map((r) => el("img", { class: "figure", alt: r.figure, src: fileUrl(page.id, r.figure) }))];
+}
+
+function renderEvaluations(page) {
+  return [...header(page), ...evaluationResults(page, page.results)];
+}
+
+function renderCompare(page) {
+  return [...header(page), el("div", { id: "contenders" }, table(["contender", "kind", "reached", "1st episode", "p_goal", "median steps", "median s", "deferred"],
+    page.contenders.map((c) => [c.name, c.kind, pct(c.reached), pct(c.first_episode_success), pct(c.p_goal), c.median_steps, c.median_seconds, pct(c.deferred)]))),
+    el("h2", { text: "files" }), ...filesList(page)];
+}
+
+const RENDER = { hold: renderHold, run: renderRun, episodes: renderRun, study: renderStudy, commission: renderCommission, compare: renderCompare, evaluations: renderEvaluations };
 
 // -- routing and refreshing -------------------------------------------------------------------------------------
 function route() {
