@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fibercouple.aligners import make_aligner
 from fibercouple.alerts import Alerter, parse_alert_after
+from fibercouple.aligners import make_aligner
 from fibercouple.config import load_config
 from fibercouple.env import make_env
 from fibercouple.errors import ConfigError, TravelExhaustedError
