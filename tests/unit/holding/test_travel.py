@@ -109,9 +109,9 @@ def test_a_hold_warns_alerts_and_ends_at_the_window_with_a_sentence(tmp_path: Pa
 
 def test_the_travel_settings_are_checked() -> None:
     cfg = _drifting(60_000)
-    with pytest.raises(ConfigError, match="--travel-low-share 1.5: expected a share in"):
+    with pytest.raises(ConfigError, match=r"--travel-low-share 1\.5: expected a share in"):
         HoldSettings(0.85, 0.9, travel_low_share=1.5).check(cfg)
-    with pytest.raises(ConfigError, match="--travel-warning 0.0: expected a time above zero"):
+    with pytest.raises(ConfigError, match=r"--travel-warning 0\.0: expected a time above zero"):
         HoldSettings(0.85, 0.9, travel_warning_s=0.0).check(cfg)
     with pytest.raises(ConfigError, match="expected recouplings=N, lost=TIME, laser=TIME or travel=TIME"):
         parse_alert_after(["travels=3h"])
