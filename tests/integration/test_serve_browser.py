@@ -27,6 +27,12 @@ def test_the_page_follows_a_training_and_a_hold_while_they_run(tmp_path: Path) -
 
     runs = tmp_path / "runs"
     runs.mkdir()
+    drifting = str(ROOT / "examples" / "testbed-drifting.toml")
+    # A hold whose m1x runs into a window 60 000 steps above its start: it ends with the sentence why.
+    failed = start(["hold", "--aligner", "quadratic", "--config", drifting, "--duration", "24h", "--out",
+                    str(runs / "hold-failed"), "--set", "safety.window_max_steps=[5538494, 7e6, 7e6, 7e6]"],
+                   tmp_path / "failed.log")  # fmt: skip
+    assert failed.wait(timeout=300) == 1, (tmp_path / "failed.log").read_text()
     token_file = tmp_path / "token"
     token_file.write_text(TOKEN + "\n")
     port = free_port()
@@ -39,11 +45,18 @@ def test_the_page_follows_a_training_and_a_hold_while_they_run(tmp_path: Path) -
                 "--aligner",
                 "quadratic",
                 "--config",
-                str(ROOT / "examples" / "testbed-drifting.toml"),
+                drifting,
                 "--duration",
                 "24000h",
                 "--out",
                 str(runs / "hold-live"),
+                # Travel for decades, and a travel-low alert as soon as the drift is known: the page's last alert.
+                "--set",
+                "safety.window_max_steps=2e9",
+                "--alert",
+                "true",
+                "--alert-after",
+                "travel=30000d",
             ],
             tmp_path / "hold.log",
         ),
@@ -54,7 +67,8 @@ def test_the_page_follows_a_training_and_a_hold_while_they_run(tmp_path: Path) -
 
         def both_running() -> bool:
             entries = _api(url, "/api/entries")["entries"]
-            states = {e["kind"]: (e["state"], e["figures"]) for e in entries}
+            states = {e["name"]: (e["state"], e["figures"]) for e in entries}
+            states["run"], states["hold"] = states.get("sac-live", ("", {})), states.get("hold-live", ("", {}))
             return (
                 states.get("run", ("", {}))[0] == "running"
                 and states["run"][1].get("steps", 0) > 0
@@ -67,21 +81,41 @@ def test_the_page_follows_a_training_and_a_hold_while_they_run(tmp_path: Path) -
         driver.get(f"{url}/?token={TOKEN}")  # the link with the token: a cookie, and the page at a clean address
         rows = wait_for(
             "the index to list both",
-            lambda: (found := driver.find_elements(By.CSS_SELECTOR, "#index tbody tr")) and len(found) >= 2 and found,
+            lambda: (found := driver.find_elements(By.CSS_SELECTOR, "#index tbody tr")) and len(found) >= 3 and found,
         )
         assert driver.current_url == url + "/"
-        listed = {row.get_attribute("data-kind"): row.get_attribute("data-state") for row in rows}
-        assert listed == {"run": "running", "hold": "running"}
-        states = {r.get_attribute("data-kind"): r.find_element(By.CSS_SELECTOR, ".state").text for r in rows}
-        assert states == {"run": "running", "hold": "running"}
+        listed = {row.get_attribute("data-id"): row.get_attribute("data-state") for row in rows}
+        assert listed == {"0/sac-live": "running", "0/hold-live": "running", "0/hold-failed": "failed"}
+        states = {r.get_attribute("data-id"): r.find_element(By.CSS_SELECTOR, ".state").text for r in rows}
+        assert states == {"0/sac-live": "running", "0/hold-live": "running", "0/hold-failed": "failed"}
 
-        driver.find_element(By.CSS_SELECTOR, "#index tr[data-kind='hold'] a").click()
+        driver.find_element(By.CSS_SELECTOR, "#index tr[data-id='0/hold-live'] a").click()
         plot = wait_for("the hold's plot", lambda: driver.find_element(By.CSS_SELECTOR, "#plot-power canvas"))
         assert plot.is_displayed()
         readings = lambda: int(driver.find_element(By.ID, "plot-power").get_attribute("data-readings"))  # noqa: E731
         first = wait_for("the first readings", readings)
         wait_for("the plot to gain readings", lambda: readings() > first, timeout_s=60)
         assert int(driver.find_element(By.ID, "plot-power").get_attribute("data-points")) > 0
+        # What it does now, the counters against the window, the travel, the last alert and how to stop it.
+        now = wait_for("the hold's state", lambda: driver.find_element(By.ID, "now"))
+        assert now.get_attribute("data-state") in ("watching", "re-coupling")
+        assert len(driver.find_elements(By.CSS_SELECTOR, "#travel tbody tr")) == 4
+        counters = driver.find_element(By.ID, "plot-counters")
+        assert (
+            counters.find_element(By.TAG_NAME, "canvas").is_displayed() and int(counters.get_attribute("data-rows")) > 0
+        )
+        alert = wait_for(
+            "the travel-low alert",
+            lambda: "travel-low" in (t := driver.find_element(By.ID, "last-alert").text) and t,
+            timeout_s=120,
+        )
+        assert "m" in alert and "of its travel left" in alert
+        assert "kill -TERM" in driver.find_element(By.ID, "stop").text
+
+        driver.get(f"{url}/#/entry/0%2Fhold-failed")
+        reason = wait_for("the failed hold's reason", lambda: driver.find_element(By.ID, "reason").text)
+        assert reason.startswith("why it failed: m1x reached the high edge of its safety window")
+        assert driver.find_element(By.CSS_SELECTOR, "h1 .state").text == "failed"
 
         driver.get(f"{url}/#/entry/0%2Fsac-live")
         wait_for("the run's success rate", lambda: driver.find_element(By.CSS_SELECTOR, "#plot-rates canvas"))
