@@ -1,7 +1,8 @@
-"""Days on a drifting table without a person: training that survives its resets, and holding the coupling for 24 h.
+"""Days on a drifting table without a person: training that survives its resets, holding the coupling for 24 h, and
+a month's hold that runs out of travel.
 
-Usage: python benchmarks/unattended.py [--steps 10000] [--seeds 1] [--hours 24] [--jobs 2]
-                                       [--out benchmarks/results/unattended.json]
+Usage: python benchmarks/unattended.py [--steps 10000] [--seeds 1] [--hours 24] [--days 30] [--jobs 2]
+                                       [--parts train,hold,travel] [--out benchmarks/results/unattended.json]
 
 The table is ``examples/testbed-drifting.toml``: the paper's testbed (dead zones N = 1, 1 % meter noise) whose
 optimum drifts (2.4, −1.6, 2.0, −1.2 steps/s plus a random walk of 10 steps/√s) and whose steppers lose 2 % of
@@ -14,6 +15,9 @@ their steps at random.
 2. ``hold`` holds the coupling for ``--hours`` simulated hours with the quadratic aligner and with the agent of the
    ``follow`` run: the share of time at or above the threshold, the re-couplings and their durations. The agent
    was trained for P_goal 0.85, so both re-couple to 0.85 with threshold 0.80; the aligner also to 0.9 with 0.85.
+3. ``hold`` for ``--days`` simulated days with the quadratic aligner (goal 0.9, threshold 0.85) and the default
+   safety window, which m1x's drift uses up in about a week: when the session ended and why, how long before it the
+   first travel warning and the 24-hour warning came, and the share of time at or above the threshold until then.
 """
 
 from __future__ import annotations
@@ -118,22 +122,92 @@ def _hold(coupler: str, run_dir: str | None, goal: float, threshold: float, hour
     }
 
 
+def _travel_month(days: float, out: Path) -> dict[str, Any]:
+    """A hold of ``days`` days on the drifting table until its travel runs out (part 3)."""
+    import numpy as np
+
+    from fibercouple.aligners import make_aligner
+    from fibercouple.config import load_config
+    from fibercouple.env import make_env
+    from fibercouple.errors import TravelExhaustedError
+    from fibercouple.holding import HoldSettings, hold_coupling
+
+    cfg = load_config(TABLE, ["env.p_goal=0.9"])
+    folder = out / "hold-month"
+    if folder.exists():
+        import shutil
+
+        shutil.rmtree(folder)
+    settings = HoldSettings(threshold=0.85, recouple_goal=0.9, period_s=10.0, duration_s=days * 86_400.0)
+    t0 = time.monotonic()
+    ended = None
+    try:
+        aligner = make_aligner(cfg, np.random.default_rng(0), "quadratic")
+        hold_coupling(make_env(cfg), aligner,
+                      settings, folder, name="quadratic", seed=0, stream=io.StringIO())  # fmt: skip
+    except TravelExhaustedError as err:
+        ended = str(err)
+    summary = json.loads((folder / "summary.json").read_text())
+    with sqlite3.connect(folder / "hold.sqlite") as db:
+        start = db.execute("SELECT MIN(time_s) FROM readings").fetchone()[0]
+        warnings = [(t - start) / 3600 for (t,) in db.execute("SELECT time_s FROM events WHERE kind = 'travel'")]
+        texts = [m for (m,) in db.execute("SELECT message FROM events WHERE kind = 'travel'")]
+        failed = db.execute("SELECT COUNT(*) FROM recouplings WHERE reached = 0").fetchone()[0]
+    end_h = (summary["end_time_s"] - summary["start_time_s"]) / 3600
+    timed = [h for h, m in zip(warnings, texts, strict=True) if "used up in about" in m]
+    return {
+        "days": days,
+        "stopped_by": summary["stopped_by"],
+        "end_h": end_h,
+        "end_day": end_h / 24,
+        "sentence": ended,
+        "first_warning_h": warnings[0] if warnings else None,
+        "first_warning_lead_h": end_h - warnings[0] if warnings else None,
+        "warnings": [{"hours": h, "text": m} for h, m in zip(warnings, texts, strict=True)],
+        "time_warning_lead_h": end_h - timed[0] if timed else None,
+        "fraction_above": summary["fraction_above"],
+        "recouplings": summary["recouplings"],
+        "failed_recouplings": int(failed),
+        "wall_s": time.monotonic() - t0,
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=10_000)
     parser.add_argument("--seeds", type=int, default=1)
     parser.add_argument("--hours", type=float, default=24.0)
+    parser.add_argument("--days", type=float, default=30.0, help="the length of part 3's hold (simulated days)")
+    parser.add_argument("--parts", default="train,hold,travel", help="which parts to run (comma-separated)")
     parser.add_argument("--jobs", type=int, default=2, help="training processes at a time (≤ the cores)")
     parser.add_argument("--runs", type=Path, default=Path("benchmarks/results/unattended-runs"))
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/unattended.json"))
     args = parser.parse_args()
-    if args.runs.exists():
+    parts = set(args.parts.split(","))
+    if args.runs.exists() and "train" in parts:
         import shutil
 
         shutil.rmtree(args.runs)
+    args.runs.mkdir(parents=True, exist_ok=True)
+    results: dict[str, Any] = {"table": TABLE}
+    if "travel" in parts:
+        month = results["travel"] = _travel_month(args.days, args.runs)
+        print(f"3. hold for {args.days:g} simulated days on {TABLE} (quadratic, goal 0.9, threshold 0.85)")
+        print(f"  ended: {month['stopped_by']} after {month['end_h']:.1f} h (day {month['end_day']:.2f})")
+        print(f"  {month['sentence']}")
+        for w in month["warnings"]:
+            print(f"  warning at {w['hours']:.1f} h ({month['end_h'] - w['hours']:.1f} h before the end): {w['text']}")
+        print(
+            f"  above the threshold {month['fraction_above']:.2%} until then; {month['recouplings']} re-couplings, "
+            f"{month['failed_recouplings']} failed; {month['wall_s']:.0f} s of wall time\n"
+        )
+    if "train" not in parts:
+        _write(args.out, results)
+        return
     jobs = [(variant, seed, args.steps, str(args.runs)) for seed in range(args.seeds) for variant in VARIANTS]
     with mp.get_context("spawn").Pool(args.jobs) as pool:
         training = pool.map(_train, jobs)
+    results["training"] = training
     print(f"1. SAC, {args.steps} steps on {TABLE}")
     print(f"{'reset':<18} {'seed':>4} {'finished':>8} {'steps':>6} {'sim h':>6} {'episodes':>8}  error")
     for r in training:
@@ -159,9 +233,14 @@ def main() -> None:
             f"{g['coupler']:<12} {g['goal']:>5.2f} {g['threshold']:>6.2f} {g['fraction_above']:>8.2%} "
             f"{g['recouplings']:>12} {g['median_s']:>8.1f} {g['p90_s']:>6.1f} {g['wall_s']:>6.1f}"
         )
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({"table": TABLE, "training": training, "hold": holds}, indent=2) + "\n")
-    print(f"\nwritten: {args.out}")
+    results["hold"] = holds
+    _write(args.out, results)
+
+
+def _write(path: Path, results: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(results, indent=2) + "\n")
+    print(f"\nwritten: {path}")
 
 
 if __name__ == "__main__":
