@@ -456,7 +456,7 @@ def _write_outputs(
     spans: list[tuple[float, float]],
 ) -> list[Path]:
     readings = log.readings()
-    files = [out_dir / layout.HOLD_LOG]
+    files = [out_dir / layout.HOLD_LOG] + [p for p in [out_dir / layout.HOLD_STATUS] if p.is_file()]
     if len(readings):
         title = f"hold {name}: {summary.fraction_above:.2%} of the time at or above {settings.threshold:g}"
         files.append(
