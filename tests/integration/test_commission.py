@@ -16,6 +16,7 @@ from fibercouple.alerts import Alerter, AlertRules
 from fibercouple.bench.emulators import EmulatedLab
 from fibercouple.bench.emulators.faults import Fault, apply
 from fibercouple.commission import CommissionError, CommissionOptions, commission
+from fibercouple.commission.folder import STAGE_TITLES
 from fibercouple.config import Config, load_config, save_config
 from fibercouple.store.steplog import StepLog
 from tests.conftest import Command
@@ -68,13 +69,66 @@ def test_commission_recovers_the_emulated_optics_and_continues_after_a_stop(
 
         again = StopAt("never")
         folder = commission(cfg, out, OPTIONS, echo=again)
-        assert again.lines[0].startswith("[1/7] scans")  # it continued at the stage it stopped on
+        assert again.lines[0] == "[3/9] scans: " + STAGE_TITLES["scans"] + " (continued where it stopped)"
         assert not any("m1x: point" in line for line in again.lines)  # and at the axis
         assert all(folder.done(s) for s in folder.stages)
         _the_table_is_what_the_emulator_is(truth, cfg, plays, folder, out)
+        _the_next_commands_run_as_printed(out, tmp_path)
         _agents_fine_tune_until_the_budget(cfg, out, monkeypatch)
     finally:
         lab.close()
+    _the_folder_moves_whole(out, tmp_path, monkeypatch)
+
+
+def _the_next_commands_run_as_printed(out: Path, tmp_path: Path) -> None:
+    """The report's "What to run next": this environment's fibercouple, paths that exist, the first one run as is."""
+    import shlex
+    import subprocess
+
+    report = (out / "report.md").read_text()
+    block = report.split("## What to run next", 1)[1].split("```")[1]
+    commands = [shlex.split(line) for line in block.strip().splitlines() if not line.startswith("#")]
+    assert [c[1] for c in commands][:2] == ["align", "hold"] and commands[-1][1] == "commission"
+    for argv in commands:
+        assert Path(argv[0]).is_file(), argv  # the venv's own script, whatever the PATH
+        named = [a for k, a in enumerate(argv) if a.startswith("/") and argv[k - 1] not in ("--out", "-o")]
+        assert all(Path(a).exists() for a in named), argv
+    elsewhere = tmp_path / "another-folder"
+    elsewhere.mkdir()
+    done = subprocess.run(commands[0], cwd=elsewhere, capture_output=True, text=True, timeout=300, check=False)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "coupled" in done.stdout or "reached" in done.stdout, done.stdout
+
+
+def _the_folder_moves_whole(out: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Copied elsewhere (the office PC) with the original gone, its files still work, from any folder."""
+    import shutil
+
+    from typer.testing import CliRunner
+
+    from fibercouple.cli import app
+
+    moved = tmp_path / "elsewhere" / "commission-copy"
+    shutil.copytree(out, moved)
+    shutil.rmtree(out)
+    assert "play/" in (moved / "testbed.toml").read_text()  # its paths are the folder's own
+    table = load_config(moved / "my-table.toml")
+    assert table.testbed.dead_zone_files and all(p.is_file() for p in table.testbed.dead_zone_files)
+    assert "query" not in (moved / "my-table.toml").read_text()  # a thorlabs-pm's section has no scpi keys
+    elsewhere = tmp_path / "somewhere-else"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    testbed = str(moved / "testbed.toml")
+    for args in (
+        ["testbed", "show", "--config", testbed],
+        ["testbed", "show", "--config", str(moved / "my-table.toml")],
+        ["align", "--config", testbed, "--max-episodes", "3"],
+        ["hold", "--aligner", "quadratic", "--config", testbed, "--duration", "10m", "--out", "hold"],
+        ["train", "--config", testbed, "--algo", "sac", "--steps", "64", "--out", "run", "--set",
+         "agent.net_arch=[16]", "--set", "train.eval_every_steps=0"],
+    ):  # fmt: skip
+        result = CliRunner().invoke(app, args)
+        assert result.exit_code == 0, (args, result.output)
 
 
 def _the_table_is_what_the_emulator_is(truth: Config, cfg: Config, plays: list[float], folder: Any, out: Path) -> None:
@@ -176,7 +230,7 @@ def test_ctrl_c_stops_the_command_and_the_same_command_continues(tmp_path: Path)
         second = Command(*args)
         rest = second.proc.communicate(timeout=120)[0]
         assert second.proc.returncode == 0, rest
-        assert rest.startswith("[1/1] scans") and "m1x: point" not in rest and "m2y: centre" in rest
+        assert rest.startswith("[3/9] scans") and "m1x: point" not in rest and "m2y: centre" in rest
     finally:
         lab.close()
 
@@ -222,7 +276,10 @@ def test_a_laser_pause_pauses_a_stage_and_a_fault_fails_it_until_the_same_comman
         apply(lab, Fault("nan", "fiber"), on=False)
         again: list[str] = []
         folder = commission(cfg, tmp_path / "c", options, echo=again.append, until="play", alerter=alerts)
-        assert folder.done("play") and again[0].startswith("[1/1] play")
+        assert (
+            folder.done("play") and again[0] == "[4/9] play: " + STAGE_TITLES["play"] + " (continued where it stopped)"
+        )
+        assert folder.stages["play"].interruptions == 1 and "failed" in folder.stages["play"].last_interruption
         assert alerts.sent[-1]["kind"] == "finished"
         assert not any("m1x: repeat" in line for line in again)
     finally:

@@ -14,12 +14,11 @@ either. Three kinds of settings are treated apart:
 
 from __future__ import annotations
 
-import tomllib
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-from fibercouple.config import Config, config_from_dict, config_to_dict, load_config, parse_override
+from fibercouple.config import Config, config_from_dict, config_to_dict, load_config, parse_override, read_config_file
 from fibercouple.env.fiber_env import OBSERVATION_KEYS
 from fibercouple.errors import ConfigError
 
@@ -69,7 +68,7 @@ def _without_training(data: dict[str, Any]) -> dict[str, Any]:
 
 def _raw(config: str | Path) -> dict[str, Any]:
     load_config(config)  # a missing, unreadable or invalid file is said as for any --config
-    return tomllib.loads(Path(config).read_text())
+    return read_config_file(config)  # its relative paths, relative to it
 
 
 def _flatten(data: Mapping[str, Any], prefix: str = "") -> Iterable[str]:

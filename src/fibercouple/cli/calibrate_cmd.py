@@ -78,8 +78,11 @@ def calibrate(
 
 def _beam_testbed(sections: dict[str, Any], beam_config: Path | None, coupling_from: Path | None) -> None:
     """Make ``sections`` a beam testbed (:func:`~fibercouple.bench.testbed_fit.beam_testbed`) and say what it found."""
+    import numpy as np
+
     from fibercouple.bench.testbed_fit import COUPLING_NOTE_ABOVE, beam_testbed
     from fibercouple.config import Config, load_config
+    from fibercouple.optics.beam import WORDS_ABOVE, coupling_words
 
     base = load_config(beam_config, []) if beam_config is not None else Config()
     measured = load_config(coupling_from, []).testbed.precision if coupling_from is not None else None
@@ -96,10 +99,29 @@ def _beam_testbed(sections: dict[str, Any], beam_config: Path | None, coupling_f
     if fit.measured is None:
         shown = ", ".join(f"{names[i]}–{names[j]} {fit.implied[i, j]:+.4f}" for i, j in pairs)
         typer.echo(f"  correlation the optics imply: {shown}")
+        for words in coupling_words(fit.implied, names):
+            typer.echo(f"    the optics: {words}")
         return
+    typer.echo("  correlation of each pair of axes (the sign: + the valley runs along their sum, − their difference):")
     for i, j in pairs:
         typer.echo(
             f"  {names[i]}–{names[j]}: the optics imply {fit.implied[i, j]:+.4f}, measured {fit.measured[i, j]:+.4f}"
+        )
+    for words in coupling_words(fit.measured, names):
+        typer.echo(f"    measured: {words}")
+    for words in coupling_words(fit.implied, names):
+        typer.echo(f"    the optics: {words}")
+    flipped = [
+        f"{names[i]}–{names[j]}"
+        for i, j in pairs
+        if min(abs(fit.implied[i, j]), abs(fit.measured[i, j])) >= WORDS_ABOVE
+        and np.sign(fit.implied[i, j]) != np.sign(fit.measured[i, j])
+    ]
+    if flipped:
+        typer.echo(
+            f"  note: {', '.join(flipped)} have opposite signs in the optics and on the table: one axis of each pair "
+            "counts the other way in --beam-config than on the table (a mount turned round, a motor's direction "
+            "reversed), or the table's geometry is not the one described"
         )
     if fit.worst_difference > COUPLING_NOTE_ABOVE:
         typer.echo(

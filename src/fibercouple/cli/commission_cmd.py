@@ -46,7 +46,15 @@ def commission(
     play_far: Annotated[
         int, typer.Option(min=1, help="How far the dead-zone procedure moves out first (steps).", metavar="N")
     ] = 20_000,
-    tries: Annotated[int, typer.Option(min=1, help="Starts of the deployment test.", metavar="N")] = 10,
+    tries: Annotated[
+        int,
+        typer.Option(
+            min=1,
+            help="Starts of the deployment test; passed when 95 % sure of ≥ 75 % first-episode success (30: at most "
+            "2 misses).",
+            metavar="N",
+        ),
+    ] = 30,
     agent: Annotated[
         str,
         typer.Option(

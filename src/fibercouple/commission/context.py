@@ -40,7 +40,7 @@ class CommissionOptions:
     play_far_steps: int = 20_000
     probe_readings: int = 3
     noise_readings: int = 30
-    tries: int = 10
+    tries: int = 30
     agent: str = "none"
     table_steps: int = 2000
     chunk_steps: int = 250

@@ -17,6 +17,8 @@ from numpy.typing import NDArray
 
 from fibercouple.errors import FiberCoupleError
 
+#: Draws of the fit's parameters from their covariance, for the spread of Λ and of the correlation.
+UNCERTAINTY_DRAWS = 400
 #: How far the probes go from the optimum (σ): far enough that the curvature stands above the meter's noise, close
 #: enough that the efficiency stays high (e^{−δ²/2} ≈ 0.88 along an axis).
 PROBE_RADIUS_SIGMA = 0.5
@@ -51,6 +53,9 @@ class CurvatureFit:
     optimum_sigma: NDArray[np.float64]  # z*, relative to the probes' centre
     peak: float
     residual_rms: float  # of log η
+    #: The standard errors of Λ's entries and of the correlation's, from the fit's covariance (NaN: too few probes).
+    precision_sd: NDArray[np.float64] | None = None
+    correlation_sd: NDArray[np.float64] | None = None
 
     @property
     def precision(self) -> NDArray[np.float64]:
@@ -90,4 +95,49 @@ def fit_curvature(points_sigma: NDArray[np.float64], efficiencies: NDArray[np.fl
         )
     optimum = np.linalg.solve(h, g).astype(np.float64)
     residual = y - design @ theta
-    return CurvatureFit(h, optimum, float(np.exp(c + 0.5 * g @ optimum)), float(np.sqrt(np.mean(residual**2))))
+    precision_sd, correlation_sd = _spread(design, residual, np.asarray(theta, dtype=np.float64), n, pairs)
+    return CurvatureFit(
+        h, optimum, float(np.exp(c + 0.5 * g @ optimum)), float(np.sqrt(np.mean(residual**2))), precision_sd,
+        correlation_sd,
+    )  # fmt: skip
+
+
+def _curvature_of(theta: NDArray[np.float64], n: int, pairs: list[tuple[int, int]]) -> NDArray[np.float64]:
+    h = np.diag(theta[1 + n : 1 + 2 * n]).astype(np.float64)
+    for k, (i, j) in enumerate(pairs):
+        h[i, j] = h[j, i] = theta[1 + 2 * n + k]
+    return h
+
+
+def _spread(
+    design: NDArray[np.float64],
+    residual: NDArray[np.float64],
+    theta: NDArray[np.float64],
+    n: int,
+    pairs: list[tuple[int, int]],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The standard errors of Λ and of the correlation, by drawing the fit's parameters from their covariance.
+
+    The covariance is σ² (XᵀX)⁻¹ with σ² from the residuals; each draw's Λ and correlation are computed, and their
+    spread is taken (a draw without a peak is left out).
+    """
+    dof = len(residual) - len(theta)
+    nan = np.full((n, n), np.nan)
+    if dof < 1:
+        return nan, nan
+    covariance = float(residual @ residual) / dof * np.linalg.pinv(design.T @ design)
+    rng = np.random.default_rng(0)  # the report's figures are reproducible
+    draws = rng.multivariate_normal(theta, covariance, size=UNCERTAINTY_DRAWS, method="eigh")
+    lams, corrs = [], []
+    for draw in draws:
+        h = _curvature_of(draw, n, pairs)
+        if np.any(np.linalg.eigvalsh(h) <= 0):
+            continue  # a draw without a peak has no Λ
+        d = np.sqrt(np.diag(h))
+        lams.append(h / np.outer(d, d))
+        cov = np.linalg.inv(h)
+        s = np.sqrt(np.diag(cov))
+        corrs.append(cov / np.outer(s, s))
+    if len(lams) < UNCERTAINTY_DRAWS // 2:
+        return nan, nan
+    return np.std(lams, axis=0), np.std(corrs, axis=0)

@@ -69,6 +69,9 @@ class StageRecord:
     started: str = ""
     finished: str = ""
     note: str = ""
+    #: How often the stage was stopped (or failed) and continued, and the note of the last time.
+    interruptions: int = 0
+    last_interruption: str = ""
 
 
 @dataclass
@@ -122,6 +125,8 @@ class CommissionFolder:
         for record in stages.values():
             if record.status == "running":  # the process that ran it is gone (a crash or a kill)
                 record.status = "stopped"
+                record.interruptions += 1
+                record.last_interruption = "its process ended while it ran (a crash, a kill or a power cut)"
         return cls(path, identity, stages, data.get("config_file", config_file), data.get("found", {}))
 
     def done(self, name: str) -> bool:
@@ -149,13 +154,19 @@ class CommissionFolder:
 
     def finish(self, name: str, results: dict[str, Any], wall_s: float, table_s: float, moves: int) -> None:
         """Stage ``name`` finished with ``results``; written at once."""
-        self.stages[name] = StageRecord("done", results, wall_s, table_s, moves, self.stages[name].started, _now())
+        before = self.stages[name]
+        self.stages[name] = StageRecord(
+            "done", results, wall_s, table_s, moves, before.started, _now(), "", before.interruptions,
+            before.last_interruption,
+        )  # fmt: skip
         self.save()
 
     def interrupt(self, name: str, status: str, note: str, wall_s: float) -> None:
         """Stage ``name`` stopped (``stopped``) or failed (``failed``) with ``note``; its partial files stay."""
         record = self.stages[name]
         record.status, record.note, record.wall_s, record.finished = status, note, wall_s, _now()
+        record.interruptions += 1
+        record.last_interruption = f"{status} at {record.finished}" + (f": {note}" if note else "")
         self.save()
 
     def save(self) -> None:

@@ -1,11 +1,13 @@
 """The agent and deploy stages: an agent for this table (optional), and the deployment test on the table.
 
 The deployment test is the project's: the until-goal protocol at ``env.p_goal`` from ``--tries`` starts on the table,
-passed when the goal is reached within the first episode in at least 90 % of them. The agent stage starts from the
-shipped agent (``--agent pretrained``) or pre-trains a residual agent of the named algorithm over the ``quadratic``
-aligner on this table's calibrated testbed, randomised around it; then it fine-tunes on the table in chunks of
-``--chunk-steps``, testing after each, until the test passes or ``--table-steps`` are spent. Every chunk resumes the
-run from its checkpoint, so a stopped stage continues where it stopped.
+passed when the goal is reached within the first episode so often that the 95 % Wilson interval of that share lies
+at or above :data:`PASS_FIRST_EPISODE` (with the default 30 tries: 28 of 30 or more; 10 of 10 would not say it).
+The agent stage starts from the shipped agent (``--agent pretrained``) or pre-trains a residual agent of the named
+algorithm over the ``quadratic`` aligner on this table's calibrated testbed, randomised around it; then it
+fine-tunes on the table in chunks of ``--chunk-steps``, testing after each, until the test passes or
+``--table-steps`` are spent. Every chunk resumes the run from its checkpoint, so a stopped stage continues where it
+stopped.
 """
 
 from __future__ import annotations
@@ -30,12 +32,12 @@ from fibercouple.config import Config, load_config
 from fibercouple.env import make_env
 from fibercouple.env.fiber_env import fiber_env
 from fibercouple.episodes import Policy
-from fibercouple.episodes.evaluation import evaluate_until_goal
+from fibercouple.episodes.evaluation import evaluate_until_goal, wilson_interval
 from fibercouple.store import layout
 from fibercouple.store.run_dir import RunDir
 
-#: The deployment test passes at this first-episode success.
-PASS_FIRST_EPISODE = 0.9
+#: The deployment test passes when the 95 % lower bound of its first-episode success is at or above this.
+PASS_FIRST_EPISODE = 0.75
 #: Episodes of one try of the deployment test before it counts as not reached.
 EPISODES_PER_TRY = 10
 #: The algorithms the agent stage can pre-train (residual over quadratic), besides the shipped agent.
@@ -70,13 +72,18 @@ def _test(ctx: StageContext, cfg: Config, policy: Policy) -> dict[str, Any]:
         ctx.table_s += bench.time_s() - bench.laser.paused_s
         env.close()
     summary = result.summary()
-    summary["passed"] = summary["first_episode_success"] >= PASS_FIRST_EPISODE
+    tries = len(result.tries)
+    firsts = sum(t.reached and t.resets == 0 for t in result.tries)
+    low, high = wilson_interval(firsts, tries)
+    summary["first_episode"] = {"successes": firsts, "tries": tries, "low95": low, "high95": high}
+    summary["passed"] = low >= PASS_FIRST_EPISODE
     # A row per move, and one per reset (the first of each try and each one after); the resets' own moves aside.
     summary["moves"] = len(result.rows) - sum(1 + t.resets for t in result.tries)
     ctx.moves += summary["moves"]
     ctx.echo(
-        f"  {policy.name}: reached {summary['reached']:.0%}, first episode {summary['first_episode_success']:.0%}, "
-        f"median steps {summary['steps_to_goal']['median']:.0f} — {'passed' if summary['passed'] else 'not passed'}"
+        f"  {policy.name}: reached {summary['reached']:.0%}, first episode {firsts}/{tries} (95 % interval "
+        f"{low:.0%}–{high:.0%}), median steps {summary['steps_to_goal']['median']:.0f} — "
+        f"{'passed' if summary['passed'] else 'not passed'} (lower bound ≥ {PASS_FIRST_EPISODE:.0%})"
     )
     return summary
 

@@ -58,7 +58,7 @@ def check(ctx: StageContext) -> dict[str, Any]:
     ctx.table_s += time.monotonic() - start  # the check holds the table from its first connection to its end
     if not report.ok:
         raise CommissionError("the check failed: " + "; ".join(report.problems))
-    return {"responses": report.responses}
+    return {"responses": report.responses, "input_power_w": report.input_power_w}
 
 
 def first_light(ctx: StageContext) -> dict[str, Any]:
@@ -111,10 +111,15 @@ def scans(ctx: StageContext) -> dict[str, Any]:
                 "file": str(path.relative_to(ctx.folder.path)),
                 "centre_steps": fit.centre_steps,
                 "width_steps": fit.width_steps,
+                "centre_sd_steps": fit.centre_sd_steps,
+                "width_sd_steps": fit.width_sd_steps,
                 "peak_w": float(np.max(readings.power_w)),
                 "peak_efficiency": float(np.max(readings.efficiency)),
             }
-            ctx.echo(f"  {axis}: centre {fit.centre_steps:.0f} steps, width {fit.width_steps:.0f} steps")
+            ctx.echo(
+                f"  {axis}: centre {fit.centre_steps:.0f} ± {fit.centre_sd_steps:.0f} steps, width "
+                f"{fit.width_steps:.0f} ± {fit.width_sd_steps:.0f} steps"
+            )
             ctx.folder.save()  # this axis is done, whatever happens to the next
     widths = [round(done[a]["width_steps"], 1) for a in ctx.axis_names]
     ctx.found("aligner.width_steps", widths)
@@ -156,6 +161,8 @@ def play(ctx: StageContext) -> dict[str, Any]:
                 "slope_bias_steps": bias,
                 "threshold": threshold,
                 "median_steps": float(np.median(play_steps)),
+                "p25_steps": float(np.percentile(play_steps, 25)),
+                "p75_steps": float(np.percentile(play_steps, 75)),
                 "max_steps": float(np.max(play_steps)),
             }
             ctx.moves += int(options.play_repeats * (3 + np.mean(zones) / PLAY_INCREMENT_STEPS))
@@ -237,6 +244,8 @@ def couple(ctx: StageContext) -> dict[str, Any]:
         "optimum_steps": optimum.tolist(),
         "curvature": fit.curvature.tolist(),
         "precision": fit.precision.tolist(),
+        "precision_sd": None if fit.precision_sd is None else fit.precision_sd.tolist(),
+        "correlation_sd": None if fit.correlation_sd is None else fit.correlation_sd.tolist(),
         "widths_from_curvature_steps": widths_from_curvature.tolist(),
         "fitted_peak": fit.peak,
         "reached": reached,

@@ -124,9 +124,11 @@ def _run_stages(
 ) -> None:
     """Run ``stages`` in order, each recorded in ``folder`` as it starts and ends (see :func:`commission`)."""
     out = folder.path
-    for number, name in enumerate(stages, 1):
+    for name in stages:
         ctx = StageContext(with_found(cfg, folder.found), folder, options, echo, confirm, alerter=alerter)
-        echo(f"[{number}/{len(stages)}] {name}: {STAGE_TITLES[name]}")
+        # Numbered as in the whole commissioning, so that a continued one counts as the first run did.
+        again = " (continued where it stopped)" if folder.stages[name].status in ("stopped", "failed") else ""
+        echo(f"[{STAGES.index(name) + 1}/{len(STAGES)}] {name}: {STAGE_TITLES[name]}{again}")
         folder.begin(name)
         t0 = time.monotonic()
         try:

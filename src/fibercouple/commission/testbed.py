@@ -13,7 +13,7 @@ import numpy as np
 import tomli_w
 
 from fibercouple.commission.context import StageContext, mount_model
-from fibercouple.config import config_from_dict, config_to_dict
+from fibercouple.config import config_to_dict, load_config
 
 TESTBED_FILE = "testbed.toml"
 TABLE_FILE = "my-table.toml"
@@ -39,7 +39,8 @@ def testbed_sections(ctx: StageContext) -> dict[str, dict[str, Any]]:
     sections: dict[str, dict[str, Any]] = {"testbed": testbed}
     if model == "backlash" and play:
         testbed["noise_factor"] = 1.0
-        testbed["dead_zone_files"] = [str((ctx.folder.path / play[a]["play_file"]).resolve()) for a in names]
+        # Relative to the folder, where both TOML files are: the folder moves whole (to the office PC, a colleague).
+        testbed["dead_zone_files"] = [str(play[a]["play_file"]) for a in names]
     # The play stage's medians (my-table.toml has them from the configuration): the virtual testbed's aligner too.
     if ctx.cfg.aligner.play_steps is not None:
         sections["aligner"] = {"play_steps": list(ctx.cfg.aligner.play_steps)}
@@ -56,13 +57,13 @@ def write_testbed(ctx: StageContext) -> dict[str, Any]:
     table.get("aligner", {}).pop("width_steps", None)  # the calibrated testbed's widths are the aligner's
     for section in ("agent", "train"):  # how to learn is not the table's: a fine-tune takes its agent's own
         table.pop(section, None)
-    config_from_dict(table)
     virtual = {"bench": {"kind": "virtual"}, "env": {"p_goal": ctx.cfg.env.p_goal}, **sections}
-    config_from_dict(virtual)
     testbed_path = ctx.path(TESTBED_FILE)
     testbed_path.write_text(_HEADER_TESTBED + tomli_w.dumps(virtual))
     table_path = ctx.path(TABLE_FILE)
     table_path.write_text(_HEADER_TABLE + tomli_w.dumps(table))
+    for path in (testbed_path, table_path):
+        load_config(path)  # as every later command reads it: a file that does not load is a bug
     ctx.echo(f"  written: {testbed_path} (the virtual testbed) and {table_path} (this table's configuration)")
     tb = sections["testbed"]
     return {

@@ -14,6 +14,7 @@ from fibercouple.errors import ConfigError
 
 if TYPE_CHECKING:
     pass
+from fibercouple.config.lab import SCPI_ONLY
 from fibercouple.config.root import Config
 
 # --------------------------------------------------------------------------------------------------------------
@@ -124,12 +125,33 @@ def read_config_file(path: str | Path | None) -> dict[str, Any]:
             ) from None
         except OSError as err:
             raise ConfigError(f"config file {path} cannot be read ({err.strerror or err})") from None
+        _paths_from(data, path.parent)
     return data
 
 
+#: The settings that name files: (section, key) → a list of paths.
+_FILE_SETTINGS = (("testbed", "dead_zone_files"),)
+
+
+def _paths_from(data: dict[str, Any], folder: Path) -> None:
+    """Make the relative paths a TOML file names relative to its own folder (so that a folder of files moves whole)."""
+    for section, key in _FILE_SETTINGS:
+        values = data.get(section, {}).get(key) if isinstance(data.get(section), dict) else None
+        if isinstance(values, list):
+            data[section][key] = [
+                str(folder / v) if isinstance(v, str) and not Path(v).is_absolute() else v for v in values
+            ]
+
+
 def config_to_dict(cfg: Config) -> dict[str, Any]:
-    """The config as plain TOML-compatible data (unset optional values are left out)."""
-    return cfg.model_dump(mode="json", exclude_none=True)
+    """The config as plain TOML-compatible data: unset optional values, and another kind of meter's keys, left out."""
+    data = cfg.model_dump(mode="json", exclude_none=True)
+    for name in ("fiber_meter", "reference_meter"):
+        meter = data.get("lab", {}).get(name)
+        if isinstance(meter, dict) and meter.get("kind") == "thorlabs-pm":
+            for key in SCPI_ONLY:
+                meter.pop(key, None)
+    return data
 
 
 def dump_config(cfg: Config, show_unset: bool = False) -> str:

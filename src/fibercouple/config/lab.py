@@ -44,8 +44,8 @@ class ActuatorConfig(_Section):
 
 #: The meters: a Thorlabs PM100/PM160, or any SCPI instrument whose query returns a number (a DMM on a photodiode).
 MeterKind = Literal["thorlabs-pm", "scpi"]
-#: The settings of an scpi meter only.
-_SCPI_ONLY = ("query", "setup", "scale", "offset", "valid_min", "valid_max")
+#: The settings of an scpi meter only (a thorlabs-pm is read with ``MEAS:POW?`` in watts, as it is).
+SCPI_ONLY = ("query", "setup", "scale", "offset", "valid_min", "valid_max")
 
 
 class MeterConfig(_Section):
@@ -86,11 +86,13 @@ class MeterConfig(_Section):
         if self.kind == "thorlabs-pm":
             # What differs from the defaults (a saved config writes every key: being present is not being set).
             fields = MeterConfig.model_fields
-            set_here = [k for k in _SCPI_ONLY if getattr(self, k) != fields[k].get_default(call_default_factory=True)]
+            set_here = [k for k in SCPI_ONLY if getattr(self, k) != fields[k].get_default(call_default_factory=True)]
+            if set_here == ["query"] and self.query.strip().upper() == "MEAS:POW?":
+                set_here = []  # what a thorlabs-pm is read with anyway
             if set_here:
                 raise ValueError(
                     f"lab: the meter {self.serial} is a thorlabs-pm, which reads MEAS:POW? in watts; {set_here[0]} is "
-                    'a setting of kind = "scpi"'
+                    f'a setting of kind = "scpi": remove {set_here[0]}, or set kind = "scpi"'
                 )
         if self.valid_min is not None and self.valid_max is not None and self.valid_min >= self.valid_max:
             raise ValueError(

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field
+from statistics import NormalDist
 from typing import Any
 
 import gymnasium as gym
@@ -42,6 +43,21 @@ def distribution(values: list[float]) -> dict[str, float]:
         "p90": float(np.percentile(arr, 90)),
         "max": float(arr.max()),
     }
+
+
+def wilson_interval(successes: int, trials: int, confidence: float = 0.95) -> tuple[float, float]:
+    """The Wilson score interval of a success rate: ``successes`` of ``trials`` (E. B. Wilson, JASA 22, 209, 1927).
+
+    Unlike the normal approximation it stays inside [0, 1] and is not empty at 0 or n successes: 10 of 10 gives
+    [0.722, 1], 29 of 30 [0.833, 0.994] at 95 %.
+    """
+    if trials < 1 or not 0 <= successes <= trials:
+        raise ValueError(f"{successes} successes of {trials} trials: expected 0 ≤ successes ≤ trials, trials ≥ 1")
+    z = NormalDist().inv_cdf(0.5 + confidence / 2)
+    p = successes / trials
+    centre = (p + z * z / (2 * trials)) / (1 + z * z / trials)
+    half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / (1 + z * z / trials)
+    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 @dataclass

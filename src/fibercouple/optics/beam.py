@@ -394,6 +394,33 @@ def separable_fit(coupling: Coupling) -> GaussianCoupling:
     return GaussianCoupling(float(coupling.efficiency(centre)), centre, np.asarray(coupling.width_steps))
 
 
+#: A correlation smaller than this is not worth a sentence.
+WORDS_ABOVE = 0.05
+
+
+def coupling_words(correlation: ArrayLike, axis_names: Sequence[str], sd: ArrayLike | None = None) -> list[str]:
+    """Each coupled pair of axes in words, in the project's one convention (the correlation, with its sign).
+
+    The correlation is that of the Gaussian's covariance (the inverse of the precision matrix Λ, scaled to a unit
+    diagonal): positive, the power stays up when both axes move the same way, so the valley of the landscape runs
+    along their sum; negative, along their difference. A precision entry Λᵢⱼ has the opposite sign.
+
+    :param sd: the correlation's standard errors, given beside each value (``+0.60 ± 0.01``).
+    """
+    c = np.asarray(correlation, dtype=np.float64)
+    spread = None if sd is None else np.asarray(sd, dtype=np.float64)
+    words = []
+    for i in range(len(axis_names)):
+        for j in range(i + 1, len(axis_names)):
+            if abs(c[i, j]) >= WORDS_ABOVE:
+                a, b = axis_names[i], axis_names[j]
+                along = f"{a} + {b}" if c[i, j] > 0 else f"{a} − {b}"
+                error = "" if spread is None or not np.isfinite(spread[i, j]) else f" ± {spread[i, j]:.3f}"
+                value = f"{c[i, j]:+.3f}{error}" if error else f"{c[i, j]:+.2f}"
+                words.append(f"{a} and {b} correlated {value}: the valley runs along {along}")
+    return words
+
+
 def describe_coupling(coupling: Coupling, axis_names: Sequence[str]) -> str:
     """The coupling in figures: the optimum, the 1-D widths, the correlation of every pair of axes, the peak."""
     if isinstance(coupling, BeamCoupling):
@@ -423,6 +450,7 @@ def describe_coupling(coupling: Coupling, axis_names: Sequence[str]) -> str:
     lines.append("        " + "".join(f"{n:>9}" for n in axis_names))
     for name, row in zip(axis_names, correlation, strict=True):
         lines.append(f"  {name:<6}" + "".join(f"{v:>9.4f}" for v in row))
+    lines += [f"  {w}" for w in coupling_words(correlation, axis_names)] or ["  no pair of axes is coupled"]
     return "\n".join(lines)
 
 

@@ -40,6 +40,9 @@ class AxisFit:
     width_normalised: float
     scan_min_steps: float
     scan_max_steps: float
+    #: The fit's standard errors of the centre and the width (steps): its covariance, scaled by the residuals.
+    centre_sd_steps: float = float("nan")
+    width_sd_steps: float = float("nan")
 
 
 def load_scan_csv(path: str | Path) -> Scan:
@@ -81,9 +84,10 @@ def fit_scan(positions_steps: ArrayLike, power_w: ArrayLike) -> AxisFit:
         raise DataFileError("a scan must span more than one position and show a power change")
     s = (x - x_min) / (x_max - x_min)
     y = (p - p_min) / (p_max - p_min)
-    (centre, width), _ = curve_fit(_unit_gaussian, s, y, p0=(0.5, 0.1))
+    (centre, width), covariance = curve_fit(_unit_gaussian, s, y, p0=(0.5, 0.1))
     width = abs(float(width))
     span = x_max - x_min
+    sd = np.sqrt(np.clip(np.diag(covariance), 0.0, None)) * span if np.all(np.isfinite(covariance)) else [np.nan] * 2
     return AxisFit(
         centre_steps=x_min + float(centre) * span,
         width_steps=width * span,
@@ -91,6 +95,8 @@ def fit_scan(positions_steps: ArrayLike, power_w: ArrayLike) -> AxisFit:
         width_normalised=width,
         scan_min_steps=x_min,
         scan_max_steps=x_max,
+        centre_sd_steps=float(sd[0]),
+        width_sd_steps=float(sd[1]),
     )
 
 

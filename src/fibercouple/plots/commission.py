@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike
 
+from fibercouple.optics.beam import correlation_of
 from fibercouple.plots.power_curves import plt, save_figure
 
 
@@ -49,15 +50,18 @@ def plot_play(zones: Mapping[str, Sequence[float]], path: str | Path) -> Path:
 
 
 def plot_coupling(precision: ArrayLike, names: Sequence[str], path: str | Path) -> Path:
-    """The precision matrix Λ (unit diagonal) with its values: how strongly each pair of axes is coupled."""
-    matrix = np.asarray(precision, dtype=float)
+    """The correlation of each pair of axes (from the precision matrix Λ), with its values.
+
+    The project's sign, as ``testbed show`` and ``calibrate`` print it: positive, the valley runs along the sum.
+    """
+    matrix = correlation_of(precision)
     fig, ax = plt.subplots(figsize=(3.6, 3.2))
     image = ax.imshow(matrix, cmap="RdBu_r", vmin=-1, vmax=1)
     for (i, j), value in np.ndenumerate(matrix):
         ax.text(j, i, f"{value:.2f}", ha="center", va="center", fontsize=8)
     ax.set_xticks(range(len(names)), names)
     ax.set_yticks(range(len(names)), names)
-    ax.set_title("coupling Λ (σ units)", fontsize=9)
+    ax.set_title("correlation of the axes (+: valley along the sum)", fontsize=9)
     fig.colorbar(image, ax=ax, shrink=0.8)
     return save_figure(fig, path)
 

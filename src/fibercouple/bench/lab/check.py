@@ -27,6 +27,7 @@ class CheckReport:
     ok: bool = True
     problems: list[str] = field(default_factory=list)
     responses: dict[str, float] = field(default_factory=dict)  # axis → largest |ΔP| of its wiggle
+    input_power_w: float | None = None  # the laser power at the fiber, from the reference meter's calibration
 
     def fail(self, message: str) -> None:
         """Record a problem; the check then fails."""
@@ -110,6 +111,7 @@ def _check_devices(bench: LabBench, cfg: Config, report: CheckReport, echo: Call
         )
         return
     efficiency = bench.read_power()
+    report.input_power_w = bench.input_power_w(reference)
     echo(
         f"  reference {reference:.4g} W → input power {bench.input_power_w(reference):.4g} W; fiber efficiency "
         f"{efficiency:.3f}"

@@ -32,6 +32,9 @@ class ControllerKind:
     :param channels: the motors one controller drives (one moving at a time); 1 = one axis, no channel setting.
     :param needs_connection: whether ``connection`` must be given (an 8742 has no serial port of its own).
     :param chains: whether controllers of this kind share a connection as a daisy chain, told apart by ``address``.
+    :param step_nm: the actuator travel of one step (nm), nominal: what the reports convert steps to µm with
+        (None: not known for the kind).
+    :param step_source: where ``step_nm`` comes from, for the report.
     """
 
     name: str
@@ -40,14 +43,29 @@ class ControllerKind:
     channels: int = 1
     needs_connection: bool = False
     chains: bool = False
+    step_nm: float | None = None
+    step_source: str = ""
 
 
 #: The built-in kinds, in the order the errors list them.
 BUILT_IN: dict[str, ControllerKind] = {
     k.name: k
     for k in (
-        ControllerKind("kst101", "KST101", "fibercouple.bench.lab.devices.kinesis:open_axes"),
-        ControllerKind("kim101", "KIM101", "fibercouple.bench.lab.devices.piezo:open_axes", channels=4),
+        ControllerKind(
+            "kst101",
+            "KST101",
+            "fibercouple.bench.lab.devices.kinesis:open_axes",
+            step_nm=1e6 / 2_184_533.33,
+            step_source="a KST101 microstep of a Z8/ZFS actuator, 2 184 533 per mm",
+        ),
+        ControllerKind(
+            "kim101",
+            "KIM101",
+            "fibercouple.bench.lab.devices.piezo:open_axes",
+            channels=4,
+            step_nm=20.0,
+            step_source="a PIA piezo-inertia step, nominal (it varies by direction and load)",
+        ),
         ControllerKind(
             "picomotor8742",
             "8742",
@@ -55,6 +73,8 @@ BUILT_IN: dict[str, ControllerKind] = {
             channels=4,
             needs_connection=True,
             chains=True,
+            step_nm=30.0,
+            step_source="a Picomotor step, nominal (below 30 nm; it varies by direction and load)",
         ),
     )
 }
