@@ -1,6 +1,6 @@
 """``fibercouple commission`` on the emulated table: each stage's table and wall time, and the fit against the truth.
 
-Usage: python benchmarks/commission.py [--velocity 10000] [--scan-points 41] [--play-repeats 20] [--tries 10]
+Usage: python benchmarks/commission.py [--velocity 10000] [--scan-points 41] [--play-repeats 20] [--tries 30]
                                        [--agent none|pretrained] [--table-steps 2000] [--seed 0]
                                        [--out benchmarks/results/commission.json]
 
@@ -9,7 +9,8 @@ mirrors coupled at ρ 0.6, 0.05 % meter noise) behind the real drivers on loopba
 ``--velocity`` steps/s. The script commissions it with the command's defaults (or the counts given), then prints and
 saves the table time and wall time of every stage, and each figure the testbed stage wrote beside the emulator's
 true optics: widths (relative error), the precision matrix (largest absolute error), the amplitude, the meter noise
-(the efficiency's relative noise is √2 times each meter's, fiber and reference) and the play of each axis.
+(the efficiency's relative noise is √2 times each meter's, fiber and reference) and the play of each axis. The
+command's own lines go to ``<out>.log`` and the folder to ``--keep`` (default: a temporary folder).
 """
 
 from __future__ import annotations
@@ -32,7 +33,8 @@ def main() -> None:
     parser.add_argument("--velocity", type=float, default=10_000.0)
     parser.add_argument("--scan-points", type=int, default=41)
     parser.add_argument("--play-repeats", type=int, default=20)
-    parser.add_argument("--tries", type=int, default=10)
+    parser.add_argument("--tries", type=int, default=30)
+    parser.add_argument("--keep", type=Path, default=None, help="where the commissioning folder stays")
     parser.add_argument("--agent", default="none")
     parser.add_argument("--table-steps", type=int, default=2000)
     parser.add_argument("--seed", type=int, default=0)
@@ -55,11 +57,15 @@ def main() -> None:
     )  # fmt: skip
     plays = [a.play_steps for a in lab.table.axes]
     t0 = time.monotonic()
+    lines: list[str] = []
     with tempfile.TemporaryDirectory() as tmp:
+        where = args.keep if args.keep is not None else Path(tmp) / "commission"
         try:
-            folder = commission(cfg, Path(tmp) / "commission", options, echo=lambda line: None)
+            folder = commission(cfg, where, options, echo=lines.append)
         finally:
             lab.close()
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.with_suffix(".log").write_text("\n".join(lines) + "\n")
         tb = load_config(folder.path / "testbed.toml").testbed
         stages = {n: {"table_s": r.table_s, "wall_s": r.wall_s, "moves": r.moves} for n, r in folder.stages.items()}
         deploy = folder.results("deploy")["contenders"]
@@ -89,10 +95,13 @@ def main() -> None:
             k: {
                 "reached": v["reached"],
                 "first_episode_success": v["first_episode_success"],
+                "first_episode": v.get("first_episode"),
+                "passed": v["passed"],
                 "median_steps": v["steps_to_goal"]["median"],
             }
             for k, v in deploy.items()
         },
+        "correlation_sd_max": float(np.nanmax(couple["correlation_sd"])) if couple.get("correlation_sd") else None,
         "agent": {
             "agent": agent.get("agent"),
             "table_steps": agent.get("table_steps"),
@@ -119,7 +128,12 @@ def main() -> None:
         f"{len(c['dithers'])} dithers broken; longest stretch without a gain {c['longest_without_gain']} moves"
     )
     for name, figures in result["deploy"].items():
-        print(f"deploy {name}: reached {figures['reached']:.0%}, first episode {figures['first_episode_success']:.0%}")
+        first = figures["first_episode"]
+        print(
+            f"deploy {name}: reached {figures['reached']:.0%}, first episode {first['successes']}/{first['tries']} "
+            f"(95 % interval {first['low95']:.0%}–{first['high95']:.0%}), passed {figures['passed']}"
+        )
+    print(f"correlation, largest standard error: {result['correlation_sd_max']}")
     for test in result["agent"]["tests"]:
         print(
             f"agent after {test['table_steps']} table steps: reached {test['reached']:.0%}, first episode "

@@ -121,8 +121,10 @@ def _beam_testbed(sections: dict[str, Any], beam_config: Path | None, coupling_f
         typer.echo(
             f"  note: {', '.join(flipped)} have opposite signs in the optics and on the table: one axis of each pair "
             "counts the other way in --beam-config than on the table (a mount turned round, a motor's direction "
-            "reversed), or the table's geometry is not the one described"
+            "reversed), or the table's geometry is not the one described; the gaussian testbed with the measured "
+            "precision (--model gaussian, or commission's my-table.toml) is the closer copy"
         )
+        return
     if fit.worst_difference > COUPLING_NOTE_ABOVE:
         typer.echo(
             f"  note: the measured coupling differs from the optics' by up to {fit.worst_difference:.2f}: two mirrors "
