@@ -205,3 +205,31 @@ def test_a_config_file_that_is_not_utf8_or_not_toml_is_refused_with_a_sentence(t
     broken.write_text("[env\np_goal = 0.9\n")
     with pytest.raises(ConfigError, match=r"broken\.toml is not valid TOML"):
         load_config(broken, [])
+
+
+def test_a_thorlabs_meter_is_written_without_scpi_keys_and_round_trips_through_config_show(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from fibercouple.cli import app
+    from fibercouple.config import config_to_dict
+    from fibercouple.errors import ConfigError
+
+    meters = (
+        "lab.fiber_meter={kind='thorlabs-pm', resource='USB0::1::INSTR', serial='P1'}",
+        "lab.reference_meter={kind='scpi', resource='TCPIP::h::5025::SOCKET', serial='D2', model='34461A', "
+        "query='MEAS:VOLT:DC?', scale=0.002}",
+    )
+    cfg = load_config(None, list(meters))
+    data = config_to_dict(cfg)["lab"]
+    assert not {"query", "setup", "scale", "offset"} & set(data["fiber_meter"])  # none of an scpi meter's keys
+    assert data["reference_meter"]["query"] == "MEAS:VOLT:DC?" and data["reference_meter"]["scale"] == 0.002
+    path = tmp_path / "table.toml"
+    shown = CliRunner().invoke(app, ["config", "show", *[f"--set={m}" for m in meters]])
+    assert shown.exit_code == 0, shown.output
+    path.write_text(shown.output)
+    assert load_config(path) == cfg  # what `config show` prints loads back as the same configuration
+    assert "MEAS:VOLT:DC?" in shown.output and shown.output.count("query") == 1
+    # The query it is read with anyway is taken; any other scpi key is refused with what to do.
+    assert load_config(None, [meters[0].replace("serial='P1'", "serial='P1', query='MEAS:POW?'")])
+    with pytest.raises(ConfigError, match='scale is a setting of kind = "scpi": remove scale'):
+        load_config(None, [meters[0].replace("serial='P1'", "serial='P1', scale=2.0")])
