@@ -57,8 +57,6 @@ def evaluations_in(folder: Path, prefix: str = "") -> list[dict[str, Any]]:
         data = read_json(folder, name)
         if not isinstance(data, dict):
             continue
-        steps = field_of(data, "steps_to_goal", dict, {})
-        seconds = field_of(data, "seconds_to_goal", dict, {})
         png = name.removesuffix(".json") + ".png"
         out.append(
             {
@@ -67,17 +65,24 @@ def evaluations_in(folder: Path, prefix: str = "") -> list[dict[str, Any]]:
                 "goal": finite(data.get("goal")),
                 "tries": data.get("tries") if isinstance(data.get("tries"), int) else None,
                 "episodes": data.get("episodes") if isinstance(data.get("episodes"), int) else None,
-                "reached": finite(data.get("reached")),
-                "first_episode_success": finite(data.get("first_episode_success")),
-                "p_goal": finite(data.get("p_goal")),
+                **_figures(data),
                 "p_fail": finite(data.get("p_fail")),
-                "median_steps": finite(steps.get("median")),
-                "median_seconds": finite(seconds.get("median")),
                 "file": prefix + name,
                 "figure": prefix + png if regular_file(folder, png) is not None else None,
             }
         )
     return out
+
+
+def _figures(data: dict[str, Any]) -> dict[str, float | None]:
+    """The headline figures of a result of ``evaluate`` or a contender of ``compare`` (None where missing)."""
+    return {
+        "reached": finite(data.get("reached")),
+        "first_episode_success": finite(data.get("first_episode_success")),
+        "p_goal": finite(data.get("p_goal")),
+        "median_steps": finite(field_of(data, "steps_to_goal", dict, {}).get("median")),
+        "median_seconds": finite(field_of(data, "seconds_to_goal", dict, {}).get("median")),
+    }
 
 
 def summarise_evaluations(entry: Entry) -> None:
@@ -100,17 +105,11 @@ def _contenders(data: dict[str, Any]) -> list[dict[str, Any]]:
     for item in field_of(data, "contenders", list, []):
         if not isinstance(item, dict):
             continue
-        steps = field_of(item, "steps_to_goal", dict, {})
-        seconds = field_of(item, "seconds_to_goal", dict, {})
         rows.append(
             {
                 "name": str(item.get("name")),
                 "kind": str(item.get("kind")),
-                "reached": finite(item.get("reached")),
-                "first_episode_success": finite(item.get("first_episode_success")),
-                "p_goal": finite(item.get("p_goal")),
-                "median_steps": finite(steps.get("median")),
-                "median_seconds": finite(seconds.get("median")),
+                **_figures(item),
                 "deferred": finite(item.get("deferred")),
             }
         )
