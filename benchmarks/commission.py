@@ -77,7 +77,7 @@ def main() -> None:
     true_precision = np.asarray(truth.precision if truth.precision is not None else np.eye(len(plays)))
     play = [folder.results("play")["axes"][a]["median_steps"] for a in truth.axis_names]
     result = {
-        "options": vars(args) | {"out": str(args.out)},
+        "options": vars(args) | {"out": str(args.out), "keep": None if args.keep is None else str(args.keep)},
         "stages": stages,
         "wall_s": time.monotonic() - t0,
         "width_error": (np.asarray(tb.width_steps) / np.asarray(truth.width_steps) - 1).tolist(),

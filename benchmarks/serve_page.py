@@ -76,7 +76,9 @@ def main() -> None:
         train.wait()
         hold = start(
             ["hold", "--aligner", "quadratic", "--config", str(ROOT / "examples" / "testbed-drifting.toml"),
-             "--duration", "24000h", "--out", str(runs / "hold-week")],
+             "--duration", "24000h", "--out", str(runs / "hold-week"),
+             # Room for a fortnight: the default window's m1x is used up by the drift in about 7.2 days.
+             "--set", "safety.window_max_steps=9e6"],
             Path(tmp) / "hold.log",
         )  # fmt: skip
         port = free_port()
