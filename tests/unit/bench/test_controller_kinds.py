@@ -100,3 +100,11 @@ def test_opening_the_table_checks_the_kinds_before_it_locks_anything(monkeypatch
     lab = Config().lab.model_copy(update={"actuators": _lab("{name='m1x', kind='kim101', serial='9'}").actuators})
     with pytest.raises(ConfigError, match="needs its channel"):
         bench.open_lab_bench(lab)
+
+
+def test_each_built_in_kind_states_its_step_and_where_it_comes_from() -> None:
+    steps = {name: (kind.step_nm, kind.step_source) for name, kind in kinds.BUILT_IN.items()}
+    assert steps["kst101"][0] == pytest.approx(0.4578, abs=1e-4)  # 2 184 533 microsteps per mm of a Z8/ZFS
+    assert "2 184 533 per mm" in steps["kst101"][1]
+    assert steps["kim101"][0] == 20.0 and steps["picomotor8742"][0] == 30.0
+    assert all("nominal" in source for name, (_, source) in steps.items() if name != "kst101")

@@ -52,3 +52,23 @@ def test_a_dark_probe_or_a_valley_is_refused() -> None:
     valley = np.exp(0.5 * (points**2).sum(axis=1))  # a minimum, not a peak
     with pytest.raises(CurvatureError, match="not positive definite"):
         fit_curvature(points, valley)
+
+
+def test_the_coupling_comes_with_standard_errors_that_cover_the_truth_and_shrink_with_less_noise() -> None:
+    from fibercouple.optics.beam import correlation_of
+
+    precision = np.eye(4)
+    precision[0, 2] = precision[2, 0] = precision[1, 3] = precision[3, 1] = -0.6
+    points = probe_points(4)
+    clean = 0.92 * np.exp(-0.5 * np.einsum("ij,jk,ik->i", points, precision, points))
+    spreads = []
+    for noise in (0.003, 0.0003):
+        rng = np.random.default_rng(5)
+        fit = fit_curvature(points, clean * (1 + noise * rng.normal(size=len(points))))
+        assert fit.precision_sd is not None and fit.correlation_sd is not None
+        error = np.abs(correlation_of(fit.precision) - correlation_of(precision))
+        assert np.all(error <= 4 * fit.correlation_sd + 1e-12)  # the truth within four standard errors
+        spreads.append(float(fit.correlation_sd[0, 2]))
+    assert spreads[1] < spreads[0] / 5  # ten times less noise, ten times smaller errors (roughly)
+    exact = fit_curvature(points, clean)
+    assert exact.correlation_sd is not None and np.nanmax(exact.correlation_sd) < 1e-8
