@@ -15,8 +15,8 @@ from numpy.typing import NDArray
 
 from fibercouple.config import BeamConfig, Config
 from fibercouple.errors import ConfigError
-from fibercouple.optics.beam import correlation_of
 from fibercouple.optics.calibration import calibrate_beam
+from fibercouple.optics.correlation import correlation_of
 
 #: A measured coupling further than this from the optics' (in correlation) is worth a note.
 COUPLING_NOTE_ABOVE = 0.1

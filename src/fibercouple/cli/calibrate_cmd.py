@@ -82,7 +82,7 @@ def _beam_testbed(sections: dict[str, Any], beam_config: Path | None, coupling_f
 
     from fibercouple.bench.testbed_fit import COUPLING_NOTE_ABOVE, beam_testbed
     from fibercouple.config import Config, load_config
-    from fibercouple.optics.beam import WORDS_ABOVE, coupling_words
+    from fibercouple.optics.correlation import WORDS_ABOVE, coupling_words
 
     base = load_config(beam_config, []) if beam_config is not None else Config()
     measured = load_config(coupling_from, []).testbed.precision if coupling_from is not None else None

@@ -25,8 +25,8 @@ from fibercouple.commission.folder import STAGE_TITLES, STAGES
 from fibercouple.commission.learn import PASS_FIRST_EPISODE
 from fibercouple.commission.measure import ALIGNER_STATE
 from fibercouple.commission.testbed import TABLE_FILE, TESTBED_FILE
-from fibercouple.optics.beam import correlation_of, coupling_words
 from fibercouple.optics.calibration import load_scan_csv
+from fibercouple.optics.correlation import correlation_of, coupling_words
 from fibercouple.plots.commission import plot_align_trace, plot_coupling, plot_play, plot_scans
 
 

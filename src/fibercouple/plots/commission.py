@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike
 
-from fibercouple.optics.beam import correlation_of
+from fibercouple.optics.correlation import correlation_of
 from fibercouple.plots.power_curves import plt, save_figure
 
 

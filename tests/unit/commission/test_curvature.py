@@ -55,7 +55,7 @@ def test_a_dark_probe_or_a_valley_is_refused() -> None:
 
 
 def test_the_coupling_comes_with_standard_errors_that_cover_the_truth_and_shrink_with_less_noise() -> None:
-    from fibercouple.optics.beam import correlation_of
+    from fibercouple.optics.correlation import correlation_of
 
     precision = np.eye(4)
     precision[0, 2] = precision[2, 0] = precision[1, 3] = precision[3, 1] = -0.6

@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 
 from fibercouple.cli import app
 from fibercouple.episodes.evaluation import wilson_interval
-from fibercouple.optics.beam import correlation_of, coupling_words
+from fibercouple.optics.correlation import correlation_of, coupling_words
 
 NAMES = ("m1x", "m1y", "m2x", "m2y")
 

@@ -1,0 +1,47 @@
+"""How strongly each pair of axes is coupled, in the project's one convention: the correlation, with its sign.
+
+The correlation is that of the Gaussian model's covariance (the inverse of the precision matrix Λ, scaled to a unit
+diagonal). ``testbed show``, ``calibrate`` and the commissioning report all give it so, with the valley of the
+landscape in words.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+
+def correlation_of(precision: ArrayLike) -> NDArray[np.float64]:
+    """The correlation matrix of a Gaussian model of precision ``precision`` (σ units): how each pair is coupled."""
+    cov = np.linalg.inv(np.asarray(precision, dtype=np.float64))
+    d = np.sqrt(np.diag(cov))
+    return np.asarray(cov / np.outer(d, d))
+
+
+#: A correlation smaller than this is not worth a sentence.
+WORDS_ABOVE = 0.05
+
+
+def coupling_words(correlation: ArrayLike, axis_names: Sequence[str], sd: ArrayLike | None = None) -> list[str]:
+    """Each coupled pair of axes in words, in the project's one convention (the correlation, with its sign).
+
+    The correlation is that of the Gaussian's covariance (the inverse of the precision matrix Λ, scaled to a unit
+    diagonal): positive, the power stays up when both axes move the same way, so the valley of the landscape runs
+    along their sum; negative, along their difference. A precision entry Λᵢⱼ has the opposite sign.
+
+    :param sd: the correlation's standard errors, given beside each value (``+0.60 ± 0.01``).
+    """
+    c = np.asarray(correlation, dtype=np.float64)
+    spread = None if sd is None else np.asarray(sd, dtype=np.float64)
+    words = []
+    for i in range(len(axis_names)):
+        for j in range(i + 1, len(axis_names)):
+            if abs(c[i, j]) >= WORDS_ABOVE:
+                a, b = axis_names[i], axis_names[j]
+                along = f"{a} + {b}" if c[i, j] > 0 else f"{a} − {b}"
+                error = "" if spread is None or not np.isfinite(spread[i, j]) else f" ± {spread[i, j]:.3f}"
+                value = f"{c[i, j]:+.3f}{error}" if error else f"{c[i, j]:+.2f}"
+                words.append(f"{a} and {b} correlated {value}: the valley runs along {along}")
+    return words
