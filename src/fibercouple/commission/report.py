@@ -349,9 +349,14 @@ def _units_text(ctx: StageContext, step_nm: list[float | None]) -> str:
     given = (
         f" The input power at the check: {power * 1e3:.3g} mW (lab.calibration_slope and _offset_w)." if power else ""
     )
+    tilt = ""
+    beam = ctx.cfg.testbed.beam
+    if ctx.cfg.testbed.model == "beam" and beam is not None:  # the optics are described: a step is also a tilt
+        tilts = ", ".join(f"{n} {t:.4g} nrad" for n, t in zip(ctx.axis_names, beam.tilt_per_step_nrad, strict=True))
+        tilt = f" With the optics of [testbed.beam], one step tilts its mirror by {tilts}."
     return (
         "Units: one step is taken as this much actuator travel — " + "; ".join(parts) + f". The safety window: "
-        f"{window}.{given} Figures are given with their standard errors (±) where a fit has them."
+        f"{window}.{tilt}{given} Figures are given with their standard errors (±) where a fit has them."
     )
 
 

@@ -34,3 +34,13 @@ def test_steps_are_given_in_um_and_mm_by_each_axis_kind_and_the_power_in_mw() ->
     assert report._mw(ctx, 0.8) == " (10 mW of 12.5 mW)"
     assert report._mw(_ctx(["kst101"] * 4, None), 0.9) == ""  # no input measured: the efficiency alone
     assert report._pm(11_993.4, 2.6) == "11993 ± 3" and report._pm(11_993.4, None) == "11993"
+
+
+def test_with_the_optics_described_a_step_is_also_a_tilt() -> None:
+    ctx = _ctx(["kst101"] * 4, input_w=None)
+    ctx.cfg = load_config(
+        None, ["testbed.model='beam'", "testbed.beam={tilt_per_step_nrad=[8.271, 5.181, 7.785, 5.558]}"]
+    )
+    text = report._units_text(ctx, [0.458] * 4)
+    assert "one step tilts its mirror by m1x 8.271 nrad, m1y 5.181 nrad, m2x 7.785 nrad, m2y 5.558 nrad" in text
+    assert "tilts" not in report._units_text(_ctx(["kst101"] * 4, None), [0.458] * 4)
