@@ -144,11 +144,11 @@ def travel_of(
 
 
 def travel_words(travel: Travel) -> str:
-    """The tightest axis for the status line: ``m1x 31 % travel, 6.1 d at +2.4 steps/s``."""
+    """The tightest axis for the status line: ``m1x 31% travel, 6.1 d at +8640 steps/h``."""
     k = travel.tightest
     text = f"{travel.axis_names[k]} {travel.share_left[k]:.0%} travel"
     if math.isfinite(travel.seconds_left[k]) and travel.drift is not None:
-        text += f", {duration_words(travel.seconds_left[k])} at {travel.drift.rate_steps_per_s[k]:+.2g} steps/s"
+        text += f", {duration_words(travel.seconds_left[k])} at {travel.drift.rate_steps_per_s[k] * 3600:+.0f} steps/h"
     return text
 
 
