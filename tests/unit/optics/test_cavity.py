@@ -1,0 +1,91 @@
+"""The cavity's eigenmode and the decomposition of a beam into its modes, against closed forms; its scanned trace."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fibercouple.optics.cavity import (
+    BeamAtWaist,
+    Cavity,
+    hermite_gauss,
+    matching_from_trace,
+    mode_amplitudes,
+    mode_powers,
+    scan_trace,
+)
+
+#: A near-symmetric cavity, non-degenerate in its low orders: 20 cm, mirrors of 50 cm and 1 m.
+CAVITY = Cavity(length_m=0.2, r1_m=0.5, r2_m=1.0, finesse=300.0)
+
+
+def test_the_eigenmode_of_a_symmetric_cavity_is_the_textbook_one() -> None:
+    length, radius = 0.1, 0.25
+    cavity = Cavity(length, radius, radius, 100.0)
+    g = 1 - length / radius
+    # Symmetric: w0² = (λ/2π)·√(L(2R − L)), the waist in the middle, Δ = arccos(g)/π.
+    assert cavity.waist_m**2 == pytest.approx(1064e-9 / (2 * math.pi) * math.sqrt(length * (2 * radius - length)))
+    assert cavity.waist_from_mirror1_m == pytest.approx(length / 2)
+    assert cavity.mode_spacing_fsr == pytest.approx(math.acos(g) / math.pi)
+    assert Cavity(0.1, math.inf, 0.5, 100.0).waist_from_mirror1_m == pytest.approx(0.0)  # a flat mirror holds the waist
+
+
+@pytest.mark.parametrize(("r1", "r2"), [(0.1, 0.1), (0.05, 1.0), (math.inf, math.inf)])
+def test_an_unstable_cavity_is_refused_with_its_g_product(r1: float, r2: float) -> None:
+    with pytest.raises(ValueError, match=r"g1·g2 = .*outside \(0, 1\): it is not stable"):
+        Cavity(0.2, r1, r2, 100.0)
+
+
+def test_the_hermite_gauss_functions_are_orthonormal() -> None:
+    x = np.linspace(-5e-3, 5e-3, 8001)
+    modes = hermite_gauss(12, x, 4e-4)
+    gram = modes @ modes.T * (x[1] - x[0])
+    assert np.allclose(gram, np.eye(13), atol=1e-9)
+
+
+def _shares(beam: BeamAtWaist, order_max: int = 20) -> np.ndarray:
+    return np.abs(mode_amplitudes(CAVITY, beam, order_max)) ** 2
+
+
+def test_a_displacement_or_a_tilt_alone_puts_a_poisson_share_into_each_order() -> None:
+    w0 = CAVITY.waist_m
+    orders = np.arange(21)
+    for xi, beam in (
+        (0.3**2, BeamAtWaist(w0, offset_m=0.3 * w0)),
+        (0.5, BeamAtWaist(w0, tilt_rad=math.sqrt(0.5) * 1064e-9 / (math.pi * w0))),
+    ):
+        poisson = np.exp(-xi) * xi**orders / np.array([math.factorial(n) for n in orders])
+        assert np.allclose(_shares(beam), poisson, atol=1e-9)
+
+
+def test_a_waist_mismatch_feeds_the_even_orders_and_conserves_the_power() -> None:
+    w0 = CAVITY.waist_m
+    for s in (0.7, 1.3, 2.0):
+        shares = _shares(BeamAtWaist(s * w0), order_max=40)
+        assert shares[0] == pytest.approx(2 * s / (1 + s**2), abs=1e-9)
+        assert np.all(shares[1::2] < 1e-12) and shares[2] > 0  # the bullseye: HG2, never HG1
+        assert shares.sum() == pytest.approx(1.0, abs=1e-6)
+    z = 0.8 * CAVITY.rayleigh_m  # the right size, its waist 0.8 z_R past the plane
+    assert _shares(BeamAtWaist(w0, waist_after_m=z))[0] == pytest.approx(
+        1 / math.sqrt(1 + (z / (2 * CAVITY.rayleigh_m)) ** 2), abs=1e-9
+    )
+
+
+def test_the_trace_peaks_at_the_gouy_offsets_with_the_decomposition_heights() -> None:
+    w0 = CAVITY.waist_m
+    powers = mode_powers(CAVITY, BeamAtWaist(0.85 * w0, offset_m=0.25 * w0), BeamAtWaist(w0, tilt_rad=2e-5))
+    detuning, signal = scan_trace(powers, CAVITY.mode_spacing_fsr, CAVITY.finesse, samples=8192)
+    spacing = CAVITY.mode_spacing_fsr
+    orders = np.add.outer(np.arange(7), np.arange(7))
+    for order in range(4):
+        at = ((order * spacing - detuning[0]) % 1.0) + detuning[0]
+        k = int(np.argmin(np.abs(detuning - at)))
+        assert signal[k] == pytest.approx(powers[orders == order].sum(), abs=0.01)
+    share = matching_from_trace(detuning, signal, CAVITY.finesse)
+    assert share == pytest.approx(powers[0, 0] / powers.sum(), abs=0.01)
+    noisy = scan_trace(powers, spacing, CAVITY.finesse, samples=8192, noise=0.002, rng=np.random.default_rng(0))
+    assert matching_from_trace(*noisy, CAVITY.finesse) == pytest.approx(share, abs=0.02)
+    dark = scan_trace(np.zeros((3, 3)), spacing, CAVITY.finesse)
+    assert matching_from_trace(*dark, CAVITY.finesse) == 0.0
