@@ -125,6 +125,28 @@ def _check_one_value_per_axis(cfg: Config) -> None:
         raise ValueError(f"testbed.axis_names={tb.axis_names}: axis names must be unique")
 
 
+def _check_cavity(cfg: Config) -> None:
+    """``testbed.model = "cavity"``: six axes, the coupling from the optics, nothing drawn per episode (yet)."""
+    tb = cfg.testbed
+    if tb.model != "cavity":
+        raise ValueError("testbed.cavity describes the optics of testbed.model='cavity': set that too, or leave it out")
+    if cfg.n_axes != 6:
+        raise ValueError(
+            "testbed.model='cavity' moves two lenses and two steering mirrors: it needs 6 axes (lens1, lens2, m1x, "
+            f"m1y, m2x, m2y in testbed.axis_names), not {cfg.n_axes}"
+        )
+    if tb.precision is not None or tb.beam is not None:
+        raise ValueError(
+            "testbed.model='cavity' computes the coupling from the cavity's optics: leave testbed.precision and "
+            "testbed.beam unset"
+        )
+    if tb.randomize is not None:
+        raise ValueError(
+            "testbed.randomize draws testbeds of the fiber models; testbed.model='cavity' has no draws yet: leave "
+            "it out"
+        )
+
+
 def _check_testbed(cfg: Config) -> None:
     tb = cfg.testbed
     if any(w <= 0 for w in tb.width_steps):
@@ -135,7 +157,9 @@ def _check_testbed(cfg: Config) -> None:
                 f"testbed.step_loss_fraction={tb.step_loss_fraction}: expected fractions in [0, 0.5] (0.02 loses 2 % "
                 "of a move's steps on average)"
             )
-    if tb.model == "beam":
+    if tb.model == "cavity" or tb.cavity is not None:
+        _check_cavity(cfg)
+    elif tb.model == "beam":
         if cfg.n_axes != 4:
             raise ValueError(
                 f"testbed.model='beam' steers one beam with two mirrors: it needs 4 axes (m1x, m1y, m2x, m2y), not "

@@ -13,12 +13,13 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 from pydantic import Field, model_validator
 
+from fibercouple.config.base import _Section
+from fibercouple.config.cavity import CavityConfig
 from fibercouple.optics import paper_data
 
 if TYPE_CHECKING:
     from fibercouple.optics.actuators import StepSizeFigures
     from fibercouple.optics.coupling import Coupling
-from fibercouple.config.base import _Section
 
 
 class RandomizeConfig(_Section):
@@ -201,13 +202,18 @@ class TestbedConfig(_Section):
     __test__ = False  # not a pytest test class
 
     axis_names: list[str] = Field(default_factory=lambda: list(paper_data.AXIS_NAMES), min_length=1)
-    model: Literal["gaussian", "beam"] = Field(
+    model: Literal["gaussian", "beam", "cavity"] = Field(
         "gaussian",
         description="gaussian: the paper's fit (centres, widths, precision); beam: the efficiency computed from "
-        "[testbed.beam], the table's optics (centre_steps is where the beam is on the fiber's axis).",
+        "[testbed.beam], the table's optics (centre_steps is where the beam is on the fiber's axis); cavity: the "
+        "mode-matching of a beam into a Fabry–Pérot cavity over six axes, two lenses and two mirrors "
+        "([testbed.cavity]; centre_steps is where it is matched).",
     )
     beam: BeamConfig | None = Field(
         None, description="The optics of testbed.model = 'beam' (none: the defaults of [testbed.beam])."
+    )
+    cavity: CavityConfig | None = Field(
+        None, description="The cavity of testbed.model = 'cavity' (none: the defaults of [testbed.cavity])."
     )
     amplitude: float = Field(
         paper_data.AMPLITUDE,
@@ -290,6 +296,8 @@ class TestbedConfig(_Section):
         from fibercouple.optics.beam import BeamCoupling, BeamGeometry, modes_from_settings
         from fibercouple.optics.coupling import GaussianCoupling
 
+        if self.model == "cavity":
+            return self.cavity_coupling()
         if self.model == "gaussian":
             return GaussianCoupling(
                 amplitude=self.amplitude,
@@ -315,6 +323,30 @@ class TestbedConfig(_Section):
             geometry=geometry,
             modes=modes_from_settings([m.model_dump(exclude_none=True) for m in beam.modes]),
             crosstalk=beam.crosstalk,
+        )
+
+    def cavity_coupling(self) -> Coupling:
+        """The mode-matching of ``testbed.model = "cavity"``, from ``[testbed.cavity]``."""
+        from fibercouple.optics.cavity import Cavity, CavityCoupling, CavityOptics
+
+        c = self.cavity or CavityConfig()
+        mm = 1e-3
+        cavity = Cavity(c.length_mm * mm, c.r1_mm * mm, c.r2_mm * mm, c.finesse, c.wavelength_nm * 1e-9)
+        optics = CavityOptics(
+            cavity,
+            lens1_focal_m=c.lens1_focal_mm * mm,
+            lens2_focal_m=c.lens2_focal_mm * mm,
+            lens_gap_m=c.lens_gap_mm * mm,
+            lens2_to_mirror1_m=c.lens2_to_mirror1_mm * mm,
+            mirror_gap_m=c.mirror_gap_mm * mm,
+            mirror2_to_cavity_m=c.mirror2_to_cavity_mm * mm,
+        )
+        return CavityCoupling(
+            self.amplitude,
+            np.asarray(self.centre_steps, dtype=np.float64),
+            optics,
+            c.lens_step_um * 1e-6,
+            np.asarray(c.tilt_per_step_nrad) * 1e-9,
         )
 
     def step_loss_fractions(self, n_axes: int) -> list[float]:

@@ -36,7 +36,7 @@ import numpy as np
 from numpy.polynomial import hermite as herm
 from numpy.typing import ArrayLike, NDArray
 
-from fibercouple.optics.correlation import correlation_of, coupling_words
+from fibercouple.optics.correlation import EquivalentGaussian, coupling_words, curvature_gaussian
 from fibercouple.optics.coupling import Coupling, GaussianCoupling
 
 
@@ -184,26 +184,6 @@ def laguerre_as_hermite(p: int, l: int) -> dict[tuple[int, int], complex]:  # no
 
 
 @dataclass(frozen=True)
-class EquivalentGaussian:
-    """The paper's Gaussian model that matches a coupling's curvature at its optimum (see :mod:`.coupling`).
-
-    :param centre_steps: the optimum (steps). :param width_steps: σ per axis, as a 1-D scan through it shows it.
-    :param precision: Λ in σ units (unit diagonal): the coupling of the axes.
-    :param amplitude: the efficiency at the optimum.
-    """
-
-    centre_steps: NDArray[np.float64]
-    width_steps: NDArray[np.float64]
-    precision: NDArray[np.float64]
-    amplitude: float
-
-    @property
-    def correlation(self) -> NDArray[np.float64]:
-        """The correlation matrix of the equivalent Gaussian (the inverse of Λ, rescaled to a unit diagonal)."""
-        return correlation_of(self.precision)
-
-
-@dataclass(frozen=True)
 class BeamCoupling:
     """Coupling efficiency of the beam described by ``geometry`` and ``modes`` (see the module docstring).
 
@@ -314,23 +294,8 @@ class BeamCoupling:
 
     def equivalent_gaussian(self, rel_step: float = 1e-3) -> EquivalentGaussian:
         """The Gaussian with this coupling's curvature of ``−ln η`` at its optimum (finite differences)."""
-        centre = self.optimum_steps()
         scales = 1.0 / np.abs(self.tilt_per_step_rad) * self.geometry.fiber_mode_radius_m / self.geometry.focal_m
-        h = rel_step * scales
-        peak = float(self.efficiency(centre))
-
-        def f(delta: NDArray[np.float64]) -> float:
-            return -math.log(max(float(self.efficiency(centre + delta)), 1e-300))
-
-        hessian = np.zeros((4, 4))
-        for i in range(4):
-            for j in range(i, 4):
-                ei, ej = np.eye(4)[i] * h[i], np.eye(4)[j] * h[j]
-                value = (f(ei + ej) - f(ei - ej) - f(ej - ei) + f(-ei - ej)) / (4 * h[i] * h[j])
-                hessian[i, j] = hessian[j, i] = value
-        width = 1.0 / np.sqrt(np.diag(hessian))
-        precision = hessian * np.outer(width, width)
-        return EquivalentGaussian(centre, width, precision, peak)
+        return curvature_gaussian(lambda x: float(self.efficiency(x)), self.optimum_steps(), rel_step * scales)
 
 
 #: How far from ``centre_steps`` the optimum is looked for, in units of the tilt that moves the focus by one fiber
@@ -397,9 +362,20 @@ def describe_coupling(coupling: Coupling, axis_names: Sequence[str]) -> str:
         eq = EquivalentGaussian(coupling.centre_steps, coupling.width_steps, lam, coupling.amplitude)
         kind = "gaussian (the paper's fit)"
     else:
-        raise TypeError(f"no description for {type(coupling).__name__}")
+        from fibercouple.optics.cavity import CavityCoupling
+
+        if not isinstance(coupling, CavityCoupling):
+            raise TypeError(f"no description for {type(coupling).__name__}")
+        eq, kind = coupling.equivalent_gaussian(), "cavity (mode-matching into its HG00, from the optics)"
     correlation, centre, width, peak = eq.correlation, eq.centre_steps, eq.width_steps, eq.amplitude
     lines = [f"testbed model: {kind}", f"  peak efficiency {peak:.4f}"]
+    cavity = getattr(getattr(coupling, "optics", None), "cavity", None)
+    if cavity is not None:
+        lines.append(
+            f"  the cavity's HG00: waist {cavity.waist_m * 1e6:.0f} µm, {cavity.waist_from_mirror1_m * 1e3:.0f} mm "
+            f"past its input mirror; transverse orders {cavity.mode_spacing_fsr:.3f} of a free spectral range apart, "
+            f"finesse {cavity.finesse:g}"
+        )
     if isinstance(coupling, BeamCoupling):
         overlap = peak / coupling.amplitude
         lines[-1] += (

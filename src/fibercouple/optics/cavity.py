@@ -29,8 +29,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy.signal import find_peaks
+
+from fibercouple.optics.correlation import EquivalentGaussian, curvature_gaussian
 
 #: Grid points of a 1-D overlap integral (the grid spans ten widths of the wider beam on either side).
 GRID_POINTS = 4096
@@ -197,3 +199,153 @@ def matching_from_trace(
     heights = found["peak_heights"]
     at_zero = np.abs(detuning_fsr[peaks]) <= linewidth
     return float(heights[at_zero].sum() / heights.sum()) if at_zero.any() else 0.0
+
+
+@dataclass(frozen=True)
+class CavityOptics:
+    """The path into the cavity: two lenses on translation stages, then two steering mirrors, then the cavity.
+
+    The input beam is the one the nominal optics match to the cavity's eigenmode exactly (the eigenmode propagated
+    back through them), so the centre of every axis is the optimum and a move of a lens or a mirror is a mismatch.
+    Distances are along the beam, in metres; the input mirror of the cavity is taken as thin (its lensing on
+    transmission is left out).
+
+    :param lens1_focal_m: the first lens' focal length; ``lens2_focal_m`` the second's.
+    :param lens_gap_m: from lens 1 to lens 2 at their stages' centres.
+    :param lens2_to_mirror1_m: from lens 2 (at its centre) to steering mirror 1.
+    :param mirror_gap_m: from steering mirror 1 to mirror 2.
+    :param mirror2_to_cavity_m: from steering mirror 2 to the cavity's input mirror.
+    """
+
+    cavity: Cavity
+    lens1_focal_m: float = 0.1
+    lens2_focal_m: float = 0.15
+    lens_gap_m: float = 0.3
+    lens2_to_mirror1_m: float = 0.15
+    mirror_gap_m: float = 0.1
+    mirror2_to_cavity_m: float = 0.2
+
+    @property
+    def mirror1_to_waist_m(self) -> float:
+        """From steering mirror 1 to the plane of the eigenmode's waist."""
+        return self.mirror_gap_m + self.mirror2_to_waist_m
+
+    @property
+    def mirror2_to_waist_m(self) -> float:
+        """From steering mirror 2 to the plane of the eigenmode's waist."""
+        return self.mirror2_to_cavity_m + self.cavity.waist_from_mirror1_m
+
+    def input_q(self) -> complex:
+        """The input beam's complex parameter just before lens 1: the eigenmode propagated back through the optics."""
+        q = complex(0.0, self.cavity.rayleigh_m)  # at the eigenmode's waist
+        q -= self.lens2_to_mirror1_m + self.mirror1_to_waist_m  # back to lens 2
+        q = 1 / (1 / q + 1 / self.lens2_focal_m)  # through lens 2 backwards
+        q -= self.lens_gap_m
+        return 1 / (1 / q + 1 / self.lens1_focal_m)
+
+    def q_at_waist(self, lens1_m: NDArray[np.float64], lens2_m: NDArray[np.float64]) -> NDArray[np.complex128]:
+        """The beam's parameter at the eigenmode's waist plane with the lenses moved by ``lens1_m``, ``lens2_m``."""
+        q: NDArray[np.complex128] = np.asarray(self.input_q() + lens1_m, dtype=np.complex128)  # to the moved lens 1
+        q = np.asarray(1 / (1 / q - 1 / self.lens1_focal_m), dtype=np.complex128)
+        q = np.asarray(q + self.lens_gap_m - lens1_m + lens2_m, dtype=np.complex128)
+        q = np.asarray(1 / (1 / q - 1 / self.lens2_focal_m), dtype=np.complex128)
+        return np.asarray(q + self.lens2_to_mirror1_m - lens2_m + self.mirror1_to_waist_m, dtype=np.complex128)
+
+
+def fundamental_share(
+    q: NDArray[np.complex128], offset_m: NDArray[np.float64], tilt_rad: NDArray[np.float64], cavity: Cavity
+) -> NDArray[np.float64]:
+    """|⟨HG0|beam⟩|² in one transverse direction, in closed form (a Gaussian integral), vectorised.
+
+    The beam ``exp(−ik(x − a)²/2q + ikθx)`` against the eigenmode ``exp(−x²/w0²)`` at its waist, both normalised:
+    ``∫exp(−Ax² + Bx + C)dx = √(π/A)·exp(B²/4A + C)``.
+    """
+    k = 2 * math.pi / cavity.wavelength_m
+    w0 = cavity.waist_m
+    q = np.asarray(q, dtype=np.complex128)
+    inverse = 1 / q
+    width2 = -cavity.wavelength_m / (math.pi * inverse.imag)  # 1/q = 1/R − iλ/(πw²)
+    a_coef = 1j * k * inverse / 2 + 1 / w0**2
+    b_coef = 1j * k * offset_m * inverse + 1j * k * tilt_rad
+    c_coef = -1j * k * offset_m**2 * inverse / 2
+    norm = np.sqrt(2 / (math.pi * width2)) * math.sqrt(2 / (math.pi * w0**2))
+    value = norm * np.abs(np.pi / a_coef) * np.abs(np.exp(b_coef**2 / (4 * a_coef) + c_coef)) ** 2
+    return np.asarray(value, dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class CavityCoupling:
+    """The mode-matching efficiency of six axes — lens 1, lens 2, m1x, m1y, m2x, m2y — into the cavity's HG00.
+
+    The :class:`~fibercouple.optics.coupling.Coupling` protocol: the env, the guard and every aligner take it as they
+    take the fiber's. ``centre_steps`` is the matched position of every axis; a lens moves ``lens_step_m`` along the
+    beam per step, a mirror tilts ``tilt_per_step_rad`` per step (its beam twice that).
+    """
+
+    amplitude: float
+    centre_steps: NDArray[np.float64]
+    optics: CavityOptics
+    lens_step_m: float
+    tilt_per_step_rad: NDArray[np.float64]  # m1x, m1y, m2x, m2y
+
+    @property
+    def n_axes(self) -> int:
+        """Six: the two lenses and the two mirrors' tilts in x and y."""
+        return 6
+
+    def _shares(self, positions_steps: ArrayLike, offset_steps: ArrayLike | None) -> NDArray[np.float64]:
+        u = np.asarray(positions_steps, dtype=np.float64) - self.optimum_steps(offset_steps)
+        q = self.optics.q_at_waist(u[..., 0] * self.lens_step_m, u[..., 1] * self.lens_step_m)
+        tilt = u[..., 2:] * self.tilt_per_step_rad
+        shares = np.ones(u.shape[:-1])
+        for first, second in ((0, 2), (1, 3)):  # x: m1x, m2x; y: m1y, m2y
+            beam_angle = 2 * (tilt[..., first] + tilt[..., second])
+            offset = 2 * tilt[..., first] * self.optics.mirror1_to_waist_m
+            offset = offset + 2 * tilt[..., second] * self.optics.mirror2_to_waist_m
+            shares = shares * fundamental_share(q, offset, beam_angle, self.optics.cavity)
+        return shares
+
+    def efficiency(self, positions_steps: ArrayLike, offset_steps: ArrayLike | None = None) -> NDArray[np.float64]:
+        """``amplitude`` × the HG00 share at ``positions_steps`` (shape ``(..., 6)``)."""
+        return np.asarray(self.amplitude * self._shares(positions_steps, offset_steps), dtype=np.float64)
+
+    def optimum_steps(self, offset_steps: ArrayLike | None = None) -> NDArray[np.float64]:
+        """The matched positions (steps), moved by ``offset_steps``."""
+        offset = np.zeros(6) if offset_steps is None else np.asarray(offset_steps, dtype=np.float64)
+        return np.asarray(self.centre_steps + offset, dtype=np.float64)
+
+    @property
+    def width_steps(self) -> NDArray[np.float64]:
+        """σ of each axis as a 1-D scan through the optimum shows it (from the curvature of log η there)."""
+        widths = []
+        for axis in range(6):
+            step = 1.0
+            for _ in range(60):  # a step where log η changes measurably, not at the float's last digits
+                probe = np.zeros(6)
+                probe[axis] = step
+                drop = -math.log(float(self._shares(self.centre_steps + probe, None)))
+                if drop > 1e-6:
+                    break
+                step *= 2
+            widths.append(step / math.sqrt(2 * drop))
+        return np.asarray(widths, dtype=np.float64)
+
+    def equivalent_gaussian(self) -> EquivalentGaussian:
+        """The Gaussian with this coupling's curvature of ``−ln η`` at the optimum: widths and the axes' coupling."""
+        steps = 1e-3 * self.width_steps
+        return curvature_gaussian(lambda x: float(self.efficiency(x)), self.optimum_steps(), steps)
+
+    def powers(self, positions_steps: ArrayLike, order_max: int = 6) -> NDArray[np.float64]:
+        """The share in each HGₘₙ at ``positions_steps`` (one position): what a scanned cavity shows."""
+        u = np.asarray(positions_steps, dtype=np.float64) - self.centre_steps
+        q = complex(self.optics.q_at_waist(np.array(u[0] * self.lens_step_m), np.array(u[1] * self.lens_step_m)))
+        rayleigh = q.imag
+        waist = math.sqrt(self.optics.cavity.wavelength_m * rayleigh / math.pi)
+        tilt = u[2:] * self.tilt_per_step_rad
+        beams = []
+        for first, second in ((0, 2), (1, 3)):
+            offset = (
+                2 * tilt[first] * self.optics.mirror1_to_waist_m + 2 * tilt[second] * self.optics.mirror2_to_waist_m
+            )
+            beams.append(BeamAtWaist(waist, -q.real, float(offset), float(2 * (tilt[first] + tilt[second]))))
+        return mode_powers(self.optics.cavity, beams[0], beams[1], order_max)

@@ -7,7 +7,8 @@ landscape in words.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -45,3 +46,43 @@ def coupling_words(correlation: ArrayLike, axis_names: Sequence[str], sd: ArrayL
                 value = f"{c[i, j]:+.3f}{error}" if error else f"{c[i, j]:+.2f}"
                 words.append(f"{a} and {b} correlated {value}: the valley runs along {along}")
     return words
+
+
+@dataclass(frozen=True)
+class EquivalentGaussian:
+    """The paper's Gaussian model that matches a coupling's curvature at its optimum (see :mod:`.coupling`).
+
+    :param centre_steps: the optimum (steps). :param width_steps: σ per axis, as a 1-D scan through it shows it.
+    :param precision: Λ in σ units (unit diagonal): the coupling of the axes.
+    :param amplitude: the efficiency at the optimum.
+    """
+
+    centre_steps: NDArray[np.float64]
+    width_steps: NDArray[np.float64]
+    precision: NDArray[np.float64]
+    amplitude: float
+
+    @property
+    def correlation(self) -> NDArray[np.float64]:
+        """The correlation matrix of the equivalent Gaussian (the inverse of Λ, rescaled to a unit diagonal)."""
+        return correlation_of(self.precision)
+
+
+def curvature_gaussian(
+    efficiency: Callable[[NDArray[np.float64]], float], centre: NDArray[np.float64], steps: NDArray[np.float64]
+) -> EquivalentGaussian:
+    """The Gaussian with the curvature of ``−ln η`` at ``centre`` (central differences of size ``steps``)."""
+    n = len(centre)
+    peak = float(efficiency(centre))
+
+    def f(delta: NDArray[np.float64]) -> float:
+        return -float(np.log(max(float(efficiency(centre + delta)), 1e-300)))
+
+    hessian = np.zeros((n, n))
+    for i in range(n):
+        for j in range(i, n):
+            ei, ej = np.eye(n)[i] * steps[i], np.eye(n)[j] * steps[j]
+            value = (f(ei + ej) - f(ei - ej) - f(ej - ei) + f(-ei - ej)) / (4 * steps[i] * steps[j])
+            hessian[i, j] = hessian[j, i] = value
+    width = 1.0 / np.sqrt(np.diag(hessian))
+    return EquivalentGaussian(centre, width, hessian * np.outer(width, width), peak)

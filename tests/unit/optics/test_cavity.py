@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,6 +11,8 @@ import pytest
 from fibercouple.optics.cavity import (
     BeamAtWaist,
     Cavity,
+    CavityCoupling,
+    CavityOptics,
     hermite_gauss,
     matching_from_trace,
     mode_amplitudes,
@@ -17,6 +20,7 @@ from fibercouple.optics.cavity import (
     scan_trace,
 )
 
+ROOT = Path(__file__).resolve().parents[3]
 #: A near-symmetric cavity, non-degenerate in its low orders: 20 cm, mirrors of 50 cm and 1 m.
 CAVITY = Cavity(length_m=0.2, r1_m=0.5, r2_m=1.0, finesse=300.0)
 
@@ -89,3 +93,68 @@ def test_the_trace_peaks_at_the_gouy_offsets_with_the_decomposition_heights() ->
     assert matching_from_trace(*noisy, CAVITY.finesse) == pytest.approx(share, abs=0.02)
     dark = scan_trace(np.zeros((3, 3)), spacing, CAVITY.finesse)
     assert matching_from_trace(*dark, CAVITY.finesse) == 0.0
+
+
+def _coupling() -> CavityCoupling:
+    return CavityCoupling(1.0, np.full(6, 5e6), CavityOptics(CAVITY), 5e-6, np.full(4, 50e-9))
+
+
+def test_the_six_axes_are_matched_at_their_centres_and_the_closed_form_is_the_decomposition() -> None:
+    coupling = _coupling()
+    assert coupling.n_axes == 6 and coupling.efficiency(np.full(6, 5e6)) == pytest.approx(1.0, abs=1e-12)
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        positions = 5e6 + rng.normal(0, 0.1, 6) * coupling.width_steps  # 0.1 σ: the valleys are narrow across
+        powers = coupling.powers(positions, order_max=24)
+        assert coupling.efficiency(positions) == pytest.approx(powers[0, 0], abs=1e-9)
+        assert powers.sum() == pytest.approx(1.0, abs=1e-4)  # the modes kept hold the beam
+    batch = 5e6 + rng.normal(0, 1, (3, 7, 6)) * coupling.width_steps
+    assert coupling.efficiency(batch).shape == (3, 7)
+
+
+def test_a_mirror_tilt_alone_is_a_gaussian_of_its_width_and_the_two_mirrors_walk_the_beam() -> None:
+    coupling = _coupling()
+    width = coupling.width_steps
+    for axis in range(2, 6):  # a tilt moves and turns the beam: HG00's share is exactly a Gaussian of it
+        probe = np.full(6, 5e6)
+        probe[axis] += width[axis]
+        assert coupling.efficiency(probe) == pytest.approx(math.exp(-0.5), rel=1e-6)
+    eq = coupling.equivalent_gaussian()
+    correlation = eq.correlation
+    # m1x and m2x turn the beam the same way: their valley is where one undoes the other's offset at the waist.
+    assert correlation[2, 4] < -0.9 and correlation[3, 5] < -0.9 and abs(correlation[2, 3]) < 1e-6
+    assert correlation[0, 1] > 0.9  # the two lenses trade one waist position for another
+    assert np.allclose(eq.width_steps, width, rtol=1e-3)
+
+
+def test_the_cavity_example_loads_its_widths_are_the_optics_and_align_couples_it(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from fibercouple.cli import app
+    from fibercouple.config import load_config
+
+    example = ROOT / "examples" / "testbed-cavity.toml"
+    cfg = load_config(example)
+    assert np.allclose(cfg.testbed.width_steps, cfg.testbed.coupling().width_steps, atol=1.0)
+    runner = CliRunner()
+    aligned = runner.invoke(app, ["align", "--config", str(example), "--from-reset", "--seed", "2"])
+    assert aligned.exit_code == 0, aligned.output
+    assert "coupled: P 0.9" in aligned.output and "lens1" in aligned.output
+    shown = runner.invoke(app, ["testbed", "show", "--config", str(example), "--out", str(tmp_path / "l.png")])
+    assert shown.exit_code == 0 and "the cavity's HG00: waist 277 µm" in shown.output
+
+
+@pytest.mark.parametrize(
+    ("sets", "message"),
+    [
+        (["testbed.model='cavity'"], "it needs 6 axes"),
+        (["testbed.cavity={length_mm=200}"], "set that too, or leave it out"),
+        (["testbed.cavity={length_mm=200, r1_mm=50}"], r"g1·g2 = .*not stable"),
+    ],
+)
+def test_a_cavity_setting_that_cannot_work_is_refused(sets: list[str], message: str) -> None:
+    from fibercouple.config import load_config
+    from fibercouple.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=message):
+        load_config(None, sets)
