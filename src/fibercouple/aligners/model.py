@@ -98,6 +98,14 @@ PEAK_PASSES = 3
 DITHER_GAIN = 0.01
 
 
+def _plane_of(name: str) -> str | None:
+    """The plane an axis moves the beam in: ``x`` or ``y`` (a mirror's tilt), ``z`` (a lens along the beam)."""
+    lowered = name.lower()
+    if lowered.startswith("lens"):
+        return "z"
+    return lowered[-1] if len(lowered) > 1 and lowered[-1] in "xy" else None
+
+
 class SeparableAligner(Aligner):
     """Per axis, log P is a parabola of the calibrated width; the optimum is fitted from the episode's readings."""
 
@@ -157,12 +165,13 @@ class SeparableAligner(Aligner):
         """The prior variance of vech(H) on a table whose coupling is unknown.
 
         Two mirrors steering one beam couple the axes that tilt it in the same plane (m1x with m2x, m1y with m2y);
-        the axes of different planes couple only through cross-talk, small. Axes whose names do not say their
-        plane are all given the weak prior of a coupling.
+        the axes of different planes couple only through cross-talk, small. Lenses on translation stages (axes named
+        ``lens…``, a cavity's) move the waist along the beam: they couple with each other, not with the tilts. Axes
+        whose names do not say their plane are all given the weak prior of a coupling.
         """
         names = list(self.cfg.testbed.axis_names)
         n = self.n_axes
-        planes = [name[-1].lower() if len(name) > 1 and name[-1].lower() in "xy" else None for name in names]
+        planes = [_plane_of(name) for name in names]
         known = None not in planes and len(set(planes)) > 1
         coupling = [
             H_COUPLING_SD**2 if not known or planes[i] == planes[j] else H_CROSS_PLANE_SD**2

@@ -1,0 +1,135 @@
+"""Mode-matching a cavity (``examples/testbed-cavity.toml``): every aligner from the same misaligned starts.
+
+Usage: python benchmarks/cavity.py [--starts 100] [--aligners quadratic,separable,hill,spsa] [--seed 0]
+                                   [--out benchmarks/results/cavity.json]
+
+The starts are drawn once, seeded: the six axes (two lenses, two mirrors' tilts) moved off the matched position by
+up to ±2 of their 1-D widths until the cavity's HG00 share lies between 5 % and 40 %. From each start, each aligner
+is made afresh (nothing learned before) and runs one episode of the env (``env.max_episode_steps`` moves) towards a
+goal of 90 % in HG00, on two testbeds: noise-free, and with the paper's actuator imprecision (its dead zones at
+N = 1, the lens stages given the paper's m1x and m2x distributions, 1 % meter noise). Printed and saved: the share
+reaching the goal within that first episode, the moves and the table time of those that did (median, p90).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLE = ROOT / "examples" / "testbed-cavity.toml"
+#: The paper's dead-zone distributions given to the six axes: lens 1 and 2 take m1x's and m2x's.
+PLAY_OF_AXIS = ("m1x", "m2x", "m1x", "m1y", "m2x", "m2y")
+
+
+def _starts(cfg: Any, count: int, seed: int) -> np.ndarray:
+    """Counters whose HG00 share is in [0.05, 0.40], drawn around the matched position (seeded)."""
+    coupling = cfg.testbed.coupling()
+    width = np.asarray(cfg.testbed.width_steps)
+    rng = np.random.default_rng(seed)
+    found: list[np.ndarray] = []
+    while len(found) < count:
+        candidate = np.rint(coupling.optimum_steps() + rng.uniform(-2, 2, 6) * width)
+        if 0.05 <= float(coupling.efficiency(candidate)) <= 0.40:
+            found.append(candidate)
+    return np.asarray(found)
+
+
+def _noisy_overrides(folder: Path) -> list[str]:
+    """The paper's actuator imprecision on six axes: a dead-zone CSV per axis from its embedded distributions."""
+    from fibercouple.bench.lab.calibration import write_dead_zone_csv
+    from fibercouple.optics import paper_data
+    from fibercouple.optics.actuators import paper_dead_zones
+
+    by_name = dict(zip(paper_data.AXIS_NAMES, paper_dead_zones(), strict=True))
+    rng = np.random.default_rng(1)
+    files = []
+    for k, name in enumerate(PLAY_OF_AXIS):
+        files.append(str(write_dead_zone_csv(folder / f"play_{k}.csv", by_name[name].sample(rng, 2000))))
+    return ["testbed.noise_factor=1.0", f"testbed.dead_zone_files={files}", "testbed.meter_noise_relative=0.01"]
+
+
+def _run(cfg: Any, name: str, starts: np.ndarray, seed: int) -> dict[str, Any]:
+    """One first episode of a fresh ``name`` aligner from each start."""
+    from fibercouple.aligners import make_aligner
+    from fibercouple.env import make_env
+    from fibercouple.env.fiber_env import fiber_env
+    from fibercouple.episodes import run_episode
+
+    env = make_env(cfg)
+    inner = fiber_env(env)
+    env.reset(seed=seed)
+    reached, moves, seconds = [], [], []
+    for k, start in enumerate(starts):
+        inner.guard.move_to(start)
+        aligner = make_aligner(cfg, np.random.default_rng(seed + k), name)
+        obs, info = env.reset(options={"start_here": True})
+        record = run_episode(env, aligner, obs, info)
+        reached.append(record.outcome == "goal")
+        if reached[-1]:
+            moves.append(record.steps)
+            seconds.append(record.end_time_s - record.start_time_s)
+    env.close()
+
+    def spread(values: list[float]) -> dict[str, float | None]:
+        if not values:
+            return {"median": None, "p90": None}
+        return {"median": float(np.median(values)), "p90": float(np.percentile(values, 90))}
+
+    return {
+        "aligner": name,
+        "first_episode": float(np.mean(reached)),
+        "moves": spread(moves),
+        "seconds": spread(seconds),
+    }
+
+
+def main() -> None:
+    """Run the benchmark (see the module docstring)."""
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--starts", type=int, default=100)
+    parser.add_argument("--aligners", default="quadratic,separable,hill,spsa")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "cavity.json")
+    args = parser.parse_args()
+
+    from fibercouple.config import load_config
+
+    t0 = time.monotonic()
+    results: dict[str, Any] = {"options": {k: str(v) for k, v in vars(args).items()}, "testbeds": {}}
+    with tempfile.TemporaryDirectory() as tmp:
+        testbeds = {"noise-free": [], "paper's imprecision": _noisy_overrides(Path(tmp))}
+        starts = _starts(load_config(EXAMPLE), args.starts, args.seed)
+        shares = load_config(EXAMPLE).testbed.coupling().efficiency(starts)
+        results["start_share"] = {"min": float(shares.min()), "median": float(np.median(shares)),
+                                  "max": float(shares.max())}  # fmt: skip
+        for testbed, overrides in testbeds.items():
+            cfg = load_config(EXAMPLE, overrides)
+            rows = [_run(cfg, name, starts, args.seed) for name in args.aligners.split(",")]
+            results["testbeds"][testbed] = rows
+    results["wall_s"] = time.monotonic() - t0
+    s = results["start_share"]
+    print(f"{args.starts} starts, HG00 share {s['min']:.0%}–{s['max']:.0%} (median {s['median']:.0%}); goal 90 %")
+    for testbed, rows in results["testbeds"].items():
+        print(f"\n{testbed}")
+        print(f"  {'aligner':<10} {'1st ep.':>8} {'moves median':>13} {'p90':>5} {'table s median':>15}")
+        for r in rows:
+            moves, seconds = r["moves"], r["seconds"]
+            median = "–" if moves["median"] is None else f"{moves['median']:.0f}"
+            p90 = "–" if moves["p90"] is None else f"{moves['p90']:.0f}"
+            table = "–" if seconds["median"] is None else f"{seconds['median']:.1f}"
+            print(f"  {r['aligner']:<10} {r['first_episode']:>8.0%} {median:>13} {p90:>5} {table:>15}")
+    print(f"\n{results['wall_s']:.0f} s")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(results, indent=2) + "\n")
+    print(f"written: {args.out}")
+
+
+if __name__ == "__main__":
+    main()
