@@ -58,6 +58,7 @@ from fibercouple.aligners.quadratic_fit import (
     matrix_root,
     nearest_positive_definite,
     ordered,
+    plane_of,
     probe_directions,
     robust_fit,
     vech,
@@ -96,14 +97,6 @@ PEAK_SD = 0.03
 PEAK_PASSES = 3
 #: A stretch that raised the best reading by this share or more is progress, not a dither.
 DITHER_GAIN = 0.01
-
-
-def _plane_of(name: str) -> str | None:
-    """The plane an axis moves the beam in: ``x`` or ``y`` (a mirror's tilt), ``z`` (a lens along the beam)."""
-    lowered = name.lower()
-    if lowered.startswith("lens"):
-        return "z"
-    return lowered[-1] if len(lowered) > 1 and lowered[-1] in "xy" else None
 
 
 class SeparableAligner(Aligner):
@@ -171,7 +164,7 @@ class SeparableAligner(Aligner):
         """
         names = list(self.cfg.testbed.axis_names)
         n = self.n_axes
-        planes = [_plane_of(name) for name in names]
+        planes = [plane_of(name) for name in names]
         known = None not in planes and len(set(planes)) > 1
         coupling = [
             H_COUPLING_SD**2 if not known or planes[i] == planes[j] else H_CROSS_PLANE_SD**2

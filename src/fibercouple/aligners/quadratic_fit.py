@@ -171,3 +171,11 @@ def dither_period(moves: list[NDArray[np.float64]]) -> int:
     if max(cos) < DITHER_COSINE:
         return 2
     return 3 if float(np.linalg.norm(sum(moves))) < DITHER_SUM_SHARE * sum(norms) else 0
+
+
+def plane_of(name: str) -> str | None:
+    """The plane an axis moves the beam in: ``x`` or ``y`` (a mirror's tilt), ``z`` (a lens along the beam)."""
+    lowered = name.lower()
+    if lowered.startswith("lens"):
+        return "z"
+    return lowered[-1] if len(lowered) > 1 and lowered[-1] in "xy" else None
