@@ -28,7 +28,13 @@ agent = load_agent("pretrained")
 assert str(Path(agent.name)) and agent.step is not None
 for example in sorted(Path(sys.argv[2]).glob("testbed-*.toml")):
     cfg = load_config(example)
-    records = run_episodes(make_env(cfg), agent, 1, seed=0)
+    env = make_env(cfg)
+    misfit = agent.fits(env)
+    if misfit is not None:  # a table of other axes (the cavity's six): refused with the shapes, as every command does
+        assert cfg.n_axes != 4 and "observes shape" in misfit, misfit
+        print(example.name, "does not fit:", misfit)
+        continue
+    records = run_episodes(env, agent, 1, seed=0)
     assert records[0].steps >= 1
     print(example.name, records[0].outcome, records[0].steps)
 print("acted on", len(list(Path(sys.argv[2]).glob("testbed-*.toml"))), "testbeds")

@@ -191,7 +191,7 @@ def test_every_example_config_loads() -> None:
     assert len(examples) >= 10
     for example in examples:
         cfg = load_config(example)  # a broken example is refused here, naming its key
-        assert cfg.n_axes == 4, example.name
+        assert cfg.n_axes == (6 if cfg.testbed.model == "cavity" else 4), example.name
     kinds = {a.kind for e in examples for a in load_config(e).lab.actuators}
     assert {"kst101", "kim101", "picomotor8742"} <= kinds
 
