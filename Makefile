@@ -30,16 +30,17 @@ demo: setup
 	$(BIN)/fibercouple train --algo $(DEMO_ALGO) --steps $(DEMO_STEPS) --out $(DEMO_RUN) --set train.eval_every_steps=10000
 	$(BIN)/fibercouple evaluate $(DEMO_RUN) --protocol until-goal --tries 100
 
-# The suite runs in two processes (pytest-xdist), one per core of the lab PC it is sized for, one torch thread each.
+# The suite runs in two processes (pytest-xdist), one per core of the lab PC it is sized for, one torch thread each;
+# worksteal lets an idle process take tests from a busy one (7.3 min against 9.1 with the default, one run each).
 test: setup
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/ruff format --check src tests benchmarks
 	$(BIN)/mypy
-	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -n 2
+	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -n 2 --dist worksteal
 
 # The edit loop: the unit tests that take seconds (those marked slow, and the integration tests, are left to `make test`).
 test-fast: setup
-	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -n 2 -m "not slow" tests/unit
+	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -n 2 --dist worksteal -m "not slow" tests/unit
 
 bench: setup
 	$(BIN)/python benchmarks/env_speed.py
