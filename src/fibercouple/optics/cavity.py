@@ -293,16 +293,28 @@ class CavityCoupling:
         """Six: the two lenses and the two mirrors' tilts in x and y."""
         return 6
 
-    def _shares(self, positions_steps: ArrayLike, offset_steps: ArrayLike | None) -> NDArray[np.float64]:
-        u = np.asarray(positions_steps, dtype=np.float64) - self.optimum_steps(offset_steps)
+    def _beam(
+        self, u: NDArray[np.float64]
+    ) -> tuple[NDArray[np.complex128], list[tuple[NDArray[np.float64], NDArray[np.float64]]]]:
+        """The beam at the eigenmode's waist plane for axes ``u`` steps off the centre: its q, and (offset, angle).
+
+        One (offset, angle) in x (m1x with m2x) and one in y (m1y with m2y); a mirror turns the beam by twice its tilt.
+        """
         q = self.optics.q_at_waist(u[..., 0] * self.lens_step_m, u[..., 1] * self.lens_step_m)
         tilt = u[..., 2:] * self.tilt_per_step_rad
-        shares = np.ones(u.shape[:-1])
-        for first, second in ((0, 2), (1, 3)):  # x: m1x, m2x; y: m1y, m2y
-            beam_angle = 2 * (tilt[..., first] + tilt[..., second])
+        planes = []
+        for first, second in ((0, 2), (1, 3)):
             offset = 2 * tilt[..., first] * self.optics.mirror1_to_waist_m
             offset = offset + 2 * tilt[..., second] * self.optics.mirror2_to_waist_m
-            shares = shares * fundamental_share(q, offset, beam_angle, self.optics.cavity)
+            planes.append((offset, 2 * (tilt[..., first] + tilt[..., second])))
+        return q, planes
+
+    def _shares(self, positions_steps: ArrayLike, offset_steps: ArrayLike | None) -> NDArray[np.float64]:
+        u = np.asarray(positions_steps, dtype=np.float64) - self.optimum_steps(offset_steps)
+        q, planes = self._beam(u)
+        shares = np.ones(u.shape[:-1])
+        for offset, angle in planes:
+            shares = shares * fundamental_share(q, offset, angle, self.optics.cavity)
         return shares
 
     def efficiency(self, positions_steps: ArrayLike, offset_steps: ArrayLike | None = None) -> NDArray[np.float64]:
@@ -337,15 +349,8 @@ class CavityCoupling:
 
     def powers(self, positions_steps: ArrayLike, order_max: int = 6) -> NDArray[np.float64]:
         """The share in each HGₘₙ at ``positions_steps`` (one position): what a scanned cavity shows."""
-        u = np.asarray(positions_steps, dtype=np.float64) - self.centre_steps
-        q = complex(self.optics.q_at_waist(np.array(u[0] * self.lens_step_m), np.array(u[1] * self.lens_step_m)))
-        rayleigh = q.imag
-        waist = math.sqrt(self.optics.cavity.wavelength_m * rayleigh / math.pi)
-        tilt = u[2:] * self.tilt_per_step_rad
-        beams = []
-        for first, second in ((0, 2), (1, 3)):
-            offset = (
-                2 * tilt[first] * self.optics.mirror1_to_waist_m + 2 * tilt[second] * self.optics.mirror2_to_waist_m
-            )
-            beams.append(BeamAtWaist(waist, -q.real, float(offset), float(2 * (tilt[first] + tilt[second]))))
+        q_array, planes = self._beam(np.asarray(positions_steps, dtype=np.float64) - self.centre_steps)
+        q = complex(q_array)
+        waist = math.sqrt(self.optics.cavity.wavelength_m * q.imag / math.pi)
+        beams = [BeamAtWaist(waist, -q.real, float(offset), float(angle)) for offset, angle in planes]
         return mode_powers(self.optics.cavity, beams[0], beams[1], order_max)

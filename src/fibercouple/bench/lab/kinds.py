@@ -145,16 +145,17 @@ def _check_axis(axis: ActuatorConfig, kind: ControllerKind) -> None:
         )
 
 
-def _chained(axis: ActuatorConfig) -> bool:
-    kind = controller_kinds().get(axis.kind)
+def _chained(axis: ActuatorConfig, kinds: dict[str, ControllerKind]) -> bool:
+    kind = kinds.get(axis.kind)
     return kind is not None and kind.chains and axis.connection is not None
 
 
 def _check_daisy_chains(actuators: Sequence[ActuatorConfig]) -> None:
     """Controllers that share a connection are a daisy chain: each needs its own address, and one controller one."""
     chains: dict[str, dict[str, ActuatorConfig]] = {}
+    kinds = controller_kinds()  # the installed packages' entry points are read once
     for axis in actuators:
-        if _chained(axis):
+        if _chained(axis, kinds):
             chains.setdefault(axis.connection or "", {}).setdefault(axis.serial, axis)
         first = chains.get(axis.connection or "", {}).get(axis.serial)
         if first is not None and first.address != axis.address:
@@ -188,8 +189,9 @@ def controller_groups(cfg: LabConfig) -> list[list[ActuatorConfig]]:
     the connection of the one cabled to the computer.
     """
     groups: dict[str, list[ActuatorConfig]] = {}
+    kinds = controller_kinds()
     for axis in cfg.actuators:
-        key = f"{axis.kind} link {axis.connection}" if _chained(axis) else axis.serial
+        key = f"{axis.kind} link {axis.connection}" if _chained(axis, kinds) else axis.serial
         groups.setdefault(key, []).append(axis)
     return list(groups.values())
 
