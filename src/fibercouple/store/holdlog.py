@@ -232,10 +232,6 @@ class HoldLog:
         rows = self._db.execute("SELECT time_s, power FROM readings ORDER BY rowid").fetchall()
         return np.asarray(rows, dtype=np.float64).reshape(-1, 2)
 
-    def counter_rows(self) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
-        """The times (s) and the counters (rows × axes, steps) of every ``counters`` row, in order."""
-        return counter_rows(self._db)
-
 
 def counter_rows(db: sqlite3.Connection) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     """The times (s) and counters (rows × axes) of a hold log's ``counters`` (empty for a log from before them)."""
