@@ -76,10 +76,12 @@ def test_a_move_outside_the_window_is_refused_before_anything_is_sent(emulated: 
 def test_stop_during_a_long_move_reaches_the_controllers_within_200_ms() -> None:
     lab = EmulatedLab(Config(), velocity_steps_per_s=2000.0)  # a 6000-step move takes 3 s
     lab.start()
+    bench = None
     try:
         cfg = lab_config(lab)
         bench = open_lab_bench(cfg.lab)
         guard = make_guard(cfg, bench)
+        start = guard.positions_steps()
         stopped_at: list[float] = []
 
         def press_ctrl_c() -> None:
@@ -87,17 +89,18 @@ def test_stop_during_a_long_move_reaches_the_controllers_within_200_ms() -> None
             guard.stop()  # what the Ctrl-C handler of a run does
 
         threading.Timer(0.5, press_ctrl_c).start()
-        t0 = time.monotonic()
         with pytest.raises(EmergencyStopError, match="stopped during a move"):
             guard.move(np.array([6000, 6000, -6000, 6000]))
-        assert time.monotonic() - t0 < 1.5
+        # The move was cut short on every axis (it takes 3 s whole), however busy the machine.
+        assert np.all(np.abs(guard.positions_steps() - start) < 6000)
         for controller in lab.controllers:
             stops = [r.time_s for r in controller.received if r.message_id == MOVE_STOP]
             assert stops and stops[0] - stopped_at[0] < 0.2
             assert not controller.table.axes[controller.axis].moving
         assert 0x0443 not in [r.message_id for c in lab.controllers for r in c.received]  # never homed
-        bench.close()
     finally:
+        if bench is not None:
+            bench.close()  # its locks too, so that a failure here is not every later test's
         lab.close()
 
 
