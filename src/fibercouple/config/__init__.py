@@ -37,6 +37,7 @@ from fibercouple.config.lab import (
     LabConfig,
     MeterConfig,
     MeterKind,
+    ScopeConfig,
 )
 from fibercouple.config.learning import (
     AgentConfig,
@@ -74,6 +75,7 @@ __all__ = [
     "ResetConfig",
     "RewardConfig",
     "SafetyConfig",
+    "ScopeConfig",
     "TestbedConfig",
     "TrainConfig",
     "apply_overrides",

@@ -30,6 +30,13 @@ class CavityConfig(_Section):
     lens_step_um: float = Field(
         5.0, gt=0, allow_inf_nan=False, description="How far a lens moves along the beam per step of its stage (µm)."
     )
+    detector_noise: float = Field(
+        0.002,
+        ge=0,
+        lt=0.2,
+        allow_inf_nan=False,
+        description="The transmission detector's noise σ, as a share of the full transmission (an emulated scope's).",
+    )
     tilt_per_step_nrad: list[float] = Field(
         default_factory=lambda: [50.0, 50.0, 50.0, 50.0],
         description="Each steering mirror axis' tilt per step (nrad), m1x, m1y, m2x, m2y; the beam turns by twice it.",

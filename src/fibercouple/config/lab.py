@@ -1,4 +1,5 @@
-"""The real optical table: each axis' controller, the power meter, timeouts and retries, and the laser's watch."""
+"""The real optical table: each axis' controller, the power meter (or a cavity's scope), timeouts and retries, and
+the laser's watch."""
 
 from __future__ import annotations
 
@@ -106,12 +107,65 @@ class MeterConfig(_Section):
         return self.model or "PM160"
 
 
+#: The oscilloscope families whose waveform queries the scope driver speaks, and the model each expects by default.
+SCOPE_FAMILIES = {"rigol": "DS1104Z", "keysight": "DSOX1204G", "tektronix": "TBS2104"}
+ScopeFamily = Literal["rigol", "keysight", "tektronix"]
+
+
+class ScopeConfig(_Section):
+    """An oscilloscope on a cavity's transmission photodiode while its length is scanned (``[lab.scope]``).
+
+    It replaces the fiber meter: each reading is one triggered trace, and the efficiency is the mode-matching, HG00's
+    peak over the sum of every mode's peak (:func:`fibercouple.optics.cavity.matching_from_trace`), so it needs no
+    input power. Times are from the trigger (the scan's ramp).
+    """
+
+    family: ScopeFamily = Field(
+        description="The waveform commands: rigol (DS1000Z/MSO5000, :WAV:DATA?), keysight (InfiniiVision, "
+        ":WAVeform:DATA?) or tektronix (TBS/MDO, CURVe?)."
+    )
+    resource: str = Field(description="VISA resource, e.g. TCPIP::192.168.1.40::5555::SOCKET or USB0::...::INSTR.")
+    serial: str = Field(description="Expected serial number (the third field of *IDN?).")
+    model: str | None = Field(
+        None, description="Expected model (the second field of *IDN?); none = the family's (DS1104Z, DSOX1204G, TBS2104)."
+    )
+    channel: int = Field(1, ge=1, le=4, description="The channel of the transmission photodiode.")
+    fsr_s: float = Field(
+        gt=0, allow_inf_nan=False, description="How long one free spectral range of the scan takes on the trace (s)."
+    )
+    hg00_at_s: float = Field(
+        allow_inf_nan=False, description="When HG00's resonance comes on the trace, from the trigger (s)."
+    )
+    hg00_tolerance_fsr: float = Field(
+        0.01,
+        gt=0,
+        lt=0.5,
+        allow_inf_nan=False,
+        description="How far (in free spectral ranges) HG00's peak may lie from hg00_at_s: the ramp's jitter and drift.",
+    )
+    finesse: float = Field(gt=1, allow_inf_nan=False, description="The cavity's finesse (the peaks' width).")
+    floor_v: float = Field(
+        0.01, gt=0, allow_inf_nan=False, description="Peaks lower than this are noise, not modes (V): 5 × the noise."
+    )
+    acquire_timeout_s: float = Field(
+        2.0, gt=0, le=600, allow_inf_nan=False, description="Give up on a trace that has not triggered by then (s)."
+    )
+
+    @property
+    def expected_model(self) -> str:
+        """The model string the scope must report: ``model``, or the family's."""
+        return self.model or SCOPE_FAMILIES[self.family]
+
+
 class LabConfig(_Section):
     """The real optical table: devices, calibration and the laser check."""
 
     actuators: list[ActuatorConfig] = Field(default_factory=list)
     fiber_meter: MeterConfig | None = None
     reference_meter: MeterConfig | None = None
+    scope: ScopeConfig | None = Field(
+        None, description="A cavity's trace instead of a fiber meter (the reference meter still watches the laser)."
+    )
     wavelength_nm: float = Field(1064.0, gt=0, description="Set on both meters at start-up.")
     calibration_slope: float = Field(
         paper_data.REFERENCE_CALIBRATION_SLOPE,
@@ -202,6 +256,11 @@ class LabConfig(_Section):
         if len(set(names)) != len(names):
             twice = sorted({n for n in names if names.count(n) > 1})
             raise ValueError(f"lab.actuators: the axis name {twice[0]!r} is given twice; each axis needs its own name")
+        if self.scope is not None and self.fiber_meter is not None:
+            raise ValueError(
+                "lab: [lab.scope] and [lab.fiber_meter] are both given; a table reads either a fiber's power or a "
+                "cavity's trace: remove one"
+            )
         meters = [m for m in (self.fiber_meter, self.reference_meter) if m is not None]
         if len(meters) == 2 and meters[0].serial == meters[1].serial:
             raise ValueError(

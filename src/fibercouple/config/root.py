@@ -265,8 +265,10 @@ def _check_lab_section(cfg: Config) -> None:
                 f"lab.actuators are named {names}, expected {list(cfg.testbed.axis_names)} (testbed.axis_names, in "
                 "order): bench.kind='lab' needs one [[lab.actuators]] entry per axis"
             )
-        if lab.fiber_meter is None or lab.reference_meter is None:
-            raise ValueError("bench.kind='lab' needs [lab.fiber_meter] and [lab.reference_meter]")
+        if (lab.fiber_meter is None and lab.scope is None) or lab.reference_meter is None:
+            raise ValueError(
+                "bench.kind='lab' needs [lab.fiber_meter] (or, for a cavity, [lab.scope]) and [lab.reference_meter]"
+            )
     if cfg.reset.method in ("random_box", "authors") and cfg.bench.kind != "virtual":
         raise ValueError(
             f"reset.method={cfg.reset.method!r} needs bench.kind='virtual' (got {cfg.bench.kind!r}): open-loop "

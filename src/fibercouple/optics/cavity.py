@@ -155,6 +155,25 @@ def mode_powers(cavity: Cavity, beam_x: BeamAtWaist, beam_y: BeamAtWaist, order_
     return np.asarray(np.outer(np.abs(cx) ** 2, np.abs(cy) ** 2), dtype=np.float64)
 
 
+def transmission(
+    powers: NDArray[np.float64], mode_spacing_fsr: float, finesse: float, detuning_fsr: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """The transmitted signal at each detuning from HG00's resonance (FSR), in units of the full transmission.
+
+    Each mode adds its share times the Airy function ``1/(1 + (2F/π)² sin²(πδ))`` at its detuning δ, so a mode alone
+    peaks at its share.
+    """
+    detuning = np.asarray(detuning_fsr, dtype=np.float64)
+    coefficient = (2 * finesse / math.pi) ** 2
+    orders = np.add.outer(np.arange(powers.shape[0]), np.arange(powers.shape[1]))
+    signal = np.zeros(detuning.shape)
+    for order in range(int(orders.max()) + 1):
+        share = float(powers[orders == order].sum())
+        if share > 0:
+            signal += share / (1 + coefficient * np.sin(math.pi * (detuning - order * mode_spacing_fsr)) ** 2)
+    return signal
+
+
 def scan_trace(
     powers: NDArray[np.float64],
     mode_spacing_fsr: float,
@@ -165,17 +184,10 @@ def scan_trace(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The transmission over one free spectral range: (detuning in FSR from HG00's resonance, signal).
 
-    Each mode adds its share times the Airy function ``1/(1 + (2F/π)² sin²(πδ))`` at its detuning δ, so a mode alone
-    peaks at its share. ``noise`` is the detector's σ, in units of the full-transmission signal.
+    ``noise`` is the detector's σ, in units of the full-transmission signal (see :func:`transmission`).
     """
     detuning = SCAN_START_FSR + np.arange(samples) / samples
-    coefficient = (2 * finesse / math.pi) ** 2
-    orders = np.add.outer(np.arange(powers.shape[0]), np.arange(powers.shape[1]))
-    signal = np.zeros(samples)
-    for order in range(int(orders.max()) + 1):
-        share = float(powers[orders == order].sum())
-        if share > 0:
-            signal += share / (1 + coefficient * np.sin(math.pi * (detuning - order * mode_spacing_fsr)) ** 2)
+    signal = transmission(powers, mode_spacing_fsr, finesse, detuning)
     if noise > 0:
         generator = rng if rng is not None else np.random.default_rng()
         signal = signal + generator.normal(0.0, noise, samples)
@@ -183,22 +195,45 @@ def scan_trace(
 
 
 def matching_from_trace(
-    detuning_fsr: NDArray[np.float64], signal: NDArray[np.float64], finesse: float, floor: float = 0.01
+    detuning_fsr: NDArray[np.float64],
+    signal: NDArray[np.float64],
+    finesse: float,
+    floor: float = 0.01,
+    tolerance_fsr: float | None = None,
 ) -> float:
     """The HG00 share read off a scan: the height of the peak at zero detuning over the sum of all peaks' heights.
 
-    :param floor: peaks lower or less prominent than this (in units of the full-transmission signal) are noise, not
-        modes: set it to about five times the detector's σ.
-    :returns: 0 when no peak lies within a linewidth of HG00's resonance.
+    :param floor: peaks lower or less prominent than this (in the signal's unit) are noise, not modes: set it to
+        about five times the detector's σ.
+    :param tolerance_fsr: how far from zero detuning HG00's peak may lie (a ramp's jitter); none: one linewidth.
+    :returns: 0 when no peak lies within the tolerance of HG00's resonance.
     """
     linewidth = 1.0 / finesse
+    tolerance = linewidth if tolerance_fsr is None else tolerance_fsr
     spacing = max(1, int(0.5 * linewidth / (detuning_fsr[1] - detuning_fsr[0])))
     peaks, found = find_peaks(signal, height=floor, prominence=floor, distance=spacing)
     if len(peaks) == 0:
         return 0.0
-    heights = found["peak_heights"]
-    at_zero = np.abs(detuning_fsr[peaks]) <= linewidth
-    return float(heights[at_zero].sum() / heights.sum()) if at_zero.any() else 0.0
+    heights = _vertex_heights(signal, peaks)
+    near = np.abs(detuning_fsr[peaks])
+    if near.min() > tolerance:
+        return 0.0
+    # The one peak nearest zero is HG00 (a higher order lies a mode spacing away, farther than any tolerance).
+    return float(heights[int(np.argmin(near))] / heights.sum())
+
+
+def _vertex_heights(signal: NDArray[np.float64], peaks: NDArray[np.intp]) -> NDArray[np.float64]:
+    """Each peak's height from the parabola through its sample and their neighbours.
+
+    A trace of a few samples per linewidth misses the top of most peaks by up to several per cent, each by its own
+    share; the parabola's vertex is within a fraction of that.
+    """
+    inner = np.clip(peaks, 1, len(signal) - 2)
+    left, centre, right = signal[inner - 1], signal[inner], signal[inner + 1]
+    curvature = left - 2 * centre + right
+    safe = np.where(curvature < 0, curvature, -1.0)
+    vertex = centre - (right - left) ** 2 / (8 * safe)
+    return np.asarray(np.where(curvature < 0, vertex, signal[peaks]), dtype=np.float64)
 
 
 @dataclass(frozen=True)

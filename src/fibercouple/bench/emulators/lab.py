@@ -1,5 +1,7 @@
 """A whole emulated table: KST101 or KIM101 controllers and two PM160 meters on loopback, driven by one optics model.
 
+A cavity testbed (``testbed.model = "cavity"``) has a scope on the cavity's transmission instead of the fiber meter.
+
 ``fibercouple lab emulate`` runs one in the foreground, so the whole lab workflow (``lab check``, ``rollout``,
 ``train``, ``evaluate``) can be tried without hardware; the tests run the real drivers against it.
 """
@@ -18,9 +20,12 @@ import numpy as np
 from fibercouple.bench.emulators.apt import KST101Emulator
 from fibercouple.bench.emulators.picomotor import Picomotor8742Emulator
 from fibercouple.bench.emulators.piezo import KIM101Emulator
+from fibercouple.bench.emulators.scope import CavityScan, ScopeEmulator
 from fibercouple.bench.emulators.scpi import DMMEmulator, PM160Emulator
 from fibercouple.bench.emulators.table import EmulatedTable
-from fibercouple.config import ActuatorConfig, Config, LabConfig, MeterConfig
+from fibercouple.config import ActuatorConfig, Config, LabConfig, MeterConfig, ScopeConfig
+from fibercouple.config.cavity import CavityConfig
+from fibercouple.optics.cavity import CavityCoupling
 from fibercouple.optics.actuators import load_dead_zone_csv, paper_dead_zones
 
 #: The paper lab's serial numbers (SPEC §2.1), used when the config names none.
@@ -30,6 +35,9 @@ PAPER_FIBER_METER, PAPER_REFERENCE_METER = "1922851", "1922850"
 KIM101_SERIALS = ("97000001", "97000002", "97000003", "97000004")
 #: The serial numbers of emulated Picomotor 8742s when the config names none (one per four axes).
 PICOMOTOR_SERIALS = ("13991", "13992", "13993", "13994")
+#: The scope of an emulated cavity table when the config names none: a Rigol on a 100 Hz ramp, HG00 at 0.5 ms.
+DEFAULT_SCOPE = {"family": "rigol", "resource": "TCPIP::127.0.0.1::0::SOCKET", "serial": "DS1ZA000000001",
+                 "fsr_s": 0.01, "hg00_at_s": 0.0005}  # fmt: skip
 
 Controller = KST101Emulator | KIM101Emulator | Picomotor8742Emulator
 
@@ -119,7 +127,11 @@ class EmulatedLab:
                 shared[given.serial] = made
                 self.controllers.append(made)
         n_controllers = len(self.controllers)
-        self.fiber = self._meter(lab.fiber_meter, PAPER_FIBER_METER, self.table.fiber_power_w, n_controllers)
+        self.scope = self._scope_config()
+        if self.scope is not None:
+            self.fiber = self._scope(self.scope, coupling, n_controllers)
+        else:
+            self.fiber = self._meter(lab.fiber_meter, PAPER_FIBER_METER, self.table.fiber_power_w, n_controllers)
         self.reference = self._meter(
             lab.reference_meter, PAPER_REFERENCE_METER, self.table.reference_power_w, n_controllers + 1
         )
@@ -139,6 +151,28 @@ class EmulatedLab:
             return DMMEmulator(given.serial, read_power_w, model=given.expected_model, port=port,
                                volts_per_w=1.0 / given.scale)  # fmt: skip
         return PM160Emulator(given.serial if given else serial, read_power_w, port=port)
+
+    def _scope_config(self) -> ScopeConfig | None:
+        """The lab's scope; for a cavity testbed without one, a Rigol with the testbed's finesse."""
+        if self.cfg.lab.scope is not None:
+            return self.cfg.lab.scope
+        if self.cfg.testbed.model != "cavity":
+            return None
+        finesse = (self.cfg.testbed.cavity or CavityConfig()).finesse
+        return ScopeConfig.model_validate(DEFAULT_SCOPE | {"finesse": finesse})
+
+    def _scope(self, scope: ScopeConfig, coupling: object, index: int) -> ScopeEmulator:
+        """A scope on the cavity's transmission, its ramp as the lab's settings say (one FSR per record)."""
+        if not isinstance(coupling, CavityCoupling):
+            raise ValueError(
+                "lab.scope reads a cavity's trace: the emulated table needs testbed.model = 'cavity' "
+                f"(got {self.cfg.testbed.model!r})"
+            )
+        noise = (self.cfg.testbed.cavity or CavityConfig()).detector_noise
+        scan = CavityScan(self.table, coupling, scope.fsr_s, scope.hg00_at_s, noise_v=noise, seed=self.seed)
+        port = self._port_of(index, _port(scope.resource) if self.ports else 0)
+        return ScopeEmulator(scope.serial, family=scope.family, model=scope.expected_model, port=port, scan=scan,
+                             record_s=scope.fsr_s, time_scale=self.time_scale)  # fmt: skip
 
     def _actuators(self) -> list[ActuatorConfig]:
         """Every axis's controller: as ``cfg.lab.actuators`` gives it, else ``actuator_kind`` with default serials."""
@@ -199,7 +233,8 @@ class EmulatedLab:
                 ).model_dump()
                 for n, a in zip(self.cfg.testbed.axis_names, self.actuators, strict=True)
             ],
-            fiber_meter=self._meter_config(self.cfg.lab.fiber_meter, self.fiber),
+            fiber_meter=None if self.scope is not None else self._meter_config(self.cfg.lab.fiber_meter, self.fiber),
+            scope=None if self.scope is None else self.scope.model_dump() | {"resource": self.fiber.resource},
             reference_meter=self._meter_config(self.cfg.lab.reference_meter, self.reference),
         )
         return LabConfig.model_validate(base)

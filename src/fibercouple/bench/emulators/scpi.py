@@ -22,7 +22,7 @@ OVER_RANGE_READING = 9.9e37
 
 def _mnemonic(long_form: str) -> str:
     """``MEASure`` → a regex matching MEAS or MEASURE, in any case."""
-    short = "".join(c for c in long_form if c.isupper() or c.isdigit() or c in "*?")
+    short = "".join(c for c in long_form if c.isupper() or c.isdigit() or c in "*?_")
     rest = long_form[len(short) :]
     return re.escape(short) + (f"(?:{re.escape(rest)})?" if rest else "")
 
@@ -30,7 +30,7 @@ def _mnemonic(long_form: str) -> str:
 def _header_regex(pattern: str) -> re.Pattern[str]:
     """``[SENSe:]CORRection:WAVelength`` → a case-insensitive regex; ``[...]`` are optional nodes."""
     out = "^:?"
-    for optional, node in re.findall(r"(\[)?:?([A-Za-z*][A-Za-z0-9]*)\]?", pattern):
+    for optional, node in re.findall(r"(\[)?:?([A-Za-z*][A-Za-z0-9_]*)\]?", pattern):
         piece = _mnemonic(node)
         out += f"(?::?{piece})?" if optional else f":?{piece}"
     return re.compile(out + r"(\?)?$", re.IGNORECASE)
@@ -66,7 +66,7 @@ class PM160Emulator:
         self.errors: list[tuple[int, str]] = []
         self.esr = 0
         self._server: socketserver.ThreadingTCPServer | None = None
-        self._commands: list[tuple[re.Pattern[str], Callable[[str, bool], str | None]]] = [
+        self._commands: list[tuple[re.Pattern[str], Callable[[str, bool], str | bytes | None]]] = [
             (_header_regex("*IDN"), lambda arg, q: f"Thorlabs,{self.model},{self.serial},1.5.0"),
             (_header_regex("*CLS"), self._clear),
             (_header_regex("*ESR"), self._read_esr),
@@ -104,7 +104,7 @@ class PM160Emulator:
                         self.faults.drop_replies -= 1
                     elif reply is not None:
                         try:
-                            wfile.write((reply + "\n").encode())
+                            wfile.write((reply.encode() if isinstance(reply, str) else reply) + b"\n")
                             wfile.flush()
                         except OSError:
                             return
@@ -120,8 +120,8 @@ class PM160Emulator:
         self._server = None
 
     # -- SCPI --------------------------------------------------------------------------------------------------
-    def handle(self, command: str) -> str | None:
-        """The reply to one command (None: no reply)."""
+    def handle(self, command: str) -> str | bytes | None:
+        """The reply to one command (None: no reply; bytes: a binary block)."""
         self.received.append(command)
         header, _, argument = command.partition(" ")
         for regex, action in self._commands:

@@ -26,7 +26,7 @@ from fibercouple.bench.lab.devices.powermeter import is_power
 from fibercouple.bench.lab.kinds import check_actuators, controller_groups, open_controller
 from fibercouple.bench.lab.laser import LaserSuspender
 from fibercouple.bench.protocol import MoveResult
-from fibercouple.config import LabConfig
+from fibercouple.config import LabConfig, MeterConfig
 from fibercouple.errors import BenchClosedError, EmergencyStopError
 from fibercouple.locks import ProcessLock, lock_dir
 
@@ -54,6 +54,8 @@ class LabBench:
         self.actuators = list(actuators)
         self._locks = list(locks)
         self.fiber = fiber
+        # A cavity's scope reads the mode-matching itself (a ratio of its trace's peaks): no input power divides it.
+        self._fiber_is_efficiency = bool(getattr(fiber, "gives_efficiency", False))
         self.reference = reference
         self.cfg = cfg
         self.on_event = on_event or (lambda kind, message: None)
@@ -126,11 +128,15 @@ class LabBench:
         """The laser power at the fiber (W) for a reference reading, by the calibration P_input = a·P_ref + b."""
         return self.cfg.calibration_slope * reference_w + self.cfg.calibration_offset_w
 
+    def _norm_w(self, reference_w: float) -> float:
+        """What a fiber reading is divided by: the input power, or 1 for a signal that is an efficiency already."""
+        return 1.0 if self._fiber_is_efficiency else self.input_power_w(reference_w)
+
     def read_power(self) -> float:
         """One settled efficiency reading: fiber power over the calibrated input power (after the laser check)."""
         self._check_open()
         reference = self.laser.check()
-        return self.read_fiber_w() / self.input_power_w(reference)
+        return self.read_fiber_w() / self._norm_w(reference)
 
     def move(self, steps: NDArray[np.int64]) -> MoveResult:
         """Move every axis by ``steps`` at once, sampling the fiber meter until all have stopped.
@@ -231,13 +237,13 @@ class LabBench:
         fiber_w = fiber_future.result()
         if self.laser.pauses != pauses:
             fiber_w = self.read_fiber_w()
-        return fiber_w, self.input_power_w(reference)
+        return fiber_w, self._norm_w(reference)
 
     def read_efficiency(self) -> tuple[float, float, float]:
         """One reading of each meter: the fiber's (W), the reference's (W) and the efficiency they give."""
         fiber_w = self.read_fiber_w()
         reference_w = self.reference.read_w()
-        return fiber_w, reference_w, fiber_w / self.input_power_w(reference_w)
+        return fiber_w, reference_w, fiber_w / self._norm_w(reference_w)
 
     def read_fiber_w(self) -> float:
         """One fiber reading (W), retried like a failed query when the meter answers NaN or over-range."""
@@ -351,11 +357,33 @@ def _detail(err: DeviceError) -> str:
 def open_lab_bench(cfg: LabConfig, on_event: Callable[[str, str], None] | None = None) -> LabBench:
     """Connect every device of ``cfg``; on any failure close what was opened and raise."""
     from fibercouple.bench.lab.devices.powermeter import VisaPowerMeter
+    from fibercouple.bench.lab.devices.scope import VisaScope
 
     check_actuators(cfg)
     locks = lock_table(cfg)
-    assert cfg.fiber_meter is not None and cfg.reference_meter is not None
-    meters = (("fiber", cfg.fiber_meter), ("reference", cfg.reference_meter))
+    assert (cfg.fiber_meter is not None or cfg.scope is not None) and cfg.reference_meter is not None
+    meters = [("fiber", cfg.fiber_meter), ("reference", cfg.reference_meter)]
+    scope = cfg.scope
+
+    def open_meter(name: str, m: MeterConfig | None) -> PowerMeter:
+        if m is None:  # the signal is a cavity's trace
+            assert scope is not None
+            return VisaScope(scope, cfg.wavelength_nm, cfg.io_timeout_s)
+        return VisaPowerMeter(
+            name,
+            m.resource,
+            m.serial,
+            m.expected_model,
+            cfg.wavelength_nm,
+            cfg.io_timeout_s,
+            kind=m.kind,
+            query=m.query,
+            setup=tuple(m.setup),
+            scale=m.scale,
+            offset=m.offset,
+            valid_range=(m.valid_min, m.valid_max),
+        )
+
     controllers = controller_groups(cfg)
     # Each controller has its own connection, and a Kinesis cube takes a few hundred ms to open: open them side by
     # side. A reply lost while connecting is retried like any other (a connection that cannot be made at all, too).
@@ -369,25 +397,7 @@ def open_lab_bench(cfg: LabConfig, on_event: Callable[[str, str], None] | None =
             )
             for axes in controllers
         ] + [
-            pool.submit(
-                _open_with_retries,
-                cfg,
-                on_event,
-                lambda name=name, m=m: VisaPowerMeter(
-                    name,
-                    m.resource,
-                    m.serial,
-                    m.expected_model,
-                    cfg.wavelength_nm,
-                    cfg.io_timeout_s,
-                    kind=m.kind,
-                    query=m.query,
-                    setup=tuple(m.setup),
-                    scale=m.scale,
-                    offset=m.offset,
-                    valid_range=(m.valid_min, m.valid_max),
-                ),
-            )
+            pool.submit(_open_with_retries, cfg, on_event, lambda name=name, m=m: open_meter(name, m))
             for name, m in meters
         ]
         wait(futures)
@@ -434,7 +444,7 @@ def lock_table(cfg: LabConfig) -> list[ProcessLock]:
     is refused with :class:`~fibercouple.errors.InUseError`, naming the holder's PID and command. The locks live in
     :func:`~fibercouple.locks.lock_dir`, one file per serial number.
     """
-    assert cfg.fiber_meter is not None and cfg.reference_meter is not None
+    assert cfg.reference_meter is not None
     instruments = [
         (
             f"{axes[0].kind.removesuffix('101')}-{axes[0].serial}",
@@ -445,7 +455,10 @@ def lock_table(cfg: LabConfig) -> list[ProcessLock]:
     instruments += [
         (f"meter-{m.serial}", f"the {name} meter {m.serial}")
         for name, m in (("fiber", cfg.fiber_meter), ("reference", cfg.reference_meter))
+        if m is not None
     ]
+    if cfg.scope is not None:
+        instruments.append((f"scope-{cfg.scope.serial}", f"the scope {cfg.scope.serial}"))
     taken: list[ProcessLock] = []
     try:
         for stem, what in instruments:

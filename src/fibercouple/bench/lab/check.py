@@ -57,7 +57,8 @@ def run_lab_check(
         report.fail("bench.kind is 'virtual': lab check needs a lab configuration (bench.kind = 'lab')")
         return report
     lab = cfg.lab
-    echo(f"connecting {len(lab.actuators)} controllers and 2 meters ...")
+    meters = "a scope and a meter" if lab.scope is not None else "2 meters"
+    echo(f"connecting {len(lab.actuators)} controllers and {meters} ...")
     try:
         bench = open_lab_bench(lab, on_event=lambda kind, message: echo(f"  {message}"))
     except (DeviceError, ImportError) as err:
@@ -99,7 +100,7 @@ def _check_devices(bench: LabBench, cfg: Config, report: CheckReport, echo: Call
             f"  {meter.label}: {identity.vendor} {identity.model} {identity.serial}, firmware {identity.firmware}, "
             + (
                 f"reading {reads}"
-                if getattr(meter, "kind", "thorlabs-pm") == "scpi"
+                if getattr(meter, "kind", "thorlabs-pm") in ("scpi", "scope")
                 else f"wavelength {meter.wavelength_nm:g} nm"
             )
         )
@@ -113,7 +114,8 @@ def _check_devices(bench: LabBench, cfg: Config, report: CheckReport, echo: Call
     efficiency = bench.read_power()
     report.input_power_w = bench.input_power_w(reference)
     echo(
-        f"  reference {reference:.4g} W → input power {bench.input_power_w(reference):.4g} W; fiber efficiency "
+        f"  reference {reference:.4g} W → input power {bench.input_power_w(reference):.4g} W; "
+        f"{'mode-matching' if cfg.lab.scope is not None else 'fiber efficiency'} "
         f"{efficiency:.3f}"
     )
     positions = bench.positions_steps()

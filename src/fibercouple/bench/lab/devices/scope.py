@@ -1,0 +1,253 @@
+"""An oscilloscope through pyvisa (pyvisa-py backend) on a cavity's transmission while its length is scanned.
+
+Each reading is one triggered trace: the scope is armed for a single acquisition, polled until it has stopped, and
+its record is fetched as bytes (an IEEE 488.2 block) with the preamble that turns them into volts and seconds. The
+three families differ only in their commands (each vendor's programming guide):
+
+==========  ==============================  ==============================  =====================================
+family      arm                             done when                       record, scaling
+==========  ==============================  ==============================  =====================================
+rigol       ``:SING``                       ``:TRIG:STAT?`` is STOP         ``:WAV:DATA?``, ``:WAV:PRE?``
+keysight    ``:SINGle``                     ``:OPERegister:CONDition?``     ``:WAVeform:DATA?``,
+                                            has the Run bit (8) clear       ``:WAVeform:PREamble?``
+tektronix   ``ACQuire:STATE RUN``           ``ACQuire:STATE?`` is 0         ``CURVe?``, ``WFMOutpre:…?``
+==========  ==============================  ==============================  =====================================
+
+The reading the table uses is the mode-matching efficiency found in the trace
+(:func:`fibercouple.optics.cavity.matching_from_trace`): a ratio of the trace's own peaks, so it needs no input power.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fibercouple.bench.lab.devices.base import (
+    DeviceError,
+    DeviceTimeoutError,
+    MeterInfo,
+    MissingExtraError,
+    check_identity,
+)
+from fibercouple.config.lab import ScopeConfig
+from fibercouple.optics.cavity import matching_from_trace
+
+#: How often a scope is asked whether its acquisition has stopped (s).
+STATUS_POLL_S = 0.002
+
+
+@dataclass(frozen=True)
+class Trace:
+    """One acquisition: the time of each sample from the trigger (s) and its voltage (V)."""
+
+    times_s: NDArray[np.float64]
+    volts: NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Scaling:
+    """How a record's raw numbers become seconds and volts: ``t = (i − x_reference)·x_increment + x_origin``."""
+
+    x_increment_s: float
+    x_origin_s: float
+    x_reference: float
+    to_volts: Callable[[NDArray[np.float64]], NDArray[np.float64]]
+
+
+Query = Callable[[str], str]
+
+
+def _numbers(text: str, count: int, what: str) -> list[float]:
+    parts = [p.strip() for p in text.split(",")]
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise ValueError(f"{what} answered {text!r}, not {count} numbers") from None
+    if len(values) < count:
+        raise ValueError(f"{what} answered {text!r}, not {count} numbers")
+    return values
+
+
+def _rigol_scaling(query: Query) -> Scaling:
+    # FORMAT, TYPE, POINTS, COUNT, XINC, XORIGIN, XREF, YINC, YORIGIN, YREF: volts = (byte − yorigin − yref)·yinc.
+    p = _numbers(query(":WAV:PRE?"), 10, ":WAV:PRE?")
+    return Scaling(p[4], p[5], p[6], lambda raw: (raw - p[8] - p[9]) * p[7])
+
+
+def _keysight_scaling(query: Query) -> Scaling:
+    # The same ten fields; volts = (byte − yreference)·yincrement + yorigin.
+    p = _numbers(query(":WAVeform:PREamble?"), 10, ":WAVeform:PREamble?")
+    return Scaling(p[4], p[5], p[6], lambda raw: (raw - p[9]) * p[7] + p[8])
+
+
+def _tektronix_scaling(query: Query) -> Scaling:
+    x_increment, x_zero, point_offset, y_mult, y_offset, y_zero = (
+        _numbers(query(f"WFMOutpre:{field}?"), 1, f"WFMOutpre:{field}?")[0]
+        for field in ("XINcr", "XZEro", "PT_Off", "YMUlt", "YOFf", "YZEro")
+    )
+    return Scaling(x_increment, x_zero, point_offset, lambda raw: (raw - y_offset) * y_mult + y_zero)
+
+
+@dataclass(frozen=True)
+class ScopeCommands:
+    """One family's commands; ``{ch}`` is the channel's number."""
+
+    setup: tuple[str, ...]
+    arm: tuple[str, ...]
+    status: str
+    done: Callable[[str], bool]
+    data: str
+    datatype: str  # struct's code of one sample: B unsigned, b signed
+    scaling: Callable[[Query], Scaling]
+
+
+FAMILIES: dict[str, ScopeCommands] = {
+    "rigol": ScopeCommands(
+        setup=(":WAV:SOUR CHAN{ch}", ":WAV:MODE NORM", ":WAV:FORM BYTE"),
+        arm=(":SING",),
+        status=":TRIG:STAT?",
+        done=lambda answer: answer.strip().upper() == "STOP",
+        data=":WAV:DATA?",
+        datatype="B",
+        scaling=_rigol_scaling,
+    ),
+    "keysight": ScopeCommands(
+        setup=(":WAVeform:SOURce CHANnel{ch}", ":WAVeform:FORMat BYTE", ":WAVeform:UNSigned 1",
+               ":WAVeform:POINts:MODE NORMal"),  # fmt: skip
+        arm=(":SINGle",),
+        status=":OPERegister:CONDition?",
+        done=lambda answer: int(float(answer)) & 8 == 0,
+        data=":WAVeform:DATA?",
+        datatype="B",
+        scaling=_keysight_scaling,
+    ),
+    "tektronix": ScopeCommands(
+        setup=("DATa:SOUrce CH{ch}", "DATa:ENCdg RIBinary", "DATa:WIDth 1", "ACQuire:STOPAfter SEQuence"),
+        arm=("ACQuire:STATE RUN",),
+        status="ACQuire:STATE?",
+        done=lambda answer: answer.strip() in ("0", "OFF", "STOP"),
+        data="CURVe?",
+        datatype="b",
+        scaling=_tektronix_scaling,
+    ),
+}
+
+
+class VisaScope:
+    """The scope on the cavity's transmission, read as the table reads a meter (the ``PowerMeter`` protocol).
+
+    ``read_w`` returns the mode-matching efficiency of one fresh trace (a share, not watts); ``last_trace`` keeps
+    that trace for reports and the live page. ``gives_efficiency`` tells the table not to divide by an input power.
+    """
+
+    gives_efficiency = True
+    kind = "scope"
+
+    def __init__(self, cfg: ScopeConfig, wavelength_nm: float = 1064.0, timeout_s: float = 1.0) -> None:
+        try:
+            import pyvisa
+        except ImportError:
+            raise MissingExtraError("pyvisa and pyvisa-py") from None
+        self.cfg = cfg
+        self.commands = FAMILIES[cfg.family]
+        self.label = f"scope ({cfg.expected_model} {cfg.serial})"
+        self.wavelength_nm = wavelength_nm  # what the config says: a scope is not told
+        self.reading_query = f"a trace of channel {cfg.channel} ({self.commands.data})"
+        self.last_trace: Trace | None = None
+        self._visa_error = pyvisa.errors.VisaIOError
+        try:
+            self._rm = pyvisa.ResourceManager("@py")
+            self._inst: Any = self._rm.open_resource(
+                cfg.resource, read_termination="\n", write_termination="\n", timeout=int(timeout_s * 1000)
+            )
+        except Exception as err:
+            raise DeviceError(self.label, f"cannot open {cfg.resource!r}: {err}") from None
+        try:
+            info = self.info()
+            check_identity(self.label, info.serial, info.model, cfg.serial, cfg.expected_model)
+            self._send("*CLS")
+            for command in self.commands.setup:
+                self._send(command.format(ch=cfg.channel))
+        except Exception:
+            self.close()
+            raise
+
+    def _send(self, command: str) -> None:
+        self._io(command, lambda: self._inst.write(command))
+
+    def _query(self, command: str) -> str:
+        return str(self._io(command, lambda: self._inst.query(command))).strip()
+
+    def _io(self, command: str, call: Callable[[], Any]) -> Any:
+        try:
+            return call()
+        except self._visa_error as err:
+            raise DeviceTimeoutError(self.label, f"no answer to {command!r} ({err.abbreviation})") from None
+        except (OSError, ValueError) as err:
+            raise DeviceError(self.label, f"{command!r} failed: {err}") from None
+
+    def info(self) -> MeterInfo:
+        """Vendor, model, serial number and firmware, from ``*IDN?``."""
+        parts = [p.strip() for p in self._query("*IDN?").split(",")]
+        if len(parts) < 4:
+            raise DeviceError(self.label, f"unexpected *IDN? answer {','.join(parts)!r}")
+        return MeterInfo(vendor=parts[0], model=parts[1], serial=parts[2], firmware=parts[3])
+
+    def acquire(self) -> Trace:
+        """Arm a single acquisition, wait until it has stopped (``acquire_timeout_s``), fetch it in volts."""
+        for command in self.commands.arm:
+            self._send(command)
+        deadline = time.monotonic() + self.cfg.acquire_timeout_s
+        while True:
+            answer = self._query(self.commands.status)
+            try:
+                done = self.commands.done(answer)
+            except ValueError:
+                raise DeviceError(self.label, f"{self.commands.status} answered {answer!r}") from None
+            if done:
+                break
+            if time.monotonic() > deadline:
+                raise DeviceTimeoutError(
+                    self.label,
+                    f"no trace within lab.scope.acquire_timeout_s={self.cfg.acquire_timeout_s:g} s: is the cavity's "
+                    "ramp running and the trigger set on it?",
+                )
+            time.sleep(STATUS_POLL_S)
+        scaling = self._io("the preamble", lambda: self.commands.scaling(self._query))
+        raw = self._io(
+            self.commands.data,
+            lambda: self._inst.query_binary_values(
+                self.commands.data, datatype=self.commands.datatype, container=np.array, header_fmt="ieee"
+            ),
+        )
+        samples = np.asarray(raw, dtype=np.float64)
+        if samples.size < 3:
+            raise DeviceError(self.label, f"{self.commands.data} gave {samples.size} samples, not a trace")
+        index = np.arange(samples.size, dtype=np.float64)
+        trace = Trace(
+            (index - scaling.x_reference) * scaling.x_increment_s + scaling.x_origin_s, scaling.to_volts(samples)
+        )
+        self.last_trace = trace
+        return trace
+
+    def matching(self, trace: Trace) -> float:
+        """The mode-matching efficiency in ``trace``: HG00's peak over every mode's (0 when HG00 shows none)."""
+        detuning = (trace.times_s - self.cfg.hg00_at_s) / self.cfg.fsr_s
+        return matching_from_trace(
+            detuning, trace.volts, self.cfg.finesse, self.cfg.floor_v, tolerance_fsr=self.cfg.hg00_tolerance_fsr
+        )
+
+    def read_w(self) -> float:
+        """The mode-matching efficiency of a fresh trace (the table's reading; not watts)."""
+        return self.matching(self.acquire())
+
+    def close(self) -> None:
+        """Release the connection; never raises."""
+        with contextlib.suppress(Exception):  # closing must never mask the error that led here
+            self._inst.close()
