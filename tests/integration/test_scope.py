@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -69,7 +70,9 @@ def test_a_trigger_that_never_comes_is_a_timeout_that_says_what_to_check() -> No
         scope = VisaScope(scope_cfg, timeout_s=0.5)
         try:
             lab.fiber.stalled = True
-            with pytest.raises(DeviceTimeoutError, match="no trace within lab.scope.acquire_timeout_s=0.2 s: is the"):
+            with pytest.raises(
+                DeviceTimeoutError, match=r"no trace within lab\.scope\.acquire_timeout_s=0\.2 s: is the"
+            ):
                 scope.acquire()
             lab.fiber.stalled = False
             assert scope.acquire().volts.size == 1200  # it triggers again: nothing was left armed wrongly
@@ -108,7 +111,7 @@ def test_a_scope_of_another_model_is_refused_before_anything_moves() -> None:
 
 def test_the_scope_settings_are_checked() -> None:
     scope = "lab.scope={family='rigol', resource='TCPIP::1.2.3.4::5555::SOCKET', serial='X', fsr_s=0.01, "
-    with pytest.raises(ConfigError, match="lab.scope.family"):
+    with pytest.raises(ConfigError, match=r"lab\.scope\.family"):
         load_config(None, [scope.replace("rigol", "lecroy") + "hg00_at_s=0.0, finesse=300.0}"])
     with pytest.raises(ConfigError, match=r"\[lab.scope\] and \[lab.fiber_meter\] are both given"):
         load_config(None, [scope + "hg00_at_s=0.0, finesse=300.0}", "lab.fiber_meter={resource='U', serial='1'}"])
@@ -120,20 +123,32 @@ def test_the_scope_settings_are_checked() -> None:
         config_from_dict(data)
     assert ScopeConfig(family="tektronix", resource="R", serial="S", fsr_s=1.0, hg00_at_s=0.0,
                        finesse=10.0).expected_model == "TBS2104"  # fmt: skip
-    with pytest.raises(ValueError, match="needs testbed.model = 'cavity'"):
+    with pytest.raises(ValueError, match=r"needs testbed\.model = 'cavity'"):
         EmulatedLab(load_config(None, [scope + "hg00_at_s=0.0, finesse=300.0}"]))
 
 
-def test_align_couples_the_emulated_cavity_table_from_where_it_is(tmp_path: Path) -> None:
+def test_align_couples_the_emulated_cavity_table_from_where_it_is_and_hold_shows_its_trace(tmp_path: Path) -> None:
     from typer.testing import CliRunner
 
     from fibercouple.cli import app
 
+    runner = CliRunner()
     with EmulatedLab(_cavity(), velocity_steps_per_s=500_000.0) as lab:
         start = lab.table.efficiency()
         path = tmp_path / "cavity-lab.toml"
         save_config(lab_config(lab), path)
-        result = CliRunner().invoke(app, ["align", "--config", str(path), "--max-episodes", "2"])
+        result = runner.invoke(app, ["align", "--config", str(path), "--max-episodes", "2"])
         assert result.exit_code == 0, result.output
         assert "coupled: P" in result.output and "scope" not in result.output  # nothing retried, nothing failed
         assert start < 0.5 and lab.table.efficiency() >= 0.88  # the goal 0.9, read off the trace
+        held = tmp_path / "hold"
+        args = ["hold", "--aligner", "quadratic", "--duration", "2s", "--period", "0.5s", "--out", str(held)]
+        result = runner.invoke(app, [*args, "--config", str(path)])
+        assert result.exit_code == 0, result.output
+        trace = json.loads((held / "status.json").read_text())["trace"]
+        assert len(trace["volts"]) == len(trace["detuning_fsr"]) == 600  # the record, each of 2 samples' highest
+        assert trace["matching"] == pytest.approx(lab.table.efficiency(), abs=0.03)
+        hg00 = min(trace["peaks"], key=lambda p: abs(p[0]))
+        assert abs(hg00[0]) < 0.01 and hg00[1] == pytest.approx(
+            trace["matching"] * sum(p[1] for p in trace["peaks"]), abs=1e-4
+        )

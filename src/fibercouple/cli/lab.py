@@ -294,7 +294,10 @@ def lab_read(config: ConfigOption = None, set_: SetOption = None) -> None:
     """One reading of the fiber and the reference meters, and the efficiency they give. Nothing moves."""
     with _on_the_table(config, set_, "the reading") as (_, bench, _guard):
         fiber_w, reference_w, efficiency = bench.read_efficiency()
-    typer.echo(f"fiber {fiber_w:.4g} W, reference {reference_w:.4g} W: efficiency {efficiency:.4f}")
+    if getattr(bench.fiber, "gives_efficiency", False):  # a cavity's scope: the share read off its trace
+        typer.echo(f"mode-matching {efficiency:.4f} (from the scope's trace), reference {reference_w:.4g} W")
+    else:
+        typer.echo(f"fiber {fiber_w:.4g} W, reference {reference_w:.4g} W: efficiency {efficiency:.4f}")
 
 
 def _print_search_plan(grid: Any, bench: Any, guard: Any, where: str) -> None:

@@ -28,6 +28,7 @@ from fibercouple.bench.lab.calibration import (
     write_scan_csv,
 )
 from fibercouple.bench.lab.check import run_lab_check
+from fibercouple.bench.lab.devices.scope import VisaScope
 from fibercouple.bench.safety import SafetyGuard
 from fibercouple.commission.context import CommissionError, StageContext, mean_efficiency, mount_model
 from fibercouple.commission.curvature import CurvatureFit, fit_curvature, probe_points
@@ -67,6 +68,8 @@ def first_light(ctx: StageContext) -> dict[str, Any]:
     with ctx.table() as (bench, guard):
         procedure = ResetProcedure(cfg.reset, cfg.env.p_min, cfg.n_axes, np.random.default_rng(cfg.seed))
         old = procedure.neutral_steps.copy()
+        bench.read_power()  # the table as it was found (a cavity's trace of it is kept for the report)
+        trace = save_trace(ctx, bench, "before")
         report = procedure.find_light(guard, echo=lambda line: ctx.echo(f"  {line}"))
         power_here, _ = mean_efficiency(bench, 3)
         counters = bench.positions_steps()
@@ -84,6 +87,7 @@ def first_light(ctx: StageContext) -> dict[str, Any]:
         "neutral_steps": (counters if better else old).tolist(),
         "moved_neutral": better,
         "moves": report.moves,
+        "trace": trace,
     }
 
 
@@ -221,6 +225,7 @@ def couple(ctx: StageContext) -> dict[str, Any]:
         optimum = np.rint(centre + fit.optimum_sigma * width).astype(np.int64)
         _approach(guard, optimum, approach)
         reached, noise = mean_efficiency(bench, ctx.options.noise_readings)
+        trace_after = save_trace(ctx, bench, "after")
     finally:
         ctx.table_s += bench.time_s() - bench.laser.paused_s
         env.close()
@@ -253,7 +258,19 @@ def couple(ctx: StageContext) -> dict[str, Any]:
         "residual_rms": fit.residual_rms,
         "approach_steps": approach,
         "probes": len(probes),
+        "trace": trace_after,
     }
+
+
+def save_trace(ctx: StageContext, bench: LabBench, name: str) -> dict[str, Any] | None:
+    """A cavity's last trace as ``traces/<name>.csv`` (time_s, volts) and its mode-matching; None without a scope."""
+    scope = bench.fiber
+    trace = getattr(scope, "last_trace", None)
+    if trace is None or not isinstance(scope, VisaScope):
+        return None
+    path = ctx.path("traces", f"{name}.csv")
+    np.savetxt(path, np.column_stack([trace.times_s, trace.volts]), delimiter=",", header="time_s,volts", comments="")
+    return {"file": str(path.relative_to(ctx.folder.path)), "matching": scope.matching(trace)}
 
 
 def _approach_steps(ctx: StageContext) -> int:

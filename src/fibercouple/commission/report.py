@@ -1,8 +1,9 @@
 """The report stage: ``report.md`` and ``report.html`` (one self-contained file, its figures inside).
 
 Both are written from one list of blocks — headings, paragraphs, tables, figures — so they say the same thing: every
-figure the stages measured, the scans with their fits, the play, the coupling matrix, the align trace, the
-deployment table, what to run next, and how long each stage took in table time and wall time.
+figure the stages measured, the scans with their fits, the play, the coupling matrix, the align trace, a cavity's
+trace before and after, the deployment table, what to run next, and how long each stage took in table time and wall
+time.
 """
 
 from __future__ import annotations
@@ -26,8 +27,15 @@ from fibercouple.commission.learn import PASS_FIRST_EPISODE
 from fibercouple.commission.measure import ALIGNER_STATE
 from fibercouple.commission.testbed import TABLE_FILE, TESTBED_FILE
 from fibercouple.optics.calibration import load_scan_csv
+from fibercouple.optics.cavity import trace_peaks
 from fibercouple.optics.correlation import correlation_of, coupling_words
-from fibercouple.plots.commission import plot_align_trace, plot_coupling, plot_play, plot_scans
+from fibercouple.plots.commission import (
+    plot_align_trace,
+    plot_cavity_traces,
+    plot_coupling,
+    plot_play,
+    plot_scans,
+)
 
 
 @dataclass(frozen=True)
@@ -71,7 +79,25 @@ def _figures(ctx: StageContext) -> dict[str, Path]:
                 [float(r["time_s"]) for r in rows], [float(r["power"]) for r in rows],
                 [r["event"] == "reset" for r in rows], ctx.cfg.env.p_goal, ctx.path("figures", "align_trace.png"),
             )  # fmt: skip
+    traces = _cavity_traces(ctx)
+    if traces:
+        figures["cavity"] = plot_cavity_traces(traces, ctx.path("figures", "cavity_traces.png"))
     return figures
+
+
+def _cavity_traces(ctx: StageContext) -> dict[str, tuple[Any, Any, Any, float]]:
+    """The cavity's trace as the table was found and after the couple stage, with their peaks (a scope's table)."""
+    scope = ctx.cfg.lab.scope
+    out: dict[str, tuple[Any, Any, Any, float]] = {}
+    for label, stage in (("as found", "first-light"), ("coupled", "couple")):
+        saved = ctx.folder.results(stage).get("trace")
+        if scope is None or not saved or not (ctx.folder.path / saved["file"]).is_file():
+            continue
+        times, volts = np.loadtxt(ctx.folder.path / saved["file"], delimiter=",", skiprows=1, unpack=True)
+        detuning = (times - scope.hg00_at_s) / scope.fsr_s
+        peaks, _ = trace_peaks(detuning, volts, scope.finesse, scope.floor_v)
+        out[label] = (detuning, volts, peaks, float(saved["matching"]))
+    return out
 
 
 def _fmt(value: float, digits: int = 3) -> str:
@@ -169,6 +195,21 @@ def blocks(ctx: StageContext, figures: dict[str, Path]) -> list[Block]:
         for key in ("coupling", "trace"):
             if key in figures:
                 out.append(Block("img", str(figures[key])))
+    if "cavity" in figures:
+        before, after = light.get("trace") or {}, couple.get("trace") or {}
+        out += [
+            Block("h2", "The cavity's trace"),
+            Block(
+                "p",
+                "The transmission as the cavity's length is scanned, as the table was found"
+                + (f" (HG00 {before['matching']:.1%})" if before else "")
+                + " and at the optimum"
+                + (f" (HG00 {after['matching']:.1%})" if after else "")
+                + ": a peak per transverse order at its Gouy offset, each marked where the reading found it; the "
+                "mode-matching is HG00's peak over the sum of them all.",
+            ),
+            Block("img", str(figures["cavity"])),
+        ]
     agent = folder.results("agent")
     if agent.get("tests"):
         rows = [("table steps", "reached", "first episode (95 % interval)", "median steps", "passed")]

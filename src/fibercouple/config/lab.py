@@ -1,5 +1,4 @@
-"""The real optical table: each axis' controller, the power meter (or a cavity's scope), timeouts and retries, and
-the laser's watch."""
+"""The real optical table: each axis' controller, the meters (or a cavity's scope), timeouts, retries, the laser."""
 
 from __future__ import annotations
 
@@ -127,7 +126,8 @@ class ScopeConfig(_Section):
     resource: str = Field(description="VISA resource, e.g. TCPIP::192.168.1.40::5555::SOCKET or USB0::...::INSTR.")
     serial: str = Field(description="Expected serial number (the third field of *IDN?).")
     model: str | None = Field(
-        None, description="Expected model (the second field of *IDN?); none = the family's (DS1104Z, DSOX1204G, TBS2104)."
+        None,
+        description="Expected model (the second field of *IDN?); none = the family's (DS1104Z, DSOX1204G, TBS2104).",
     )
     channel: int = Field(1, ge=1, le=4, description="The channel of the transmission photodiode.")
     fsr_s: float = Field(
@@ -141,7 +141,7 @@ class ScopeConfig(_Section):
         gt=0,
         lt=0.5,
         allow_inf_nan=False,
-        description="How far (in free spectral ranges) HG00's peak may lie from hg00_at_s: the ramp's jitter and drift.",
+        description="How far HG00's peak may lie from hg00_at_s (free spectral ranges): the ramp's jitter and drift.",
     )
     finesse: float = Field(gt=1, allow_inf_nan=False, description="The cavity's finesse (the peaks' width).")
     floor_v: float = Field(

@@ -1,8 +1,8 @@
 """``status.json`` of a hold session: what it is doing now, for ``fibercouple serve`` (which only reads files).
 
 Rewritten whole (never half-written) as the session goes: its state (watching, re-coupling at episode and step, or
-ended and why), the power, every axis' counter against its window, the travel left and the drift, the last alert,
-and while it runs its PID and the command that stops it safely.
+ended and why), the power, every axis' counter against its window, the travel left and the drift, the last alert, a
+cavity's last trace, and while it runs its PID and the command that stops it safely.
 """
 
 from __future__ import annotations
@@ -75,9 +75,16 @@ def write_status(
             for n, lo, hi in zip(names, guard.window_min_steps, guard.window_max_steps, strict=True)
         },
         "travel": None if travel is None else travel.as_dict(),
+        "trace": _trace_of(guard),
         "last_alert": now.last_alert,
         "pid": None if ended else pid,
         "stop_command": None if ended else f"kill -TERM {pid}",
         "updated": datetime.now(UTC).isoformat(timespec="seconds"),
     }
     return write_json(path, status)
+
+
+def _trace_of(guard: SafetyGuard) -> dict[str, Any] | None:
+    """A cavity table's last trace (its scope's snapshot), or None for a fiber's meter and the testbed."""
+    snapshot = getattr(getattr(guard.bench, "fiber", None), "snapshot", None)
+    return snapshot() if callable(snapshot) else None

@@ -194,6 +194,20 @@ def scan_trace(
     return detuning, signal
 
 
+def trace_peaks(
+    detuning_fsr: NDArray[np.float64], signal: NDArray[np.float64], finesse: float, floor: float = 0.01
+) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+    """The modes' peaks in a scan: their samples and heights (``scipy.signal.find_peaks``, heights refined).
+
+    :param floor: peaks lower or less prominent than this (in the signal's unit) are noise, not modes: set it to
+        about five times the detector's σ. Two peaks closer than half a linewidth are one.
+    """
+    linewidth = 1.0 / finesse
+    spacing = max(1, int(0.5 * linewidth / (detuning_fsr[1] - detuning_fsr[0])))
+    peaks, _ = find_peaks(signal, height=floor, prominence=floor, distance=spacing)
+    return peaks, _vertex_heights(signal, peaks)
+
+
 def matching_from_trace(
     detuning_fsr: NDArray[np.float64],
     signal: NDArray[np.float64],
@@ -203,18 +217,14 @@ def matching_from_trace(
 ) -> float:
     """The HG00 share read off a scan: the height of the peak at zero detuning over the sum of all peaks' heights.
 
-    :param floor: peaks lower or less prominent than this (in the signal's unit) are noise, not modes: set it to
-        about five times the detector's σ.
+    :param floor: see :func:`trace_peaks`.
     :param tolerance_fsr: how far from zero detuning HG00's peak may lie (a ramp's jitter); none: one linewidth.
     :returns: 0 when no peak lies within the tolerance of HG00's resonance.
     """
-    linewidth = 1.0 / finesse
-    tolerance = linewidth if tolerance_fsr is None else tolerance_fsr
-    spacing = max(1, int(0.5 * linewidth / (detuning_fsr[1] - detuning_fsr[0])))
-    peaks, found = find_peaks(signal, height=floor, prominence=floor, distance=spacing)
+    tolerance = 1.0 / finesse if tolerance_fsr is None else tolerance_fsr
+    peaks, heights = trace_peaks(detuning_fsr, signal, finesse, floor)
     if len(peaks) == 0:
         return 0.0
-    heights = _vertex_heights(signal, peaks)
     near = np.abs(detuning_fsr[peaks])
     if near.min() > tolerance:
         return 0.0

@@ -78,3 +78,19 @@ def plot_align_trace(times_s: ArrayLike, powers: ArrayLike, resets: ArrayLike, g
     ax.set_ylabel("efficiency")
     ax.legend(fontsize=7)
     return save_figure(fig, path)
+
+
+def plot_cavity_traces(traces: Mapping[str, tuple[ArrayLike, ArrayLike, ArrayLike, float]], path: str | Path) -> Path:
+    """A cavity's scanned transmission before and after: each trace against its detuning, its modes' peaks marked.
+
+    :param traces: label → (detuning from HG00's resonance in FSR, volts, the peaks' samples, the mode-matching).
+    """
+    fig, ax = plt.subplots(figsize=(6.0, 3.0))
+    for label, (detuning, volts, peaks, matching) in traces.items():
+        d, v, k = np.asarray(detuning, float), np.asarray(volts, float), np.asarray(peaks, int)
+        (line,) = ax.plot(d, v, lw=1, label=f"{label}: HG00 {matching:.1%}")
+        ax.plot(d[k], v[k], "v", ms=4, color=line.get_color())
+    ax.set_xlabel("detuning from HG00 (free spectral ranges)")
+    ax.set_ylabel("transmission (V)")
+    ax.legend(fontsize=7)
+    return save_figure(fig, path)

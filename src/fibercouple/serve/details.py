@@ -109,6 +109,31 @@ def _hold(catalog: Catalog, entry: Entry) -> dict[str, Any]:
         "counters": counters,
         "travel": _travel(travel),
         "last_alert": alert,
+        "trace": _trace(status),
+    }
+
+
+#: The most samples of a cavity's trace the page takes from a status file (the session writes 600).
+MAX_TRACE_POINTS = 4096
+
+
+def _trace(status: Any) -> dict[str, Any] | None:
+    """A cavity table's last trace from ``status.json`` (untrusted: equal lists of numbers, peaks as pairs)."""
+    trace = files.field_of(status, "trace", dict, None) if isinstance(status, dict) else None
+    if trace is None:
+        return None
+    detuning, volts = trace.get("detuning_fsr"), trace.get("volts")
+    if not (isinstance(detuning, list) and isinstance(volts, list) and 0 < len(detuning) == len(volts)):
+        return None
+    if len(detuning) > MAX_TRACE_POINTS:
+        return None
+    peaks = trace.get("peaks") if isinstance(trace.get("peaks"), list) else []
+    pairs = [[_number(v) for v in p] for p in peaks[:MAX_TRACE_POINTS] if isinstance(p, list) and len(p) == 2]
+    return {
+        "detuning_fsr": [_number(v) for v in detuning],
+        "volts": [_number(v) for v in volts],
+        "peaks": [p for p in pairs if None not in p],
+        "matching": _number(trace.get("matching")),
     }
 
 

@@ -129,3 +129,23 @@ def test_compare_and_evaluate_folders_are_entries_of_their_own(tmp_path: Path) -
     catalog, found = entries["evaluations-paper"]
     assert found.kind == "evaluations" and found.figures["p_goal"] == 0.97  # type: ignore[attr-defined]
     assert detail(catalog, found)["results"][0]["step"] == 40000  # type: ignore[arg-type]
+
+
+def test_a_cavity_hold_shows_its_last_trace_and_a_crafted_trace_is_left_out(travel_ended: Path, tmp_path: Path) -> None:
+    catalog, entry = _entries(travel_ended.parent)["hold-travel"]
+    assert detail(catalog, entry)["trace"] is None  # type: ignore[arg-type]  # a fiber's meter has no trace
+    held = tmp_path / "holds" / "hold-cavity"
+    shutil.copytree(travel_ended, held)
+    status = json.loads((held / "status.json").read_text())
+    trace = {"detuning_fsr": [-0.05, 0.0, 0.256], "volts": [0.0, 0.8, 0.2], "peaks": [[0.0, 0.8], [0.256, 0.2]],
+             "matching": 0.8}  # fmt: skip
+    for given, shown in (
+        (trace, trace),
+        ({**trace, "volts": [0.0, 0.8]}, None),  # lists of different lengths
+        ({**trace, "detuning_fsr": "<script>"}, None),
+        ({**trace, "peaks": [[0.0, "x"], [1.0], "y"]}, {**trace, "peaks": []}),
+        ({**trace, "volts": [0.0, float("nan"), 0.2]}, {**trace, "volts": [0.0, None, 0.2]}),
+    ):
+        (held / "status.json").write_text(json.dumps({**status, "trace": given}))
+        catalog, entry = _entries(tmp_path / "holds")["hold-cavity"]
+        assert detail(catalog, entry)["trace"] == shown  # type: ignore[arg-type]

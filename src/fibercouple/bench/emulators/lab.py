@@ -25,8 +25,8 @@ from fibercouple.bench.emulators.scpi import DMMEmulator, PM160Emulator
 from fibercouple.bench.emulators.table import EmulatedTable
 from fibercouple.config import ActuatorConfig, Config, LabConfig, MeterConfig, ScopeConfig
 from fibercouple.config.cavity import CavityConfig
-from fibercouple.optics.cavity import CavityCoupling
 from fibercouple.optics.actuators import load_dead_zone_csv, paper_dead_zones
+from fibercouple.optics.cavity import CavityCoupling
 
 #: The paper lab's serial numbers (SPEC §2.1), used when the config names none.
 PAPER_ACTUATOR_SERIALS = ("26004585", "26004587", "26003852", "26003794")

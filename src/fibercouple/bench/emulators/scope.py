@@ -159,7 +159,7 @@ class ScopeEmulator(PM160Emulator):
         return True
 
     def _capture(self) -> None:
-        times = np.arange(RECORD_POINTS) * (self.record_s / RECORD_POINTS)
+        times = np.arange(RECORD_POINTS, dtype=np.float64) * (self.record_s / RECORD_POINTS)
         volts = self.scan(times) if self.scan is not None else np.zeros(RECORD_POINTS)
         self._codes = np.clip(np.rint(volts / VOLTS_PER_CODE) + ZERO_CODE, 0, 255).astype(np.int64)
         self.acquisitions += 1

@@ -132,11 +132,20 @@ class LabBench:
         """What a fiber reading is divided by: the input power, or 1 for a signal that is an efficiency already."""
         return 1.0 if self._fiber_is_efficiency else self.input_power_w(reference_w)
 
+    def efficiency_of(self, fiber_w: float, reference_w: float) -> float:
+        """The efficiency of a fiber reading beside a reference reading (a cavity's scope: its reading itself)."""
+        return fiber_w / self._norm_w(reference_w)
+
+    @property
+    def unit(self) -> str:
+        """What a fiber reading is, for messages: `` W``, or nothing for a scope's mode-matching."""
+        return "" if self._fiber_is_efficiency else " W"
+
     def read_power(self) -> float:
         """One settled efficiency reading: fiber power over the calibrated input power (after the laser check)."""
         self._check_open()
         reference = self.laser.check()
-        return self.read_fiber_w() / self._norm_w(reference)
+        return self.efficiency_of(self.read_fiber_w(), reference)
 
     def move(self, steps: NDArray[np.int64]) -> MoveResult:
         """Move every axis by ``steps`` at once, sampling the fiber meter until all have stopped.
@@ -243,7 +252,7 @@ class LabBench:
         """One reading of each meter: the fiber's (W), the reference's (W) and the efficiency they give."""
         fiber_w = self.read_fiber_w()
         reference_w = self.reference.read_w()
-        return fiber_w, reference_w, fiber_w / self._norm_w(reference_w)
+        return fiber_w, reference_w, self.efficiency_of(fiber_w, reference_w)
 
     def read_fiber_w(self) -> float:
         """One fiber reading (W), retried like a failed query when the meter answers NaN or over-range."""

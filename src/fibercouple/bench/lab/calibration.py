@@ -151,9 +151,9 @@ def scan_axis(
             positions.append(int(guard.positions_steps()[i]))
             reference_w = bench.laser.check()
             powers.append(bench.read_fiber_w())
-            efficiencies.append(powers[-1] / bench.input_power_w(reference_w))
+            efficiencies.append(bench.efficiency_of(powers[-1], reference_w))
             if k % 10 == 0:
-                echo(f"  {axis}: point {k + 1}/{points} at {positions[-1]} steps: {powers[-1]:.3g} W")
+                echo(f"  {axis}: point {k + 1}/{points} at {positions[-1]} steps: {powers[-1]:.3g}{bench.unit}")
     finally:
         guard.move_to(start)
     return ScanReadings(np.asarray(positions), np.asarray(powers), np.asarray(efficiencies))

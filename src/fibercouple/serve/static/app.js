@@ -200,6 +200,18 @@ function holdNow(page) {
   return el("div", { id: "now", "data-state": now.state }, facts([["now", doing], ["power", now.power], ["at (h)", now.hours], ["last alert", alert], ["written", now.updated]]));
 }
 
+function traceSection(page) {
+  // A cavity table's last scanned trace: the transmission, each peak the reading found ticked at the top (HG00 green).
+  const t = page.trace;
+  if (!t) return [];
+  const marks = t.peaks.map(([at]) => ({ at: at, color: Math.abs(at) < 0.02 ? "#2a9d8f" : "#6c757d" }));
+  const shown = plot("trace", "the cavity's last trace (ticks: the peaks found, HG00's green)", "detuning from HG00 (FSR)", "transmission (V)",
+    ["transmission"], [t.detuning_fsr, t.volts], { vmarks: marks });
+  shown.dataset.peaks = String(t.peaks.length);
+  return [el("h2", { text: "trace" }),
+    el("p", { id: "trace-matching", text: `mode-matching ${pct(t.matching)}: HG00's peak over the sum of the ${t.peaks.length} peaks found` }), shown];
+}
+
 function travelSection(page) {
   const c = page.counters;
   const parts = [el("h2", { text: "travel" })];
@@ -244,6 +256,7 @@ function renderHold(page) {
   power.dataset.readings = String(s.readings);
   const parts = [...header(page), holdNow(page), power,
     el("p", { class: "muted", text: "dashed: the threshold (red) and the goal (green); ticks at the top: re-couplings (green: reached the goal); grey: the laser off" }),
+    ...traceSection(page),
     ...travelSection(page),
     el("h2", { text: `re-couplings (${page.recouplings.length})` }),
     table(["start (h)", "end (h)", "P before", "P after", "steps", "reached"],

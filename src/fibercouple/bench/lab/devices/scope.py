@@ -36,10 +36,12 @@ from fibercouple.bench.lab.devices.base import (
     check_identity,
 )
 from fibercouple.config.lab import ScopeConfig
-from fibercouple.optics.cavity import matching_from_trace
+from fibercouple.optics.cavity import matching_from_trace, trace_peaks
 
 #: How often a scope is asked whether its acquisition has stopped (s).
 STATUS_POLL_S = 0.002
+#: The samples of a trace the live page is given (a scope's record is 1 200 to millions).
+SNAPSHOT_POINTS = 600
 
 
 @dataclass(frozen=True)
@@ -118,8 +120,12 @@ FAMILIES: dict[str, ScopeCommands] = {
         scaling=_rigol_scaling,
     ),
     "keysight": ScopeCommands(
-        setup=(":WAVeform:SOURce CHANnel{ch}", ":WAVeform:FORMat BYTE", ":WAVeform:UNSigned 1",
-               ":WAVeform:POINts:MODE NORMal"),  # fmt: skip
+        setup=(
+            ":WAVeform:SOURce CHANnel{ch}",
+            ":WAVeform:FORMat BYTE",
+            ":WAVeform:UNSigned 1",
+            ":WAVeform:POINts:MODE NORMal",
+        ),
         arm=(":SINGle",),
         status=":OPERegister:CONDition?",
         done=lambda answer: int(float(answer)) & 8 == 0,
@@ -242,6 +248,23 @@ class VisaScope:
         return matching_from_trace(
             detuning, trace.volts, self.cfg.finesse, self.cfg.floor_v, tolerance_fsr=self.cfg.hg00_tolerance_fsr
         )
+
+    def snapshot(self, points: int = SNAPSHOT_POINTS) -> dict[str, Any] | None:
+        """The last trace for the live page: its detuning (FSR) and volts in at most ``points`` samples, each the
+        highest of its stretch (so that no peak is lost), the peaks the reading found and its mode-matching."""
+        trace = self.last_trace
+        if trace is None:
+            return None
+        detuning = (trace.times_s - self.cfg.hg00_at_s) / self.cfg.fsr_s
+        peaks, heights = trace_peaks(detuning, trace.volts, self.cfg.finesse, self.cfg.floor_v)
+        stretch = max(1, -(-len(detuning) // points))
+        shown = len(detuning) // stretch * stretch
+        return {
+            "detuning_fsr": [round(float(d), 5) for d in detuning[:shown:stretch]],
+            "volts": [round(float(v), 5) for v in trace.volts[:shown].reshape(-1, stretch).max(axis=1)],
+            "peaks": [[round(float(detuning[k]), 5), round(float(h), 5)] for k, h in zip(peaks, heights, strict=True)],
+            "matching": self.matching(trace),
+        }
 
     def read_w(self) -> float:
         """The mode-matching efficiency of a fresh trace (the table's reading; not watts)."""
