@@ -95,7 +95,9 @@ def test_a_dropped_reply_is_asked_again_and_the_reading_is_the_cavity_s() -> Non
             # A move reads traces while the axes travel and one after: the last is the mode-matching there.
             result = bench.move(np.array(MISMATCH))
             assert result.settled == pytest.approx(lab.table.efficiency(), abs=0.01) and result.settled > 0.95
-            assert bench.fiber.last_trace is not None  # type: ignore[attr-defined]
+            # The trace as the agent observes it: HG00 resonates 0.3 ms of the 4 ms record in, its bin the share.
+            observed = bench.trace_observation(64)
+            assert observed[int(0.3 / 4 * 64)] == pytest.approx(result.settled, abs=0.02)
         finally:
             bench.close()
 

@@ -116,6 +116,16 @@ def test_the_page_follows_a_training_and_a_hold_while_they_run(tmp_path: Path) -
         reason = wait_for("the failed hold's reason", lambda: driver.find_element(By.ID, "reason").text)
         assert reason.startswith("why it failed: m1x reached the high edge of its safety window")
         assert driver.find_element(By.CSS_SELECTOR, "h1 .state").text == "failed"
+        # A cavity table's session writes its last trace: the page draws it with its peaks and its mode-matching.
+        status_file = runs / "hold-failed" / "status.json"
+        status = json.loads(status_file.read_text())
+        status["trace"] = {"detuning_fsr": [-0.05 + i / 200 for i in range(200)], "volts": [0.0] * 200,
+                           "peaks": [[0.0, 0.8], [0.256, 0.2]], "matching": 0.8}  # fmt: skip
+        status_file.write_text(json.dumps(status))
+        driver.refresh()
+        trace = wait_for("the cavity's trace", lambda: driver.find_element(By.CSS_SELECTOR, "#plot-trace canvas"))
+        assert trace.is_displayed() and driver.find_element(By.ID, "plot-trace").get_attribute("data-peaks") == "2"
+        assert "mode-matching 80.0 %" in driver.find_element(By.ID, "trace-matching").text
 
         driver.get(f"{url}/#/entry/0%2Fsac-live")
         wait_for("the run's success rate", lambda: driver.find_element(By.CSS_SELECTOR, "#plot-rates canvas"))

@@ -188,9 +188,11 @@ def load_recorded_demonstrations(
             f"train.demos {str(demos.run_dir)!r}: that run had {differs}; its observations cannot be rebuilt for "
             "this run"
         )
-    if cfg.env.obs_positions:
+    if cfg.env.obs_positions or cfg.env.obs_trace_bins:
+        what = "positions" if cfg.env.obs_positions else "cavity's traces"
         raise ConfigError(
-            f"train.demos {str(demos.run_dir)!r}: with env.obs_positions the positions after each reset are needed"
+            f"train.demos {str(demos.run_dir)!r}: with env.obs_positions or env.obs_trace_bins the {what} after each "
+            "move are needed, and a step log does not hold them"
         )
     if source_cfg.n_axes != cfg.n_axes:
         raise ConfigError(

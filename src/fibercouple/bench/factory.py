@@ -13,6 +13,7 @@ from fibercouple.bench.randomize import TestbedRandomizer
 from fibercouple.bench.safety import SafetyGuard
 from fibercouple.bench.virtual import VirtualBench
 from fibercouple.config import Config
+from fibercouple.config.cavity import CavityConfig
 from fibercouple.optics.actuators import (
     StepLoss,
     load_dead_zone_csv,
@@ -58,6 +59,7 @@ def make_virtual_bench(cfg: Config, rng: np.random.Generator | None = None) -> V
         rng=rng,
         real_time_factor=tb.real_time_factor,
         randomizer=randomizer,
+        trace_noise=(tb.cavity or CavityConfig()).detector_noise if tb.model == "cavity" else 0.0,
     )
 
 

@@ -24,10 +24,15 @@ from numpy.typing import ArrayLike, NDArray
 from fibercouple.bench.protocol import MoveResult
 from fibercouple.errors import BenchClosedError, EmergencyStopError
 from fibercouple.optics.actuators import ActuatorModel, IdealActuators, StepLoss
+from fibercouple.optics.cavity import SCAN_START_FSR, CavityCoupling, reduce_trace, transmission
 from fibercouple.optics.coupling import Coupling
 
 if TYPE_CHECKING:
     from fibercouple.bench.randomize import TestbedDraw, TestbedRandomizer
+
+#: A cavity's scanned trace: its samples over one free spectral range, and the transverse orders kept in each
+#: direction (a start at a few per cent matching still has 99.9 % of its power below them).
+TRACE_SAMPLES, TRACE_ORDER_MAX = 1024, 12
 
 
 class VirtualBench:
@@ -52,6 +57,7 @@ class VirtualBench:
         0.1: ten times faster). A stop during the wait ends the move before the mechanism went anywhere.
     :param randomizer: draws a testbed for every episode (domain randomisation, ``testbed.randomize``), from a random
         source of its own (:meth:`seed_variation`) so that a bench without one draws exactly what it drew before.
+    :param trace_noise: a cavity's detector σ on its scanned trace (:meth:`trace`), in units of full transmission.
     """
 
     def __init__(
@@ -73,6 +79,7 @@ class VirtualBench:
         rng: np.random.Generator | None = None,
         real_time_factor: float = 0.0,
         randomizer: TestbedRandomizer | None = None,
+        trace_noise: float = 0.0,
     ) -> None:
         n = coupling.n_axes
         self.randomizer = randomizer
@@ -105,6 +112,7 @@ class VirtualBench:
         if not (np.isfinite(real_time_factor) and real_time_factor >= 0):
             raise ValueError(f"real_time_factor={real_time_factor!r}: expected a number ≥ 0")
         self.real_time_factor = float(real_time_factor)
+        self.trace_noise = float(trace_noise)
         self._closed = False
         self._stop_event = threading.Event()
         self.restart(rng if rng is not None else np.random.default_rng())
@@ -239,6 +247,31 @@ class VirtualBench:
         starts = ends - magnitude / total
         spans = np.where(magnitude > 0, ends - starts, 1.0)
         return np.clip((self._fractions - starts) / spans, 0.0, 1.0)
+
+    def trace(self, samples: int = TRACE_SAMPLES) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """A cavity's scanned transmission where the mechanisms are: (detuning from HG00 in FSR, signal).
+
+        :raises TypeError: the coupling is not a cavity's (only ``testbed.model = "cavity"`` has a trace).
+        """
+        if not isinstance(self.coupling, CavityCoupling):
+            raise TypeError("only a cavity's coupling (testbed.model = 'cavity') has a scanned trace")
+        cavity = self.coupling.optics.cavity
+        powers = self.coupling.amplitude * self.coupling.powers(self._true, TRACE_ORDER_MAX, self._offset)
+        detuning = SCAN_START_FSR + np.arange(samples) / samples
+        signal = transmission(powers, cavity.mode_spacing_fsr, cavity.finesse, detuning)
+        if self.trace_noise > 0:
+            signal = signal + self.rng.normal(0.0, self.trace_noise, samples)
+        return detuning, signal
+
+    def trace_observation(self, bins: int) -> NDArray[np.float32]:
+        """A fresh trace in ``bins`` bins over the sum of its peaks (``fibercouple.optics.cavity.reduce_trace``).
+
+        Peaks below five times the detector's σ are its noise.
+        """
+        assert isinstance(self.coupling, CavityCoupling)
+        detuning, signal = self.trace()
+        floor = max(5 * self.trace_noise, 1e-3)
+        return reduce_trace(detuning, signal, bins, self.coupling.optics.cavity.finesse, floor)
 
     def read_power(self) -> float:
         """One settled efficiency reading (with the meter noise)."""

@@ -33,6 +33,14 @@ class EnvConfig(_Section):
     obs_positions: bool = Field(
         False, description="Append the standardized absolute positions (the paper shows this hurts under drift)."
     )
+    obs_trace_bins: int = Field(
+        0,
+        ge=0,
+        le=1024,
+        description="A cavity's scanned trace in the observation: one free spectral range in this many bins, each the "
+        "highest sample of its stretch over the sum of the trace's peaks (HG00's bin reads its share); 0: none. Needs "
+        "testbed.model = 'cavity' or [lab.scope].",
+    )
     position_scale_steps: float = Field(
         75000.0, gt=0, description="Positions are observed as (x − neutral)/scale; 75k is half the paper's scan."
     )

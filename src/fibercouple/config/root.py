@@ -257,6 +257,14 @@ def _check_thresholds_and_goals(cfg: Config) -> None:
 
 
 def _check_lab_section(cfg: Config) -> None:
+    if cfg.env.obs_trace_bins:
+        has_trace = cfg.lab.scope is not None if cfg.bench.kind == "lab" else cfg.testbed.model == "cavity"
+        if not has_trace:
+            where = "a [lab.scope] on the table" if cfg.bench.kind == "lab" else "testbed.model = 'cavity'"
+            raise ValueError(
+                f"env.obs_trace_bins={cfg.env.obs_trace_bins} observes a cavity's scanned trace, which needs {where}; "
+                "set env.obs_trace_bins = 0 for a fiber"
+            )
     if cfg.bench.kind == "lab":
         lab = cfg.lab
         names = [a.name for a in lab.actuators]

@@ -47,8 +47,9 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     | i = 0…k−1 | relative move of axis i (m1x, m1y, m2x, m2y) | a_max steps | -1 | 1 |
 
     ## Observation Space
-    ``Box((1 + b·n [+ k],), float32)`` with history n and block size b = k + 1 + [1] + [2]:
-    ``[P_{t−n}, (a_j, P_ave,j, P_max,j, x_max,j, P_j) for j = t−n+1 … t] [+ positions]``, oldest first (SPEC §1.2).
+    ``Box((1 + b·n [+ k] [+ B],), float32)`` with history n and block size b = k + 1 + [1] + [2]:
+    ``[P_{t−n}, (a_j, P_ave,j, P_max,j, x_max,j, P_j) for j = t−n+1 … t] [+ positions] [+ trace]``, oldest first
+    (SPEC §1.2).
     P_ave, P_max and x_max come from the m in-motion samples of move j (both ends included); x_max is the argmax
     index divided by m − 1, so 0 means the start of the move and 1 its end (the authors' code; the paper writes
     m + 1). ``a_j`` is the command actually sent, in units of a_max. After a reset the history holds P_0 and
@@ -61,7 +62,8 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     | 1+b·j+k | P_ave of move j (``obs_power_average``) | efficiency | -1 | 2 | j = 0…n−1 |
     | next two | P_max, x_max of move j (``obs_power_max``) | efficiency, fraction | -1 / 0 | 2 / 1 | j |
     | 1+b·j+b−1 | P after move j | efficiency | -1 | 2 | j = 0…n−1 |
-    | last k | (x_i − neutral_i) / position_scale_steps (``obs_positions``) | scaled steps | window | window | now |
+    | next k | (x_i − neutral_i) / position_scale_steps (``obs_positions``) | scaled steps | window | window | now |
+    | last B | a cavity's trace now, one FSR in B bins over its peaks' sum (``obs_trace_bins``) | share | -1 | 2 | now |
 
     Efficiencies are not clipped: a reading on a miscalibrated table may leave [0, 1] (the declared bounds are
     wider). Positions are bounded by the safety window.
@@ -96,6 +98,7 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     | env.max_episode_steps | int | 30 | T |
     | env.history_length | int | 4 | n |
     | env.obs_power_average, env.obs_power_max, env.obs_positions | bool | True, True, False | observation parts |
+    | env.obs_trace_bins | int | 0 | B: a cavity's trace (0: none) |
     | reward.* | float | Table 2 | reward constants |
 
     ## Version History
@@ -132,7 +135,7 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         )
         self._draw: dict[str, Any] | None = None
 
-        # Observation layout: leading P, n blocks of (action, [P_ave], [P_max, x_max], P), [positions].
+        # Observation layout: leading P, n blocks of (action, [P_ave], [P_max, x_max], P), [positions], [trace].
         k, n = self.n_axes, e.history_length
         self._block = k + 1 + int(e.obs_power_average) + 2 * int(e.obs_power_max)
         self._history_size = 1 + self._block * n
@@ -391,9 +394,15 @@ class FiberCouplingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         )
 
     def _write_positions(self) -> None:
-        if self.config.env.obs_positions:
+        e = self.config.env
+        if e.obs_positions:
             positions = self.guard.positions_steps()
-            self._obs[self._history_size :] = (positions - self._neutral) / self.config.env.position_scale_steps
+            end = self._history_size + self.n_axes
+            self._obs[self._history_size : end] = (positions - self._neutral) / e.position_scale_steps
+        if e.obs_trace_bins:
+            # The cavity's trace where the axes are now: a fresh one on the testbed, the last reading's on the table.
+            trace = self.guard.bench.trace_observation(e.obs_trace_bins)  # type: ignore[attr-defined]
+            self._obs[-e.obs_trace_bins :] = np.clip(trace, POWER_BOUNDS[0], POWER_BOUNDS[1])
 
     def _check_time_limit(self) -> None:
         limit = self.spec.max_episode_steps if self.spec is not None else None
@@ -422,7 +431,14 @@ def _checked_powers(values: NDArray[np.float64], what: str) -> NDArray[np.float6
 
 
 #: The settings that shape an observation: what a run's data or weights fit, besides the number of axes.
-OBSERVATION_KEYS = ("history_length", "obs_power_average", "obs_power_max", "obs_positions", "max_action_steps")
+OBSERVATION_KEYS = (
+    "history_length",
+    "obs_power_average",
+    "obs_power_max",
+    "obs_positions",
+    "obs_trace_bins",
+    "max_action_steps",
+)
 
 
 def spaces_of(cfg: Config) -> tuple[spaces.Box, spaces.Box]:
@@ -431,7 +447,7 @@ def spaces_of(cfg: Config) -> tuple[spaces.Box, spaces.Box]:
     n = e.history_length
     block = k + 1 + int(e.obs_power_average) + 2 * int(e.obs_power_max)
     history_size = 1 + block * n
-    size = history_size + (k if e.obs_positions else 0)
+    size = history_size + (k if e.obs_positions else 0) + e.obs_trace_bins
     # Efficiencies get generous bounds: a reading outside [-1, 2] would mean a broken meter or calibration.
     low = np.full(size, POWER_BOUNDS[0], dtype=np.float32)
     high = np.full(size, POWER_BOUNDS[1], dtype=np.float32)
@@ -444,8 +460,8 @@ def spaces_of(cfg: Config) -> tuple[spaces.Box, spaces.Box]:
     if e.obs_positions:
         neutral = np.asarray(cfg.reset.neutral_steps, dtype=np.float64)
         window_lo, window_hi = cfg.window_steps()
-        low[history_size:] = (np.asarray(window_lo) - neutral) / e.position_scale_steps
-        high[history_size:] = (np.asarray(window_hi) - neutral) / e.position_scale_steps
+        low[history_size : history_size + k] = (np.asarray(window_lo) - neutral) / e.position_scale_steps
+        high[history_size : history_size + k] = (np.asarray(window_hi) - neutral) / e.position_scale_steps
     return spaces.Box(low, high, dtype=np.float32), spaces.Box(-1.0, 1.0, (k,), dtype=np.float32)
 
 

@@ -35,7 +35,7 @@ from scipy.signal import find_peaks
 from fibercouple.optics.correlation import EquivalentGaussian, curvature_gaussian
 
 #: Grid points of a 1-D overlap integral (the grid spans ten widths of the wider beam on either side).
-GRID_POINTS = 4096
+GRID_POINTS = 2048
 #: Where a scan starts, in free spectral ranges before HG00's resonance: HG00's peak lies inside the trace.
 SCAN_START_FSR = -0.05
 
@@ -145,7 +145,8 @@ def mode_amplitudes(
     field = np.exp(-1j * k * (x - beam.offset_m) ** 2 / (2 * q) + 1j * k * beam.tilt_rad * x)
     field /= np.sqrt(np.sum(np.abs(field) ** 2) * dx)
     modes = hermite_gauss(order_max, x, cavity.waist_m)
-    return np.asarray(modes @ field * dx, dtype=np.complex128)
+    # A sum of products, not a matrix product: BLAS's threads would spin against a busy machine's other work.
+    return np.asarray((modes * field).sum(axis=1) * dx, dtype=np.complex128)
 
 
 def mode_powers(cavity: Cavity, beam_x: BeamAtWaist, beam_y: BeamAtWaist, order_max: int = 6) -> NDArray[np.float64]:
@@ -392,10 +393,32 @@ class CavityCoupling:
         steps = 1e-3 * self.width_steps
         return curvature_gaussian(lambda x: float(self.efficiency(x)), self.optimum_steps(), steps)
 
-    def powers(self, positions_steps: ArrayLike, order_max: int = 6) -> NDArray[np.float64]:
+    def powers(
+        self, positions_steps: ArrayLike, order_max: int = 6, offset_steps: ArrayLike | None = None
+    ) -> NDArray[np.float64]:
         """The share in each HGₘₙ at ``positions_steps`` (one position): what a scanned cavity shows."""
-        q_array, planes = self._beam(np.asarray(positions_steps, dtype=np.float64) - self.centre_steps)
+        q_array, planes = self._beam(np.asarray(positions_steps, dtype=np.float64) - self.optimum_steps(offset_steps))
         q = complex(q_array)
         waist = math.sqrt(self.optics.cavity.wavelength_m * q.imag / math.pi)
         beams = [BeamAtWaist(waist, -q.real, float(offset), float(angle)) for offset, angle in planes]
         return mode_powers(self.optics.cavity, beams[0], beams[1], order_max)
+
+
+def reduce_trace(
+    detuning_fsr: NDArray[np.float64], signal: NDArray[np.float64], bins: int, finesse: float, floor: float
+) -> NDArray[np.float32]:
+    """A trace as an observation: one free spectral range from its first sample in ``bins`` stretches.
+
+    Each bin is its stretch's highest sample over the sum of the trace's peaks (:func:`trace_peaks`), so HG00's bin
+    reads its share whatever the detector's gain. All zeros when no peak stands above ``floor``.
+    """
+    detuning = np.asarray(detuning_fsr, dtype=np.float64)
+    peaks, heights = trace_peaks(detuning, signal, finesse, floor)
+    total = float(heights.sum())
+    out = np.zeros(bins, dtype=np.float32)
+    if len(peaks) == 0 or total <= 0:
+        return out
+    index = np.floor((detuning - detuning[0]) * bins).astype(np.int64)
+    inside = index < bins  # a record longer than one free spectral range: the rest repeats it
+    np.maximum.at(out, index[inside], (np.asarray(signal)[inside] / total).astype(np.float32))
+    return out

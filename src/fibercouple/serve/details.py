@@ -127,7 +127,8 @@ def _trace(status: Any) -> dict[str, Any] | None:
         return None
     if len(detuning) > MAX_TRACE_POINTS:
         return None
-    peaks = trace.get("peaks") if isinstance(trace.get("peaks"), list) else []
+    given = trace.get("peaks")
+    peaks: list[Any] = given if isinstance(given, list) else []
     pairs = [[_number(v) for v in p] for p in peaks[:MAX_TRACE_POINTS] if isinstance(p, list) and len(p) == 2]
     return {
         "detuning_fsr": [_number(v) for v in detuning],

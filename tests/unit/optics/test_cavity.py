@@ -17,6 +17,7 @@ from fibercouple.optics.cavity import (
     matching_from_trace,
     mode_amplitudes,
     mode_powers,
+    reduce_trace,
     scan_trace,
 )
 
@@ -158,3 +159,21 @@ def test_a_cavity_setting_that_cannot_work_is_refused(sets: list[str], message: 
 
     with pytest.raises(ConfigError, match=message):
         load_config(None, sets)
+
+
+def test_a_reduced_trace_reads_each_order_s_share_in_its_bin_whatever_the_detector_s_gain() -> None:
+    powers = np.zeros((3, 3))
+    powers[0, 0], powers[1, 0], powers[0, 2] = 0.6, 0.3, 0.1
+    detuning, signal = scan_trace(powers, CAVITY.mode_spacing_fsr, CAVITY.finesse, samples=1024)
+    bins = 64
+    for gain in (1.0, 3.7):  # volts per unit of transmission: the reading does not care
+        reduced = reduce_trace(detuning, gain * signal, bins, CAVITY.finesse, floor=0.01 * gain)
+        assert reduced.shape == (bins,) and reduced.dtype == np.float32
+        # HG00 resonates 0.05 FSR after the record's start, order 1 a mode spacing later, order 2 two.
+        near = np.zeros(bins, dtype=bool)
+        for order, share in ((0, 0.6), (1, 0.3), (2, 0.1)):
+            at = int((0.05 + order * CAVITY.mode_spacing_fsr) * bins)
+            assert reduced[at] == pytest.approx(share, abs=0.01)
+            near[max(0, at - 1) : at + 2] = True
+        assert reduced[~near].max() < 0.01  # the bins between hold only the peaks' tails
+    assert not reduce_trace(detuning, np.zeros_like(signal), bins, CAVITY.finesse, floor=0.01).any()  # laser off

@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 
 from fibercouple.bench.emulators.scpi import PM160Emulator, _header_regex
 from fibercouple.bench.emulators.table import EmulatedTable
+from fibercouple.bench.virtual import TRACE_ORDER_MAX
 from fibercouple.optics.cavity import CavityCoupling, transmission
 
 #: What each family answers to *IDN? (vendor, then firmware), as its instruments do.
@@ -33,9 +34,6 @@ IDENTITY = {
 RECORD_POINTS = 1200
 #: The converter's code of 0 V, and volts per code: 1 V of full transmission is about 200 codes.
 ZERO_CODE, VOLTS_PER_CODE = 20, 1.2 / 240
-#: The highest transverse order kept in each direction: a start at a few per cent matching still has 99.9 % of its
-#: power below it, so that the trace's peaks hold the beam.
-ORDER_MAX = 12
 
 
 @dataclass
@@ -64,7 +62,7 @@ class CavityScan:
             positions = np.array([a.mechanism for a in self.table.axes])
             on = self.table.laser_on
         cavity = self.coupling.optics.cavity
-        powers = self.coupling.amplitude * self.coupling.powers(positions, ORDER_MAX) if on else np.zeros((1, 1))
+        powers = self.coupling.amplitude * self.coupling.powers(positions, TRACE_ORDER_MAX) if on else np.zeros((1, 1))
         detuning = (times_s - self.hg00_at_s) / self.fsr_s
         volts = self.full_v * transmission(powers, cavity.mode_spacing_fsr, cavity.finesse, detuning)
         return np.asarray(volts + self._rng.normal(0.0, self.noise_v, times_s.shape), dtype=np.float64)

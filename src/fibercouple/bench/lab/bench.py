@@ -29,6 +29,7 @@ from fibercouple.bench.protocol import MoveResult
 from fibercouple.config import LabConfig, MeterConfig
 from fibercouple.errors import BenchClosedError, EmergencyStopError
 from fibercouple.locks import ProcessLock, lock_dir
+from fibercouple.optics.cavity import reduce_trace
 
 T = TypeVar("T")
 #: The longest wait between two retries (s): the doubling stops there, so that retries end in bounded time.
@@ -140,6 +141,18 @@ class LabBench:
     def unit(self) -> str:
         """What a fiber reading is, for messages: `` W``, or nothing for a scope's mode-matching."""
         return "" if self._fiber_is_efficiency else " W"
+
+    def trace_observation(self, bins: int) -> NDArray[np.float32]:
+        """A cavity's last trace (the scope's, from the last reading) in ``bins`` bins over the sum of its peaks.
+
+        :raises TypeError: the table has no scope (``[lab.scope]``).
+        """
+        last = getattr(self.fiber, "last_trace", None)
+        scope = getattr(self.fiber, "cfg", None)
+        if last is None or scope is None:
+            raise TypeError("env.obs_trace_bins needs a cavity's scope on the table ([lab.scope]), which has a trace")
+        detuning = (last.times_s - scope.hg00_at_s) / scope.fsr_s
+        return reduce_trace(detuning, last.volts, bins, scope.finesse, scope.floor_v)
 
     def read_power(self) -> float:
         """One settled efficiency reading: fiber power over the calibrated input power (after the laser check)."""

@@ -250,8 +250,11 @@ class VisaScope:
         )
 
     def snapshot(self, points: int = SNAPSHOT_POINTS) -> dict[str, Any] | None:
-        """The last trace for the live page: its detuning (FSR) and volts in at most ``points`` samples, each the
-        highest of its stretch (so that no peak is lost), the peaks the reading found and its mode-matching."""
+        """The last trace for the live page, or None before the first.
+
+        Its detuning (FSR) and volts in at most ``points`` samples, each the highest of its stretch (so that no peak
+        is lost), the peaks the reading found and its mode-matching.
+        """
         trace = self.last_trace
         if trace is None:
             return None

@@ -1,0 +1,51 @@
+"""A cavity's scanned trace in the observation (``env.obs_trace_bins``): its layout, what it reads, what refuses it."""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from fibercouple.config import load_config
+from fibercouple.env import make_env
+from fibercouple.errors import ConfigError
+
+CAVITY = Path(__file__).resolve().parents[3] / "examples" / "testbed-cavity.toml"
+
+
+def test_the_trace_is_the_observation_s_tail_and_its_hg00_bin_is_the_mode_matching() -> None:
+    bins = 64
+    cfg = load_config(CAVITY, [f"env.obs_trace_bins={bins}", "testbed.cavity.detector_noise=0.0"])
+    plain = make_env(load_config(CAVITY, ["testbed.cavity.detector_noise=0.0"]))
+    env = make_env(cfg)
+    assert env.observation_space.shape == (plain.observation_space.shape[0] + bins,)  # type: ignore[index]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # gymnasium's notes on the float bounds
+        check_env(env.unwrapped, skip_render_check=True)
+    # From the matched table (where the testbed starts), in small moves: the share stays high.
+    obs, info = env.reset(seed=1, options={"start_here": True})
+    other, _ = plain.reset(seed=1, options={"start_here": True})
+    np.testing.assert_array_equal(obs[:-bins], other)  # the rest of the observation is the scalar one, unchanged
+    hg00_bin = int(0.05 * bins)  # HG00 resonates 0.05 FSR after the trace's start
+    assert obs[-bins + hg00_bin] == pytest.approx(info["power"], abs=0.01) and info["power"] > 0.99
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        action = rng.uniform(-0.15, 0.15, 6).astype(np.float32)
+        obs, _, terminated, truncated, info = env.step(action)
+        other, *_ = plain.step(action)
+        np.testing.assert_array_equal(obs[:-bins], other)
+        # Noise-free, every mode's peak stands out: HG00's bin is the efficiency the env rewards.
+        assert obs[-bins + hg00_bin] == pytest.approx(info["power"], abs=0.02) and info["power"] > 0.4
+        if terminated or truncated:
+            break
+
+
+def test_a_trace_is_refused_where_there_is_none_and_where_it_cannot_be_rebuilt() -> None:
+    with pytest.raises(ConfigError, match="env.obs_trace_bins=32 observes a cavity's scanned trace, which needs "
+                       "testbed.model = 'cavity'"):  # fmt: skip
+        load_config(None, ["env.obs_trace_bins=32"])
+    with pytest.raises(ConfigError, match=r"obs_trace_bins"):
+        load_config(CAVITY, ["env.obs_trace_bins=-1"])
