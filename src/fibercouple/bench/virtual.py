@@ -24,15 +24,20 @@ from numpy.typing import ArrayLike, NDArray
 from fibercouple.bench.protocol import MoveResult
 from fibercouple.errors import BenchClosedError, EmergencyStopError
 from fibercouple.optics.actuators import ActuatorModel, IdealActuators, StepLoss
-from fibercouple.optics.cavity import SCAN_START_FSR, CavityCoupling, reduce_trace, transmission
+from fibercouple.optics.cavity import (
+    SCAN_START_FSR,
+    TRACE_ORDER_MAX,
+    CavityCoupling,
+    reduce_trace,
+    transmission,
+)
 from fibercouple.optics.coupling import Coupling
 
 if TYPE_CHECKING:
     from fibercouple.bench.randomize import TestbedDraw, TestbedRandomizer
 
-#: A cavity's scanned trace: its samples over one free spectral range, and the transverse orders kept in each
-#: direction (a start at a few per cent matching still has 99.9 % of its power below them).
-TRACE_SAMPLES, TRACE_ORDER_MAX = 1024, 12
+#: A cavity's scanned trace: its samples over one free spectral range.
+TRACE_SAMPLES = 1024
 
 
 class VirtualBench:

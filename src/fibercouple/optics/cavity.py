@@ -38,6 +38,9 @@ from fibercouple.optics.correlation import EquivalentGaussian, curvature_gaussia
 GRID_POINTS = 2048
 #: Where a scan starts, in free spectral ranges before HG00's resonance: HG00's peak lies inside the trace.
 SCAN_START_FSR = -0.05
+#: The transverse orders a trace keeps in each direction: a start at a few per cent matching still has 99.9 % of its
+#: power below them, so that the trace's peaks hold the beam.
+TRACE_ORDER_MAX = 12
 
 
 @dataclass(frozen=True)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import warnings
 from pathlib import Path
 
@@ -43,9 +44,9 @@ def test_the_trace_is_the_observation_s_tail_and_its_hg00_bin_is_the_mode_matchi
             break
 
 
-def test_a_trace_is_refused_where_there_is_none_and_where_it_cannot_be_rebuilt() -> None:
-    with pytest.raises(ConfigError, match="env.obs_trace_bins=32 observes a cavity's scanned trace, which needs "
-                       "testbed.model = 'cavity'"):  # fmt: skip
+def test_a_trace_is_refused_where_there_is_none() -> None:
+    says = re.escape("env.obs_trace_bins=32 observes a cavity's scanned trace, which needs testbed.model = 'cavity'")
+    with pytest.raises(ConfigError, match=says):
         load_config(None, ["env.obs_trace_bins=32"])
     with pytest.raises(ConfigError, match=r"obs_trace_bins"):
         load_config(CAVITY, ["env.obs_trace_bins=-1"])

@@ -21,8 +21,7 @@ from numpy.typing import NDArray
 
 from fibercouple.bench.emulators.scpi import PM160Emulator, _header_regex
 from fibercouple.bench.emulators.table import EmulatedTable
-from fibercouple.bench.virtual import TRACE_ORDER_MAX
-from fibercouple.optics.cavity import CavityCoupling, transmission
+from fibercouple.optics.cavity import TRACE_ORDER_MAX, CavityCoupling, transmission
 
 #: What each family answers to *IDN? (vendor, then firmware), as its instruments do.
 IDENTITY = {
