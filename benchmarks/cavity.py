@@ -1,6 +1,7 @@
 """Mode-matching a cavity (``examples/testbed-cavity.toml``): every aligner from the same misaligned starts.
 
 Usage: python benchmarks/cavity.py [--starts 100] [--aligners quadratic,separable,hill,spsa] [--seed 0]
+                                   [--agents sac,sac-trace,residual] [--agent-steps 20000]
                                    [--out benchmarks/results/cavity.json]
 
 The starts are drawn once, seeded: the six axes (two lenses, two mirrors' tilts) moved off the matched position by
@@ -9,14 +10,23 @@ is made afresh (nothing learned before) and runs one episode of the env (``env.m
 goal of 90 % in HG00, on two testbeds: noise-free, and with the paper's actuator imprecision (its dead zones at
 N = 1, the lens stages given the paper's m1x and m2x distributions, 1 % meter noise). Printed and saved: the share
 reaching the goal within that first episode, the moves and the table time of those that did (median, p90).
+
+``--agents`` also trains SAC agents on the testbed with the paper's imprecision (``--agent-steps`` each, two at a time,
+one torch thread each), then runs each from the same starts on both testbeds: ``sac`` observes the scalar readings
+(the paper's observation), ``sac-trace`` the cavity's trace besides (``env.obs_trace_bins = 64``), ``residual`` is a
+residual agent over the quadratic aligner.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import subprocess
+import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +36,8 @@ ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "testbed-cavity.toml"
 #: The paper's dead-zone distributions given to the six axes: lens 1 and 2 take m1x's and m2x's.
 PLAY_OF_AXIS = ("m1x", "m2x", "m1x", "m1y", "m2x", "m2y")
+#: The agents ``--agents`` can train: each one's settings besides the testbed's.
+AGENTS = {"sac": [], "sac-trace": ["env.obs_trace_bins=64"], "residual": ["agent.residual='quadratic'"]}
 
 
 def _starts(cfg: Any, count: int, seed: int) -> np.ndarray:
@@ -55,8 +67,34 @@ def _noisy_overrides(folder: Path) -> list[str]:
     return ["testbed.noise_factor=1.0", f"testbed.dead_zone_files={files}", "testbed.meter_noise_relative=0.01"]
 
 
-def _run(cfg: Any, name: str, starts: np.ndarray, seed: int) -> dict[str, Any]:
-    """One first episode of a fresh ``name`` aligner from each start."""
+def _train_agents(names: list[str], steps: int, overrides: list[str], folder: Path) -> dict[str, Path]:
+    """Train each agent on the testbed of ``overrides``, two processes at a time, one torch thread each."""
+    runs = {name: folder / f"run-{name}" for name in names}
+    command = [sys.executable, "-m", "fibercouple.cli", "train", "--config", str(EXAMPLE), "--algo", "sac"]
+    waiting = list(names)
+    running: list[tuple[str, subprocess.Popen[bytes]]] = []
+    environment = {**os.environ, "OMP_NUM_THREADS": "1"}
+    while waiting or running:
+        while waiting and len(running) < 2:
+            name = waiting.pop(0)
+            sets = [s for o in (*overrides, *AGENTS[name], "train.eval_every_steps=0") for s in ("--set", o)]
+            args = [*command, "--steps", str(steps), "--out", str(runs[name]), *sets]
+            log = (folder / f"train-{name}.log").open("wb")
+            running.append((name, subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, env=environment)))
+        time.sleep(2)
+        for name, process in list(running):
+            if process.poll() is not None:
+                running.remove((name, process))
+                if process.returncode != 0:
+                    raise SystemExit(f"training {name} failed: see {folder / f'train-{name}.log'}")
+                print(f"trained {name}: {runs[name]}", flush=True)
+    return runs
+
+
+def _run(
+    cfg: Any, name: str, starts: np.ndarray, seed: int, policy: Callable[[int], Any] | None = None
+) -> dict[str, Any]:
+    """One first episode of a fresh ``name`` aligner from each start (or of ``policy(k)``, an agent's)."""
     from fibercouple.aligners import make_aligner
     from fibercouple.env import make_env
     from fibercouple.env.fiber_env import fiber_env
@@ -68,7 +106,7 @@ def _run(cfg: Any, name: str, starts: np.ndarray, seed: int) -> dict[str, Any]:
     reached, moves, seconds = [], [], []
     for k, start in enumerate(starts):
         inner.guard.move_to(start)
-        aligner = make_aligner(cfg, np.random.default_rng(seed + k), name)
+        aligner = policy(k) if policy is not None else make_aligner(cfg, np.random.default_rng(seed + k), name)
         obs, info = env.reset(options={"start_here": True})
         record = run_episode(env, aligner, obs, info)
         reached.append(record.outcome == "goal")
@@ -96,6 +134,8 @@ def main() -> None:
     parser.add_argument("--starts", type=int, default=100)
     parser.add_argument("--aligners", default="quadratic,separable,hill,spsa")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--agents", default="", help=f"comma-separated, of {', '.join(AGENTS)}; none by default")
+    parser.add_argument("--agent-steps", type=int, default=20_000)
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "cavity.json")
     args = parser.parse_args()
 
@@ -103,15 +143,26 @@ def main() -> None:
 
     t0 = time.monotonic()
     results: dict[str, Any] = {"options": {k: str(v) for k, v in vars(args).items()}, "testbeds": {}}
+    unknown = [a for a in args.agents.split(",") if a and a not in AGENTS]
+    if unknown:
+        parser.error(f"--agents {unknown[0]!r}: expected some of {', '.join(AGENTS)}")
     with tempfile.TemporaryDirectory() as tmp:
         testbeds = {"noise-free": [], "paper's imprecision": _noisy_overrides(Path(tmp))}
         starts = _starts(load_config(EXAMPLE), args.starts, args.seed)
         shares = load_config(EXAMPLE).testbed.coupling().efficiency(starts)
         results["start_share"] = {"min": float(shares.min()), "median": float(np.median(shares)),
                                   "max": float(shares.max())}  # fmt: skip
+        agents = [a for a in args.agents.split(",") if a]
+        runs = _train_agents(agents, args.agent_steps, testbeds["paper's imprecision"], Path(tmp)) if agents else {}
         for testbed, overrides in testbeds.items():
             cfg = load_config(EXAMPLE, overrides)
-            rows = [_run(cfg, name, starts, args.seed) for name in args.aligners.split(",")]
+            rows = [_run(cfg, name, starts, args.seed) for name in args.aligners.split(",") if name]
+            for agent, run in runs.items():
+                from fibercouple.agents.sources import load_policy
+
+                agent_cfg = load_config(EXAMPLE, [*overrides, *AGENTS[agent]])
+                trained = load_policy(str(run), agent_cfg)
+                rows.append(_run(agent_cfg, agent, starts, args.seed, policy=lambda k, trained=trained: trained))
             results["testbeds"][testbed] = rows
     results["wall_s"] = time.monotonic() - t0
     s = results["start_share"]

@@ -14,13 +14,16 @@ four axes cannot step over the light.
 
 from __future__ import annotations
 
-import itertools
 from collections.abc import Iterator
 from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
+
+#: Shells of up to this many points are walked nearest point first; a larger one (six axes) in the grid's order,
+#: since the greedy walk costs the square of its points.
+NEAREST_NEIGHBOUR_MAX = 2000
 
 
 @dataclass(frozen=True)
@@ -47,31 +50,43 @@ class SearchGrid:
 
     def shell(self, index: int) -> NDArray[np.int64]:
         """The points of shell ``index`` (1 … ``shells``) inside the window, one row each, in the order visited."""
-        return self._shells[index - 1]
+        built = self._built
+        if index not in built:
+            built[index] = self._build_shell(index)
+        return built[index]
 
     @cached_property
-    def _shells(self) -> list[NDArray[np.int64]]:
-        # Built once: the search walks them, and its size and description count them.
-        return [self._build_shell(index) for index in range(1, self.shells + 1)]
+    def _built(self) -> dict[int, NDArray[np.int64]]:
+        # Each shell is built when the search reaches it: six axes have 14 896 points at distance 2 and 102 024 at
+        # distance 3, and the search usually stops in the first.
+        return {}
 
     def _build_shell(self, index: int) -> NDArray[np.int64]:
         k = self.centre_steps.size
-        units = np.array(
-            [p for p in itertools.product(range(-index, index + 1), repeat=k) if max(abs(c) for c in p) == index],
-            dtype=np.int64,
-        )
+        ranges = [np.arange(-index, index + 1)] * k
+        units = np.stack(np.meshgrid(*ranges, indexing="ij"), axis=-1).reshape(-1, k)
+        units = units[np.abs(units).max(axis=1) == index]
         points = self.centre_steps + units * self.spacing_steps
         inside = np.all((points >= self.window_min_steps) & (points <= self.window_max_steps), axis=1)
+        if inside.sum() > NEAREST_NEIGHBOUR_MAX:
+            return points[inside]  # in the grid's own order: each point one spacing from the last, mostly
         return _nearest_neighbour_order(points[inside], self.centre_steps)
 
     def points(self) -> Iterator[NDArray[np.int64]]:
         """Every point of the search, shell by shell."""
-        for shell in self._shells:
-            yield from shell
+        for index in range(1, self.shells + 1):
+            yield from self.shell(index)
 
     def size(self) -> int:
-        """How many points the whole search visits."""
-        return sum(len(shell) for shell in self._shells)
+        """How many points the whole search visits (counted, not built: a box of grid points inside the window)."""
+
+        def box(index: int) -> int:
+            # The grid points within ``index`` spacings of the centre on every axis, inside the window.
+            lo = np.maximum(-index, -((self.centre_steps - self.window_min_steps) // self.spacing_steps))
+            hi = np.minimum(index, (self.window_max_steps - self.centre_steps) // self.spacing_steps)
+            return int(np.prod(np.maximum(hi - lo + 1, 0)))
+
+        return box(self.shells) - box(0)
 
     def describe(self) -> str:
         """The searched region in words, for an error message."""

@@ -211,3 +211,24 @@ def test_find_light_tries_neutral_first_and_reports_what_it_read_there() -> None
     cfg, bench, guard = _lost_table()
     report = _procedure(cfg, follow=False).find_light(guard)
     assert report.centre_power is not None and report.centre_power < cfg.reset.search_threshold < report.power
+
+
+@pytest.mark.parametrize(("axes", "shells", "edge"), [(2, 3, 1), (4, 2, 0), (4, 3, 2), (3, 2, 5)])
+def test_the_search_counts_its_points_as_it_walks_them_inside_the_window(axes: int, shells: int, edge: int) -> None:
+    centre = np.full(axes, 100_000, dtype=np.int64)
+    spacing = 1000
+    high = centre + edge * spacing + 500  # the window cuts the square on the high side of every axis
+    grid = SearchGrid(centre, spacing, shells * spacing, centre - 10 * spacing, high)
+    walked = np.array(list(grid.points()))
+    assert grid.size() == len(walked) == len({tuple(p) for p in walked})
+    assert np.all(walked <= high) and not any(np.array_equal(p, centre) for p in walked)
+    assert grid.size() == (2 * shells + 1) ** axes - 1 if edge >= shells else grid.size() < (2 * shells + 1) ** axes
+
+
+def test_six_axes_search_their_first_shell_at_once_and_build_the_next_only_when_they_reach_it() -> None:
+    centre = np.full(6, 5_000_000, dtype=np.int64)
+    grid = SearchGrid(centre, 6000, 18_000, centre - 10**6, centre + 10**6)
+    assert grid.size() == 7**6 - 1  # 117 648 points out to three spacings, counted without building them
+    first = [p for _, p in zip(range(3**6 - 1), grid.points(), strict=False)]
+    assert len(first) == 728 and all(np.abs(p - centre).max() == 6000 for p in first)
+    assert set(grid._built) == {1}  # the 14 896 points of the second shell wait until the search needs them
