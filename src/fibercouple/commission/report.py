@@ -275,11 +275,15 @@ def _next_commands(ctx: StageContext) -> str:
     if not agent_passed:
         per_move = _seconds_per_move(ctx)
         cost = f", about {ctx.options.table_steps * per_move / 60:.0f} min of table time" if per_move else ""
+        # The shipped agent steers a fiber's four mirror axes; any other table starts from its own testbed.
+        shipped_fits = ctx.cfg.n_axes == 4 and ctx.cfg.lab.scope is None
+        start = "the shipped agent (a residual over quadratic)" if shipped_fits else "SAC pre-trained on its testbed"
         lines += [
-            "# a learned coupler for this table: the shipped agent fine-tuned on it (a residual over quadratic),",
+            f"# a learned coupler for this table: {start}, fine-tuned on it,",
             f"# tested after every {ctx.options.chunk_steps} steps until it passes or {ctx.options.table_steps} "
             f"steps{cost}",
-            f"{exe} commission --config {original} --out {q(folder)} --agent pretrained --from agent",
+            f"{exe} commission --config {original} --out {q(folder)} --agent {'pretrained' if shipped_fits else 'sac'}"
+            " --from agent",
         ]
     lines += [
         "# pre-train on this table's virtual testbed (no table time)",

@@ -7,8 +7,9 @@ these from here; no driver imports another vendor's.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Protocol, TypeVar
 
 from fibercouple.bench.lab.devices.errors import (
     DeviceError,
@@ -29,7 +30,11 @@ __all__ = [
     "MissingExtraError",
     "PowerMeter",
     "check_identity",
+    "identity_of",
+    "visa_call",
 ]
+
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -115,3 +120,22 @@ class PowerMeter(Protocol):
     def close(self) -> None:
         """Release the connection; never raises."""
         ...
+
+
+def visa_call(label: str, command: str, call: Callable[[], T], visa_error: type[Exception]) -> T:
+    """``call()`` of a VISA instrument: a timeout (``visa_error``) or a broken connection as the table's errors."""
+    try:
+        return call()
+    except visa_error as err:
+        abbreviation = getattr(err, "abbreviation", type(err).__name__)
+        raise DeviceTimeoutError(label, f"no answer to {command!r} ({abbreviation})") from None
+    except (OSError, ValueError) as err:
+        raise DeviceError(label, f"{command!r} failed: {err}") from None
+
+
+def identity_of(label: str, answer: str) -> MeterInfo:
+    """Vendor, model, serial number and firmware from an ``*IDN?`` answer."""
+    parts = [p.strip() for p in answer.split(",")]
+    if len(parts) < 4:
+        raise DeviceError(label, f"unexpected *IDN? answer {','.join(parts)!r}")
+    return MeterInfo(vendor=parts[0], model=parts[1], serial=parts[2], firmware=parts[3])

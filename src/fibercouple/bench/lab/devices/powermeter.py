@@ -15,10 +15,11 @@ from typing import Any
 
 from fibercouple.bench.lab.devices.base import (
     DeviceError,
-    DeviceTimeoutError,
     MeterInfo,
     MissingExtraError,
     check_identity,
+    identity_of,
+    visa_call,
 )
 
 #: A reading at or above this is the meter's over-range marker (SCPI's 9.9e37), not a power.
@@ -90,22 +91,14 @@ class VisaPowerMeter:
             raise
 
     def _query(self, command: str, write_only: bool = False) -> str:
-        try:
-            if write_only:
-                self._inst.write(command)
-                return ""
-            return str(self._inst.query(command)).strip()
-        except self._visa_error as err:
-            raise DeviceTimeoutError(self.label, f"no answer to {command!r} ({err.abbreviation})") from None
-        except (OSError, ValueError) as err:
-            raise DeviceError(self.label, f"{command!r} failed: {err}") from None
+        if write_only:
+            visa_call(self.label, command, lambda: self._inst.write(command), self._visa_error)
+            return ""
+        return str(visa_call(self.label, command, lambda: self._inst.query(command), self._visa_error)).strip()
 
     def info(self) -> MeterInfo:
         """Vendor, model, serial number and firmware, from ``*IDN?``."""
-        parts = [p.strip() for p in self._query("*IDN?").split(",")]
-        if len(parts) < 4:
-            raise DeviceError(self.label, f"unexpected *IDN? answer {','.join(parts)!r}")
-        return MeterInfo(vendor=parts[0], model=parts[1], serial=parts[2], firmware=parts[3])
+        return identity_of(self.label, self._query("*IDN?"))
 
     def read_w(self) -> float:
         """One reading (W, or an scpi meter's unit); NaN or over range come back as such, for the caller to judge."""

@@ -34,6 +34,8 @@ from fibercouple.bench.lab.devices.base import (
     MeterInfo,
     MissingExtraError,
     check_identity,
+    identity_of,
+    visa_call,
 )
 from fibercouple.config.lab import ScopeConfig
 from fibercouple.optics.cavity import matching_from_trace, trace_peaks
@@ -191,19 +193,11 @@ class VisaScope:
         return str(self._io(command, lambda: self._inst.query(command))).strip()
 
     def _io(self, command: str, call: Callable[[], Any]) -> Any:
-        try:
-            return call()
-        except self._visa_error as err:
-            raise DeviceTimeoutError(self.label, f"no answer to {command!r} ({err.abbreviation})") from None
-        except (OSError, ValueError) as err:
-            raise DeviceError(self.label, f"{command!r} failed: {err}") from None
+        return visa_call(self.label, command, call, self._visa_error)
 
     def info(self) -> MeterInfo:
         """Vendor, model, serial number and firmware, from ``*IDN?``."""
-        parts = [p.strip() for p in self._query("*IDN?").split(",")]
-        if len(parts) < 4:
-            raise DeviceError(self.label, f"unexpected *IDN? answer {','.join(parts)!r}")
-        return MeterInfo(vendor=parts[0], model=parts[1], serial=parts[2], firmware=parts[3])
+        return identity_of(self.label, self._query("*IDN?"))
 
     def acquire(self) -> Trace:
         """Arm a single acquisition, wait until it has stopped (``acquire_timeout_s``), fetch it in volts."""
