@@ -56,6 +56,8 @@ class CurvatureFit:
     #: The standard errors of Λ's entries and of the correlation's, from the fit's covariance (NaN: too few probes).
     precision_sd: NDArray[np.float64] | None = None
     correlation_sd: NDArray[np.float64] | None = None
+    #: Directions flatter than the probes resolve, their curvature taken at its standard error (see ``_resolved``).
+    unresolved: int = 0
 
     @property
     def precision(self) -> NDArray[np.float64]:
@@ -88,18 +90,51 @@ def fit_curvature(points_sigma: NDArray[np.float64], efficiencies: NDArray[np.fl
     h = np.diag(theta[1 + n : 1 + 2 * n]).astype(np.float64)
     for k, (i, j) in enumerate(pairs):
         h[i, j] = h[j, i] = theta[1 + 2 * n + k]
-    if np.any(np.linalg.eigvalsh(h) <= 0):
-        raise CurvatureError(
-            "the probes around the optimum do not show a peak (the fitted curvature is not positive definite): "
-            "the table may have moved during the probes; run the couple stage again"
-        )
-    optimum = np.linalg.solve(h, g).astype(np.float64)
     residual = y - design @ theta
+    h, unresolved = _resolved(h, design, residual, n, pairs)
+    optimum = np.linalg.solve(h, g).astype(np.float64)
     precision_sd, correlation_sd = _spread(design, residual, np.asarray(theta, dtype=np.float64), n, pairs)
     return CurvatureFit(
         h, optimum, float(np.exp(c + 0.5 * g @ optimum)), float(np.sqrt(np.mean(residual**2))), precision_sd,
-        correlation_sd,
+        correlation_sd, unresolved,
     )  # fmt: skip
+
+
+def _resolved(
+    h: NDArray[np.float64],
+    design: NDArray[np.float64],
+    residual: NDArray[np.float64],
+    n: int,
+    pairs: list[tuple[int, int]],
+) -> tuple[NDArray[np.float64], int]:
+    """H as the probes resolve it, and how many of its directions they cannot tell from flat.
+
+    Along a valley of strongly coupled axes (a cavity's two lenses) the curvature can lie below what the meter's
+    noise lets the probes see, and the fit may put it a little below zero. A direction whose curvature is within two
+    standard errors of zero is taken at one standard error (as curved as the probes could have missed); one clearly
+    below zero is no peak, and refused.
+    """
+    values, vectors = np.linalg.eigh(h)
+    if np.all(values > 0):
+        return h, 0
+    dof = len(residual) - design.shape[1]
+    covariance = float(residual @ residual) / max(dof, 1) * np.linalg.pinv(design.T @ design)
+    kept = values.copy()
+    for k in np.flatnonzero(values <= 0):
+        v = vectors[:, k]
+        # vᵀHv is linear in the fit's parameters: −½z² columns carry Hᵢᵢ, −zᵢzⱼ ones Hᵢⱼ (counted twice in vᵀHv).
+        gradient = np.zeros(design.shape[1])
+        gradient[1 + n : 1 + 2 * n] = v**2
+        for m, (i, j) in enumerate(pairs):
+            gradient[1 + 2 * n + m] = 2 * v[i] * v[j]
+        error = float(np.sqrt(max(gradient @ covariance @ gradient, 0.0)))
+        if dof < 1 or error <= 0 or values[k] < -2 * error:
+            raise CurvatureError(
+                "the probes around the optimum do not show a peak (the fitted curvature is not positive definite): "
+                "the table may have moved during the probes; run the couple stage again"
+            )
+        kept[k] = error
+    return np.asarray(vectors @ np.diag(kept) @ vectors.T, dtype=np.float64), int(np.sum(values <= 0))
 
 
 def _curvature_of(theta: NDArray[np.float64], n: int, pairs: list[tuple[int, int]]) -> NDArray[np.float64]:

@@ -256,6 +256,7 @@ def couple(ctx: StageContext) -> dict[str, Any]:
         "reached": reached,
         "noise_relative": noise / reached,
         "residual_rms": fit.residual_rms,
+        "unresolved_directions": fit.unresolved,
         "approach_steps": approach,
         "probes": len(probes),
         "trace": trace_after,

@@ -174,7 +174,13 @@ def blocks(ctx: StageContext, figures: dict[str, Path]) -> list[Block]:
                 f"{_fmt(couple['fitted_peak'], 4)}; P {_fmt(couple['reached'], 4)}{_mw(ctx, couple['reached'])} was "
                 f"read at the optimum {couple['optimum_steps']}. Meter noise {couple['noise_relative']:.3%} of a "
                 "reading; the fit's "
-                f"residual {couple['residual_rms']:.4f} in log P.",
+                f"residual {couple['residual_rms']:.4f} in log P."
+                + (
+                    f" {couple['unresolved_directions']} direction(s) of the peak lie flatter than the probes resolve "
+                    "(a valley of axes that undo each other): their curvature is taken at its standard error."
+                    if couple.get("unresolved_directions")
+                    else ""
+                ),
             ),
         ]
         words = coupling_words(correlation_of(couple["precision"]), names, couple.get("correlation_sd"))

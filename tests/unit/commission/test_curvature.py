@@ -72,3 +72,20 @@ def test_the_coupling_comes_with_standard_errors_that_cover_the_truth_and_shrink
     assert spreads[1] < spreads[0] / 5  # ten times less noise, ten times smaller errors (roughly)
     exact = fit_curvature(points, clean)
     assert exact.correlation_sd is not None and np.nanmax(exact.correlation_sd) < 1e-8
+
+
+def test_a_valley_flatter_than_the_noise_is_taken_at_its_standard_error_and_the_stiff_direction_kept() -> None:
+    # Two lenses that undo each other's shift (a cavity's): along their sum the peak is all but flat.
+    curvature = np.array([[1.0, -0.999], [-0.999, 1.0]])  # eigenvalues 1.999 (across) and 0.001 (along)
+    points = probe_points(2)
+    clean = 0.95 * np.exp(-0.5 * np.einsum("ij,jk,ik->i", points, curvature, points))
+    across, along = np.array([1.0, -1.0]) / np.sqrt(2), np.array([1.0, 1.0]) / np.sqrt(2)
+    unresolved = 0
+    for seed in range(40):
+        noisy = clean * (1 + 0.005 * np.random.default_rng(seed).normal(size=len(points)))
+        fit = fit_curvature(points, noisy)  # never refused: the valley is within the noise, not a minimum
+        assert np.all(np.linalg.eigvalsh(fit.curvature) > 0)
+        assert across @ fit.curvature @ across == pytest.approx(1.999, rel=0.1)
+        assert along @ fit.curvature @ along < 0.1
+        unresolved += fit.unresolved
+    assert unresolved > 0  # some of the fits put the valley's curvature below zero, and were resolved
