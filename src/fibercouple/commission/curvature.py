@@ -10,6 +10,7 @@ optimum ``z* = H⁻¹g`` and the peak ``exp(c + ½ gᵀz*)``. In the testbed's t
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -127,7 +128,7 @@ def _resolved(
         gradient[1 + n : 1 + 2 * n] = v**2
         for m, (i, j) in enumerate(pairs):
             gradient[1 + 2 * n + m] = 2 * v[i] * v[j]
-        error = float(np.sqrt(max(gradient @ covariance @ gradient, 0.0)))
+        error = math.sqrt(max(float(gradient @ covariance @ gradient), 0.0))
         if dof < 1 or error <= 0 or values[k] < -2 * error:
             raise CurvatureError(
                 "the probes around the optimum do not show a peak (the fitted curvature is not positive definite): "
