@@ -154,3 +154,16 @@ def test_align_couples_the_emulated_cavity_table_from_where_it_is_and_hold_shows
         assert abs(hg00[0]) < 0.01 and hg00[1] == pytest.approx(
             trace["matching"] * sum(p[1] for p in trace["peaks"]), abs=1e-4
         )
+
+
+def test_the_emulated_ramp_bows_as_the_testbed_says() -> None:
+    lab = EmulatedLab(_cavity(), velocity_steps_per_s=200_000.0)  # not started: the optics alone
+    assert isinstance(lab.fiber, ScopeEmulator) and lab.fiber.scan is not None
+    scan = lab.fiber.scan
+    times = np.arange(4000) * (0.004 / 4000)
+    straight = int(np.argmax(scan(times)))  # HG00, 0.3 ms in
+    assert straight == pytest.approx(300, abs=2)
+    scan.bow = 0.2  # type: ignore[attr-defined]
+    # HG00 comes where u + 0.2·u·(1 − u) = 0.075 of the record: u = (1.2 − √(1.2² − 4·0.2·0.075)) / 0.4.
+    u = (1.2 - np.sqrt(1.44 - 0.06)) / 0.4
+    assert int(np.argmax(scan(times))) == pytest.approx(u * 4000, abs=2)

@@ -60,6 +60,7 @@ def make_virtual_bench(cfg: Config, rng: np.random.Generator | None = None) -> V
         real_time_factor=tb.real_time_factor,
         randomizer=randomizer,
         trace_noise=(tb.cavity or CavityConfig()).detector_noise if tb.model == "cavity" else 0.0,
+        trace_bow=(tb.cavity or CavityConfig()).scan_nonlinearity if tb.model == "cavity" else 0.0,
     )
 
 

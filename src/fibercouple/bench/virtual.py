@@ -28,6 +28,7 @@ from fibercouple.optics.cavity import (
     SCAN_START_FSR,
     TRACE_ORDER_MAX,
     CavityCoupling,
+    bowed,
     reduce_trace,
     transmission,
 )
@@ -63,6 +64,7 @@ class VirtualBench:
     :param randomizer: draws a testbed for every episode (domain randomisation, ``testbed.randomize``), from a random
         source of its own (:meth:`seed_variation`) so that a bench without one draws exactly what it drew before.
     :param trace_noise: a cavity's detector σ on its scanned trace (:meth:`trace`), in units of full transmission.
+    :param trace_bow: the bow β of its ramp (``fibercouple.optics.cavity.bowed``).
     """
 
     def __init__(
@@ -85,6 +87,7 @@ class VirtualBench:
         real_time_factor: float = 0.0,
         randomizer: TestbedRandomizer | None = None,
         trace_noise: float = 0.0,
+        trace_bow: float = 0.0,
     ) -> None:
         n = coupling.n_axes
         self.randomizer = randomizer
@@ -118,6 +121,7 @@ class VirtualBench:
             raise ValueError(f"real_time_factor={real_time_factor!r}: expected a number ≥ 0")
         self.real_time_factor = float(real_time_factor)
         self.trace_noise = float(trace_noise)
+        self.trace_bow = float(trace_bow)
         self._closed = False
         self._stop_event = threading.Event()
         self.restart(rng if rng is not None else np.random.default_rng())
@@ -262,8 +266,11 @@ class VirtualBench:
             raise TypeError("only a cavity's coupling (testbed.model = 'cavity') has a scanned trace")
         cavity = self.coupling.optics.cavity
         powers = self.coupling.amplitude * self.coupling.powers(self._true, TRACE_ORDER_MAX, self._offset)
-        detuning = SCAN_START_FSR + np.arange(samples) / samples
-        signal = transmission(powers, cavity.mode_spacing_fsr, cavity.finesse, detuning)
+        share = np.arange(samples) / samples
+        detuning = SCAN_START_FSR + share  # where a straight ramp would be: what the trace is read against
+        signal = transmission(
+            powers, cavity.mode_spacing_fsr, cavity.finesse, SCAN_START_FSR + bowed(share, self.trace_bow)
+        )
         if self.trace_noise > 0:
             signal = signal + self.rng.normal(0.0, self.trace_noise, samples)
         return detuning, signal

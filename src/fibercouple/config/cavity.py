@@ -37,6 +37,14 @@ class CavityConfig(_Section):
         allow_inf_nan=False,
         description="The transmission detector's noise σ, as a share of the full transmission (an emulated scope's).",
     )
+    scan_nonlinearity: float = Field(
+        0.0,
+        gt=-0.3,
+        lt=0.3,
+        allow_inf_nan=False,
+        description="The ramp's bow: a record's share u of its time reaches detuning u + β·u·(1 − u) free spectral "
+        "ranges, β this (a piezo's), while the reading assumes a straight ramp.",
+    )
     tilt_per_step_nrad: list[float] = Field(
         default_factory=lambda: [50.0, 50.0, 50.0, 50.0],
         description="Each steering mirror axis' tilt per step (nrad), m1x, m1y, m2x, m2y; the beam turns by twice it.",

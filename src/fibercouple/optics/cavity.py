@@ -178,6 +178,16 @@ def transmission(
     return signal
 
 
+def bowed(share_of_record: NDArray[np.float64], nonlinearity: float) -> NDArray[np.float64]:
+    """Where a ramp of bow β has the cavity at each share u of the record: ``u + β·u·(1 − u)`` (FSR from its start).
+
+    A piezo's ramp is not straight: its middle runs ahead of (β > 0) or behind a line through its ends, so the
+    modes' peaks sit where a straight ramp would not put them, by up to β/4 of a free spectral range.
+    """
+    u = np.asarray(share_of_record, dtype=np.float64)
+    return np.asarray(u + nonlinearity * u * (1 - u), dtype=np.float64)
+
+
 def scan_trace(
     powers: NDArray[np.float64],
     mode_spacing_fsr: float,

@@ -177,3 +177,19 @@ def test_a_reduced_trace_reads_each_order_s_share_in_its_bin_whatever_the_detect
             near[max(0, at - 1) : at + 2] = True
         assert reduced[~near].max() < 0.01  # the bins between hold only the peaks' tails
     assert not reduce_trace(detuning, np.zeros_like(signal), bins, CAVITY.finesse, floor=0.01).any()  # laser off
+
+
+def test_a_bowed_ramp_moves_the_peaks_but_the_reading_within_its_tolerance_is_unchanged() -> None:
+    from fibercouple.optics.cavity import bowed, transmission
+
+    share = np.arange(1200) / 1200
+    assert bowed(share, 0.0) == pytest.approx(share) and bowed(np.array([0.0, 1.0]), 0.2) == pytest.approx([0, 1])
+    assert bowed(np.array([0.5]), 0.2)[0] == pytest.approx(0.55)  # the middle runs β/4 ahead
+    powers = np.zeros((3, 3))
+    powers[0, 0], powers[1, 0] = 0.7, 0.3
+    straight = -0.05 + share
+    for bow in (-0.1, 0.1):
+        signal = transmission(powers, CAVITY.mode_spacing_fsr, CAVITY.finesse, -0.05 + bowed(share, bow))
+        # HG00 appears 0.05·0.95·β FSR off where a straight ramp puts it: inside a tolerance of 0.01, not a linewidth.
+        assert matching_from_trace(straight, signal, CAVITY.finesse, tolerance_fsr=0.01) == pytest.approx(0.7, abs=0.01)
+        assert matching_from_trace(straight, signal, CAVITY.finesse) == 0.0

@@ -168,8 +168,9 @@ class EmulatedLab:
                 "lab.scope reads a cavity's trace: the emulated table needs testbed.model = 'cavity' "
                 f"(got {self.cfg.testbed.model!r})"
             )
-        noise = (self.cfg.testbed.cavity or CavityConfig()).detector_noise
-        scan = CavityScan(self.table, coupling, scope.fsr_s, scope.hg00_at_s, noise_v=noise, seed=self.seed)
+        optics = self.cfg.testbed.cavity or CavityConfig()
+        scan = CavityScan(self.table, coupling, scope.fsr_s, scope.hg00_at_s, noise_v=optics.detector_noise,
+                          seed=self.seed, bow=optics.scan_nonlinearity)  # fmt: skip
         port = self._port_of(index, _port(scope.resource) if self.ports else 0)
         return ScopeEmulator(scope.serial, family=scope.family, model=scope.expected_model, port=port, scan=scan,
                              record_s=scope.fsr_s, time_scale=self.time_scale)  # fmt: skip

@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from fibercouple.bench.emulators.scpi import PM160Emulator, _header_regex
 from fibercouple.bench.emulators.table import EmulatedTable
-from fibercouple.optics.cavity import TRACE_ORDER_MAX, CavityCoupling, transmission
+from fibercouple.optics.cavity import TRACE_ORDER_MAX, CavityCoupling, bowed, transmission
 
 #: What each family answers to *IDN? (vendor, then firmware), as its instruments do.
 IDENTITY = {
@@ -50,6 +50,8 @@ class CavityScan:
     full_v: float = 1.0
     noise_v: float = 0.002
     seed: int = 0
+    #: the ramp's bow β over a record of one free spectral range (``fibercouple.optics.cavity.bowed``).
+    bow: float = 0.0
 
     def __post_init__(self) -> None:
         self._rng = np.random.default_rng(self.seed)
@@ -62,7 +64,7 @@ class CavityScan:
             on = self.table.laser_on
         cavity = self.coupling.optics.cavity
         powers = self.coupling.amplitude * self.coupling.powers(positions, TRACE_ORDER_MAX) if on else np.zeros((1, 1))
-        detuning = (times_s - self.hg00_at_s) / self.fsr_s
+        detuning = bowed(times_s / self.fsr_s, self.bow) - self.hg00_at_s / self.fsr_s
         volts = self.full_v * transmission(powers, cavity.mode_spacing_fsr, cavity.finesse, detuning)
         return np.asarray(volts + self._rng.normal(0.0, self.noise_v, times_s.shape), dtype=np.float64)
 
