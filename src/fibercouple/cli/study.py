@@ -50,6 +50,15 @@ def study_run(
         Path | None, typer.Option(help="The study folder (default: studies/<name>-<scale>).", metavar="DIR")
     ] = None,
     set_: SetOption = None,
+    config: Annotated[
+        Path | None,
+        typer.Option(
+            "--config",
+            "-c",
+            help="Every run starts from this config file (a cavity, your table's testbed).",
+            metavar="FILE",
+        ),
+    ] = None,
     report: Annotated[bool, typer.Option(help="Write the report when every run is done.")] = True,
     yes: Annotated[
         bool, typer.Option("--yes", "-y", help="Start a full-scale study without asking (its cost is still shown).")
@@ -65,10 +74,11 @@ def study_run(
 
     from fibercouple.studies.estimate import CONFIRM_ABOVE_CORE_HOURS, estimate
     from fibercouple.studies.runner import open_study, run_status, run_study
-    from fibercouple.studies.spec import load_study, plan_runs
+    from fibercouple.studies.spec import config_overrides, load_study, plan_runs
 
     if executor not in ("local", "ray"):
         fail(f"--executor {executor!r}: expected local or ray")
+    set_ = [*(config_overrides(config) if config is not None else []), *(set_ or [])]
     spec = load_study(study)
     folder = out or Path("studies") / f"{spec.name}-{_scale(scale)}"
     planned = plan_runs(spec, scale, list(set_ or []))

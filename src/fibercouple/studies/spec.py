@@ -391,6 +391,29 @@ def _pretrain(variant: Variant | None, scale: str, steps: int | None) -> dict[st
     return {"steps": steps, "set": list(p.set), "replay": p.replay}
 
 
+def config_overrides(path: Path) -> list[str]:
+    """The configuration file ``path`` as overrides of the defaults (``section.key=value``, only what differs).
+
+    ``study run --config`` puts them before its ``--set``: a study's runs are built from overrides (kept in the study
+    folder, so a resumed study builds the same runs), and a cavity or a table of one's own is that many of them.
+    """
+    from fibercouple.config import Config, config_to_dict, load_config
+
+    out: list[str] = []
+
+    def walk(prefix: str, mine: Any, default: Any) -> None:
+        if isinstance(mine, dict):
+            for key, value in mine.items():
+                walk(
+                    f"{prefix}.{key}" if prefix else key, value, default.get(key) if isinstance(default, dict) else None
+                )
+        elif mine != default:
+            out.append(f"{prefix}={_toml_value(mine)}")
+
+    walk("", config_to_dict(load_config(path)), config_to_dict(Config()))
+    return out
+
+
 def _toml_value(value: Any) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
@@ -398,6 +421,8 @@ def _toml_value(value: Any) -> str:
         return f"'{value}'"
     if isinstance(value, list):
         return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, dict):  # an inline table (a lab's actuator)
+        return "{" + ", ".join(f"{k} = {_toml_value(v)}" for k, v in value.items()) + "}"
     return repr(value)
 
 

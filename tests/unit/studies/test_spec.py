@@ -196,3 +196,14 @@ def test_a_study_s_cost_comes_from_the_measured_training_rates() -> None:
     assert cost.wall_hours == pytest.approx(max(cost.core_hours / 2, max(r.cost for r in runs) / 3600))
     assert estimate([3600.0 * 5], 8).wall_hours == pytest.approx(5.0)  # never less than the longest run
     assert estimate([], 2).sentence().startswith("0 runs, about 0.00 core-hours")
+
+
+@pytest.mark.parametrize("name", ["testbed-cavity.toml", "testbed-harsh.toml", "lab-emulated-cavity.toml"])
+def test_a_config_file_becomes_the_overrides_that_rebuild_it(name: str) -> None:
+    from fibercouple.config import config_from_dict, config_to_dict, load_config
+    from fibercouple.studies.spec import config_overrides
+
+    path = Path(__file__).resolve().parents[3] / "examples" / name
+    overrides = config_overrides(path)
+    assert overrides and all("=" in o for o in overrides)
+    assert config_to_dict(config_from_dict({}, overrides)) == config_to_dict(load_config(path))
