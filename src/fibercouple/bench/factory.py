@@ -61,6 +61,7 @@ def make_virtual_bench(cfg: Config, rng: np.random.Generator | None = None) -> V
         randomizer=randomizer,
         trace_noise=(tb.cavity or CavityConfig()).detector_noise if tb.model == "cavity" else 0.0,
         trace_bow=(tb.cavity or CavityConfig()).scan_nonlinearity if tb.model == "cavity" else 0.0,
+        read_from_trace=tb.model == "cavity" and (tb.cavity or CavityConfig()).read_from_trace,
     )
 
 

@@ -29,6 +29,7 @@ from fibercouple.optics.cavity import (
     TRACE_ORDER_MAX,
     CavityCoupling,
     bowed,
+    matching_from_trace,
     reduce_trace,
     transmission,
 )
@@ -37,8 +38,9 @@ from fibercouple.optics.coupling import Coupling
 if TYPE_CHECKING:
     from fibercouple.bench.randomize import TestbedDraw, TestbedRandomizer
 
-#: A cavity's scanned trace: its samples over one free spectral range.
-TRACE_SAMPLES = 1024
+#: A cavity's scanned trace: its samples over one free spectral range, and how far from where a straight ramp puts
+#: HG00 its peak is taken for it (FSR; lab.scope.hg00_tolerance_fsr's default).
+TRACE_SAMPLES, TRACE_TOLERANCE_FSR = 1024, 0.01
 
 
 class VirtualBench:
@@ -65,6 +67,8 @@ class VirtualBench:
         source of its own (:meth:`seed_variation`) so that a bench without one draws exactly what it drew before.
     :param trace_noise: a cavity's detector σ on its scanned trace (:meth:`trace`), in units of full transmission.
     :param trace_bow: the bow β of its ramp (``fibercouple.optics.cavity.bowed``).
+    :param read_from_trace: a cavity's every reading is the HG00 share read off a fresh trace, as a table with a scope
+        reads it (its noise the trace's, not ``meter_noise_relative``), instead of the optics' share.
     """
 
     def __init__(
@@ -88,6 +92,7 @@ class VirtualBench:
         randomizer: TestbedRandomizer | None = None,
         trace_noise: float = 0.0,
         trace_bow: float = 0.0,
+        read_from_trace: bool = False,
     ) -> None:
         n = coupling.n_axes
         self.randomizer = randomizer
@@ -122,6 +127,9 @@ class VirtualBench:
         self.real_time_factor = float(real_time_factor)
         self.trace_noise = float(trace_noise)
         self.trace_bow = float(trace_bow)
+        if read_from_trace and not isinstance(coupling, CavityCoupling):
+            raise ValueError("read_from_trace needs a cavity's coupling (testbed.model = 'cavity')")
+        self.read_from_trace = bool(read_from_trace)
         self._closed = False
         self._stop_event = threading.Event()
         self.restart(rng if rng is not None else np.random.default_rng())
@@ -264,16 +272,40 @@ class VirtualBench:
         """
         if not isinstance(self.coupling, CavityCoupling):
             raise TypeError("only a cavity's coupling (testbed.model = 'cavity') has a scanned trace")
+        return self._trace_at(self._true, self._offset, samples)
+
+    def _trace_at(
+        self, true_steps: NDArray[np.float64], offset_steps: NDArray[np.float64], samples: int = TRACE_SAMPLES
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        assert isinstance(self.coupling, CavityCoupling)
         cavity = self.coupling.optics.cavity
-        powers = self.coupling.amplitude * self.coupling.powers(self._true, TRACE_ORDER_MAX, self._offset)
+        powers = self.coupling.amplitude * self.coupling.powers(true_steps, TRACE_ORDER_MAX, offset_steps)
         share = np.arange(samples) / samples
         detuning = SCAN_START_FSR + share  # where a straight ramp would be: what the trace is read against
-        signal = transmission(
-            powers, cavity.mode_spacing_fsr, cavity.finesse, SCAN_START_FSR + bowed(share, self.trace_bow)
-        )
+        actual = SCAN_START_FSR + bowed(share, self.trace_bow)
+        signal = transmission(powers, cavity.mode_spacing_fsr, cavity.finesse, actual)
         if self.trace_noise > 0:
             signal = signal + self.rng.normal(0.0, self.trace_noise, samples)
         return detuning, signal
+
+    def _read(self, true_steps: NDArray[np.float64], offset_steps: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The efficiency readings at ``true_steps`` (one row per reading): the meter's, or read off the trace."""
+        if not self.read_from_trace:
+            return self._measure(self.coupling.efficiency(true_steps, offset_steps))
+        assert isinstance(self.coupling, CavityCoupling)
+        finesse = self.coupling.optics.cavity.finesse
+        rows = np.atleast_2d(true_steps)
+        offsets = np.broadcast_to(offset_steps, rows.shape)
+        shares = [
+            matching_from_trace(*self._trace_at(x, o), finesse, self._trace_floor, TRACE_TOLERANCE_FSR)
+            for x, o in zip(rows, offsets, strict=True)
+        ]
+        return np.asarray(shares, dtype=np.float64).reshape(np.shape(true_steps)[:-1])
+
+    @property
+    def _trace_floor(self) -> float:
+        """Peaks below five times the detector's σ are its noise."""
+        return max(5 * self.trace_noise, 1e-3)
 
     def trace_observation(self, bins: int) -> NDArray[np.float32]:
         """A fresh trace in ``bins`` bins over the sum of its peaks (``fibercouple.optics.cavity.reduce_trace``).
@@ -282,13 +314,12 @@ class VirtualBench:
         """
         assert isinstance(self.coupling, CavityCoupling)
         detuning, signal = self.trace()
-        floor = max(5 * self.trace_noise, 1e-3)
-        return reduce_trace(detuning, signal, bins, self.coupling.optics.cavity.finesse, floor)
+        return reduce_trace(detuning, signal, bins, self.coupling.optics.cavity.finesse, self._trace_floor)
 
     def read_power(self) -> float:
         """One settled efficiency reading (with the meter noise)."""
         self._check_open()
-        return float(self._measure(self.coupling.efficiency(self._true, self._offset)))
+        return float(self._read(self._true, self._offset))
 
     def move(self, steps: NDArray[np.int64]) -> MoveResult:
         """Move every axis by ``steps`` (simulated: the clock advances by the move's duration)."""
@@ -315,7 +346,7 @@ class VirtualBench:
         path = self._true + np.sign(command) * moved
         times = self._fractions[:, 0] * duration
         offsets = self._drifted_offsets(times)
-        in_motion = self._measure(self.coupling.efficiency(path, offsets))
+        in_motion = self._read(path, offsets)
         self._true = path[-1]
         self._offset = np.array(offsets[-1], dtype=np.float64)
         if self.actuators.counter_follows_mechanism:
@@ -327,7 +358,7 @@ class VirtualBench:
         else:
             self._counter = self._counter + command
         self._time_s += duration
-        settled = float(self._measure(self.coupling.efficiency(self._true, self._offset)))
+        settled = float(self._read(self._true, self._offset))
         return MoveResult(
             in_motion=in_motion,
             settled=settled,

@@ -45,6 +45,12 @@ class CavityConfig(_Section):
         description="The ramp's bow: a record's share u of its time reaches detuning u + β·u·(1 − u) free spectral "
         "ranges, β this (a piezo's), while the reading assumes a straight ramp.",
     )
+    read_from_trace: bool = Field(
+        False,
+        description="Every reading is the HG00 share read off a fresh trace (its peaks), as a table with a scope reads "
+        "it, instead of the optics' share with testbed.meter_noise_relative: slower (a trace a reading), and biased "
+        "as the reading is.",
+    )
     tilt_per_step_nrad: list[float] = Field(
         default_factory=lambda: [50.0, 50.0, 50.0, 50.0],
         description="Each steering mirror axis' tilt per step (nrad), m1x, m1y, m2x, m2y; the beam turns by twice it.",

@@ -50,3 +50,23 @@ def test_a_trace_is_refused_where_there_is_none() -> None:
         load_config(None, ["env.obs_trace_bins=32"])
     with pytest.raises(ConfigError, match=r"obs_trace_bins"):
         load_config(CAVITY, ["env.obs_trace_bins=-1"])
+
+
+def test_the_testbed_can_reward_the_share_read_off_its_trace_as_a_table_with_a_scope_does() -> None:
+    read = make_env(load_config(CAVITY, ["testbed.cavity.read_from_trace=true"]))
+    exact = make_env(load_config(CAVITY, ["testbed.meter_noise_relative=0.0"]))
+    rng = np.random.default_rng(3)
+    for env in (read, exact):
+        env.reset(seed=2)
+    for _ in range(6):
+        action = rng.uniform(-0.5, 0.5, 6).astype(np.float32)
+        _, _, done_read, cut_read, info = read.step(action)
+        _, _, done_exact, cut_exact, truth = exact.step(action)
+        # Ideal actuators, the same moves: the reading is the optics' share as the peaks give it.
+        np.testing.assert_array_equal(info["positions_steps"], truth["positions_steps"])
+        assert info["power"] == pytest.approx(truth["power"], abs=0.04)
+        assert info["in_motion_power"].shape == truth["in_motion_power"].shape
+        if done_read or cut_read or done_exact or cut_exact:
+            break
+    with pytest.raises(ConfigError, match="read_from_trace"):
+        load_config(CAVITY, ["testbed.cavity.read_from_trace='yes please'"])
