@@ -266,7 +266,7 @@ def test_every_command_runs_on_a_table_of_channels(tmp_path: Path, kind: str, ch
     for name, args in (
         ("lab check", ["lab", "check"]),
         ("rollout", ["rollout", "--episodes", "1"]),
-        ("align", ["align", "--max-episodes", "2"]),
+        ("align", ["align", "--max-episodes", "3", "--goal", "0.7"]),  # the command, not the aligner, under test
         ("train", ["train", "--algo", "sac", "--steps", "30", "--out", str(run)]),
         ("train async", ["train", "--algo", "sac", "--steps", "20", "--out", str(tmp_path / "async"),
                          "--set", "train.learner='async'"]),
