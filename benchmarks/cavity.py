@@ -1,7 +1,7 @@
 """Mode-matching a cavity (``examples/testbed-cavity.toml``): every aligner from the same misaligned starts.
 
 Usage: python benchmarks/cavity.py [--starts 100] [--aligners quadratic,separable,hill,spsa] [--seed 0]
-                                   [--agents sac,sac-trace,residual] [--agent-steps 20000]
+                                   [--agents sac,sac-trace,residual] [--agent-steps 20000] [--reading 200]
                                    [--out benchmarks/results/cavity.json]
 
 The starts are drawn once, seeded: the six axes (two lenses, two mirrors' tilts) moved off the matched position by
@@ -10,6 +10,8 @@ is made afresh (nothing learned before) and runs one episode of the env (``env.m
 goal of 90 % in HG00, on two testbeds: noise-free, and with the paper's actuator imprecision (its dead zones at
 N = 1, the lens stages given the paper's m1x and m2x distributions, 1 % meter noise). Printed and saved: the share
 reaching the goal within that first episode, the moves and the table time of those that did (median, p90).
+``--reading N`` (200 by default; 0: none) also checks the share a scope's trace gives against the optics' at N
+random positions, by how matched they are; ``--aligners ''`` runs no aligner.
 
 ``--agents`` also trains SAC agents on the testbed with the paper's imprecision (``--agent-steps`` each, two at a time,
 one torch thread each), then runs each from the same starts on both testbeds: ``sac`` observes the scalar readings
@@ -65,6 +67,38 @@ def _noisy_overrides(folder: Path) -> list[str]:
     for k, name in enumerate(PLAY_OF_AXIS):
         files.append(str(write_dead_zone_csv(folder / f"play_{k}.csv", by_name[name].sample(rng, 2000))))
     return ["testbed.noise_factor=1.0", f"testbed.dead_zone_files={files}", "testbed.meter_noise_relative=0.01"]
+
+
+def _reading_bias(cfg: Any, count: int, seed: int) -> list[dict[str, Any]]:
+    """The HG00 share read off a trace against the optics' share, at ``count`` random positions (seeded).
+
+    The trace as the emulated scope gives it: 1 200 samples over one free spectral range, the detector's noise and
+    the converter's 8-bit steps; read as ``lab.scope`` reads it (floor 0.01, tolerance 0.01 FSR).
+    """
+    from fibercouple.bench.emulators.scope import VOLTS_PER_CODE
+    from fibercouple.optics.cavity import SCAN_START_FSR, matching_from_trace
+
+    coupling = cfg.testbed.coupling()
+    width = np.asarray(cfg.testbed.width_steps)
+    noise = cfg.testbed.cavity.detector_noise
+    rng = np.random.default_rng(seed)
+    detuning = SCAN_START_FSR + np.arange(1200) / 1200
+    pairs: list[tuple[float, float]] = []
+    while len(pairs) < count:
+        x = coupling.optimum_steps() + rng.uniform(-2, 2, 6) * width
+        truth = float(coupling.efficiency(x))
+        if truth < 0.03:
+            continue
+        volts = coupling.transmission_at(x, detuning) + rng.normal(0.0, noise, detuning.size)
+        volts = np.rint(volts / VOLTS_PER_CODE) * VOLTS_PER_CODE
+        pairs.append((truth, matching_from_trace(detuning, volts, coupling.optics.cavity.finesse, 0.01, 0.01) - truth))
+    rows = []
+    for low, high in ((0.03, 0.2), (0.2, 0.4), (0.4, 0.7), (0.7, 1.01)):
+        bias = [b for t, b in pairs if low <= t < high]
+        if bias:
+            rows.append({"from": low, "to": high, "positions": len(bias), "median": float(np.median(bias)),
+                         "worst": float(np.max(np.abs(bias)))})  # fmt: skip
+    return rows
 
 
 def _train_agents(names: list[str], steps: int, overrides: list[str], folder: Path) -> dict[str, Path]:
@@ -136,6 +170,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--agents", default="", help=f"comma-separated, of {', '.join(AGENTS)}; none by default")
     parser.add_argument("--agent-steps", type=int, default=20_000)
+    parser.add_argument("--reading", type=int, default=200, help="positions of the trace-reading check (0: none)")
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "cavity.json")
     args = parser.parse_args()
 
@@ -152,6 +187,8 @@ def main() -> None:
         shares = load_config(EXAMPLE).testbed.coupling().efficiency(starts)
         results["start_share"] = {"min": float(shares.min()), "median": float(np.median(shares)),
                                   "max": float(shares.max())}  # fmt: skip
+        if args.reading:
+            results["reading_bias"] = _reading_bias(load_config(EXAMPLE), args.reading, args.seed)
         agents = [a for a in args.agents.split(",") if a]
         runs = _train_agents(agents, args.agent_steps, testbeds["paper's imprecision"], Path(tmp)) if agents else {}
         for testbed, overrides in testbeds.items():
@@ -167,7 +204,14 @@ def main() -> None:
     results["wall_s"] = time.monotonic() - t0
     s = results["start_share"]
     print(f"{args.starts} starts, HG00 share {s['min']:.0%}–{s['max']:.0%} (median {s['median']:.0%}); goal 90 %")
+    if results.get("reading_bias"):
+        print(f"\nthe share read off a trace, less the optics' share, at {args.reading} positions:")
+        for b in results["reading_bias"]:
+            print(f"  matched {b['from']:.0%}–{min(b['to'], 1):.0%} ({b['positions']:>3}): median {b['median']:+.4f}, "
+                  f"worst {b['worst']:.4f}")  # fmt: skip
     for testbed, rows in results["testbeds"].items():
+        if not rows:
+            continue
         print(f"\n{testbed}")
         print(f"  {'aligner':<10} {'1st ep.':>8} {'moves median':>13} {'p90':>5} {'table s median':>15}")
         for r in rows:

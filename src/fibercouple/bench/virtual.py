@@ -26,12 +26,10 @@ from fibercouple.errors import BenchClosedError, EmergencyStopError
 from fibercouple.optics.actuators import ActuatorModel, IdealActuators, StepLoss
 from fibercouple.optics.cavity import (
     SCAN_START_FSR,
-    TRACE_ORDER_MAX,
     CavityCoupling,
     bowed,
     matching_from_trace,
     reduce_trace,
-    transmission,
 )
 from fibercouple.optics.coupling import Coupling
 
@@ -278,12 +276,9 @@ class VirtualBench:
         self, true_steps: NDArray[np.float64], offset_steps: NDArray[np.float64], samples: int = TRACE_SAMPLES
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         assert isinstance(self.coupling, CavityCoupling)
-        cavity = self.coupling.optics.cavity
-        powers = self.coupling.amplitude * self.coupling.powers(true_steps, TRACE_ORDER_MAX, offset_steps)
         share = np.arange(samples) / samples
         detuning = SCAN_START_FSR + share  # where a straight ramp would be: what the trace is read against
-        actual = SCAN_START_FSR + bowed(share, self.trace_bow)
-        signal = transmission(powers, cavity.mode_spacing_fsr, cavity.finesse, actual)
+        signal = self.coupling.transmission_at(true_steps, SCAN_START_FSR + bowed(share, self.trace_bow), offset_steps)
         if self.trace_noise > 0:
             signal = signal + self.rng.normal(0.0, self.trace_noise, samples)
         return detuning, signal

@@ -86,27 +86,30 @@ def fit_curvature(points_sigma: NDArray[np.float64], efficiencies: NDArray[np.fl
     columns += [-0.5 * z[:, i] ** 2 for i in range(n)] + [-z[:, i] * z[:, j] for i, j in pairs]
     design = np.stack(columns, axis=1)
     y = np.log(eta)
-    theta, *_ = np.linalg.lstsq(design, y, rcond=None)
+    solution, *_ = np.linalg.lstsq(design, y, rcond=None)
+    theta = np.asarray(solution, dtype=np.float64)
     c, g = float(theta[0]), theta[1 : 1 + n]
-    h = np.diag(theta[1 + n : 1 + 2 * n]).astype(np.float64)
-    for k, (i, j) in enumerate(pairs):
-        h[i, j] = h[j, i] = theta[1 + 2 * n + k]
     residual = y - design @ theta
-    h, unresolved = _resolved(h, design, residual, n, pairs)
+    covariance = _covariance(design, residual)
+    h, unresolved = _resolved(_curvature_of(theta, n, pairs), covariance, n, pairs)
     optimum = np.linalg.solve(h, g).astype(np.float64)
-    precision_sd, correlation_sd = _spread(design, residual, np.asarray(theta, dtype=np.float64), n, pairs)
+    precision_sd, correlation_sd = _spread(covariance, theta, n, pairs)
     return CurvatureFit(
         h, optimum, float(np.exp(c + 0.5 * g @ optimum)), float(np.sqrt(np.mean(residual**2))), precision_sd,
         correlation_sd, unresolved,
     )  # fmt: skip
 
 
+def _covariance(design: NDArray[np.float64], residual: NDArray[np.float64]) -> NDArray[np.float64] | None:
+    """The fit's parameter covariance σ² (XᵀX)⁻¹, σ² from the residuals; None without a degree of freedom left."""
+    dof = len(residual) - design.shape[1]
+    if dof < 1:
+        return None
+    return np.asarray(float(residual @ residual) / dof * np.linalg.pinv(design.T @ design), dtype=np.float64)
+
+
 def _resolved(
-    h: NDArray[np.float64],
-    design: NDArray[np.float64],
-    residual: NDArray[np.float64],
-    n: int,
-    pairs: list[tuple[int, int]],
+    h: NDArray[np.float64], covariance: NDArray[np.float64] | None, n: int, pairs: list[tuple[int, int]]
 ) -> tuple[NDArray[np.float64], int]:
     """H as the probes resolve it, and how many of its directions they cannot tell from flat.
 
@@ -118,18 +121,16 @@ def _resolved(
     values, vectors = np.linalg.eigh(h)
     if np.all(values > 0):
         return h, 0
-    dof = len(residual) - design.shape[1]
-    covariance = float(residual @ residual) / max(dof, 1) * np.linalg.pinv(design.T @ design)
     kept = values.copy()
     for k in np.flatnonzero(values <= 0):
         v = vectors[:, k]
         # vᵀHv is linear in the fit's parameters: −½z² columns carry Hᵢᵢ, −zᵢzⱼ ones Hᵢⱼ (counted twice in vᵀHv).
-        gradient = np.zeros(design.shape[1])
+        gradient = np.zeros(1 + 2 * n + len(pairs))
         gradient[1 + n : 1 + 2 * n] = v**2
         for m, (i, j) in enumerate(pairs):
             gradient[1 + 2 * n + m] = 2 * v[i] * v[j]
-        error = math.sqrt(max(float(gradient @ covariance @ gradient), 0.0))
-        if dof < 1 or error <= 0 or values[k] < -2 * error:
+        error = 0.0 if covariance is None else math.sqrt(max(float(gradient @ covariance @ gradient), 0.0))
+        if error <= 0 or values[k] < -2 * error:
             raise CurvatureError(
                 "the probes around the optimum do not show a peak (the fitted curvature is not positive definite): "
                 "the table may have moved during the probes; run the couple stage again"
@@ -146,22 +147,15 @@ def _curvature_of(theta: NDArray[np.float64], n: int, pairs: list[tuple[int, int
 
 
 def _spread(
-    design: NDArray[np.float64],
-    residual: NDArray[np.float64],
-    theta: NDArray[np.float64],
-    n: int,
-    pairs: list[tuple[int, int]],
+    covariance: NDArray[np.float64] | None, theta: NDArray[np.float64], n: int, pairs: list[tuple[int, int]]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The standard errors of Λ and of the correlation, by drawing the fit's parameters from their covariance.
 
-    The covariance is σ² (XᵀX)⁻¹ with σ² from the residuals; each draw's Λ and correlation are computed, and their
-    spread is taken (a draw without a peak is left out).
+    Each draw's Λ and correlation are computed, and their spread is taken (a draw without a peak is left out).
     """
-    dof = len(residual) - len(theta)
     nan = np.full((n, n), np.nan)
-    if dof < 1:
+    if covariance is None:
         return nan, nan
-    covariance = float(residual @ residual) / dof * np.linalg.pinv(design.T @ design)
     rng = np.random.default_rng(0)  # the report's figures are reproducible
     draws = rng.multivariate_normal(theta, covariance, size=UNCERTAINTY_DRAWS, method="eigh")
     lams, corrs = [], []

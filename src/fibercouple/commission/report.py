@@ -94,7 +94,7 @@ def _cavity_traces(ctx: StageContext) -> dict[str, tuple[Any, Any, Any, float]]:
         if scope is None or not saved or not (ctx.folder.path / saved["file"]).is_file():
             continue
         times, volts = np.loadtxt(ctx.folder.path / saved["file"], delimiter=",", skiprows=1, unpack=True)
-        detuning = (times - scope.hg00_at_s) / scope.fsr_s
+        detuning = scope.detuning_fsr(times)
         peaks, _ = trace_peaks(detuning, volts, scope.finesse, scope.floor_v)
         out[label] = (detuning, volts, peaks, float(saved["matching"]))
     return out

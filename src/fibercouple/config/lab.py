@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Literal
 
+import numpy as np
+from numpy.typing import NDArray
 from pydantic import Field, model_validator
 
 from fibercouple.config.base import _Section
@@ -155,6 +157,10 @@ class ScopeConfig(_Section):
     def expected_model(self) -> str:
         """The model string the scope must report: ``model``, or the family's."""
         return self.model or SCOPE_FAMILIES[self.family]
+
+    def detuning_fsr(self, times_s: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Each time of a trace (s from the trigger) as its detuning from HG00's resonance (FSR), the ramp straight."""
+        return np.asarray((np.asarray(times_s, dtype=np.float64) - self.hg00_at_s) / self.fsr_s, dtype=np.float64)
 
 
 class LabConfig(_Section):

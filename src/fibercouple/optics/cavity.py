@@ -406,6 +406,17 @@ class CavityCoupling:
         steps = 1e-3 * self.width_steps
         return curvature_gaussian(lambda x: float(self.efficiency(x)), self.optimum_steps(), steps)
 
+    def transmission_at(
+        self, positions_steps: ArrayLike, detuning_fsr: NDArray[np.float64], offset_steps: ArrayLike | None = None
+    ) -> NDArray[np.float64]:
+        """The scanned transmission at ``positions_steps`` (one position), at each detuning (FSR from HG00).
+
+        In units of the whole beam in HG00, ``amplitude`` included; orders up to :data:`TRACE_ORDER_MAX` each way.
+        """
+        powers = self.amplitude * self.powers(positions_steps, TRACE_ORDER_MAX, offset_steps)
+        cavity = self.optics.cavity
+        return transmission(powers, cavity.mode_spacing_fsr, cavity.finesse, detuning_fsr)
+
     def powers(
         self, positions_steps: ArrayLike, order_max: int = 6, offset_steps: ArrayLike | None = None
     ) -> NDArray[np.float64]:

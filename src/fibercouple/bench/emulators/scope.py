@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from fibercouple.bench.emulators.scpi import PM160Emulator, _header_regex
 from fibercouple.bench.emulators.table import EmulatedTable
-from fibercouple.optics.cavity import TRACE_ORDER_MAX, CavityCoupling, bowed, transmission
+from fibercouple.optics.cavity import CavityCoupling, bowed
 
 #: What each family answers to *IDN? (vendor, then firmware), as its instruments do.
 IDENTITY = {
@@ -62,10 +62,8 @@ class CavityScan:
             self.table.update()
             positions = np.array([a.mechanism for a in self.table.axes])
             on = self.table.laser_on
-        cavity = self.coupling.optics.cavity
-        powers = self.coupling.amplitude * self.coupling.powers(positions, TRACE_ORDER_MAX) if on else np.zeros((1, 1))
         detuning = bowed(times_s / self.fsr_s, self.bow) - self.hg00_at_s / self.fsr_s
-        volts = self.full_v * transmission(powers, cavity.mode_spacing_fsr, cavity.finesse, detuning)
+        volts = self.full_v * self.coupling.transmission_at(positions, detuning) if on else np.zeros(times_s.shape)
         return np.asarray(volts + self._rng.normal(0.0, self.noise_v, times_s.shape), dtype=np.float64)
 
 

@@ -151,8 +151,7 @@ class LabBench:
         scope = getattr(self.fiber, "cfg", None)
         if last is None or scope is None:
             raise TypeError("env.obs_trace_bins needs a cavity's scope on the table ([lab.scope]), which has a trace")
-        detuning = (last.times_s - scope.hg00_at_s) / scope.fsr_s
-        return reduce_trace(detuning, last.volts, bins, scope.finesse, scope.floor_v)
+        return reduce_trace(scope.detuning_fsr(last.times_s), last.volts, bins, scope.finesse, scope.floor_v)
 
     def read_power(self) -> float:
         """One settled efficiency reading: fiber power over the calibrated input power (after the laser check)."""

@@ -238,7 +238,7 @@ class VisaScope:
 
     def matching(self, trace: Trace) -> float:
         """The mode-matching efficiency in ``trace``: HG00's peak over every mode's (0 when HG00 shows none)."""
-        detuning = (trace.times_s - self.cfg.hg00_at_s) / self.cfg.fsr_s
+        detuning = self.cfg.detuning_fsr(trace.times_s)
         return matching_from_trace(
             detuning, trace.volts, self.cfg.finesse, self.cfg.floor_v, tolerance_fsr=self.cfg.hg00_tolerance_fsr
         )
@@ -252,7 +252,7 @@ class VisaScope:
         trace = self.last_trace
         if trace is None:
             return None
-        detuning = (trace.times_s - self.cfg.hg00_at_s) / self.cfg.fsr_s
+        detuning = self.cfg.detuning_fsr(trace.times_s)
         peaks, heights = trace_peaks(detuning, trace.volts, self.cfg.finesse, self.cfg.floor_v)
         stretch = max(1, -(-len(detuning) // points))
         shown = len(detuning) // stretch * stretch
