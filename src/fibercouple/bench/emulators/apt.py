@@ -1,9 +1,11 @@
 """A wire-level emulator of a Thorlabs KST101 K-Cube stepper controller (APT protocol) on loopback TCP.
 
-It speaks the messages pylablib uses (HARDWARE.md §3): device info, update-message control, position counter,
-status bits, velocity and general-move parameters, relative and absolute moves, stop, and the unsolicited
-MOVE_COMPLETED. pylablib reaches it as ``KinesisMotor(("serial", "socket://127.0.0.1:PORT"))``, so the real driver
-code runs in CI. Faults can be injected: drop the next replies, or freeze (stop answering entirely).
+It speaks the messages of the APT protocol a KST101 answers (HARDWARE.md §3): device info, update-message control,
+position counter, status bits and the 28-byte status update, velocity, jog, home, general-move, relative-move and
+absolute-move parameters (each set, requested and answered), relative and absolute moves in their long form and in
+their short form (the distance or position stored by the parameters), stop, and the unsolicited MOVE_COMPLETED and
+MOVE_HOMED (short form). pylablib reaches it as ``KinesisMotor(("serial", "socket://127.0.0.1:PORT"))``, so the
+real driver code runs in CI. Faults can be injected: drop the next replies, or freeze (stop answering entirely).
 :class:`AptServer` is the framing every emulated Kinesis controller shares (the KIM101's too).
 """
 
@@ -27,7 +29,8 @@ USB_DEVICE = 0x50
 VELOCITY_SCALE = 53.68
 ACCELERATION_SCALE = 0.011001
 
-STATUS_MOVING_BK, STATUS_MOVING_FW = 0x10, 0x20
+#: The APT protocol's status bits: 0x10 in motion forward (CW), 0x20 in motion reverse (CCW).
+STATUS_MOVING_FW, STATUS_MOVING_BK = 0x10, 0x20
 STATUS_CONNECTED, STATUS_SETTLED, STATUS_POWER_OK, STATUS_ENABLED = 0x100, 0x2000, 0x10000000, 0x80000000
 
 
@@ -63,6 +66,8 @@ class AptServer:
     on_connect: Callable[[], None] | None
 
     def _init_server(self) -> None:
+        #: the ids of messages whose data was too short for them (ignored, as a controller does).
+        self.malformed: list[int] = []
         self._server: socketserver.ThreadingTCPServer | None = None
         self._clients: list[socket.socket] = []
         self._send_lock = threading.Lock()
@@ -108,7 +113,11 @@ class AptServer:
                 self.received.append(Received(time.monotonic(), message_id, data or bytes([param1, param2])))
                 if self.faults.frozen:
                     continue
-                self._dispatch(sock, message_id, param1, param2, data)
+                try:
+                    self._dispatch(sock, message_id, param1, param2, data)
+                except struct.error:
+                    # A data packet shorter than its message needs: a controller ignores it and keeps the link.
+                    self.malformed.append(message_id)
         except OSError:
             return
         finally:
@@ -176,6 +185,11 @@ class KST101Emulator(AptServer):
 
     def __post_init__(self) -> None:
         self._init_server()
+        # The stored parameters each SET_… writes and REQ_… reads back (the cube's defaults, in its internal units).
+        self.jog_parameters = (2, 10_000, 0, 2_000, 20_000, 2)  # mode (2: single step), step, min vel, acc, vel, stop
+        self.home_parameters = (2, 1, 0, 0)  # direction (2: reverse), limit switch (1: hard reverse), velocity, offset
+        self.relative_distance_steps = 0
+        self.absolute_position_steps = 0
         self.table.move_completed_listeners.append(self._on_move_completed)
 
     # -- protocol ----------------------------------------------------------------------------------------------
@@ -192,6 +206,7 @@ class KST101Emulator(AptServer):
         return status
 
     def _position_block(self) -> bytes:
+        """The 14 bytes of a channel's status: channel, position, encoder count (none: 0), status bits."""
         with self.table.lock:
             self.table.update()
             return struct.pack("<HiiI", 1, round(self._axis().counter), 0, self._status())
@@ -200,7 +215,7 @@ class KST101Emulator(AptServer):
         table = self.table
         if message_id == 0x0005:  # HW_REQ_INFO
             self._reply(sock, 0x0006, self._info_block())
-        elif message_id in (0x0011, 0x0012, 0x0002, 0x0223):  # update messages on/off, disconnect, identify
+        elif message_id in (0x0011, 0x0012, 0x0002, 0x0223, 0x0492):  # updates on/off, disconnect, identify, ack
             return
         elif message_id == 0x0211:  # REQ_CHANENABLESTATE
             self._reply_short(sock, 0x0212, 1, 1)
@@ -216,34 +231,46 @@ class KST101Emulator(AptServer):
             with table.lock:
                 table.update()
                 self._reply(sock, 0x042A, struct.pack("<HI", 1, self._status()))
-        elif message_id == 0x0480:  # REQ_STATUSUPDATE
-            self._reply(sock, 0x0481, self._position_block())
+        elif message_id == 0x0480:  # REQ_STATUSUPDATE: 28 bytes, the channel's 14 and 14 reserved
+            self._reply(sock, 0x0481, self._position_block() + bytes(14))
         elif message_id == 0x0414:  # REQ_VELPARAMS
             axis = self._axis()
+            acceleration = int(axis.acceleration_steps_per_s2 * ACCELERATION_SCALE)
             self._reply(
-                sock,
-                0x0415,
-                struct.pack(
-                    "<Hiii",
-                    1,
-                    0,
-                    int(axis.acceleration_steps_per_s2 * ACCELERATION_SCALE),
-                    int(axis.velocity_steps_per_s * VELOCITY_SCALE),
-                ),
+                sock, 0x0415, struct.pack("<Hiii", 1, 0, acceleration, int(axis.velocity_steps_per_s * VELOCITY_SCALE))
             )
         elif message_id == 0x0413:  # SET_VELPARAMS
             _, _, acc, vmax = struct.unpack("<Hiii", data[:14])
             axis = self._axis()
             axis.acceleration_steps_per_s2 = acc / ACCELERATION_SCALE
             axis.velocity_steps_per_s = max(1.0, vmax / VELOCITY_SCALE)
+        elif message_id == 0x0417:  # REQ_JOGPARAMS
+            self._reply(sock, 0x0418, struct.pack("<HHiiiiH", 1, *self.jog_parameters))
+        elif message_id == 0x0416:  # SET_JOGPARAMS
+            self.jog_parameters = struct.unpack("<HHiiiiH", data[:22])[1:]
+        elif message_id == 0x0441:  # REQ_HOMEPARAMS
+            self._reply(sock, 0x0442, struct.pack("<HHHii", 1, *self.home_parameters))
+        elif message_id == 0x0440:  # SET_HOMEPARAMS
+            self.home_parameters = struct.unpack("<HHHii", data[:14])[1:]
+        elif message_id == 0x0446:  # REQ_MOVERELPARAMS
+            self._reply(sock, 0x0447, struct.pack("<Hi", 1, self.relative_distance_steps))
+        elif message_id == 0x0445:  # SET_MOVERELPARAMS
+            self.relative_distance_steps = struct.unpack("<Hi", data[:6])[1]
+        elif message_id == 0x0451:  # REQ_MOVEABSPARAMS
+            self._reply(sock, 0x0452, struct.pack("<Hi", 1, self.absolute_position_steps))
+        elif message_id == 0x0450:  # SET_MOVEABSPARAMS
+            self.absolute_position_steps = struct.unpack("<Hi", data[:6])[1]
         elif message_id == 0x043B:  # REQ_GENMOVEPARAMS
             self._reply(sock, 0x043C, struct.pack("<Hi", 1, self.backlash_steps))
         elif message_id == 0x043A:  # SET_GENMOVEPARAMS
             self.backlash_steps = struct.unpack("<Hi", data[:6])[1]
         elif message_id == 0x0424:  # REQ_LIMSWITCHPARAMS
             self._reply(sock, 0x0425, struct.pack("<HHHiiH", 1, 1, 1, 0, 0, 1))
-        elif message_id in (0x0448, 0x0453):  # MOVE_RELATIVE, MOVE_ABSOLUTE (long form)
-            (_, value) = struct.unpack("<Hi", data[:6])
+        elif message_id in (0x0448, 0x0453):  # MOVE_RELATIVE, MOVE_ABSOLUTE
+            if data:  # the long form carries the distance or position
+                (_, value) = struct.unpack("<Hi", data[:6])
+            else:  # the short form moves by the stored relative distance, or to the stored absolute position
+                value = self.relative_distance_steps if message_id == 0x0448 else self.absolute_position_steps
             with table.lock:
                 table.update()
                 axis = self._axis()
@@ -257,7 +284,7 @@ class KST101Emulator(AptServer):
                 self._axis().stop(table.now())
             self._reply(sock, 0x0466, self._position_block())
         elif message_id == 0x0443:  # MOVE_HOME: recorded (tests assert it never comes), answered, not performed
-            self._reply(sock, 0x0444, struct.pack("<H", 1))
+            self._reply_short(sock, 0x0444, 1, 0)  # MOVE_HOMED is a header-only message
 
     def _info_block(self) -> bytes:
         return info_block(self.serial, "KST101", 16, "APT Stepper Motor Controller (emulated)", 1)

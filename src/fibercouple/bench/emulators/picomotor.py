@@ -4,10 +4,15 @@ pylablib's ``Newport.Picomotor8742`` reaches it on its Ethernet path (``"127.0.0
 driver sends — ``*IDN?``, ``xxTP?``, ``xxPRnn``, ``xxPAnn``, ``xxMD?``, ``xxST``, ``AB``, ``xxVA``/``xxAC`` (set and
 query), ``xxQM?``, ``xxDH``, ``TB?``, ``SA?``, ``SC?``, ``SD?`` — with ``;``-separated commands on a line and an
 optional ``n>`` address: this controller's (``address``) or one daisy-chained behind it on RS-485 (``chained``, which
-answer through its connection, as on the table). A motor moves at ``VA`` steps/s; a command the 8742 does not know,
-or a move while another of its motors moves, is an error in its queue (``TB?``) and gets no reply. Faults as the
-Kinesis emulators': dropped replies, or a frozen controller (a chained one answers nothing then; the one at the
-connection, nothing for the whole chain).
+answer through its connection, as on the table). As the user's manual says: a command ends at a carriage return or a
+line feed; the replies of several queries on one line are separated by ``"; "``; a motor moves at ``VA`` steps/s,
+1–2000 for a standard Picomotor (``QM?`` 3) and 1–1750 for a tiny one (2), 2000 by default; a bare ``ST`` stops
+every motor; a command it does not know is ``6, COMMAND DOES NOT EXIST``, a value out of range ``7, PARAMETER OUT OF
+RANGE``, and a move while a motor moves (this one included: a ``PR`` does not retarget) ``x05, MOTION IN
+PROGRESS`` in its error queue (``TB?``), each with no reply and nothing done. ``*IDN?`` answers in the form of the
+firmware it is given (``firmware``: v2.2's serial number bare, v1.9's behind ``SN``). Faults as the Kinesis
+emulators': dropped replies, or a frozen controller (a chained one answers nothing then; the one at the connection,
+nothing for the whole chain).
 """
 
 from __future__ import annotations
@@ -25,6 +30,13 @@ from fibercouple.bench.emulators.loopback import serve, shut
 from fibercouple.bench.emulators.table import EmulatedAxis, EmulatedTable
 
 COMMAND = re.compile(r"^(?:(\d+)>)?\s*(\d*)\s*([A-Za-z*]{2,4})(\?)?\s*(\S*)$")
+#: The mnemonics this emulator knows (the manual's motion, status and set-up commands that the table can use).
+KNOWN = {"*IDN", "SA", "SC", "SD", "TB", "AB", "TP", "MD", "VA", "AC", "QM", "ST", "DH", "PR", "PA"}
+#: ``QM?``'s codes: a tiny Picomotor and a standard one; and the highest step rate of each (steps/s).
+TINY_MOTOR, STANDARD_MOTOR = 2, 3
+MAX_STEP_RATE = {TINY_MOTOR: 1750, STANDARD_MOTOR: 2000}
+#: The largest acceleration ``AC`` takes (steps/s²).
+MAX_ACCELERATION = 200_000
 
 
 @dataclass
@@ -48,6 +60,10 @@ class Picomotor8742Emulator:
     chained: list[Picomotor8742Emulator] = field(default_factory=list)
     #: the controller whose connection it answers through, when it is chained behind one.
     link: Picomotor8742Emulator | None = None
+    #: the firmware whose ``*IDN?`` form it answers in: ``v2.2 08/01/13`` (serial bare) or ``v1.9 …`` (``SN`` + serial).
+    firmware: str = "v2.2 08/01/13"
+    #: the motors' kind (``QM?``): STANDARD_MOTOR or TINY_MOTOR.
+    motor_type: int = STANDARD_MOTOR
 
     def __post_init__(self) -> None:
         if not 1 <= len(self.axes) <= 4:
@@ -78,15 +94,27 @@ class Picomotor8742Emulator:
     def _serve(self, sock: socket.socket) -> None:
         if self.on_connect is not None:
             self.on_connect()
-        with sock.makefile("rb") as rfile:
-            for raw in rfile:
+        pending = b""
+        while True:
+            try:
+                chunk = sock.recv(4096)
+            except OSError:
+                return
+            if not chunk:
+                return
+            pending += chunk
+            # A command line ends at a carriage return or a line feed (CR LF ends one line and an empty one).
+            *lines, pending = re.split(rb"[\r\n]", pending)
+            for raw in lines:
                 line = raw.decode(errors="replace").strip()
+                if not line:
+                    continue
                 self.received.append(line)
-                if self.faults.frozen or not line:
+                if self.faults.frozen:
                     continue
                 replies = [r for c in line.split(";") if (r := self.handle(c.strip())) is not None]
                 if replies:
-                    self._send(sock, ";".join(replies) + "\r\n")
+                    self._send(sock, "; ".join(replies) + "\r\n")
 
     def _send(self, sock: socket.socket, text: str) -> None:
         if self.faults.frozen:
@@ -120,6 +148,9 @@ class Picomotor8742Emulator:
         prefix = f"{address}>" if address else ""
         mnemonic = mnemonic.upper()
         motor = int(motor_text) if motor_text else 0
+        if mnemonic not in KNOWN:
+            unit._error(6, "COMMAND DOES NOT EXIST")
+            return None
         if mnemonic in ("ST", "AB"):
             unit.stop_times.append(time.monotonic())
         with self.table.lock:
@@ -134,7 +165,8 @@ class Picomotor8742Emulator:
     def _command(self, mnemonic: str, motor: int, query: bool, argument: str) -> str | None:
         table = self.table
         if mnemonic == "*IDN" and query:
-            return f"New_Focus 8742 v2.2 08/01/13 {self.serial}"
+            serial = f"SN{self.serial}" if self.firmware.startswith("v1.") else self.serial
+            return f"New_Focus 8742 {self.firmware} {serial}"
         if mnemonic == "SA" and query:
             return str(self.address)
         if mnemonic == "SC" and query:  # the chain's addresses as a bit mask (bit n: address n)
@@ -144,7 +176,7 @@ class Picomotor8742Emulator:
         if mnemonic == "TB" and query:
             code, message = self.errors.pop(0) if self.errors else (0, "NO ERROR DETECTED")
             return f"{code}, {message}"
-        if mnemonic == "AB":
+        if mnemonic == "AB" or (mnemonic == "ST" and motor == 0):  # an abort, or a stop of every motor
             for index in self.axes:
                 if table.axes[index].moving:
                     table.axes[index].stop(table.now())
@@ -160,15 +192,19 @@ class Picomotor8742Emulator:
         if mnemonic == "VA":
             if query:
                 return str(round(axis.velocity_steps_per_s))
-            axis.velocity_steps_per_s = max(1.0, float(argument))
+            value = self._integer(argument, 1, MAX_STEP_RATE[self.motor_type])
+            if value is not None:
+                axis.velocity_steps_per_s = float(value)
             return None
         if mnemonic == "AC":
             if query:
                 return str(self._acceleration[motor])
-            self._acceleration[motor] = int(argument)
+            value = self._integer(argument, 1, MAX_ACCELERATION)
+            if value is not None:
+                self._acceleration[motor] = value
             return None
         if mnemonic == "QM" and query:
-            return "2"  # a standard Picomotor
+            return str(self.motor_type)
         if mnemonic == "ST":
             axis.stop(table.now())
             return None
@@ -176,11 +212,25 @@ class Picomotor8742Emulator:
             axis.redefine_counter(int(argument or 0))
             return None
         if mnemonic in ("PR", "PA"):
-            if any(table.axes[i].moving for i in self.axes if table.axes[i] is not axis):
-                self._error(motor * 100 + 5, "MOTION IN PROGRESS")  # one motor at a time
+            if any(table.axes[i].moving for i in self.axes):  # one motor at a time, and no retargeting
+                self._error(motor * 100 + 5, "MOTION IN PROGRESS")
                 return None
-            target = axis.counter + int(argument) if mnemonic == "PR" else int(argument)
+            value = self._integer(argument, -(2**31), 2**31 - 1)
+            if value is None:
+                return None
+            target = axis.counter + value if mnemonic == "PR" else value
             axis.start_move(target, table.now())
             return None
         self._error(6, "COMMAND DOES NOT EXIST")
         return None
+
+    def _integer(self, argument: str, low: int, high: int) -> int | None:
+        """``argument`` as an integer in [low, high]; else ``7, PARAMETER OUT OF RANGE`` and None."""
+        try:
+            value = int(argument)
+        except ValueError:
+            value = None
+        if value is None or not low <= value <= high:
+            self._error(7, "PARAMETER OUT OF RANGE")
+            return None
+        return value

@@ -1,15 +1,23 @@
 """A wire-level emulator of a Thorlabs KIM101 piezo-inertia controller (APT protocol) on loopback TCP: four channels.
 
-It speaks what pylablib's ``KinesisPiezoMotor`` sends: device info, the PZMOT parameter requests and sets (position
-counter, drive parameters, enabled channels, jog parameters), the status update of all four channels, absolute moves
-and the unsolicited MOVE_COMPLETED. As the real controller, it drives only the enabled channel (or pair): a move of a
-channel that is not enabled is ignored, and enabling another channel stops a move under way. Faults as the KST101's.
+It speaks the APT messages of a KIM101 (the protocol's PZMOT set): device info, the PZMOT parameter requests and sets
+(position counter, drive parameters, enabled channels, jog parameters), the status update of all four channels,
+absolute moves, jogs (PZMOT_MOVE_JOG), the protocol's stop (MOT_MOVE_STOP with the channel) and the unsolicited
+MOVE_COMPLETED. As the real controller, it drives only the enabled channel (or pair): a move of a channel that is not
+enabled is ignored, and enabling another channel stops a move under way. A move sent to a channel already moving is
+ignored (``retarget_moves`` lets it retarget instead): only MOT_MOVE_STOP stops a move under way.
+
+Step rates are the protocol's 1–2000 steps/s (a drive-parameter set outside it, or an acceleration outside
+1–100 000 steps/s², is ignored and the old values kept). After HW_START_UPDATEMSGS it sends the four channels' status
+every 100 ms, and stops after ten updates without a PZMOT_ACK_STATUSUPDATE, as the protocol says (HW_STOP_UPDATEMSGS
+stops them at once). Faults as the KST101's.
 """
 
 from __future__ import annotations
 
 import socket
 import struct
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -32,6 +40,12 @@ CHANNEL_IDS = {1: 0x01, 2: 0x02, 3: 0x04, 4: 0x08}
 #: PZMOT_SET_ENABLEDCHANNELS' codes: the channels each enables (0: none).
 ENABLED_CODES: dict[int, tuple[int, ...]] = {0: (), 1: (1,), 2: (2,), 3: (3,), 4: (4,), 5: (1, 2), 6: (3, 4)}
 SUB_POSITION, SUB_DRIVE, SUB_ENABLED, SUB_JOG = 0x05, 0x07, 0x2B, 0x2D
+#: The protocol's ranges of a KIM101's step rate (steps/s) and step acceleration (steps/s²).
+STEP_RATE_RANGE, STEP_ACCELERATION_RANGE = (1, 2000), (1, 100_000)
+#: The period of the status updates after HW_START_UPDATEMSGS (s), and how many go unacknowledged before they stop.
+UPDATE_PERIOD_S, UPDATES_WITHOUT_ACK = 0.1, 10
+#: How far a continuous jog runs when nothing stops it (steps): the safety of the table is the driver's, not this.
+CONTINUOUS_JOG_STEPS = 1_000_000
 
 
 @dataclass
@@ -53,12 +67,18 @@ class KIM101Emulator(AptServer):
     #: called as each client connects (the emulated table starts its fault clock at the first).
     on_connect: Callable[[], None] | None = None
     enabled: tuple[int, ...] = ()
+    #: a move sent to a channel in motion retargets it (True) or is ignored (False, the default: stop it first).
+    retarget_moves: bool = False
 
     def __post_init__(self) -> None:
         if not 1 <= len(self.axes) <= 4:
             raise ValueError(f"a KIM101 drives 1 to 4 axes, not {len(self.axes)}")
-        #: when (monotonic s) a stop came: a move of a channel to where it stands (pylablib's stop).
+        #: when (monotonic s) a stop came: each MOT_MOVE_STOP.
         self.stop_times: list[float] = []
+        #: the status updates sent unsolicited so far (after HW_START_UPDATEMSGS).
+        self.updates_sent = 0
+        self._unacknowledged: dict[socket.socket, int] = {}
+        self._updates_lock = threading.Lock()
         self._init_server()
         self._jog = {channel: (2, 100, 100, 500, 10_000) for channel in range(1, 5)}
         self.table.move_completed_listeners.append(self._on_move_completed)
@@ -90,8 +110,21 @@ class KIM101Emulator(AptServer):
         table = self.table
         if message_id == 0x0005:  # HW_REQ_INFO
             self._reply(sock, 0x0006, info_block(self.serial, "KIM101", 44, "Piezo Inertia Controller (emulated)", 4))
-        elif message_id in (0x0011, 0x0012, 0x0002, 0x0223):  # update messages on/off, disconnect, identify
+        elif message_id == 0x0011:  # HW_START_UPDATEMSGS
+            self._start_updates(sock)
+        elif message_id == 0x0012:  # HW_STOP_UPDATEMSGS
+            with self._updates_lock:
+                self._unacknowledged.pop(sock, None)
+        elif message_id == 0x08E2:  # PZMOT_ACK_STATUSUPDATE: the host is still there
+            with self._updates_lock:
+                if sock in self._unacknowledged:
+                    self._unacknowledged[sock] = 0
+        elif message_id in (0x0002, 0x0223):  # disconnect, identify
             return
+        elif message_id == 0x0465:  # MOT_MOVE_STOP: p1 the channel id, p2 the stop mode
+            self._stop(self._channel_of(p1))
+        elif message_id == 0x08D9:  # PZMOT_MOVE_JOG: p1 the channel id, p2 the direction (1 forward, 2 reverse)
+            self._jog_channel(self._channel_of(p1), forward=p2 == 1)
         elif message_id == 0x08C1:  # PZMOT_REQ_PARAMS: p1 the sub-message, p2 the channel id
             with table.lock:
                 table.update()
@@ -106,18 +139,61 @@ class KIM101Emulator(AptServer):
                 self._reply(sock, 0x08E1, b"".join(self._block(c) for c in range(1, 5)))
         elif message_id == 0x08D4:  # PZMOT_MOVE_ABSOLUTE
             channel_id, target = struct.unpack("<Hi", data[:6])
-            channel = self._channel_of(channel_id)
-            axis = self._axis(channel)
-            if axis is None or channel not in self.enabled:
-                return  # the real controller drives the enabled channel only
-            with table.lock:
-                table.update()
-                if target == round(axis.counter):
-                    self.stop_times.append(time.monotonic())
-                axis.start_move(target, table.now())
-                finished = not axis.moving
-            if finished:
-                self._on_move_completed(self.axes[channel - 1])
+            self._move_channel(self._channel_of(channel_id), lambda counter: target)
+
+    def _move_channel(self, channel: int, target_of: Callable[[float], float]) -> None:
+        """Move ``channel`` to ``target_of(counter)``: the enabled channel only, and not while it moves."""
+        axis = self._axis(channel)
+        if axis is None or channel not in self.enabled:
+            return  # the real controller drives the enabled channel only
+        with self.table.lock:
+            self.table.update()
+            if axis.moving and not self.retarget_moves:
+                return
+            axis.start_move(target_of(axis.counter), self.table.now())
+            finished = not axis.moving
+        if finished:
+            self._on_move_completed(self.axes[channel - 1])
+
+    def _jog_channel(self, channel: int, forward: bool) -> None:
+        """A jog: one step of the jog parameters' size (mode 2), or a run until stopped (mode 1, continuous)."""
+        mode, step_forward, step_backward, _, _ = self._jog.get(channel, (2, 100, 100, 500, 10_000))
+        steps = CONTINUOUS_JOG_STEPS if mode == 1 else (step_forward if forward else step_backward)
+        self._move_channel(channel, lambda counter: counter + (steps if forward else -steps))
+
+    def _stop(self, channel: int) -> None:
+        axis = self._axis(channel)
+        self.stop_times.append(time.monotonic())
+        if axis is None:
+            return
+        with self.table.lock:
+            was_moving = axis.moving
+            axis.stop(self.table.now())
+        if was_moving:
+            self._on_move_completed(self.axes[channel - 1])
+
+    def _start_updates(self, sock: socket.socket) -> None:
+        with self._updates_lock:
+            running = sock in self._unacknowledged
+            self._unacknowledged[sock] = 0
+        if not running:
+            threading.Thread(target=self._send_updates, args=(sock,), name=f"kim101-{self.serial}-updates",
+                             daemon=True).start()  # fmt: skip
+
+    def _send_updates(self, sock: socket.socket) -> None:
+        """The unsolicited status updates to ``sock`` until stopped, unacknowledged ten times, or disconnected."""
+        while True:
+            time.sleep(UPDATE_PERIOD_S)
+            with self._updates_lock:
+                count = self._unacknowledged.get(sock)
+                if count is None or count >= UPDATES_WITHOUT_ACK or sock not in self._clients:
+                    self._unacknowledged.pop(sock, None)
+                    return
+                self._unacknowledged[sock] = count + 1
+            with self.table.lock:
+                self.table.update()
+                self._reply(sock, 0x08E1, b"".join(self._block(c) for c in range(1, 5)))
+            self.updates_sent += 1
 
     def _parameters(self, sub: int, channel_id: int) -> bytes:
         channel = self._channel_of(channel_id)
@@ -154,8 +230,10 @@ class KIM101Emulator(AptServer):
             axis.redefine_counter(struct.unpack("<ii", payload[:8])[0])
         elif sub == SUB_DRIVE:
             _, velocity, acceleration = struct.unpack("<HII", payload[:10])
-            axis.velocity_steps_per_s = max(1.0, float(velocity))
-            axis.acceleration_steps_per_s2 = float(acceleration)
+            if STEP_RATE_RANGE[0] <= velocity <= STEP_RATE_RANGE[1]:
+                axis.velocity_steps_per_s = float(velocity)
+            if STEP_ACCELERATION_RANGE[0] <= acceleration <= STEP_ACCELERATION_RANGE[1]:
+                axis.acceleration_steps_per_s2 = float(acceleration)
         elif sub == SUB_JOG:
             self._jog[channel] = struct.unpack("<HIIII", payload[:18])
 

@@ -2,8 +2,11 @@
 
 pyvisa-py reaches it as ``TCPIP::127.0.0.1::PORT::SOCKET``. Headers are matched as SCPI does: short or long forms
 (``MEAS`` / ``MEASure``), any case, optional nodes. An unknown header goes to the error queue (``SYST:ERR?``),
-sets bit 5 of ``*ESR?`` and gets no reply, so a query times out as on the instrument. Faults: the laser off, an
-over-range reading (≈ 9.9e37), NaN, and dropped replies.
+sets bit 5 of ``*ESR?`` and gets no reply, so a query times out as on the instrument. A wavelength outside the
+sensor's range (an S120C's 400–1100 nm) is refused as the meter does: −222 "Data out of range" in the error queue,
+bit 4 of ``*ESR?``, the old wavelength kept. Besides what the table's driver sends it answers the queries a client
+of the meter's own command set asks (``SYST:VERS?``, ``SENS:POW:UNIT?``, the wavelength's ``MINimum``/``MAXimum``).
+Faults: the laser off, an over-range reading (≈ 9.9e37), NaN, and dropped replies.
 """
 
 from __future__ import annotations
@@ -18,6 +21,20 @@ from dataclasses import dataclass, field
 from fibercouple.bench.emulators.loopback import serve, shut
 
 OVER_RANGE_READING = 9.9e37
+#: SCPI's error codes: an argument out of the instrument's range, an argument it cannot read.
+DATA_OUT_OF_RANGE, ILLEGAL_PARAMETER = (-222, "Data out of range"), (-224, "Illegal parameter value")
+#: ``*ESR?``'s bits: an execution error (a refused value), a command error (an unknown header).
+ESR_EXECUTION_ERROR, ESR_COMMAND_ERROR = 0x10, 0x20
+
+
+def _limit(argument: str) -> str | None:
+    """``MIN``/``MINimum`` → "MIN", ``MAX``/``MAXimum`` → "MAX", anything else None (SCPI's numeric keywords)."""
+    word = argument.strip().upper()
+    if word in ("MIN", "MINIMUM"):
+        return "MIN"
+    if word in ("MAX", "MAXIMUM"):
+        return "MAX"
+    return None
 
 
 def _mnemonic(long_form: str) -> str:
@@ -58,9 +75,12 @@ class PM160Emulator:
     received: list[str] = field(default_factory=list)
     #: called as each client connects (the emulated table starts its fault clock at the first).
     on_connect: Callable[[], None] | None = None
+    #: the wavelengths the sensor is calibrated for (nm): an S120C's.
+    sensor_range_nm: tuple[float, float] = (400.0, 1100.0)
 
     def __post_init__(self) -> None:
         self.wavelength_nm = 1064.0
+        self.power_unit = "W"
         self.average_count = 1
         self.auto_range = True
         self.errors: list[tuple[int, str]] = []
@@ -72,6 +92,8 @@ class PM160Emulator:
             (_header_regex("*ESR"), self._read_esr),
             (_header_regex("*RST"), lambda arg, q: None),
             (_header_regex("SYSTem:ERRor[:NEXT]"), self._next_error),
+            (_header_regex("SYSTem:VERSion"), lambda arg, q: "1999.0" if q else None),
+            (_header_regex("[SENSe:]POWer[:DC]:UNIT"), self._unit),
             (_header_regex("SYSTem:SENSor:IDN"), lambda arg, q: f"S120C,{self.serial}-S,0,1,18,289"),
             (_header_regex("MEASure[:SCALar][:POWer]"), self._measure),
             (_header_regex("READ"), self._measure),
@@ -128,8 +150,7 @@ class PM160Emulator:
             match = regex.match(header)
             if match:
                 return action(argument.strip(), match.group(1) == "?")
-        self.errors.append((-113, "Undefined header"))
-        self.esr |= 0x20  # command error
+        self._refuse((-113, "Undefined header"), ESR_COMMAND_ERROR)
         return None
 
     def _clear(self, arg: str, query: bool) -> None:
@@ -152,16 +173,43 @@ class PM160Emulator:
         if self.faults.nan:
             return "NAN"
         value = self.read_power_w()
-        return "NAN" if math.isnan(value) else f"{value:.9E}"
+        if math.isnan(value):
+            return "NAN"
+        if self.power_unit == "DBM":  # dBm of 1 mW; no light is the meter's floor, not −inf
+            return f"{10 * math.log10(max(value, 1e-12) / 1e-3):.6E}"
+        return f"{value:.9E}"
+
+    def _refuse(self, error: tuple[int, str], esr_bit: int) -> None:
+        self.errors.append(error)
+        self.esr |= esr_bit
 
     def _wavelength(self, arg: str, query: bool) -> str | None:
+        low, high = self.sensor_range_nm
+        limit = _limit(arg)
         if query:
-            return {"MIN": "4.000000E+02", "MAX": "1.100000E+03"}.get(arg.upper(), f"{self.wavelength_nm:.6E}")
+            value = {"MIN": low, "MAX": high}.get(limit or "", self.wavelength_nm)
+            return f"{value:.6E}"
+        if limit is not None:
+            self.wavelength_nm = low if limit == "MIN" else high
+            return None
         try:
-            self.wavelength_nm = float(arg)
+            value = float(arg.strip().upper().removesuffix("NM"))
         except ValueError:
-            self.errors.append((-224, "Illegal parameter value"))
-            self.esr |= 0x20
+            self._refuse(ILLEGAL_PARAMETER, ESR_COMMAND_ERROR)
+            return None
+        if not (math.isfinite(value) and low <= value <= high):
+            self._refuse(DATA_OUT_OF_RANGE, ESR_EXECUTION_ERROR)  # the meter keeps the wavelength it had
+            return None
+        self.wavelength_nm = value
+        return None
+
+    def _unit(self, arg: str, query: bool) -> str | None:
+        if query:
+            return self.power_unit
+        if arg.strip().upper() in ("W", "DBM"):
+            self.power_unit = "W" if arg.strip().upper() == "W" else "DBM"
+        else:
+            self._refuse(ILLEGAL_PARAMETER, ESR_COMMAND_ERROR)
         return None
 
     def _average(self, arg: str, query: bool) -> str | None:

@@ -23,11 +23,20 @@ from fibercouple.bench.lab.kinds import expected_model
 
 
 def parse_identity(reply: str) -> ControllerInfo:
-    """``*IDN?``'s reply ("New_Focus 8742 v2.2 08/01/13 13991") as serial number, model and firmware."""
+    """``*IDN?``'s reply as serial number, model and firmware.
+
+    The manuals show two forms: firmware 2.x ends in the bare serial number ("New_Focus 8742 v2.2 08/01/13 13991"),
+    firmware 1.x puts ``SN`` before it ("New_Focus 8742 v1.9 05/23/12 SN10001"); both give the number alone.
+    """
     words = reply.split()
     if len(words) < 3:
         raise ValueError(f"{reply!r} is not an 8742 identity (maker, model, firmware version, …, serial number)")
-    return ControllerInfo(serial=words[-1], model=words[1], firmware=words[2].removeprefix("v"))
+    return ControllerInfo(serial=serial_number(words[-1]), model=words[1], firmware=words[2].removeprefix("v"))
+
+
+def serial_number(text: str) -> str:
+    """An 8742's serial number without the ``SN`` that firmware 1.x puts before it ("SN10001" → "10001")."""
+    return text[2:] if text[:2].upper() == "SN" and text[2:].isdigit() else text
 
 
 def _connection(connection: str) -> tuple[Any, str]:
@@ -88,6 +97,7 @@ class PicomotorController(TurnTakingController):
         self, link: PicomotorLink, expected_serial: str, expected_model: str = "8742", address: int | None = None
     ) -> None:
         super().__init__(f"controller {expected_model} {expected_serial}")
+        expected_serial = serial_number(expected_serial)  # a config may copy the SN10001 of a 1.x identity
         self.serial = expected_serial
         self.address = address
         self._link = link

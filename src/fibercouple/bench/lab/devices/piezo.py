@@ -5,6 +5,11 @@ A KIM101 drives one channel at a time (enabling a channel disables the others): 
 no encoder and no limit switch: the counter counts the steps sent, not where the mount is, and the safety window
 (``safety.window_*``) is its only bound. Steps forward and backward differ in size, and with the load: that is the
 table's imprecision the agents learn.
+
+Two messages of the APT protocol are sent here rather than through pylablib: HW_STOP_UPDATEMSGS at open (the driver
+polls, so the controller sends no unsolicited status updates and no PZMOT_ACK_STATUSUPDATE keep-alive is owed), and
+MOT_MOVE_STOP with the channel to stop a move (pylablib stops a piezo channel by an absolute move to where it stands,
+which a controller need not honour while the channel moves).
 """
 
 from __future__ import annotations
@@ -16,6 +21,10 @@ from fibercouple.bench.lab.devices.base import ControllerInfo, ControllerSetting
 from fibercouple.bench.lab.devices.kinesis import call_driver, open_thorlabs  # the same vendor's APT link
 from fibercouple.bench.lab.devices.turns import ChannelAxis, TurnTakingController
 from fibercouple.bench.lab.kinds import expected_model
+
+#: APT's channel ids of a KIM101's four channels (a bit each), and its messages sent here.
+CHANNEL_IDS = {1: 0x01, 2: 0x02, 3: 0x04, 4: 0x08}
+HW_STOP_UPDATEMSGS, MOT_MOVE_STOP, STOP_IMMEDIATE = 0x0012, 0x0465, 0x01
 
 
 class KimController(TurnTakingController):
@@ -41,6 +50,11 @@ class KimController(TurnTakingController):
         self._query_retries = query_retries
         self._enabled: int | None = None  # the channel this process enabled last (None: not known)
         self._thorlabs, self._device = open_thorlabs(self.label, connection, timeout_s, "KinesisPiezoMotor")
+        try:
+            self._call(self.label, "stop of the status updates", self._device.send_comm, HW_STOP_UPDATEMSGS)
+        except DeviceError:
+            self._device_close()
+            raise
         self._confirm_identity(expected_serial, expected_model)
 
     def _call(self, label: str, what: str, fn: Any, *args: Any, **kwargs: Any) -> Any:
@@ -96,8 +110,8 @@ class KimController(TurnTakingController):
         return bool(self._call(label, "status query", self._device.is_moving, channel=channel))
 
     def _device_stop(self, label: str, channel: int) -> None:
-        # pylablib stops a piezo-inertia channel by a move to where it stands.
-        self._call(label, "stop", self._device.stop, channel=channel, sync=False)
+        # The protocol's stop (param1 the channel, param2 the stop mode), not pylablib's move to where it stands.
+        self._call(label, "stop", self._device.send_comm, MOT_MOVE_STOP, CHANNEL_IDS[channel], STOP_IMMEDIATE)
 
     def _device_close(self) -> None:
         with contextlib.suppress(Exception):  # closing must never mask the error that led here

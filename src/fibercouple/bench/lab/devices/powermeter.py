@@ -24,6 +24,8 @@ from fibercouple.bench.lab.devices.base import (
 
 #: A reading at or above this is the meter's over-range marker (SCPI's 9.9e37), not a power.
 OVER_RANGE_W = 1e30
+#: How far the wavelength read back may differ from the one set (nm): the meter rounds to its own resolution.
+WAVELENGTH_TOLERANCE_NM = 0.5
 
 
 def is_power(watts: float) -> bool:
@@ -80,8 +82,8 @@ class VisaPowerMeter:
             check_identity(self.label, info.serial, info.model, expected_serial, expected_model)
             self._query("*CLS", write_only=True)
             if kind == "thorlabs-pm":
-                self._query(f"SENS:CORR:WAV {wavelength_nm:g}", write_only=True)
-                self.wavelength_nm = float(self._query("SENS:CORR:WAV?"))
+                self._set_checked("SENS:POW:UNIT W", "SENS:POW:UNIT?", "W", "the power unit W")
+                self.wavelength_nm = self._set_wavelength(wavelength_nm)
             else:
                 for command in setup:
                     self._query(command, write_only=True)
@@ -95,6 +97,48 @@ class VisaPowerMeter:
             visa_call(self.label, command, lambda: self._inst.write(command), self._visa_error)
             return ""
         return str(visa_call(self.label, command, lambda: self._inst.query(command), self._visa_error)).strip()
+
+    def _errors(self) -> list[str]:
+        """Every entry of the error queue (``SYST:ERR?`` until it answers 0), emptied."""
+        errors: list[str] = []
+        for _ in range(32):  # a queue holds a few entries; a meter that never says 0 is not waited on forever
+            answer = self._query("SYST:ERR?")
+            if answer.split(",")[0].strip().lstrip("+") in ("0", "-0"):
+                break
+            errors.append(answer)
+        return errors
+
+    def _set_checked(self, command: str, query: str, expected: str, what: str) -> None:
+        """Send ``command``, then read ``query`` back and the error queue: a refusal is a :class:`DeviceError`."""
+        self._query(command, write_only=True)
+        answer, errors = self._query(query), self._errors()
+        if answer.strip().upper() != expected or errors:
+            said = f" (it answered {'; '.join(errors)})" if errors else ""
+            raise DeviceError(self.label, f"refused {what}: {query} reads {answer!r}{said}")
+
+    def _set_wavelength(self, wavelength_nm: float) -> float:
+        """Set the sensor's wavelength correction and read it back; a refusal names the sensor's range.
+
+        A meter keeps its old correction when it refuses a wavelength (SCPI −222): measuring at it would give
+        wrong watts without a word, so nothing is measured.
+        """
+        self._query(f"SENS:CORR:WAV {wavelength_nm:g}", write_only=True)
+        answer, errors = self._query("SENS:CORR:WAV?"), self._errors()
+        try:
+            got = float(answer)
+        except ValueError:
+            raise DeviceError(self.label, f"SENS:CORR:WAV? answered {answer!r}, not a wavelength") from None
+        if errors or not abs(got - wavelength_nm) <= WAVELENGTH_TOLERANCE_NM:
+            low, high = self._query("SENS:CORR:WAV? MIN"), self._query("SENS:CORR:WAV? MAX")
+            self._errors()
+            said = f"; it answered {'; '.join(errors)}" if errors else ""
+            raise DeviceError(
+                self.label,
+                f"refused lab.wavelength_nm = {wavelength_nm:g} nm: its sensor is calibrated for "
+                f"{_nm(low)}–{_nm(high)} nm and still corrects for {got:g} nm{said}; set lab.wavelength_nm to the "
+                "laser's wavelength within that range, or use a sensor made for it (nothing was measured)",
+            )
+        return got
 
     def info(self) -> MeterInfo:
         """Vendor, model, serial number and firmware, from ``*IDN?``."""
@@ -119,3 +163,11 @@ class VisaPowerMeter:
         """Release the connection; never raises."""
         with contextlib.suppress(Exception):  # closing must never mask the error that led here
             self._inst.close()
+
+
+def _nm(answer: str) -> str:
+    """A wavelength answer ("4.000000E+02") as "400"; an answer that is not a number as it came."""
+    try:
+        return f"{float(answer):g}"
+    except ValueError:
+        return repr(answer)
