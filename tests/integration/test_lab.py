@@ -263,8 +263,12 @@ def test_a_move_that_does_not_finish_in_time_stops_every_axis() -> None:
         cfg = lab_config(lab, move_timeout_s=0.5)
         bench = open_lab_bench(cfg.lab)
         try:
-            with pytest.raises(DeviceError, match=r"did not finish within lab.move_timeout_s=0.5 s"):
-                bench.move(np.array([0, 3000, 0, 0]))
+            bench.move(np.array([0, 10, 0, 0]))  # the step rates are read: 1000 steps/s
+            # The mount slows to 10 steps/s: 300 steps would take 30 s, where the rate read gives 0.3 s.
+            lab.table.axes[1].velocity_steps_per_s = 10.0
+            assert bench.move_time_limit_s(np.array([0, 300, 0, 0])) == pytest.approx(1.6)
+            with pytest.raises(DeviceError, match=r"did not finish within 1.6 s \(lab.move_timeout_s=0.5 s"):
+                bench.move(np.array([0, 300, 0, 0]))
             assert all(MOVE_STOP in c.received_ids() for c in lab.controllers)
             assert not any(a.moving for a in lab.table.axes)
         finally:

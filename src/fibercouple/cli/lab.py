@@ -33,7 +33,13 @@ lab_app = sub_app("The real optical table: check it, or emulate it on this compu
 def lab_emulate(
     config: ConfigOption = None,
     set_: SetOption = None,
-    velocity: Annotated[float, typer.Option(help="Controller velocity (steps/s).")] = 10_000.0,
+    velocity: Annotated[
+        float | None,
+        typer.Option(
+            help="Every controller's step rate (steps/s); default each kind's own: 10000 for a KST101, 2000 for a "
+            "KIM101 and an 8742 (their highest)."
+        ),
+    ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the emulated optics.")] = 0,
     port_base: Annotated[
         int | None,
@@ -79,6 +85,8 @@ def lab_emulate(
 
     if kind not in get_args(EmulatedKind):
         fail(f"--kind {kind!r} is not a controller the emulator has: {', '.join(get_args(EmulatedKind))}", code=2)
+    if velocity is not None and not 0 < velocity < float("inf"):
+        fail(f"--velocity {velocity:g} is not a step rate: give a positive number of steps/s", code=2)
     cfg = settings(config, set_)
     faults = [parse_fault(text, tuple(cfg.testbed.axis_names)) for text in fault or []]
     lab = EmulatedLab(

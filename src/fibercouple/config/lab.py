@@ -152,6 +152,13 @@ class ScopeConfig(_Section):
     acquire_timeout_s: float = Field(
         2.0, gt=0, le=600, allow_inf_nan=False, description="Give up on a trace that has not triggered by then (s)."
     )
+    record_points: int = Field(
+        1200,
+        ge=100,
+        le=1_000_000,
+        description="The points of one trace over the whole record, set at start-up and read back (Keysight's "
+        ":WAVeform:POINts, a Tektronix record length); a Rigol in NORMal mode always gives its screen's 1200.",
+    )
 
     @property
     def expected_model(self) -> str:

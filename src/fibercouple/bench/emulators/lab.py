@@ -43,6 +43,10 @@ Controller = KST101Emulator | KIM101Emulator | Picomotor8742Emulator
 
 #: The controllers the emulator speaks the wire protocol of.
 EmulatedKind = Literal["kst101", "kim101", "picomotor8742"]
+#: Each kind's step rate when none is given (steps/s): a KST101 cube's move velocity as the paper lab's table used it,
+#: the KIM101's highest step rate in the APT protocol (1–2000) and the 8742's default and highest for a standard
+#: Picomotor (its manual: 2000; 1750 for a tiny one).
+DEFAULT_STEP_RATE = {"kst101": 10_000.0, "kim101": 2000.0, "picomotor8742": 2000.0}
 
 
 def _port(text: str | None) -> int:
@@ -54,7 +58,8 @@ def _port(text: str | None) -> int:
 class EmulatedLab:
     """The emulated instruments of ``cfg``'s table (the testbed's optics, the lab section's serials and ports).
 
-    :param velocity_steps_per_s: the controllers' velocity (the real default depends on the cube's settings).
+    :param velocity_steps_per_s: every controller's step rate; none = each kind's (``DEFAULT_STEP_RATE``), the speed
+        of the real instrument, so that every emulated figure of table time is a real one. A faster one is for tests.
     :param time_scale: emulated seconds per real second.
     :param ports: take the ports from ``cfg.lab`` (True) or let the OS choose free ones (False, for tests).
     :param port_base: listen on consecutive ports from this one instead (the controllers in axis order, then the
@@ -65,7 +70,7 @@ class EmulatedLab:
     """
 
     cfg: Config
-    velocity_steps_per_s: float = 10_000.0
+    velocity_steps_per_s: float | None = None
     time_scale: float = 1.0
     ports: bool = False
     seed: int = 0
@@ -93,7 +98,6 @@ class EmulatedLab:
             coupling,
             np.rint(cfg.reset.neutral_steps),
             plays,
-            self.velocity_steps_per_s,
             calibration=(lab.calibration_slope, lab.calibration_offset_w),
             meter_noise_relative=tb.meter_noise_relative,
             time_scale=self.time_scale,
@@ -105,6 +109,8 @@ class EmulatedLab:
             for axis, ratio in zip(self.table.axes, ratios, strict=True):
                 axis.gain_backward = float(ratio)
         self.actuators = self._actuators()
+        for axis, given in zip(self.table.axes, self.actuators, strict=True):
+            axis.velocity_steps_per_s = self.velocity_steps_per_s or DEFAULT_STEP_RATE.get(given.kind, 10_000.0)
         shared: dict[str, KIM101Emulator | Picomotor8742Emulator] = {}  # the controllers of several axes
         links: dict[str, Picomotor8742Emulator] = {}  # the 8742 at each connection of a daisy chain
         for i, given in enumerate(self.actuators):

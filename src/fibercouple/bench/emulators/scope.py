@@ -29,10 +29,17 @@ IDENTITY = {
     "keysight": ("KEYSIGHT TECHNOLOGIES", "02.12.2021071625"),
     "tektronix": ("TEKTRONIX", "CF:91.1CT FV:v1.2.1"),
 }
-#: A record's length (a Rigol DS1000Z's screen in normal mode).
-RECORD_POINTS = 1200
+#: A Rigol's screen in NORMal mode: the points ``:WAV:DATA?`` gives at most, whatever the memory depth.
+SCREEN_POINTS = 1200
+#: The record each family starts with, as a scope left by its last user may be: Keysight's ``:WAVeform:POINts``
+#: default, a Tektronix record of 10 000 points (its DATa:STOP the same).
+DEFAULT_POINTS = {"rigol": SCREEN_POINTS, "keysight": 1000, "tektronix": 10_000}
+#: The longest record a family transfers here (points): a Keysight's NORMal points, a Tektronix record.
+MAX_POINTS = {"rigol": SCREEN_POINTS, "keysight": 62_500, "tektronix": 1_000_000}
 #: The converter's code of 0 V, and volts per code: 1 V of full transmission is about 200 codes.
 ZERO_CODE, VOLTS_PER_CODE = 20, 1.2 / 240
+#: ``*ESR?``'s error bits: query, device, execution and command errors.
+ESR_ERRORS = 0x3C
 
 
 @dataclass
@@ -73,9 +80,30 @@ def _block(payload: bytes, digits: int | None = None) -> bytes:
     return f"#{len(length)}{length}".encode() + payload
 
 
+Handler = Callable[[str, bool], str | bytes | None]
+
+
+def _long_header(pattern: str) -> str:
+    """``WFMOutpre:XINcr`` → ``:WFMOUTPRE:XINCR``, the header a Tektronix scope puts before a reply (VERBose on)."""
+    return ":" + pattern.replace("[", "").replace("]", "").upper()
+
+
+def _short_header(pattern: str) -> str:
+    """``WFMOutpre:XINcr`` → ``:WFMO:XIN``, the header with VERBose off: each node's short form."""
+    nodes = pattern.replace("[", "").replace("]", "").split(":")
+    return ":" + ":".join("".join(c for c in n if c.isupper() or c.isdigit() or c == "_") for n in nodes)
+
+
 @dataclass
 class ScopeEmulator(PM160Emulator):
-    """One scope of ``family`` whose channel shows ``scan`` over a record of ``record_s`` seconds."""
+    """One scope of ``family`` whose channel shows ``scan`` over a record of ``record_s`` seconds.
+
+    As its programming guide says, each family has the settings a client sets and reads back (source, format,
+    the record's points and the transfer range, a Tektronix's HEADer and VERBose), refuses a value out of range
+    (``*ESR?`` bit 4 and an entry in its error queue: ``:SYST:ERR?``, a Tektronix's ``ALLEv?``), and answers the
+    queries and commands other clients use (``:RUN``/``:STOP``, ``:DIGitize``, ``WFMOutpre?``). A Tektronix starts
+    with headers on, as one does after a reset: every reply then begins with its header (``:ACQUIRE:STATE 0``).
+    """
 
     read_power_w: Callable[[], float] = field(default=lambda: math.nan)  # a scope has no power reading
     family: str = "rigol"
@@ -89,7 +117,13 @@ class ScopeEmulator(PM160Emulator):
     def __post_init__(self) -> None:
         super().__post_init__()
         self._armed_at: float | None = None
-        self._codes = np.zeros(RECORD_POINTS, dtype=np.int64)
+        self._running = False
+        self.points = DEFAULT_POINTS[self.family]  # the record's points (a Rigol's screen)
+        self.start_point, self.stop_point = 1, self.points  # the transfer range, 1-based and inclusive
+        self.header = self.family == "tektronix"
+        self.verbose = True
+        self.settings: dict[str, str] = self._default_settings()
+        self._codes = np.zeros(self.points, dtype=np.int64)
         vendor, firmware = IDENTITY[self.family]
         kept = ("*CLS", "*ESR", "*RST")
         common = [c for c in self._commands if any(c[0].pattern == _header_regex(k).pattern for k in kept)]
@@ -101,48 +135,213 @@ class ScopeEmulator(PM160Emulator):
             *self._family_commands(),
         ]
 
-    def _family_commands(self) -> list[tuple[re.Pattern[str], Callable[[str, bool], str | bytes | None]]]:
-        def ignore(arg: str, query: bool) -> None:
+    def _default_settings(self) -> dict[str, str]:
+        if self.family == "rigol":
+            return {"source": "CHAN1", "mode": "NORM", "format": "BYTE"}
+        if self.family == "keysight":
+            return {"source": "CHAN1", "format": "BYTE", "unsigned": "1", "points_mode": "NORM"}
+        return {"source": "CH1", "encoding": "RIBINARY", "width": "1", "stop_after": "RUNSTOP"}
+
+    # -- the settings ------------------------------------------------------------------------------------------
+    def _setting(self, key: str, allowed: tuple[str, ...]) -> Handler:
+        """A setting a client sets and reads back; a value outside ``allowed`` (their short forms) is refused."""
+
+        def handle(arg: str, query: bool) -> str | None:
+            if query:
+                return self.settings[key]
+            value = arg.strip().upper()
+            match = next((a for a in allowed if _same(value, a)), None)
+            if match is None:
+                self._refuse((-224, "Illegal parameter value"), 0x10)
+            else:
+                self.settings[key] = match
             return None
 
-        def answer(running: str, stopped: str) -> Callable[[str, bool], str]:
+        return handle
+
+    def _number(self, get: Callable[[], int], put: Callable[[int], None], low: int, high: Callable[[], int]) -> Handler:
+        """An integer setting in [low, high()]; a value out of it is refused (−222) and the old one kept."""
+
+        def handle(arg: str, query: bool) -> str | None:
+            if query:
+                return str(get())
+            try:
+                value = int(float(arg))
+            except ValueError:
+                self._refuse((-224, "Illegal parameter value"), 0x10)
+                return None
+            if not low <= value <= high():
+                self._refuse((-222, "Data out of range"), 0x10)
+                return None
+            put(value)
+            return None
+
+        return handle
+
+    def _set_points(self, points: int) -> None:
+        self.points = points
+        self._codes = np.zeros(points, dtype=np.int64)
+
+    def _set_start(self, value: int) -> None:
+        self.start_point = value
+
+    def _set_stop(self, value: int) -> None:
+        self.stop_point = value
+
+    def _switch(self, attribute: str) -> Handler:
+        """HEADer or VERBose: ON/OFF or 1/0, read back as 1/0."""
+
+        def handle(arg: str, query: bool) -> str | None:
+            if query:
+                return "1" if getattr(self, attribute) else "0"
+            value = arg.strip().upper()
+            if value not in ("ON", "OFF", "1", "0"):
+                self._refuse((-224, "Illegal parameter value"), 0x10)
+            else:
+                setattr(self, attribute, value in ("ON", "1"))
+            return None
+
+        return handle
+
+    def _family_commands(self) -> list[tuple[re.Pattern[str], Handler]]:
+        def answer(running: str, stopped: str) -> Handler:
             return lambda arg, q: stopped if self._stopped() else running
 
+        def channels(prefix: str) -> tuple[str, ...]:
+            return tuple(f"{prefix}{n}" for n in range(1, 5))
+
         if self.family == "rigol":
+            screen = lambda: SCREEN_POINTS  # noqa: E731 - NORMal mode reads the screen
             return [
-                *((_header_regex(h), ignore) for h in (":WAVeform:SOURce", ":WAVeform:MODE", ":WAVeform:FORMat")),
+                (_header_regex(":WAVeform:SOURce"), self._setting("source", channels("CHAN"))),
+                (_header_regex(":WAVeform:MODE"), self._setting("mode", ("NORM", "MAX", "RAW"))),
+                (_header_regex(":WAVeform:FORMat"), self._setting("format", ("BYTE", "WORD", "ASC"))),
+                (_header_regex(":WAVeform:STARt"), self._number(lambda: self.start_point, self._set_start, 1, screen)),
+                (_header_regex(":WAVeform:STOP"), self._number(lambda: self.stop_point, self._set_stop, 1, screen)),
                 (_header_regex(":SINGle"), self._arm),
-                (_header_regex(":TRIGger:STATus"), answer("WAIT", "STOP")),
+                (_header_regex(":RUN"), self._run),
+                (_header_regex(":STOP"), self._halt),
+                (
+                    _header_regex(":TRIGger:STATus"),
+                    lambda arg, q: "RUN" if self._running else answer("WAIT", "STOP")(arg, q),
+                ),
                 (_header_regex(":WAVeform:PREamble"), self._ten_field_preamble),
                 (_header_regex(":WAVeform:DATA"), lambda arg, q: _block(self._record(np.uint8), 9)),
             ]
         if self.family == "keysight":
-            setup = (":WAVeform:SOURce", ":WAVeform:FORMat", ":WAVeform:UNSigned", ":WAVeform:POINts:MODE")
+            most = lambda: MAX_POINTS["keysight"]  # noqa: E731
             return [
-                *((_header_regex(h), ignore) for h in setup),
+                (_header_regex(":WAVeform:SOURce"), self._setting("source", channels("CHAN"))),
+                (_header_regex(":WAVeform:FORMat"), self._setting("format", ("BYTE", "WORD", "ASC"))),
+                (_header_regex(":WAVeform:UNSigned"), self._setting("unsigned", ("1", "0"))),
+                (_header_regex(":WAVeform:POINts:MODE"), self._setting("points_mode", ("NORM", "MAX", "RAW"))),
+                (_header_regex(":WAVeform:POINts"), self._number(lambda: self.points, self._set_points, 100, most)),
                 (_header_regex(":SINGle"), self._arm),
-                (_header_regex(":OPERegister:CONDition"), answer("+8", "+0")),
+                (_header_regex(":RUN"), self._run),
+                (_header_regex(":STOP"), self._halt),
+                (_header_regex(":DIGitize"), self._digitize),
+                (
+                    _header_regex(":OPERegister:CONDition"),
+                    lambda arg, q: "+8" if self._running else answer("+8", "+0")(arg, q),
+                ),
                 (_header_regex(":WAVeform:PREamble"), self._ten_field_preamble),
                 (_header_regex(":WAVeform:DATA"), lambda arg, q: _block(self._record(np.uint8), 8)),
             ]
-        tek = {
-            "WFMOutpre:XINcr": lambda: f"{self.record_s / RECORD_POINTS:.6E}",
-            "WFMOutpre:XZEro": lambda: "0.0E+0",
-            "WFMOutpre:PT_Off": lambda: "0",
-            "WFMOutpre:YMUlt": lambda: f"{VOLTS_PER_CODE:.6E}",
-            "WFMOutpre:YOFf": lambda: f"{ZERO_CODE - 128:.6E}",
-            "WFMOutpre:YZEro": lambda: "0.0E+0",
-        }
-        return [
-            *((_header_regex(h), ignore) for h in ("DATa:SOUrce", "DATa:ENCdg", "DATa:WIDth", "ACQuire:STOPAfter")),
-            (_header_regex("ACQuire:STATE"), lambda arg, q: ("0" if self._stopped() else "1") if q else self._arm()),
-            *((_header_regex(h), lambda arg, q, f=f: f()) for h, f in tek.items()),
-            (_header_regex("CURVe"), lambda arg, q: _block(self._record(np.int8))),
+        most = lambda: MAX_POINTS["tektronix"]  # noqa: E731
+        record = lambda: self.points  # noqa: E731
+        tek: list[tuple[str, Handler]] = [
+            ("HEADer", self._switch("header")),
+            ("VERBose", self._switch("verbose")),
+            ("DATa:SOUrce", self._setting("source", channels("CH"))),
+            ("DATa:ENCdg", self._setting("encoding", ("RIBINARY", "RPBINARY", "ASCII"))),
+            ("DATa:WIDth", self._setting("width", ("1", "2"))),
+            ("DATa:STARt", self._number(lambda: self.start_point, self._set_start, 1, most)),
+            ("DATa:STOP", self._number(lambda: self.stop_point, self._set_stop, 1, most)),
+            ("HORizontal:RECOrdlength", self._number(record, self._set_points, 100, most)),
+            ("ACQuire:STOPAfter", self._setting("stop_after", ("SEQUENCE", "RUNSTOP"))),
+            ("ACQuire:STATE", lambda arg, q: ("0" if self._stopped() else "1") if q else self._tek_state(arg)),
+            ("ALLEv", lambda arg, q: self._all_events() if q else None),
+            ("WFMOutpre:NR_Pt", lambda arg, q: str(self._transferred()) if q else None),
+            *(
+                (f"WFMOutpre:{name}", lambda arg, q, f=f: f() if q else None)
+                for name, f in self._tek_preamble().items()
+            ),
+            ("WFMOutpre", lambda arg, q: self._tek_whole_preamble() if q else None),
+            ("CURVe", lambda arg, q: _block(self._record(np.int8)) if q else None),
         ]
+        return [(_header_regex(pattern), self._with_header(pattern, handler)) for pattern, handler in tek]
+
+    def _with_header(self, pattern: str, handler: Handler) -> Handler:
+        """A Tektronix reply behind its header while HEADer is on (long with VERBose on, short with it off)."""
+
+        def handle(arg: str, query: bool) -> str | bytes | None:
+            reply = handler(arg, query)
+            if reply is None or not (self.header and query):
+                return reply
+            head = (_long_header(pattern) if self.verbose else _short_header(pattern)) + " "
+            return head.encode() + reply if isinstance(reply, bytes) else head + reply
+
+        return handle
+
+    def _tek_preamble(self) -> dict[str, Callable[[], str]]:
+        return {
+            "XINcr": lambda: f"{self.record_s / self.points:.6E}",
+            "XZEro": lambda: f"{(self.start_point - 1) * self.record_s / self.points:.6E}",
+            "PT_Off": lambda: "0",
+            "YMUlt": lambda: f"{VOLTS_PER_CODE:.6E}",
+            "YOFf": lambda: f"{ZERO_CODE - 128:.6E}",
+            "YZEro": lambda: "0.0E+0",
+        }
+
+    def _tek_whole_preamble(self) -> str:
+        # WFMOutpre? answers every field, separated by semicolons (BYT_NR, BIT_NR, ENCDG, BN_FMT, BYT_OR, WFID,
+        # NR_PT, PT_FMT, XUNIT, XINCR, XZERO, PT_OFF, YUNIT, YMULT, YOFF, YZERO).
+        p = {name: f() for name, f in self._tek_preamble().items()}
+        wfid = f'"Ch{self.settings["source"][-1]}, DC coupling, 8-bit"'
+        return ";".join(["1", "8", "BIN", "RI", "MSB", wfid, str(self._transferred()), "Y", '"s"', p["XINcr"],
+                         p["XZEro"], p["PT_Off"], '"V"', p["YMUlt"], p["YOFf"], p["YZEro"]])  # fmt: skip
+
+    def _all_events(self) -> str:
+        if not self.errors:
+            return '0,"No events to report - queue empty"'
+        events, self.errors = self.errors, []
+        return ",".join(f'{code},"{text}"' for code, text in events)
+
+    def _tek_state(self, arg: str) -> None:
+        value = arg.strip().upper()
+        if value in ("RUN", "ON", "1"):
+            self._arm()
+        elif value in ("STOP", "OFF", "0"):
+            self._armed_at = None
+        else:
+            self._refuse((-224, "Illegal parameter value"), 0x10)
 
     # -- acquiring ---------------------------------------------------------------------------------------------
     def _arm(self, arg: str = "", query: bool = False) -> None:
+        self._running = False
         self._armed_at = time.monotonic()
+        return None
+
+    def _run(self, arg: str = "", query: bool = False) -> None:
+        """``:RUN``: acquire continuously until ``:STOP`` or ``:SINGle``."""
+        self._armed_at = None
+        self._running = True
+        return None
+
+    def _halt(self, arg: str = "", query: bool = False) -> None:
+        """``:STOP``: a running scope stops with the record of its last acquisition."""
+        if self._running:
+            self._capture()
+        self._running = False
+        self._armed_at = None
+        return None
+
+    def _digitize(self, arg: str = "", query: bool = False) -> None:
+        """``:DIGitize``: one acquisition, done when the command returns (Keysight's blocking acquire)."""
+        self._running = False
+        self._armed_at = None
+        if not self.stalled:
+            self._capture()
         return None
 
     def _stopped(self) -> bool:
@@ -156,19 +355,49 @@ class ScopeEmulator(PM160Emulator):
         return True
 
     def _capture(self) -> None:
-        times = np.arange(RECORD_POINTS, dtype=np.float64) * (self.record_s / RECORD_POINTS)
-        volts = self.scan(times) if self.scan is not None else np.zeros(RECORD_POINTS)
+        times = np.arange(self.points, dtype=np.float64) * (self.record_s / self.points)
+        volts = self.scan(times) if self.scan is not None else np.zeros(self.points)
         self._codes = np.clip(np.rint(volts / VOLTS_PER_CODE) + ZERO_CODE, 0, 255).astype(np.int64)
         self.acquisitions += 1
 
+    def _range(self) -> slice:
+        """The points a transfer gives: a Keysight's whole record, a Rigol's or Tektronix's start to stop."""
+        if self.family == "keysight":
+            return slice(0, self.points)
+        start = min(self.start_point, self.points) - 1
+        return slice(start, max(start + 1, min(self.stop_point, self.points)))
+
+    def _transferred(self) -> int:
+        return len(range(*self._range().indices(self.points)))
+
     def _record(self, dtype: type[np.integer]) -> bytes:
-        codes = self._codes if dtype is np.uint8 else self._codes - 128  # a signed record centres the codes on 0
+        codes = self._codes[self._range()]
+        codes = codes if dtype is np.uint8 else codes - 128  # a signed record centres the codes on 0
         return codes.astype(dtype).tobytes()
 
     def _ten_field_preamble(self, arg: str, query: bool) -> str:
         # FORMAT, TYPE, POINTS, COUNT, XINC, XORIGIN, XREF, YINC, then the two families' offsets: Rigol subtracts
         # YORIGIN + YREF from a code, Keysight subtracts YREF and adds YORIGIN (volts).
-        x = f"0,0,{RECORD_POINTS},1,{self.record_s / RECORD_POINTS:.6E},0.0E+0,0"
+        increment = self.record_s / self.points
+        origin = (self._range().start or 0) * increment
+        x = f"0,0,{self._transferred()},1,{increment:.6E},{origin:.6E},0"
         if self.family == "rigol":
             return f"{x},{VOLTS_PER_CODE:.6E},{ZERO_CODE - 127},127"
         return f"{x},{VOLTS_PER_CODE:.6E},0.0E+0,{ZERO_CODE}"
+
+
+#: The short forms of the long keywords the settings store (SCPI reads a keyword from its short form on).
+SHORT_FORMS = {"RIBINARY": "RIB", "RPBINARY": "RPB", "SEQUENCE": "SEQ", "RUNSTOP": "RUNST", "ASCII": "ASC"}
+
+
+def _same(value: str, allowed: str) -> bool:
+    """Whether ``value`` names ``allowed`` as SCPI reads a keyword.
+
+    ``CHANnel1`` is CHAN1, ``NORMal`` NORM, ``RIB`` RIBINARY: its short form or more of it, or the long form of a
+    short keyword.
+    """
+    value = value.replace("CHANNEL", "CHAN")
+    short = SHORT_FORMS.get(allowed, allowed)
+    if value == allowed or (allowed.startswith(value) and len(value) >= len(short)):
+        return True
+    return allowed.isalpha() and value.isalpha() and value.startswith(allowed)

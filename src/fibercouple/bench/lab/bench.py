@@ -25,6 +25,7 @@ from fibercouple.bench.lab.devices.errors import DeviceError, IdentityError
 from fibercouple.bench.lab.devices.powermeter import is_power
 from fibercouple.bench.lab.kinds import check_actuators, controller_groups, open_controller
 from fibercouple.bench.lab.laser import LaserSuspender
+from fibercouple.bench.lab.timing import move_time_limit_s
 from fibercouple.bench.protocol import MoveResult
 from fibercouple.config import LabConfig, MeterConfig
 from fibercouple.errors import BenchClosedError, EmergencyStopError
@@ -72,6 +73,7 @@ class LabBench:
         # Counters read back after the last move. Nothing else moves the axes between moves, so the guard's check
         # before the next move can use them instead of four more queries; any doubt (a stop, an error) clears them.
         self._positions: NDArray[np.int64] | None = None
+        self._step_rates: list[float] | None = None  # each axis's step rate (steps/s), read at the first move
         self.laser = LaserSuspender(
             lambda: self._retry(self.reference.label, "reading", self.reference.read_w),
             cfg.laser_min_reference_w,
@@ -173,6 +175,7 @@ class LabBench:
         self._check_open()
         if self._stop.is_set():
             raise EmergencyStopError("the table is stopped: no move is sent until clear_stop() is called")
+        time_limit_s = self.move_time_limit_s(command)
         before, norm = self._reading_with_the_laser_on()
         fiber_samples: list[tuple[float, float]] = []
         laser_off_during_move = threading.Event()
@@ -209,7 +212,7 @@ class LabBench:
             # A write only: never retried, a repeat would move twice.
             for future in [self._pool.submit(a.move_by, n) for a, n in moving]:
                 future.result()
-            self._wait_until_stopped(command, start)
+            self._wait_until_stopped(command, start, time_limit_s)
         except BaseException:
             self.stop_all()
             raise
@@ -277,7 +280,14 @@ class LabBench:
 
         return self._retry(self.fiber.label, "reading", read)
 
-    def _wait_until_stopped(self, command: NDArray[np.int64], start: float) -> None:
+    def move_time_limit_s(self, command: NDArray[np.int64]) -> float:
+        """How long ``command`` may take before it is stopped (:func:`~.timing.move_time_limit_s`)."""
+        if self._step_rates is None:  # the controllers' own step rates, read once
+            self._step_rates = [s.max_velocity_steps_per_s for s in self._each(self.actuators, "speed query",
+                                                                                 lambda a: a.settings())]  # fmt: skip
+        return move_time_limit_s(command, self._step_rates, self.cfg.move_timeout_s)
+
+    def _wait_until_stopped(self, command: NDArray[np.int64], start: float, time_limit_s: float) -> None:
         pending = [a for a, n in zip(self.actuators, command, strict=True) if n != 0]
         while pending:
             if self._stop.is_set():
@@ -285,13 +295,11 @@ class LabBench:
                 raise EmergencyStopError(
                     "stopped during a move: every axis was told to stop, and the move did not complete"
                 )
-            if time.monotonic() - start > self.cfg.move_timeout_s:
+            if time.monotonic() - start > time_limit_s:
                 self.stop_all()
-                raise DeviceError(
-                    ", ".join(a.label for a in pending),
-                    f"the move did not finish within lab.move_timeout_s={self.cfg.move_timeout_s:g} s; every axis "
-                    "was told to stop",
-                )
+                limit = f"{time_limit_s:g} s (lab.move_timeout_s={self.cfg.move_timeout_s:g} s, or twice the travel)"
+                raise DeviceError(", ".join(a.label for a in pending),
+                                  f"the move did not finish within {limit}; every axis was told to stop")  # fmt: skip
             still = self._each(pending, "status query", lambda a: a.is_moving())
             pending = [a for a, m in zip(pending, still, strict=True) if m]
             if pending:

@@ -7,9 +7,11 @@ these from here; no driver imports another vendor's.
 
 from __future__ import annotations
 
+import contextlib
+import socket
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol, TypeVar
+from typing import Any, Protocol, TypeVar
 
 from fibercouple.bench.lab.devices.errors import (
     DeviceError,
@@ -32,6 +34,7 @@ __all__ = [
     "check_identity",
     "identity_of",
     "visa_call",
+    "visa_no_delay",
 ]
 
 T = TypeVar("T")
@@ -131,6 +134,23 @@ def visa_call(label: str, command: str, call: Callable[[], T], visa_error: type[
         raise DeviceTimeoutError(label, f"no answer to {command!r} ({abbreviation})") from None
     except (OSError, ValueError) as err:
         raise DeviceError(label, f"{command!r} failed: {err}") from None
+
+
+def visa_no_delay(instrument: Any) -> None:
+    """Send each command of a ``::SOCKET`` resource at once (NI-VISA's default; pyvisa-py leaves Nagle on).
+
+    Two writes in a row (arm, then the first "done yet?") would otherwise wait for the instrument's delayed
+    acknowledgement of the first: 40 ms or more per reading. pyvisa-py lists VI_ATTR_TCPIP_NODELAY but cannot set
+    it, so its session's socket is set directly. Other resources have no such socket: nothing to do.
+    """
+    import pyvisa.constants
+
+    with contextlib.suppress(Exception):
+        instrument.set_visa_attribute(pyvisa.constants.VI_ATTR_TCPIP_NODELAY, pyvisa.constants.VI_TRUE)
+    with contextlib.suppress(Exception):
+        sock = instrument.visalib.sessions[instrument.session].interface
+        if isinstance(sock, socket.socket) and sock.type == socket.SOCK_STREAM:
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
 
 def identity_of(label: str, answer: str) -> MeterInfo:

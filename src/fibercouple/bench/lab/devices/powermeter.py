@@ -20,6 +20,7 @@ from fibercouple.bench.lab.devices.base import (
     check_identity,
     identity_of,
     visa_call,
+    visa_no_delay,
 )
 
 #: A reading at or above this is the meter's over-range marker (SCPI's 9.9e37), not a power.
@@ -75,6 +76,7 @@ class VisaPowerMeter:
             self._inst: Any = self._rm.open_resource(
                 resource, read_termination="\n", write_termination="\n", timeout=int(timeout_s * 1000)
             )
+            visa_no_delay(self._inst)
         except Exception as err:
             raise DeviceError(self.label, f"cannot open {resource!r}: {err}") from None
         try:

@@ -13,6 +13,13 @@ keysight    ``:SINGle``                     ``:OPERegister:CONDition?``     ``:W
 tektronix   ``ACQuire:STATE RUN``           ``ACQuire:STATE?`` is 0         ``CURVe?``, ``WFMOutpre:…?``
 ==========  ==============================  ==============================  =====================================
 
+At start-up the driver sets what a scope left by its last user may have changed, and reads each back: a Tektronix's
+headers off (``HEADer OFF``: with them on every reply begins with its header, and ``ACQuire:STATE?`` would never read
+as done), the channel, the byte format and the record (``lab.scope.record_points``: Keysight's
+``:WAVeform:POINts``, a Tektronix's record length with ``DATa:STARt``/``DATa:STOP`` over all of it, a Rigol's
+screen of 1200 points from ``:WAV:STAR 1`` to ``:WAV:STOP 1200``). A setting the scope refuses (``*ESR?`` and its
+error queue) is a :class:`DeviceError` that names it. The record's transfer gets a timeout drawn from its size.
+
 The reading the table uses is the mode-matching efficiency found in the trace
 (:func:`fibercouple.optics.cavity.matching_from_trace`): a ratio of the trace's own peaks, so it needs no input power.
 """
@@ -36,6 +43,7 @@ from fibercouple.bench.lab.devices.base import (
     check_identity,
     identity_of,
     visa_call,
+    visa_no_delay,
 )
 from fibercouple.config.lab import ScopeConfig
 from fibercouple.optics.cavity import matching_from_trace, trace_peaks
@@ -44,6 +52,13 @@ from fibercouple.optics.cavity import matching_from_trace, trace_peaks
 STATUS_POLL_S = 0.002
 #: The samples of a trace the live page is given (a scope's record is 1 200 to millions).
 SNAPSHOT_POINTS = 600
+#: A Rigol's screen in NORMal mode (points).
+RIGOL_SCREEN_POINTS = 1200
+#: The slowest transfer of a record assumed (bytes/s, a scope's USB-TMC or LAN link at its worst): a record's
+#: query waits the I/O timeout and its bytes at this rate.
+SLOWEST_TRANSFER_BYTES_PER_S = 50_000
+#: ``*ESR?``'s error bits: query, device, execution and command errors.
+ESR_ERRORS = 0x3C
 
 
 @dataclass(frozen=True)
@@ -65,6 +80,7 @@ class Scaling:
 
 
 Query = Callable[[str], str]
+Send = Callable[[str], None]
 
 
 def _numbers(text: str, count: int, what: str) -> list[float]:
@@ -98,11 +114,51 @@ def _tektronix_scaling(query: Query) -> Scaling:
     return Scaling(x_increment, x_zero, point_offset, lambda raw: (raw - y_offset) * y_mult + y_zero)
 
 
+def _integer_answer(query: Query, command: str) -> int:
+    answer = query(command)
+    try:
+        return int(float(answer))
+    except ValueError:
+        raise ValueError(f"{command} answered {answer!r}, not a number of points") from None
+
+
+def _rigol_record(query: Query, send: Send, points: int) -> int:
+    # NORMal mode reads the screen: the whole of it is points 1 to 1200, whatever was left there.
+    send(":WAV:STAR 1")
+    send(f":WAV:STOP {RIGOL_SCREEN_POINTS}")
+    start, stop = _integer_answer(query, ":WAV:STAR?"), _integer_answer(query, ":WAV:STOP?")
+    if (start, stop) != (1, RIGOL_SCREEN_POINTS):
+        raise ValueError(f"the transfer range reads {start} to {stop}, not the screen's 1 to {RIGOL_SCREEN_POINTS}")
+    return RIGOL_SCREEN_POINTS
+
+
+def _keysight_record(query: Query, send: Send, points: int) -> int:
+    # In NORMal points mode the scope decimates the whole record to the points asked for (or the nearest it has).
+    send(f":WAVeform:POINts {points}")
+    return _integer_answer(query, ":WAVeform:POINts?")
+
+
+def _tektronix_record(query: Query, send: Send, points: int) -> int:
+    # The record length the scope took (it rounds to the lengths it has), then a transfer of all of it.
+    send(f"HORizontal:RECOrdlength {points}")
+    record = _integer_answer(query, "HORizontal:RECOrdlength?")
+    send("DATa:STARt 1")
+    send(f"DATa:STOP {record}")
+    start, stop = _integer_answer(query, "DATa:STARt?"), _integer_answer(query, "DATa:STOP?")
+    if start != 1 or stop < record:
+        raise ValueError(f"the transfer range reads {start} to {stop}, not 1 to the record's {record}")
+    return record
+
+
 @dataclass(frozen=True)
 class ScopeCommands:
     """One family's commands; ``{ch}`` is the channel's number."""
 
+    opening: tuple[str, ...]  # sent first: a Tektronix's headers off (then read back)
     setup: tuple[str, ...]
+    record: Callable[[Query, Send, int], int]  # sets the record and transfer range; returns the points of a trace
+    record_setting: str  # what the record's commands set, for a refusal ({points}: lab.scope.record_points)
+    errors: str  # the query that reads the error queue, an entry at a time
     arm: tuple[str, ...]
     status: str
     done: Callable[[str], bool]
@@ -113,7 +169,11 @@ class ScopeCommands:
 
 FAMILIES: dict[str, ScopeCommands] = {
     "rigol": ScopeCommands(
+        opening=(),
         setup=(":WAV:SOUR CHAN{ch}", ":WAV:MODE NORM", ":WAV:FORM BYTE"),
+        record=_rigol_record,
+        record_setting=f"the transfer range of the screen (:WAV:STAR 1, :WAV:STOP {RIGOL_SCREEN_POINTS})",
+        errors=":SYST:ERR?",
         arm=(":SING",),
         status=":TRIG:STAT?",
         done=lambda answer: answer.strip().upper() == "STOP",
@@ -122,6 +182,10 @@ FAMILIES: dict[str, ScopeCommands] = {
         scaling=_rigol_scaling,
     ),
     "keysight": ScopeCommands(
+        opening=(),
+        record=_keysight_record,
+        record_setting="lab.scope.record_points = {points} (:WAVeform:POINts)",
+        errors=":SYSTem:ERRor?",
         setup=(
             ":WAVeform:SOURce CHANnel{ch}",
             ":WAVeform:FORMat BYTE",
@@ -136,7 +200,11 @@ FAMILIES: dict[str, ScopeCommands] = {
         scaling=_keysight_scaling,
     ),
     "tektronix": ScopeCommands(
+        opening=("HEADer OFF", "VERBose ON"),
         setup=("DATa:SOUrce CH{ch}", "DATa:ENCdg RIBinary", "DATa:WIDth 1", "ACQuire:STOPAfter SEQuence"),
+        record=_tektronix_record,
+        record_setting="lab.scope.record_points = {points} (HORizontal:RECOrdlength, DATa:STARt, DATa:STOP)",
+        errors="ALLEv?",
         arm=("ACQuire:STATE RUN",),
         status="ACQuire:STATE?",
         done=lambda answer: answer.strip() in ("0", "OFF", "STOP"),
@@ -168,23 +236,63 @@ class VisaScope:
         self.wavelength_nm = wavelength_nm  # what the config says: a scope is not told
         self.reading_query = f"a trace of channel {cfg.channel} ({self.commands.data})"
         self.last_trace: Trace | None = None
+        self.points = 0  # the points of a trace, as the scope reads them back at start-up
+        self._timeout_s = timeout_s
         self._visa_error = pyvisa.errors.VisaIOError
         try:
             self._rm = pyvisa.ResourceManager("@py")
             self._inst: Any = self._rm.open_resource(
                 cfg.resource, read_termination="\n", write_termination="\n", timeout=int(timeout_s * 1000)
             )
+            visa_no_delay(self._inst)
         except Exception as err:
             raise DeviceError(self.label, f"cannot open {cfg.resource!r}: {err}") from None
         try:
             info = self.info()
             check_identity(self.label, info.serial, info.model, cfg.serial, cfg.expected_model)
             self._send("*CLS")
-            for command in self.commands.setup:
-                self._send(command.format(ch=cfg.channel))
+            self._open_headers_off()
+            setup = [command.format(ch=cfg.channel) for command in self.commands.setup]
+            for command in setup:
+                self._send(command)
+            self._check_errors(f"its set-up ({'; '.join(setup)})")
+            record = self.commands.record
+            self.points = self._io("the record", lambda: record(self._query, self._send, cfg.record_points))
+            self._check_errors(self.commands.record_setting.format(points=cfg.record_points))
         except Exception:
             self.close()
             raise
+
+    def _open_headers_off(self) -> None:
+        """A Tektronix's headers off, read back: with them on no reply would parse."""
+        for command in self.commands.opening:
+            self._send(command)
+        if self.commands.opening:
+            answer = self._query("HEADer?")
+            if answer.strip().upper() not in ("0", "OFF"):
+                raise DeviceError(self.label, f"HEADer OFF was not taken: HEADer? answers {answer!r}")
+
+    def _check_errors(self, what: str) -> None:
+        """Refuse a scope whose ``*ESR?`` shows an error since ``*CLS``, with what its error queue says."""
+        answer = self._query("*ESR?")
+        try:
+            status = int(float(answer))
+        except ValueError:
+            raise DeviceError(self.label, f"*ESR? answered {answer!r}, not a status byte") from None
+        if status & ESR_ERRORS:
+            entries = []
+            for _ in range(32):  # the queue holds a few entries; a scope that never says 0 is not waited on forever
+                entry = self._query(self.commands.errors)
+                if entry.split(",")[0].strip().lstrip("+") in ("0", "-0"):
+                    break
+                entries.append(entry)
+            said = "; ".join(entries) or f"*ESR? {status}"
+            raise DeviceError(self.label, f"refused {what}: {said}")
+
+    @property
+    def transfer_timeout_s(self) -> float:
+        """How long a record's query may take: the I/O timeout and its bytes over the slowest link assumed."""
+        return self._timeout_s + max(self.points, 1) / SLOWEST_TRANSFER_BYTES_PER_S
 
     def _send(self, command: str) -> None:
         self._io(command, lambda: self._inst.write(command))
@@ -220,12 +328,7 @@ class VisaScope:
                 )
             time.sleep(STATUS_POLL_S)
         scaling = self._io("the preamble", lambda: self.commands.scaling(self._query))
-        raw = self._io(
-            self.commands.data,
-            lambda: self._inst.query_binary_values(
-                self.commands.data, datatype=self.commands.datatype, container=np.array, header_fmt="ieee"
-            ),
-        )
+        raw = self._io(self.commands.data, self._fetch_record)
         samples = np.asarray(raw, dtype=np.float64)
         if samples.size < 3:
             raise DeviceError(self.label, f"{self.commands.data} gave {samples.size} samples, not a trace")
@@ -235,6 +338,17 @@ class VisaScope:
         )
         self.last_trace = trace
         return trace
+
+    def _fetch_record(self) -> Any:
+        """The record's bytes (an IEEE block), under a timeout that its size needs."""
+        shorter = self._inst.timeout
+        self._inst.timeout = int(self.transfer_timeout_s * 1000)
+        try:
+            return self._inst.query_binary_values(
+                self.commands.data, datatype=self.commands.datatype, container=np.array, header_fmt="ieee"
+            )
+        finally:
+            self._inst.timeout = shorter
 
     def matching(self, trace: Trace) -> float:
         """The mode-matching efficiency in ``trace``: HG00's peak over every mode's (0 when HG00 shows none)."""
