@@ -19,12 +19,13 @@ import pytest
 from fibercouple.bench.emulators import EmulatedLab
 from fibercouple.bench.emulators.picomotor import Picomotor8742Emulator
 from fibercouple.bench.emulators.scope import ScopeEmulator
-from fibercouple.bench.emulators.scpi import PM160Emulator
+from fibercouple.bench.emulators.scpi import DMMEmulator, PM160Emulator
 from fibercouple.bench.lab.devices.picomotor import open_axes as open_picomotor
 from fibercouple.bench.lab.devices.powermeter import VisaPowerMeter
 from fibercouple.bench.lab.devices.scope import VisaScope
 from fibercouple.config import ActuatorConfig, Config
 from fibercouple.errors import DeviceError
+from fibercouple.optics.cavity import matching_from_trace
 from tests.integration.conftest import lab_config
 from tests.integration.test_scope import _cavity
 
@@ -197,6 +198,20 @@ def test_a_meter_left_in_dbm_is_set_back_to_watts(meter: Any) -> None:
         reading.close()
 
 
+def test_an_scpi_meter_that_refuses_its_set_up_is_refused_with_what_its_error_queue_says() -> None:
+    emulator = DMMEmulator("MY123", lambda: 4.2e-4)
+    emulator.start()
+    try:
+        setup = ("CONF:VOLT:DC 10", "VOLT:DC:NPLX 1")  # a misspelt command: SCPI's −113
+        with pytest.raises(DeviceError) as refused:
+            VisaPowerMeter("fiber", emulator.resource, "MY123", "34461A", kind="scpi", setup=setup)
+        assert 'refused its set-up (CONF:VOLT:DC 10; VOLT:DC:NPLX 1): -113,"Undefined header"' in str(refused.value)
+        reading = VisaPowerMeter("fiber", emulator.resource, "MY123", "34461A", kind="scpi", setup=setup[:1])
+        reading.close()
+    finally:
+        emulator.close()
+
+
 # -- the scopes ------------------------------------------------------------------------------------------------
 def _scope_lab(family: str, **scope: object) -> EmulatedLab:
     return EmulatedLab(_cavity(family, **scope), velocity_steps_per_s=200_000.0)
@@ -291,3 +306,35 @@ def test_the_scopes_answer_the_queries_other_clients_send() -> None:
             assert codes.size == 500
         finally:
             raw.close()
+
+
+# It asks a socket for its status byte, which a raw socket has not (pyvisa-py says so in a warning, and it goes on).
+@pytest.mark.filterwarnings("ignore:A VISA IO error occurred:UserWarning")
+def test_tektronix_s_own_package_reads_the_cavity_s_trace_from_an_emulated_2_series() -> None:
+    tm_devices = pytest.importorskip("tm_devices", reason="Tektronix's tm-devices is a test dependency ([dev])")
+    from tm_devices.helpers import PYVISA_PY_BACKEND
+
+    # No log files or console lines of its own, and Python's exception hook left as it is.
+    tm_devices.configure_logging(log_console_level="NONE", log_file_level="NONE", log_uncaught_exceptions=False)
+    with _scope_lab("tektronix", model="MSO24") as lab:  # a 2 Series MSO: its programming manual's commands
+        emulator = lab.fiber
+        assert isinstance(emulator, ScopeEmulator) and emulator.header
+        with tm_devices.DeviceManager(verbose=False) as manager:
+            manager.visa_library = PYVISA_PY_BACKEND
+            scope = manager.add_scope("127.0.0.1", alias="cavity", connection_type="SOCKET", port=emulator.port)
+            assert (scope.model, scope.serial) == ("MSO24", "SC0001")
+            assert "HEADER OFF" in emulator.received  # its package turns the headers off as it opens, as ours does
+            scope.write("ACQuire:STOPAfter SEQuence")
+            scope.write("ACQuire:STATE RUN")
+            deadline = time.monotonic() + 2
+            while scope.query("ACQuire:STATE?") != "0" and time.monotonic() < deadline:
+                time.sleep(0.005)
+            codes = np.array(scope.curve_query(1), dtype=np.float64)
+            y_mult, y_off = (float(scope.query(f"WFMOutpre:{f}?")) for f in ("YMUlt", "YOFf"))
+            x_incr = float(scope.query("WFMOutpre:XINcr?"))
+        assert codes.size == 10_000  # the record it was left with: all of it
+        volts = (codes - y_off) * y_mult
+        detuning = (np.arange(codes.size) * x_incr - 0.0003) / 0.004
+        assert (
+            0.1 < matching_from_trace(detuning, volts, 300.0, 0.01) == pytest.approx(lab.table.efficiency(), abs=0.03)
+        )

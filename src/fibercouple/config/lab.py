@@ -219,7 +219,12 @@ class LabConfig(_Section):
         description="Wait after all axes stopped before the settled reading (s).",
     )
     move_timeout_s: float = Field(
-        30.0, gt=0, le=3600, allow_inf_nan=False, description="A move that takes longer is stopped (s)."
+        30.0,
+        gt=0,
+        le=3600,
+        allow_inf_nan=False,
+        description="A move that takes longer, and longer than twice its travel at the controllers' step rates, is "
+        "stopped (s).",
     )
     io_timeout_s: float = Field(1.0, gt=0, le=600, allow_inf_nan=False, description="Timeout of one device query (s).")
     retries: int = Field(

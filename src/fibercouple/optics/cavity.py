@@ -217,9 +217,15 @@ def trace_peaks(
         about five times the detector's σ. Two peaks closer than half a linewidth are one.
     """
     linewidth = 1.0 / finesse
-    spacing = max(1, int(0.5 * linewidth / (detuning_fsr[1] - detuning_fsr[0])))
-    peaks, _ = find_peaks(signal, height=floor, prominence=floor, distance=spacing)
-    return peaks, _vertex_heights(signal, peaks)
+    per_linewidth = linewidth / (detuning_fsr[1] - detuning_fsr[0])
+    spacing = max(1, int(0.5 * per_linewidth))
+    # A long record has many samples per linewidth: their noise, not the modes, would make peaks on the wings.
+    # The peaks are found on the trace averaged over a quarter linewidth (no averaging at a few samples per
+    # linewidth), and each vertex is fitted over its top quarter linewidth each side.
+    half = int(0.125 * per_linewidth)
+    smooth = signal if half < 1 else np.convolve(signal, np.full(2 * half + 1, 1.0 / (2 * half + 1)), mode="same")
+    peaks, _ = find_peaks(smooth, height=floor, prominence=floor, distance=spacing)
+    return peaks, _vertex_heights(signal, peaks, half_window=max(1, int(0.25 * per_linewidth)))
 
 
 def matching_from_trace(
@@ -246,18 +252,25 @@ def matching_from_trace(
     return float(heights[int(np.argmin(near))] / heights.sum())
 
 
-def _vertex_heights(signal: NDArray[np.float64], peaks: NDArray[np.intp]) -> NDArray[np.float64]:
-    """Each peak's height from the parabola through its sample and their neighbours.
+def _vertex_heights(signal: NDArray[np.float64], peaks: NDArray[np.intp], half_window: int = 1) -> NDArray[np.float64]:
+    """Each peak's height: the vertex of the parabola fitted to its ``half_window`` samples each side and itself.
 
     A trace of a few samples per linewidth misses the top of most peaks by up to several per cent, each by its own
-    share; the parabola's vertex is within a fraction of that.
+    share; the parabola's vertex is within a fraction of that. With one neighbour each side the parabola goes through
+    the three samples. A long record has many samples per linewidth: neighbours one sample apart differ by their
+    noise more than by the peak's curve, and the vertex of their parabola reads the noise (a 10 000-point trace read
+    HG00's share 0.37 for 0.42); a least-squares fit over the peak's top averages it out. A vertex outside the
+    window, or a window without a downward curve, is the sample's own height.
     """
-    inner = np.clip(peaks, 1, len(signal) - 2)
-    left, centre, right = signal[inner - 1], signal[inner], signal[inner + 1]
-    curvature = left - 2 * centre + right
-    safe = np.where(curvature < 0, curvature, -1.0)
-    vertex = centre - (right - left) ** 2 / (8 * safe)
-    return np.asarray(np.where(curvature < 0, vertex, signal[peaks]), dtype=np.float64)
+    heights = np.array(signal[peaks], dtype=np.float64)
+    offsets = np.arange(-half_window, half_window + 1, dtype=np.float64)
+    for i, peak in enumerate(peaks):
+        if peak - half_window < 0 or peak + half_window >= len(signal):
+            continue
+        curvature, slope, top = np.polyfit(offsets, signal[peak - half_window : peak + half_window + 1], 2)
+        if curvature < 0 and abs(slope / (2 * curvature)) <= half_window:
+            heights[i] = top - slope**2 / (4 * curvature)
+    return heights
 
 
 @dataclass(frozen=True)

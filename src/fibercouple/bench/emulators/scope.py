@@ -123,7 +123,7 @@ class ScopeEmulator(PM160Emulator):
         self.header = self.family == "tektronix"
         self.verbose = True
         self.settings: dict[str, str] = self._default_settings()
-        self._codes = np.zeros(self.points, dtype=np.int64)
+        self._codes = np.full(self.points, ZERO_CODE, dtype=np.int64)  # a flat 0 V until the first acquisition
         vendor, firmware = IDENTITY[self.family]
         kept = ("*CLS", "*ESR", "*RST")
         common = [c for c in self._commands if any(c[0].pattern == _header_regex(k).pattern for k in kept)]
@@ -180,7 +180,7 @@ class ScopeEmulator(PM160Emulator):
 
     def _set_points(self, points: int) -> None:
         self.points = points
-        self._codes = np.zeros(points, dtype=np.int64)
+        self._codes = np.full(points, ZERO_CODE, dtype=np.int64)
 
     def _set_start(self, value: int) -> None:
         self.start_point = value
@@ -252,6 +252,7 @@ class ScopeEmulator(PM160Emulator):
         tek: list[tuple[str, Handler]] = [
             ("HEADer", self._switch("header")),
             ("VERBose", self._switch("verbose")),
+            ("DATa:SOUrce:AVAILable", lambda arg, q: ",".join(channels("CH")) if q else None),
             ("DATa:SOUrce", self._setting("source", channels("CH"))),
             ("DATa:ENCdg", self._setting("encoding", ("RIBINARY", "RPBINARY", "ASCII"))),
             ("DATa:WIDth", self._setting("width", ("1", "2"))),
@@ -267,7 +268,7 @@ class ScopeEmulator(PM160Emulator):
                 for name, f in self._tek_preamble().items()
             ),
             ("WFMOutpre", lambda arg, q: self._tek_whole_preamble() if q else None),
-            ("CURVe", lambda arg, q: _block(self._record(np.int8)) if q else None),
+            ("CURVe", lambda arg, q: self._curve() if q else None),
         ]
         return [(_header_regex(pattern), self._with_header(pattern, handler)) for pattern, handler in tek]
 
@@ -300,6 +301,12 @@ class ScopeEmulator(PM160Emulator):
         wfid = f'"Ch{self.settings["source"][-1]}, DC coupling, 8-bit"'
         return ";".join(["1", "8", "BIN", "RI", "MSB", wfid, str(self._transferred()), "Y", '"s"', p["XINcr"],
                          p["XZEro"], p["PT_Off"], '"V"', p["YMUlt"], p["YOFf"], p["YZEro"]])  # fmt: skip
+
+    def _curve(self) -> str | bytes:
+        """CURVe?: the record as a binary block, or with DATa:ENCdg ASCii as comma-separated codes."""
+        if self.settings["encoding"] == "ASCII":
+            return ",".join(str(int(c)) for c in np.frombuffer(self._record(np.int8), dtype=np.int8))
+        return _block(self._record(np.int8))
 
     def _all_events(self) -> str:
         if not self.errors:

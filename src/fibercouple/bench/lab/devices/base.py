@@ -32,7 +32,9 @@ __all__ = [
     "MissingExtraError",
     "PowerMeter",
     "check_identity",
+    "error_queue",
     "identity_of",
+    "refusals",
     "visa_call",
     "visa_no_delay",
 ]
@@ -151,6 +153,33 @@ def visa_no_delay(instrument: Any) -> None:
         sock = instrument.visalib.sessions[instrument.session].interface
         if isinstance(sock, socket.socket) and sock.type == socket.SOCK_STREAM:
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+
+
+#: ``*ESR?``'s error bits (IEEE 488.2): query, device, execution and command errors.
+ESR_ERRORS = 0x3C
+
+
+def error_queue(query: Callable[[str], str], command: str = "SYST:ERR?") -> list[str]:
+    """Every entry of an instrument's error queue (``command`` until it answers 0), emptied."""
+    entries: list[str] = []
+    for _ in range(32):  # a queue holds a few entries; an instrument that never says 0 is not waited on forever
+        answer = query(command)
+        if answer.split(",")[0].strip().lstrip("+") in ("0", "-0"):
+            break
+        entries.append(answer)
+    return entries
+
+
+def refusals(label: str, query: Callable[[str], str], command: str = "SYST:ERR?") -> list[str]:
+    """What an instrument refused since ``*CLS``: none while ``*ESR?`` shows no error, else its error queue."""
+    answer = query("*ESR?")
+    try:
+        status = int(float(answer))
+    except ValueError:
+        raise DeviceError(label, f"*ESR? answered {answer!r}, not a status byte") from None
+    if not status & ESR_ERRORS:
+        return []
+    return error_queue(query, command) or [f"*ESR? {status}"]
 
 
 def identity_of(label: str, answer: str) -> MeterInfo:

@@ -18,7 +18,9 @@ from fibercouple.bench.lab.devices.base import (
     MeterInfo,
     MissingExtraError,
     check_identity,
+    error_queue,
     identity_of,
+    refusals,
     visa_call,
     visa_no_delay,
 )
@@ -89,6 +91,8 @@ class VisaPowerMeter:
             else:
                 for command in setup:
                     self._query(command, write_only=True)
+                if setup:
+                    self._check_status(f"its set-up ({'; '.join(setup)})")
                 self.wavelength_nm = wavelength_nm  # what the config says; an scpi meter is not told
         except Exception:
             self.close()
@@ -101,14 +105,14 @@ class VisaPowerMeter:
         return str(visa_call(self.label, command, lambda: self._inst.query(command), self._visa_error)).strip()
 
     def _errors(self) -> list[str]:
-        """Every entry of the error queue (``SYST:ERR?`` until it answers 0), emptied."""
-        errors: list[str] = []
-        for _ in range(32):  # a queue holds a few entries; a meter that never says 0 is not waited on forever
-            answer = self._query("SYST:ERR?")
-            if answer.split(",")[0].strip().lstrip("+") in ("0", "-0"):
-                break
-            errors.append(answer)
-        return errors
+        """Every entry of the error queue, emptied."""
+        return error_queue(self._query)
+
+    def _check_status(self, what: str) -> None:
+        """Refuse a meter that refused something since ``*CLS``, with what its error queue says."""
+        refused = refusals(self.label, self._query)
+        if refused:
+            raise DeviceError(self.label, f"refused {what}: {'; '.join(refused)}")
 
     def _set_checked(self, command: str, query: str, expected: str, what: str) -> None:
         """Send ``command``, then read ``query`` back and the error queue: a refusal is a :class:`DeviceError`."""

@@ -42,6 +42,7 @@ from fibercouple.bench.lab.devices.base import (
     MissingExtraError,
     check_identity,
     identity_of,
+    refusals,
     visa_call,
     visa_no_delay,
 )
@@ -57,8 +58,6 @@ RIGOL_SCREEN_POINTS = 1200
 #: The slowest transfer of a record assumed (bytes/s, a scope's USB-TMC or LAN link at its worst): a record's
 #: query waits the I/O timeout and its bytes at this rate.
 SLOWEST_TRANSFER_BYTES_PER_S = 50_000
-#: ``*ESR?``'s error bits: query, device, execution and command errors.
-ESR_ERRORS = 0x3C
 
 
 @dataclass(frozen=True)
@@ -273,21 +272,10 @@ class VisaScope:
                 raise DeviceError(self.label, f"HEADer OFF was not taken: HEADer? answers {answer!r}")
 
     def _check_errors(self, what: str) -> None:
-        """Refuse a scope whose ``*ESR?`` shows an error since ``*CLS``, with what its error queue says."""
-        answer = self._query("*ESR?")
-        try:
-            status = int(float(answer))
-        except ValueError:
-            raise DeviceError(self.label, f"*ESR? answered {answer!r}, not a status byte") from None
-        if status & ESR_ERRORS:
-            entries = []
-            for _ in range(32):  # the queue holds a few entries; a scope that never says 0 is not waited on forever
-                entry = self._query(self.commands.errors)
-                if entry.split(",")[0].strip().lstrip("+") in ("0", "-0"):
-                    break
-                entries.append(entry)
-            said = "; ".join(entries) or f"*ESR? {status}"
-            raise DeviceError(self.label, f"refused {what}: {said}")
+        """Refuse a scope that refused something since ``*CLS``, with what its error queue says."""
+        refused = refusals(self.label, self._query, self.commands.errors)
+        if refused:
+            raise DeviceError(self.label, f"refused {what}: {'; '.join(refused)}")
 
     @property
     def transfer_timeout_s(self) -> float:
