@@ -1,16 +1,19 @@
 """``fibercouple commission`` on the emulated table: each stage's table and wall time, and the fit against the truth.
 
-Usage: python benchmarks/commission.py [--velocity 10000] [--scan-points 41] [--play-repeats 20] [--tries 30]
+Usage: python benchmarks/commission.py [--example examples/lab-emulated.toml] [--velocity STEPS_PER_S]
+                                       [--scan-points 41] [--play-repeats 20] [--tries 30]
                                        [--agent none|pretrained] [--table-steps 2000] [--seed 0]
                                        [--out benchmarks/results/commission.json]
 
-The emulated table is ``examples/lab-emulated.toml``'s (the paper's testbed with its dead zones as backlash play,
-mirrors coupled at ρ 0.6, 0.05 % meter noise) behind the real drivers on loopback, its controllers at
-``--velocity`` steps/s. The script commissions it with the command's defaults (or the counts given), then prints and
-saves the table time and wall time of every stage, and each figure the testbed stage wrote beside the emulator's
-true optics: widths (relative error), the precision matrix (largest absolute error), the amplitude, the meter noise
-(the efficiency's relative noise is √2 times each meter's, fiber and reference) and the play of each axis. The
-command's own lines go to ``<out>.log`` and the folder to ``--keep`` (default: a temporary folder).
+The emulated table is ``--example``'s, by default ``examples/lab-emulated.toml``'s (the paper's testbed with its dead
+zones as backlash play, mirrors coupled at ρ 0.6, 0.05 % meter noise; ``lab-emulated-kim101.toml`` and
+``lab-emulated-picomotor.toml`` are tables of piezo-inertia and Picomotor mounts), behind the real drivers on
+loopback, its controllers at ``--velocity`` steps/s or, by default, at each kind's own step rate (a KST101 10 000,
+a KIM101 and an 8742 2000), so that the table times are the real instruments'. The script commissions it with the
+command's defaults (or the counts given), then prints and saves the table time and wall time of every stage, and
+each figure the testbed stage wrote beside the emulator's true optics: widths (relative error), the precision matrix
+(largest absolute error), the amplitude, the meter noise (the efficiency's relative noise is √2 times each meter's,
+fiber and reference) and the play of each axis. The command's own lines go to ``<out>.log`` and the folder to ``--keep`` (default: a temporary folder).
 """
 
 from __future__ import annotations
@@ -30,7 +33,8 @@ ROOT = Path(__file__).resolve().parents[1]
 def main() -> None:
     """Run the benchmark (see the module docstring)."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--velocity", type=float, default=10_000.0)
+    parser.add_argument("--example", type=Path, default=ROOT / "examples" / "lab-emulated.toml")
+    parser.add_argument("--velocity", type=float, default=None, help="steps/s (default: each kind's own)")
     parser.add_argument("--scan-points", type=int, default=41)
     parser.add_argument("--play-repeats", type=int, default=20)
     parser.add_argument("--tries", type=int, default=30)
@@ -45,7 +49,7 @@ def main() -> None:
     from fibercouple.commission import STAGES, CommissionOptions, commission
     from fibercouple.config import config_from_dict, config_to_dict, load_config
 
-    example = load_config(ROOT / "examples" / "lab-emulated.toml")
+    example = load_config(args.example)
     lab = EmulatedLab(example, velocity_steps_per_s=args.velocity, seed=args.seed)
     lab.start()
     data = config_to_dict(example)
@@ -77,7 +81,8 @@ def main() -> None:
     true_precision = np.asarray(truth.precision if truth.precision is not None else np.eye(len(plays)))
     play = [folder.results("play")["axes"][a]["median_steps"] for a in truth.axis_names]
     result = {
-        "options": vars(args) | {"out": str(args.out), "keep": None if args.keep is None else str(args.keep)},
+        "options": vars(args)
+        | {"out": str(args.out), "keep": None if args.keep is None else str(args.keep), "example": str(args.example)},
         "stages": stages,
         "wall_s": time.monotonic() - t0,
         "width_error": (np.asarray(tb.width_steps) / np.asarray(truth.width_steps) - 1).tolist(),
