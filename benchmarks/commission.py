@@ -13,7 +13,8 @@ a KIM101 and an 8742 2000), so that the table times are the real instruments'. T
 command's defaults (or the counts given), then prints and saves the table time and wall time of every stage, and
 each figure the testbed stage wrote beside the emulator's true optics: widths (relative error), the precision matrix
 (largest absolute error), the amplitude, the meter noise (the efficiency's relative noise is √2 times each meter's,
-fiber and reference) and the play of each axis. The command's own lines go to ``<out>.log`` and the folder to ``--keep`` (default: a temporary folder).
+fiber and reference) and the play of each axis. The command's own lines go to ``<out>.log`` and the folder to
+``--keep`` (default: a temporary folder).
 """
 
 from __future__ import annotations
