@@ -409,6 +409,9 @@ def test_fault_switches_parse_and_refuse_with_the_syntax() -> None:
             parse_fault(bad, axes)
     shown = runner.invoke(app, ["lab", "emulate", "-h"], terminal_width=200).output
     assert "KIND[@TARGET][:T[+D][xN]]" in shown  # the whole syntax, brackets and all
+    for rate in ("0", "-5", "inf"):
+        refused = runner.invoke(app, ["lab", "emulate", "--velocity", rate])
+        assert refused.exit_code == 2 and "is not a step rate: give a positive number of steps/s" in refused.output
 
 
 def test_lab_emulate_runs_a_planned_fault_counting_from_the_first_connection(tmp_path: Path) -> None:

@@ -193,3 +193,35 @@ def test_a_bowed_ramp_moves_the_peaks_but_the_reading_within_its_tolerance_is_un
         # HG00 appears 0.05·0.95·β FSR off where a straight ramp puts it: inside a tolerance of 0.01, not a linewidth.
         assert matching_from_trace(straight, signal, CAVITY.finesse, tolerance_fsr=0.01) == pytest.approx(0.7, abs=0.01)
         assert matching_from_trace(straight, signal, CAVITY.finesse) == 0.0
+
+
+@pytest.mark.parametrize("samples", [1200, 4000, 10_000, 100_000])
+def test_the_trace_s_reading_does_not_drift_with_the_record_s_length(samples: int) -> None:
+    # A record of many samples per linewidth has more noise maxima on each peak: read naively (the highest sample,
+    # a parabola through neighbours one sample apart), its peaks grow with the record and HG00's share falls.
+    w0 = CAVITY.waist_m
+    powers = mode_powers(CAVITY, BeamAtWaist(0.7 * w0, offset_m=0.5 * w0), BeamAtWaist(w0, tilt_rad=5e-5))
+    truth = powers[0, 0] / powers.sum()
+    spacing = CAVITY.mode_spacing_fsr
+    readings = [
+        matching_from_trace(
+            *scan_trace(powers, spacing, CAVITY.finesse, samples=samples, noise=0.002, rng=np.random.default_rng(s)),
+            CAVITY.finesse,
+        )
+        for s in range(5)
+    ]
+    clean = matching_from_trace(*scan_trace(powers, spacing, CAVITY.finesse, samples=1200), CAVITY.finesse)
+    assert 0.2 < truth < 0.8
+    assert float(np.median(readings)) == pytest.approx(clean, abs=0.015)
+
+
+@pytest.mark.parametrize("half_window", [1, 3, 8])
+def test_a_peak_s_vertex_is_fitted_exactly_on_a_parabola(half_window: int) -> None:
+    from fibercouple.optics.cavity import _vertex_heights
+
+    x = np.arange(40, dtype=np.float64)
+    signal = 2.0 - 0.01 * (x - 20.3) ** 2
+    assert _vertex_heights(signal, np.array([20]), half_window)[0] == pytest.approx(2.0, abs=1e-9)
+    # A window at the record's edge, or with no downward curve, keeps the sample's own height.
+    assert _vertex_heights(signal, np.array([0]), half_window)[0] == signal[0]
+    assert _vertex_heights(np.ones(40), np.array([20]), half_window)[0] == pytest.approx(1.0)
