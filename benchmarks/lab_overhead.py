@@ -1,6 +1,6 @@
 """Software time per env step on the emulated table, outside the emulated motion, and the in-motion sample rate.
 
-Usage: python benchmarks/lab_overhead.py [--steps 60] [--velocity 10000] [--kind kst101|kim101|picomotor8742]
+Usage: python benchmarks/lab_overhead.py [--steps 60] [--velocity STEPS_PER_S] [--kind kst101|kim101|picomotor8742]
                                          [--out benchmarks/results/lab_overhead.json]
 
 The real drivers (pylablib over pyserial, pyvisa-py) talk to the wire-level emulators on loopback. For each step,
@@ -8,7 +8,8 @@ overhead = the wall time of ``env.step`` minus the time the emulated axes were i
 split into the env and guard, the meter readings around the move (including the deliberate ``lab.settle_s``), and
 the move commands plus the polling until every axis reports stopped. Target: a median overhead under 20 ms.
 ``--kind kim101`` (or ``picomotor8742``) runs the four axes as the channels of one emulated KIM101 (or 8742), which
-moves them in turn (the motion is then the sum of the axes' moves).
+moves them in turn (the motion is then the sum of the axes' moves). The controllers move at ``--velocity`` or, by
+default, at their kind's own step rate (a KST101 10 000 steps/s, a KIM101 and an 8742 2000).
 Loopback has no USB latency: on a real table, add the FTDI latency timer (16 ms by default, 1 ms when lowered) per
 query.
 """
@@ -33,12 +34,15 @@ from fibercouple.env import make_env
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=60)
-    parser.add_argument("--velocity", type=float, default=10_000.0, help="emulated controller velocity (steps/s)")
+    parser.add_argument("--velocity", type=float, default=None, help="steps/s (default: the kind's own)")
     parser.add_argument(
         "--kind", choices=["kst101", "kim101", "picomotor8742"], default="kst101", help="the emulated controllers"
     )
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/lab_overhead.json"))
     args = parser.parse_args()
+    from fibercouple.bench.emulators.lab import DEFAULT_STEP_RATE
+
+    velocity = args.velocity or DEFAULT_STEP_RATE[args.kind]
 
     # The emulators run in a process of their own, as real instruments would: in this process they would compete
     # with the code under test for the interpreter lock.
@@ -61,7 +65,7 @@ def main() -> None:
             "--config",
             str(config_path),
             "--velocity",
-            str(args.velocity),
+            str(velocity),
         ],
         stdout=subprocess.DEVNULL,
     )
@@ -89,7 +93,7 @@ def main() -> None:
             _, _, terminated, truncated, info = env.step(action)
             total = time.perf_counter() - t0
             sent = np.abs(info["sent_steps"])
-            motion = float(sent.max() if args.kind == "kst101" else sent.sum()) / args.velocity
+            motion = float(sent.max() if args.kind == "kst101" else sent.sum()) / velocity
             totals.append(total)
             motions.append(motion)
             overheads.append(total - motion)
@@ -107,7 +111,7 @@ def main() -> None:
     result = {
         "steps": args.steps,
         "kind": args.kind,
-        "velocity_steps_per_s": args.velocity,
+        "velocity_steps_per_s": velocity,
         "median_overhead_ms": 1000 * statistics.median(overheads),
         "p90_overhead_ms": 1000 * float(np.percentile(overheads, 90)),
         "median_env_and_guard_ms": 1000 * statistics.median(outside_bench),

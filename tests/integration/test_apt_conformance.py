@@ -11,6 +11,7 @@ import socket
 import struct
 import threading
 import time
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -78,11 +79,11 @@ class AptLink:
         self.sock.close()
 
 
-@pytest.fixture
-def kst101() -> Any:
-    with EmulatedLab(Config(), velocity_steps_per_s=20_000.0) as lab:
+def _linked(lab: EmulatedLab, kind: type) -> Iterator[tuple[EmulatedLab, Any, AptLink]]:
+    """The lab started, its first controller (of ``kind``) and a third-party client's link to it."""
+    with lab:
         controller = lab.controllers[0]
-        assert isinstance(controller, KST101Emulator)
+        assert isinstance(controller, kind)
         link = AptLink(controller.port)
         try:
             yield lab, controller, link
@@ -91,22 +92,14 @@ def kst101() -> Any:
 
 
 @pytest.fixture
-def kim101() -> Any:
-    with EmulatedLab(Config(), actuator_kind="kim101") as lab:  # the KIM101's own step rate: 2000 steps/s
-        controller = lab.controllers[0]
-        assert isinstance(controller, KIM101Emulator)
-        link = AptLink(controller.port)
-        try:
-            yield lab, controller, link
-        finally:
-            link.close()
+def kst101() -> Iterator[tuple[EmulatedLab, Any, AptLink]]:
+    yield from _linked(EmulatedLab(Config(), velocity_steps_per_s=20_000.0), KST101Emulator)
 
 
-def _wait_still(axis: Any, timeout_s: float = 5.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while axis.moving and time.monotonic() < deadline:
-        time.sleep(0.01)
-    assert not axis.moving
+@pytest.fixture
+def kim101() -> Iterator[tuple[EmulatedLab, Any, AptLink]]:
+    # At the KIM101's own step rate: 2000 steps/s.
+    yield from _linked(EmulatedLab(Config(), actuator_kind="kim101"), KIM101Emulator)
 
 
 def test_every_reply_of_the_kst101_decodes_with_the_independent_codec(kst101: Any) -> None:
