@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import socket
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol, TypeVar
@@ -34,6 +35,7 @@ __all__ = [
     "check_identity",
     "error_queue",
     "identity_of",
+    "open_visa",
     "refusals",
     "visa_call",
     "visa_no_delay",
@@ -136,6 +138,27 @@ def visa_call(label: str, command: str, call: Callable[[], T], visa_error: type[
         raise DeviceTimeoutError(label, f"no answer to {command!r} ({abbreviation})") from None
     except (OSError, ValueError) as err:
         raise DeviceError(label, f"{command!r} failed: {err}") from None
+
+
+def open_visa(label: str, resource: str, timeout_s: float) -> Any:
+    """``resource`` opened through pyvisa-py, lines ended by LF, each command sent at once; a failure names it.
+
+    pyvisa-py loads its GPIB backend at the first open; where gpib-ctypes is installed without a GPIB library it warns
+    of that, which concerns GPIB resources only, so the warning is left out (a GPIB resource still fails to open,
+    with that library's own message).
+    """
+    import pyvisa
+
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", "GPIB library not found", UserWarning)
+            instrument = pyvisa.ResourceManager("@py").open_resource(
+                resource, read_termination="\n", write_termination="\n", timeout=int(timeout_s * 1000)
+            )
+        visa_no_delay(instrument)
+    except Exception as err:
+        raise DeviceError(label, f"cannot open {resource!r}: {err}") from None
+    return instrument
 
 
 def visa_no_delay(instrument: Any) -> None:

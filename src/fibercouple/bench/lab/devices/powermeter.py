@@ -20,9 +20,9 @@ from fibercouple.bench.lab.devices.base import (
     check_identity,
     error_queue,
     identity_of,
+    open_visa,
     refusals,
     visa_call,
-    visa_no_delay,
 )
 
 #: A reading at or above this is the meter's over-range marker (SCPI's 9.9e37), not a power.
@@ -73,14 +73,7 @@ class VisaPowerMeter:
         self._scale, self._offset = scale, offset
         self._valid_min, self._valid_max = valid_range
         self._visa_error = pyvisa.errors.VisaIOError
-        try:
-            self._rm = pyvisa.ResourceManager("@py")
-            self._inst: Any = self._rm.open_resource(
-                resource, read_termination="\n", write_termination="\n", timeout=int(timeout_s * 1000)
-            )
-            visa_no_delay(self._inst)
-        except Exception as err:
-            raise DeviceError(self.label, f"cannot open {resource!r}: {err}") from None
+        self._inst: Any = open_visa(self.label, resource, timeout_s)
         try:
             info = self.info()
             check_identity(self.label, info.serial, info.model, expected_serial, expected_model)

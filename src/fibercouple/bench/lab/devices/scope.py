@@ -42,9 +42,9 @@ from fibercouple.bench.lab.devices.base import (
     MissingExtraError,
     check_identity,
     identity_of,
+    open_visa,
     refusals,
     visa_call,
-    visa_no_delay,
 )
 from fibercouple.config.lab import ScopeConfig
 from fibercouple.optics.cavity import matching_from_trace, trace_peaks
@@ -238,14 +238,7 @@ class VisaScope:
         self.points = 0  # the points of a trace, as the scope reads them back at start-up
         self._timeout_s = timeout_s
         self._visa_error = pyvisa.errors.VisaIOError
-        try:
-            self._rm = pyvisa.ResourceManager("@py")
-            self._inst: Any = self._rm.open_resource(
-                cfg.resource, read_termination="\n", write_termination="\n", timeout=int(timeout_s * 1000)
-            )
-            visa_no_delay(self._inst)
-        except Exception as err:
-            raise DeviceError(self.label, f"cannot open {cfg.resource!r}: {err}") from None
+        self._inst: Any = open_visa(self.label, cfg.resource, timeout_s)
         try:
             info = self.info()
             check_identity(self.label, info.serial, info.model, cfg.serial, cfg.expected_model)
