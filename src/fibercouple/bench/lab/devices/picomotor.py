@@ -15,11 +15,15 @@ from __future__ import annotations
 
 import contextlib
 import threading
+import time
 from typing import Any
 
 from fibercouple.bench.lab.devices.base import ControllerInfo, ControllerSettings, DeviceError, MissingExtraError
 from fibercouple.bench.lab.devices.turns import ChannelAxis, TurnTakingController
 from fibercouple.bench.lab.kinds import expected_model
+
+#: How long a reply that missed its timeout is waited for before it is dropped (s).
+LATE_REPLY_S = 0.05
 
 
 def parse_identity(reply: str) -> ControllerInfo:
@@ -112,7 +116,18 @@ class PicomotorController(TurnTakingController):
         try:
             return fn(*args, **kwargs, **self._addr)
         except (self._newport.NewportError, OSError, ValueError) as err:  # a timeout is a NewportBackendError
+            self._drop_late_reply()
             raise DeviceError(label, f"{what} failed: {err}") from None
+
+    def _drop_late_reply(self) -> None:
+        """After a failed query, drop a reply that comes late: the next query would read it as its own.
+
+        The 8742's replies carry no name of their query: a ``MD?`` answer ("1") arriving after its timeout would be
+        read by the retry's ``TP?`` as a position of 1 (the safety guard then refuses the move, but the run ends).
+        """
+        time.sleep(LATE_REPLY_S)
+        with contextlib.suppress(Exception):
+            self._device.instr.flush_read()
 
     def _device_info(self, label: str) -> ControllerInfo:
         reply = self._call(label, "identity query", self._device.get_id)
