@@ -258,9 +258,9 @@ def _vertex_heights(signal: NDArray[np.float64], peaks: NDArray[np.intp], half_w
     A trace of a few samples per linewidth misses the top of most peaks by up to several per cent, each by its own
     share; the parabola's vertex is within a fraction of that. With one neighbour each side the parabola goes through
     the three samples. A long record has many samples per linewidth: neighbours one sample apart differ by their
-    noise more than by the peak's curve, and the vertex of their parabola reads the noise (a 10 000-point trace read
-    HG00's share 0.37 for 0.42); a least-squares fit over the peak's top averages it out. A vertex outside the
-    window, or a window without a downward curve, is the sample's own height.
+    noise more than by the peak's curve, and the vertex of their parabola reads the noise (HG00's share then falls as
+    the record grows: ``tests/unit/optics/test_cavity.py``); a least-squares fit over the peak's top averages it out.
+    A vertex outside the window, or a window without a downward curve, is the sample's own height.
     """
     heights = np.array(signal[peaks], dtype=np.float64)
     offsets = np.arange(-half_window, half_window + 1, dtype=np.float64)

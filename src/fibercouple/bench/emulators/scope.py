@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from fibercouple.bench.emulators.scpi import PM160Emulator, _header_regex
+from fibercouple.bench.emulators.scpi import ESR_EXECUTION_ERROR, PM160Emulator, _header_regex
 from fibercouple.bench.emulators.table import EmulatedTable
 from fibercouple.optics.cavity import CavityCoupling, bowed
 
@@ -38,8 +38,6 @@ DEFAULT_POINTS = {"rigol": SCREEN_POINTS, "keysight": 1000, "tektronix": 10_000}
 MAX_POINTS = {"rigol": SCREEN_POINTS, "keysight": 62_500, "tektronix": 1_000_000}
 #: The converter's code of 0 V, and volts per code: 1 V of full transmission is about 200 codes.
 ZERO_CODE, VOLTS_PER_CODE = 20, 1.2 / 240
-#: ``*ESR?``'s error bits: query, device, execution and command errors.
-ESR_ERRORS = 0x3C
 
 
 @dataclass
@@ -152,7 +150,7 @@ class ScopeEmulator(PM160Emulator):
             value = arg.strip().upper()
             match = next((a for a in allowed if _same(value, a)), None)
             if match is None:
-                self._refuse((-224, "Illegal parameter value"), 0x10)
+                self._refuse((-224, "Illegal parameter value"), ESR_EXECUTION_ERROR)
             else:
                 self.settings[key] = match
             return None
@@ -168,10 +166,10 @@ class ScopeEmulator(PM160Emulator):
             try:
                 value = int(float(arg))
             except ValueError:
-                self._refuse((-224, "Illegal parameter value"), 0x10)
+                self._refuse((-224, "Illegal parameter value"), ESR_EXECUTION_ERROR)
                 return None
             if not low <= value <= high():
-                self._refuse((-222, "Data out of range"), 0x10)
+                self._refuse((-222, "Data out of range"), ESR_EXECUTION_ERROR)
                 return None
             put(value)
             return None
@@ -196,7 +194,7 @@ class ScopeEmulator(PM160Emulator):
                 return "1" if getattr(self, attribute) else "0"
             value = arg.strip().upper()
             if value not in ("ON", "OFF", "1", "0"):
-                self._refuse((-224, "Illegal parameter value"), 0x10)
+                self._refuse((-224, "Illegal parameter value"), ESR_EXECUTION_ERROR)
             else:
                 setattr(self, attribute, value in ("ON", "1"))
             return None
@@ -321,7 +319,7 @@ class ScopeEmulator(PM160Emulator):
         elif value in ("STOP", "OFF", "0"):
             self._armed_at = None
         else:
-            self._refuse((-224, "Illegal parameter value"), 0x10)
+            self._refuse((-224, "Illegal parameter value"), ESR_EXECUTION_ERROR)
 
     # -- acquiring ---------------------------------------------------------------------------------------------
     def _arm(self, arg: str = "", query: bool = False) -> None:

@@ -33,6 +33,7 @@ __all__ = [
     "MissingExtraError",
     "PowerMeter",
     "check_identity",
+    "check_refusals",
     "error_queue",
     "identity_of",
     "open_visa",
@@ -203,6 +204,13 @@ def refusals(label: str, query: Callable[[str], str], command: str = "SYST:ERR?"
     if not status & ESR_ERRORS:
         return []
     return error_queue(query, command) or [f"*ESR? {status}"]
+
+
+def check_refusals(label: str, query: Callable[[str], str], what: str, command: str = "SYST:ERR?") -> None:
+    """Refuse an instrument that refused ``what`` (:func:`refusals`), with what its error queue says."""
+    refused = refusals(label, query, command)
+    if refused:
+        raise DeviceError(label, f"refused {what}: {'; '.join(refused)}")
 
 
 def identity_of(label: str, answer: str) -> MeterInfo:

@@ -18,10 +18,10 @@ from fibercouple.bench.lab.devices.base import (
     MeterInfo,
     MissingExtraError,
     check_identity,
+    check_refusals,
     error_queue,
     identity_of,
     open_visa,
-    refusals,
     visa_call,
 )
 
@@ -85,7 +85,7 @@ class VisaPowerMeter:
                 for command in setup:
                     self._query(command, write_only=True)
                 if setup:
-                    self._check_status(f"its set-up ({'; '.join(setup)})")
+                    check_refusals(self.label, self._query, f"its set-up ({'; '.join(setup)})")
                 self.wavelength_nm = wavelength_nm  # what the config says; an scpi meter is not told
         except Exception:
             self.close()
@@ -100,12 +100,6 @@ class VisaPowerMeter:
     def _errors(self) -> list[str]:
         """Every entry of the error queue, emptied."""
         return error_queue(self._query)
-
-    def _check_status(self, what: str) -> None:
-        """Refuse a meter that refused something since ``*CLS``, with what its error queue says."""
-        refused = refusals(self.label, self._query)
-        if refused:
-            raise DeviceError(self.label, f"refused {what}: {'; '.join(refused)}")
 
     def _set_checked(self, command: str, query: str, expected: str, what: str) -> None:
         """Send ``command``, then read ``query`` back and the error queue: a refusal is a :class:`DeviceError`."""

@@ -41,9 +41,9 @@ from fibercouple.bench.lab.devices.base import (
     MeterInfo,
     MissingExtraError,
     check_identity,
+    check_refusals,
     identity_of,
     open_visa,
-    refusals,
     visa_call,
 )
 from fibercouple.config.lab import ScopeConfig
@@ -247,10 +247,11 @@ class VisaScope:
             setup = [command.format(ch=cfg.channel) for command in self.commands.setup]
             for command in setup:
                 self._send(command)
-            self._check_errors(f"its set-up ({'; '.join(setup)})")
+            check_refusals(self.label, self._query, f"its set-up ({'; '.join(setup)})", self.commands.errors)
             record = self.commands.record
             self.points = self._io("the record", lambda: record(self._query, self._send, cfg.record_points))
-            self._check_errors(self.commands.record_setting.format(points=cfg.record_points))
+            record_setting = self.commands.record_setting.format(points=cfg.record_points)
+            check_refusals(self.label, self._query, record_setting, self.commands.errors)
         except Exception:
             self.close()
             raise
@@ -263,12 +264,6 @@ class VisaScope:
             answer = self._query("HEADer?")
             if answer.strip().upper() not in ("0", "OFF"):
                 raise DeviceError(self.label, f"HEADer OFF was not taken: HEADer? answers {answer!r}")
-
-    def _check_errors(self, what: str) -> None:
-        """Refuse a scope that refused something since ``*CLS``, with what its error queue says."""
-        refused = refusals(self.label, self._query, self.commands.errors)
-        if refused:
-            raise DeviceError(self.label, f"refused {what}: {'; '.join(refused)}")
 
     @property
     def transfer_timeout_s(self) -> float:
